@@ -1,0 +1,11 @@
+# The demo build: the embedded sample (rendered pick-and-drop scenes), every episode.
+# Paths are relative to this file.
+version: 1
+output: ../out/demo
+camera: observation/image
+pipeline:
+  seed: 0
+datasets:
+  - path: ../sample/oxs_tabletop/1.0.0
+    # The sample is not an OXE dataset, so the registry has no rate for it.
+    control_hz: 10

@@ -1,0 +1,18 @@
+//! openx-sound: Open X-Embodiment RLDS episodes with a generated, synchronized 16 kHz audio track.
+//!
+//! The flow is one-directional: a [`manifest`] becomes a plan ([`pipeline`]), the plan runs
+//! episodes through [`source`] → [`transform`] → sink, and reports read what sinks wrote.
+//! [`model`] is the plain data passed between stages and [`time`] holds the time rules.
+
+pub mod error;
+pub mod inspect;
+pub mod manifest;
+pub mod model;
+pub mod pipeline;
+pub mod sample;
+pub mod sink;
+pub mod source;
+pub mod time;
+pub mod transform;
+
+pub use error::{Error, Result};

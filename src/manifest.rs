@@ -1,0 +1,326 @@
+//! `subset.yaml` → a typed, validated selection of datasets and episodes, with positioned errors.
+//!
+//! Parsing is serde-saphyr (line:column and a source snippet on every error, duplicate keys
+//! included); unknown keys are refused. Relative paths resolve against the manifest's folder.
+//! Checks that need the data (does the split exist? is the rate known?) happen in the plan,
+//! which reports them with the line of the offending key.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use serde_saphyr::Spanned;
+
+use crate::error::{Error, Result};
+use crate::time::Rate;
+
+/// Manifest format version this build reads.
+pub const MANIFEST_VERSION: u32 = 1;
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawManifest {
+    version: Spanned<u32>,
+    /// Output directory of the build.
+    output: Spanned<String>,
+    /// Default camera view (step feature key) fed to the model.
+    #[serde(default)]
+    camera: Option<Spanned<String>>,
+    #[serde(default)]
+    pipeline: PipelineSpec,
+    datasets: Vec<Spanned<RawDataset>>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawDataset {
+    path: Spanned<String>,
+    #[serde(default)]
+    name: Option<String>,
+    #[serde(default)]
+    control_hz: Option<Spanned<Rate>>,
+    #[serde(default)]
+    splits: Option<Spanned<Vec<String>>>,
+    #[serde(default)]
+    camera: Option<Spanned<String>>,
+    #[serde(default)]
+    episodes: Option<Spanned<Selection>>,
+}
+
+/// Model and synthesis settings.
+#[derive(Debug, Clone, Default, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PipelineSpec {
+    /// Model pack directory; the embedded reference pack when absent.
+    #[serde(default)]
+    pub pack: Option<String>,
+    /// Base seed; per-episode seeds derive from it and the episode identity.
+    #[serde(default)]
+    pub seed: u64,
+}
+
+/// Which episodes of a dataset to take. Absent or `all` = every episode.
+#[derive(Debug, Clone, Default, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Selection {
+    /// Index ranges within each split, in file order: `"0..10"`, `"20..=25"`, `"7"`.
+    #[serde(default)]
+    pub ranges: Vec<String>,
+    /// Explicit episode identities (`episode_metadata/file_path`, `episode_id`, or `split/shard/record`).
+    #[serde(default)]
+    pub ids: Vec<String>,
+    /// Keep episodes whose instruction contains any of these strings.
+    #[serde(default)]
+    pub instruction: Option<InstructionFilter>,
+    /// Seeded random sample of K episodes from what the other rules keep.
+    #[serde(default)]
+    pub sample: Option<Sample>,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct InstructionFilter {
+    pub contains: Vec<String>,
+    #[serde(default = "yes")]
+    pub ignore_case: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Sample {
+    pub k: usize,
+    #[serde(default)]
+    pub seed: u64,
+}
+
+/// A position in the manifest, for errors found after parsing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Pos {
+    pub line: u64,
+    pub column: u64,
+}
+
+fn pos<T>(s: &Spanned<T>) -> Pos {
+    Pos {
+        line: s.referenced.line(),
+        column: s.referenced.column(),
+    }
+}
+
+/// One dataset entry, paths resolved.
+#[derive(Debug, Clone, Serialize)]
+pub struct DatasetSpec {
+    pub path: PathBuf,
+    pub path_pos: Pos,
+    pub name: Option<String>,
+    pub control_hz: Option<(Rate, Pos)>,
+    /// Empty = every split.
+    pub splits: Vec<String>,
+    pub splits_pos: Option<Pos>,
+    pub camera: Option<(String, Pos)>,
+    pub episodes: Selection,
+    pub episodes_pos: Option<Pos>,
+    /// Where the entry starts.
+    pub pos: Pos,
+}
+
+/// A parsed manifest.
+#[derive(Debug, Clone, Serialize)]
+pub struct Manifest {
+    pub path: PathBuf,
+    pub output: PathBuf,
+    pub camera: Option<(String, Pos)>,
+    pub pipeline: PipelineSpec,
+    pub datasets: Vec<DatasetSpec>,
+    /// sha256 of the manifest bytes, for provenance and resume checks.
+    pub sha256: String,
+}
+
+impl Manifest {
+    pub fn load(path: &Path) -> Result<Manifest> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| Error::io(e, "cannot read manifest", path))?;
+        Manifest::parse(&text, path)
+    }
+
+    pub fn parse(text: &str, path: &Path) -> Result<Manifest> {
+        let options = serde_saphyr::options! { strict_booleans: true };
+        let raw: RawManifest = serde_saphyr::from_str_with_options(text, options).map_err(|e| {
+            let (line, column) = e.location().map_or((0, 0), |l| (l.line(), l.column()));
+            Error::Manifest {
+                message: e.to_string(),
+                line,
+                column,
+                path: path.to_path_buf(),
+            }
+        })?;
+        let err = |p: Pos, message: String| Error::Manifest {
+            message,
+            line: p.line,
+            column: p.column,
+            path: path.to_path_buf(),
+        };
+        if raw.version.value != MANIFEST_VERSION {
+            return Err(err(
+                pos(&raw.version),
+                format!("manifest version {} is not supported (this build reads version {MANIFEST_VERSION})", raw.version.value),
+            ));
+        }
+        let base = path.parent().unwrap_or(Path::new("."));
+        let resolve = |p: &str| {
+            if Path::new(p).is_absolute() {
+                PathBuf::from(p)
+            } else {
+                base.join(p)
+            }
+        };
+        if raw.datasets.is_empty() {
+            return Err(err(
+                Pos { line: 1, column: 1 },
+                "`datasets` is empty: name at least one dataset".into(),
+            ));
+        }
+        let mut datasets = Vec::new();
+        for d in &raw.datasets {
+            let entry_pos = pos(d);
+            let d = &d.value;
+            if d.path.value.trim().is_empty() {
+                return Err(err(pos(&d.path), "`path` is empty".into()));
+            }
+            let episodes = d
+                .episodes
+                .as_ref()
+                .map(|s| s.value.clone())
+                .unwrap_or_default();
+            if let Some(s) = &d.episodes {
+                for r in &episodes.ranges {
+                    parse_range(r).map_err(|m| err(pos(s), m))?;
+                }
+                if let Some(sample) = &episodes.sample {
+                    if sample.k == 0 {
+                        return Err(err(pos(s), "`sample.k` must be at least 1".into()));
+                    }
+                }
+                if let Some(f) = &episodes.instruction {
+                    if f.contains.is_empty() {
+                        return Err(err(pos(s), "`instruction.contains` is empty".into()));
+                    }
+                }
+            }
+            datasets.push(DatasetSpec {
+                path: resolve(&d.path.value),
+                path_pos: pos(&d.path),
+                name: d.name.clone(),
+                control_hz: d.control_hz.as_ref().map(|r| (r.value, pos(r))),
+                splits: d
+                    .splits
+                    .as_ref()
+                    .map(|s| s.value.clone())
+                    .unwrap_or_default(),
+                splits_pos: d.splits.as_ref().map(pos),
+                camera: d.camera.as_ref().map(|c| (c.value.clone(), pos(c))),
+                episodes,
+                episodes_pos: d.episodes.as_ref().map(pos),
+                pos: entry_pos,
+            });
+        }
+        use sha2::Digest as _;
+        Ok(Manifest {
+            path: path.to_path_buf(),
+            output: resolve(&raw.output.value),
+            camera: raw.camera.as_ref().map(|c| (c.value.clone(), pos(c))),
+            pipeline: raw.pipeline,
+            datasets,
+            sha256: hex::encode(sha2::Sha256::digest(text.as_bytes())),
+        })
+    }
+
+    /// An error at a manifest position.
+    pub fn error_at(&self, p: Pos, message: impl Into<String>) -> Error {
+        Error::Manifest {
+            message: message.into(),
+            line: p.line,
+            column: p.column,
+            path: self.path.clone(),
+        }
+    }
+}
+
+/// `"a..b"` (half open), `"a..=b"` (inclusive) or `"a"` → `[start, end)`.
+pub fn parse_range(s: &str) -> std::result::Result<(u64, u64), String> {
+    let bad = || format!("episode range {s:?} is not of the form \"3\", \"0..10\" or \"0..=9\"");
+    let num = |x: &str| x.trim().parse::<u64>().map_err(|_| bad());
+    let (a, b) = if let Some((a, b)) = s.split_once("..=") {
+        (num(a)?, num(b)?.checked_add(1).ok_or_else(bad)?)
+    } else if let Some((a, b)) = s.split_once("..") {
+        (num(a)?, num(b)?)
+    } else {
+        let a = num(s)?;
+        (a, a + 1)
+    };
+    if b <= a {
+        return Err(format!("episode range {s:?} is empty"));
+    }
+    Ok((a, b))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(s: &str) -> Result<Manifest> {
+        Manifest::parse(s, Path::new("/m/subset.yaml"))
+    }
+
+    const GOOD: &str = "version: 1\noutput: out\ndatasets:\n  - path: data/ds_a/1.0.0\n    control_hz: 12.5\n    episodes:\n      ranges: [\"0..3\", \"5\"]\n      sample: {k: 2, seed: 9}\n";
+
+    #[test]
+    fn parses_and_resolves_paths() {
+        let m = parse(GOOD).unwrap();
+        assert_eq!(m.output, PathBuf::from("/m/out"));
+        assert_eq!(m.datasets[0].path, PathBuf::from("/m/data/ds_a/1.0.0"));
+        assert_eq!(
+            m.datasets[0].control_hz.unwrap().0,
+            Rate::new(25, 2).unwrap()
+        );
+        assert_eq!(m.datasets[0].control_hz.unwrap().1.line, 5);
+        assert_eq!(
+            m.datasets[0].episodes.sample,
+            Some(Sample { k: 2, seed: 9 })
+        );
+    }
+
+    #[test]
+    fn typo_is_refused_with_its_position() {
+        let e = parse(&GOOD.replace("control_hz", "contrl_hz")).unwrap_err();
+        let Error::Manifest { line, message, .. } = &e else {
+            panic!("{e}")
+        };
+        assert_eq!(*line, 5, "{message}");
+        assert!(message.contains("contrl_hz"), "{message}");
+    }
+
+    #[test]
+    fn bad_values_are_positioned() {
+        let e = parse(&GOOD.replace("12.5", "fast")).unwrap_err();
+        assert!(matches!(e, Error::Manifest { line: 5, .. }), "{e}");
+        let e = parse(&GOOD.replace("\"5\"", "\"9..2\"")).unwrap_err();
+        assert!(matches!(e, Error::Manifest { line: 7, .. }), "{e}");
+        let e = parse(&GOOD.replace("version: 1", "version: 7")).unwrap_err();
+        assert!(matches!(e, Error::Manifest { line: 1, .. }), "{e}");
+        let e = parse("version: 1\noutput: a\noutput: b\ndatasets: []\n").unwrap_err();
+        assert!(matches!(e, Error::Manifest { line: 3, .. }), "{e}");
+    }
+
+    #[test]
+    fn ranges() {
+        assert_eq!(parse_range("0..10"), Ok((0, 10)));
+        assert_eq!(parse_range("3..=4"), Ok((3, 5)));
+        assert_eq!(parse_range("7"), Ok((7, 8)));
+        assert!(parse_range("5..5").is_err());
+        assert!(parse_range("x").is_err());
+    }
+}

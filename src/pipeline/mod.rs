@@ -1,0 +1,4 @@
+//! Planning and running builds: manifest → plan → bounded, ordered execution, with progress.
+
+pub mod plan;
+pub mod progress;

@@ -1,0 +1,383 @@
+//! Manifest + datasets → the ordered list of work units (episodes) a build runs, printable and hashable.
+//!
+//! Planning streams every record of the selected splits once (selection by id or
+//! instruction needs the content), keeping only small facts per episode: where its record
+//! is (shard, byte offset), its identity, step count and sample count. A build then reads
+//! exactly those records by offset.
+
+use std::path::PathBuf;
+
+use serde::Serialize;
+use sha2::{Digest, Sha256};
+
+use crate::error::{Error, Result};
+use crate::inspect::resolve_rate;
+use crate::manifest::{parse_range, DatasetSpec, Manifest, Selection};
+use crate::source::registry::RateSource;
+use crate::source::tfds::{self, Build, RecordStream, Skip};
+use crate::time::Rate;
+
+/// One dataset of the plan.
+#[derive(Debug, Clone, Serialize)]
+pub struct PlannedDataset {
+    pub dir: PathBuf,
+    /// Name used in outputs (manifest `name`, else dataset_info `name`).
+    pub name: String,
+    pub version: String,
+    pub control_hz: Rate,
+    pub control_hz_source: RateSource,
+    /// Step feature key of the camera view that feeds the model.
+    pub camera: String,
+    pub splits: Vec<String>,
+    /// Episodes the selected splits hold (read, not skipped).
+    pub available: u64,
+    pub selected: u64,
+    /// Records or shards that could not be read while planning, one line each.
+    pub skipped: Vec<String>,
+}
+
+/// One episode to build.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct WorkUnit {
+    /// Index into `Plan::datasets`.
+    pub dataset: usize,
+    pub split: String,
+    pub shard_index: usize,
+    pub record_index: u64,
+    pub offset: u64,
+    pub index_in_split: u64,
+    pub identity: String,
+    pub num_steps: u64,
+    /// Exact audio length `N = floor(T * 16000 / f_c)`.
+    pub num_samples: u64,
+    /// sha256 of the source record (hex).
+    pub source_sha256: String,
+    /// Seed of this episode's generation, derived from the base seed and the identity.
+    pub seed: u64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Plan {
+    pub manifest: PathBuf,
+    pub manifest_sha256: String,
+    pub output: PathBuf,
+    pub base_seed: u64,
+    pub datasets: Vec<PlannedDataset>,
+    pub units: Vec<WorkUnit>,
+}
+
+impl Plan {
+    /// sha256 over everything that determines the build's output, in canonical JSON.
+    pub fn hash(&self) -> String {
+        let key = serde_json::json!({
+            "datasets": self.datasets.iter().map(|d| serde_json::json!({
+                "name": d.name, "version": d.version, "control_hz": d.control_hz, "camera": d.camera,
+            })).collect::<Vec<_>>(),
+            "units": self.units,
+            "base_seed": self.base_seed,
+        });
+        hex::encode(Sha256::digest(key.to_string().as_bytes()))
+    }
+
+    pub fn to_text(&self) -> String {
+        use std::fmt::Write as _;
+        let mut s = String::new();
+        let _ = writeln!(
+            s,
+            "plan for {} (manifest sha256 {})",
+            self.manifest.display(),
+            &self.manifest_sha256[..12]
+        );
+        let _ = writeln!(s, "  output: {}", self.output.display());
+        for (i, d) in self.datasets.iter().enumerate() {
+            let units: Vec<&WorkUnit> = self.units.iter().filter(|u| u.dataset == i).collect();
+            let steps: u64 = units.iter().map(|u| u.num_steps).sum();
+            let samples: u64 = units.iter().map(|u| u.num_samples).sum();
+            let _ = writeln!(
+                s,
+                "  {} {}: {} of {} episodes, {} steps, {:.1} s of audio at {} Hz control ({}), camera {}",
+                d.name,
+                d.version,
+                d.selected,
+                d.available,
+                steps,
+                samples as f64 / crate::time::SAMPLE_RATE as f64,
+                d.control_hz,
+                d.control_hz_source,
+                d.camera
+            );
+            for sk in &d.skipped {
+                let _ = writeln!(s, "    skipped: {}", sk.replace('\n', "\n      "));
+            }
+            for u in units.iter().take(20) {
+                let _ = writeln!(
+                    s,
+                    "    {:>5}  {}/{:<3} shard {} record {} @{}  {} steps  {} samples  {}",
+                    u.index_in_split,
+                    u.split,
+                    "",
+                    u.shard_index,
+                    u.record_index,
+                    u.offset,
+                    u.num_steps,
+                    u.num_samples,
+                    u.identity
+                );
+            }
+            if units.len() > 20 {
+                let _ = writeln!(s, "    … {} more (use --json for all)", units.len() - 20);
+            }
+        }
+        let _ = writeln!(
+            s,
+            "  {} work units, plan hash {}",
+            self.units.len(),
+            &self.hash()[..16]
+        );
+        s
+    }
+}
+
+/// Candidate facts gathered while scanning.
+struct Candidate {
+    unit: WorkUnit,
+    instruction: Option<String>,
+}
+
+/// Resolves a manifest into a plan.
+pub fn plan(manifest: &Manifest, mut on_record: impl FnMut()) -> Result<Plan> {
+    let mut datasets = Vec::new();
+    let mut units = Vec::new();
+    for (di, spec) in manifest.datasets.iter().enumerate() {
+        let (planned, mut selected) = plan_dataset(manifest, di, spec, &mut on_record)?;
+        datasets.push(planned);
+        units.append(&mut selected);
+    }
+    // Two entries naming the same dataset would write the same episodes twice.
+    for (i, a) in datasets.iter().enumerate() {
+        if let Some(b) = datasets[i + 1..].iter().find(|b| b.name == a.name) {
+            let p = manifest
+                .datasets
+                .get(i)
+                .map(|d| d.pos)
+                .unwrap_or(crate::manifest::Pos { line: 1, column: 1 });
+            return Err(manifest.error_at(
+                p,
+                format!(
+                    "dataset name {:?} is used twice ({} and {}); give one a distinct `name`",
+                    a.name,
+                    a.dir.display(),
+                    b.dir.display()
+                ),
+            ));
+        }
+    }
+    Ok(Plan {
+        manifest: manifest.path.clone(),
+        manifest_sha256: manifest.sha256.clone(),
+        output: manifest.output.clone(),
+        base_seed: manifest.pipeline.seed,
+        datasets,
+        units,
+    })
+}
+
+fn plan_dataset(
+    manifest: &Manifest,
+    di: usize,
+    spec: &DatasetSpec,
+    on_record: &mut impl FnMut(),
+) -> Result<(PlannedDataset, Vec<WorkUnit>)> {
+    let at_path = |e: Error| manifest.error_at(spec.path_pos, e.to_string());
+    let dir = tfds::resolve_one(&spec.path).map_err(at_path)?;
+    let build = Build::open(&dir).map_err(at_path)?;
+    let name = spec.name.clone().unwrap_or_else(|| build.name.clone());
+    let explicit = spec
+        .control_hz
+        .map(|(r, p)| (r, RateSource::Manifest { line: Some(p.line) }));
+    let (rate, rate_source) =
+        resolve_rate(&build.name, explicit).map_err(|m| manifest.error_at(spec.pos, m))?;
+    for s in &spec.splits {
+        if build.split(s).is_none() {
+            let have: Vec<&str> = build.splits.iter().map(|x| x.name.as_str()).collect();
+            let p = spec.splits_pos.unwrap_or(spec.pos);
+            return Err(manifest.error_at(
+                p,
+                format!(
+                    "split {s:?} is not in {} (it has: {})",
+                    build.name,
+                    have.join(", ")
+                ),
+            ));
+        }
+    }
+    let views: Vec<String> = build
+        .schema
+        .views()
+        .map(|l| {
+            l.short_key(build.schema.steps_prefix.as_deref().unwrap_or(""))
+                .to_string()
+        })
+        .collect();
+    let camera = match spec.camera.as_ref().or(manifest.camera.as_ref()) {
+        Some((c, p)) => {
+            if !views.contains(c) {
+                return Err(manifest.error_at(
+                    *p,
+                    format!(
+                        "camera {c:?} is not an image feature of {}; its views are: {}",
+                        build.name,
+                        views.join(", ")
+                    ),
+                ));
+            }
+            c.clone()
+        }
+        None => views.first().cloned().ok_or_else(|| {
+            manifest.error_at(
+                spec.pos,
+                format!(
+                    "{} has no image features to generate audio from",
+                    build.name
+                ),
+            )
+        })?,
+    };
+    let mut candidates = Vec::new();
+    let mut skipped = Vec::new();
+    for item in RecordStream::new(&build, &spec.splits)? {
+        on_record();
+        let ep = match item
+            .and_then(|raw| tfds::decode_episode(&build.schema, raw).map_err(Skip::Episode))
+        {
+            Ok(ep) => ep,
+            Err(skip) => {
+                skipped.push(skip.to_string());
+                continue;
+            }
+        };
+        let t = ep.num_steps as u64;
+        candidates.push(Candidate {
+            instruction: ep.instruction(),
+            unit: WorkUnit {
+                dataset: di,
+                split: ep.source.split.clone(),
+                shard_index: ep.source.shard_index,
+                record_index: ep.source.record_index,
+                offset: ep.source.offset,
+                index_in_split: ep.source.index_in_split,
+                seed: episode_seed(manifest.pipeline.seed, &name, &ep.identity),
+                identity: ep.identity,
+                num_steps: t,
+                num_samples: rate.track_len(t),
+                source_sha256: hex::encode(ep.sha256),
+            },
+        });
+    }
+    let available = candidates.len() as u64;
+    let selected = select(candidates, &spec.episodes)
+        .map_err(|m| manifest.error_at(spec.episodes_pos.unwrap_or(spec.pos), m))?;
+    let planned = PlannedDataset {
+        dir,
+        name,
+        version: build.version_label().to_string(),
+        control_hz: rate,
+        control_hz_source: rate_source,
+        camera,
+        splits: if spec.splits.is_empty() {
+            build.splits.iter().map(|s| s.name.clone()).collect()
+        } else {
+            spec.splits.clone()
+        },
+        available,
+        selected: selected.len() as u64,
+        skipped,
+    };
+    Ok((planned, selected))
+}
+
+/// Seed of one episode: the first 8 bytes of sha256(base seed, dataset, identity). Independent
+/// of order and parallelism, and stable when other episodes are added or removed.
+pub fn episode_seed(base: u64, dataset: &str, identity: &str) -> u64 {
+    let mut h = Sha256::new();
+    h.update(base.to_le_bytes());
+    h.update(dataset.as_bytes());
+    h.update([0]);
+    h.update(identity.as_bytes());
+    let d = h.finalize();
+    let mut b = [0u8; 8];
+    b.copy_from_slice(&d[..8]);
+    u64::from_le_bytes(b)
+}
+
+/// Applies a selection to candidates in file order; the result stays in file order.
+fn select(
+    candidates: Vec<Candidate>,
+    sel: &Selection,
+) -> std::result::Result<Vec<WorkUnit>, String> {
+    let ranges: Vec<(u64, u64)> = sel
+        .ranges
+        .iter()
+        .map(|r| parse_range(r))
+        .collect::<std::result::Result<_, _>>()?;
+    let mut missing: Vec<&str> = sel
+        .ids
+        .iter()
+        .map(String::as_str)
+        .filter(|id| !candidates.iter().any(|c| c.unit.identity == *id))
+        .collect();
+    if !missing.is_empty() {
+        missing.truncate(5);
+        return Err(format!("episode ids not found: {}", missing.join(", ")));
+    }
+    let by_index_or_id = !ranges.is_empty() || !sel.ids.is_empty();
+    let mut kept: Vec<Candidate> = candidates
+        .into_iter()
+        .filter(|c| {
+            !by_index_or_id
+                || ranges
+                    .iter()
+                    .any(|&(a, b)| (a..b).contains(&c.unit.index_in_split))
+                || sel.ids.contains(&c.unit.identity)
+        })
+        .filter(|c| match &sel.instruction {
+            None => true,
+            Some(f) => {
+                let text = c.instruction.as_deref().unwrap_or("");
+                f.contains.iter().any(|needle| {
+                    if f.ignore_case {
+                        text.to_lowercase().contains(&needle.to_lowercase())
+                    } else {
+                        text.contains(needle.as_str())
+                    }
+                })
+            }
+        })
+        .collect();
+    if let Some(sample) = &sel.sample {
+        // The K episodes with the smallest sha256(seed, identity): reproducible, and
+        // independent of file order and of the crate versions that built the tool.
+        let key = |c: &Candidate| {
+            let mut h = Sha256::new();
+            h.update(sample.seed.to_le_bytes());
+            h.update(c.unit.split.as_bytes());
+            h.update([0]);
+            h.update(c.unit.identity.as_bytes());
+            let d: [u8; 32] = h.finalize().into();
+            d
+        };
+        let mut keyed: Vec<([u8; 32], usize)> =
+            kept.iter().enumerate().map(|(i, c)| (key(c), i)).collect();
+        keyed.sort();
+        let mut chosen: Vec<usize> = keyed.into_iter().take(sample.k).map(|(_, i)| i).collect();
+        chosen.sort_unstable();
+        let mut it = chosen.into_iter().peekable();
+        kept = kept
+            .into_iter()
+            .enumerate()
+            .filter(|(i, _)| it.next_if_eq(i).is_some())
+            .map(|(_, c)| c)
+            .collect();
+    }
+    Ok(kept.into_iter().map(|c| c.unit).collect())
+}

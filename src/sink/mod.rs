@@ -1,0 +1,4 @@
+//! Sink stage: what the build writes (RLDS/TFDS builds so far).
+
+pub mod atomic;
+pub mod rlds;

@@ -1,0 +1,7 @@
+//! Source stage: TFDS/RLDS builds on disk → episodes.
+
+pub mod example;
+pub mod features;
+pub mod registry;
+pub mod tfds;
+pub mod tfrecord;

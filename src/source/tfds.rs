@@ -1,0 +1,632 @@
+//! A TFDS version directory: discovery, `dataset_info.json`, splits and shard files, and the episode stream.
+//!
+//! Reading is split in two so the pipeline can parallelise: [`RecordStream`] frames raw
+//! records sequentially (one record in memory), and [`decode_episode`] is a pure function
+//! from one record to an [`Episode`] that any worker can run.
+
+use std::path::{Path, PathBuf};
+
+use serde_json::Value as Json;
+use sha2::{Digest, Sha256};
+
+use crate::error::{EpisodeError, EpisodeErrorKind, Error, Result};
+use crate::model::{Column, Episode, SourceRef};
+use crate::source::example;
+use crate::source::features::Schema;
+use crate::source::tfrecord::{Item, RecordReader};
+
+/// One split of a build and the shard files that hold it.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Split {
+    pub name: String,
+    /// Episodes per shard, in shard order, from `shardLengths`.
+    pub shard_lengths: Vec<u64>,
+    pub num_bytes: Option<u64>,
+    pub template: String,
+    pub shards: Vec<PathBuf>,
+}
+
+impl Split {
+    pub fn num_episodes(&self) -> u64 {
+        self.shard_lengths.iter().sum()
+    }
+}
+
+/// A TFDS version directory (`<name>[/<config>]/<version>/`).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Build {
+    pub dir: PathBuf,
+    /// `dataset_info.json` → `name` (also the `{DATASET}` of shard file names).
+    pub name: String,
+    /// `dataset_info.json` → `version` (can disagree with the directory name).
+    pub version: String,
+    /// Name of the version directory itself.
+    pub dir_version: String,
+    pub config: Option<String>,
+    pub description: Option<String>,
+    pub splits: Vec<Split>,
+    pub schema: Schema,
+}
+
+/// Finds TFDS version directories at or below `path` (at most three levels down), sorted.
+pub fn discover(path: &Path) -> Result<Vec<PathBuf>> {
+    let meta =
+        std::fs::metadata(path).map_err(|e| Error::io(e, "cannot open dataset path", path))?;
+    if !meta.is_dir() {
+        return Err(Error::Discovery {
+            message: "expected a TFDS build directory (holding dataset_info.json), not a file"
+                .into(),
+            path: path.to_path_buf(),
+        });
+    }
+    let mut found = Vec::new();
+    walk(path, 0, &mut found)?;
+    found.sort();
+    if found.is_empty() {
+        return Err(Error::Discovery {
+            message:
+                "no TFDS build here: no dataset_info.json in this directory or three levels below"
+                    .into(),
+            path: path.to_path_buf(),
+        });
+    }
+    Ok(found)
+}
+
+fn walk(dir: &Path, depth: usize, found: &mut Vec<PathBuf>) -> Result<()> {
+    if dir.join("dataset_info.json").is_file() {
+        found.push(dir.to_path_buf());
+        return Ok(());
+    }
+    if depth == 3 {
+        return Ok(());
+    }
+    let entries = std::fs::read_dir(dir).map_err(|e| Error::io(e, "cannot list directory", dir))?;
+    let mut subdirs: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok())
+        .map(|e| e.path())
+        .filter(|p| p.is_dir())
+        .collect();
+    subdirs.sort();
+    for sub in subdirs {
+        walk(&sub, depth + 1, found)?;
+    }
+    Ok(())
+}
+
+/// Resolves `path` to exactly one build, or explains what was found instead.
+pub fn resolve_one(path: &Path) -> Result<PathBuf> {
+    let found = discover(path)?;
+    if found.len() == 1 {
+        return Ok(found.into_iter().next().unwrap_or_default());
+    }
+    let list: Vec<String> = found
+        .iter()
+        .map(|p| format!("    {}", p.display()))
+        .collect();
+    Err(Error::Discovery {
+        message: format!(
+            "this directory holds {} TFDS builds (datasets or versions); name one of them:\n{}",
+            found.len(),
+            list.join("\n")
+        ),
+        path: path.to_path_buf(),
+    })
+}
+
+fn json_u64(v: &Json) -> Option<u64> {
+    // proto3-JSON writes int64 as strings.
+    match v {
+        Json::String(s) => s.parse().ok(),
+        Json::Number(n) => n.as_u64(),
+        _ => None,
+    }
+}
+
+/// Expands a TFDS `filepathTemplate` for shard `index` of `count`.
+pub fn shard_file_name(
+    template: &str,
+    dataset: &str,
+    split: &str,
+    format: &str,
+    index: usize,
+    count: usize,
+) -> String {
+    let digits = 5.max(count.to_string().len());
+    template
+        .replace("{DATASET}", dataset)
+        .replace("{SPLIT}", split)
+        .replace("{FILEFORMAT}", format)
+        .replace(
+            "{SHARD_X_OF_Y}",
+            &format!("{index:0digits$}-of-{count:0digits$}"),
+        )
+        .replace("{SHARD_INDEX}", &format!("{index:0digits$}"))
+        .replace("{NUM_SHARDS}", &format!("{count:0digits$}"))
+}
+
+const DEFAULT_TEMPLATE: &str = "{DATASET}-{SPLIT}.{FILEFORMAT}-{SHARD_X_OF_Y}";
+
+impl Build {
+    pub fn open(dir: &Path) -> Result<Build> {
+        let info_path = dir.join("dataset_info.json");
+        let text = std::fs::read_to_string(&info_path)
+            .map_err(|e| Error::io(e, "cannot read dataset_info.json", &info_path))?;
+        let info: Json = serde_json::from_str(&text).map_err(|e| Error::json(&e, &info_path))?;
+        let bad = |m: String| Error::schema(m, &info_path);
+        let name = info
+            .get("name")
+            .and_then(Json::as_str)
+            .ok_or_else(|| bad("no \"name\" field".into()))?
+            .to_string();
+        let version = info
+            .get("version")
+            .and_then(Json::as_str)
+            .unwrap_or("")
+            .to_string();
+        let format = info
+            .get("fileFormat")
+            .and_then(Json::as_str)
+            .unwrap_or("tfrecord")
+            .to_string();
+        if format != "tfrecord" {
+            return Err(bad(format!(
+                "fileFormat {format:?} is not supported (OXE builds are tfrecord)"
+            )));
+        }
+        let splits_json = info
+            .get("splits")
+            .and_then(Json::as_array)
+            .ok_or_else(|| bad("no \"splits\" list".into()))?;
+        let mut splits = Vec::new();
+        for s in splits_json {
+            let split = s
+                .get("name")
+                .and_then(Json::as_str)
+                .ok_or_else(|| bad("a split has no name".into()))?;
+            let shard_lengths = match s.get("shardLengths").and_then(Json::as_array) {
+                Some(l) => l
+                    .iter()
+                    .map(|v| {
+                        json_u64(v).ok_or_else(|| {
+                            bad(format!("split {split:?}: bad shardLengths entry {v}"))
+                        })
+                    })
+                    .collect::<Result<Vec<u64>>>()?,
+                None => return Err(bad(format!("split {split:?} has no shardLengths"))),
+            };
+            let template = s
+                .get("filepathTemplate")
+                .and_then(Json::as_str)
+                .unwrap_or(DEFAULT_TEMPLATE)
+                .to_string();
+            let count = shard_lengths.len();
+            let shards = (0..count)
+                .map(|i| dir.join(shard_file_name(&template, &name, split, &format, i, count)))
+                .collect();
+            splits.push(Split {
+                name: split.to_string(),
+                shard_lengths,
+                num_bytes: s.get("numBytes").and_then(json_u64),
+                template,
+                shards,
+            });
+        }
+        let features_path = dir.join("features.json");
+        let schema = if features_path.is_file() {
+            Schema::read(&features_path)?
+        } else if let Some(f) = info.get("features") {
+            // Very old TFDS kept the schema inside dataset_info.json.
+            Schema::from_json(f).map_err(|m| Error::schema(m, &info_path))?
+        } else {
+            return Err(Error::schema(
+                "features.json is missing (and dataset_info.json has no schema)",
+                &features_path,
+            ));
+        };
+        let dir_version = dir
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        // `<name>/<config>/<version>`: a config level sits between the name and the version.
+        let parent_name = |p: Option<&Path>| {
+            p.and_then(Path::file_name)
+                .map(|n| n.to_string_lossy().into_owned())
+        };
+        let parent = parent_name(dir.parent());
+        let grandparent = parent_name(dir.parent().and_then(Path::parent));
+        let config = match (parent, grandparent) {
+            (Some(p), Some(g)) if g == name && p != name => Some(p),
+            _ => info
+                .get("configName")
+                .and_then(Json::as_str)
+                .map(str::to_string),
+        };
+        Ok(Build {
+            dir: dir.to_path_buf(),
+            name,
+            version,
+            dir_version,
+            config,
+            description: info
+                .get("description")
+                .and_then(Json::as_str)
+                .map(str::to_string),
+            splits,
+            schema,
+        })
+    }
+
+    pub fn split(&self, name: &str) -> Option<&Split> {
+        self.splits.iter().find(|s| s.name == name)
+    }
+
+    /// Version used in outputs: the directory's, since that is what users address.
+    pub fn version_label(&self) -> &str {
+        if self.dir_version.is_empty() {
+            &self.version
+        } else {
+            &self.dir_version
+        }
+    }
+}
+
+/// One framed record with everything needed to decode it and to say where it came from.
+#[derive(Debug, Clone)]
+pub struct RawEpisode {
+    pub source: SourceRef,
+    pub file: PathBuf,
+    pub data: Vec<u8>,
+}
+
+/// A problem that loses more than decoding one record would: a whole shard, or its tail.
+#[derive(Debug, Clone, thiserror::Error)]
+#[error("{split} shard {index}: {message}\n  file: {}", file.display())]
+pub struct ShardError {
+    pub split: String,
+    pub index: usize,
+    pub message: String,
+    pub file: PathBuf,
+}
+
+/// What the record stream yields besides good records.
+#[derive(Debug, Clone)]
+pub enum Skip {
+    Episode(Box<EpisodeError>),
+    Shard(ShardError),
+}
+
+impl std::fmt::Display for Skip {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Skip::Episode(e) => e.fmt(f),
+            Skip::Shard(e) => e.fmt(f),
+        }
+    }
+}
+
+/// Streams the raw records of the chosen splits in file order, one record in memory.
+pub struct RecordStream<'a> {
+    build: &'a Build,
+    /// (split, shard) pairs still to read.
+    queue: std::collections::VecDeque<(usize, usize)>,
+    current: Option<Current>,
+    max_record_len: u64,
+}
+
+struct Current {
+    split: usize,
+    shard: usize,
+    reader: RecordReader<std::io::BufReader<std::fs::File>>,
+    seen: u64,
+}
+
+impl<'a> RecordStream<'a> {
+    /// Streams `splits` (all splits when empty) in the order given.
+    pub fn new(build: &'a Build, splits: &[String]) -> Result<RecordStream<'a>> {
+        let mut queue = std::collections::VecDeque::new();
+        let order: Vec<usize> = if splits.is_empty() {
+            (0..build.splits.len()).collect()
+        } else {
+            splits
+                .iter()
+                .map(|s| {
+                    build
+                        .splits
+                        .iter()
+                        .position(|x| &x.name == s)
+                        .ok_or_else(|| Error::Discovery {
+                            message: format!(
+                                "split {s:?} does not exist; the build has: {}",
+                                build
+                                    .splits
+                                    .iter()
+                                    .map(|x| x.name.as_str())
+                                    .collect::<Vec<_>>()
+                                    .join(", ")
+                            ),
+                            path: build.dir.clone(),
+                        })
+                })
+                .collect::<Result<_>>()?
+        };
+        for si in order {
+            for shard in 0..build.splits[si].shards.len() {
+                queue.push_back((si, shard));
+            }
+        }
+        Ok(RecordStream {
+            build,
+            queue,
+            current: None,
+            max_record_len: crate::source::tfrecord::DEFAULT_MAX_RECORD_LEN,
+        })
+    }
+
+    pub fn with_max_record_len(mut self, max: u64) -> Self {
+        self.max_record_len = max;
+        self
+    }
+
+    fn source_ref(&self, split: usize, shard: usize, record_index: u64, offset: u64) -> SourceRef {
+        let s = &self.build.splits[split];
+        let before: u64 = s.shard_lengths[..shard].iter().sum();
+        SourceRef {
+            dataset: self.build.name.clone(),
+            version: self.build.version_label().to_string(),
+            split: s.name.clone(),
+            shard: s.shards[shard]
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default(),
+            shard_index: shard,
+            record_index,
+            offset,
+            index_in_split: before + record_index,
+        }
+    }
+}
+
+impl Iterator for RecordStream<'_> {
+    type Item = Result<RawEpisode, Skip>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        loop {
+            let Some(cur) = self.current.as_mut() else {
+                let (split, shard) = self.queue.pop_front()?;
+                let path = &self.build.splits[split].shards[shard];
+                match RecordReader::open(path) {
+                    Ok(r) => {
+                        self.current = Some(Current {
+                            split,
+                            shard,
+                            reader: r.with_max_len(self.max_record_len),
+                            seen: 0,
+                        });
+                        continue;
+                    }
+                    Err(e) => {
+                        let s = &self.build.splits[split];
+                        return Some(Err(Skip::Shard(ShardError {
+                            split: s.name.clone(),
+                            index: shard,
+                            message: format!(
+                                "cannot open shard {} of {} ({}); its {} episodes are skipped",
+                                shard,
+                                s.shards.len(),
+                                e,
+                                s.shard_lengths[shard]
+                            ),
+                            file: path.clone(),
+                        })));
+                    }
+                }
+            };
+            let (split, shard) = (cur.split, cur.shard);
+            let file = self.build.splits[split].shards[shard].clone();
+            match cur.reader.next_item() {
+                Ok(Some(Item::Record(rec))) => {
+                    cur.seen += 1;
+                    let source = self.source_ref(split, shard, rec.index, rec.offset);
+                    return Some(Ok(RawEpisode {
+                        source,
+                        file,
+                        data: rec.data,
+                    }));
+                }
+                Ok(Some(Item::Bad { index, error, .. })) => {
+                    cur.seen += 1;
+                    let offset = error.offset();
+                    let source = self.source_ref(split, shard, index, offset);
+                    return Some(Err(Skip::Episode(Box::new(EpisodeError {
+                        split: source.split,
+                        shard: source.shard,
+                        record_index: index,
+                        offset,
+                        identity: None,
+                        kind: EpisodeErrorKind::Record(error),
+                        file,
+                    }))));
+                }
+                Ok(None) => {
+                    let seen = cur.seen;
+                    self.current = None;
+                    let s = &self.build.splits[split];
+                    let want = s.shard_lengths[shard];
+                    if seen != want {
+                        return Some(Err(Skip::Shard(ShardError {
+                            split: s.name.clone(),
+                            index: shard,
+                            message: format!(
+                                "holds {seen} records but dataset_info.json says {want}"
+                            ),
+                            file,
+                        })));
+                    }
+                }
+                Err(e) => {
+                    self.current = None;
+                    return Some(Err(Skip::Shard(ShardError {
+                        split: self.build.splits[split].name.clone(),
+                        index: shard,
+                        message: format!("read error ({e}); the rest of this shard is skipped"),
+                        file,
+                    })));
+                }
+            }
+        }
+    }
+}
+
+/// Identity keys, most specific first (formats-rlds.md §6).
+const IDENTITY_KEYS: [&str; 3] = [
+    "episode_metadata/file_path",
+    "episode_metadata/episode_id",
+    "episode_id",
+];
+
+/// Decodes one record into an episode, driven by the schema. Pure: safe to run on any thread.
+pub fn decode_episode(schema: &Schema, raw: RawEpisode) -> Result<Episode, Box<EpisodeError>> {
+    let RawEpisode { source, file, data } = raw;
+    let fail = |kind: EpisodeErrorKind, identity: Option<String>| {
+        Box::new(EpisodeError {
+            split: source.split.clone(),
+            shard: source.shard.clone(),
+            record_index: source.record_index,
+            offset: source.offset,
+            identity,
+            kind,
+            file: file.clone(),
+        })
+    };
+    let sha256: [u8; 32] = Sha256::digest(&data).into();
+    let mut map = example::parse(&data).map_err(|k| fail(k, None))?;
+    drop(data);
+    let identity = identity_of(&map);
+    let steps_prefix = schema.steps_prefix.clone().unwrap_or_default();
+    let mut steps: Vec<Column> = Vec::new();
+    let mut meta: Vec<Column> = Vec::new();
+    for leaf in &schema.leaves {
+        let Some(feature) = map.remove(&leaf.key) else {
+            if leaf.optional {
+                continue;
+            }
+            return Err(fail(
+                EpisodeErrorKind::MissingFeature {
+                    key: leaf.key.clone(),
+                },
+                identity,
+            ));
+        };
+        let col = example::decode_leaf(leaf, feature).map_err(|k| fail(k, identity.clone()))?;
+        if leaf.per_step {
+            steps.push(col);
+        } else {
+            meta.push(col);
+        }
+    }
+    // T comes from the stacked lengths (real Bridge data never sets is_last).
+    let mut num_steps: Option<(usize, &str)> = None;
+    for col in &steps {
+        let zero_size = col.leaf.known_len() == Some(0) && col.values.is_empty();
+        if zero_size {
+            continue;
+        }
+        match num_steps {
+            None => num_steps = Some((col.steps(), &col.leaf.key)),
+            Some((t, key)) if t != col.steps() => {
+                let kind = EpisodeErrorKind::InconsistentSteps {
+                    key_a: key.to_string(),
+                    steps_a: t,
+                    key_b: col.leaf.key.clone(),
+                    steps_b: col.steps(),
+                };
+                return Err(fail(kind, identity));
+            }
+            Some(_) => {}
+        }
+    }
+    let num_steps = num_steps.map_or(0, |(t, _)| t);
+    for col in &mut steps {
+        if col.offsets.len() != num_steps + 1 {
+            col.offsets = vec![0; num_steps + 1];
+        }
+    }
+    let identity = identity.unwrap_or_else(|| {
+        format!(
+            "{}/{}/{}",
+            source.split, source.shard_index, source.record_index
+        )
+    });
+    Ok(Episode {
+        source,
+        identity,
+        sha256,
+        num_steps,
+        steps,
+        meta,
+        undeclared_keys: map.into_keys().collect(),
+        steps_prefix,
+    })
+}
+
+fn identity_of(map: &std::collections::BTreeMap<String, example::Feature>) -> Option<String> {
+    for key in IDENTITY_KEYS {
+        let Some(f) = map.get(key) else { continue };
+        match &f.kind {
+            Some(example::Kind::BytesList(b)) => {
+                if let Some(v) = b.value.first() {
+                    return Some(String::from_utf8_lossy(v).into_owned());
+                }
+            }
+            Some(example::Kind::Int64List(i)) => {
+                if let Some(v) = i.value.first() {
+                    return Some(v.to_string());
+                }
+            }
+            _ => {}
+        }
+    }
+    None
+}
+
+/// Convenience for tests and tools: every episode of the given splits, decoded sequentially.
+pub fn read_all(build: &Build, splits: &[String]) -> Result<(Vec<Episode>, Vec<Skip>)> {
+    let mut episodes = Vec::new();
+    let mut skipped = Vec::new();
+    for item in RecordStream::new(build, splits)? {
+        match item.and_then(|raw| decode_episode(&build.schema, raw).map_err(Skip::Episode)) {
+            Ok(ep) => episodes.push(ep),
+            Err(s) => skipped.push(s),
+        }
+    }
+    Ok((episodes, skipped))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shard_names_follow_the_template() {
+        assert_eq!(
+            shard_file_name(DEFAULT_TEMPLATE, "bridge", "train", "tfrecord", 3, 1024),
+            "bridge-train.tfrecord-00003-of-01024"
+        );
+        assert_eq!(
+            shard_file_name(
+                "{DATASET}-{SPLIT}.{FILEFORMAT}-{SHARD_INDEX}",
+                "language_table",
+                "train",
+                "tfrecord",
+                0,
+                1
+            ),
+            "language_table-train.tfrecord-00000"
+        );
+        assert_eq!(
+            shard_file_name(DEFAULT_TEMPLATE, "d", "s", "tfrecord", 7, 123456),
+            "d-s.tfrecord-000007-of-123456"
+        );
+    }
+}

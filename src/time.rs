@@ -1,0 +1,234 @@
+//! The time rules of spec.md §2 in exact rational arithmetic: control rates, sample indices, track length.
+//!
+//! Control rates such as 12.5, 3.75 or 66.6 Hz are not integers and 16000/f_c is often not
+//! one either, so rates are kept as reduced fractions and every sample index is a single
+//! floor of an integer quotient, never a running sum of rounded step durations.
+
+use std::fmt;
+use std::str::FromStr;
+
+/// Audio sample rate of every OpenX-Sound track.
+pub const SAMPLE_RATE: u32 = 16_000;
+
+/// A positive rate in Hz as a reduced fraction `num / den`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct Rate {
+    num: u64,
+    den: u64,
+}
+
+impl Rate {
+    /// `num / den` Hz. Fails on a zero numerator or denominator.
+    pub fn new(num: u64, den: u64) -> Result<Rate, String> {
+        if num == 0 || den == 0 {
+            return Err(format!("rate {num}/{den} Hz is not positive"));
+        }
+        let g = gcd(num, den);
+        Ok(Rate {
+            num: num / g,
+            den: den / g,
+        })
+    }
+
+    pub fn hz(num: u64) -> Rate {
+        Rate::new(num.max(1), 1).unwrap_or(Rate { num: 1, den: 1 })
+    }
+
+    pub fn num(&self) -> u64 {
+        self.num
+    }
+
+    pub fn den(&self) -> u64 {
+        self.den
+    }
+
+    pub fn as_f64(&self) -> f64 {
+        self.num as f64 / self.den as f64
+    }
+
+    /// Converts a float the way a person wrote it: the shortest decimal that round-trips
+    /// (`66.6` → 333/5, not the binary value of 66.6).
+    pub fn from_f64(v: f64) -> Result<Rate, String> {
+        if !v.is_finite() || v <= 0.0 {
+            return Err(format!("rate {v} Hz is not a positive finite number"));
+        }
+        format!("{v}").parse()
+    }
+
+    /// Samples at `SAMPLE_RATE` that step `t` starts at: `n_t = floor(t * f_s / f_c)`.
+    pub fn sample_index(&self, t: u64) -> u64 {
+        sample_index_at(t, SAMPLE_RATE, *self)
+    }
+
+    /// Exact length of a track of `steps` control steps: `N = n_T`.
+    pub fn track_len(&self, steps: u64) -> u64 {
+        self.sample_index(steps)
+    }
+}
+
+/// `floor(t * fs / rate)`, computed as `floor(t * fs * den / num)` in 128-bit integers.
+pub fn sample_index_at(t: u64, fs: u32, rate: Rate) -> u64 {
+    let n = t as u128 * fs as u128 * rate.den as u128 / rate.num as u128;
+    u64::try_from(n).unwrap_or(u64::MAX)
+}
+
+fn gcd(mut a: u64, mut b: u64) -> u64 {
+    while b != 0 {
+        (a, b) = (b, a % b);
+    }
+    a
+}
+
+impl FromStr for Rate {
+    type Err = String;
+
+    /// Accepts `10`, `12.5`, `3.75`, `66.6` (exact decimals) and `30000/1001` (fractions).
+    fn from_str(s: &str) -> Result<Rate, String> {
+        let s = s.trim();
+        let bad =
+            || format!("cannot read {s:?} as a rate in Hz (write e.g. 10, 12.5 or 30000/1001)");
+        if let Some((n, d)) = s.split_once('/') {
+            let n: u64 = n.trim().parse().map_err(|_| bad())?;
+            let d: u64 = d.trim().parse().map_err(|_| bad())?;
+            return Rate::new(n, d);
+        }
+        let (int, frac) = s.split_once('.').unwrap_or((s, ""));
+        if int.is_empty() && frac.is_empty()
+            || !int.chars().chain(frac.chars()).all(|c| c.is_ascii_digit())
+        {
+            return Err(bad());
+        }
+        if frac.len() > 9 {
+            return Err(format!("rate {s:?} has more than 9 decimals"));
+        }
+        let den = 10u64.pow(frac.len() as u32);
+        let int_v: u64 = if int.is_empty() {
+            0
+        } else {
+            int.parse().map_err(|_| bad())?
+        };
+        let frac_v: u64 = if frac.is_empty() {
+            0
+        } else {
+            frac.parse().map_err(|_| bad())?
+        };
+        let num = int_v
+            .checked_mul(den)
+            .and_then(|v| v.checked_add(frac_v))
+            .ok_or_else(bad)?;
+        Rate::new(num, den)
+    }
+}
+
+impl fmt::Display for Rate {
+    /// Decimal when the rate has a finite short decimal form (`12.5`), else a fraction.
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.den == 1 {
+            return write!(f, "{}", self.num);
+        }
+        let mut d = self.den;
+        let (mut twos, mut fives) = (0u32, 0u32);
+        while d % 2 == 0 {
+            d /= 2;
+            twos += 1;
+        }
+        while d % 5 == 0 {
+            d /= 5;
+            fives += 1;
+        }
+        if d == 1 {
+            let digits = twos.max(fives);
+            let scale = 10u64.pow(digits);
+            let scaled = self.num as u128 * scale as u128 / self.den as u128;
+            let int = scaled / scale as u128;
+            let frac = scaled % scale as u128;
+            let frac = format!("{:0width$}", frac, width = digits as usize);
+            return write!(f, "{int}.{}", frac.trim_end_matches('0'));
+        }
+        write!(f, "{}/{}", self.num, self.den)
+    }
+}
+
+impl serde::Serialize for Rate {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&self.to_string())
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for Rate {
+    /// Numbers (`12.5`) and strings (`"12.5"`, `"30000/1001"`) both work in manifests.
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Rate, D::Error> {
+        struct V;
+        impl serde::de::Visitor<'_> for V {
+            type Value = Rate;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("a rate in Hz: a positive number or a fraction like \"30000/1001\"")
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<Rate, E> {
+                Rate::new(v, 1).map_err(E::custom)
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<Rate, E> {
+                let v = u64::try_from(v)
+                    .map_err(|_| E::custom(format!("rate {v} Hz is not positive")))?;
+                Rate::new(v, 1).map_err(E::custom)
+            }
+            fn visit_f64<E: serde::de::Error>(self, v: f64) -> Result<Rate, E> {
+                Rate::from_f64(v).map_err(E::custom)
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<Rate, E> {
+                v.parse().map_err(E::custom)
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_decimals_exactly() {
+        assert_eq!("12.5".parse::<Rate>().unwrap(), Rate::new(25, 2).unwrap());
+        assert_eq!("3.75".parse::<Rate>().unwrap(), Rate::new(15, 4).unwrap());
+        assert_eq!("66.6".parse::<Rate>().unwrap(), Rate::new(333, 5).unwrap());
+        assert_eq!(
+            "30000/1001".parse::<Rate>().unwrap(),
+            Rate::new(30000, 1001).unwrap()
+        );
+        assert_eq!(Rate::from_f64(66.6).unwrap(), Rate::new(333, 5).unwrap());
+        assert!("0".parse::<Rate>().is_err());
+        assert!("ten".parse::<Rate>().is_err());
+        assert!("-3".parse::<Rate>().is_err());
+        assert!("1e3".parse::<Rate>().is_err());
+    }
+
+    #[test]
+    fn displays_like_it_was_written() {
+        for s in ["3", "3.75", "12.5", "66.6", "30000/1001", "15"] {
+            assert_eq!(s.parse::<Rate>().unwrap().to_string(), s);
+        }
+    }
+
+    #[test]
+    fn track_length_and_boundaries_are_exact() {
+        for rate in ["3", "3.75", "5", "10", "12.5", "15", "30"] {
+            let r: Rate = rate.parse().unwrap();
+            for t in 0..2000u64 {
+                // floor(t * 16000 / f) with f = num/den, checked against f64 where it is exact enough.
+                let want =
+                    (t as f64 * 16000.0 * r.den() as f64 / r.num() as f64 + 1e-9).floor() as u64;
+                assert_eq!(r.sample_index(t), want, "rate {rate} step {t}");
+            }
+            // Boundaries partition the track: the sum of step lengths is N.
+            let steps = 1234;
+            let total: u64 = (0..steps)
+                .map(|t| r.sample_index(t + 1) - r.sample_index(t))
+                .sum();
+            assert_eq!(total, r.track_len(steps));
+        }
+        assert_eq!("3".parse::<Rate>().unwrap().track_len(3), 16000);
+        assert_eq!("15".parse::<Rate>().unwrap().sample_index(1), 1066);
+        assert_eq!("15".parse::<Rate>().unwrap().sample_index(2), 2133);
+    }
+}

@@ -1,0 +1,3 @@
+//! Transform stage: frames → model inputs → audio aligned to control time.
+
+pub mod frames;

@@ -1,0 +1,179 @@
+use serde_json::Value;
+
+use crate::util;
+
+#[test]
+fn inspect_json_reports_counts_rate_and_formats() {
+    let dir = util::fixtures().join("octo_bridge_debug");
+    let (code, out, err) = util::run(&["inspect", dir.to_str().unwrap(), "--json", "-q"]);
+    assert_eq!(code, 0, "{err}");
+    let j: Value = serde_json::from_str(&out).unwrap();
+    let b = &j["builds"][0];
+    assert_eq!(b["name"], "bridge_dataset");
+    assert_eq!(b["control_hz"], "5");
+    assert_eq!(b["control_hz_source"]["kind"], "registry");
+    let splits = b["splits"].as_array().unwrap();
+    assert_eq!(splits.len(), 2);
+    assert_eq!(splits[0]["episodes_read"], 25);
+    assert_eq!(splits[0]["steps_total"], 250);
+    let img3 = b["features"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|f| f["key"] == "steps/observation/image_3")
+        .unwrap();
+    assert_eq!(img3["sniffed"]["jpeg"], 500);
+    assert_eq!(
+        img3["blank_episodes"], 50,
+        "image_3 is an all-black placeholder in real Bridge data"
+    );
+    let img0 = b["features"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|f| f["key"] == "steps/observation/image_0")
+        .unwrap();
+    assert_eq!(img0["blank_episodes"], 0);
+}
+
+#[test]
+fn inspect_png_without_declared_format_is_sniffed() {
+    let dir = util::fixtures().join("tfds_bridge_dummy");
+    let (code, out, _) = util::run(&["inspect", dir.to_str().unwrap(), "--json", "-q"]);
+    assert_eq!(code, 0);
+    let j: Value = serde_json::from_str(&out).unwrap();
+    let f = j["builds"][0]["features"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|f| f["key"] == "steps/observation/image")
+        .unwrap()
+        .clone();
+    assert_eq!(f["declared_format"], Value::Null);
+    assert_eq!(f["sniffed"]["png"], 3);
+    assert_eq!(j["builds"][0]["version_in_info"], "0.0.1");
+    assert_eq!(j["builds"][0]["version"], "1.0.0");
+}
+
+#[test]
+fn unknown_rate_is_a_clear_error_until_given() {
+    let dir = util::fixtures().join("ds_a");
+    let (_, out, _) = util::run(&["inspect", dir.to_str().unwrap(), "-q"]);
+    assert!(
+        out.contains("control rate: unknown") && out.contains("control_hz"),
+        "{out}"
+    );
+    let (code, out, _) = util::run(&[
+        "inspect",
+        dir.to_str().unwrap(),
+        "--control-hz",
+        "12.5",
+        "-q",
+    ]);
+    assert_eq!(code, 0);
+    assert!(out.contains("control rate: 12.5 Hz"), "{out}");
+}
+
+fn write_manifest(dir: &std::path::Path, body: &str) -> std::path::PathBuf {
+    let p = dir.join("subset.yaml");
+    std::fs::write(&p, body).unwrap();
+    p
+}
+
+#[test]
+fn plan_selects_ranges_ids_instructions_and_samples() {
+    let tmp = tempfile::tempdir().unwrap();
+    let fx = util::fixtures();
+    let m = write_manifest(
+        tmp.path(),
+        &format!(
+            "version: 1\noutput: out\ndatasets:\n  - path: {}\n    control_hz: 10\n    episodes:\n      ranges: [\"0..2\", \"4\"]\n  - path: {}\n    episodes:\n      instruction: {{contains: [\"carrot\"]}}\n  - path: {}\n    control_hz: 3\n    splits: [train]\n    episodes:\n      sample: {{k: 2, seed: 7}}\n",
+            fx.join("ds_a/1.0.0").display(),
+            fx.join("octo_bridge_debug").display(),
+            fx.join("ds_b").display()
+        ),
+    );
+    let (code, out, err) = util::run(&["plan", "--manifest", m.to_str().unwrap(), "--json", "-q"]);
+    assert_eq!(code, 0, "{err}");
+    let p: Value = serde_json::from_str(&out).unwrap();
+    let units = p["units"].as_array().unwrap();
+    let of = |d: u64| {
+        units
+            .iter()
+            .filter(|u| u["dataset"] == d)
+            .collect::<Vec<_>>()
+    };
+    let a: Vec<u64> = of(0)
+        .iter()
+        .map(|u| u["index_in_split"].as_u64().unwrap())
+        .collect();
+    assert_eq!(a, vec![0, 1, 4]);
+    // N = floor(T * 16000 / 10) for ds_a's first episode of 60 steps.
+    assert_eq!(of(0)[0]["num_samples"], 96000);
+    assert!(!of(1).is_empty());
+    assert_eq!(of(2).len(), 2);
+    // ds_b at 3 Hz: T=22 steps -> floor(22 * 16000 / 3) = 117333.
+    for u in of(2) {
+        let t = u["num_steps"].as_u64().unwrap();
+        assert_eq!(u["num_samples"].as_u64().unwrap(), t * 16000 / 3);
+    }
+    // The same manifest plans the same units.
+    let (_, again, _) = util::run(&["plan", "--manifest", m.to_str().unwrap(), "--json", "-q"]);
+    assert_eq!(out, again);
+}
+
+#[test]
+fn manifest_typo_names_line_and_key() {
+    let tmp = tempfile::tempdir().unwrap();
+    let m = write_manifest(
+        tmp.path(),
+        "version: 1\noutput: out\ndatasets:\n  - path: x\n    splitz: [train]\n",
+    );
+    let (code, _, err) = util::run(&["plan", "--manifest", m.to_str().unwrap(), "-q"]);
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("subset.yaml:5:") && err.contains("splitz"),
+        "{err}"
+    );
+}
+
+#[test]
+fn manifest_semantic_errors_point_at_the_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    let fx = util::fixtures();
+    let cases = [
+        (format!("version: 1\noutput: out\ndatasets:\n  - path: {}\n", fx.join("ds_a").display()), "subset.yaml:4:", "control_hz"),
+        (format!("version: 1\noutput: out\ndatasets:\n  - path: {}\n    control_hz: 10\n    splits: [test]\n", fx.join("ds_a").display()), "subset.yaml:6:", "split \"test\""),
+        (format!("version: 1\noutput: out\ndatasets:\n  - path: {}\n    control_hz: 10\n    camera: observation/depth\n", fx.join("ds_a").display()), "subset.yaml:6:", "observation/wrist_image"),
+        (format!("version: 1\noutput: out\ndatasets:\n  - path: {}\n", fx.display()), "subset.yaml:4:", "holds 4 TFDS builds"),
+        ("version: 1\noutput: out\ndatasets:\n  - path: /no/such/dir\n".to_string(), "subset.yaml:4:", "/no/such/dir"),
+    ];
+    for (body, at, what) in cases {
+        let m = write_manifest(tmp.path(), &body);
+        let (code, _, err) = util::run(&["plan", "--manifest", m.to_str().unwrap(), "-q"]);
+        assert_eq!(code, 2, "{body}");
+        assert!(err.contains(at) && err.contains(what), "{body}\n---\n{err}");
+    }
+}
+
+#[test]
+fn shipped_manifests_parse_and_the_demo_plans() {
+    for name in ["demo.yaml", "oxe_subset.example.yaml"] {
+        openx_sound::manifest::Manifest::load(&util::repo().join("manifests").join(name)).unwrap();
+    }
+    let (code, out, err) = util::run(&[
+        "plan",
+        "--manifest",
+        util::repo().join("manifests/demo.yaml").to_str().unwrap(),
+        "--json",
+        "-q",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let p: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(p["units"].as_array().unwrap().len(), 6);
+    assert_eq!(p["datasets"][0]["camera"], "observation/image");
+    assert_eq!(
+        p["datasets"][0]["control_hz_source"],
+        serde_json::json!({"kind": "manifest", "line": 11})
+    );
+}

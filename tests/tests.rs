@@ -1,0 +1,13 @@
+//! One integration-test binary; each module covers one area.
+
+// Shared helpers: fixture paths, temp copies, running the CLI.
+mod util;
+
+// The source stage on the real RLDS fixtures: completeness and parity with TFDS.
+mod source;
+// Bad input: corrupt records, truncation, missing shards, broken schemas, manifest typos.
+mod bad_input;
+// The embedded sample: reproducible bytes and ground-truth events that match the frames.
+mod sample;
+// The command line: inspect, plan, exit codes.
+mod cli;

@@ -1,0 +1,60 @@
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+pub fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// `../shared/fixtures/rlds` beside the repo (as in CI), or `OXS_FIXTURES`.
+pub fn fixtures() -> PathBuf {
+    std::env::var_os("OXS_FIXTURES")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo().join("../shared/fixtures/rlds"))
+}
+
+/// The four fixture builds with the name of their TFDS dump.
+pub fn fixture_builds() -> Vec<(&'static str, PathBuf)> {
+    let f = fixtures();
+    vec![
+        (
+            "octo_bridge_debug",
+            f.join("octo_bridge_debug/bridge_dataset/1.0.0"),
+        ),
+        (
+            "tfds_bridge_dummy",
+            f.join("tfds_bridge_dummy/bridge/1.0.0"),
+        ),
+        ("ds_a", f.join("ds_a/1.0.0")),
+        ("ds_b", f.join("ds_b/1.0.0")),
+    ]
+}
+
+pub fn sample_build() -> PathBuf {
+    repo().join("sample/oxs_tabletop/1.0.0")
+}
+
+/// Copies a build directory into a fresh temp dir (tests never modify ../shared).
+pub fn copy_build(src: &Path) -> (tempfile::TempDir, PathBuf) {
+    let tmp = tempfile::tempdir().unwrap();
+    let dst = tmp.path().join(src.file_name().unwrap());
+    std::fs::create_dir_all(&dst).unwrap();
+    for e in std::fs::read_dir(src).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), dst.join(e.file_name())).unwrap();
+    }
+    (tmp, dst)
+}
+
+pub fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_openx-sound"))
+}
+
+/// Runs the CLI; returns (exit code, stdout, stderr).
+pub fn run(args: &[&str]) -> (i32, String, String) {
+    let out = bin().args(args).output().unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into(),
+        String::from_utf8_lossy(&out.stderr).into(),
+    )
+}
