@@ -431,13 +431,13 @@ pub fn write(out: &Path) -> std::io::Result<()> {
     let mut ep_events = Vec::new();
     let mut episode_no = 0usize;
     for (split, shards) in LAYOUT {
-        let mut w = rlds::SplitWriter::new(&dir, NAME, split);
+        let mut w = rlds::SplitWriter::new(&dir, NAME, split, shards.len());
         let mut index_in_split = 0;
         for (shard, &n) in shards.iter().enumerate() {
-            w.new_shard();
+            w.new_shard()?;
             for record in 0..n {
                 let sc = script(episode_no);
-                w.push(episode_features(episode_no, split, &sc));
+                w.push(episode_features(episode_no, split, &sc))?;
                 let count = shards.len();
                 ep_events.push(json!({
                     "split": split,

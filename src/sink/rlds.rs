@@ -101,56 +101,86 @@ pub fn features_json(step_leaves: &[Leaf], episode_leaves: &[Leaf]) -> Json {
     json!({"pythonClassName": "tensorflow_datasets.core.features.features_dict.FeaturesDict", "featuresDict": {"features": root}})
 }
 
-/// Writes one split as shards of whole episodes, each an already built feature map.
+/// Writes one split as shards of whole episodes, streaming: each episode is serialized and
+/// written as it is pushed, so memory holds one episode, not the split.
 pub struct SplitWriter {
     dir: PathBuf,
     dataset: String,
     split: String,
-    shards: Vec<Vec<BTreeMap<String, Feature>>>,
+    shard_count: usize,
+    current: Option<AtomicFile>,
+    lengths: Vec<u64>,
+    bytes: u64,
 }
 
 impl SplitWriter {
-    pub fn new(dir: &Path, dataset: &str, split: &str) -> SplitWriter {
+    /// A split of `shard_count` shards (file names carry the count, so it is fixed up front).
+    pub fn new(dir: &Path, dataset: &str, split: &str, shard_count: usize) -> SplitWriter {
         SplitWriter {
             dir: dir.to_path_buf(),
             dataset: dataset.into(),
             split: split.into(),
-            shards: Vec::new(),
+            shard_count,
+            current: None,
+            lengths: Vec::new(),
+            bytes: 0,
         }
     }
 
-    /// Starts a new shard; following episodes go into it.
-    pub fn new_shard(&mut self) {
-        self.shards.push(Vec::new());
-    }
-
-    pub fn push(&mut self, episode: BTreeMap<String, Feature>) {
-        if self.shards.is_empty() {
-            self.new_shard();
-        }
-        if let Some(s) = self.shards.last_mut() {
-            s.push(episode);
-        }
-    }
-
-    /// Writes the shards; returns the split's dataset_info entry.
-    pub fn finish(self) -> std::io::Result<Json> {
-        let count = self.shards.len();
-        let mut lengths = Vec::new();
-        let mut bytes = 0u64;
-        for (i, episodes) in self.shards.into_iter().enumerate() {
-            let name = shard_file_name(TEMPLATE, &self.dataset, &self.split, "tfrecord", i, count);
-            let mut f = AtomicFile::create(&self.dir.join(name))?;
-            lengths.push(episodes.len().to_string());
-            for ep in episodes {
-                let data = example::serialize(ep);
-                bytes += data.len() as u64 + 16;
-                write_record(&mut f, &data)?;
-            }
+    /// Closes the current shard (if any) and starts the next; following episodes go into it.
+    pub fn new_shard(&mut self) -> std::io::Result<()> {
+        if let Some(f) = self.current.take() {
             f.commit()?;
         }
+        let index = self.lengths.len();
+        if index >= self.shard_count {
+            return Err(std::io::Error::other(format!(
+                "split {} has only {} shards",
+                self.split, self.shard_count
+            )));
+        }
+        let name = shard_file_name(
+            TEMPLATE,
+            &self.dataset,
+            &self.split,
+            "tfrecord",
+            index,
+            self.shard_count,
+        );
+        self.current = Some(AtomicFile::create(&self.dir.join(name))?);
+        self.lengths.push(0);
+        Ok(())
+    }
+
+    pub fn push(&mut self, episode: BTreeMap<String, Feature>) -> std::io::Result<()> {
+        if self.current.is_none() {
+            self.new_shard()?;
+        }
+        let data = example::serialize(episode);
+        self.bytes += data.len() as u64 + 16;
+        if let (Some(f), Some(n)) = (self.current.as_mut(), self.lengths.last_mut()) {
+            write_record(f, &data)?;
+            *n += 1;
+        }
+        Ok(())
+    }
+
+    /// Commits the last shard; returns the split's dataset_info entry.
+    pub fn finish(mut self) -> std::io::Result<Json> {
+        if let Some(f) = self.current.take() {
+            f.commit()?;
+        }
+        if self.lengths.len() != self.shard_count {
+            return Err(std::io::Error::other(format!(
+                "split {} declared {} shards but {} were written",
+                self.split,
+                self.shard_count,
+                self.lengths.len()
+            )));
+        }
+        let lengths: Vec<String> = self.lengths.iter().map(u64::to_string).collect();
         Ok(
-            json!({"name": self.split, "numBytes": bytes.to_string(), "shardLengths": lengths, "filepathTemplate": TEMPLATE}),
+            json!({"name": self.split, "numBytes": self.bytes.to_string(), "shardLengths": lengths, "filepathTemplate": TEMPLATE}),
         )
     }
 }
