@@ -12,9 +12,31 @@ if [ ${#need_apt[@]} -gt 0 ]; then
   apt-get update -qq
   apt-get install -y -qq --no-install-recommends "${need_apt[@]}"
 fi
-# Python venv for the checks that read our output with other tools (schema validation).
+# ONNX Runtime: ort loads libonnxruntime.so at run time (no build-time download is possible).
+# The PyPI wheel ships it; unpack just the shared libraries into target/onnxruntime/, where
+# openx-sound looks for them (or set ORT_DYLIB_PATH).
+ort_version=1.31.1
+ort_dir="$repo/target/onnxruntime"
+if ! ls "$ort_dir"/libonnxruntime.so.$ort_version >/dev/null 2>&1; then
+  tmp=$(mktemp -d)
+  python3 -m pip download -q --no-deps "onnxruntime==$ort_version" -d "$tmp"
+  mkdir -p "$ort_dir"
+  python3 - "$tmp" "$ort_dir" <<'PY'
+import glob, os, sys, zipfile
+wheel = glob.glob(os.path.join(sys.argv[1], "onnxruntime-*.whl"))[0]
+with zipfile.ZipFile(wheel) as z:
+    for name in z.namelist():
+        base = os.path.basename(name)
+        if name.startswith("onnxruntime/capi/") and base.startswith("libonnxruntime"):
+            with open(os.path.join(sys.argv[2], base), "wb") as f:
+                f.write(z.read(name))
+PY
+  rm -rf "$tmp"
+fi
+# Python venv for the generators and for checks that read our output with other tools.
+# Versions are pinned: the model-pack generator must reproduce the shipped graphs byte for byte.
 venv="$repo/target/pyenv"
 if [ ! -x "$venv/bin/python" ]; then
   python3 -m venv "$venv"
 fi
-"$venv/bin/pip" install -q jsonschema pyyaml
+"$venv/bin/pip" install -q jsonschema pyyaml onnx==1.23.2 numpy==2.4.6 protobuf==7.37.0

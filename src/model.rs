@@ -363,6 +363,45 @@ impl Episode {
     }
 }
 
+/// One model window of an episode's audio, as generated.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct WindowRecord {
+    pub index: usize,
+    /// First model frame of the window (of the first video input).
+    pub start_frame: u64,
+    /// First sample of the window at the model's sample rate.
+    pub start_sample: u64,
+    /// Seed of this window's noise.
+    pub seed: u64,
+}
+
+/// Loudness and health figures of a track.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AudioStats {
+    pub peak: f32,
+    pub rms_dbfs: f32,
+    /// Fraction of samples with |x| >= 0.999.
+    pub clip_fraction: f32,
+    /// Fraction of 10 ms frames quieter than -60 dBFS.
+    pub silent_fraction: f32,
+    pub dc_offset: f32,
+}
+
+/// The aligned audio of one episode: exactly `N = floor(T * 16000 / f_c)` samples at 16 kHz.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AudioTrack {
+    pub sample_rate: u32,
+    #[serde(skip)]
+    pub samples: Vec<f32>,
+    /// `n_t = floor(t * 16000 / f_c)` for t = 0..=T; step t owns `[n_t, n_{t+1})`.
+    pub boundaries: Vec<u64>,
+    pub stats: AudioStats,
+    pub windows: Vec<WindowRecord>,
+    /// Samples the fit to N added (zeros at the end) or cut, after resampling.
+    pub fit_padded: u64,
+    pub fit_trimmed: u64,
+}
+
 impl Values {
     /// Canonical little-endian bytes used for hashing and cross-checks against TFDS.
     pub fn canonical_bytes(&self) -> Vec<u8> {

@@ -103,7 +103,10 @@ fn script(i: usize) -> Script {
     let push = |s: &State, states: &mut Vec<State>| states.push(s.clone());
     for b in 0..n_blocks {
         let target_x = 20 + ((i * 29 + b * 41 + 30) % 88) as i32;
-        let drop_from = 40 + ((i * 7 + b * 11) % 25) as i32;
+        // Falls of n(n+1) px take n steps with the speed growing 2 px/step, so the block
+        // reaches the table at full speed on the impact frame and rests on the next one.
+        let n_fall = 4 + ((i + b) % 3) as i32;
+        let drop_from = TABLE_Y - n_fall * (n_fall + 1) - 2;
         // Move above the block, then descend to it.
         let (bx, by, gz) = (s.blocks[b].x, s.blocks[b].y, s.gz);
         move_to(&mut s, &mut states, bx, gz, 6);
@@ -131,31 +134,26 @@ fn script(i: usize) -> Script {
             step: states.len() - 1,
             block: b,
         });
-        let mut v = 0;
-        let mut bounced = false;
-        loop {
-            v += GRAVITY;
-            let blk = &mut s.blocks[b];
-            blk.y += v;
-            if blk.y >= TABLE_Y {
-                blk.y = TABLE_Y;
-                s.gz = (s.gz - 3).max(20);
-                push(&s, &mut states);
-                events.push(Event {
-                    kind: if bounced { "bounce_impact" } else { "impact" },
-                    step: states.len() - 1,
-                    block: b,
-                });
-                if bounced || v < 8 {
-                    break;
-                }
-                // A small bounce: up a few pixels, then down again.
-                bounced = true;
-                v = -(v / 3);
-                continue;
-            }
+        for v in (1..=n_fall).map(|k| GRAVITY * k) {
+            s.blocks[b].y += v;
             push(&s, &mut states);
         }
+        events.push(Event {
+            kind: "impact",
+            step: states.len() - 1,
+            block: b,
+        });
+        // At rest for a step, then a small bounce that lands at 4 px/step.
+        push(&s, &mut states);
+        for v in [-4, -2, 2, 4] {
+            s.blocks[b].y += v;
+            push(&s, &mut states);
+        }
+        events.push(Event {
+            kind: "bounce_impact",
+            step: states.len() - 1,
+            block: b,
+        });
         // Settle for a moment, gripper rising.
         for _ in 0..4 {
             s.gz = (s.gz - 3).max(20);

@@ -11,3 +11,5 @@ mod bad_input;
 mod sample;
 // The command line: inspect, plan, exit codes.
 mod cli;
+// Audio generation: packs, the ODE loop, alignment, synchronization with the video.
+mod synth;

@@ -1,14 +1,23 @@
-//! Camera frames: encoded bytes → pixels, with bounded allocation on hostile headers.
+//! Camera frames: encoded bytes → pixels (bounded allocation), control time → a model's frame timeline, pixels → model input.
 //!
 //! Decoding is on demand: episodes keep their original encoded bytes, and a stage that needs
 //! pixels decodes the frames it needs. Besides 8-bit RGB this handles the two depth layouts
 //! OXE uses: 16-bit grayscale PNG, and float32 depth bit-cast into an 8-bit RGBA PNG.
+//!
+//! Timeline rule (hold-last): model frame `j` at time `j / fps` shows the latest control step
+//! at or before that time, `k = floor(j * f_c / fps)`, computed exactly. A visual change at
+//! step `k` (time `k / f_c`) therefore first appears at the first model frame at or after it:
+//! never early, at most one model frame (`1 / fps`) late. (Picking the *next* frame, as
+//! MMAudio's reader does, shows changes up to one control period early: 333 ms at 3 Hz.)
 
 use std::io::Cursor;
 
+use image::imageops::FilterType;
 use image::{ImageDecoder, ImageReader, Limits};
 
 use crate::model::{DType, ImageFormat};
+use crate::time::Rate;
+use crate::transform::pack::{Resize, VideoSpec};
 
 /// Largest frame accepted, in pixels (a 16k × 4k frame). Checked from the header, before the
 /// decoder allocates anything.
@@ -130,9 +139,118 @@ pub fn decode(bytes: &[u8], dtype: DType) -> Result<Frame, FrameError> {
     })
 }
 
+/// Control step shown at model frame `j` (hold-last), not clamped to the episode.
+pub fn source_index(j: u64, fps: Rate, control: Rate) -> u64 {
+    let n = j as u128 * control.num() as u128 * fps.den() as u128;
+    let d = control.den() as u128 * fps.num() as u128;
+    u64::try_from(n / d).unwrap_or(u64::MAX)
+}
+
+/// Model frames that cover an episode of `steps` control steps: `ceil(steps * fps / f_c)`.
+pub fn model_frames(steps: u64, fps: Rate, control: Rate) -> u64 {
+    let n = steps as u128 * fps.num() as u128 * control.den() as u128;
+    let d = fps.den() as u128 * control.num() as u128;
+    u64::try_from(n.div_ceil(d)).unwrap_or(u64::MAX)
+}
+
+/// Resizes an RGB frame per the video spec and writes it as normalized planar CHW floats.
+pub fn prepare(frame: &Frame, spec: &VideoSpec, out: &mut Vec<f32>) -> Result<(), FrameError> {
+    let Frame::Rgb8 {
+        width,
+        height,
+        data,
+    } = frame
+    else {
+        return Err(FrameError::Decode(
+            "a model's video input needs an 8-bit RGB camera view, not depth".into(),
+        ));
+    };
+    let img =
+        image::ImageBuffer::<image::Rgb<u8>, &[u8]>::from_raw(*width, *height, data.as_slice())
+            .ok_or_else(|| FrameError::Decode("frame buffer size".into()))?;
+    let [th, tw] = spec.size;
+    let resized = match spec.resize {
+        Resize::Stretch => image::imageops::resize(&img, tw, th, FilterType::Triangle),
+        Resize::ShortSideCenterCrop => {
+            // Scale so the short side matches, then take the centre.
+            let s = (tw as f64 / *width as f64).max(th as f64 / *height as f64);
+            let (rw, rh) = (
+                ((*width as f64 * s).round() as u32).max(tw),
+                ((*height as f64 * s).round() as u32).max(th),
+            );
+            let big = image::imageops::resize(&img, rw, rh, FilterType::Triangle);
+            image::imageops::crop_imm(&big, (rw - tw) / 2, (rh - th) / 2, tw, th).to_image()
+        }
+    };
+    // v = (p / 255 * (hi - lo) + lo - mean) / std, folded into one multiply-add per channel.
+    let (lo, hi) = (spec.range[0], spec.range[1]);
+    let scale: [f32; 3] = std::array::from_fn(|c| (hi - lo) / 255.0 / spec.std[c]);
+    let bias: [f32; 3] = std::array::from_fn(|c| (lo - spec.mean[c]) / spec.std[c]);
+    let px = resized.as_raw();
+    let plane = (tw * th) as usize;
+    let base = out.len();
+    out.resize(base + 3 * plane, 0.0);
+    let (r, rest) = out[base..].split_at_mut(plane);
+    let (g, b) = rest.split_at_mut(plane);
+    for (i, p) in px.chunks_exact(3).enumerate() {
+        r[i] = p[0] as f32 * scale[0] + bias[0];
+        g[i] = p[1] as f32 * scale[1] + bias[1];
+        b[i] = p[2] as f32 * scale[2] + bias[2];
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn hold_last_never_shows_a_change_early() {
+        for control in ["3", "3.75", "5", "10", "12.5", "15", "30"] {
+            let c: Rate = control.parse().unwrap();
+            for fps in ["25", "8", "30000/1001"] {
+                let f: Rate = fps.parse().unwrap();
+                for j in 0..500u64 {
+                    let k = source_index(j, f, c);
+                    // Step k happens at or before model frame j ...
+                    assert!(
+                        k as f64 / c.as_f64() <= j as f64 / f.as_f64() + 1e-12,
+                        "{control} {fps} {j}"
+                    );
+                    // ... and step k + 1 after it (so k is the latest one).
+                    assert!((k + 1) as f64 / c.as_f64() > j as f64 / f.as_f64() - 1e-12);
+                }
+            }
+        }
+        assert_eq!(model_frames(3, Rate::hz(25), Rate::hz(3)), 25);
+        assert_eq!(model_frames(10, Rate::hz(25), Rate::hz(3)), 84);
+    }
+
+    #[test]
+    fn prepare_normalizes_planar() {
+        let spec = VideoSpec {
+            input: "frames".into(),
+            fps: Rate::hz(25),
+            window_frames: 1,
+            size: [2, 2],
+            resize: Resize::Stretch,
+            range: [-1.0, 1.0],
+            mean: [0.0, 0.5, 0.0],
+            std: [1.0, 0.5, 2.0],
+            layout: "NTCHW".into(),
+        };
+        let f = Frame::Rgb8 {
+            width: 2,
+            height: 2,
+            data: vec![255, 0, 255, 255, 0, 255, 255, 0, 255, 255, 0, 255],
+        };
+        let mut out = Vec::new();
+        prepare(&f, &spec, &mut out).unwrap();
+        assert_eq!(out.len(), 12);
+        assert_eq!(&out[0..4], &[1.0; 4]);
+        assert_eq!(&out[4..8], &[-3.0; 4]);
+        assert_eq!(&out[8..12], &[0.5; 4]);
+    }
 
     fn png(img: image::DynamicImage) -> Vec<u8> {
         let mut out = Vec::new();

@@ -1,3 +1,8 @@
 //! Transform stage: frames → model inputs → audio aligned to control time.
 
+pub mod align;
 pub mod frames;
+pub mod onsets;
+pub mod pack;
+pub mod runtime;
+pub mod synth;

@@ -1,0 +1,331 @@
+#!/usr/bin/env python3
+"""Builds the model packs openx-sound ships: the embedded reference V2A pack and the test packs.
+
+    python pipelines/tools/make_packs.py OUT_ROOT      (OUT_ROOT = the repository root)
+
+writes
+    OUT_ROOT/pipelines/reference/{pack.json, reference.onnx}
+    OUT_ROOT/tests/data/packs/iterative-linear/{pack.json, encoder.onnx, velocity.onnx, decoder.onnx}
+
+Needs the `onnx` and `numpy` packages (scripts/setup.sh installs pinned versions). Output is
+byte-reproducible for those versions; a test regenerates into a temp dir and compares.
+
+The reference model ("oxs-reference") turns visual motion into plausible sound, so its output
+is synchronized with the video by construction:
+  * frames -> grey -> per-frame absolute difference -> 8x8 grid of cell motion energies;
+  * a cell whose motion stops (clearly more motion in this control step than in the next one
+    anywhere in or next to the cell, so motion that moves on is not a stop; the
+    `frames_per_step` input, model fps / control rate, says how far the next step is) makes
+    an impact: a damped multi-mode "knock" placed at that frame's first sample (ConvTranspose with
+    stride = samples per frame, so the onset lands exactly at the frame time);
+  * overall motion energy drives band-passed noise (sliding, moving);
+  * a quiet band-passed noise bed keeps it from being silent.
+The noise input makes every window's texture seed-dependent; the timing depends on frames only.
+"""
+import hashlib
+import json
+import os
+import sys
+
+import numpy as np
+import onnx
+from onnx import TensorProto, helper, numpy_helper
+
+OPSET = 17
+
+# Reference pack constants.
+SR = 24000  # model output rate (the pipeline resamples to 16 kHz)
+FPS = 25
+WINDOW_S = 8
+T = FPS * WINDOW_S  # 200 frames per window
+SPF = SR // FPS  # 960 samples per frame
+S = T * SPF  # 192000 samples per window
+H = W = 64
+CELL = 4
+CELLS = (H // CELL) * (W // CELL)
+DILATE = 5  # cells: motion that moves on by up to 2 cells (8 px of 64) is not a stop
+MAX_LOOKAHEAD = 16  # model frames: control steps of up to 0.64 s (rates >= 1.6 Hz)
+KNOCK = 4800  # 0.2 s impact kernel
+IMPACT_GAIN = 8.0
+STOP_THRESHOLD = 0.02
+STOP_RATIO = 2.0
+MOTION_GAIN = 30.0
+
+
+def const(name, arr):
+    return numpy_helper.from_array(np.asarray(arr), name)
+
+
+def knock_kernel():
+    n = np.arange(KNOCK, dtype=np.float64)
+    modes = [(190.0, 0.060, 1.0), (470.0, 0.035, 0.7), (1230.0, 0.018, 0.45), (2900.0, 0.006, 0.3)]
+    k = np.zeros(KNOCK)
+    for f, tau, a in modes:
+        k += a * np.exp(-n / (tau * SR)) * np.sin(2 * np.pi * f * n / SR)
+    attack = np.minimum(1.0, n / 24.0)  # 1 ms attack, no click at sample 0 from a discontinuity
+    k *= attack
+    k /= np.abs(k).max()
+    return k.astype(np.float32).reshape(1, 1, KNOCK)
+
+
+def bandpass(taps, lo, hi, sr):
+    m = np.arange(taps) - (taps - 1) / 2
+    h = (2 * hi / sr) * np.sinc(2 * hi / sr * m) - (2 * lo / sr) * np.sinc(2 * lo / sr * m)
+    h *= np.hanning(taps)
+    h /= np.sqrt((h**2).sum())
+    return h.astype(np.float32).reshape(1, 1, taps)
+
+
+def hann_overlap_kernel():
+    # Periodic Hann of 2*SPF: windows at stride SPF sum to exactly 1.
+    n = np.arange(2 * SPF)
+    return (0.5 - 0.5 * np.cos(2 * np.pi * n / (2 * SPF))).astype(np.float32).reshape(1, 1, 2 * SPF)
+
+
+def reference_graph():
+    nodes, inits = [], []
+
+    def c(name, arr):
+        inits.append(const(name, arr))
+        return name
+
+    def n(op, ins, outs, **attrs):
+        nodes.append(helper.make_node(op, ins, outs, **attrs))
+        return outs[0]
+
+    i64 = lambda v: np.array(v, dtype=np.int64)  # noqa: E731
+    f32 = lambda v: np.array(v, dtype=np.float32)  # noqa: E731
+
+    gray = n("ReduceMean", ["frames"], ["gray"], axes=[2], keepdims=0)  # [B,T,H,W]
+    first = n("Slice", [gray, c("s0", i64([0])), c("s1", i64([1])), c("ax1", i64([1]))], ["first"])
+    head = n("Slice", [gray, c("h0", i64([0])), c("hm1", i64([-1])), "ax1"], ["head"])
+    prev = n("Concat", [first, head], ["prev"], axis=1)
+    diff = n("Abs", [n("Sub", [gray, prev], ["delta"])], ["diff"])
+    cells = n("AveragePool", [diff], ["cells"], kernel_shape=[CELL, CELL], strides=[CELL, CELL])  # [B,T,8,8]
+    ct = n("Reshape", [cells, c("shp_btc", i64([0, T, CELLS]))], ["ct"])
+    cm = n("Transpose", [ct], ["cm"], perm=[0, 2, 1])  # [B,CELLS,T]
+    # Motion of the next control step: the maximum over the next ceil(frames_per_step) model
+    # frames (held frames repeat a step, so their difference is zero and says nothing).
+    padded = n("Pad", [cm, c("pads_fut", i64([0, 0, 0, 0, 0, MAX_LOOKAHEAD]))], ["padded"])  # [B,CELLS,T+M]
+    shifts = []
+    for m in range(1, MAX_LOOKAHEAD + 1):
+        sh = n("Slice", [padded, c(f"sh{m}a", i64([m])), c(f"sh{m}b", i64([m + T])), c(f"ax2_{m}", i64([2]))], [f"shift{m}"])
+        shifts.append(n("Unsqueeze", [sh, c(f"ax2u_{m}", i64([2]))], [f"shift{m}u"]))
+    stack = n("Concat", shifts, ["stack"], axis=2)  # [B,CELLS,M,T]
+    lim = n("Reshape", [n("Add", ["frames_per_step", c("one_f", f32(1.0))], ["lim0"]), c("shp_lim", i64([-1, 1, 1, 1]))], ["lim"])
+    offsets = c("offsets", np.arange(1, MAX_LOOKAHEAD + 1, dtype=np.float32).reshape(1, 1, MAX_LOOKAHEAD, 1))
+    mask = n("Cast", [n("Less", [offsets, lim], ["in_step"])], ["mask"], to=TensorProto.FLOAT)  # [B,1,M,1]
+    fnext = n("ReduceMax", [n("Mul", [stack, mask], ["masked"])], ["fnext"], axes=[2], keepdims=0)  # [B,CELLS,T]
+    # Dilate the next step's motion over neighbouring cells: motion that moves on into a
+    # neighbouring cell is not a stop.
+    fgrid = n("Transpose", [n("Reshape", [fnext, c("shp_grid", i64([0, H // CELL, W // CELL, T]))], ["fgrid0"])], ["fgrid"], perm=[0, 3, 1, 2])
+    fdil = n("MaxPool", [fgrid], ["fdil"], kernel_shape=[DILATE, DILATE], strides=[1, 1], pads=[DILATE // 2] * 4)  # [B,T,16,16]
+    fmax = n("Transpose", [n("Reshape", [fdil, "shp_btc"], ["fdil_c"])], ["fmax"], perm=[0, 2, 1])  # [B,CELLS,T]
+    # A stop: this step's motion clearly above the next step's, by a factor and a threshold
+    # (so constant motion, sub-pixel jitter and compression noise are not impacts).
+    decel = n("Sub", [cm, n("Mul", [fmax, c("kappa", f32(STOP_RATIO))], ["fmax_k"])], ["decel"])
+    stop_b = n("Relu", [n("Sub", [decel, c("theta", f32(STOP_THRESHOLD))], ["decel_t"])], ["stop_b"])
+    energy = n("ReduceSum", [n("Mul", [stop_b, stop_b], ["stop2"]), c("ax1b", i64([1]))], ["energy"], keepdims=1)  # [B,1,T]
+    amp = n("Tanh", [n("Mul", [n("Sqrt", [energy], ["mag"]), c("g_imp", f32(IMPACT_GAIN))], ["amp_lin"])], ["amp"])
+    c("ax2", i64([2]))
+    impact_full = n("ConvTranspose", [amp, c("w_knock", knock_kernel())], ["impact_full"], strides=[SPF])
+    impact = n("Slice", [impact_full, c("i0", i64([0])), c("i1", i64([S])), "ax2"], ["impact"])  # [B,1,S]
+
+    motion = n("ReduceMean", [cm], ["motion"], axes=[1], keepdims=1)  # [B,1,T]
+    smooth = n("AveragePool", [motion], ["smooth"], kernel_shape=[5], strides=[1], pads=[2, 2], count_include_pad=1)
+    menv = n("Tanh", [n("Mul", [smooth, c("g_mot", f32(MOTION_GAIN))], ["menv_lin"])], ["menv"])
+    menv_p = n("Pad", [menv, c("pads_env", i64([0, 0, 0, 0, 0, 1]))], ["menv_p"])
+    env_full = n("ConvTranspose", [menv_p, c("w_hann", hann_overlap_kernel())], ["env_full"], strides=[SPF])
+    # Centre each frame's Hann on the middle of the interval its motion happened in.
+    env = n("Slice", [env_full, c("e0", i64([SPF + SPF // 2])), c("e1", i64([SPF + SPF // 2 + S])), "ax2"], ["env"])
+
+    nz = n("Reshape", ["noise", c("shp_noise", i64([-1, 1, S]))], ["nz"])
+    scrape = n("Conv", [nz, c("w_band", bandpass(31, 300.0, 3500.0, SR))], ["scrape"], pads=[15, 15])
+    bed = n("Conv", [nz, c("w_bed", bandpass(63, 80.0, 600.0, SR))], ["bed"], pads=[31, 31])
+    textured = n("Mul", [impact, n("Add", [c("one", f32(1.0)), n("Mul", [nz, c("g_tex", f32(0.25))], ["tex"])], ["tex1"])], ["impact_tex"])
+    moving = n("Mul", [n("Mul", [env, scrape], ["moving_raw"]), c("g_move", f32(0.08))], ["moving"])
+    ambient = n("Mul", [bed, c("g_bed", f32(0.02))], ["ambient"])
+    mix = n("Add", [n("Add", [textured, moving], ["mix0"]), ambient], ["mix"])
+    out = n("Reshape", [n("Tanh", [mix], ["mix_t"]), c("shp_out", i64([-1, S]))], ["audio"])
+    assert out == "audio"
+
+    g = helper.make_graph(
+        nodes,
+        "oxs_reference",
+        [
+            helper.make_tensor_value_info("frames", TensorProto.FLOAT, ["B", T, 3, H, W]),
+            helper.make_tensor_value_info("noise", TensorProto.FLOAT, ["B", S]),
+            helper.make_tensor_value_info("frames_per_step", TensorProto.FLOAT, ["B", 1]),
+        ],
+        [helper.make_tensor_value_info("audio", TensorProto.FLOAT, ["B", S])],
+        initializer=inits,
+    )
+    return model_of(g)
+
+
+def model_of(graph):
+    m = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="openx-sound make_packs.py")
+    m.ir_version = 8
+    onnx.checker.check_model(m)
+    return m
+
+
+def io(shape, dtype="float32"):
+    return {"dtype": dtype, "shape": shape}
+
+
+def save(m, path):
+    data = m.SerializeToString()
+    with open(path, "wb") as f:
+        f.write(data)
+    return hashlib.sha256(data).hexdigest()
+
+
+def write_json(obj, path):
+    with open(path, "w") as f:
+        json.dump(obj, f, indent=2, sort_keys=True)
+        f.write("\n")
+
+
+def reference_pack(out):
+    os.makedirs(out, exist_ok=True)
+    sha = save(reference_graph(), os.path.join(out, "reference.onnx"))
+    write_json(
+        {
+            "format": "openx-sound-pack",
+            "format_version": 1,
+            "id": "oxs-reference",
+            "version": "1.0.0",
+            "description": "Embedded reference V2A model: motion stops -> impact knocks, motion energy -> band-passed noise, plus a quiet bed. Synchronized with the video by construction.",
+            "license": {"code": "Apache-2.0", "weights": "Apache-2.0 (no learned weights; all kernels are generated by pipelines/tools/make_packs.py)"},
+            "kind": "oneshot",
+            "audio": {"sample_rate": SR, "window_samples": S, "output_delay_samples": 0},
+            "video": [
+                {
+                    "input": "frames",
+                    "fps": FPS,
+                    "window_frames": T,
+                    "size": [H, W],
+                    "resize": "stretch",
+                    "range": [0.0, 1.0],
+                    "mean": [0.0, 0.0, 0.0],
+                    "std": [1.0, 1.0, 1.0],
+                    "layout": "NTCHW",
+                }
+            ],
+            "noise": {"input": "noise", "distribution": "standard_normal"},
+            "conditioning": [{"input": "frames_per_step", "value": "model_frames_per_control_step"}],
+            "batch": {"max": 8},
+            "graphs": {
+                "model": {
+                    "file": "reference.onnx",
+                    "sha256": sha,
+                    "inputs": {"frames": io(["B", T, 3, H, W]), "noise": io(["B", S]), "frames_per_step": io(["B", 1])},
+                    "outputs": {"audio": io(["B", S])},
+                }
+            },
+        },
+        os.path.join(out, "pack.json"),
+    )
+
+
+# Iterative test pack: v(x, t, c) = (c + B0) * (1 + t) * x, so Euler has a closed form.
+IT_SR = 16000
+IT_FPS = 4
+IT_WINDOW_S = 2
+IT_T = IT_FPS * IT_WINDOW_S
+IT_S = IT_SR * IT_WINDOW_S
+IT_HW = 4
+B0 = 0.5
+
+
+def iterative_pack(out):
+    os.makedirs(out, exist_ok=True)
+    enc = helper.make_graph(
+        [
+            helper.make_node("ReduceMean", ["frames"], ["m"], axes=[1, 2, 3, 4], keepdims=0),
+            helper.make_node("Reshape", ["m", "shp"], ["cond"]),
+        ],
+        "encoder",
+        [helper.make_tensor_value_info("frames", TensorProto.FLOAT, ["B", IT_T, 3, IT_HW, IT_HW])],
+        [helper.make_tensor_value_info("cond", TensorProto.FLOAT, ["B", 1])],
+        initializer=[const("shp", np.array([-1, 1], dtype=np.int64))],
+    )
+    vel = helper.make_graph(
+        [
+            helper.make_node("Add", ["cond", "b0"], ["a"]),
+            helper.make_node("Unsqueeze", ["t", "ax1"], ["t2"]),
+            helper.make_node("Add", ["t2", "one"], ["tp1"]),
+            helper.make_node("Mul", ["a", "tp1"], ["k"]),
+            helper.make_node("Mul", ["x", "k"], ["v"]),
+        ],
+        "velocity",
+        [
+            helper.make_tensor_value_info("x", TensorProto.FLOAT, ["B", IT_S]),
+            helper.make_tensor_value_info("t", TensorProto.FLOAT, ["B"]),
+            helper.make_tensor_value_info("cond", TensorProto.FLOAT, ["B", 1]),
+        ],
+        [helper.make_tensor_value_info("v", TensorProto.FLOAT, ["B", IT_S])],
+        initializer=[const("b0", np.array(B0, dtype=np.float32)), const("one", np.array(1.0, dtype=np.float32)), const("ax1", np.array([1], dtype=np.int64))],
+    )
+    dec = helper.make_graph(
+        [helper.make_node("Identity", ["x"], ["audio"])],
+        "decoder",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["B", IT_S])],
+        [helper.make_tensor_value_info("audio", TensorProto.FLOAT, ["B", IT_S])],
+    )
+    shas = {name: save(model_of(g), os.path.join(out, f"{name}.onnx")) for name, g in [("encoder", enc), ("velocity", vel), ("decoder", dec)]}
+    write_json(
+        {
+            "format": "openx-sound-pack",
+            "format_version": 1,
+            "id": "test-iterative-linear",
+            "version": "1.0.0",
+            "description": f"Test pack: velocity v = (cond + {B0}) * (1 + t) * x, cond = mean(frames); Euler's result has a closed form.",
+            "license": {"code": "Apache-2.0", "weights": "Apache-2.0"},
+            "kind": "iterative",
+            "audio": {"sample_rate": IT_SR, "window_samples": IT_S, "output_delay_samples": 0},
+            "video": [
+                {
+                    "input": "frames",
+                    "fps": IT_FPS,
+                    "window_frames": IT_T,
+                    "size": [IT_HW, IT_HW],
+                    "resize": "stretch",
+                    "range": [0.0, 1.0],
+                    "mean": [0.0, 0.0, 0.0],
+                    "std": [1.0, 1.0, 1.0],
+                    "layout": "NTCHW",
+                }
+            ],
+            "noise": {"input": "x", "distribution": "standard_normal"},
+            "batch": {"max": 4},
+            "iterative": {
+                "latent_shape": [IT_S],
+                "solver": "euler",
+                "steps": 10,
+                "t_start": 0.0,
+                "t_end": 1.0,
+                "cfg_scale": 3.0,
+                "conditions": ["cond"],
+                "uncond": "zeros",
+            },
+            "graphs": {
+                "encoder": {"file": "encoder.onnx", "sha256": shas["encoder"], "inputs": {"frames": io(["B", IT_T, 3, IT_HW, IT_HW])}, "outputs": {"cond": io(["B", 1])}},
+                "velocity": {
+                    "file": "velocity.onnx",
+                    "sha256": shas["velocity"],
+                    "inputs": {"x": io(["B", IT_S]), "t": io(["B"]), "cond": io(["B", 1])},
+                    "outputs": {"v": io(["B", IT_S])},
+                },
+                "decoder": {"file": "decoder.onnx", "sha256": shas["decoder"], "inputs": {"x": io(["B", IT_S])}, "outputs": {"audio": io(["B", IT_S])}},
+            },
+        },
+        os.path.join(out, "pack.json"),
+    )
+
+
+if __name__ == "__main__":
+    root = sys.argv[1]
+    reference_pack(os.path.join(root, "pipelines", "reference"))
+    iterative_pack(os.path.join(root, "tests", "data", "packs", "iterative-linear"))

@@ -1,0 +1,213 @@
+//! Model audio → the exact 16 kHz control-time track: delay compensation, rubato resampling, fit to N, boundaries, checks.
+//!
+//! The track of an episode of T steps at f_c has exactly `N = floor(T * 16000 / f_c)`
+//! samples and step boundaries `n_t = floor(t * 16000 / f_c)` (spec §2, in [`crate::time`]).
+//! The model's own declared output delay is removed first, then rubato's FFT resampler
+//! (which trims its own integer delay) converts to 16 kHz, and the result is cut or
+//! zero-padded at the end to N. The fit changes at most a couple of samples; anything more
+//! means the model produced the wrong length, which fails the episode.
+
+use rubato::audioadapter_buffers::direct::InterleavedSlice;
+use rubato::{Fft, FixedSync, Resampler};
+
+use crate::model::{AudioStats, AudioTrack, WindowRecord};
+use crate::time::{Rate, SAMPLE_RATE};
+
+/// Why an episode's audio was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum AudioError {
+    #[error("model output is not finite at sample {index} (NaN or Inf)")]
+    NonFinite { index: usize },
+    #[error("model output is silent (peak {peak:.2e})")]
+    Silent { peak: f32 },
+    #[error("model output has {got} samples at 16 kHz where the episode needs {want}")]
+    WrongLength { got: usize, want: u64 },
+    #[error("resampling failed: {0}")]
+    Resample(String),
+}
+
+/// Peak below which a track counts as silent.
+pub const SILENCE_PEAK: f32 = 1e-4;
+
+/// Resamples model output to 16 kHz; keeps one FFT resampler per input rate.
+#[derive(Default)]
+pub struct Aligner {
+    fft: Option<(u32, Fft<f32>)>,
+}
+
+impl Aligner {
+    pub fn new() -> Aligner {
+        Aligner::default()
+    }
+
+    /// Resamples `audio` (at `sr`) to 16 kHz. Output length is `ceil(len * 16000 / sr)`.
+    pub fn resample(&mut self, audio: &[f32], sr: u32) -> Result<Vec<f32>, AudioError> {
+        if sr == SAMPLE_RATE {
+            return Ok(audio.to_vec());
+        }
+        if self.fft.as_ref().is_none_or(|(r, _)| *r != sr) {
+            let f = Fft::<f32>::new(sr as usize, SAMPLE_RATE as usize, 1024, 1, FixedSync::Both)
+                .map_err(|e| AudioError::Resample(e.to_string()))?;
+            self.fft = Some((sr, f));
+        }
+        let Some((_, fft)) = self.fft.as_mut() else {
+            return Err(AudioError::Resample("no resampler".into()));
+        };
+        let input = InterleavedSlice::new(audio, 1, audio.len())
+            .map_err(|e| AudioError::Resample(e.to_string()))?;
+        let out = fft
+            .process_all(&input, audio.len(), None)
+            .map_err(|e| AudioError::Resample(e.to_string()))?;
+        Ok(out.take_data())
+    }
+
+    /// Builds the exact track of an episode from the model-rate audio that covers it.
+    pub fn align(
+        &mut self,
+        model_audio: &[f32],
+        sr: u32,
+        delay: usize,
+        steps: u64,
+        control: Rate,
+        windows: Vec<WindowRecord>,
+    ) -> Result<AudioTrack, AudioError> {
+        if let Some(index) = model_audio.iter().position(|x| !x.is_finite()) {
+            return Err(AudioError::NonFinite { index });
+        }
+        // The model emits events `delay` samples late: drop them from the front.
+        let shifted = model_audio.get(delay..).unwrap_or(&[]);
+        let mut samples = self.resample(shifted, sr)?;
+        let n = control.track_len(steps);
+        let got = samples.len();
+        // Resampling rounds up and the delay shortens the input: a few samples either way
+        // are expected; more is a length defect of the model output.
+        let slack = 2 + (delay as u64 * SAMPLE_RATE as u64).div_ceil(sr as u64);
+        if (got as u64).abs_diff(n) > slack {
+            return Err(AudioError::WrongLength { got, want: n });
+        }
+        let (fit_padded, fit_trimmed) = if (got as u64) < n {
+            (n - got as u64, 0)
+        } else {
+            (0, got as u64 - n)
+        };
+        samples.resize(n as usize, 0.0);
+        let stats = stats(&samples);
+        if stats.peak < SILENCE_PEAK {
+            return Err(AudioError::Silent { peak: stats.peak });
+        }
+        let boundaries = (0..=steps).map(|t| control.sample_index(t)).collect();
+        Ok(AudioTrack {
+            sample_rate: SAMPLE_RATE,
+            samples,
+            boundaries,
+            stats,
+            windows,
+            fit_padded,
+            fit_trimmed,
+        })
+    }
+}
+
+pub fn stats(samples: &[f32]) -> AudioStats {
+    let n = samples.len().max(1) as f64;
+    let peak = samples.iter().fold(0f32, |m, x| m.max(x.abs()));
+    let sum_sq: f64 = samples.iter().map(|&x| x as f64 * x as f64).sum();
+    let rms = (sum_sq / n).sqrt();
+    let clipped = samples.iter().filter(|x| x.abs() >= 0.999).count();
+    let frame = (SAMPLE_RATE / 100) as usize;
+    let frames = samples.chunks(frame);
+    let total = frames.len().max(1);
+    let quiet = samples
+        .chunks(frame)
+        .filter(|c| {
+            (c.iter().map(|&x| x as f64 * x as f64).sum::<f64>() / c.len() as f64).sqrt() < 1e-3
+        })
+        .count();
+    AudioStats {
+        peak,
+        rms_dbfs: (20.0 * rms.max(1e-10).log10()) as f32,
+        clip_fraction: (clipped as f64 / n) as f32,
+        silent_fraction: (quiet as f64 / total as f64) as f32,
+        dc_offset: (samples.iter().map(|&x| x as f64).sum::<f64>() / n) as f32,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn resampled_impulse_stays_where_it_was() {
+        // An impulse at 0.5 s at 24 kHz must peak at 0.5 s at 16 kHz (sample 8000 ± 1).
+        let mut a = Aligner::new();
+        let mut x = vec![0f32; 24_000];
+        x[12_000] = 1.0;
+        let y = a.resample(&x, 24_000).unwrap();
+        assert_eq!(y.len(), 16_000);
+        let (peak_at, _) =
+            y.iter().enumerate().fold(
+                (0, 0f32),
+                |b, (i, &v)| if v.abs() > b.1 { (i, v.abs()) } else { b },
+            );
+        assert!(peak_at.abs_diff(8000) <= 1, "peak at {peak_at}");
+    }
+
+    #[test]
+    fn aligned_track_has_exactly_n_samples_at_every_rate() {
+        let mut a = Aligner::new();
+        for rate in ["3", "3.75", "5", "10", "12.5", "15", "30"] {
+            let r: Rate = rate.parse().unwrap();
+            for steps in [1u64, 2, 7, 10, 33, 61] {
+                for sr in [16_000u32, 24_000, 44_100, 48_000] {
+                    let len = (steps as u128 * sr as u128 * r.den() as u128)
+                        .div_ceil(r.num() as u128) as usize;
+                    let audio: Vec<f32> =
+                        (0..len).map(|i| ((i as f32) * 0.01).sin() * 0.3).collect();
+                    let t = a.align(&audio, sr, 0, steps, r, vec![]).unwrap();
+                    assert_eq!(
+                        t.samples.len() as u64,
+                        r.track_len(steps),
+                        "{rate} Hz, {steps} steps, {sr}"
+                    );
+                    assert_eq!(t.boundaries.len() as u64, steps + 1);
+                    assert_eq!(*t.boundaries.last().unwrap(), r.track_len(steps));
+                    assert!(
+                        t.fit_padded + t.fit_trimmed <= 2,
+                        "{rate} {steps} {sr}: {t:?}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn declared_delay_is_removed() {
+        let mut a = Aligner::new();
+        let mut x = vec![0.001f32; 16_000 + 160];
+        x[8_000 + 160] = 1.0;
+        let t = a.align(&x, 16_000, 160, 10, Rate::hz(10), vec![]).unwrap();
+        assert_eq!(t.samples[8_000], 1.0);
+    }
+
+    #[test]
+    fn bad_output_is_refused_with_a_reason() {
+        let mut a = Aligner::new();
+        let mut x = vec![0.1f32; 16_000];
+        x[77] = f32::NAN;
+        assert_eq!(
+            a.align(&x, 16_000, 0, 10, Rate::hz(10), vec![]),
+            Err(AudioError::NonFinite { index: 77 })
+        );
+        assert!(matches!(
+            a.align(&vec![0.0; 16_000], 16_000, 0, 10, Rate::hz(10), vec![]),
+            Err(AudioError::Silent { .. })
+        ));
+        assert!(matches!(
+            a.align(&vec![0.1; 8_000], 16_000, 0, 10, Rate::hz(10), vec![]),
+            Err(AudioError::WrongLength {
+                got: 8000,
+                want: 16000
+            })
+        ));
+    }
+}

@@ -1,0 +1,479 @@
+//! Model packs: a versioned `pack.json` plus its ONNX graphs, checksummed and checked against the graphs.
+//!
+//! The manifest declares everything the pipeline needs to feed and read a model: per video
+//! input the fps, window length, frame size, resize rule, value range, mean/std and layout;
+//! the noise input; the output sample rate, window and known delay; batch support; and, for
+//! iterative (flow-matching) packs, the ODE settings. On load every file's sha256 is
+//! verified and, once the runtime is up, every graph's input/output names, dtypes and
+//! static dims are compared with the manifest, so a mismatch fails before any episode runs.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use crate::error::{Error, Result};
+use crate::time::Rate;
+
+pub const PACK_FORMAT: &str = "openx-sound-pack";
+pub const PACK_FORMAT_VERSION: u32 = 1;
+
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PackManifest {
+    pub format: String,
+    pub format_version: u32,
+    pub id: String,
+    pub version: String,
+    #[serde(default)]
+    pub description: String,
+    #[serde(default)]
+    pub license: BTreeMap<String, String>,
+    pub kind: PackKind,
+    pub audio: AudioSpec,
+    pub video: Vec<VideoSpec>,
+    pub noise: NoiseSpec,
+    /// Extra inputs the pipeline fills from the episode (fed to the model, or the encoder).
+    #[serde(default)]
+    pub conditioning: Vec<ConditioningSpec>,
+    #[serde(default)]
+    pub batch: BatchSpec,
+    #[serde(default)]
+    pub iterative: Option<IterativeSpec>,
+    pub graphs: BTreeMap<String, GraphSpec>,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum PackKind {
+    /// One graph: frames (+ noise) in, waveform out.
+    Oneshot,
+    /// Encoder once, velocity graph N times in an ODE loop here, then decoder.
+    Iterative,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct AudioSpec {
+    pub sample_rate: u32,
+    /// Samples of one model window (clip).
+    pub window_samples: usize,
+    /// The model's own output latency: events come out this many samples late.
+    #[serde(default)]
+    pub output_delay_samples: usize,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum Resize {
+    /// Resize to exactly `size`, ignoring aspect ratio.
+    Stretch,
+    /// Resize the short side to the target, then crop the centre.
+    ShortSideCenterCrop,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct VideoSpec {
+    /// Graph input name.
+    pub input: String,
+    pub fps: Rate,
+    pub window_frames: usize,
+    /// `[height, width]`.
+    pub size: [u32; 2],
+    pub resize: Resize,
+    /// Pixel values are mapped from [0, 255] to this range before mean/std.
+    pub range: [f32; 2],
+    pub mean: [f32; 3],
+    pub std: [f32; 3],
+    /// Only `NTCHW` (batch, time, channel, height, width) is supported.
+    pub layout: String,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct NoiseSpec {
+    /// Graph input that takes the noise (oneshot), or the latent name (iterative).
+    pub input: String,
+    /// Only `standard_normal` (ChaCha8-seeded, rand_distr's StandardNormal) is supported.
+    pub distribution: String,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ConditioningSpec {
+    /// Graph input name; always a float32 `[B, 1]` tensor.
+    pub input: String,
+    pub value: ConditioningValue,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum ConditioningValue {
+    /// Model frames per control step of the first video input: `fps / f_c`.
+    ModelFramesPerControlStep,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct BatchSpec {
+    pub max: usize,
+}
+
+impl Default for BatchSpec {
+    fn default() -> Self {
+        BatchSpec { max: 1 }
+    }
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct IterativeSpec {
+    /// Shape of one latent, without the batch dim.
+    pub latent_shape: Vec<usize>,
+    /// Only `euler`.
+    pub solver: String,
+    pub steps: usize,
+    pub t_start: f32,
+    pub t_end: f32,
+    /// Classifier-free guidance: `v = s * v_cond + (1 - s) * v_uncond`; 1 disables the unconditional pass.
+    pub cfg_scale: f32,
+    /// Encoder outputs passed to the velocity graph as conditions.
+    pub conditions: Vec<String>,
+    /// Unconditional conditions: only `zeros`.
+    pub uncond: String,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct GraphSpec {
+    pub file: String,
+    pub sha256: String,
+    pub inputs: BTreeMap<String, TensorSpec>,
+    pub outputs: BTreeMap<String, TensorSpec>,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TensorSpec {
+    pub dtype: String,
+    /// Integers are static dims; strings are symbolic (dynamic) dims such as `"B"`.
+    pub shape: Vec<Dim>,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(untagged)]
+pub enum Dim {
+    Fixed(i64),
+    Symbolic(String),
+}
+
+/// A loaded, checksummed pack.
+#[derive(Debug, Clone)]
+pub struct Pack {
+    pub dir: PathBuf,
+    pub manifest: PackManifest,
+    /// sha256 of pack.json, which pins every graph by its own sha256.
+    pub sha256: String,
+}
+
+impl Pack {
+    /// Reads pack.json, checks its structure and every graph file's sha256.
+    pub fn load(dir: &Path) -> Result<Pack> {
+        let path = dir.join("pack.json");
+        let bytes = std::fs::read(&path)
+            .map_err(|e| Error::io(e, "cannot read model pack manifest", &path))?;
+        let manifest: PackManifest =
+            serde_json::from_slice(&bytes).map_err(|e| Error::json(&e, &path))?;
+        let bad = |m: String| Error::schema(m, &path);
+        if manifest.format != PACK_FORMAT || manifest.format_version != PACK_FORMAT_VERSION {
+            return Err(bad(format!(
+                "not an openx-sound pack of format version {PACK_FORMAT_VERSION} (format {:?} version {})",
+                manifest.format, manifest.format_version
+            )));
+        }
+        manifest.check().map_err(bad)?;
+        for (name, g) in &manifest.graphs {
+            let file = dir.join(&g.file);
+            let data = std::fs::read(&file).map_err(|e| {
+                Error::io(
+                    e,
+                    format!("cannot read graph {name:?} of the model pack"),
+                    &file,
+                )
+            })?;
+            let sha = hex::encode(Sha256::digest(&data));
+            if sha != g.sha256 {
+                return Err(Error::schema(
+                    format!(
+                        "graph {name:?}: sha256 is {sha}, pack.json says {}",
+                        g.sha256
+                    ),
+                    &file,
+                ));
+            }
+        }
+        Ok(Pack {
+            dir: dir.to_path_buf(),
+            manifest,
+            sha256: hex::encode(Sha256::digest(&bytes)),
+        })
+    }
+
+    pub fn graph_path(&self, name: &str) -> Option<PathBuf> {
+        self.manifest
+            .graphs
+            .get(name)
+            .map(|g| self.dir.join(&g.file))
+    }
+
+    /// Short label for reports: `id@version (sha256 prefix)`.
+    pub fn label(&self) -> String {
+        format!(
+            "{}@{} ({})",
+            self.manifest.id,
+            self.manifest.version,
+            &self.sha256[..12]
+        )
+    }
+}
+
+impl PackManifest {
+    /// Structural checks that need no runtime: graph roles, window arithmetic, supported options.
+    pub fn check(&self) -> std::result::Result<(), String> {
+        let need = |name: &str| {
+            self.graphs
+                .get(name)
+                .ok_or_else(|| format!("a {:?} pack needs a graph named {name:?}", self.kind))
+        };
+        if self.video.is_empty() {
+            return Err("the pack declares no video input".into());
+        }
+        if self.batch.max == 0 {
+            return Err("batch.max must be at least 1".into());
+        }
+        if self.noise.distribution != "standard_normal" {
+            return Err(format!(
+                "noise distribution {:?} is not supported (standard_normal is)",
+                self.noise.distribution
+            ));
+        }
+        let sr = self.audio.sample_rate as u128;
+        for v in &self.video {
+            if v.layout != "NTCHW" {
+                return Err(format!(
+                    "video input {:?}: layout {:?} is not supported (NTCHW is)",
+                    v.input, v.layout
+                ));
+            }
+            if v.std.contains(&0.0) || v.size.contains(&0) || v.window_frames == 0 {
+                return Err(format!(
+                    "video input {:?}: zero std, size or window",
+                    v.input
+                ));
+            }
+            // window_frames / fps must be exactly window_samples / sample_rate.
+            let lhs = v.window_frames as u128 * sr * v.fps.den() as u128;
+            let rhs = self.audio.window_samples as u128 * v.fps.num() as u128;
+            if lhs != rhs {
+                return Err(format!(
+                    "video input {:?}: {} frames at {} fps is not the audio window of {} samples at {} Hz",
+                    v.input, v.window_frames, v.fps, self.audio.window_samples, sr
+                ));
+            }
+        }
+        let mut frame_inputs: Vec<&str> = self.video.iter().map(|v| v.input.as_str()).collect();
+        frame_inputs.extend(self.conditioning.iter().map(|c| c.input.as_str()));
+        match self.kind {
+            PackKind::Oneshot => {
+                let g = need("model")?;
+                frame_inputs.push(&self.noise.input);
+                expect_names("model", "inputs", g.inputs.keys(), &frame_inputs)?;
+                expect_names("model", "outputs", g.outputs.keys(), &["audio"])?;
+            }
+            PackKind::Iterative => {
+                let it = self
+                    .iterative
+                    .as_ref()
+                    .ok_or("an iterative pack needs an `iterative` section")?;
+                if it.solver != "euler" {
+                    return Err(format!(
+                        "solver {:?} is not supported (euler is)",
+                        it.solver
+                    ));
+                }
+                if it.steps == 0 {
+                    return Err("iterative.steps must be at least 1".into());
+                }
+                if it.uncond != "zeros" {
+                    return Err(format!(
+                        "uncond {:?} is not supported (zeros is)",
+                        it.uncond
+                    ));
+                }
+                let enc = need("encoder")?;
+                let vel = need("velocity")?;
+                let dec = need("decoder")?;
+                expect_names("encoder", "inputs", enc.inputs.keys(), &frame_inputs)?;
+                let conds: Vec<&str> = it.conditions.iter().map(String::as_str).collect();
+                expect_names("encoder", "outputs", enc.outputs.keys(), &conds)?;
+                let mut vel_in = vec![self.noise.input.as_str(), "t"];
+                vel_in.extend(&conds);
+                expect_names("velocity", "inputs", vel.inputs.keys(), &vel_in)?;
+                expect_names("velocity", "outputs", vel.outputs.keys(), &["v"])?;
+                expect_names(
+                    "decoder",
+                    "inputs",
+                    dec.inputs.keys(),
+                    &[self.noise.input.as_str()],
+                )?;
+                expect_names("decoder", "outputs", dec.outputs.keys(), &["audio"])?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Number of noise values per window.
+    pub fn noise_len(&self) -> usize {
+        match (&self.kind, &self.iterative) {
+            (PackKind::Iterative, Some(it)) => it.latent_shape.iter().product(),
+            _ => self.audio.window_samples,
+        }
+    }
+}
+
+fn expect_names<'a>(
+    graph: &str,
+    what: &str,
+    have: impl Iterator<Item = &'a String>,
+    want: &[&str],
+) -> std::result::Result<(), String> {
+    let mut have: Vec<&str> = have.map(String::as_str).collect();
+    let mut want: Vec<&str> = want.to_vec();
+    have.sort_unstable();
+    want.sort_unstable();
+    want.dedup();
+    if have != want {
+        return Err(format!(
+            "graph {graph:?} declares {what} {have:?}, but this pack kind needs {want:?}"
+        ));
+    }
+    Ok(())
+}
+
+/// One graph's actual IO as the runtime reports it: name, dtype, dims (-1 = dynamic).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ActualTensor {
+    pub name: String,
+    pub dtype: String,
+    pub dims: Vec<i64>,
+}
+
+/// Compares a graph's real inputs/outputs with what pack.json declares, naming the tensor.
+pub fn check_graph_io(
+    graph: &str,
+    spec: &GraphSpec,
+    inputs: &[ActualTensor],
+    outputs: &[ActualTensor],
+) -> std::result::Result<(), String> {
+    for (what, declared, actual) in [
+        ("input", &spec.inputs, inputs),
+        ("output", &spec.outputs, outputs),
+    ] {
+        let names: Vec<&str> = actual.iter().map(|a| a.name.as_str()).collect();
+        for (name, t) in declared {
+            let Some(a) = actual.iter().find(|a| &a.name == name) else {
+                return Err(format!("graph {graph:?}: pack.json declares {what} {name:?}, but the graph's {what}s are {names:?}"));
+            };
+            if a.dtype != t.dtype {
+                return Err(format!(
+                    "graph {graph:?} {what} {name:?}: pack.json says dtype {}, the graph has {}",
+                    t.dtype, a.dtype
+                ));
+            }
+            let dims_ok = a.dims.len() == t.shape.len()
+                && a.dims.iter().zip(&t.shape).all(|(&d, s)| match s {
+                    Dim::Fixed(v) => d == *v,
+                    Dim::Symbolic(_) => d < 0,
+                });
+            if !dims_ok {
+                return Err(format!("graph {graph:?} {what} {name:?}: pack.json says shape {:?}, the graph has {:?} (-1 = dynamic)", t.shape, a.dims));
+            }
+        }
+        if let Some(extra) = actual.iter().find(|a| !declared.contains_key(&a.name)) {
+            return Err(format!(
+                "graph {graph:?} has {what} {:?} that pack.json does not declare",
+                extra.name
+            ));
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn repo() -> PathBuf {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+    }
+
+    #[test]
+    fn shipped_packs_load_and_check() {
+        let p = Pack::load(&repo().join("pipelines/reference")).unwrap();
+        assert_eq!(p.manifest.kind, PackKind::Oneshot);
+        assert_eq!(p.manifest.video[0].fps, Rate::hz(25));
+        let it = Pack::load(&repo().join("tests/data/packs/iterative-linear")).unwrap();
+        assert_eq!(it.manifest.iterative.as_ref().unwrap().steps, 10);
+    }
+
+    #[test]
+    fn window_arithmetic_is_checked() {
+        let mut m = Pack::load(&repo().join("pipelines/reference"))
+            .unwrap()
+            .manifest;
+        m.video[0].window_frames = 199;
+        assert!(m.check().unwrap_err().contains("is not the audio window"));
+    }
+
+    #[test]
+    fn io_mismatch_names_the_tensor() {
+        let m = Pack::load(&repo().join("pipelines/reference"))
+            .unwrap()
+            .manifest;
+        let spec = &m.graphs["model"];
+        let ok_in = vec![
+            ActualTensor {
+                name: "frames".into(),
+                dtype: "float32".into(),
+                dims: vec![-1, 200, 3, 64, 64],
+            },
+            ActualTensor {
+                name: "noise".into(),
+                dtype: "float32".into(),
+                dims: vec![-1, 192000],
+            },
+            ActualTensor {
+                name: "frames_per_step".into(),
+                dtype: "float32".into(),
+                dims: vec![-1, 1],
+            },
+        ];
+        let out = vec![ActualTensor {
+            name: "audio".into(),
+            dtype: "float32".into(),
+            dims: vec![-1, 192000],
+        }];
+        check_graph_io("model", spec, &ok_in, &out).unwrap();
+        let mut bad = ok_in.clone();
+        bad[0].dims[1] = 100;
+        let e = check_graph_io("model", spec, &bad, &out).unwrap_err();
+        assert!(e.contains("\"frames\"") && e.contains("100"), "{e}");
+        let mut bad = ok_in.clone();
+        bad[1].name = "z".into();
+        assert!(check_graph_io("model", spec, &bad, &out)
+            .unwrap_err()
+            .contains("\"noise\""));
+    }
+}

@@ -1,0 +1,611 @@
+//! Running a model pack over episodes: windows, seeded noise, batching across episodes, the ODE loop, crossfades.
+//!
+//! Every episode is cut into model windows on the model's own timeline. Longer episodes get
+//! overlapping windows (overlap = a quarter window, rounded to whole frames of every video
+//! input); the crossfade between two windows is equal-power and spans the middle half of
+//! their overlap, so neither window's edges (where a model lacks context) are heard.
+//! Shorter episodes are padded by repeating the last frame and cropped back. Windows of
+//! several episodes share a batch when the pack allows it; the batch composition is a pure
+//! function of the input order, so results do not depend on threads.
+//!
+//! Noise for window `w` of an episode with seed `s` comes from ChaCha8 seeded with
+//! `sha256(s, w)[..8]` and rand_distr's StandardNormal, so it is reproducible and
+//! independent of other windows and episodes.
+
+use rand::SeedableRng as _;
+use rand_distr::Distribution as _;
+use sha2::{Digest, Sha256};
+
+use ort::session::Session;
+use ort::value::Tensor;
+
+use crate::error::{Error, Result};
+use crate::model::{AudioTrack, Episode, WindowRecord};
+use crate::time::Rate;
+use crate::transform::align::{Aligner, AudioError};
+use crate::transform::frames::{self, source_index};
+use crate::transform::pack::{ConditioningValue, Pack, PackKind};
+use crate::transform::runtime::{self, Provider};
+
+/// Why one episode got no audio. The build skips it and reports the reason.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SynthError {
+    #[error("camera view {0:?} is not an image feature of this episode")]
+    NoCamera(String),
+    #[error("the episode has no steps")]
+    NoSteps,
+    #[error("camera {key:?} step {step}: {message}")]
+    Frame {
+        key: String,
+        step: usize,
+        message: String,
+    },
+    #[error("model run failed: {0}")]
+    Model(String),
+    #[error("{0}")]
+    Audio(#[from] AudioError),
+}
+
+/// An episode ready for the model: its camera frames preprocessed for each video input.
+#[derive(Debug, Clone)]
+pub struct Prepared {
+    pub steps: u64,
+    pub control: Rate,
+    pub seed: u64,
+    /// `[video input][control step]` → C·H·W normalized floats.
+    frames: Vec<Vec<Vec<f32>>>,
+}
+
+impl Prepared {
+    /// Decodes and preprocesses every frame of `camera` once (model frames that repeat a
+    /// control step share it).
+    pub fn from_episode(
+        ep: &Episode,
+        camera: &str,
+        control: Rate,
+        seed: u64,
+        pack: &Pack,
+    ) -> std::result::Result<Prepared, SynthError> {
+        let col = ep
+            .views()
+            .find(|c| c.leaf.key == camera || c.leaf.short_key(&ep.steps_prefix) == camera)
+            .ok_or_else(|| SynthError::NoCamera(camera.to_string()))?;
+        if ep.num_steps == 0 {
+            return Err(SynthError::NoSteps);
+        }
+        let mut per_input: Vec<Vec<Vec<f32>>> = pack
+            .manifest
+            .video
+            .iter()
+            .map(|_| Vec::with_capacity(ep.num_steps))
+            .collect();
+        for t in 0..ep.num_steps {
+            let fail = |message: String| SynthError::Frame {
+                key: col.leaf.key.clone(),
+                step: t,
+                message,
+            };
+            let bytes = col.bytes_step(t).ok_or_else(|| fail("no frame".into()))?;
+            let frame = frames::decode(bytes, col.leaf.dtype).map_err(|e| fail(e.to_string()))?;
+            for (v, spec) in pack.manifest.video.iter().enumerate() {
+                let mut buf = Vec::new();
+                frames::prepare(&frame, spec, &mut buf).map_err(|e| fail(e.to_string()))?;
+                per_input[v].push(buf);
+            }
+        }
+        Ok(Prepared {
+            steps: ep.num_steps as u64,
+            control,
+            seed,
+            frames: per_input,
+        })
+    }
+
+    /// From already prepared frames (`[video input][step]`); for tests and other sources.
+    pub fn from_frames(
+        frames: Vec<Vec<Vec<f32>>>,
+        control: Rate,
+        seed: u64,
+    ) -> std::result::Result<Prepared, SynthError> {
+        let steps = frames.first().map_or(0, Vec::len) as u64;
+        if steps == 0 {
+            return Err(SynthError::NoSteps);
+        }
+        Ok(Prepared {
+            steps,
+            control,
+            seed,
+            frames,
+        })
+    }
+}
+
+/// Seed of window `w` of an episode.
+pub fn window_seed(episode_seed: u64, w: usize) -> u64 {
+    let mut h = Sha256::new();
+    h.update(episode_seed.to_le_bytes());
+    h.update((w as u64).to_le_bytes());
+    let d = h.finalize();
+    let mut b = [0u8; 8];
+    b.copy_from_slice(&d[..8]);
+    u64::from_le_bytes(b)
+}
+
+/// The noise a window starts from: `len` standard-normal floats.
+pub fn window_noise(seed: u64, len: usize) -> Vec<f32> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    (0..len)
+        .map(|_| rand_distr::StandardNormal.sample(&mut rng))
+        .collect()
+}
+
+/// How windows tile the model timeline.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+pub struct WindowLayout {
+    pub window_samples: usize,
+    pub overlap_samples: usize,
+    pub hop_samples: usize,
+    /// Hop in frames, per video input.
+    pub hop_frames: Vec<usize>,
+}
+
+impl WindowLayout {
+    pub fn for_pack(pack: &Pack) -> Result<WindowLayout> {
+        let m = &pack.manifest;
+        let sr = m.audio.sample_rate as u64;
+        // Samples per frame must be whole for every input, so windows start on frame boundaries.
+        let mut step = 1u64;
+        for v in &m.video {
+            let (num, den) = (sr * v.fps.den(), v.fps.num());
+            if num % den != 0 {
+                return Err(Error::Invalid(format!(
+                    "pack {}: {} Hz audio is not a whole number of samples per frame at {} fps",
+                    m.id, sr, v.fps
+                )));
+            }
+            let spf = num / den;
+            step = step / gcd(step, spf) * spf;
+        }
+        let ws = m.audio.window_samples as u64;
+        let overlap = (ws / 4) / step * step;
+        let hop = ws - overlap;
+        let hop_frames = m
+            .video
+            .iter()
+            .map(|v| (hop * v.fps.num() / (sr * v.fps.den())) as usize)
+            .collect();
+        Ok(WindowLayout {
+            window_samples: ws as usize,
+            overlap_samples: overlap as usize,
+            hop_samples: hop as usize,
+            hop_frames,
+        })
+    }
+
+    /// Windows needed for `samples` model samples.
+    pub fn windows_for(&self, samples: usize) -> usize {
+        if samples <= self.window_samples {
+            1
+        } else {
+            1 + (samples - self.window_samples).div_ceil(self.hop_samples)
+        }
+    }
+
+    /// Overlap-adds windows into a track of `total` samples with equal-power crossfades over
+    /// the middle half of each overlap.
+    pub fn assemble(&self, windows: &[Vec<f32>], total: usize) -> Vec<f32> {
+        let mut out = vec![0f32; total];
+        let fade = self.overlap_samples / 2;
+        for (i, w) in windows.iter().enumerate() {
+            let start = i * self.hop_samples;
+            // Fade in where the previous window fades out; fade out before the next one.
+            let fade_in = (i > 0).then(|| start + self.overlap_samples / 4);
+            let fade_out = (i + 1 < windows.len())
+                .then(|| (i + 1) * self.hop_samples + self.overlap_samples / 4);
+            for (k, &x) in w.iter().enumerate() {
+                let n = start + k;
+                if n >= total {
+                    break;
+                }
+                let mut g = 1.0f32;
+                if let Some(a) = fade_in {
+                    if n < a {
+                        continue;
+                    }
+                    if n < a + fade {
+                        g *= (std::f32::consts::FRAC_PI_2 * (n - a) as f32 / fade as f32).sin();
+                    }
+                }
+                if let Some(b) = fade_out {
+                    if n >= b + fade {
+                        break;
+                    }
+                    if n >= b {
+                        g *= (std::f32::consts::FRAC_PI_2 * (n - b) as f32 / fade as f32).cos();
+                    }
+                }
+                out[n] += g * x;
+            }
+        }
+        out
+    }
+}
+
+fn gcd(mut a: u64, mut b: u64) -> u64 {
+    while b != 0 {
+        (a, b) = (b, a % b);
+    }
+    a
+}
+
+enum Graphs {
+    Oneshot {
+        model: Session,
+    },
+    Iterative {
+        encoder: Session,
+        velocity: Session,
+        decoder: Session,
+    },
+}
+
+/// A loaded pack with its sessions, ready to generate.
+pub struct Synth {
+    pub pack: Pack,
+    pub layout: WindowLayout,
+    pub provider: Provider,
+    graphs: Graphs,
+    aligner: Aligner,
+}
+
+/// An episode's audio at the model's rate, before alignment, and the windows it came from.
+pub type ModelAudio = (Vec<f32>, Vec<WindowRecord>);
+
+/// One window to run: episode index in the call, window index.
+#[derive(Clone, Copy)]
+struct Job {
+    episode: usize,
+    window: usize,
+}
+
+impl Synth {
+    /// Opens every graph of the pack and checks its IO against pack.json.
+    pub fn load(pack: Pack, provider: Provider) -> Result<Synth> {
+        let layout = WindowLayout::for_pack(&pack)?;
+        let open = |name: &str| {
+            let spec = &pack.manifest.graphs[name];
+            runtime::open_session(provider, &pack.dir.join(&spec.file), name, spec)
+        };
+        let graphs = match pack.manifest.kind {
+            PackKind::Oneshot => Graphs::Oneshot {
+                model: open("model")?,
+            },
+            PackKind::Iterative => Graphs::Iterative {
+                encoder: open("encoder")?,
+                velocity: open("velocity")?,
+                decoder: open("decoder")?,
+            },
+        };
+        Ok(Synth {
+            pack,
+            layout,
+            provider,
+            graphs,
+            aligner: Aligner::new(),
+        })
+    }
+
+    /// Model-rate samples that cover an episode: `ceil(T * sr / f_c)`.
+    pub fn model_samples(&self, steps: u64, control: Rate) -> usize {
+        let sr = self.pack.manifest.audio.sample_rate as u128;
+        (steps as u128 * sr * control.den() as u128).div_ceil(control.num() as u128) as usize
+    }
+
+    /// Generates and aligns the audio of each episode. Windows of all given episodes are
+    /// batched together up to the pack's batch size, in input order.
+    pub fn generate(
+        &mut self,
+        episodes: &[Prepared],
+    ) -> Vec<std::result::Result<AudioTrack, SynthError>> {
+        let raw = self.generate_model_rate(episodes);
+        let sr = self.pack.manifest.audio.sample_rate;
+        let delay = self.pack.manifest.audio.output_delay_samples;
+        raw.into_iter()
+            .zip(episodes)
+            .map(|(r, ep)| {
+                let (audio, windows) = r?;
+                Ok(self
+                    .aligner
+                    .align(&audio, sr, delay, ep.steps, ep.control, windows)?)
+            })
+            .collect()
+    }
+
+    /// Model-rate audio of each episode (before resampling), with its window records.
+    pub fn generate_model_rate(
+        &mut self,
+        episodes: &[Prepared],
+    ) -> Vec<std::result::Result<(Vec<f32>, Vec<WindowRecord>), SynthError>> {
+        let mut jobs = Vec::new();
+        let mut totals = Vec::with_capacity(episodes.len());
+        for (e, ep) in episodes.iter().enumerate() {
+            let total = self.model_samples(ep.steps, ep.control);
+            totals.push(total);
+            for w in 0..self.layout.windows_for(total) {
+                jobs.push(Job {
+                    episode: e,
+                    window: w,
+                });
+            }
+        }
+        let mut outputs: Vec<Vec<Option<Vec<f32>>>> = totals
+            .iter()
+            .map(|&t| vec![None; self.layout.windows_for(t)])
+            .collect();
+        let mut failed: Vec<Option<SynthError>> = vec![None; episodes.len()];
+        let batch = self.pack.manifest.batch.max;
+        for chunk in jobs.chunks(batch) {
+            match self.run_batch(episodes, chunk) {
+                Ok(audio) => {
+                    for (job, a) in chunk.iter().zip(audio) {
+                        outputs[job.episode][job.window] = Some(a);
+                    }
+                }
+                Err(e) => {
+                    for job in chunk {
+                        failed[job.episode] = Some(e.clone());
+                    }
+                }
+            }
+        }
+        let fps0 = self.pack.manifest.video[0].fps;
+        let sr = self.pack.manifest.audio.sample_rate as u64;
+        outputs
+            .into_iter()
+            .zip(totals)
+            .zip(failed)
+            .enumerate()
+            .map(|(e, ((windows, total), fail))| {
+                if let Some(err) = fail {
+                    return Err(err);
+                }
+                let windows: Vec<Vec<f32>> =
+                    windows.into_iter().map(|w| w.unwrap_or_default()).collect();
+                let records = (0..windows.len())
+                    .map(|w| {
+                        let start_sample = (w * self.layout.hop_samples) as u64;
+                        WindowRecord {
+                            index: w,
+                            start_frame: start_sample * fps0.num() / (sr * fps0.den()),
+                            start_sample,
+                            seed: window_seed(episodes[e].seed, w),
+                        }
+                    })
+                    .collect();
+                Ok((self.layout.assemble(&windows, total), records))
+            })
+            .collect()
+    }
+
+    /// Runs one batch of windows; returns each window's `window_samples` of audio.
+    fn run_batch(
+        &mut self,
+        episodes: &[Prepared],
+        jobs: &[Job],
+    ) -> std::result::Result<Vec<Vec<f32>>, SynthError> {
+        let m = &self.pack.manifest;
+        let b = jobs.len();
+        let ws = m.audio.window_samples;
+        let model_err = |e: ort::Error| SynthError::Model(e.to_string());
+        // Frame tensors, one per video input: [b, frames, 3, H, W].
+        let mut video: Vec<(String, Tensor<f32>)> = Vec::new();
+        for (v, spec) in m.video.iter().enumerate() {
+            let [h, w] = spec.size;
+            let per = 3 * h as usize * w as usize;
+            let mut buf = Vec::with_capacity(b * spec.window_frames * per);
+            for job in jobs {
+                let ep = &episodes[job.episode];
+                let start = (job.window * self.layout.hop_frames[v]) as u64;
+                for f in 0..spec.window_frames as u64 {
+                    // Past the end of the episode the last frame repeats.
+                    let k =
+                        source_index(start + f, spec.fps, ep.control).min(ep.steps - 1) as usize;
+                    buf.extend_from_slice(&ep.frames[v][k]);
+                }
+            }
+            let shape = vec![b as i64, spec.window_frames as i64, 3, h as i64, w as i64];
+            video.push((
+                spec.input.clone(),
+                Tensor::from_array((shape, buf)).map_err(model_err)?,
+            ));
+        }
+        for cond in &m.conditioning {
+            let values: Vec<f32> = jobs
+                .iter()
+                .map(|job| match cond.value {
+                    ConditioningValue::ModelFramesPerControlStep => {
+                        (m.video[0].fps.as_f64() / episodes[job.episode].control.as_f64()) as f32
+                    }
+                })
+                .collect();
+            video.push((
+                cond.input.clone(),
+                Tensor::from_array((vec![b as i64, 1], values)).map_err(model_err)?,
+            ));
+        }
+        let noise_len = m.noise_len();
+        let mut noise = Vec::with_capacity(b * noise_len);
+        for job in jobs {
+            noise.extend(window_noise(
+                window_seed(episodes[job.episode].seed, job.window),
+                noise_len,
+            ));
+        }
+        let audio: Vec<f32> = match &mut self.graphs {
+            Graphs::Oneshot { model } => {
+                let mut inputs: Vec<(std::borrow::Cow<str>, ort::session::SessionInputValue)> =
+                    video
+                        .into_iter()
+                        .map(|(n, t)| (n.into(), t.into()))
+                        .collect();
+                let noise_t = Tensor::from_array((vec![b as i64, noise_len as i64], noise))
+                    .map_err(model_err)?;
+                inputs.push((m.noise.input.clone().into(), noise_t.into()));
+                let out = model.run(inputs).map_err(model_err)?;
+                extract(&out, "audio", b * ws)?
+            }
+            Graphs::Iterative {
+                encoder,
+                velocity,
+                decoder,
+            } => {
+                let Some(it) = &m.iterative else {
+                    return Err(SynthError::Model("iterative section missing".into()));
+                };
+                let inputs: Vec<(std::borrow::Cow<str>, ort::session::SessionInputValue)> = video
+                    .into_iter()
+                    .map(|(n, t)| (n.into(), t.into()))
+                    .collect();
+                let enc = encoder.run(inputs).map_err(model_err)?;
+                let mut conds: Vec<(String, Vec<i64>, Vec<f32>)> = Vec::new();
+                for name in &it.conditions {
+                    let (shape, data) = enc[name.as_str()]
+                        .try_extract_tensor::<f32>()
+                        .map_err(model_err)?;
+                    conds.push((name.clone(), shape.iter().copied().collect(), data.to_vec()));
+                }
+                drop(enc);
+                let mut x = noise;
+                let n = it.steps;
+                let h = (it.t_end - it.t_start) / n as f32;
+                let guided = it.cfg_scale != 1.0;
+                let rows = if guided { 2 * b } else { b };
+                for i in 0..n {
+                    let t = it.t_start + i as f32 * h;
+                    let mut xin = x.clone();
+                    if guided {
+                        xin.extend_from_slice(&x);
+                    }
+                    let mut inputs: Vec<(std::borrow::Cow<str>, ort::session::SessionInputValue)> =
+                        Vec::new();
+                    inputs.push((
+                        m.noise.input.clone().into(),
+                        Tensor::from_array((vec![rows as i64, noise_len as i64], xin))
+                            .map_err(model_err)?
+                            .into(),
+                    ));
+                    inputs.push((
+                        "t".into(),
+                        Tensor::from_array((vec![rows as i64], vec![t; rows]))
+                            .map_err(model_err)?
+                            .into(),
+                    ));
+                    for (name, shape, data) in &conds {
+                        let mut shape = shape.clone();
+                        let mut d = data.clone();
+                        if guided {
+                            // Conditional rows first, then the unconditional (zero) conditions.
+                            d.extend(std::iter::repeat_n(0.0, data.len()));
+                            shape[0] *= 2;
+                        }
+                        inputs.push((
+                            name.clone().into(),
+                            Tensor::from_array((shape, d)).map_err(model_err)?.into(),
+                        ));
+                    }
+                    let out = velocity.run(inputs).map_err(model_err)?;
+                    let v = extract(&out, "v", rows * noise_len)?;
+                    let s = it.cfg_scale;
+                    for (j, xj) in x.iter_mut().enumerate() {
+                        let vj = if guided {
+                            s * v[j] + (1.0 - s) * v[b * noise_len + j]
+                        } else {
+                            v[j]
+                        };
+                        *xj += h * vj;
+                    }
+                }
+                let xt =
+                    Tensor::from_array((vec![b as i64, noise_len as i64], x)).map_err(model_err)?;
+                let out = decoder
+                    .run(vec![(
+                        std::borrow::Cow::from(m.noise.input.clone()),
+                        ort::session::SessionInputValue::from(xt),
+                    )])
+                    .map_err(model_err)?;
+                extract(&out, "audio", b * ws)?
+            }
+        };
+        Ok(audio.chunks_exact(ws).map(<[f32]>::to_vec).collect())
+    }
+}
+
+fn extract(
+    out: &ort::session::SessionOutputs,
+    name: &str,
+    want: usize,
+) -> std::result::Result<Vec<f32>, SynthError> {
+    let (_, data) = out[name]
+        .try_extract_tensor::<f32>()
+        .map_err(|e| SynthError::Model(e.to_string()))?;
+    if data.len() != want {
+        return Err(SynthError::Model(format!(
+            "output {name:?} has {} values, expected {want}",
+            data.len()
+        )));
+    }
+    Ok(data.to_vec())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn layout() -> WindowLayout {
+        WindowLayout {
+            window_samples: 800,
+            overlap_samples: 200,
+            hop_samples: 600,
+            hop_frames: vec![6],
+        }
+    }
+
+    #[test]
+    fn crossfade_is_equal_power_and_covers_every_sample() {
+        let l = layout();
+        assert_eq!(l.windows_for(800), 1);
+        assert_eq!(l.windows_for(801), 2);
+        assert_eq!(l.windows_for(2000), 3);
+        // Two windows of ones: the gains sum to 1 in power over the fade.
+        let ones = vec![vec![1.0f32; 800]; 3];
+        let out = l.assemble(&ones, 2000);
+        for (n, &v) in out.iter().enumerate() {
+            let in_fade = (650..750).contains(&n) || (1250..1350).contains(&n);
+            if in_fade {
+                assert!(v >= 1.0 - 1e-6 && v <= 2f32.sqrt() + 1e-6, "n={n} v={v}");
+            } else {
+                assert!((v - 1.0).abs() < 1e-6, "n={n} v={v}");
+            }
+        }
+        // Power of crossfaded independent signals: sin^2 + cos^2 = 1.
+        let a = vec![vec![1.0f32; 800], vec![0.0; 800]];
+        let b = vec![vec![0.0f32; 800], vec![1.0; 800]];
+        let (oa, ob) = (l.assemble(&a, 1400), l.assemble(&b, 1400));
+        for n in 650..750 {
+            assert!((oa[n] * oa[n] + ob[n] * ob[n] - 1.0).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn noise_is_seeded_and_window_specific() {
+        assert_eq!(
+            window_noise(window_seed(7, 0), 16),
+            window_noise(window_seed(7, 0), 16)
+        );
+        assert_ne!(
+            window_noise(window_seed(7, 0), 16),
+            window_noise(window_seed(7, 1), 16)
+        );
+        assert_ne!(window_seed(7, 0), window_seed(8, 0));
+    }
+}

@@ -1,0 +1,327 @@
+use openx_sound::source::tfds::{self, Build};
+use openx_sound::time::Rate;
+use openx_sound::transform::onsets;
+use openx_sound::transform::pack::Pack;
+use openx_sound::transform::runtime::Provider;
+use openx_sound::transform::synth::{Prepared, Synth};
+use serde_json::Value;
+
+use crate::util;
+
+fn reference() -> Synth {
+    let pack = Pack::load(&util::repo().join("pipelines/reference")).unwrap();
+    Synth::load(pack, Provider::Cpu).unwrap()
+}
+
+/// Impact onsets of every episode of a build vs the events.json ground truth.
+/// Returns (matched errors in seconds, missed impacts).
+fn impact_errors(
+    dir: &std::path::Path,
+    events: &std::path::Path,
+    camera: &str,
+    control: Rate,
+) -> (Vec<f64>, usize, usize) {
+    let ev: Value = serde_json::from_slice(&std::fs::read(events).unwrap()).unwrap();
+    let build = Build::open(dir).unwrap();
+    let (episodes, _) = tfds::read_all(&build, &[]).unwrap();
+    let mut synth = reference();
+    let mut errors = Vec::new();
+    let mut missed = 0;
+    let mut total_onsets = 0;
+    for e in ev["episodes"].as_array().unwrap() {
+        let ep = episodes
+            .iter()
+            .find(|x| {
+                x.source.shard == e["shard_file"].as_str().unwrap()
+                    && x.source.record_index == e["record_index_in_shard"].as_u64().unwrap()
+            })
+            .unwrap();
+        let prepared = Prepared::from_episode(ep, camera, control, 1, &synth.pack).unwrap();
+        let track = synth.generate(&[prepared]).pop().unwrap().unwrap();
+        let found = onsets::detect(&track.samples, 16_000);
+        total_onsets += found.len();
+        for x in e["events"].as_array().unwrap() {
+            if !x["type"].as_str().unwrap().contains("impact") {
+                continue;
+            }
+            let t = x["step"].as_f64().unwrap() / control.as_f64();
+            let best = found
+                .iter()
+                .map(|&o| o as f64 / 16_000.0 - t)
+                .min_by(|a, b| a.abs().total_cmp(&b.abs()));
+            match best {
+                Some(d) if d.abs() <= 1.0 / control.as_f64() => errors.push(d),
+                _ => missed += 1,
+            }
+        }
+    }
+    (errors, missed, total_onsets)
+}
+
+fn assert_impacts(
+    name: &str,
+    dir: &std::path::Path,
+    events: &std::path::Path,
+    hz: u64,
+    min_recall: f64,
+) {
+    let control = Rate::hz(hz);
+    let (errs, missed, onsets) = impact_errors(dir, events, "observation/image", control);
+    let recall = errs.len() as f64 / (errs.len() + missed) as f64;
+    let mean = errs.iter().sum::<f64>() / errs.len().max(1) as f64;
+    let worst = errs.iter().fold(0f64, |m, e| m.max(e.abs()));
+    eprintln!(
+        "{name} at {hz} Hz: {}/{} impacts have an onset (recall {recall:.2}), error mean {:.1} ms, worst {:.1} ms, {onsets} onsets in all",
+        errs.len(),
+        errs.len() + missed,
+        mean * 1e3,
+        worst * 1e3
+    );
+    assert!(recall >= min_recall, "{name}: recall {recall}");
+    // Hold-last frames never show an event early and at most one model frame (40 ms at
+    // 25 fps) late; the resampler adds under a sample.
+    for e in &errs {
+        assert!(*e >= -0.001 && *e <= 0.041, "{name}: onset error {e} s");
+    }
+}
+
+#[test]
+fn reference_onsets_land_at_the_sample_impacts() {
+    assert_impacts(
+        "sample",
+        &util::sample_build(),
+        &util::repo().join("sample/oxs_tabletop/events.json"),
+        10,
+        0.9,
+    );
+}
+
+#[test]
+fn reference_onsets_land_at_ds_a_impacts() {
+    assert_impacts(
+        "ds_a",
+        &util::fixtures().join("ds_a/1.0.0"),
+        &util::fixtures().join("ds_a/events.json"),
+        10,
+        0.9,
+    );
+}
+
+#[test]
+fn reference_onsets_land_at_ds_b_impacts_at_3_hz() {
+    assert_impacts(
+        "ds_b",
+        &util::fixtures().join("ds_b/1.0.0"),
+        &util::fixtures().join("ds_b/events.json"),
+        3,
+        0.9,
+    );
+}
+
+/// Frames for the reference pack: grey, with a bright square that appears at `at` and stays.
+fn appearing_square(steps: usize, at: usize) -> Vec<Vec<Vec<f32>>> {
+    let plane = 64 * 64;
+    let frame = |on: bool| {
+        let mut f = vec![0.4f32; 3 * plane];
+        if on {
+            for c in 0..3 {
+                for y in 20..36 {
+                    for x in 20..36 {
+                        f[c * plane + y * 64 + x] = 0.95;
+                    }
+                }
+            }
+        }
+        f
+    };
+    vec![(0..steps).map(|t| frame(t >= at)).collect()]
+}
+
+#[test]
+fn exact_length_boundaries_and_onset_at_every_rate() {
+    let mut synth = reference();
+    for rate in ["3", "3.75", "5", "10", "12.5", "15", "30"] {
+        let r: Rate = rate.parse().unwrap();
+        for steps in [7usize, 20, 61] {
+            let at = steps / 2;
+            let p = Prepared::from_frames(appearing_square(steps, at), r, 3).unwrap();
+            let t = synth.generate(&[p]).pop().unwrap().unwrap();
+            let n = r.track_len(steps as u64);
+            assert_eq!(t.samples.len() as u64, n, "{rate} Hz {steps} steps");
+            assert_eq!(t.boundaries.len(), steps + 1);
+            for (k, &b) in t.boundaries.iter().enumerate() {
+                assert_eq!(
+                    b,
+                    (k as u128 * 16000 * r.den() as u128 / r.num() as u128) as u64
+                );
+            }
+            let onsets = onsets::detect(&t.samples, 16_000);
+            let want = at as f64 / r.as_f64();
+            let nearest = onsets
+                .iter()
+                .map(|&o| o as f64 / 16_000.0 - want)
+                .min_by(|a, b| a.abs().total_cmp(&b.abs()));
+            let err = nearest
+                .unwrap_or_else(|| panic!("{rate} Hz {steps} steps: no onset in {onsets:?}"));
+            assert!(
+                (-0.001..=0.041).contains(&err),
+                "{rate} Hz {steps} steps: onset error {err}"
+            );
+        }
+    }
+}
+
+#[test]
+fn long_episode_uses_overlapping_windows_and_keeps_timing() {
+    let mut synth = reference();
+    // 21 s at 10 Hz: three 8 s windows with a hop of 6 s.
+    let (steps, at) = (210, 171);
+    let p = Prepared::from_frames(appearing_square(steps, at), Rate::hz(10), 11).unwrap();
+    let t = synth.generate(&[p]).pop().unwrap().unwrap();
+    assert_eq!(t.windows.len(), 4);
+    assert_eq!(t.windows[1].start_sample, 6 * 24_000);
+    assert_eq!(t.windows[1].start_frame, 150);
+    assert_eq!(t.samples.len(), 336_000);
+    let onsets = onsets::detect(&t.samples, 16_000);
+    let o = onsets
+        .iter()
+        .map(|&o| o as f64 / 16_000.0 - 17.1)
+        .fold(
+            f64::INFINITY,
+            |m: f64, e| if e.abs() < m.abs() { e } else { m },
+        );
+    assert!(
+        (-0.001..=0.041).contains(&o),
+        "onset error {o} in {onsets:?}"
+    );
+    // Seeds differ per window and are recorded.
+    assert_ne!(t.windows[0].seed, t.windows[1].seed);
+}
+
+#[test]
+fn same_episode_gives_identical_samples_alone_or_batched() {
+    let mut synth = reference();
+    let build = Build::open(&util::sample_build()).unwrap();
+    let (episodes, _) = tfds::read_all(&build, &[]).unwrap();
+    let prep = |i: usize| {
+        Prepared::from_episode(
+            &episodes[i],
+            "observation/image",
+            Rate::hz(10),
+            42 + i as u64,
+            &synth.pack,
+        )
+        .unwrap()
+    };
+    let (a, b) = (prep(0), prep(1));
+    let alone = synth
+        .generate(std::slice::from_ref(&a))
+        .pop()
+        .unwrap()
+        .unwrap();
+    let again = synth
+        .generate(std::slice::from_ref(&a))
+        .pop()
+        .unwrap()
+        .unwrap();
+    assert_eq!(alone.samples, again.samples);
+    let batched = synth.generate(&[b.clone(), a.clone()]);
+    assert_eq!(
+        batched[1].as_ref().unwrap().samples,
+        alone.samples,
+        "batching changed the output"
+    );
+    let other_seed = Prepared::from_episode(
+        &episodes[0],
+        "observation/image",
+        Rate::hz(10),
+        7,
+        &synth.pack,
+    )
+    .unwrap();
+    assert_ne!(
+        synth
+            .generate(&[other_seed])
+            .pop()
+            .unwrap()
+            .unwrap()
+            .samples,
+        alone.samples
+    );
+}
+
+#[test]
+fn iterative_pack_matches_the_closed_form() {
+    use openx_sound::transform::synth::{window_noise, window_seed};
+    let pack = Pack::load(&util::repo().join("tests/data/packs/iterative-linear")).unwrap();
+    let mut synth = Synth::load(pack, Provider::Cpu).unwrap();
+    // 8 steps at 4 Hz = exactly one 2 s window at 16 kHz: the track is the decoder output.
+    let pixel = 0.3f32;
+    let frames = vec![vec![vec![pixel; 3 * 4 * 4]; 8]];
+    let seed = 5;
+    let p = Prepared::from_frames(frames, Rate::hz(4), seed).unwrap();
+    let t = synth.generate(&[p]).pop().unwrap().unwrap();
+    assert_eq!(t.samples.len(), 32_000);
+    // v = (c + 0.5)(1 + t) x with CFG s: (s(c + b) + (1 - s) b)(1 + t) x = (b + s c)(1 + t) x.
+    let (b, s, c, n) = (0.5f64, 3.0f64, pixel as f64, 10usize);
+    let h = 1.0 / n as f64;
+    let growth: f64 = (0..n)
+        .map(|i| 1.0 + h * (b + s * c) * (1.0 + i as f64 * h))
+        .product();
+    let x0 = window_noise(window_seed(seed, 0), 32_000);
+    let mut worst = 0f64;
+    for (got, x) in t.samples.iter().zip(&x0) {
+        let want = *x as f64 * growth;
+        worst = worst.max((*got as f64 - want).abs() / want.abs().max(1.0));
+    }
+    assert!(worst < 1e-5, "relative error {worst}");
+}
+
+#[test]
+fn pack_that_disagrees_with_its_graph_is_refused_naming_the_tensor() {
+    let src = util::repo().join("tests/data/packs/iterative-linear");
+    let (_tmp, dir) = util::copy_build(&src);
+    let p = dir.join("pack.json");
+    let text = std::fs::read_to_string(&p).unwrap();
+    let mut j: Value = serde_json::from_str(&text).unwrap();
+    j["graphs"]["encoder"]["outputs"]["cond"]["shape"] = serde_json::json!(["B", 2]);
+    std::fs::write(&p, serde_json::to_vec(&j).unwrap()).unwrap();
+    let pack = Pack::load(&dir).unwrap();
+    let e = Synth::load(pack, Provider::Cpu).err().unwrap().to_string();
+    assert!(
+        e.contains("\"encoder\"") && e.contains("\"cond\"") && e.contains("shape"),
+        "{e}"
+    );
+    // A graph file that does not match its checksum is refused before it is opened.
+    std::fs::write(&p, &text).unwrap();
+    let mut g = std::fs::read(dir.join("velocity.onnx")).unwrap();
+    let last = g.len() - 1;
+    g[last] ^= 1;
+    std::fs::write(dir.join("velocity.onnx"), g).unwrap();
+    let e = Pack::load(&dir).unwrap_err().to_string();
+    assert!(e.contains("velocity") && e.contains("sha256"), "{e}");
+}
+
+#[test]
+fn regenerating_the_packs_gives_the_same_graphs() {
+    let python = util::repo().join("target/pyenv/bin/python");
+    assert!(
+        python.exists(),
+        "run scripts/setup.sh first (it installs the pinned onnx generator)"
+    );
+    let tmp = tempfile::tempdir().unwrap();
+    let status = std::process::Command::new(&python)
+        .arg(util::repo().join("pipelines/tools/make_packs.py"))
+        .arg(tmp.path())
+        .status()
+        .unwrap();
+    assert!(status.success());
+    for rel in ["pipelines/reference", "tests/data/packs/iterative-linear"] {
+        for e in std::fs::read_dir(util::repo().join(rel)).unwrap() {
+            let name = e.unwrap().file_name();
+            let a = std::fs::read(util::repo().join(rel).join(&name)).unwrap();
+            let b = std::fs::read(tmp.path().join(rel).join(&name)).unwrap();
+            assert!(a == b, "{rel}/{name:?} differs from a fresh make_packs.py");
+        }
+    }
+}
