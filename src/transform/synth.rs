@@ -325,7 +325,7 @@ impl Synth {
     pub fn generate_model_rate(
         &mut self,
         episodes: &[Prepared],
-    ) -> Vec<std::result::Result<(Vec<f32>, Vec<WindowRecord>), SynthError>> {
+    ) -> Vec<std::result::Result<ModelAudio, SynthError>> {
         let mut jobs = Vec::new();
         let mut totals = Vec::with_capacity(episodes.len());
         for (e, ep) in episodes.iter().enumerate() {
