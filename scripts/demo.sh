@@ -8,3 +8,5 @@ cargo build --release --locked
 bin=target/release/openx-sound
 "$bin" inspect sample --control-hz 10
 "$bin" plan --manifest manifests/demo.yaml
+"$bin" synth --manifest manifests/demo.yaml --wav-dir out/demo/wav
+echo "listen: out/demo/wav/*.wav (16 kHz, exact length per episode; synth.jsonl has boundaries, seeds, stats)"

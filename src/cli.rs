@@ -50,6 +50,23 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Generate the audio of a manifest's episodes and write one 16 kHz WAV per episode (plus synth.jsonl).
+    Synth {
+        #[arg(long, short)]
+        manifest: PathBuf,
+        /// Folder for the WAV files and synth.jsonl.
+        #[arg(long)]
+        wav_dir: PathBuf,
+        /// Model pack folder (default: the manifest's pipeline.pack, else the embedded reference pack).
+        #[arg(long)]
+        pack: Option<PathBuf>,
+        /// Only the first N episodes of the plan.
+        #[arg(long)]
+        limit: Option<usize>,
+        /// Execution provider: cpu or cuda.
+        #[arg(long, default_value = "cpu")]
+        provider: openx_sound::transform::runtime::Provider,
+    },
     /// Regenerate the embedded sample dataset (rendered scenes with known contact events).
     MakeSample {
         /// Output folder; the build lands in OUT/oxs_tabletop/1.0.0.

@@ -134,6 +134,8 @@ pub struct Manifest {
     pub output: PathBuf,
     pub camera: Option<(String, Pos)>,
     pub pipeline: PipelineSpec,
+    /// `pipeline.pack` resolved against the manifest's folder; `None` = the embedded reference pack.
+    pub pack: Option<PathBuf>,
     pub datasets: Vec<DatasetSpec>,
     /// sha256 of the manifest bytes, for provenance and resume checks.
     pub sha256: String,
@@ -232,6 +234,7 @@ impl Manifest {
             path: path.to_path_buf(),
             output: resolve(&raw.output.value),
             camera: raw.camera.as_ref().map(|c| (c.value.clone(), pos(c))),
+            pack: raw.pipeline.pack.as_deref().map(resolve),
             pipeline: raw.pipeline,
             datasets,
             sha256: hex::encode(sha2::Sha256::digest(text.as_bytes())),

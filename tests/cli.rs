@@ -177,3 +177,62 @@ fn shipped_manifests_parse_and_the_demo_plans() {
         serde_json::json!({"kind": "manifest", "line": 11})
     );
 }
+
+#[test]
+fn synth_writes_exact_length_wavs_for_the_demo() {
+    let tmp = tempfile::tempdir().unwrap();
+    let manifest = util::repo().join("manifests/demo.yaml");
+    let (code, out, err) = util::run(&[
+        "synth",
+        "--manifest",
+        manifest.to_str().unwrap(),
+        "--wav-dir",
+        tmp.path().to_str().unwrap(),
+        "--limit",
+        "3",
+        "-q",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("oxs-reference@1.0.0"), "{out}");
+    let lines: Vec<Value> = std::fs::read_to_string(tmp.path().join("synth.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 3);
+    for l in &lines {
+        let wav = hound::WavReader::open(tmp.path().join(l["wav"].as_str().unwrap())).unwrap();
+        assert_eq!(wav.spec().sample_rate, 16_000);
+        let n = l["samples"].as_u64().unwrap();
+        assert_eq!(wav.duration() as u64, n);
+        let b = l["track"]["boundaries"].as_array().unwrap();
+        assert_eq!(b.last().unwrap().as_u64().unwrap(), n);
+        // 10 Hz: 1600 samples per step exactly.
+        assert_eq!(n % 1600, 0);
+    }
+}
+
+#[test]
+fn missing_onnx_runtime_is_a_clear_error_not_a_panic() {
+    let tmp = tempfile::tempdir().unwrap();
+    let manifest = util::repo().join("manifests/demo.yaml");
+    let out = util::bin()
+        .args([
+            "synth",
+            "--manifest",
+            manifest.to_str().unwrap(),
+            "--wav-dir",
+            tmp.path().to_str().unwrap(),
+            "-q",
+        ])
+        .env("ORT_DYLIB_PATH", "/nonexistent/libonnxruntime.so.1.31.1")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("ORT_DYLIB_PATH") && err.contains("/nonexistent/libonnxruntime.so.1.31.1"),
+        "{err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+}

@@ -478,6 +478,82 @@ impl Iterator for RecordStream<'_> {
     }
 }
 
+/// Reads the one record a plan points at (split, shard, record index, byte offset).
+pub fn read_record(
+    build: &Build,
+    split: &str,
+    shard: usize,
+    record_index: u64,
+    offset: u64,
+) -> Result<RawEpisode, Skip> {
+    let s = build.split(split).ok_or_else(|| {
+        Skip::Shard(ShardError {
+            split: split.into(),
+            index: shard,
+            message: "no such split".into(),
+            file: build.dir.clone(),
+        })
+    })?;
+    let file = s.shards.get(shard).cloned().ok_or_else(|| {
+        Skip::Shard(ShardError {
+            split: split.into(),
+            index: shard,
+            message: "no such shard".into(),
+            file: build.dir.clone(),
+        })
+    })?;
+    let before: u64 = s.shard_lengths[..shard].iter().sum();
+    let source = SourceRef {
+        dataset: build.name.clone(),
+        version: build.version_label().to_string(),
+        split: split.to_string(),
+        shard: file
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default(),
+        shard_index: shard,
+        record_index,
+        offset,
+        index_in_split: before + record_index,
+    };
+    let episode_error = |kind: EpisodeErrorKind| {
+        Skip::Episode(Box::new(EpisodeError {
+            split: split.to_string(),
+            shard: source.shard.clone(),
+            record_index,
+            offset,
+            identity: None,
+            kind,
+            file: file.clone(),
+        }))
+    };
+    let mut reader = RecordReader::open_at(&file, offset, record_index).map_err(|e| {
+        Skip::Shard(ShardError {
+            split: split.into(),
+            index: shard,
+            message: format!("cannot open shard ({e})"),
+            file: file.clone(),
+        })
+    })?;
+    match reader.next_item() {
+        Ok(Some(Item::Record(rec))) => Ok(RawEpisode {
+            source,
+            file: file.clone(),
+            data: rec.data,
+        }),
+        Ok(Some(Item::Bad { error, .. })) => Err(episode_error(EpisodeErrorKind::Record(error))),
+        Ok(None) => Err(episode_error(EpisodeErrorKind::Record(
+            crate::source::tfrecord::RecordError::TruncatedHeader { offset, left: 0 },
+        ))),
+        Err(e) => Err(Skip::Shard(ShardError {
+            split: split.into(),
+            index: shard,
+            message: format!("read error ({e})"),
+            file: file.clone(),
+        })),
+    }
+}
+
 /// Identity keys, most specific first (formats-rlds.md §6).
 const IDENTITY_KEYS: [&str; 3] = [
     "episode_metadata/file_path",

@@ -112,6 +112,18 @@ impl RecordReader<BufReader<File>> {
     }
 }
 
+impl RecordReader<BufReader<File>> {
+    /// Opens a file positioned at a known record (from a plan), so one record is read
+    /// without scanning the ones before it.
+    pub fn open_at(path: &Path, offset: u64, index: u64) -> io::Result<Self> {
+        let mut r = Self::open(path)?;
+        r.inner.seek(SeekFrom::Start(offset))?;
+        r.pos = offset;
+        r.next_index = index;
+        Ok(r)
+    }
+}
+
 impl<R: Read + Seek> RecordReader<R> {
     pub fn new(inner: R, file_len: u64, path: PathBuf) -> Self {
         RecordReader {

@@ -169,23 +169,55 @@ pub enum Dim {
     Symbolic(String),
 }
 
-/// A loaded, checksummed pack.
+/// A loaded, checksummed pack with its graphs in memory (they are small next to the data).
 #[derive(Debug, Clone)]
 pub struct Pack {
+    /// Where it was loaded from (`<embedded>/...` for the built-in reference pack).
     pub dir: PathBuf,
     pub manifest: PackManifest,
     /// sha256 of pack.json, which pins every graph by its own sha256.
     pub sha256: String,
+    graphs: BTreeMap<String, Vec<u8>>,
 }
 
+/// The reference pack, compiled into the binary so the tool runs without the repository.
+const EMBEDDED_MANIFEST: &[u8] = include_bytes!("../../pipelines/reference/pack.json");
+const EMBEDDED_GRAPH: &[u8] = include_bytes!("../../pipelines/reference/reference.onnx");
+
 impl Pack {
+    /// The embedded reference pack (`pipelines/reference`).
+    pub fn embedded() -> Result<Pack> {
+        let dir = PathBuf::from("<embedded>/pipelines/reference");
+        Pack::from_parts(dir, EMBEDDED_MANIFEST, |file| {
+            if file == "reference.onnx" {
+                Ok(EMBEDDED_GRAPH.to_vec())
+            } else {
+                Err(Error::Invalid(format!(
+                    "the embedded pack has no file {file:?}"
+                )))
+            }
+        })
+    }
+
     /// Reads pack.json, checks its structure and every graph file's sha256.
     pub fn load(dir: &Path) -> Result<Pack> {
         let path = dir.join("pack.json");
         let bytes = std::fs::read(&path)
             .map_err(|e| Error::io(e, "cannot read model pack manifest", &path))?;
+        Pack::from_parts(dir.to_path_buf(), &bytes, |file| {
+            let p = dir.join(file);
+            std::fs::read(&p).map_err(|e| Error::io(e, "cannot read a graph of the model pack", &p))
+        })
+    }
+
+    fn from_parts(
+        dir: PathBuf,
+        bytes: &[u8],
+        read: impl Fn(&str) -> Result<Vec<u8>>,
+    ) -> Result<Pack> {
+        let path = dir.join("pack.json");
         let manifest: PackManifest =
-            serde_json::from_slice(&bytes).map_err(|e| Error::json(&e, &path))?;
+            serde_json::from_slice(bytes).map_err(|e| Error::json(&e, &path))?;
         let bad = |m: String| Error::schema(m, &path);
         if manifest.format != PACK_FORMAT || manifest.format_version != PACK_FORMAT_VERSION {
             return Err(bad(format!(
@@ -194,15 +226,9 @@ impl Pack {
             )));
         }
         manifest.check().map_err(bad)?;
+        let mut graphs = BTreeMap::new();
         for (name, g) in &manifest.graphs {
-            let file = dir.join(&g.file);
-            let data = std::fs::read(&file).map_err(|e| {
-                Error::io(
-                    e,
-                    format!("cannot read graph {name:?} of the model pack"),
-                    &file,
-                )
-            })?;
+            let data = read(&g.file)?;
             let sha = hex::encode(Sha256::digest(&data));
             if sha != g.sha256 {
                 return Err(Error::schema(
@@ -210,22 +236,22 @@ impl Pack {
                         "graph {name:?}: sha256 is {sha}, pack.json says {}",
                         g.sha256
                     ),
-                    &file,
+                    dir.join(&g.file),
                 ));
             }
+            graphs.insert(name.clone(), data);
         }
         Ok(Pack {
-            dir: dir.to_path_buf(),
+            dir,
             manifest,
-            sha256: hex::encode(Sha256::digest(&bytes)),
+            sha256: hex::encode(Sha256::digest(bytes)),
+            graphs,
         })
     }
 
-    pub fn graph_path(&self, name: &str) -> Option<PathBuf> {
-        self.manifest
-            .graphs
-            .get(name)
-            .map(|g| self.dir.join(&g.file))
+    /// The checked bytes of one graph.
+    pub fn graph(&self, name: &str) -> Option<&[u8]> {
+        self.graphs.get(name).map(Vec::as_slice)
     }
 
     /// Short label for reports: `id@version (sha256 prefix)`.
@@ -426,6 +452,14 @@ mod tests {
         assert_eq!(p.manifest.video[0].fps, Rate::hz(25));
         let it = Pack::load(&repo().join("tests/data/packs/iterative-linear")).unwrap();
         assert_eq!(it.manifest.iterative.as_ref().unwrap().steps, 10);
+    }
+
+    #[test]
+    fn embedded_pack_is_the_shipped_one() {
+        let e = Pack::embedded().unwrap();
+        let d = Pack::load(&repo().join("pipelines/reference")).unwrap();
+        assert_eq!(e.sha256, d.sha256);
+        assert_eq!(e.graph("model"), d.graph("model"));
     }
 
     #[test]

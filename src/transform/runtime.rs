@@ -169,11 +169,12 @@ fn actual(outlets: &[ort::value::Outlet]) -> Vec<ActualTensor> {
         .collect()
 }
 
-/// Opens one graph of a pack and checks its IO against pack.json. Sessions use one intra-op
+/// Opens one graph of a pack (from its checked bytes; `path` is for messages) and checks its IO against pack.json. Sessions use one intra-op
 /// thread: parallelism is across episodes, and single-threaded kernels keep results
 /// independent of how many threads a machine has.
 pub fn open_session(
     provider: Provider,
+    bytes: &[u8],
     path: &Path,
     graph: &str,
     spec: &GraphSpec,
@@ -191,7 +192,7 @@ pub fn open_session(
         .with_deterministic_compute(true)
         .map_err(|e| fail(e.to_string()))?;
     let session = builder
-        .commit_from_file(path)
+        .commit_from_memory(bytes)
         .map_err(|e| fail(e.to_string()))?;
     check_graph_io(
         graph,

@@ -12,6 +12,8 @@
 //! `sha256(s, w)[..8]` and rand_distr's StandardNormal, so it is reproducible and
 //! independent of other windows and episodes.
 
+use std::time::Instant;
+
 use rand::SeedableRng as _;
 use rand_distr::Distribution as _;
 use sha2::{Digest, Sha256};
@@ -249,11 +251,25 @@ enum Graphs {
     },
 }
 
+/// Time spent per stage since the synthesizer was loaded.
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct StageTimes {
+    /// Building input tensors and noise.
+    pub inputs_s: f64,
+    /// Inside ONNX Runtime.
+    pub model_s: f64,
+    /// Crossfading windows into episode tracks.
+    pub assemble_s: f64,
+    /// Resampling to 16 kHz, fitting to N, checks.
+    pub align_s: f64,
+}
+
 /// A loaded pack with its sessions, ready to generate.
 pub struct Synth {
     pub pack: Pack,
     pub layout: WindowLayout,
     pub provider: Provider,
+    pub times: StageTimes,
     graphs: Graphs,
     aligner: Aligner,
 }
@@ -274,7 +290,10 @@ impl Synth {
         let layout = WindowLayout::for_pack(&pack)?;
         let open = |name: &str| {
             let spec = &pack.manifest.graphs[name];
-            runtime::open_session(provider, &pack.dir.join(&spec.file), name, spec)
+            let bytes = pack.graph(name).ok_or_else(|| {
+                Error::Invalid(format!("pack {} has no graph {name:?}", pack.manifest.id))
+            })?;
+            runtime::open_session(provider, bytes, &pack.dir.join(&spec.file), name, spec)
         };
         let graphs = match pack.manifest.kind {
             PackKind::Oneshot => Graphs::Oneshot {
@@ -290,6 +309,7 @@ impl Synth {
             pack,
             layout,
             provider,
+            times: StageTimes::default(),
             graphs,
             aligner: Aligner::new(),
         })
@@ -310,7 +330,9 @@ impl Synth {
         let raw = self.generate_model_rate(episodes);
         let sr = self.pack.manifest.audio.sample_rate;
         let delay = self.pack.manifest.audio.output_delay_samples;
-        raw.into_iter()
+        let started = Instant::now();
+        let tracks = raw
+            .into_iter()
             .zip(episodes)
             .map(|(r, ep)| {
                 let (audio, windows) = r?;
@@ -318,7 +340,9 @@ impl Synth {
                     .aligner
                     .align(&audio, sr, delay, ep.steps, ep.control, windows)?)
             })
-            .collect()
+            .collect();
+        self.times.align_s += started.elapsed().as_secs_f64();
+        tracks
     }
 
     /// Model-rate audio of each episode (before resampling), with its window records.
@@ -345,7 +369,12 @@ impl Synth {
         let mut failed: Vec<Option<SynthError>> = vec![None; episodes.len()];
         let batch = self.pack.manifest.batch.max;
         for chunk in jobs.chunks(batch) {
-            match self.run_batch(episodes, chunk) {
+            let (started, model_before) = (Instant::now(), self.times.model_s);
+            let result = self.run_batch(episodes, chunk);
+            // Everything in a batch that is not inside ONNX Runtime: tensors, noise, the ODE arithmetic.
+            self.times.inputs_s +=
+                started.elapsed().as_secs_f64() - (self.times.model_s - model_before);
+            match result {
                 Ok(audio) => {
                     for (job, a) in chunk.iter().zip(audio) {
                         outputs[job.episode][job.window] = Some(a);
@@ -382,7 +411,10 @@ impl Synth {
                         }
                     })
                     .collect();
-                Ok((self.layout.assemble(&windows, total), records))
+                let started = Instant::now();
+                let audio = self.layout.assemble(&windows, total);
+                self.times.assemble_s += started.elapsed().as_secs_f64();
+                Ok((audio, records))
             })
             .collect()
     }
@@ -451,7 +483,9 @@ impl Synth {
                 let noise_t = Tensor::from_array((vec![b as i64, noise_len as i64], noise))
                     .map_err(model_err)?;
                 inputs.push((m.noise.input.clone().into(), noise_t.into()));
+                let started = Instant::now();
                 let out = model.run(inputs).map_err(model_err)?;
+                self.times.model_s += started.elapsed().as_secs_f64();
                 extract(&out, "audio", b * ws)?
             }
             Graphs::Iterative {
@@ -466,7 +500,9 @@ impl Synth {
                     .into_iter()
                     .map(|(n, t)| (n.into(), t.into()))
                     .collect();
+                let started = Instant::now();
                 let enc = encoder.run(inputs).map_err(model_err)?;
+                self.times.model_s += started.elapsed().as_secs_f64();
                 let mut conds: Vec<(String, Vec<i64>, Vec<f32>)> = Vec::new();
                 for name in &it.conditions {
                     let (shape, data) = enc[name.as_str()]
@@ -513,7 +549,9 @@ impl Synth {
                             Tensor::from_array((shape, d)).map_err(model_err)?.into(),
                         ));
                     }
+                    let started = Instant::now();
                     let out = velocity.run(inputs).map_err(model_err)?;
+                    self.times.model_s += started.elapsed().as_secs_f64();
                     let v = extract(&out, "v", rows * noise_len)?;
                     let s = it.cfg_scale;
                     for (j, xj) in x.iter_mut().enumerate() {
@@ -527,12 +565,14 @@ impl Synth {
                 }
                 let xt =
                     Tensor::from_array((vec![b as i64, noise_len as i64], x)).map_err(model_err)?;
+                let started = Instant::now();
                 let out = decoder
                     .run(vec![(
                         std::borrow::Cow::from(m.noise.input.clone()),
                         ort::session::SessionInputValue::from(xt),
                     )])
                     .map_err(model_err)?;
+                self.times.model_s += started.elapsed().as_secs_f64();
                 extract(&out, "audio", b * ws)?
             }
         };
