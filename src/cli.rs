@@ -67,6 +67,45 @@ pub enum Command {
         #[arg(long, default_value = "cpu")]
         provider: openx_sound::transform::runtime::Provider,
     },
+    /// Build the dataset a manifest describes: audio for every episode, Parquet shards, dataset.json.
+    ///
+    /// Resumable: rerun the same command after a crash; finished shards are verified and kept.
+    Build {
+        #[arg(long, short)]
+        manifest: PathBuf,
+        /// Worker threads (each with its own model session).
+        #[arg(long, short, default_value_t = 1)]
+        jobs: usize,
+        /// Print the plan instead of building.
+        #[arg(long)]
+        dry_run: bool,
+        /// With --dry-run: the plan as JSON.
+        #[arg(long)]
+        json: bool,
+        /// Model pack folder (default: the manifest's pipeline.pack, else the embedded reference pack).
+        #[arg(long)]
+        pack: Option<PathBuf>,
+        #[arg(long, default_value = "cpu")]
+        provider: openx_sound::transform::runtime::Provider,
+        /// This worker's index (0-based) when several machines share the build.
+        #[arg(long)]
+        worker: Option<usize>,
+        /// Number of workers sharing the build.
+        #[arg(long)]
+        workers: Option<usize>,
+        /// Only verify every worker's shards and write dataset.json.
+        #[arg(long)]
+        finalize: bool,
+    },
+    /// Check a built dataset: checksums, schema, and the time invariants of every episode.
+    Validate { dir: PathBuf },
+    /// Print loader observations (spec §3) for queries in a JSON file, one JSON line each.
+    Observe {
+        dir: PathBuf,
+        /// JSON list of {"episode", "t_k", "tau_sys", "t_win", "prev_t_k", "next_t_k", "packet", "horizon"}.
+        #[arg(long)]
+        queries: PathBuf,
+    },
     /// Regenerate the embedded sample dataset (rendered scenes with known contact events).
     MakeSample {
         /// Output folder; the build lands in OUT/oxs_tabletop/1.0.0.

@@ -6,6 +6,7 @@
 
 pub mod error;
 pub mod inspect;
+pub mod loader;
 pub mod manifest;
 pub mod model;
 pub mod pipeline;

@@ -56,6 +56,9 @@ pub struct PipelineSpec {
     /// Base seed; per-episode seeds derive from it and the episode identity.
     #[serde(default)]
     pub seed: u64,
+    /// Target shard size in MB (default 256).
+    #[serde(default)]
+    pub shard_mb: Option<f64>,
 }
 
 /// Which episodes of a dataset to take. Absent or `all` = every episode.

@@ -183,9 +183,46 @@ impl<'de> serde::Deserialize<'de> for Rate {
     }
 }
 
+/// The delayed step of a decision at `t_k` with delay `tau_sys`: `tbar_k = max(0, t_k - tau_sys)`.
+pub fn delayed_step(t_k: u64, tau_sys: u64) -> u64 {
+    t_k.saturating_sub(tau_sys)
+}
+
+/// Samples of a `t_win`-second window: `N_win = floor(16000 * T_win)`, with `T_win` exact
+/// (seconds as a fraction, e.g. 4 or 0.5).
+pub fn window_samples(t_win: Rate) -> u64 {
+    // Here the "rate" is a duration in seconds; floor(16000 * num / den).
+    (SAMPLE_RATE as u128 * t_win.num() as u128 / t_win.den() as u128) as u64
+}
+
+/// First sample index (may be negative: zero padding) of the audio window ending at the
+/// latest sample of step `tbar`: `A[i] = audio[n_tbar - N_win + 1 + i]`.
+pub fn window_start(n_tbar: u64, n_win: u64) -> i64 {
+    n_tbar as i64 - n_win as i64 + 1
+}
+
+/// Samples that arrived between two delayed boundaries: `audio[n_prev + 1 ..= n_now]`
+/// (from sample 0 when there is no previous decision). Empty when nothing new arrived.
+pub fn stream_range(n_prev: Option<u64>, n_now: u64) -> std::ops::Range<u64> {
+    let start = n_prev.map_or(0, |p| p + 1);
+    start.min(n_now + 1)..n_now + 1
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn vsla_index_rules() {
+        assert_eq!(delayed_step(5, 2), 3);
+        assert_eq!(delayed_step(1, 3), 0);
+        assert_eq!(window_samples("4".parse().unwrap()), 64_000);
+        assert_eq!(window_samples("0.5".parse().unwrap()), 8_000);
+        assert_eq!(window_start(100, 64_000), -63_899);
+        assert_eq!(stream_range(None, 5), 0..6);
+        assert_eq!(stream_range(Some(5), 9), 6..10);
+        assert_eq!(stream_range(Some(9), 9), 10..10);
+    }
 
     #[test]
     fn parses_decimals_exactly() {

@@ -1,5 +1,6 @@
 //! Planning and running builds: manifest → plan → bounded, ordered execution, with progress.
 
+pub mod build;
 pub mod plan;
 pub mod progress;
 pub mod run;

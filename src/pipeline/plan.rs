@@ -39,8 +39,16 @@ pub struct PlannedDataset {
 /// One episode to build.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]
 pub struct WorkUnit {
+    /// Position in the plan; the episode's `episode_index` in the output (skipped episodes leave gaps).
+    pub episode_index: u64,
+    /// Global index of the episode's first step (`index` column), by plan order.
+    pub first_step_index: u64,
     /// Index into `Plan::datasets`.
     pub dataset: usize,
+    /// Output shard of its dataset.
+    pub shard: usize,
+    /// Size of the source record, for shard sizing.
+    pub record_bytes: u64,
     pub split: String,
     pub shard_index: usize,
     pub record_index: u64,
@@ -56,14 +64,29 @@ pub struct WorkUnit {
     pub seed: u64,
 }
 
+/// One output shard: a steps file and an episodes file holding a run of consecutive units.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct ShardPlan {
+    /// Position among all shards of the build (datasets in manifest order).
+    pub ordinal: usize,
+    pub dataset: usize,
+    /// Index among its dataset's shards (in the file name).
+    pub index: usize,
+    /// `Plan::units[units]`.
+    pub units: std::ops::Range<usize>,
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct Plan {
     pub manifest: PathBuf,
     pub manifest_sha256: String,
     pub output: PathBuf,
     pub base_seed: u64,
+    /// Target size of one shard in bytes (source record bytes + 4 bytes per audio sample).
+    pub shard_bytes: u64,
     pub datasets: Vec<PlannedDataset>,
     pub units: Vec<WorkUnit>,
+    pub shards: Vec<ShardPlan>,
 }
 
 impl Plan {
@@ -74,6 +97,7 @@ impl Plan {
                 "name": d.name, "version": d.version, "control_hz": d.control_hz, "camera": d.camera,
             })).collect::<Vec<_>>(),
             "units": self.units,
+            "shards": self.shards,
             "base_seed": self.base_seed,
         });
         hex::encode(Sha256::digest(key.to_string().as_bytes()))
@@ -172,14 +196,57 @@ pub fn plan(manifest: &Manifest, mut on_record: impl FnMut()) -> Result<Plan> {
             ));
         }
     }
+    let shard_bytes =
+        (manifest.pipeline.shard_mb.unwrap_or(DEFAULT_SHARD_MB) * 1e6).max(1.0) as u64;
+    let shards = assign_shards(&mut units, shard_bytes);
     Ok(Plan {
         manifest: manifest.path.clone(),
         manifest_sha256: manifest.sha256.clone(),
         output: manifest.output.clone(),
         base_seed: manifest.pipeline.seed,
+        shard_bytes,
         datasets,
         units,
+        shards,
     })
+}
+
+/// Default target shard size: a few hundred MB keeps files easy to move and row groups
+/// (one episode each) far below the 300 MB the HF viewer accepts.
+pub const DEFAULT_SHARD_MB: f64 = 256.0;
+
+/// Numbers units and cuts them into shards in plan order: a new shard when the dataset
+/// changes or the estimate would pass the target. A pure function of the plan.
+fn assign_shards(units: &mut [WorkUnit], target: u64) -> Vec<ShardPlan> {
+    let mut shards: Vec<ShardPlan> = Vec::new();
+    let mut size = 0u64;
+    let mut step = 0u64;
+    for (i, u) in units.iter_mut().enumerate() {
+        u.episode_index = i as u64;
+        u.first_step_index = step;
+        step += u.num_steps;
+        let est = u.record_bytes + 4 * u.num_samples;
+        let new_shard = match shards.last() {
+            None => true,
+            Some(last) => last.dataset != u.dataset || (size > 0 && size + est > target),
+        };
+        if new_shard {
+            let index = shards.iter().filter(|s| s.dataset == u.dataset).count();
+            shards.push(ShardPlan {
+                ordinal: shards.len(),
+                dataset: u.dataset,
+                index,
+                units: i..i,
+            });
+            size = 0;
+        }
+        size += est;
+        if let Some(last) = shards.last_mut() {
+            last.units.end = i + 1;
+            u.shard = last.index;
+        }
+    }
+    shards
 }
 
 fn plan_dataset(
@@ -247,6 +314,7 @@ fn plan_dataset(
     let mut skipped = Vec::new();
     for item in RecordStream::new(&build, &spec.splits)? {
         on_record();
+        let record_bytes = item.as_ref().map_or(0, |r| r.data.len() as u64);
         let ep = match item
             .and_then(|raw| tfds::decode_episode(&build.schema, raw).map_err(Skip::Episode))
         {
@@ -260,6 +328,10 @@ fn plan_dataset(
         candidates.push(Candidate {
             instruction: ep.instruction(),
             unit: WorkUnit {
+                episode_index: 0,
+                first_step_index: 0,
+                shard: 0,
+                record_bytes,
                 dataset: di,
                 split: ep.source.split.clone(),
                 shard_index: ep.source.shard_index,

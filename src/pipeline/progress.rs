@@ -37,3 +37,62 @@ impl Progress {
         self.bar.finish_and_clear();
     }
 }
+
+/// Build progress: a bar with rate and ETA on a terminal; otherwise a plain log line every
+/// 10 seconds (and at the end), so batch-engine logs stay readable.
+pub struct BuildProgress {
+    bar: ProgressBar,
+    plain: bool,
+    state: std::sync::Mutex<(u64, f64, std::time::Instant)>,
+    total: u64,
+}
+
+impl BuildProgress {
+    pub fn new(total: u64, quiet: bool) -> BuildProgress {
+        use std::io::IsTerminal as _;
+        let tty = std::io::stderr().is_terminal();
+        let bar = ProgressBar::new(total);
+        if quiet || !tty {
+            bar.set_draw_target(ProgressDrawTarget::hidden());
+        } else if let Ok(style) = ProgressStyle::with_template(
+            "{prefix:>10} [{bar:30}] {pos}/{len} episodes {per_sec} eta {eta} {msg}",
+        ) {
+            bar.set_style(style.progress_chars("=> "));
+            bar.set_prefix("build");
+        }
+        BuildProgress {
+            bar,
+            plain: !quiet && !tty,
+            state: std::sync::Mutex::new((0, 0.0, std::time::Instant::now())),
+            total,
+        }
+    }
+
+    fn tick(&self, episodes: u64, seconds: f64) {
+        let mut s = self.state.lock().unwrap_or_else(|e| e.into_inner());
+        s.0 += episodes;
+        s.1 += seconds;
+        self.bar.inc(episodes);
+        self.bar.set_message(format!("{:.0} s of audio", s.1));
+        if self.plain && (s.2.elapsed().as_secs() >= 10 || s.0 == self.total) {
+            eprintln!(
+                "build: {}/{} episodes, {:.0} s of audio",
+                s.0, self.total, s.1
+            );
+            s.2 = std::time::Instant::now();
+        }
+    }
+
+    pub fn finish(&self) {
+        self.bar.finish_and_clear();
+    }
+}
+
+impl crate::pipeline::build::Progress for BuildProgress {
+    fn episode(&self, audio_seconds: f64) {
+        self.tick(1, audio_seconds);
+    }
+    fn shard_kept(&self, episodes: u64) {
+        self.tick(episodes, 0.0);
+    }
+}

@@ -1,0 +1,312 @@
+//! Command implementations: glue between the CLI definitions and the library.
+
+use std::io::Write as _;
+use std::process::ExitCode;
+
+use crate::cli::{Cli, Command};
+use openx_sound::pipeline::{build, plan, progress::Progress, run};
+use openx_sound::sink::wav;
+use openx_sound::transform::{pack::Pack, synth::Synth};
+use openx_sound::{inspect, sample, source::tfds, Error};
+
+pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    let mut out = std::io::stdout().lock();
+    match cli.command {
+        Command::Inspect {
+            path,
+            json,
+            control_hz,
+            max_episodes,
+        } => {
+            let bar = Progress::new("episodes", None, cli.quiet);
+            let report = inspect::inspect(&path, control_hz, max_episodes, || bar.inc())?;
+            bar.finish();
+            if json {
+                serde_json::to_writer_pretty(&mut out, &report)?;
+                writeln!(out)?;
+            } else {
+                write!(out, "{}", report.to_text())?;
+            }
+            let problems = report.builds.iter().any(|b| !b.problems.is_empty());
+            Ok(if problems {
+                ExitCode::from(1)
+            } else {
+                ExitCode::SUCCESS
+            })
+        }
+        Command::Dump { path, split } => {
+            let mut skipped = false;
+            for dir in tfds::discover(&path)? {
+                let build = tfds::Build::open(&dir)?;
+                for item in tfds::RecordStream::new(&build, &split)? {
+                    match item.and_then(|raw| {
+                        tfds::decode_episode(&build.schema, raw).map_err(tfds::Skip::Episode)
+                    }) {
+                        Ok(ep) => writeln!(out, "{}", inspect::dump_episode(&ep))?,
+                        Err(s) => {
+                            skipped = true;
+                            eprintln!("skipped: {s}");
+                        }
+                    }
+                }
+            }
+            Ok(if skipped {
+                ExitCode::from(1)
+            } else {
+                ExitCode::SUCCESS
+            })
+        }
+        Command::Plan { manifest, json } => {
+            let m = openx_sound::manifest::Manifest::load(&manifest)?;
+            let bar = Progress::new("records", None, cli.quiet);
+            let p = plan::plan(&m, || bar.inc())?;
+            bar.finish();
+            if json {
+                serde_json::to_writer_pretty(&mut out, &p)?;
+                writeln!(out)?;
+            } else {
+                write!(out, "{}", p.to_text())?;
+            }
+            let skipped = p.datasets.iter().any(|d| !d.skipped.is_empty());
+            Ok(if skipped {
+                ExitCode::from(1)
+            } else {
+                ExitCode::SUCCESS
+            })
+        }
+        Command::Synth {
+            manifest,
+            wav_dir,
+            pack,
+            limit,
+            provider,
+        } => {
+            let m = openx_sound::manifest::Manifest::load(&manifest)?;
+            let pack = match pack.or(m.pack.clone()) {
+                Some(dir) => Pack::load(&dir)?,
+                None => Pack::embedded()?,
+            };
+            let mut synth = Synth::load(pack, provider)?;
+            let bar = Progress::new("records", None, cli.quiet);
+            let p = plan::plan(&m, || bar.inc())?;
+            bar.finish();
+            std::fs::create_dir_all(&wav_dir)
+                .map_err(|e| Error::io(e, "cannot create the WAV folder", &wav_dir))?;
+            let total = limit.map_or(p.units.len(), |l| l.min(p.units.len()));
+            let bar = Progress::new("episodes", Some(total as u64), cli.quiet);
+            let mut lines = Vec::new();
+            let mut skipped = 0;
+            run::synthesize(&p, &mut synth, limit, |unit, outcome| {
+                bar.inc();
+                let d = &p.datasets[unit.dataset];
+                let name = format!("{}-{}-{:06}.wav", d.name, unit.split, unit.index_in_split);
+                let line = match outcome {
+                    Ok(track) => {
+                        let path = wav_dir.join(&name);
+                        wav::write(&path, &track)
+                            .map_err(|e| Error::io(e, "cannot write WAV", &path))?;
+                        serde_json::json!({"identity": unit.identity, "wav": name, "seed": unit.seed, "samples": track.samples.len(), "track": track})
+                    }
+                    Err(reason) => {
+                        skipped += 1;
+                        eprintln!("skipped {}: {reason}", unit.identity);
+                        serde_json::json!({"identity": unit.identity, "skipped": reason})
+                    }
+                };
+                lines.push(line.to_string());
+                Ok(())
+            })?;
+            bar.finish();
+            lines.push(String::new());
+            openx_sound::sink::atomic::write(
+                &wav_dir.join("synth.jsonl"),
+                lines.join("\n").as_bytes(),
+            )
+            .map_err(|e| Error::io(e, "cannot write synth.jsonl", &wav_dir))?;
+            let (_, runtime) = openx_sound::transform::runtime::environment(provider)?;
+            let summary = serde_json::json!({
+                "pack": {"id": synth.pack.manifest.id, "version": synth.pack.manifest.version, "sha256": synth.pack.sha256, "dir": synth.pack.dir},
+                "runtime": runtime,
+                "manifest_sha256": m.sha256,
+                "plan_hash": p.hash(),
+                "episodes": total,
+                "skipped": skipped,
+                "stage_seconds": synth.times,
+            });
+            let mut bytes = serde_json::to_vec_pretty(&summary)?;
+            bytes.push(b'\n');
+            openx_sound::sink::atomic::write(&wav_dir.join("synth.json"), &bytes)
+                .map_err(|e| Error::io(e, "cannot write synth.json", &wav_dir))?;
+            writeln!(
+                out,
+                "{} episodes -> {} ({} skipped), pack {}",
+                total,
+                wav_dir.display(),
+                skipped,
+                synth.pack.label()
+            )?;
+            Ok(if skipped > 0 {
+                ExitCode::from(1)
+            } else {
+                ExitCode::SUCCESS
+            })
+        }
+        Command::Build {
+            manifest,
+            jobs,
+            dry_run,
+            json,
+            pack,
+            provider,
+            worker,
+            workers,
+            finalize,
+        } => {
+            let m = openx_sound::manifest::Manifest::load(&manifest)?;
+            let bar = Progress::new("planning", None, cli.quiet);
+            let p = plan::plan(&m, || bar.inc())?;
+            bar.finish();
+            if dry_run {
+                if json {
+                    serde_json::to_writer_pretty(&mut out, &p)?;
+                    writeln!(out)?;
+                } else {
+                    write!(out, "{}", p.to_text())?;
+                }
+                return Ok(ExitCode::SUCCESS);
+            }
+            let pack = match pack.or(m.pack.clone()) {
+                Some(dir) => Pack::load(&dir)?,
+                None => Pack::embedded()?,
+            };
+            if finalize {
+                let d = build::finalize(&p, &pack)?;
+                writeln!(
+                    out,
+                    "finalized {}: {} shards, {} episodes, {} skipped",
+                    p.output.display(),
+                    d.shards.len(),
+                    d.episodes.len(),
+                    d.skipped.len()
+                )?;
+                return Ok(if d.skipped.is_empty() {
+                    ExitCode::SUCCESS
+                } else {
+                    ExitCode::from(1)
+                });
+            }
+            let share = build::worker_share(worker, workers, &|k| std::env::var(k).ok())?;
+            let progress = openx_sound::pipeline::progress::BuildProgress::new(
+                p.units.len() as u64,
+                cli.quiet,
+            );
+            let opts = build::BuildOptions {
+                jobs,
+                worker: share,
+                provider,
+            };
+            let outcome = build::build(&p, pack, &opts, &progress)?;
+            progress.finish();
+            for s in &outcome.skipped {
+                eprintln!(
+                    "skipped episode {} ({}): {}",
+                    s.episode_index, s.identity, s.reason
+                );
+            }
+            writeln!(
+                out,
+                "{}: {} shards built, {} kept, {} episodes written, {} skipped{}",
+                outcome.output.display(),
+                outcome.shards_built,
+                outcome.shards_kept,
+                outcome.episodes_written,
+                outcome.skipped.len(),
+                if outcome.finalized {
+                    ", dataset.json written"
+                } else {
+                    " (worker share; run --finalize when all workers are done)"
+                }
+            )?;
+            Ok(if outcome.skipped.is_empty() {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(1)
+            })
+        }
+        Command::Validate { dir } => {
+            let problems = openx_sound::loader::validate(&dir);
+            for p in &problems {
+                writeln!(out, "{p}")?;
+            }
+            if problems.is_empty() {
+                writeln!(out, "{}: valid", dir.display())?;
+                Ok(ExitCode::SUCCESS)
+            } else {
+                writeln!(out, "{}: {} problems", dir.display(), problems.len())?;
+                Ok(ExitCode::from(2))
+            }
+        }
+        Command::Observe { dir, queries } => {
+            let ds = openx_sound::loader::Dataset::open(&dir)?;
+            let qs: Vec<serde_json::Value> = serde_json::from_slice(
+                &std::fs::read(&queries)
+                    .map_err(|e| Error::io(e, "cannot read queries", &queries))?,
+            )?;
+            for q in qs {
+                let e = ds.episode(q["episode"].as_u64().unwrap_or(0))?;
+                let get = |k: &str| q.get(k).and_then(|v| v.as_u64());
+                let query = openx_sound::loader::Query {
+                    t_k: get("t_k").unwrap_or(0),
+                    tau_sys: get("tau_sys").unwrap_or(0),
+                    t_win: q
+                        .get("t_win")
+                        .and_then(|v| {
+                            v.as_str()
+                                .map(str::to_string)
+                                .or_else(|| v.as_f64().map(|f| f.to_string()))
+                        })
+                        .unwrap_or_else(|| "4".into())
+                        .parse()
+                        .map_err(Error::Invalid)?,
+                    prev_t_k: get("prev_t_k"),
+                    next_t_k: get("next_t_k"),
+                    packet: get("packet").unwrap_or(640) as usize,
+                    horizon: get("horizon").unwrap_or(32) as usize,
+                    state_column: None,
+                    action_column: None,
+                    augment: None,
+                };
+                let o = e.observation(&query);
+                let frames: Vec<serde_json::Value> = o
+                    .frames
+                    .iter()
+                    .map(|(k, b)| {
+                        serde_json::json!([
+                            k,
+                            hex::encode(<sha2::Sha256 as sha2::Digest>::digest(b))
+                        ])
+                    })
+                    .collect();
+                writeln!(
+                    out,
+                    "{}",
+                    serde_json::json!({
+                        "episode": e.entry.episode_index, "t_k": o.t_k, "tbar": o.tbar, "frames": frames, "state": o.state, "instruction": o.instruction,
+                        "audio_window": o.audio_window, "packets": o.packets, "packet_samples": o.packet_samples, "future_audio": o.future_audio,
+                        "actions": o.actions, "action_valid": o.action_valid,
+                    })
+                )?;
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::MakeSample { out: dir } => {
+            sample::write(&dir)?;
+            writeln!(
+                out,
+                "wrote {}",
+                dir.join(sample::NAME).join(sample::VERSION).display()
+            )?;
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}

@@ -1,0 +1,620 @@
+//! Reading a finished OpenX-Sound dataset back: episodes and steps by index, and the VSLA observation of spec §3.
+//!
+//! `dataset.json` says where every episode is (shard and row group), so one episode costs
+//! one row group of the episodes file (its audio) and one of the steps file (its frames and
+//! tensors). The index rules come from [`crate::time`], the same code the writer uses.
+
+use std::fs::File;
+use std::path::{Path, PathBuf};
+
+use arrow_array::cast::AsArray;
+use arrow_array::types::{Float32Type, Float64Type, Int64Type, UInt64Type};
+use arrow_array::{Array, RecordBatch};
+use arrow_schema::DataType;
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use rand::SeedableRng as _;
+use rand_distr::Distribution as _;
+
+use crate::error::{Error, Result};
+use crate::sink::dataset::{DatasetManifest, EpisodeEntry};
+use crate::time::{self, Rate, SAMPLE_RATE};
+
+/// Reads one row group of a Parquet file.
+pub fn read_row_group(path: &Path, row_group: usize) -> Result<RecordBatch> {
+    let file = File::open(path).map_err(|e| Error::io(e, "cannot open shard", path))?;
+    let fail = |e: String| Error::schema(format!("row group {row_group}: {e}"), path);
+    let builder =
+        ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| fail(e.to_string()))?;
+    let n = builder.metadata().num_row_groups();
+    if row_group >= n {
+        return Err(fail(format!("the file has only {n} row groups")));
+    }
+    let rows = builder.metadata().row_group(row_group).num_rows() as usize;
+    let schema = builder.schema().clone();
+    let reader = builder
+        .with_row_groups(vec![row_group])
+        .with_batch_size(rows.max(1))
+        .build()
+        .map_err(|e| fail(e.to_string()))?;
+    let batches: Vec<RecordBatch> = reader
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|e| fail(e.to_string()))?;
+    arrow_select_concat(&schema, &batches).map_err(fail)
+}
+
+fn arrow_select_concat(
+    schema: &arrow_schema::SchemaRef,
+    batches: &[RecordBatch],
+) -> std::result::Result<RecordBatch, String> {
+    match batches {
+        [] => Ok(RecordBatch::new_empty(schema.clone())),
+        [one] => Ok(one.clone()),
+        _ => Err("row group was split into several batches".into()),
+    }
+}
+
+/// An opened dataset.
+pub struct Dataset {
+    pub root: PathBuf,
+    pub manifest: DatasetManifest,
+}
+
+/// One episode, read back.
+pub struct EpisodeData {
+    pub entry: EpisodeEntry,
+    pub control: Rate,
+    pub audio: Vec<f32>,
+    pub boundaries: Vec<u64>,
+    pub instruction: Option<String>,
+    /// Every step column (one row per step).
+    pub steps: RecordBatch,
+    /// The episode row (provenance, stats, episode-level source features).
+    pub row: RecordBatch,
+}
+
+impl Dataset {
+    pub fn open(root: &Path) -> Result<Dataset> {
+        Ok(Dataset {
+            root: root.to_path_buf(),
+            manifest: DatasetManifest::read(root)?,
+        })
+    }
+
+    pub fn episodes(&self) -> &[EpisodeEntry] {
+        &self.manifest.episodes
+    }
+
+    /// Reads the episode with this `episode_index`.
+    pub fn episode(&self, episode_index: u64) -> Result<EpisodeData> {
+        let entry = self
+            .manifest
+            .episodes
+            .iter()
+            .find(|e| e.episode_index == episode_index)
+            .cloned()
+            .ok_or_else(|| {
+                Error::Invalid(format!(
+                    "no episode {episode_index} in {}",
+                    self.root.display()
+                ))
+            })?;
+        let shard = self.manifest.shards.get(entry.shard).ok_or_else(|| {
+            Error::Invalid(format!(
+                "episode {episode_index}: shard {} is not listed",
+                entry.shard
+            ))
+        })?;
+        let row = read_row_group(
+            &self.root.join(&shard.episodes.path),
+            entry.row_group as usize,
+        )?;
+        let steps = read_row_group(&self.root.join(&shard.steps.path), entry.row_group as usize)?;
+        let bad = |m: &str| {
+            Error::schema(
+                format!("episode {episode_index}: {m}"),
+                self.root.join(&shard.episodes.path),
+            )
+        };
+        let col = |name: &str| {
+            row.column_by_name(name)
+                .ok_or_else(|| bad(&format!("no column {name}")))
+        };
+        let audio = col("audio")?
+            .as_list_opt::<i32>()
+            .ok_or_else(|| bad("audio is not a list"))?
+            .value(0)
+            .as_primitive_opt::<Float32Type>()
+            .ok_or_else(|| bad("audio is not float32"))?
+            .values()
+            .to_vec();
+        let boundaries = col("audio_boundaries")?
+            .as_list_opt::<i32>()
+            .ok_or_else(|| bad("boundaries"))?
+            .value(0)
+            .as_primitive_opt::<Int64Type>()
+            .ok_or_else(|| bad("boundaries"))?
+            .values()
+            .iter()
+            .map(|&b| b as u64)
+            .collect();
+        let num = col("control_hz_num")?
+            .as_primitive_opt::<Int64Type>()
+            .ok_or_else(|| bad("control_hz_num"))?
+            .value(0) as u64;
+        let den = col("control_hz_den")?
+            .as_primitive_opt::<Int64Type>()
+            .ok_or_else(|| bad("control_hz_den"))?
+            .value(0) as u64;
+        let control = Rate::new(num, den).map_err(|m| bad(&m))?;
+        let instruction = col("instruction")?
+            .as_string_opt::<i32>()
+            .and_then(|s| s.is_valid(0).then(|| s.value(0).to_string()));
+        Ok(EpisodeData {
+            entry,
+            control,
+            audio,
+            boundaries,
+            instruction,
+            steps,
+            row,
+        })
+    }
+}
+
+/// What a loader returns for one decision step (spec §3).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Observation {
+    pub t_k: u64,
+    pub tbar: u64,
+    /// Camera frames of step `tbar`: (column, encoded bytes), every view.
+    pub frames: Vec<(String, Vec<u8>)>,
+    pub state: Option<Vec<f32>>,
+    pub instruction: Option<String>,
+    /// `N_win` samples ending at `n_tbar`, zero-padded before the episode start.
+    pub audio_window: Vec<f32>,
+    /// New samples since the previous decision, in packets of L (the last zero-padded).
+    pub packets: Vec<Vec<f32>>,
+    /// Samples in `packets` that are real audio (the rest of the last packet is padding).
+    pub packet_samples: u64,
+    /// Samples between `tbar_k` and `tbar_{k+1}` (the future-audio target).
+    pub future_audio: Vec<f32>,
+    /// `H` actions from `t_k`; past the episode end they are zeros with `action_valid` false.
+    pub actions: Vec<Vec<f32>>,
+    pub action_valid: Vec<bool>,
+}
+
+/// Parameters of an observation query.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Query {
+    pub t_k: u64,
+    pub tau_sys: u64,
+    /// Window length in seconds (exact), `N_win = floor(16000 * T_win)`.
+    pub t_win: Rate,
+    /// Previous decision step (for streaming packets); `None` = first decision.
+    pub prev_t_k: Option<u64>,
+    /// Next decision step (for the future-audio target); `None` = `t_k + 1`.
+    pub next_t_k: Option<u64>,
+    pub packet: usize,
+    pub horizon: usize,
+    pub state_column: Option<String>,
+    pub action_column: Option<String>,
+    pub augment: Option<Augment>,
+}
+
+impl Query {
+    /// The paper's settings: T_win = 4 s, L = 640, H = 32.
+    pub fn paper(t_k: u64, tau_sys: u64) -> Query {
+        Query {
+            t_k,
+            tau_sys,
+            t_win: Rate::hz(4),
+            prev_t_k: t_k.checked_sub(1),
+            next_t_k: None,
+            packet: 640,
+            horizon: 32,
+            state_column: None,
+            action_column: None,
+            augment: None,
+        }
+    }
+}
+
+/// Seeded training augmentation of the audio window (spec §3): additive white noise at an SNR
+/// drawn from `snr_db`, then a gain drawn from `gain_db`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Augment {
+    pub seed: u64,
+    pub snr_db: (f32, f32),
+    pub gain_db: (f32, f32),
+}
+
+impl Augment {
+    pub fn paper(seed: u64) -> Augment {
+        Augment {
+            seed,
+            snr_db: (0.0, 20.0),
+            gain_db: (-6.0, 6.0),
+        }
+    }
+
+    /// Applies the augmentation; returns the drawn (snr_db, gain_db).
+    pub fn apply(&self, x: &mut [f32]) -> (f32, f32) {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(self.seed);
+        let snr = rand_distr::Uniform::new_inclusive(self.snr_db.0, self.snr_db.1)
+            .map(|u| u.sample(&mut rng))
+            .unwrap_or(self.snr_db.0);
+        let gain = rand_distr::Uniform::new_inclusive(self.gain_db.0, self.gain_db.1)
+            .map(|u| u.sample(&mut rng))
+            .unwrap_or(self.gain_db.0);
+        let power = x.iter().map(|&v| v as f64 * v as f64).sum::<f64>() / x.len().max(1) as f64;
+        let sigma = (power / 10f64.powf(snr as f64 / 10.0)).sqrt() as f32;
+        let g = 10f32.powf(gain / 20.0);
+        for v in x.iter_mut() {
+            let n: f32 = rand_distr::StandardNormal.sample(&mut rng);
+            *v = (*v + sigma * n) * g;
+        }
+        (snr, gain)
+    }
+}
+
+/// Float values of a step column at row `t` (scalar, fixed-size or variable list of f32/f64/i64/bool).
+pub fn step_floats(batch: &RecordBatch, column: &str, t: usize) -> Option<Vec<f32>> {
+    let arr = batch.column_by_name(column)?;
+    if t >= arr.len() {
+        return None;
+    }
+    let one = match arr.data_type() {
+        DataType::FixedSizeList(_, _) => arr.as_fixed_size_list().value(t),
+        DataType::List(_) => arr.as_list::<i32>().value(t),
+        _ => arr.slice(t, 1),
+    };
+    Some(match one.data_type() {
+        DataType::Float32 => one.as_primitive::<Float32Type>().values().to_vec(),
+        DataType::Float64 => one
+            .as_primitive::<Float64Type>()
+            .values()
+            .iter()
+            .map(|&v| v as f32)
+            .collect(),
+        DataType::Int64 => one
+            .as_primitive::<Int64Type>()
+            .values()
+            .iter()
+            .map(|&v| v as f32)
+            .collect(),
+        DataType::UInt64 => one
+            .as_primitive::<UInt64Type>()
+            .values()
+            .iter()
+            .map(|&v| v as f32)
+            .collect(),
+        DataType::Boolean => one
+            .as_boolean()
+            .iter()
+            .map(|b| b.map_or(0.0, |b| b as u8 as f32))
+            .collect(),
+        _ => return None,
+    })
+}
+
+impl EpisodeData {
+    pub fn num_steps(&self) -> u64 {
+        self.entry.num_steps
+    }
+
+    /// Encoded frames of every camera view at step `t`.
+    pub fn frames(&self, t: usize) -> Vec<(String, Vec<u8>)> {
+        let mut out = Vec::new();
+        for (i, f) in self.steps.schema().fields().iter().enumerate() {
+            if let DataType::Struct(_) = f.data_type() {
+                let s = self.steps.column(i).as_struct();
+                if let Some(bytes) = s
+                    .column_by_name("bytes")
+                    .and_then(|b| b.as_binary_opt::<i32>())
+                {
+                    if t < bytes.len() {
+                        out.push((f.name().clone(), bytes.value(t).to_vec()));
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    fn default_state_column(&self) -> Option<String> {
+        [
+            "observation.state",
+            "observation.robot_state",
+            "observation.joint_states",
+            "observation.robot_obs",
+        ]
+        .into_iter()
+        .find(|c| self.steps.column_by_name(c).is_some())
+        .map(str::to_string)
+    }
+
+    /// Actions of step `t`: the `action` column, or all `action.*` columns concatenated in name order.
+    fn action(&self, column: Option<&str>, t: usize) -> Option<Vec<f32>> {
+        if let Some(c) = column {
+            return step_floats(&self.steps, c, t);
+        }
+        if self.steps.column_by_name("action").is_some() {
+            return step_floats(&self.steps, "action", t);
+        }
+        let mut names: Vec<String> = self
+            .steps
+            .schema()
+            .fields()
+            .iter()
+            .map(|f| f.name().clone())
+            .filter(|n| n.starts_with("action."))
+            .collect();
+        names.sort();
+        if names.is_empty() {
+            return None;
+        }
+        Some(
+            names
+                .iter()
+                .flat_map(|n| step_floats(&self.steps, n, t).unwrap_or_default())
+                .collect(),
+        )
+    }
+
+    /// `audio[range]` with zeros outside the track.
+    fn audio_span(&self, start: i64, len: u64) -> Vec<f32> {
+        (0..len as i64)
+            .map(|i| {
+                let n = start + i;
+                if n < 0 {
+                    0.0
+                } else {
+                    self.audio.get(n as usize).copied().unwrap_or(0.0)
+                }
+            })
+            .collect()
+    }
+
+    /// The observation at decision step `q.t_k` (spec §3).
+    pub fn observation(&self, q: &Query) -> Observation {
+        let last = self.num_steps().saturating_sub(1);
+        let t_k = q.t_k.min(last);
+        let tbar = time::delayed_step(t_k, q.tau_sys);
+        let n = |t: u64| self.control.sample_index(t);
+        let n_win = time::window_samples(q.t_win);
+        let mut audio_window = self.audio_span(time::window_start(n(tbar), n_win), n_win);
+        if let Some(a) = &q.augment {
+            a.apply(&mut audio_window);
+        }
+        let n_prev = q
+            .prev_t_k
+            .map(|p| n(time::delayed_step(p.min(last), q.tau_sys)));
+        let stream = time::stream_range(n_prev, n(tbar));
+        let fresh = self.audio_span(stream.start as i64, stream.end - stream.start);
+        let packets: Vec<Vec<f32>> = fresh
+            .chunks(q.packet.max(1))
+            .map(|c| {
+                let mut p = c.to_vec();
+                p.resize(q.packet.max(1), 0.0);
+                p
+            })
+            .collect();
+        let next = q.next_t_k.unwrap_or(t_k + 1).min(last);
+        let future = time::stream_range(
+            Some(n(tbar)),
+            n(time::delayed_step(next, q.tau_sys)).max(n(tbar)),
+        );
+        let future_audio = self.audio_span(future.start as i64, future.end - future.start);
+        let mut actions = Vec::with_capacity(q.horizon);
+        let mut action_valid = Vec::with_capacity(q.horizon);
+        let width = self
+            .action(q.action_column.as_deref(), 0)
+            .map_or(0, |a| a.len());
+        for h in 0..q.horizon as u64 {
+            let t = t_k + h;
+            match (t <= last)
+                .then(|| self.action(q.action_column.as_deref(), t as usize))
+                .flatten()
+            {
+                Some(a) => {
+                    actions.push(a);
+                    action_valid.push(true);
+                }
+                None => {
+                    actions.push(vec![0.0; width]);
+                    action_valid.push(false);
+                }
+            }
+        }
+        let state_col = q
+            .state_column
+            .clone()
+            .or_else(|| self.default_state_column());
+        Observation {
+            t_k,
+            tbar,
+            frames: self.frames(tbar as usize),
+            state: state_col.and_then(|c| step_floats(&self.steps, &c, tbar as usize)),
+            instruction: self.instruction.clone(),
+            audio_window,
+            packets,
+            packet_samples: stream.end - stream.start,
+            future_audio,
+            actions,
+            action_valid,
+        }
+    }
+}
+
+/// Every problem `validate` finds in a dataset directory (empty = valid).
+pub fn validate(root: &Path) -> Vec<String> {
+    let mut problems = Vec::new();
+    let m = match DatasetManifest::read(root) {
+        Ok(m) => m,
+        Err(e) => return vec![format!("dataset.json: {e}")],
+    };
+    if m.schema_version != crate::sink::parquet::SCHEMA_VERSION {
+        problems.push(format!(
+            "dataset.json: schema version {} is not {}",
+            m.schema_version,
+            crate::sink::parquet::SCHEMA_VERSION
+        ));
+    }
+    if m.sample_rate != SAMPLE_RATE {
+        problems.push(format!(
+            "dataset.json: sample rate {} is not {SAMPLE_RATE}",
+            m.sample_rate
+        ));
+    }
+    let mut shard_ok = vec![true; m.shards.len()];
+    for (si, s) in m.shards.iter().enumerate() {
+        for f in [&s.steps, &s.episodes] {
+            let path = root.join(&f.path);
+            match crate::pipeline::build::hash_file(&path) {
+                Err(e) => {
+                    problems.push(format!("{}: missing or unreadable ({e})", f.path));
+                    shard_ok[si] = false;
+                    continue;
+                }
+                Ok((sha, n)) => {
+                    if n != f.bytes {
+                        problems.push(format!(
+                            "{}: {n} bytes, dataset.json says {}",
+                            f.path, f.bytes
+                        ));
+                    }
+                    if sha != f.sha256 {
+                        problems.push(format!(
+                            "{}: sha256 {sha} does not match dataset.json ({})",
+                            f.path, f.sha256
+                        ));
+                        shard_ok[si] = false;
+                    }
+                }
+            }
+            match File::open(&path)
+                .map_err(|e| e.to_string())
+                .and_then(|file| {
+                    ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| e.to_string())
+                }) {
+                Err(e) => {
+                    problems.push(format!("{}: not a readable Parquet file ({e})", f.path));
+                    shard_ok[si] = false;
+                }
+                Ok(b) => {
+                    let rows = b.metadata().file_metadata().num_rows() as u64;
+                    let groups = b.metadata().num_row_groups() as u64;
+                    if rows != f.rows || groups != f.row_groups {
+                        problems.push(format!(
+                            "{}: {rows} rows in {groups} row groups, dataset.json says {} in {}",
+                            f.path, f.rows, f.row_groups
+                        ));
+                    }
+                    let meta = b
+                        .schema()
+                        .metadata()
+                        .get(crate::sink::parquet::META_KEY)
+                        .cloned()
+                        .unwrap_or_default();
+                    if !meta.contains(crate::sink::parquet::SCHEMA_VERSION) {
+                        problems.push(format!(
+                            "{}: schema metadata does not name {}",
+                            f.path,
+                            crate::sink::parquet::SCHEMA_VERSION
+                        ));
+                    }
+                }
+            }
+        }
+    }
+    let ds = Dataset {
+        root: root.to_path_buf(),
+        manifest: m.clone(),
+    };
+    let mut per_shard_rows = vec![0u64; m.shards.len()];
+    for e in &m.episodes {
+        if m.shards.get(e.shard).is_none() {
+            problems.push(format!(
+                "episode {}: shard {} is not listed",
+                e.episode_index, e.shard
+            ));
+            continue;
+        }
+        per_shard_rows[e.shard] += 1;
+        if !shard_ok[e.shard] {
+            continue;
+        }
+        let at = format!("episode {} ({})", e.episode_index, e.identity);
+        let ep = match ds.episode(e.episode_index) {
+            Ok(ep) => ep,
+            Err(err) => {
+                problems.push(format!("{at}: {err}"));
+                continue;
+            }
+        };
+        let want_n = ep.control.track_len(e.num_steps);
+        if e.num_samples != want_n || ep.audio.len() as u64 != want_n {
+            problems.push(format!("{at}: audio has {} samples, dataset.json says {}, the time rule gives N = {want_n}", ep.audio.len(), e.num_samples));
+        }
+        let want_b: Vec<u64> = (0..=e.num_steps)
+            .map(|t| ep.control.sample_index(t))
+            .collect();
+        if ep.boundaries != want_b {
+            problems.push(format!(
+                "{at}: step boundaries differ from n_t = floor(t * 16000 / f_c)"
+            ));
+        }
+        if ep.steps.num_rows() as u64 != e.num_steps {
+            problems.push(format!(
+                "{at}: {} step rows, expected {}",
+                ep.steps.num_rows(),
+                e.num_steps
+            ));
+        }
+        let ints = |c: &str| {
+            ep.steps
+                .column_by_name(c)
+                .and_then(|a| {
+                    a.as_primitive_opt::<Int64Type>()
+                        .map(|p| p.values().to_vec())
+                })
+                .unwrap_or_default()
+        };
+        let (starts, ends, frames, idx) = (
+            ints("audio_start"),
+            ints("audio_end"),
+            ints("frame_index"),
+            ints("episode_index"),
+        );
+        let ok = starts.len() as u64 == e.num_steps
+            && (0..e.num_steps as usize).all(|t| {
+                starts[t] as u64 == want_b[t]
+                    && ends[t] as u64 == want_b[t + 1]
+                    && frames[t] == t as i64
+                    && idx[t] == e.episode_index as i64
+            });
+        if !ok {
+            problems.push(format!("{at}: steps table episode_index/frame_index/audio_start/audio_end do not match the boundaries"));
+        }
+        if let Some(src) = ep
+            .row
+            .column_by_name("source_sha256")
+            .and_then(|c| c.as_string_opt::<i32>())
+        {
+            if src.value(0) != e.source_sha256 {
+                problems.push(format!(
+                    "{at}: source sha256 in the shard differs from dataset.json"
+                ));
+            }
+        }
+    }
+    for (si, s) in m.shards.iter().enumerate() {
+        if shard_ok[si] && per_shard_rows[si] != s.episodes.rows {
+            problems.push(format!(
+                "{}: holds {} episodes, dataset.json lists {} for it",
+                s.episodes.path, s.episodes.rows, per_shard_rows[si]
+            ));
+        }
+    }
+    problems
+}

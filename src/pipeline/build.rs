@@ -1,0 +1,705 @@
+//! `openx-sound build`: plan → parallel synthesis → ordered shard writing → receipts → dataset.json, resumable.
+//!
+//! * The output directory records what it is a build of (`build.json`: plan hash, manifest
+//!   and pack hashes). A rerun with anything different is refused, never mixed.
+//! * A shard is finished when its receipt exists and both files match the receipt's sha256;
+//!   finished shards are kept, anything else is rebuilt from scratch. Files appear under their
+//!   final names only when complete, so a kill at any point leaves a resumable state.
+//! * Work is split into tasks of one batch each (consecutive episodes of one shard, at most the
+//!   pack's batch size): a pure function of the plan, so output bytes do not depend on `--jobs`.
+//! * `--worker I --workers N` builds only shards with `ordinal % N == I`; `finalize` checks every
+//!   receipt and writes dataset.json, so N workers + finalize equal one process.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use crate::error::{Error, Result};
+use crate::model::{AudioTrack, Episode};
+use crate::pipeline::plan::{Plan, ShardPlan, WorkUnit};
+use crate::pipeline::run;
+use crate::sink::dataset::{
+    self, BuildIdentity, DatasetEntry, DatasetManifest, EpisodeAudio, EpisodeEntry, ShardEntry,
+    ShardReceipt, SkippedEntry,
+};
+use crate::sink::parquet::{self, EpisodeRow, FileSummary, ShardWriter, SinkError, TableSchemas};
+use crate::source::tfds::{self, Build};
+use crate::transform::pack::Pack;
+use crate::transform::runtime::Provider;
+use crate::transform::synth::{Prepared, StageTimes, Synth};
+
+#[derive(Debug, Clone)]
+pub struct BuildOptions {
+    pub jobs: usize,
+    /// `(worker, workers)`: build only this worker's share and do not finalize.
+    pub worker: Option<(usize, usize)>,
+    pub provider: Provider,
+}
+
+/// Which share of a multi-machine build this process runs: explicit flags win, then Slurm job
+/// arrays (`SLURM_ARRAY_TASK_ID` / `_COUNT` / `_MIN` / `_MAX`), then Kubernetes Indexed Jobs
+/// (`JOB_COMPLETION_INDEX`, with the count in `OXS_WORKERS`). `None` = the whole build.
+pub fn worker_share(
+    worker: Option<usize>,
+    workers: Option<usize>,
+    env: &dyn Fn(&str) -> Option<String>,
+) -> Result<Option<(usize, usize)>> {
+    let num = |k: &str| -> Result<Option<usize>> {
+        env(k)
+            .map(|v| {
+                v.trim()
+                    .parse::<usize>()
+                    .map_err(|_| Error::Invalid(format!("{k}={v:?} is not a number")))
+            })
+            .transpose()
+    };
+    let share = match (worker, workers) {
+        (Some(i), Some(n)) => Some((i, n)),
+        (None, None) => {
+            if let Some(id) = num("SLURM_ARRAY_TASK_ID")? {
+                let count = num("SLURM_ARRAY_TASK_COUNT")?.ok_or_else(|| {
+                    Error::Invalid(
+                        "SLURM_ARRAY_TASK_ID is set but SLURM_ARRAY_TASK_COUNT is not".into(),
+                    )
+                })?;
+                let min = num("SLURM_ARRAY_TASK_MIN")?.unwrap_or(0);
+                let max = num("SLURM_ARRAY_TASK_MAX")?.unwrap_or(min + count.saturating_sub(1));
+                // Worker index = task id - min, which is only a dense 0..N-1 share for a dense array.
+                if max + 1 - min != count {
+                    return Err(Error::Invalid(format!(
+                        "the Slurm array is not dense (ids {min}..={max}, {count} tasks); submit it as --array=0-{}",
+                        count.saturating_sub(1)
+                    )));
+                }
+                Some((id - min, count))
+            } else if let Some(i) = num("JOB_COMPLETION_INDEX")? {
+                let n = num("OXS_WORKERS")?.ok_or_else(|| Error::Invalid("JOB_COMPLETION_INDEX is set but OXS_WORKERS (the job's completions) is not".into()))?;
+                Some((i, n))
+            } else {
+                None
+            }
+        }
+        _ => return Err(Error::Invalid("--worker and --workers go together".into())),
+    };
+    if let Some((i, n)) = share {
+        if n == 0 || i >= n {
+            return Err(Error::Invalid(format!(
+                "worker {i} of {n} is not a valid share"
+            )));
+        }
+    }
+    Ok(share)
+}
+
+/// Per-stage wall time summed over workers, plus counts, for the report.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct BuildTimes {
+    pub read_decode_s: f64,
+    pub frame_prep_s: f64,
+    pub synth: StageTimesSum,
+    pub write_s: f64,
+    pub wall_s: f64,
+}
+
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct StageTimesSum {
+    pub inputs_s: f64,
+    pub model_s: f64,
+    pub assemble_s: f64,
+    pub align_s: f64,
+}
+
+impl StageTimesSum {
+    fn add(&mut self, t: &StageTimes) {
+        self.inputs_s += t.inputs_s;
+        self.model_s += t.model_s;
+        self.assemble_s += t.assemble_s;
+        self.align_s += t.align_s;
+    }
+}
+
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct BuildOutcome {
+    pub output: PathBuf,
+    pub shards_built: usize,
+    pub shards_kept: usize,
+    pub episodes_written: u64,
+    pub skipped: Vec<SkippedEntry>,
+    pub finalized: bool,
+    pub times: BuildTimes,
+}
+
+/// Progress callbacks: episodes done (written or skipped) and audio seconds written.
+pub trait Progress: Sync {
+    fn episode(&self, _audio_seconds: f64) {}
+    fn shard_kept(&self, _episodes: u64) {}
+}
+
+impl Progress for () {}
+
+pub fn identity(plan: &Plan, pack: &Pack) -> BuildIdentity {
+    BuildIdentity {
+        schema_version: parquet::SCHEMA_VERSION.to_string(),
+        plan_hash: plan.hash(),
+        manifest_sha256: plan.manifest_sha256.clone(),
+        pack_id: pack.manifest.id.clone(),
+        pack_version: pack.manifest.version.clone(),
+        pack_sha256: pack.sha256.clone(),
+        shards: plan.shards.len(),
+    }
+}
+
+/// Checks or records what `out` is a build of.
+fn claim_output(out: &Path, id: &BuildIdentity) -> Result<()> {
+    std::fs::create_dir_all(out)
+        .map_err(|e| Error::io(e, "cannot create the output directory", out))?;
+    let path = out.join(dataset::BUILD_FILE);
+    if path.exists() {
+        let have: BuildIdentity = dataset::read_json(&path)?;
+        if &have != id {
+            let what = if have.plan_hash != id.plan_hash {
+                "the manifest's plan (datasets, selection, seed or shard size) changed"
+            } else {
+                "the model pack changed"
+            };
+            return Err(Error::Invalid(format!(
+                "{} already holds a different build ({what}: plan {} vs {}, pack {} vs {}); refusing to mix them. \
+                 Use a new output directory, or delete this one to rebuild.",
+                out.display(),
+                &have.plan_hash[..12],
+                &id.plan_hash[..12],
+                &have.pack_sha256[..12],
+                &id.pack_sha256[..12]
+            )));
+        }
+        return Ok(());
+    }
+    dataset::write_json(&path, id)
+}
+
+/// Removes partial files a killed run left behind (they are never finished output).
+fn remove_partials(out: &Path) -> Result<()> {
+    let data = out.join("data");
+    let Ok(dirs) = std::fs::read_dir(&data) else {
+        return Ok(());
+    };
+    for d in dirs.filter_map(|e| e.ok()) {
+        let Ok(files) = std::fs::read_dir(d.path()) else {
+            continue;
+        };
+        for f in files.filter_map(|e| e.ok()) {
+            if f.file_name().to_string_lossy().ends_with(".partial") {
+                std::fs::remove_file(f.path())
+                    .map_err(|e| Error::io(e, "cannot remove a partial file", f.path()))?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// sha256 and size of a file, streaming.
+pub fn hash_file(path: &Path) -> std::io::Result<(String, u64)> {
+    use sha2::Digest as _;
+    use std::io::Read as _;
+    let mut f = std::fs::File::open(path)?;
+    let mut h = sha2::Sha256::new();
+    let mut buf = vec![0u8; 1 << 20];
+    let mut n = 0u64;
+    loop {
+        let k = f.read(&mut buf)?;
+        if k == 0 {
+            break;
+        }
+        h.update(&buf[..k]);
+        n += k as u64;
+    }
+    Ok((hex::encode(h.finalize()), n))
+}
+
+fn file_matches(out: &Path, f: &FileSummary) -> bool {
+    hash_file(&out.join(&f.path)).is_ok_and(|(sha, n)| sha == f.sha256 && n == f.bytes)
+}
+
+/// The receipt of a finished shard, if the shard is really finished.
+fn finished(out: &Path, plan_hash: &str, name: &str, shard: &ShardPlan) -> Option<ShardReceipt> {
+    let r: ShardReceipt =
+        dataset::read_json(&out.join(dataset::receipt_path(name, shard.index))).ok()?;
+    (r.plan_hash == plan_hash
+        && r.ordinal == shard.ordinal
+        && file_matches(out, &r.steps)
+        && file_matches(out, &r.episodes))
+    .then_some(r)
+}
+
+/// One task: one batch of consecutive units of one shard.
+struct Task {
+    units: std::ops::Range<usize>,
+}
+
+/// The shard the ordered writer is filling.
+struct OpenShard {
+    ordinal: usize,
+    writer: ShardWriter,
+    written: Vec<EpisodeEntry>,
+    skipped: Vec<SkippedEntry>,
+    audio: Vec<EpisodeAudio>,
+}
+
+type TaskResult = Vec<(usize, std::result::Result<(Episode, AudioTrack), String>)>;
+
+struct Worker {
+    synth: Synth,
+    builds: Vec<Build>,
+    read_s: f64,
+    prep_s: f64,
+}
+
+/// Builds this process's share of the plan's shards; finalizes unless it is one of several workers.
+pub fn build(
+    plan: &Plan,
+    pack: Pack,
+    opts: &BuildOptions,
+    progress: &dyn Progress,
+) -> Result<BuildOutcome> {
+    let started = Instant::now();
+    let out = plan.output.clone();
+    let id = identity(plan, &pack);
+    claim_output(&out, &id)?;
+    remove_partials(&out)?;
+    let (me, of) = opts.worker.unwrap_or((0, 1));
+    if of == 0 || me >= of {
+        return Err(Error::Invalid(format!(
+            "worker {me} of {of} is not a valid share"
+        )));
+    }
+    let plan_hash = id.plan_hash.clone();
+    let mine: Vec<&ShardPlan> = plan
+        .shards
+        .iter()
+        .filter(|s| s.ordinal % of == me)
+        .collect();
+    let mut todo: Vec<&ShardPlan> = Vec::new();
+    let mut kept = 0;
+    for s in &mine {
+        match finished(&out, &plan_hash, &plan.datasets[s.dataset].name, s) {
+            Some(r) => {
+                kept += 1;
+                progress.shard_kept((r.written.len() + r.skipped.len()) as u64);
+            }
+            None => todo.push(s),
+        }
+    }
+    let batch = pack.manifest.batch.max;
+    let tasks: Vec<Task> = todo
+        .iter()
+        .flat_map(|s| {
+            let (a, b) = (s.units.start, s.units.end);
+            (a..b).step_by(batch).map(move |i| Task {
+                units: i..(i + batch).min(b),
+            })
+        })
+        .collect();
+    // Every worker owns its sessions (ort's `run` needs `&mut`); all are created before any
+    // work starts, so a missing runtime or a bad pack fails here, cleanly.
+    let jobs = opts.jobs.max(1).min(tasks.len().max(1));
+    let builds = || {
+        plan.datasets
+            .iter()
+            .map(|d| Build::open(&d.dir))
+            .collect::<Result<Vec<_>>>()
+    };
+    let workers = (0..jobs)
+        .map(|_| {
+            Ok(Worker {
+                synth: Synth::load(pack.clone(), opts.provider)?,
+                builds: builds()?,
+                read_s: 0.0,
+                prep_s: 0.0,
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let schemas: Vec<TableSchemas> = plan
+        .datasets
+        .iter()
+        .map(|d| {
+            let b = Build::open(&d.dir)?;
+            TableSchemas::new(&b.schema, &d.name, &d.version, d.control_hz)
+                .map_err(|m| Error::schema(m, d.dir.join("features.json")))
+        })
+        .collect::<Result<_>>()?;
+    let shard_ends: std::collections::BTreeMap<usize, usize> =
+        todo.iter().map(|s| (s.ordinal, s.units.end)).collect();
+    let mut unit_shard = vec![0usize; plan.units.len()];
+    for s in &plan.shards {
+        unit_shard[s.units.clone()].fill(s.ordinal);
+    }
+    let mut times = BuildTimes::default();
+    let mut current: Option<OpenShard> = None;
+    let mut written = 0u64;
+    let mut skipped_all = Vec::new();
+    let work = |w: &mut Worker, task: Task| -> TaskResult {
+        let mut eps = Vec::new();
+        let mut prepared = Vec::new();
+        let mut slots = Vec::new();
+        for ui in task.units.clone() {
+            let unit = &plan.units[ui];
+            let d = &plan.datasets[unit.dataset];
+            let t0 = Instant::now();
+            let ep = tfds::read_record(
+                &w.builds[unit.dataset],
+                &unit.split,
+                unit.shard_index,
+                unit.record_index,
+                unit.offset,
+            )
+            .map_err(|s| s.to_string())
+            .and_then(|raw| {
+                tfds::decode_episode(&w.builds[unit.dataset].schema, raw).map_err(|e| e.to_string())
+            })
+            .and_then(|ep| check_unit(&ep, unit).map(|()| ep));
+            let t1 = Instant::now();
+            w.read_s += (t1 - t0).as_secs_f64();
+            let p = ep.and_then(|ep| {
+                let p =
+                    Prepared::from_episode(&ep, &d.camera, d.control_hz, unit.seed, &w.synth.pack)
+                        .map_err(|e| format!("{}: {e}", ep.source))?;
+                Ok((ep, p))
+            });
+            w.prep_s += t1.elapsed().as_secs_f64();
+            match p {
+                Ok((ep, p)) => {
+                    slots.push((ui, Ok(eps.len())));
+                    eps.push(Some(ep));
+                    prepared.push(p);
+                }
+                Err(e) => slots.push((ui, Err(e))),
+            }
+        }
+        let mut tracks: Vec<Option<std::result::Result<AudioTrack, String>>> = w
+            .synth
+            .generate(&prepared)
+            .into_iter()
+            .map(|r| Some(r.map_err(|e| e.to_string())))
+            .collect();
+        drop(prepared);
+        slots
+            .into_iter()
+            .map(|(ui, slot)| {
+                let r = slot.and_then(|i| {
+                    let track = tracks[i]
+                        .take()
+                        .unwrap_or_else(|| Err("no result".into()))?;
+                    let ep = eps[i].take().ok_or("no episode")?;
+                    Ok((ep, track))
+                });
+                (ui, r)
+            })
+            .collect()
+    };
+    let shard_of = |ordinal: usize| &plan.shards[ordinal];
+    let sink = |_: usize, results: TaskResult| -> Result<()> {
+        let t0 = Instant::now();
+        for (ui, r) in results {
+            let unit = &plan.units[ui];
+            let d = &plan.datasets[unit.dataset];
+            let ordinal = unit_shard[ui];
+            if current.as_ref().is_none_or(|c| c.ordinal != ordinal) {
+                let sp = shard_of(ordinal);
+                let w = ShardWriter::create(&out, &d.name, sp.index, schemas[unit.dataset].clone())
+                    .map_err(sink_error)?;
+                current = Some(OpenShard {
+                    ordinal,
+                    writer: w,
+                    written: Vec::new(),
+                    skipped: Vec::new(),
+                    audio: Vec::new(),
+                });
+            }
+            let Some(OpenShard {
+                writer: w,
+                written: ok,
+                skipped: bad,
+                audio,
+                ..
+            }) = current.as_mut()
+            else {
+                continue;
+            };
+            let skip = |reason: String| SkippedEntry {
+                episode_index: unit.episode_index,
+                dataset: d.name.clone(),
+                identity: unit.identity.clone(),
+                reason,
+            };
+            match r {
+                Ok((ep, track)) => {
+                    let row = EpisodeRow {
+                        episode_index: unit.episode_index as i64,
+                        first_step_index: unit.first_step_index as i64,
+                        dataset: &d.name,
+                        dataset_version: &d.version,
+                        control: d.control_hz,
+                        camera: &d.camera,
+                        pack_id: &pack.manifest.id,
+                        pack_version: &pack.manifest.version,
+                        pack_sha256: &pack.sha256,
+                        seed: unit.seed,
+                    };
+                    let row_group = w.rows().1;
+                    match w.write(&ep, &track, &row) {
+                        Ok(()) => {
+                            progress.episode(
+                                track.samples.len() as f64 / crate::time::SAMPLE_RATE as f64,
+                            );
+                            audio.push(EpisodeAudio {
+                                episode_index: unit.episode_index,
+                                seconds: track.samples.len() as f64
+                                    / crate::time::SAMPLE_RATE as f64,
+                                peak: track.stats.peak,
+                                rms_dbfs: track.stats.rms_dbfs,
+                                clip_fraction: track.stats.clip_fraction,
+                                silent_fraction: track.stats.silent_fraction,
+                            });
+                            ok.push(EpisodeEntry {
+                                episode_index: unit.episode_index,
+                                dataset: d.name.clone(),
+                                split: unit.split.clone(),
+                                identity: unit.identity.clone(),
+                                shard: ordinal,
+                                row_group,
+                                num_steps: unit.num_steps,
+                                num_samples: unit.num_samples,
+                                source_sha256: unit.source_sha256.clone(),
+                            });
+                        }
+                        Err(SinkError::Episode { message, .. }) => {
+                            progress.episode(0.0);
+                            bad.push(skip(message));
+                        }
+                        Err(e) => return Err(sink_error(e)),
+                    }
+                }
+                Err(reason) => {
+                    progress.episode(0.0);
+                    bad.push(skip(reason));
+                }
+            }
+            if shard_ends.get(&ordinal) == Some(&(ui + 1)) {
+                if let Some(OpenShard {
+                    ordinal,
+                    writer: w,
+                    written: ok,
+                    skipped: bad,
+                    audio,
+                }) = current.take()
+                {
+                    let sp = shard_of(ordinal);
+                    let (steps, episodes) = w.finish().map_err(sink_error)?;
+                    written += ok.len() as u64;
+                    skipped_all.extend(bad.iter().cloned());
+                    let receipt = ShardReceipt {
+                        plan_hash: plan_hash.clone(),
+                        ordinal,
+                        dataset: d.name.clone(),
+                        index: sp.index,
+                        steps,
+                        episodes,
+                        written: ok,
+                        skipped: bad,
+                        audio,
+                    };
+                    // The receipt goes last: its presence is what marks the shard finished.
+                    dataset::write_json(
+                        &out.join(dataset::receipt_path(&d.name, sp.index)),
+                        &receipt,
+                    )?;
+                }
+            }
+        }
+        times.write_s += t0.elapsed().as_secs_f64();
+        Ok(())
+    };
+    let window = jobs + 1;
+    let done = run::ordered(tasks, workers, window, work, sink)?;
+    for w in &done {
+        times.read_decode_s += w.read_s;
+        times.frame_prep_s += w.prep_s;
+        times.synth.add(&w.synth.times);
+    }
+    times.wall_s = started.elapsed().as_secs_f64();
+    let built = todo.len();
+    let finalized = opts.worker.is_none_or(|(_, n)| n == 1);
+    if finalized {
+        finalize(plan, &pack)?;
+    }
+    Ok(BuildOutcome {
+        output: out,
+        shards_built: built,
+        shards_kept: kept,
+        episodes_written: written,
+        skipped: skipped_all,
+        finalized,
+        times,
+    })
+}
+
+fn sink_error(e: SinkError) -> Error {
+    match e {
+        SinkError::Io {
+            message,
+            source,
+            path,
+        } => Error::Io {
+            message,
+            source,
+            path,
+        },
+        other => Error::Invalid(other.to_string()),
+    }
+}
+
+/// The record a plan pointed at must still be the same record.
+fn check_unit(ep: &Episode, unit: &WorkUnit) -> std::result::Result<(), String> {
+    if hex::encode(ep.sha256) != unit.source_sha256 || ep.num_steps as u64 != unit.num_steps {
+        return Err(format!(
+            "{}: the source record changed since planning (sha256 or step count differs)",
+            ep.source
+        ));
+    }
+    Ok(())
+}
+
+/// Verifies every shard's receipt and files, then writes dataset.json (atomically, last).
+pub fn finalize(plan: &Plan, pack: &Pack) -> Result<DatasetManifest> {
+    let out = &plan.output;
+    let id = identity(plan, pack);
+    let have: BuildIdentity = dataset::read_json(&out.join(dataset::BUILD_FILE))?;
+    if have != id {
+        return Err(Error::Invalid(format!(
+            "{} holds a build of a different plan or pack; cannot finalize this one",
+            out.display()
+        )));
+    }
+    let mut shards = Vec::new();
+    let mut episodes = Vec::new();
+    let mut skipped = Vec::new();
+    let mut missing = Vec::new();
+    for s in &plan.shards {
+        let name = &plan.datasets[s.dataset].name;
+        match finished(out, &id.plan_hash, name, s) {
+            Some(r) => {
+                shards.push(ShardEntry {
+                    dataset: r.dataset,
+                    index: r.index,
+                    steps: r.steps,
+                    episodes: r.episodes,
+                });
+                episodes.extend(r.written);
+                skipped.extend(r.skipped);
+            }
+            None => missing.push(format!("{} shard {} (worker {})", name, s.index, s.ordinal)),
+        }
+    }
+    if !missing.is_empty() {
+        return Err(Error::Invalid(format!(
+            "cannot finalize: {} of {} shards are not finished (rerun the build, or the worker that owns them): {}",
+            missing.len(),
+            plan.shards.len(),
+            missing.join(", ")
+        )));
+    }
+    let datasets = plan
+        .datasets
+        .iter()
+        .map(|d| {
+            let mine: Vec<&EpisodeEntry> =
+                episodes.iter().filter(|e| e.dataset == d.name).collect();
+            DatasetEntry {
+                name: d.name.clone(),
+                version: d.version.clone(),
+                control_hz: d.control_hz.to_string(),
+                camera: d.camera.clone(),
+                splits: d.splits.clone(),
+                planned: plan
+                    .units
+                    .iter()
+                    .filter(|u| plan.datasets[u.dataset].name == d.name)
+                    .count() as u64,
+                written: mine.len() as u64,
+                skipped: skipped.iter().filter(|s| s.dataset == d.name).count() as u64,
+                steps: mine.iter().map(|e| e.num_steps).sum(),
+                audio_seconds: mine.iter().map(|e| e.num_samples).sum::<u64>() as f64
+                    / crate::time::SAMPLE_RATE as f64,
+            }
+        })
+        .collect();
+    let m = DatasetManifest {
+        schema_version: parquet::SCHEMA_VERSION.to_string(),
+        tool: format!("openx-sound {}", env!("CARGO_PKG_VERSION")),
+        build: id,
+        sample_rate: crate::time::SAMPLE_RATE,
+        datasets,
+        shards,
+        episodes,
+        skipped,
+    };
+    dataset::write_json(&out.join(dataset::DATASET_FILE), &m)?;
+    Ok(m)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn env<'a>(pairs: &'a [(&'a str, &'a str)]) -> impl Fn(&str) -> Option<String> + 'a {
+        move |k| {
+            pairs
+                .iter()
+                .find(|(a, _)| *a == k)
+                .map(|(_, v)| v.to_string())
+        }
+    }
+
+    #[test]
+    fn worker_share_from_flags_slurm_and_kubernetes() {
+        assert_eq!(
+            worker_share(Some(1), Some(3), &env(&[])).unwrap(),
+            Some((1, 3))
+        );
+        assert_eq!(worker_share(None, None, &env(&[])).unwrap(), None);
+        let slurm = [
+            ("SLURM_ARRAY_TASK_ID", "2"),
+            ("SLURM_ARRAY_TASK_COUNT", "3"),
+            ("SLURM_ARRAY_TASK_MIN", "0"),
+            ("SLURM_ARRAY_TASK_MAX", "2"),
+        ];
+        assert_eq!(
+            worker_share(None, None, &env(&slurm)).unwrap(),
+            Some((2, 3))
+        );
+        let offset = [
+            ("SLURM_ARRAY_TASK_ID", "11"),
+            ("SLURM_ARRAY_TASK_COUNT", "3"),
+            ("SLURM_ARRAY_TASK_MIN", "10"),
+            ("SLURM_ARRAY_TASK_MAX", "12"),
+        ];
+        assert_eq!(
+            worker_share(None, None, &env(&offset)).unwrap(),
+            Some((1, 3))
+        );
+        let sparse = [
+            ("SLURM_ARRAY_TASK_ID", "7"),
+            ("SLURM_ARRAY_TASK_COUNT", "3"),
+            ("SLURM_ARRAY_TASK_MIN", "3"),
+            ("SLURM_ARRAY_TASK_MAX", "10"),
+        ];
+        assert!(worker_share(None, None, &env(&sparse))
+            .unwrap_err()
+            .to_string()
+            .contains("not dense"));
+        let k8s = [("JOB_COMPLETION_INDEX", "4"), ("OXS_WORKERS", "5")];
+        assert_eq!(worker_share(None, None, &env(&k8s)).unwrap(), Some((4, 5)));
+        assert!(worker_share(None, None, &env(&[("JOB_COMPLETION_INDEX", "4")])).is_err());
+        assert!(worker_share(Some(3), Some(3), &env(&[])).is_err());
+        assert!(worker_share(Some(1), None, &env(&[])).is_err());
+    }
+}

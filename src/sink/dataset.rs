@@ -1,0 +1,133 @@
+//! The dataset manifest (`dataset.json`), per-shard receipts, and the build identity: what a finished build promises.
+//!
+//! Everything here is deterministic (no timestamps, hostnames or hash-map orders), so two
+//! builds of the same plan produce the same bytes. Timings live in the report instead.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::sink::parquet::FileSummary;
+
+pub const DATASET_FILE: &str = "dataset.json";
+pub const BUILD_FILE: &str = "build.json";
+
+/// What a build directory is a build of; a rerun with different inputs is refused.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct BuildIdentity {
+    pub schema_version: String,
+    pub plan_hash: String,
+    pub manifest_sha256: String,
+    pub pack_id: String,
+    pub pack_version: String,
+    pub pack_sha256: String,
+    pub shards: usize,
+}
+
+/// One episode as the shards hold it.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct EpisodeEntry {
+    pub episode_index: u64,
+    pub dataset: String,
+    pub split: String,
+    pub identity: String,
+    /// Ordinal of its shard in `DatasetManifest::shards`.
+    pub shard: usize,
+    /// Row group of the episode in both the steps and the episodes file.
+    pub row_group: u64,
+    pub num_steps: u64,
+    pub num_samples: u64,
+    pub source_sha256: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SkippedEntry {
+    pub episode_index: u64,
+    pub dataset: String,
+    pub identity: String,
+    pub reason: String,
+}
+
+/// Loudness figures of one written episode, for reports.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeAudio {
+    pub episode_index: u64,
+    pub seconds: f64,
+    pub peak: f32,
+    pub rms_dbfs: f32,
+    pub clip_fraction: f32,
+    pub silent_fraction: f32,
+}
+
+/// Written next to a finished shard; proves it is complete and says what it holds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ShardReceipt {
+    pub plan_hash: String,
+    pub ordinal: usize,
+    pub dataset: String,
+    pub index: usize,
+    pub steps: FileSummary,
+    pub episodes: FileSummary,
+    pub written: Vec<EpisodeEntry>,
+    pub skipped: Vec<SkippedEntry>,
+    pub audio: Vec<EpisodeAudio>,
+}
+
+pub fn receipt_path(dataset: &str, index: usize) -> String {
+    format!("data/{dataset}/shard-{index:05}.json")
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ShardEntry {
+    pub dataset: String,
+    pub index: usize,
+    pub steps: FileSummary,
+    pub episodes: FileSummary,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DatasetEntry {
+    pub name: String,
+    pub version: String,
+    pub control_hz: String,
+    pub camera: String,
+    pub splits: Vec<String>,
+    pub planned: u64,
+    pub written: u64,
+    pub skipped: u64,
+    pub steps: u64,
+    pub audio_seconds: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DatasetManifest {
+    pub schema_version: String,
+    pub tool: String,
+    pub build: BuildIdentity,
+    pub sample_rate: u32,
+    pub datasets: Vec<DatasetEntry>,
+    pub shards: Vec<ShardEntry>,
+    pub episodes: Vec<EpisodeEntry>,
+    pub skipped: Vec<SkippedEntry>,
+}
+
+impl DatasetManifest {
+    pub fn read(dir: &Path) -> crate::Result<DatasetManifest> {
+        read_json(&dir.join(DATASET_FILE))
+    }
+}
+
+/// Reads a JSON file into `T`, with positioned errors.
+pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> crate::Result<T> {
+    let bytes = std::fs::read(path).map_err(|e| crate::Error::io(e, "cannot read", path))?;
+    serde_json::from_slice(&bytes).map_err(|e| crate::Error::json(&e, path))
+}
+
+/// Writes `value` as pretty JSON, atomically.
+pub fn write_json<T: Serialize>(path: &Path, value: &T) -> crate::Result<()> {
+    let mut bytes =
+        serde_json::to_vec_pretty(value).map_err(|e| crate::Error::Invalid(e.to_string()))?;
+    bytes.push(b'\n');
+    crate::sink::atomic::write(path, &bytes)
+        .map_err(|e| crate::Error::io(e, "cannot write (disk full or read-only?)", path))
+}
