@@ -13,3 +13,5 @@ mod sample;
 mod cli;
 // Audio generation: packs, the ODE loop, alignment, synchronization with the video.
 mod synth;
+// The build: shards, determinism across --jobs, resume after kills, workers, validate.
+mod build;

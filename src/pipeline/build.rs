@@ -396,9 +396,19 @@ pub fn build(
             .collect()
     };
     let shard_of = |ordinal: usize| &plan.shards[ordinal];
+    // Test hook: abort the process (no cleanup, like `kill -9`) after this many episodes
+    // were handed to the writer, so tests can kill a build at exact points.
+    let abort_after: Option<u64> = std::env::var("OXS_TEST_ABORT_AFTER")
+        .ok()
+        .and_then(|v| v.parse().ok());
+    let mut handed = 0u64;
     let sink = |_: usize, results: TaskResult| -> Result<()> {
         let t0 = Instant::now();
         for (ui, r) in results {
+            if abort_after == Some(handed) {
+                std::process::abort();
+            }
+            handed += 1;
             let unit = &plan.units[ui];
             let d = &plan.datasets[unit.dataset];
             let ordinal = unit_shard[ui];

@@ -1,0 +1,340 @@
+use std::path::{Path, PathBuf};
+
+use openx_sound::manifest::Manifest;
+use openx_sound::pipeline::build::{self, BuildOptions};
+use openx_sound::pipeline::plan;
+use openx_sound::transform::pack::Pack;
+use openx_sound::transform::runtime::Provider;
+
+use crate::util;
+
+/// A manifest over a (possibly copied) sample build, output `out` next to it.
+fn manifest_in(dir: &Path, sample: &Path, extra: &str) -> PathBuf {
+    let p = dir.join("subset.yaml");
+    let body = format!("version: 1\noutput: out\npipeline:\n  seed: 3\n{extra}datasets:\n  - path: {}\n    control_hz: 10\n", sample.display());
+    std::fs::write(&p, body).unwrap();
+    p
+}
+
+fn build_with(
+    manifest: &Path,
+    jobs: usize,
+    worker: Option<(usize, usize)>,
+) -> openx_sound::Result<build::BuildOutcome> {
+    let m = Manifest::load(manifest).unwrap();
+    let p = plan::plan(&m, || {}).unwrap();
+    build::build(
+        &p,
+        Pack::embedded().unwrap(),
+        &BuildOptions {
+            jobs,
+            worker,
+            provider: Provider::Cpu,
+        },
+        &(),
+    )
+}
+
+/// Every file under `dir`, relative path -> bytes.
+fn tree(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    fn walk(root: &Path, d: &Path, out: &mut Vec<(String, Vec<u8>)>) {
+        for e in std::fs::read_dir(d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                walk(root, &p, out);
+            } else {
+                out.push((
+                    p.strip_prefix(root).unwrap().display().to_string(),
+                    std::fs::read(&p).unwrap(),
+                ));
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk(dir, dir, &mut out);
+    out.sort();
+    out
+}
+
+fn assert_same_tree(a: &Path, b: &Path) {
+    let (ta, tb) = (tree(a), tree(b));
+    let names = |t: &[(String, Vec<u8>)]| t.iter().map(|(n, _)| n.clone()).collect::<Vec<_>>();
+    assert_eq!(names(&ta), names(&tb));
+    for ((n, x), (_, y)) in ta.iter().zip(&tb) {
+        assert!(x == y, "{n} differs");
+    }
+}
+
+const SMALL_SHARDS: &str = "  shard_mb: 1.5\n";
+
+#[test]
+fn jobs_1_and_2_give_byte_identical_output() {
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let (ma, mb) = (
+        manifest_in(a.path(), &util::sample_build(), SMALL_SHARDS),
+        manifest_in(b.path(), &util::sample_build(), SMALL_SHARDS),
+    );
+    let oa = build_with(&ma, 1, None).unwrap();
+    let ob = build_with(&mb, 2, None).unwrap();
+    assert!(
+        oa.shards_built > 1,
+        "want several shards, got {}",
+        oa.shards_built
+    );
+    assert_eq!((oa.episodes_written, ob.episodes_written), (6, 6));
+    assert_same_tree(&a.path().join("out"), &b.path().join("out"));
+    assert!(openx_sound::loader::validate(&a.path().join("out")).is_empty());
+}
+
+#[test]
+fn workers_plus_finalize_equal_one_process() {
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let (ma, mb) = (
+        manifest_in(a.path(), &util::sample_build(), SMALL_SHARDS),
+        manifest_in(b.path(), &util::sample_build(), SMALL_SHARDS),
+    );
+    build_with(&ma, 2, None).unwrap();
+    let w0 = build_with(&mb, 1, Some((0, 3))).unwrap();
+    assert!(!w0.finalized);
+    // Finalizing before every worker is done names what is missing.
+    let m = Manifest::load(&mb).unwrap();
+    let p = plan::plan(&m, || {}).unwrap();
+    let e = build::finalize(&p, &Pack::embedded().unwrap())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("not finished"), "{e}");
+    build_with(&mb, 1, Some((2, 3))).unwrap();
+    build_with(&mb, 1, Some((1, 3))).unwrap();
+    build::finalize(&p, &Pack::embedded().unwrap()).unwrap();
+    assert_same_tree(&a.path().join("out"), &b.path().join("out"));
+}
+
+#[test]
+fn killed_builds_resume_to_the_same_bytes() {
+    let reference = tempfile::tempdir().unwrap();
+    let m = manifest_in(reference.path(), &util::sample_build(), SMALL_SHARDS);
+    build_with(&m, 1, None).unwrap();
+    for kill_after in [0u64, 1, 3, 5] {
+        let tmp = tempfile::tempdir().unwrap();
+        let m = manifest_in(tmp.path(), &util::sample_build(), SMALL_SHARDS);
+        let killed = util::bin()
+            .args(["build", "--manifest", m.to_str().unwrap(), "-q"])
+            .env("OXS_TEST_ABORT_AFTER", kill_after.to_string())
+            .output()
+            .unwrap();
+        assert!(
+            !killed.status.success(),
+            "the hook should have killed the build"
+        );
+        // Nothing half-written is visible as finished output.
+        assert!(!tmp.path().join("out/dataset.json").exists());
+        let (code, out, err) = util::run(&["build", "--manifest", m.to_str().unwrap(), "-q"]);
+        assert_eq!(code, 0, "{err}");
+        assert!(out.contains("dataset.json written"), "{out}");
+        assert_same_tree(&reference.path().join("out"), &tmp.path().join("out"));
+    }
+}
+
+#[test]
+fn real_sigkill_mid_build_then_resume() {
+    let reference = tempfile::tempdir().unwrap();
+    let m = manifest_in(reference.path(), &util::sample_build(), SMALL_SHARDS);
+    build_with(&m, 1, None).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let m = manifest_in(tmp.path(), &util::sample_build(), SMALL_SHARDS);
+    let mut child = util::bin()
+        .args(["build", "--manifest", m.to_str().unwrap(), "-q"])
+        .spawn()
+        .unwrap();
+    // Kill as soon as the first shard is finished (or the build ends first).
+    let start = std::time::Instant::now();
+    while start.elapsed().as_secs() < 60
+        && !tmp
+            .path()
+            .join("out/data/oxs_tabletop/shard-00000.json")
+            .exists()
+    {
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let (code, out, err) = util::run(&["build", "--manifest", m.to_str().unwrap(), "-q"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("kept"), "{out}");
+    assert_same_tree(&reference.path().join("out"), &tmp.path().join("out"));
+}
+
+#[test]
+fn changed_manifest_is_refused_not_mixed() {
+    let tmp = tempfile::tempdir().unwrap();
+    let m = manifest_in(tmp.path(), &util::sample_build(), SMALL_SHARDS);
+    build_with(&m, 1, None).unwrap();
+    let text = std::fs::read_to_string(&m)
+        .unwrap()
+        .replace("seed: 3", "seed: 4");
+    std::fs::write(&m, text).unwrap();
+    let e = build_with(&m, 1, None).unwrap_err().to_string();
+    assert!(e.contains("refusing to mix") && e.contains("plan"), "{e}");
+}
+
+#[test]
+fn corrupt_episode_is_skipped_and_reported_the_rest_lands() {
+    let (_src_tmp, sample) = util::copy_build(&util::sample_build());
+    let shard = sample.join("oxs_tabletop-train.tfrecord-00000-of-00002");
+    let tmp = tempfile::tempdir().unwrap();
+    let m = manifest_in(tmp.path(), &sample, "");
+    // Plan first (the record is good), then corrupt it: the build must skip it, not abort.
+    let manifest = Manifest::load(&m).unwrap();
+    let p = plan::plan(&manifest, || {}).unwrap();
+    let unit = p
+        .units
+        .iter()
+        .find(|u| u.split == "train" && u.shard_index == 0 && u.record_index == 1)
+        .unwrap()
+        .clone();
+    let mut bytes = std::fs::read(&shard).unwrap();
+    bytes[(unit.offset + 12 + 500) as usize] ^= 0x55;
+    std::fs::write(&shard, bytes).unwrap();
+    let outcome = build::build(
+        &p,
+        Pack::embedded().unwrap(),
+        &BuildOptions {
+            jobs: 2,
+            worker: None,
+            provider: Provider::Cpu,
+        },
+        &(),
+    )
+    .unwrap();
+    assert_eq!(outcome.episodes_written, 5);
+    assert_eq!(outcome.skipped.len(), 1);
+    assert!(
+        outcome.skipped[0].reason.contains("data CRC"),
+        "{}",
+        outcome.skipped[0].reason
+    );
+    let d = openx_sound::sink::dataset::DatasetManifest::read(&tmp.path().join("out")).unwrap();
+    assert_eq!(d.skipped[0].episode_index, unit.episode_index);
+    assert_eq!(d.episodes.len(), 5);
+    assert!(openx_sound::loader::validate(&tmp.path().join("out")).is_empty());
+    // The CLI exits 1 when episodes were skipped (here: planning already skips the bad record).
+    let (code, _, _) = util::run(&["build", "--manifest", m.to_str().unwrap(), "-q"]);
+    assert_eq!(
+        code, 2,
+        "a rerun plans differently (the bad record is gone) and is refused as a different build"
+    );
+}
+
+#[test]
+fn unwritable_output_is_a_clear_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    std::fs::write(tmp.path().join("file"), b"x").unwrap();
+    let p = tmp.path().join("subset.yaml");
+    std::fs::write(
+        &p,
+        format!(
+            "version: 1\noutput: file/out\ndatasets:\n  - path: {}\n    control_hz: 10\n",
+            util::sample_build().display()
+        ),
+    )
+    .unwrap();
+    let (code, _, err) = util::run(&["build", "--manifest", p.to_str().unwrap(), "-q"]);
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("cannot create the output directory") && err.contains("file/out"),
+        "{err}"
+    );
+}
+
+#[test]
+fn validate_catches_flipped_byte_missing_shard_and_wrong_row_count() {
+    let tmp = tempfile::tempdir().unwrap();
+    let m = manifest_in(tmp.path(), &util::sample_build(), SMALL_SHARDS);
+    build_with(&m, 2, None).unwrap();
+    let out = tmp.path().join("out");
+    let (code, stdout, _) = util::run(&["validate", out.to_str().unwrap()]);
+    assert_eq!(code, 0, "{stdout}");
+    let copy = |name: &str| {
+        let d = tmp.path().join(name);
+        std::process::Command::new("cp")
+            .args(["-r", out.to_str().unwrap(), d.to_str().unwrap()])
+            .status()
+            .unwrap();
+        d
+    };
+    let flipped = copy("flipped");
+    let f = flipped.join("data/oxs_tabletop/episodes-00001.parquet");
+    let mut b = std::fs::read(&f).unwrap();
+    let mid = b.len() / 2;
+    b[mid] ^= 1;
+    std::fs::write(&f, b).unwrap();
+    let problems = openx_sound::loader::validate(&flipped);
+    assert!(
+        problems
+            .iter()
+            .any(|p| p.contains("episodes-00001.parquet") && p.contains("sha256")),
+        "{problems:?}"
+    );
+    let missing = copy("missing");
+    std::fs::remove_file(missing.join("data/oxs_tabletop/steps-00000.parquet")).unwrap();
+    let problems = openx_sound::loader::validate(&missing);
+    assert!(
+        problems
+            .iter()
+            .any(|p| p.contains("steps-00000.parquet") && p.contains("missing")),
+        "{problems:?}"
+    );
+    let rows = copy("rows");
+    let path = rows.join("dataset.json");
+    let mut j: serde_json::Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    j["shards"][0]["steps"]["rows"] =
+        serde_json::json!(j["shards"][0]["steps"]["rows"].as_u64().unwrap() + 1);
+    std::fs::write(&path, serde_json::to_vec(&j).unwrap()).unwrap();
+    let problems = openx_sound::loader::validate(&rows);
+    assert!(
+        problems
+            .iter()
+            .any(|p| p.contains("rows") && p.contains("steps-00000")),
+        "{problems:?}"
+    );
+    let (code, stdout, _) = util::run(&["validate", rows.to_str().unwrap()]);
+    assert_eq!(code, 2, "{stdout}");
+}
+
+#[test]
+fn promised_arrow_schema_matches_the_snapshot_and_the_files() {
+    use openx_sound::sink::parquet::{schema_json, TableSchemas};
+    use openx_sound::source::tfds::Build;
+    let build = Build::open(&util::sample_build()).unwrap();
+    let s = TableSchemas::new(
+        &build.schema,
+        "oxs_tabletop",
+        "1.0.0",
+        openx_sound::time::Rate::hz(10),
+    )
+    .unwrap();
+    let now =
+        serde_json::json!({"steps": schema_json(&s.steps), "episodes": schema_json(&s.episodes)});
+    let snap_path = util::repo().join("schemas/arrow/oxs_tabletop.json");
+    if std::env::var_os("OXS_UPDATE_SNAPSHOTS").is_some() {
+        std::fs::write(
+            &snap_path,
+            serde_json::to_string_pretty(&now).unwrap() + "\n",
+        )
+        .unwrap();
+    }
+    let snap: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&snap_path).unwrap()).unwrap();
+    assert_eq!(
+        now, snap,
+        "the promised schema changed: review, then OXS_UPDATE_SNAPSHOTS=1 cargo test"
+    );
+    // The files the writer produced carry exactly this schema.
+    let tmp = tempfile::tempdir().unwrap();
+    let m = manifest_in(tmp.path(), &util::sample_build(), "");
+    build_with(&m, 1, None).unwrap();
+    let f =
+        std::fs::File::open(tmp.path().join("out/data/oxs_tabletop/steps-00000.parquet")).unwrap();
+    let b = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(f).unwrap();
+    assert_eq!(schema_json(b.schema()), now["steps"]);
+}
