@@ -39,4 +39,5 @@ venv="$repo/target/pyenv"
 if [ ! -x "$venv/bin/python" ]; then
   python3 -m venv "$venv"
 fi
-"$venv/bin/pip" install -q jsonschema pyyaml onnx==1.23.2 numpy==2.4.6 protobuf==7.37.0
+"$venv/bin/pip" install -q jsonschema pyyaml onnx==1.23.2 numpy==2.4.6 protobuf==7.37.0 \
+    pyarrow==26.0.1 polars==2.2.0 duckdb==2.0.1 datasets==5.2.0 pillow pytest

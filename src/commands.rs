@@ -252,8 +252,14 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 &std::fs::read(&queries)
                     .map_err(|e| Error::io(e, "cannot read queries", &queries))?,
             )?;
+            let mut cache: std::collections::BTreeMap<u64, openx_sound::loader::EpisodeData> =
+                Default::default();
             for q in qs {
-                let e = ds.episode(q["episode"].as_u64().unwrap_or(0))?;
+                let index = q["episode"].as_u64().unwrap_or(0);
+                if !cache.contains_key(&index) {
+                    cache.insert(index, ds.episode(index)?);
+                }
+                let Some(e) = cache.get(&index) else { continue };
                 let get = |k: &str| q.get(k).and_then(|v| v.as_u64());
                 let query = openx_sound::loader::Query {
                     t_k: get("t_k").unwrap_or(0),
@@ -287,15 +293,20 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                         ])
                     })
                     .collect();
-                writeln!(
-                    out,
-                    "{}",
-                    serde_json::json!({
-                        "episode": e.entry.episode_index, "t_k": o.t_k, "tbar": o.tbar, "frames": frames, "state": o.state, "instruction": o.instruction,
-                        "audio_window": o.audio_window, "packets": o.packets, "packet_samples": o.packet_samples, "future_audio": o.future_audio,
-                        "actions": o.actions, "action_valid": o.action_valid,
-                    })
-                )?;
+                // Arrays as sha256 of their little-endian float32 bytes: bit-exact, and small.
+                let digest = |v: &mut dyn Iterator<Item = f32>| {
+                    let bytes: Vec<u8> = v.flat_map(f32::to_le_bytes).collect();
+                    serde_json::json!({"len": bytes.len() / 4, "sha256": hex::encode(<sha2::Sha256 as sha2::Digest>::digest(&bytes))})
+                };
+                let line = serde_json::json!({
+                    "episode": e.entry.episode_index, "t_k": o.t_k, "tbar": o.tbar, "frames": frames, "state": o.state,
+                    "instruction": o.instruction, "packet_samples": o.packet_samples, "action_valid": o.action_valid,
+                    "audio_window": digest(&mut o.audio_window.iter().copied()),
+                    "packets": digest(&mut o.packets.iter().flatten().copied()),
+                    "future_audio": digest(&mut o.future_audio.iter().copied()),
+                    "actions": digest(&mut o.actions.iter().flatten().copied()),
+                });
+                writeln!(out, "{line}")?;
             }
             Ok(ExitCode::SUCCESS)
         }

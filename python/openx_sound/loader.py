@@ -1,0 +1,179 @@
+"""Episodes, steps and the VSLA observation of spec §3, read from the Parquet shards.
+
+The index rules mirror openx-sound's `time.rs` exactly (integer arithmetic, no float
+accumulation): n_t = floor(t * 16000 / f_c) with f_c = num/den, tbar = max(0, t_k - tau_sys),
+N_win = floor(16000 * T_win), A[i] = audio[n_tbar - N_win + 1 + i] (0 before the start).
+"""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from fractions import Fraction
+from typing import List, Optional, Tuple
+
+import numpy as np
+import pyarrow.parquet as pq
+
+SAMPLE_RATE = 16000
+
+
+def window_samples(t_win) -> int:
+    """N_win = floor(16000 * T_win), with T_win taken as the exact decimal it was written as."""
+    return int(Fraction(str(t_win)) * SAMPLE_RATE)
+
+
+@dataclass
+class Augment:
+    """Seeded training augmentation: white noise at an SNR drawn from `snr_db`, then a gain from `gain_db`."""
+
+    seed: int
+    snr_db: Tuple[float, float] = (0.0, 20.0)
+    gain_db: Tuple[float, float] = (-6.0, 6.0)
+
+    def apply(self, x: np.ndarray) -> Tuple[np.ndarray, float, float]:
+        rng = np.random.default_rng(self.seed)
+        snr = rng.uniform(*self.snr_db)
+        gain = rng.uniform(*self.gain_db)
+        power = float(np.mean(x.astype(np.float64) ** 2)) if x.size else 0.0
+        sigma = np.sqrt(power / 10 ** (snr / 10))
+        y = (x + sigma * rng.standard_normal(x.shape)) * 10 ** (gain / 20)
+        return y.astype(np.float32), snr, gain
+
+
+@dataclass
+class Observation:
+    t_k: int
+    tbar: int
+    frames: List[Tuple[str, bytes]]
+    state: Optional[np.ndarray]
+    instruction: Optional[str]
+    audio_window: np.ndarray
+    packets: np.ndarray  # [num_packets, L]
+    packet_samples: int
+    future_audio: np.ndarray
+    actions: np.ndarray  # [H, action_dim]
+    action_valid: np.ndarray  # [H] bool
+
+
+_STATE_COLUMNS = ["observation.state", "observation.robot_state", "observation.joint_states", "observation.robot_obs"]
+
+
+@dataclass
+class Episode:
+    entry: dict
+    num: int
+    den: int
+    audio: np.ndarray
+    boundaries: np.ndarray
+    instruction: Optional[str]
+    steps: "pyarrow.Table"  # noqa: F821
+    row: "pyarrow.Table"  # noqa: F821
+    _cache: dict = field(default_factory=dict)
+
+    @property
+    def num_steps(self) -> int:
+        return int(self.entry["num_steps"])
+
+    def n(self, t: int) -> int:
+        """Sample index of step t: floor(t * 16000 * den / num)."""
+        return t * SAMPLE_RATE * self.den // self.num
+
+    def _span(self, start: int, length: int) -> np.ndarray:
+        out = np.zeros(length, dtype=np.float32)
+        lo, hi = max(start, 0), min(start + length, len(self.audio))
+        if hi > lo:
+            out[lo - start : hi - start] = self.audio[lo:hi]
+        return out
+
+    def _column(self, name: str) -> Optional[np.ndarray]:
+        if name not in self._cache:
+            if name not in self.steps.column_names:
+                self._cache[name] = None
+            else:
+                col = self.steps.column(name).combine_chunks()
+                values = col.to_numpy(zero_copy_only=False)
+                self._cache[name] = np.stack([np.asarray(v, dtype=np.float32).reshape(-1) for v in values]) if values.dtype == object else values.astype(np.float32).reshape(len(values), -1)
+        return self._cache[name]
+
+    def frames(self, t: int) -> List[Tuple[str, bytes]]:
+        out = []
+        for f in self.steps.schema:
+            if str(f.type).startswith("struct<bytes"):
+                out.append((f.name, self.steps.column(f.name)[t]["bytes"].as_py()))
+        return out
+
+    def _actions(self, column: Optional[str]) -> Optional[np.ndarray]:
+        if column is not None:
+            return self._column(column)
+        if "action" in self.steps.column_names:
+            return self._column("action")
+        names = sorted(n for n in self.steps.column_names if n.startswith("action."))
+        if not names:
+            return None
+        return np.concatenate([self._column(n) for n in names], axis=1)
+
+    def observation(self, t_k: int, tau_sys: int = 0, t_win=4, prev_t_k: Optional[int] = "auto", next_t_k: Optional[int] = None,
+                    packet: int = 640, horizon: int = 32, state_column: Optional[str] = None, action_column: Optional[str] = None,
+                    augment: Optional[Augment] = None) -> Observation:
+        last = max(self.num_steps - 1, 0)
+        if prev_t_k == "auto":
+            prev_t_k = t_k - 1 if t_k > 0 else None
+        t_k = min(t_k, last)
+        tbar = max(0, t_k - tau_sys)
+        n_win = window_samples(t_win)
+        window = self._span(self.n(tbar) - n_win + 1, n_win)
+        if augment is not None:
+            window, _, _ = augment.apply(window)
+        start = 0 if prev_t_k is None else self.n(max(0, min(prev_t_k, last) - tau_sys)) + 1
+        start = min(start, self.n(tbar) + 1)
+        fresh = self._span(start, self.n(tbar) + 1 - start)
+        packet = max(packet, 1)
+        count = -(-len(fresh) // packet)
+        packets = np.zeros((count, packet), dtype=np.float32)
+        packets.reshape(-1)[: len(fresh)] = fresh
+        nxt = min(t_k + 1 if next_t_k is None else next_t_k, last)
+        n_next = max(self.n(max(0, nxt - tau_sys)), self.n(tbar))
+        future = self._span(self.n(tbar) + 1, n_next - self.n(tbar))
+        acts = self._actions(action_column)
+        width = 0 if acts is None else acts.shape[1]
+        actions = np.zeros((horizon, width), dtype=np.float32)
+        valid = np.zeros(horizon, dtype=bool)
+        for h in range(horizon):
+            t = t_k + h
+            if acts is not None and t <= last:
+                actions[h] = acts[t]
+                valid[h] = True
+        if state_column is None:
+            state_column = next((c for c in _STATE_COLUMNS if c in self.steps.column_names), None)
+        state = None if state_column is None else self._column(state_column)[tbar]
+        return Observation(t_k, tbar, self.frames(tbar), state, self.instruction, window, packets, len(fresh), future, actions, valid)
+
+
+def _row_group(path: str, rg: int):
+    return pq.ParquetFile(path).read_row_group(rg)
+
+
+class Dataset:
+    """An OpenX-Sound dataset directory (the one holding dataset.json)."""
+
+    def __init__(self, root: str):
+        self.root = root
+        with open(os.path.join(root, "dataset.json")) as f:
+            self.manifest = json.load(f)
+        self.episodes = self.manifest["episodes"]
+        self._by_index = {e["episode_index"]: e for e in self.episodes}
+
+    def __len__(self) -> int:
+        return len(self.episodes)
+
+    def episode(self, episode_index: int) -> Episode:
+        e = self._by_index[episode_index]
+        shard = self.manifest["shards"][e["shard"]]
+        row = _row_group(os.path.join(self.root, shard["episodes"]["path"]), e["row_group"])
+        steps = _row_group(os.path.join(self.root, shard["steps"]["path"]), e["row_group"])
+        audio = np.asarray(row.column("audio")[0].values.to_numpy(zero_copy_only=False), dtype=np.float32)
+        boundaries = np.asarray(row.column("audio_boundaries")[0].values.to_numpy(zero_copy_only=False), dtype=np.int64)
+        num = int(row.column("control_hz_num")[0].as_py())
+        den = int(row.column("control_hz_den")[0].as_py())
+        return Episode(e, num, den, audio, boundaries, row.column("instruction")[0].as_py(), steps, row)

@@ -1,0 +1,49 @@
+"""A PyTorch-style map dataset of VSLA samples that does not need torch to import.
+
+`torch.utils.data.DataLoader(VSLADataset(...))` works as is (it only needs __len__ and
+__getitem__); the samples are numpy arrays, which the default collate turns into tensors.
+"""
+from __future__ import annotations
+
+from typing import Optional
+
+import numpy as np
+
+from .loader import Augment, Dataset
+
+
+class VSLADataset:
+    """One sample per (episode, decision step), decisions every `stride` steps."""
+
+    def __init__(self, root: str, tau_sys: int = 0, t_win=4, packet: int = 640, horizon: int = 32, stride: int = 1,
+                 augment_seed: Optional[int] = None):
+        self.ds = Dataset(root)
+        self.kw = dict(tau_sys=tau_sys, t_win=t_win, packet=packet, horizon=horizon)
+        self.stride = stride
+        self.augment_seed = augment_seed
+        self.index = [(e["episode_index"], t) for e in self.ds.episodes for t in range(0, int(e["num_steps"]), stride)]
+        self._cache = (None, None)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, i: int) -> dict:
+        ep_index, t = self.index[i]
+        if self._cache[0] != ep_index:
+            self._cache = (ep_index, self.ds.episode(ep_index))
+        ep = self._cache[1]
+        aug = None if self.augment_seed is None else Augment(seed=self.augment_seed * 1_000_003 + i)
+        o = ep.observation(t, prev_t_k=t - self.stride if t >= self.stride else None, next_t_k=t + self.stride, augment=aug, **self.kw)
+        return {
+            "episode_index": ep_index,
+            "t_k": o.t_k,
+            "tbar": o.tbar,
+            "frames": [b for _, b in o.frames],
+            "state": o.state if o.state is not None else np.zeros(0, np.float32),
+            "instruction": o.instruction or "",
+            "audio_window": o.audio_window,
+            "packets": o.packets,
+            "future_audio": o.future_audio,
+            "actions": o.actions,
+            "action_valid": o.action_valid,
+        }

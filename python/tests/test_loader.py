@@ -1,0 +1,145 @@
+"""The Python loader against the spec equations and against the Rust loader, value by value."""
+import hashlib
+import itertools
+import json
+import sys
+from fractions import Fraction
+
+import numpy as np
+import pytest
+
+from conftest import observe
+from openx_sound import Augment, Dataset, VSLADataset, window_samples
+
+
+def digest(a):
+    a = np.ascontiguousarray(a, dtype="<f4").reshape(-1)
+    return {"len": int(a.size), "sha256": hashlib.sha256(a.tobytes()).hexdigest()}
+
+
+def queries_for(ds):
+    qs = []
+    for e in ds.episodes:
+        T = e["num_steps"]
+        for t_k, tau, t_win, prev, nxt, packet, horizon in itertools.product(
+            [0, 1, 2, T // 2, T - 1, T + 5], [0, 1, 3, 50], ["4", "0.5", "10"], ["auto", None, 5], [None, 3], [640, 333], [32]
+        ):
+            prev_t = (t_k - 1 if t_k > 0 else None) if prev == "auto" else (None if prev is None else max(t_k - prev, 0))
+            next_t = None if nxt is None else t_k + nxt
+            qs.append({"episode": e["episode_index"], "t_k": t_k, "tau_sys": tau, "t_win": t_win, "prev_t_k": prev_t, "next_t_k": next_t, "packet": packet, "horizon": horizon})
+    return qs
+
+
+@pytest.mark.parametrize("hz", ["10", "12.5"])
+def test_rust_and_python_loaders_agree(built, hz, tmp_path):
+    root = built[hz]
+    ds = Dataset(str(root))
+    qs = queries_for(ds)[::3]
+    rust = observe(root, qs, tmp_path)
+    assert len(rust) == len(qs) > 100
+    episodes = {}
+    for q, r in zip(qs, rust):
+        ep = episodes.setdefault(q["episode"], ds.episode(q["episode"]))
+        o = ep.observation(q["t_k"], q["tau_sys"], q["t_win"], prev_t_k=q["prev_t_k"], next_t_k=q["next_t_k"], packet=q["packet"], horizon=q["horizon"])
+        at = json.dumps(q)
+        assert (o.t_k, o.tbar) == (r["t_k"], r["tbar"]), at
+        # Rust sends sha256 digests of the little-endian float32 bytes: a bit-exact comparison.
+        assert digest(o.audio_window) == r["audio_window"], at
+        assert digest(o.packets) == r["packets"], at
+        assert o.packet_samples == r["packet_samples"], at
+        assert digest(o.future_audio) == r["future_audio"], at
+        assert digest(o.actions) == r["actions"], at
+        assert o.action_valid.tolist() == r["action_valid"], at
+        assert np.array_equal(o.state, np.asarray(r["state"], np.float32)), at
+        assert [[k, hashlib.sha256(b).hexdigest()] for k, b in o.frames] == r["frames"], at
+        assert o.instruction == r["instruction"], at
+
+
+@pytest.mark.parametrize("hz", ["10", "12.5"])
+def test_observation_follows_the_equations_at_every_edge(built, hz):
+    ds = Dataset(str(built[hz]))
+    f_c = Fraction(hz)
+    for e in ds.episodes:
+        ep = ds.episode(e["episode_index"])
+        T, audio = e["num_steps"], ep.audio
+        n = lambda t: int(t * 16000 / f_c)  # noqa: E731  exact: Fraction arithmetic
+        assert len(audio) == n(T) == e["num_samples"]
+        assert ep.boundaries.tolist() == [n(t) for t in range(T + 1)]
+        for t_k, tau, t_win in [(0, 0, "4"), (2, 5, "4"), (T - 1, 0, "4"), (T - 1, 3, "0.5"), (T // 2, 1, "10"), (1, 0, "0.001")]:
+            o = ep.observation(t_k, tau, t_win)
+            tbar = max(0, t_k - tau)
+            assert o.tbar == tbar
+            n_win = int(Fraction(t_win) * 16000)
+            assert len(o.audio_window) == n_win == window_samples(t_win)
+            for i in [0, n_win // 2, n_win - 1]:
+                idx = n(tbar) - n_win + 1 + i
+                want = audio[idx] if idx >= 0 else 0.0
+                assert o.audio_window[i] == want, (t_k, tau, t_win, i)
+            # Zero padding exactly where the index is negative.
+            pad = max(0, n_win - 1 - n(tbar))
+            assert not o.audio_window[:pad].any()
+            # Streaming: samples since the previous delayed boundary, n_prev + 1 ..= n_now.
+            prev = max(0, t_k - 1 - tau)
+            start = 0 if t_k == 0 else n(prev) + 1
+            want_new = audio[start : n(tbar) + 1] if start <= n(tbar) else audio[:0]
+            assert o.packet_samples == len(want_new)
+            assert np.array_equal(o.packets.reshape(-1)[: len(want_new)], want_new)
+            # Action chunk of H from t_k, padded past the end.
+            assert o.actions.shape[0] == 32
+            assert o.action_valid.sum() == min(32, T - t_k)
+
+
+def test_augmentation_is_seeded_and_in_range(built):
+    ep = Dataset(str(built["10"])).episode(0)
+    a = ep.observation(30, 0, "4", augment=Augment(seed=5)).audio_window
+    b = ep.observation(30, 0, "4", augment=Augment(seed=5)).audio_window
+    c = ep.observation(30, 0, "4", augment=Augment(seed=6)).audio_window
+    clean = ep.observation(30, 0, "4").audio_window
+    assert np.array_equal(a, b) and not np.array_equal(a, c) and not np.array_equal(a, clean)
+    _, snr, gain = Augment(seed=5).apply(clean)
+    assert 0 <= snr <= 20 and -6 <= gain <= 6
+
+
+def test_vsla_dataset_works_without_torch(built):
+    assert "torch" not in sys.modules
+    d = VSLADataset(str(built["10"]), tau_sys=2, t_win=1, stride=4, augment_seed=1)
+    assert len(d) == sum(-(-e["num_steps"] // 4) for e in d.ds.episodes)
+    s = d[7]
+    assert s["audio_window"].shape == (16000,) and s["actions"].shape == (32, 7) and len(s["frames"]) == 2
+    assert "torch" not in sys.modules
+
+
+def test_shards_read_without_custom_code(built):
+    import duckdb
+    import polars as pl
+    import pyarrow.parquet as pq
+    import datasets as hf
+
+    root = built["10"]
+    m = json.loads((root / "dataset.json").read_text())
+    steps = [str(root / s["steps"]["path"]) for s in m["shards"]]
+    episodes = [str(root / s["episodes"]["path"]) for s in m["shards"]]
+    total_steps = sum(e["num_steps"] for e in m["episodes"])
+    # pyarrow
+    t = pq.read_table(steps[0])
+    assert str(t.schema.field("action").type) == "fixed_size_list<item: float>[7]"
+    assert sum(pq.ParquetFile(p).metadata.num_rows for p in steps) == total_steps
+    e = pq.read_table(episodes[0])
+    assert len(e.column("audio")[0]) == e.column("num_samples")[0].as_py()
+    # polars
+    df = pl.read_parquet(steps)
+    assert df.height == total_steps and df.schema["observation.state"] == pl.Array(pl.Float32, 8)
+    assert (df["audio_end"] - df["audio_start"]).min() == 1600
+    # duckdb
+    n, s = duckdb.sql(f"select count(*), sum(audio_end - audio_start) from read_parquet({steps!r})").fetchall()[0]
+    assert n == total_steps and s == sum(e["num_samples"] for e in m["episodes"])
+    assert duckdb.sql(f"select min(len(audio) = num_samples) from read_parquet({episodes!r})").fetchall()[0][0]
+    # Hugging Face datasets: views come back as Image, tensors as fixed-length lists.
+    ds = hf.Dataset.from_parquet(steps)
+    assert ds.num_rows == total_steps
+    assert isinstance(ds.features["observation.image"], hf.Image)
+    assert ds.features["action"] == hf.List(hf.Value("float32"), length=7)
+    img = ds[0]["observation.image"]
+    assert img.size == (128, 128)
+    ep = hf.Dataset.from_parquet(episodes)
+    assert ep.num_rows == len(m["episodes"]) and len(ep[0]["audio"]) == ep[0]["num_samples"]
