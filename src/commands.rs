@@ -256,10 +256,10 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 Default::default();
             for q in qs {
                 let index = q["episode"].as_u64().unwrap_or(0);
-                if !cache.contains_key(&index) {
-                    cache.insert(index, ds.episode(index)?);
-                }
-                let Some(e) = cache.get(&index) else { continue };
+                let e = match cache.entry(index) {
+                    std::collections::btree_map::Entry::Occupied(o) => o.into_mut(),
+                    std::collections::btree_map::Entry::Vacant(v) => v.insert(ds.episode(index)?),
+                };
                 let get = |k: &str| q.get(k).and_then(|v| v.as_u64());
                 let query = openx_sound::loader::Query {
                     t_k: get("t_k").unwrap_or(0),
