@@ -8,6 +8,13 @@ cargo test --locked
 # The Python loader: equations, agreement with the Rust loader, and third-party readers
 # (pyarrow, polars, duckdb, HF datasets) on real shards built by the binary.
 OXS_BIN="$repo/target/debug/openx-sound" target/pyenv/bin/python -m pytest python/tests -q
+# The shipped Slurm template as a real job array on a single-node Slurm (installs slurm-wlm +
+# munge with apt, so it needs root; CI runs as root).
+if [ "$(id -u)" = 0 ] || command -v sbatch >/dev/null; then
+  OXS_BIN="$repo/target/debug/openx-sound" bash tests/slurm/run.sh
+else
+  echo "skipping the Slurm test: it needs root to install slurm-wlm and munge"
+fi
 # Manifests validate against the JSON Schema we publish.
 target/pyenv/bin/python tests/python/check_schemas.py
 # Optional, heavy (~1.8 GiB): re-derive the TFDS reference dumps with TensorFlow and diff them.

@@ -181,6 +181,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             };
             if finalize {
                 let d = build::finalize(&p, &pack)?;
+                openx_sound::report::write(&p.output)?;
                 writeln!(
                     out,
                     "finalized {}: {} shards, {} episodes, {} skipped",

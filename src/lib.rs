@@ -10,6 +10,7 @@ pub mod loader;
 pub mod manifest;
 pub mod model;
 pub mod pipeline;
+pub mod report;
 pub mod sample;
 pub mod sink;
 pub mod source;

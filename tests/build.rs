@@ -40,6 +40,11 @@ fn tree(dir: &Path) -> Vec<(String, Vec<u8>)> {
     fn walk(root: &Path, d: &Path, out: &mut Vec<(String, Vec<u8>)>) {
         for e in std::fs::read_dir(d).unwrap() {
             let p = e.unwrap().path();
+            let rel = p.strip_prefix(root).unwrap().display().to_string();
+            // Reports carry timings and peak memory of the runs: meant to differ.
+            if rel == "reports" || rel.starts_with("report.") {
+                continue;
+            }
             if p.is_dir() {
                 walk(root, &p, out);
             } else {

@@ -56,6 +56,11 @@ pub fn worker_share(
         (Some(i), Some(n)) => Some((i, n)),
         (None, None) => {
             if let Some(id) = num("SLURM_ARRAY_TASK_ID")? {
+                // With OXS_WORKERS set, the task id is the worker index: a single failed task
+                // can be resubmitted (`--array=5`) and keep its share.
+                if let Some(n) = num("OXS_WORKERS")? {
+                    return check_share(Some((id, n)));
+                }
                 let count = num("SLURM_ARRAY_TASK_COUNT")?.ok_or_else(|| {
                     Error::Invalid(
                         "SLURM_ARRAY_TASK_ID is set but SLURM_ARRAY_TASK_COUNT is not".into(),
@@ -80,6 +85,10 @@ pub fn worker_share(
         }
         _ => return Err(Error::Invalid("--worker and --workers go together".into())),
     };
+    check_share(share)
+}
+
+fn check_share(share: Option<(usize, usize)>) -> Result<Option<(usize, usize)>> {
     if let Some((i, n)) = share {
         if n == 0 || i >= n {
             return Err(Error::Invalid(format!(
@@ -398,9 +407,14 @@ pub fn build(
     let shard_of = |ordinal: usize| &plan.shards[ordinal];
     // Test hook: abort the process (no cleanup, like `kill -9`) after this many episodes
     // were handed to the writer, so tests can kill a build at exact points.
-    let abort_after: Option<u64> = std::env::var("OXS_TEST_ABORT_AFTER")
+    // OXS_TEST_ABORT_WORKER limits it to one worker of a multi-worker build.
+    let abort_worker: Option<usize> = std::env::var("OXS_TEST_ABORT_WORKER")
         .ok()
         .and_then(|v| v.parse().ok());
+    let abort_after: Option<u64> = std::env::var("OXS_TEST_ABORT_AFTER")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .filter(|_| abort_worker.is_none_or(|w| w == me));
     let mut handed = 0u64;
     let sink = |_: usize, results: TaskResult| -> Result<()> {
         let t0 = Instant::now();
@@ -530,6 +544,16 @@ pub fn build(
     };
     let window = jobs + 1;
     let done = run::ordered(tasks, workers, window, work, sink)?;
+    let (mut run_steps, mut run_audio) = (0u64, 0f64);
+    for s in &todo {
+        if let Ok(r) = dataset::read_json::<ShardReceipt>(&out.join(dataset::receipt_path(
+            &plan.datasets[s.dataset].name,
+            s.index,
+        ))) {
+            run_steps += r.written.iter().map(|e| e.num_steps).sum::<u64>();
+            run_audio += r.audio.iter().map(|a| a.seconds).sum::<f64>();
+        }
+    }
     for w in &done {
         times.read_decode_s += w.read_s;
         times.frame_prep_s += w.prep_s;
@@ -537,9 +561,42 @@ pub fn build(
     }
     times.wall_s = started.elapsed().as_secs_f64();
     let built = todo.len();
+    let runtime = crate::transform::runtime::environment(opts.provider)
+        .map(|(_, r)| r.clone())
+        .ok();
+    let figures = crate::report::RunFigures {
+        worker: me,
+        workers: of,
+        jobs,
+        episodes: written,
+        steps: run_steps,
+        audio_seconds: run_audio,
+        wall_s: times.wall_s,
+        read_decode_s: times.read_decode_s,
+        frame_prep_s: times.frame_prep_s,
+        inputs_s: times.synth.inputs_s,
+        model_s: times.synth.model_s,
+        assemble_s: times.synth.assemble_s,
+        align_s: times.synth.align_s,
+        write_s: times.write_s,
+        peak_rss_mb: crate::report::peak_rss_mb(),
+        provider: format!("{:?}", opts.provider).to_lowercase(),
+        runtime_library: runtime
+            .as_ref()
+            .map(|r| r.library.display().to_string())
+            .unwrap_or_default(),
+        runtime_sha256: runtime.map(|r| r.library_sha256).unwrap_or_default(),
+    };
+    if built > 0 {
+        let path = out.join(crate::report::run_figures_path(me));
+        std::fs::create_dir_all(out.join("reports"))
+            .map_err(|e| Error::io(e, "cannot create the reports folder", &out))?;
+        dataset::write_json(&path, &figures)?;
+    }
     let finalized = opts.worker.is_none_or(|(_, n)| n == 1);
     if finalized {
         finalize(plan, &pack)?;
+        crate::report::write(&out)?;
     }
     Ok(BuildOutcome {
         output: out,
@@ -706,6 +763,17 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("not dense"));
+        let rerun = [
+            ("SLURM_ARRAY_TASK_ID", "1"),
+            ("SLURM_ARRAY_TASK_COUNT", "1"),
+            ("SLURM_ARRAY_TASK_MIN", "1"),
+            ("SLURM_ARRAY_TASK_MAX", "1"),
+            ("OXS_WORKERS", "3"),
+        ];
+        assert_eq!(
+            worker_share(None, None, &env(&rerun)).unwrap(),
+            Some((1, 3))
+        );
         let k8s = [("JOB_COMPLETION_INDEX", "4"), ("OXS_WORKERS", "5")];
         assert_eq!(worker_share(None, None, &env(&k8s)).unwrap(), Some((4, 5)));
         assert!(worker_share(None, None, &env(&[("JOB_COMPLETION_INDEX", "4")])).is_err());

@@ -1,0 +1,49 @@
+# openx-sound as a Kubernetes Indexed Job: pod i builds worker share i of N into a shared
+# volume. Keep `completions`, `parallelism` and OXS_WORKERS equal. After it completes, run
+# the finalize Job below (kubectl apply -f ... ; kubectl wait --for=condition=complete job/openx-sound).
+apiVersion: batch/v1
+kind: Job
+metadata:
+  name: openx-sound
+spec:
+  completionMode: Indexed
+  completions: 8
+  parallelism: 8
+  backoffLimitPerIndex: 2        # a failed index is retried on its own; it keeps its share
+  template:
+    spec:
+      restartPolicy: Never
+      containers:
+        - name: build
+          image: your-registry/openx-sound:0.1.0   # an image with the binary and target/onnxruntime
+          command: ["openx-sound", "build", "--manifest", "/data/subset.yaml", "--jobs", "2", "--quiet"]
+          env:
+            - name: OXS_WORKERS                      # JOB_COMPLETION_INDEX is set by Kubernetes
+              value: "8"
+            - name: ORT_DYLIB_PATH
+              value: /opt/openx-sound/onnxruntime/libonnxruntime.so.1.31.1
+          resources:
+            requests: { cpu: "2", memory: 4Gi }
+          volumeMounts:
+            - { name: data, mountPath: /data }
+      volumes:
+        - name: data
+          persistentVolumeClaim: { claimName: openx-sound-data }   # ReadWriteMany
+---
+apiVersion: batch/v1
+kind: Job
+metadata:
+  name: openx-sound-finalize
+spec:
+  template:
+    spec:
+      restartPolicy: Never
+      containers:
+        - name: finalize
+          image: your-registry/openx-sound:0.1.0
+          command: ["openx-sound", "build", "--manifest", "/data/subset.yaml", "--finalize"]
+          volumeMounts:
+            - { name: data, mountPath: /data }
+      volumes:
+        - name: data
+          persistentVolumeClaim: { claimName: openx-sound-data }

@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# openx-sound on a Slurm cluster: one array task per worker, all writing into the same output
+# tree on a shared filesystem. Edit the #SBATCH lines and the variables, then
+#   jid=$(sbatch --parsable pipelines/slurm/build-array.sbatch)
+#   sbatch --dependency=afterok:$jid pipelines/slurm/finalize.sbatch
+# Keep the array dense (0-(N-1)). A task that failed can be resubmitted alone and keeps its
+# share: sbatch --array=5 --export=ALL,OXS_WORKERS=8 pipelines/slurm/build-array.sbatch
+#SBATCH --job-name=openx-sound
+#SBATCH --array=0-7
+#SBATCH --cpus-per-task=2
+#SBATCH --output=openx-sound-%A_%a.log
+set -euo pipefail
+OXS_BIN=${OXS_BIN:-openx-sound}                  # the binary, on every node
+MANIFEST=${MANIFEST:?set MANIFEST to the subset.yaml on the shared filesystem}
+# The worker count: the array's size unless given (reruns of single tasks must give it).
+export OXS_WORKERS=${OXS_WORKERS:-$SLURM_ARRAY_TASK_COUNT}
+rc=0
+"$OXS_BIN" build --manifest "$MANIFEST" --jobs "${SLURM_CPUS_PER_TASK:-1}" --quiet || rc=$?
+# Exit 1 = finished, some episodes skipped (recorded in the shard receipts and the report).
+if [ "$rc" -eq 1 ]; then
+  echo "openx-sound: worker $SLURM_ARRAY_TASK_ID finished with skipped episodes (see the report)"
+  exit 0
+fi
+exit "$rc"

@@ -1,0 +1,108 @@
+#!/usr/bin/env bash
+# Runs the shipped Slurm template as a real job array on a single-node Slurm started here,
+# with one task made to fail; checks that finalize refuses, reruns just that task, finalizes,
+# and compares the result byte for byte with a one-process build of the same manifest.
+# Needs root (installs slurm-wlm + munge with apt). About 30-60 s.
+set -euo pipefail
+repo=$(cd "$(dirname "$0")/../.." && pwd)
+bin=${OXS_BIN:-$repo/target/debug/openx-sound}
+work=$(mktemp -d /tmp/oxs-slurm.XXXXXX)
+chmod 0755 "$work"
+cleanup() {
+  for p in slurmd slurmctld munged; do
+    [ -f "$work/$p.pid" ] && kill "$(cat "$work/$p.pid")" 2>/dev/null || true
+  done
+  sleep 1
+}
+trap cleanup EXIT
+
+if ! command -v sbatch >/dev/null || ! command -v munged >/dev/null; then
+  export DEBIAN_FRONTEND=noninteractive
+  apt-get update -qq >/dev/null
+  apt-get install -y -qq --no-install-recommends slurm-wlm munge >/dev/null
+fi
+
+# munge with its own key, socket and files under $work.
+mkdir -p "$work/munge" && chmod 0755 "$work/munge"
+mungekey --create --keyfile="$work/munge/key" >/dev/null 2>&1 || /usr/sbin/mungekey --create --keyfile="$work/munge/key"
+chmod 0400 "$work/munge/key"
+munged --key-file="$work/munge/key" --socket="$work/munge/sock" --pid-file="$work/munged.pid" \
+  --log-file="$work/munge/log" --seed-file="$work/munge/seed" --force
+
+mkdir -p "$work/state" "$work/spool" "$work/log"
+cat > "$work/slurm.conf" <<CONF
+ClusterName=oxs
+SlurmctldHost=localhost
+SlurmUser=root
+SlurmdUser=root
+AuthType=auth/munge
+CredType=cred/munge
+AuthInfo=socket=$work/munge/sock
+StateSaveLocation=$work/state
+SlurmdSpoolDir=$work/spool
+SlurmctldPidFile=$work/slurmctld.pid
+SlurmdPidFile=$work/slurmd.pid
+SlurmctldLogFile=$work/log/slurmctld.log
+SlurmdLogFile=$work/log/slurmd.log
+ProctrackType=proctrack/linuxproc
+TaskPlugin=task/none
+SelectType=select/cons_tres
+SelectTypeParameters=CR_Core
+JobAcctGatherType=jobacct_gather/none
+AccountingStorageType=accounting_storage/none
+JobCompType=jobcomp/none
+SwitchType=switch/none
+MpiDefault=none
+MailProg=/bin/true
+ReturnToService=2
+NodeName=node1 NodeAddr=127.0.0.1 CPUs=$(nproc) RealMemory=1000
+PartitionName=debug Nodes=node1 Default=YES MaxTime=INFINITE State=UP
+CONF
+export SLURM_CONF="$work/slurm.conf"
+slurmctld -f "$SLURM_CONF"
+slurmd -f "$SLURM_CONF" -N node1
+for _ in $(seq 60); do
+  sinfo -h -o %T 2>/dev/null | grep -q idle && break
+  sleep 0.5
+done
+if ! sinfo -h -o %T | grep -q idle; then
+  echo "slurm did not come up"; cat "$work"/log/*.log; exit 1
+fi
+
+# The manifest (several small shards so three workers each get some).
+mkdir -p "$work/array" "$work/single"
+for d in array single; do
+  cat > "$work/$d/subset.yaml" <<YAML
+version: 1
+output: out
+pipeline:
+  seed: 5
+  shard_mb: 1.5
+datasets:
+  - path: $repo/sample/oxs_tabletop/1.0.0
+    control_hz: 10
+YAML
+done
+"$bin" build --manifest "$work/single/subset.yaml" --quiet >/dev/null
+
+export OXS_BIN="$bin" MANIFEST="$work/array/subset.yaml"
+# First run: worker 1 is killed by the test hook before it writes anything.
+set +e
+OXS_TEST_ABORT_WORKER=1 OXS_TEST_ABORT_AFTER=0 sbatch --wait --array=0-2 --cpus-per-task=1 \
+  --output="$work/log/task-%a.log" "$repo/pipelines/slurm/build-array.sbatch" >/dev/null
+rc=$?
+set -e
+if [ "$rc" -eq 0 ]; then echo "FAIL: the array should have failed"; exit 1; fi
+if "$bin" build --manifest "$MANIFEST" --finalize --quiet 2>"$work/finalize.err"; then
+  echo "FAIL: finalize accepted a build with a failed worker"; exit 1
+fi
+grep -q "not finished" "$work/finalize.err"
+# Rerun just the failed task; it keeps its share through OXS_WORKERS.
+sbatch --wait --array=1 --cpus-per-task=1 --export=ALL,OXS_WORKERS=3 \
+  --output="$work/log/rerun-%a.log" "$repo/pipelines/slurm/build-array.sbatch" >/dev/null
+sbatch --wait --output="$work/log/finalize.log" "$repo/pipelines/slurm/finalize.sbatch" >/dev/null
+"$bin" validate "$work/array/out" >/dev/null
+# Reports hold each run's timings and memory: the rest must be byte-identical.
+diff -r -x reports -x report.json -x report.html "$work/single/out" "$work/array/out"
+test -s "$work/array/out/report.html"
+echo "slurm: 3-task array + failed-task rerun + finalize == one-process build: 1 passed, 0 failed"
