@@ -419,16 +419,33 @@ fn leaves() -> (Vec<crate::model::Leaf>, Vec<crate::model::Leaf>) {
 }
 
 /// Split layout of the sample: (split, episodes per shard).
-const LAYOUT: [(&str, &[usize]); 2] = [("train", &[3, 2]), ("val", &[1])];
+fn sample_layout() -> Vec<(&'static str, Vec<usize>)> {
+    vec![("train", vec![3, 2]), ("val", vec![1])]
+}
 
 /// Writes the sample build to `out/oxs_tabletop/1.0.0/` plus `out/oxs_tabletop/events.json`.
 pub fn write(out: &Path) -> std::io::Result<()> {
+    write_layout(out, &sample_layout())
+}
+
+/// A larger synthetic set of the same scenes for benchmarks: `episodes` training episodes
+/// in shards of 50.
+pub fn write_synthetic(out: &Path, episodes: usize) -> std::io::Result<()> {
+    let mut shards: Vec<usize> = vec![50; episodes / 50];
+    if episodes % 50 > 0 {
+        shards.push(episodes % 50);
+    }
+    write_layout(out, &[("train", shards)])
+}
+
+fn write_layout(out: &Path, layout: &[(&str, Vec<usize>)]) -> std::io::Result<()> {
     let dir = out.join(NAME).join(VERSION);
     std::fs::create_dir_all(&dir)?;
     let mut splits = Vec::new();
     let mut ep_events = Vec::new();
     let mut episode_no = 0usize;
-    for (split, shards) in LAYOUT {
+    for (split, shards) in layout {
+        let split = *split;
         let mut w = rlds::SplitWriter::new(&dir, NAME, split, shards.len());
         let mut index_in_split = 0;
         for (shard, &n) in shards.iter().enumerate() {

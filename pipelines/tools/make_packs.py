@@ -215,7 +215,7 @@ def reference_pack(out):
             ],
             "noise": {"input": "noise", "distribution": "standard_normal"},
             "conditioning": [{"input": "frames_per_step", "value": "model_frames_per_control_step"}],
-            "batch": {"max": 8},
+            "batch": {"max": 2},
             "graphs": {
                 "model": {
                     "file": "reference.onnx",

@@ -425,6 +425,16 @@ fn properties(schema: &SchemaRef) -> WriterProperties {
         .set_max_row_group_row_count(Some(usize::MAX))
         .set_max_row_group_bytes(None)
         .set_created_by(format!("openx-sound {}", env!("CARGO_PKG_VERSION")));
+    // Float audio is noise-like: dictionaries never help and plain zstd barely does, but
+    // byte-stream-split (exponent bytes together) compresses, cheaply.
+    let audio = ColumnPath::new(vec!["audio".into(), "list".into(), "item".into()]);
+    b = b
+        .set_column_dictionary_enabled(audio.clone(), false)
+        .set_column_encoding(audio.clone(), parquet::basic::Encoding::BYTE_STREAM_SPLIT)
+        .set_column_compression(
+            audio,
+            Compression::ZSTD(ZstdLevel::try_new(1).unwrap_or_default()),
+        );
     // Encoded images are already compressed: store them as they are.
     for f in schema.fields() {
         if matches!(f.data_type(), DataType::Struct(_)) {

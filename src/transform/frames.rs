@@ -12,7 +12,6 @@
 
 use std::io::Cursor;
 
-use image::imageops::FilterType;
 use image::{ImageDecoder, ImageReader, Limits};
 
 use crate::model::{DType, ImageFormat};
@@ -165,28 +164,36 @@ pub fn prepare(frame: &Frame, spec: &VideoSpec, out: &mut Vec<f32>) -> Result<()
             "a model's video input needs an 8-bit RGB camera view, not depth".into(),
         ));
     };
-    let img =
-        image::ImageBuffer::<image::Rgb<u8>, &[u8]>::from_raw(*width, *height, data.as_slice())
-            .ok_or_else(|| FrameError::Decode("frame buffer size".into()))?;
     let [th, tw] = spec.size;
-    let resized = match spec.resize {
-        Resize::Stretch => image::imageops::resize(&img, tw, th, FilterType::Triangle),
-        Resize::ShortSideCenterCrop => {
-            // Scale so the short side matches, then take the centre.
-            let s = (tw as f64 / *width as f64).max(th as f64 / *height as f64);
-            let (rw, rh) = (
-                ((*width as f64 * s).round() as u32).max(tw),
-                ((*height as f64 * s).round() as u32).max(th),
-            );
-            let big = image::imageops::resize(&img, rw, rh, FilterType::Triangle);
-            image::imageops::crop_imm(&big, (rw - tw) / 2, (rh - th) / 2, tw, th).to_image()
-        }
-    };
+    // fast_image_resize: SIMD convolution, several times faster than image's generic filters
+    // on this hot path (every frame of every episode). Bilinear = a triangle kernel.
+    let src = fast_image_resize::images::ImageRef::new(
+        *width,
+        *height,
+        data,
+        fast_image_resize::PixelType::U8x3,
+    )
+    .map_err(|e| FrameError::Decode(format!("frame buffer: {e}")))?;
+    let mut dst = fast_image_resize::images::Image::new(tw, th, fast_image_resize::PixelType::U8x3);
+    let mut options = fast_image_resize::ResizeOptions::new().resize_alg(
+        fast_image_resize::ResizeAlg::Convolution(fast_image_resize::FilterType::Bilinear),
+    );
+    if spec.resize == Resize::ShortSideCenterCrop {
+        // Keep the aspect ratio: crop the centre of the source to the target's shape.
+        options = options.fit_into_destination(Some((0.5, 0.5)));
+    }
+    thread_local! {
+        // A resizer keeps its coefficient tables and scratch buffers between frames.
+        static RESIZER: std::cell::RefCell<fast_image_resize::Resizer> = std::cell::RefCell::new(fast_image_resize::Resizer::new());
+    }
+    RESIZER
+        .with(|r| r.borrow_mut().resize(&src, &mut dst, &options))
+        .map_err(|e| FrameError::Decode(format!("resize: {e}")))?;
     // v = (p / 255 * (hi - lo) + lo - mean) / std, folded into one multiply-add per channel.
     let (lo, hi) = (spec.range[0], spec.range[1]);
     let scale: [f32; 3] = std::array::from_fn(|c| (hi - lo) / 255.0 / spec.std[c]);
     let bias: [f32; 3] = std::array::from_fn(|c| (lo - spec.mean[c]) / spec.std[c]);
-    let px = resized.as_raw();
+    let px = dst.buffer();
     let plane = (tw * th) as usize;
     let base = out.len();
     out.resize(base + 3 * plane, 0.0);
