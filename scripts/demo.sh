@@ -7,6 +7,8 @@ bash scripts/setup.sh
 cargo build --release --locked
 bin=target/release/openx-sound
 "$bin" inspect sample --control-hz 10
-"$bin" plan --manifest manifests/demo.yaml
-"$bin" synth --manifest manifests/demo.yaml --wav-dir out/demo/wav
-echo "listen: out/demo/wav/*.wav (16 kHz, exact length per episode; synth.jsonl has boundaries, seeds, stats)"
+"$bin" build --manifest manifests/demo.yaml --dry-run
+"$bin" build --manifest manifests/demo.yaml --jobs 2
+"$bin" validate out/demo
+"$bin" synth --manifest manifests/demo.yaml --wav-dir out/demo-wav --quiet
+echo "dataset: out/demo (dataset.json, data/, report.html); WAVs to listen to: out/demo-wav/"

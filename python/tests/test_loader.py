@@ -8,7 +8,7 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from conftest import observe
+from conftest import REPO, observe
 from openx_sound import Augment, Dataset, VSLADataset, window_samples
 
 
@@ -143,3 +143,16 @@ def test_shards_read_without_custom_code(built):
     assert img.size == (128, 128)
     ep = hf.Dataset.from_parquet(episodes)
     assert ep.num_rows == len(m["episodes"]) and len(ep[0]["audio"]) == ep[0]["num_samples"]
+
+
+def test_dataset_json_follows_its_schema(built):
+    import jsonschema
+
+    schema = json.loads((REPO / "schemas" / "dataset.schema.json").read_text())
+    jsonschema.Draft202012Validator.check_schema(schema)
+    for root in built.values():
+        doc = json.loads((root / "dataset.json").read_text())
+        jsonschema.validate(doc, schema)
+        doc["episodes"][0]["extra"] = 1
+        with pytest.raises(jsonschema.ValidationError):
+            jsonschema.validate(doc, schema)
