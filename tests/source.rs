@@ -161,13 +161,7 @@ fn events_json_matches_decoded_fixtures() {
         let build = Build::open(&dir).unwrap();
         let (episodes, _) = tfds::read_all(&build, &[]).unwrap();
         for e in events["episodes"].as_array().unwrap() {
-            let ep = episodes
-                .iter()
-                .find(|x| {
-                    x.source.shard == e["shard_file"].as_str().unwrap()
-                        && x.source.record_index == e["record_index_in_shard"].as_u64().unwrap()
-                })
-                .unwrap();
+            let ep = util::event_episode(&episodes, e);
             assert_eq!(
                 ep.num_steps as u64,
                 e["num_steps"].as_u64().unwrap(),

@@ -29,13 +29,7 @@ fn impact_errors(
     let mut missed = 0;
     let mut total_onsets = 0;
     for e in ev["episodes"].as_array().unwrap() {
-        let ep = episodes
-            .iter()
-            .find(|x| {
-                x.source.shard == e["shard_file"].as_str().unwrap()
-                    && x.source.record_index == e["record_index_in_shard"].as_u64().unwrap()
-            })
-            .unwrap();
+        let ep = util::event_episode(&episodes, e);
         let prepared = Prepared::from_episode(ep, camera, control, 1, &synth.pack).unwrap();
         let track = synth.generate(&[prepared]).pop().unwrap().unwrap();
         let found = onsets::detect(&track.samples, 16_000);

@@ -58,3 +58,16 @@ pub fn run(args: &[&str]) -> (i32, String, String) {
         String::from_utf8_lossy(&out.stderr).into(),
     )
 }
+
+/// The decoded episode an events.json entry names (by shard file and record index).
+pub fn event_episode<'a>(
+    episodes: &'a [openx_sound::model::Episode],
+    e: &serde_json::Value,
+) -> &'a openx_sound::model::Episode {
+    let shard = e["shard_file"].as_str().unwrap();
+    let record = e["record_index_in_shard"].as_u64().unwrap();
+    episodes
+        .iter()
+        .find(|x| x.source.shard == shard && x.source.record_index == record)
+        .unwrap()
+}

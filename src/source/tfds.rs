@@ -257,6 +257,33 @@ impl Build {
         })
     }
 
+    /// Where record `record_index` (at byte `offset`) of shard `shard` of split number `split` is.
+    pub fn source_ref(
+        &self,
+        split: usize,
+        shard: usize,
+        record_index: u64,
+        offset: u64,
+    ) -> SourceRef {
+        let s = &self.splits[split];
+        let before: u64 = s.shard_lengths.iter().take(shard).sum();
+        SourceRef {
+            dataset: self.name.clone(),
+            version: self.version_label().to_string(),
+            split: s.name.clone(),
+            shard: s
+                .shards
+                .get(shard)
+                .and_then(|p| p.file_name())
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default(),
+            shard_index: shard,
+            record_index,
+            offset,
+            index_in_split: before + record_index,
+        }
+    }
+
     pub fn split(&self, name: &str) -> Option<&Split> {
         self.splits.iter().find(|s| s.name == name)
     }
@@ -369,21 +396,7 @@ impl<'a> RecordStream<'a> {
     }
 
     fn source_ref(&self, split: usize, shard: usize, record_index: u64, offset: u64) -> SourceRef {
-        let s = &self.build.splits[split];
-        let before: u64 = s.shard_lengths[..shard].iter().sum();
-        SourceRef {
-            dataset: self.build.name.clone(),
-            version: self.build.version_label().to_string(),
-            split: s.name.clone(),
-            shard: s.shards[shard]
-                .file_name()
-                .map(|n| n.to_string_lossy().into_owned())
-                .unwrap_or_default(),
-            shard_index: shard,
-            record_index,
-            offset,
-            index_in_split: before + record_index,
-        }
+        self.build.source_ref(split, shard, record_index, offset)
     }
 }
 
@@ -502,20 +515,12 @@ pub fn read_record(
             file: build.dir.clone(),
         })
     })?;
-    let before: u64 = s.shard_lengths[..shard].iter().sum();
-    let source = SourceRef {
-        dataset: build.name.clone(),
-        version: build.version_label().to_string(),
-        split: split.to_string(),
-        shard: file
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default(),
-        shard_index: shard,
-        record_index,
-        offset,
-        index_in_split: before + record_index,
-    };
+    let split_index = build
+        .splits
+        .iter()
+        .position(|x| x.name == split)
+        .unwrap_or(0);
+    let source = build.source_ref(split_index, shard, record_index, offset);
     let episode_error = |kind: EpisodeErrorKind| {
         Skip::Episode(Box::new(EpisodeError {
             split: split.to_string(),
