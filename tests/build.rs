@@ -343,3 +343,75 @@ fn promised_arrow_schema_matches_the_snapshot_and_the_files() {
     let b = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(f).unwrap();
     assert_eq!(schema_json(b.schema()), now["steps"]);
 }
+
+#[test]
+fn builds_and_validates_every_real_fixture() {
+    let tmp = tempfile::tempdir().unwrap();
+    let f = util::fixtures();
+    let p = tmp.path().join("subset.yaml");
+    std::fs::write(
+        &p,
+        format!(
+            "version: 1\noutput: out\ndatasets:\n  - path: {}\n  - path: {}\n    control_hz: 3\n  - path: {}\n  - path: {}\n    control_hz: 10\n    camera: observation/wrist_image\n",
+            f.join("octo_bridge_debug/bridge_dataset/1.0.0").display(),
+            f.join("ds_b/1.0.0").display(),
+            f.join("tfds_bridge_dummy/bridge/1.0.0").display(),
+            f.join("ds_a/1.0.0").display()
+        ),
+    )
+    .unwrap();
+    let outcome = build_with(&p, 2, None).unwrap();
+    assert_eq!(outcome.episodes_written, 61);
+    assert!(outcome.skipped.is_empty(), "{:?}", outcome.skipped);
+    let out = tmp.path().join("out");
+    assert_eq!(openx_sound::loader::validate(&out), Vec::<String>::new());
+    let d = openx_sound::sink::dataset::DatasetManifest::read(&out).unwrap();
+    let rates: Vec<(&str, &str, &str)> = d
+        .datasets
+        .iter()
+        .map(|x| (x.name.as_str(), x.control_hz.as_str(), x.camera.as_str()))
+        .collect();
+    assert_eq!(
+        rates,
+        vec![
+            ("bridge_dataset", "5", "observation/image_0"),
+            ("ds_b", "3", "observation/image"),
+            ("bridge", "5", "observation/image"),
+            ("ds_a", "10", "observation/wrist_image")
+        ]
+    );
+    // Real Bridge: every view and the 512-d embedding survive; ds_b keeps its f64-declared state and dict actions.
+    let ds = openx_sound::loader::Dataset::open(&out).unwrap();
+    let bridge = ds.episode(0).unwrap();
+    assert_eq!(bridge.frames(3).len(), 4);
+    assert_eq!(
+        openx_sound::loader::step_floats(&bridge.steps, "language_embedding", 9)
+            .unwrap()
+            .len(),
+        512
+    );
+    assert_eq!(bridge.audio.len(), 10 * 16000 / 5);
+    let b = d.episodes.iter().find(|e| e.dataset == "ds_b").unwrap();
+    let ep = ds.episode(b.episode_index).unwrap();
+    assert_eq!(
+        openx_sound::loader::step_floats(&ep.steps, "observation.state", 0)
+            .unwrap()
+            .len(),
+        7
+    );
+    assert_eq!(
+        openx_sound::loader::step_floats(&ep.steps, "action.terminate_episode", 0)
+            .unwrap()
+            .len(),
+        3
+    );
+    assert_eq!(ep.audio.len() as u64, b.num_steps * 16000 / 3);
+    let q = openx_sound::loader::Query::paper(5, 2);
+    let o = ep.observation(&q);
+    assert_eq!(
+        (o.tbar, o.audio_window.len(), o.actions.len()),
+        (3, 64_000, 32)
+    );
+    // ds_b has no `action` column: the chunk concatenates action.* (gripper 1 + rotation 3 + terminate 3 + world 3).
+    assert_eq!(o.actions[0].len(), 10);
+}
