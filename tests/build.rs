@@ -415,3 +415,70 @@ fn builds_and_validates_every_real_fixture() {
     // ds_b has no `action` column: the chunk concatenates action.* (gripper 1 + rotation 3 + terminate 3 + world 3).
     assert_eq!(o.actions[0].len(), 10);
 }
+
+/// A small tmpfs, unmounted on drop.
+struct SmallFs(PathBuf);
+
+impl Drop for SmallFs {
+    fn drop(&mut self) {
+        std::process::Command::new("umount")
+            .arg(&self.0)
+            .status()
+            .ok();
+    }
+}
+
+#[test]
+fn disk_full_is_a_clear_error_and_resumes_once_there_is_room() {
+    let root = std::process::Command::new("id")
+        .arg("-u")
+        .output()
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim() == "0")
+        .unwrap_or(false);
+    if !root {
+        eprintln!("skipped: mounting a small tmpfs needs root (CI runs as root)");
+        return;
+    }
+    let reference = tempfile::tempdir().unwrap();
+    let m = manifest_in(reference.path(), &util::sample_build(), SMALL_SHARDS);
+    build_with(&m, 1, None).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let mnt = tmp.path().join("fs");
+    std::fs::create_dir_all(&mnt).unwrap();
+    let ok = std::process::Command::new("mount")
+        .args(["-t", "tmpfs", "-o", "size=1500k", "tmpfs"])
+        .arg(&mnt)
+        .status()
+        .unwrap();
+    assert!(ok.success(), "mount failed");
+    let _guard = SmallFs(mnt.clone());
+    let m = manifest_in(&mnt, &util::sample_build(), SMALL_SHARDS);
+    let (code, _, err) = util::run(&["build", "--manifest", m.to_str().unwrap(), "-q"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("No space left") || err.contains("disk full"),
+        "{err}"
+    );
+    // No partial file is left visible, and no dataset.json claims a finished build.
+    let names: Vec<String> = tree(&mnt.join("out")).into_iter().map(|(n, _)| n).collect();
+    assert!(names.iter().all(|n| !n.ends_with(".partial")), "{names:?}");
+    assert!(!mnt.join("out/dataset.json").exists());
+    // Every shard file that is visible is one a receipt vouches for.
+    for n in names.iter().filter(|n| n.ends_with(".parquet")) {
+        let receipt = n
+            .replace("steps-", "shard-")
+            .replace("episodes-", "shard-")
+            .replace(".parquet", ".json");
+        assert!(names.contains(&receipt), "{n} is visible without a receipt");
+    }
+    let grow = std::process::Command::new("mount")
+        .args(["-o", "remount,size=64m"])
+        .arg(&mnt)
+        .status()
+        .unwrap();
+    assert!(grow.success());
+    let (code, out, err) = util::run(&["build", "--manifest", m.to_str().unwrap(), "-q"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("dataset.json written"), "{out}");
+    assert_same_tree(&reference.path().join("out"), &mnt.join("out"));
+}

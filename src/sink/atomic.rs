@@ -12,6 +12,7 @@ pub struct AtomicFile {
     tmp: PathBuf,
     dest: PathBuf,
     writer: Option<BufWriter<File>>,
+    committed: bool,
 }
 
 impl AtomicFile {
@@ -25,6 +26,7 @@ impl AtomicFile {
             tmp,
             dest: dest.to_path_buf(),
             writer: Some(BufWriter::with_capacity(1 << 20, file)),
+            committed: false,
         })
     }
 
@@ -40,6 +42,7 @@ impl AtomicFile {
         file.sync_all()?;
         drop(file);
         std::fs::rename(&self.tmp, &self.dest)?;
+        self.committed = true;
         if let Some(dir) = self.dest.parent() {
             let dir = if dir.as_os_str().is_empty() {
                 Path::new(".")
@@ -54,8 +57,9 @@ impl AtomicFile {
 
 impl Drop for AtomicFile {
     fn drop(&mut self) {
-        // Not committed: remove the partial file so it is never mistaken for output.
-        if self.writer.is_some() {
+        // Not committed (abandoned, or a flush/fsync/rename failed, e.g. disk full): remove
+        // the partial file so it is never mistaken for output and frees its space.
+        if !self.committed {
             self.writer = None;
             std::fs::remove_file(&self.tmp).ok();
         }
