@@ -431,6 +431,10 @@ fn properties(schema: &SchemaRef) -> WriterProperties {
     b = b
         .set_column_dictionary_enabled(audio.clone(), false)
         .set_column_encoding(audio.clone(), parquet::basic::Encoding::BYTE_STREAM_SPLIT)
+        .set_column_statistics_enabled(
+            audio.clone(),
+            parquet::file::properties::EnabledStatistics::None,
+        )
         .set_column_compression(
             audio,
             Compression::ZSTD(ZstdLevel::try_new(1).unwrap_or_default()),
