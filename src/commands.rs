@@ -21,12 +21,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let bar = Progress::new("episodes", None, cli.quiet);
             let report = inspect::inspect(&path, control_hz, max_episodes, || bar.inc())?;
             bar.finish();
-            if json {
-                serde_json::to_writer_pretty(&mut out, &report)?;
-                writeln!(out)?;
-            } else {
-                write!(out, "{}", report.to_text())?;
-            }
+            print_json_or_text(&mut out, json, &report, || report.to_text())?;
             let problems = report.builds.iter().any(|b| !b.problems.is_empty());
             Ok(if problems {
                 ExitCode::from(1)
@@ -61,12 +56,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let bar = Progress::new("records", None, cli.quiet);
             let p = plan::plan(&m, || bar.inc())?;
             bar.finish();
-            if json {
-                serde_json::to_writer_pretty(&mut out, &p)?;
-                writeln!(out)?;
-            } else {
-                write!(out, "{}", p.to_text())?;
-            }
+            print_json_or_text(&mut out, json, &p, || p.to_text())?;
             let skipped = p.datasets.iter().any(|d| !d.skipped.is_empty());
             Ok(if skipped {
                 ExitCode::from(1)
@@ -167,12 +157,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let p = plan::plan(&m, || bar.inc())?;
             bar.finish();
             if dry_run {
-                if json {
-                    serde_json::to_writer_pretty(&mut out, &p)?;
-                    writeln!(out)?;
-                } else {
-                    write!(out, "{}", p.to_text())?;
-                }
+                print_json_or_text(&mut out, json, &p, || p.to_text())?;
                 return Ok(ExitCode::SUCCESS);
             }
             let pack = match pack.or(m.pack.clone()) {
@@ -321,4 +306,20 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+/// Writes `value` as pretty JSON (`--json`) or its human-readable text.
+fn print_json_or_text<T: serde::Serialize>(
+    out: &mut impl std::io::Write,
+    json: bool,
+    value: &T,
+    text: impl FnOnce() -> String,
+) -> anyhow::Result<()> {
+    if json {
+        serde_json::to_writer_pretty(&mut *out, value)?;
+        writeln!(out)?;
+    } else {
+        write!(out, "{}", text())?;
+    }
+    Ok(())
 }
