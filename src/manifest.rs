@@ -179,7 +179,7 @@ impl Manifest {
             if Path::new(p).is_absolute() {
                 PathBuf::from(p)
             } else {
-                base.join(p)
+                normalize(&base.join(p))
             }
         };
         if raw.datasets.is_empty() {
@@ -255,6 +255,28 @@ impl Manifest {
     }
 }
 
+/// Removes `.` and `x/..` lexically (no filesystem access), so paths print as people expect.
+fn normalize(p: &Path) -> PathBuf {
+    use std::path::Component;
+    let mut out = PathBuf::new();
+    for c in p.components() {
+        match c {
+            Component::CurDir => {}
+            Component::ParentDir
+                if matches!(out.components().next_back(), Some(Component::Normal(_))) =>
+            {
+                out.pop();
+            }
+            other => out.push(other.as_os_str()),
+        }
+    }
+    if out.as_os_str().is_empty() {
+        PathBuf::from(".")
+    } else {
+        out
+    }
+}
+
 /// `"a..b"` (half open), `"a..=b"` (inclusive) or `"a"` → `[start, end)`.
 pub fn parse_range(s: &str) -> std::result::Result<(u64, u64), String> {
     let bad = || format!("episode range {s:?} is not of the form \"3\", \"0..10\" or \"0..=9\"");
@@ -319,6 +341,16 @@ mod tests {
         assert!(matches!(e, Error::Manifest { line: 1, .. }), "{e}");
         let e = parse("version: 1\noutput: a\noutput: b\ndatasets: []\n").unwrap_err();
         assert!(matches!(e, Error::Manifest { line: 3, .. }), "{e}");
+    }
+
+    #[test]
+    fn relative_paths_are_normalized() {
+        assert_eq!(
+            normalize(Path::new("manifests/../out/demo")),
+            PathBuf::from("out/demo")
+        );
+        assert_eq!(normalize(Path::new("../a/./b")), PathBuf::from("../a/b"));
+        assert_eq!(normalize(Path::new("/m/x/../../y")), PathBuf::from("/y"));
     }
 
     #[test]

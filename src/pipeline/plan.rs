@@ -136,13 +136,14 @@ impl Plan {
             for u in units.iter().take(20) {
                 let _ = writeln!(
                     s,
-                    "    {:>5}  {}/{:<3} shard {} record {} @{}  {} steps  {} samples  {}",
-                    u.index_in_split,
+                    "    episode {:>5}  {} #{:<5} source shard {} record {} @{}  -> shard {}  {} steps  {} samples  {}",
+                    u.episode_index,
                     u.split,
-                    "",
+                    u.index_in_split,
                     u.shard_index,
                     u.record_index,
                     u.offset,
+                    u.shard,
                     u.num_steps,
                     u.num_samples,
                     u.identity
