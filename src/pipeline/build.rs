@@ -21,7 +21,9 @@ use crate::sink::dataset::{
     self, BuildIdentity, DatasetEntry, DatasetManifest, EpisodeAudio, EpisodeEntry, ShardEntry,
     ShardReceipt, SkippedEntry,
 };
-use crate::sink::parquet::{self, EpisodeRow, FileSummary, ShardWriter, SinkError, TableSchemas};
+use crate::sink::parquet::{
+    self, Encoded, Encoder, EpisodeRow, FileSummary, ShardWriter, SinkError, TableSchemas,
+};
 use crate::source::tfds::{self, Build};
 use crate::transform::pack::Pack;
 use crate::transform::runtime::Provider;
@@ -253,13 +255,23 @@ struct OpenShard {
     audio: Vec<EpisodeAudio>,
 }
 
-type TaskResult = Vec<(usize, std::result::Result<(Episode, AudioTrack), String>)>;
+/// A written-to-be episode: its encoded rows and the figures the receipt keeps.
+struct Done {
+    encoded: Encoded,
+    samples: u64,
+    stats: crate::model::AudioStats,
+}
+
+type TaskResult = Vec<(usize, std::result::Result<Done, String>)>;
 
 struct Worker {
     synth: Synth,
     builds: Vec<Build>,
+    /// One Parquet encoder per dataset: encoding runs here, in parallel, not in the writer.
+    encoders: Vec<Encoder>,
     read_s: f64,
     prep_s: f64,
+    encode_s: f64,
 }
 
 /// Builds this process's share of the plan's shards; finalizes unless it is one of several workers.
@@ -316,16 +328,6 @@ pub fn build(
             .map(|d| Build::open(&d.dir))
             .collect::<Result<Vec<_>>>()
     };
-    let workers = (0..jobs)
-        .map(|_| {
-            Ok(Worker {
-                synth: Synth::load(pack.clone(), opts.provider)?,
-                builds: builds()?,
-                read_s: 0.0,
-                prep_s: 0.0,
-            })
-        })
-        .collect::<Result<Vec<_>>>()?;
     let schemas: Vec<TableSchemas> = plan
         .datasets
         .iter()
@@ -335,6 +337,21 @@ pub fn build(
                 .map_err(|m| Error::schema(m, d.dir.join("features.json")))
         })
         .collect::<Result<_>>()?;
+    let workers = (0..jobs)
+        .map(|_| {
+            Ok(Worker {
+                synth: Synth::load(pack.clone(), opts.provider)?,
+                builds: builds()?,
+                encoders: schemas
+                    .iter()
+                    .map(|t| Encoder::new(t.clone()).map_err(sink_error))
+                    .collect::<Result<_>>()?,
+                read_s: 0.0,
+                prep_s: 0.0,
+                encode_s: 0.0,
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
     let shard_ends: std::collections::BTreeMap<usize, usize> =
         todo.iter().map(|s| (s.ordinal, s.units.end)).collect();
     let mut unit_shard = vec![0usize; plan.units.len()];
@@ -398,7 +415,34 @@ pub fn build(
                         .take()
                         .unwrap_or_else(|| Err("no result".into()))?;
                     let ep = eps[i].take().ok_or("no episode")?;
-                    Ok((ep, track))
+                    let unit = &plan.units[ui];
+                    let d = &plan.datasets[unit.dataset];
+                    let row = EpisodeRow {
+                        episode_index: unit.episode_index as i64,
+                        first_step_index: unit.first_step_index as i64,
+                        dataset: &d.name,
+                        dataset_version: &d.version,
+                        control: d.control_hz,
+                        camera: &d.camera,
+                        pack_id: &pack.manifest.id,
+                        pack_version: &pack.manifest.version,
+                        pack_sha256: &pack.sha256,
+                        seed: unit.seed,
+                    };
+                    let t0 = Instant::now();
+                    let (steps_file, _) = parquet::shard_paths(&d.name, unit.shard);
+                    let encoded = w.encoders[unit.dataset]
+                        .encode(&ep, &track, &row, &steps_file)
+                        .map_err(|e| match e {
+                            SinkError::Episode { message, .. } => message,
+                            other => other.to_string(),
+                        });
+                    w.encode_s += t0.elapsed().as_secs_f64();
+                    Ok(Done {
+                        encoded: encoded?,
+                        samples: track.samples.len() as u64,
+                        stats: track.stats,
+                    })
                 });
                 (ui, r)
             })
@@ -455,33 +499,19 @@ pub fn build(
                 reason,
             };
             match r {
-                Ok((ep, track)) => {
-                    let row = EpisodeRow {
-                        episode_index: unit.episode_index as i64,
-                        first_step_index: unit.first_step_index as i64,
-                        dataset: &d.name,
-                        dataset_version: &d.version,
-                        control: d.control_hz,
-                        camera: &d.camera,
-                        pack_id: &pack.manifest.id,
-                        pack_version: &pack.manifest.version,
-                        pack_sha256: &pack.sha256,
-                        seed: unit.seed,
-                    };
+                Ok(done) => {
                     let row_group = w.rows().1;
-                    match w.write(&ep, &track, &row) {
+                    let seconds = done.samples as f64 / crate::time::SAMPLE_RATE as f64;
+                    match w.append(done.encoded) {
                         Ok(()) => {
-                            progress.episode(
-                                track.samples.len() as f64 / crate::time::SAMPLE_RATE as f64,
-                            );
+                            progress.episode(seconds);
                             audio.push(EpisodeAudio {
                                 episode_index: unit.episode_index,
-                                seconds: track.samples.len() as f64
-                                    / crate::time::SAMPLE_RATE as f64,
-                                peak: track.stats.peak,
-                                rms_dbfs: track.stats.rms_dbfs,
-                                clip_fraction: track.stats.clip_fraction,
-                                silent_fraction: track.stats.silent_fraction,
+                                seconds,
+                                peak: done.stats.peak,
+                                rms_dbfs: done.stats.rms_dbfs,
+                                clip_fraction: done.stats.clip_fraction,
+                                silent_fraction: done.stats.silent_fraction,
                             });
                             ok.push(EpisodeEntry {
                                 episode_index: unit.episode_index,
@@ -557,6 +587,7 @@ pub fn build(
     for w in &done {
         times.read_decode_s += w.read_s;
         times.frame_prep_s += w.prep_s;
+        times.write_s += w.encode_s;
         times.synth.add(&w.synth.times);
     }
     times.wall_s = started.elapsed().as_secs_f64();

@@ -28,10 +28,12 @@ use arrow_array::{
 };
 use arrow_buffer::{OffsetBuffer, ScalarBuffer};
 use arrow_schema::{DataType, Field, Fields, Schema as ArrowSchema, SchemaRef};
+use parquet::arrow::arrow_writer::{compute_leaves, ArrowColumnChunk, ArrowRowGroupWriterFactory};
 use parquet::arrow::ArrowWriter;
 use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;
+use parquet::file::writer::SerializedFileWriter;
 use parquet::schema::types::ColumnPath;
 use serde_json::json;
 use sha2::{Digest, Sha256};
@@ -197,7 +199,6 @@ fn episode_fixed_fields() -> Vec<(Field, serde_json::Value)> {
         fixed("window_seeds", list_of(DataType::UInt64)),
         fixed("window_start_samples", list_of(DataType::Int64)),
         fixed("steps_file", DataType::Utf8),
-        fixed("steps_row_group", DataType::Int64),
     ]);
     v
 }
@@ -412,7 +413,7 @@ impl<W: Write> Write for HashingWriter<W> {
 }
 
 struct TableWriter {
-    writer: ArrowWriter<HashingWriter<crate::sink::atomic::AtomicFile>>,
+    writer: SerializedFileWriter<HashingWriter<crate::sink::atomic::AtomicFile>>,
     rel: String,
     rows: u64,
     row_groups: u64,
@@ -476,7 +477,9 @@ impl TableWriter {
             hasher: Sha256::new(),
             bytes: 0,
         };
-        let writer = ArrowWriter::try_new(w, schema.clone(), Some(properties(schema)))?;
+        // The writer only appends column chunks that workers encoded (see `Encoder`).
+        let (writer, _) = ArrowWriter::try_new(w, schema.clone(), Some(properties(schema)))?
+            .into_serialized_writer()?;
         Ok(TableWriter {
             writer,
             rel,
@@ -485,10 +488,13 @@ impl TableWriter {
         })
     }
 
-    fn write_group(&mut self, batch: &RecordBatch) -> Result<(), SinkError> {
-        self.writer.write(batch)?;
-        self.writer.flush()?;
-        self.rows += batch.num_rows() as u64;
+    fn append_group(&mut self, chunks: Vec<ArrowColumnChunk>, rows: u64) -> Result<(), SinkError> {
+        let mut rg = self.writer.next_row_group()?;
+        for c in chunks {
+            c.append_to_row_group(&mut rg)?;
+        }
+        rg.close()?;
+        self.rows += rows;
         self.row_groups += 1;
         Ok(())
     }
@@ -515,7 +521,6 @@ impl TableWriter {
 /// Writes one shard (a steps file and an episodes file) of one dataset.
 pub struct ShardWriter {
     root: PathBuf,
-    schemas: TableSchemas,
     steps: TableWriter,
     episodes: TableWriter,
 }
@@ -540,34 +545,109 @@ impl ShardWriter {
         let episodes = TableWriter::create(root, e, &schemas.episodes)?;
         Ok(ShardWriter {
             root: root.to_path_buf(),
-            schemas,
             steps,
             episodes,
         })
     }
 
-    /// Appends one episode: its steps as one row group, its episode row as another.
-    pub fn write(
-        &mut self,
+    /// Appends one encoded episode: its steps as one row group, its episode row as another.
+    pub fn append(&mut self, e: Encoded) -> Result<(), SinkError> {
+        self.steps.append_group(e.steps, e.steps_rows)?;
+        self.episodes.append_group(e.episodes, 1)?;
+        Ok(())
+    }
+
+    /// Path of the steps file, relative to the dataset root.
+    pub fn steps_file(&self) -> &str {
+        &self.steps.rel
+    }
+
+    pub fn rows(&self) -> (u64, u64) {
+        (self.steps.rows, self.episodes.rows)
+    }
+
+    /// Writes both footers, fsyncs and renames both files into place.
+    pub fn finish(self) -> Result<(FileSummary, FileSummary), SinkError> {
+        let steps = self.steps.finish(&self.root)?;
+        let episodes = self.episodes.finish(&self.root)?;
+        Ok((steps, episodes))
+    }
+}
+
+/// One episode encoded as Parquet column chunks (steps row group + episode row group).
+pub struct Encoded {
+    steps: Vec<ArrowColumnChunk>,
+    episodes: Vec<ArrowColumnChunk>,
+    steps_rows: u64,
+}
+
+/// Encodes episodes for one dataset's tables; one per worker thread. The column-writer
+/// factories come from throwaway writers with the same schema and properties as the real
+/// files, so the chunks are exactly what an ArrowWriter would have written.
+pub struct Encoder {
+    schemas: TableSchemas,
+    steps: ArrowRowGroupWriterFactory,
+    episodes: ArrowRowGroupWriterFactory,
+}
+
+fn factory(schema: &SchemaRef) -> Result<ArrowRowGroupWriterFactory, SinkError> {
+    let (_, f) = ArrowWriter::try_new(Vec::new(), schema.clone(), Some(properties(schema)))?
+        .into_serialized_writer()?;
+    Ok(f)
+}
+
+fn encode_batch(
+    factory: &ArrowRowGroupWriterFactory,
+    batch: &RecordBatch,
+) -> Result<Vec<ArrowColumnChunk>, SinkError> {
+    let mut writers = factory.create_column_writers(0)?.into_iter();
+    let mut chunks = Vec::new();
+    for (field, array) in batch.schema().fields().iter().zip(batch.columns()) {
+        for leaf in compute_leaves(field, array)? {
+            let mut w = writers.next().ok_or_else(|| {
+                SinkError::Parquet(parquet::errors::ParquetError::General(
+                    "column writer count".into(),
+                ))
+            })?;
+            w.write(&leaf)?;
+            chunks.push(w.close()?);
+        }
+    }
+    Ok(chunks)
+}
+
+impl Encoder {
+    pub fn new(schemas: TableSchemas) -> Result<Encoder, SinkError> {
+        Ok(Encoder {
+            steps: factory(&schemas.steps)?,
+            episodes: factory(&schemas.episodes)?,
+            schemas,
+        })
+    }
+
+    /// Encodes one episode (both tables) into column chunks, ready for `ShardWriter::append`.
+    /// Runs on worker threads; everything that can fail for this episode fails here, before
+    /// the writer sees it, so a bad episode never leaves a partial row group.
+    pub fn encode(
+        &self,
         ep: &Episode,
         track: &AudioTrack,
         row: &EpisodeRow,
-    ) -> Result<(), SinkError> {
-        let t = ep.num_steps;
-        let id = &ep.identity;
+        steps_file: &str,
+    ) -> Result<Encoded, SinkError> {
         let steps_batch = self.steps_batch(ep, track, row)?;
-        let steps_row_group = self.steps.row_groups as i64;
-        // Checked before anything is written, so a bad episode never leaves a partial row group.
-        let episodes_batch = self.episodes_batch(ep, track, row, steps_row_group)?;
-        if steps_batch.num_rows() != t || episodes_batch.num_rows() != 1 {
+        let episodes_batch = self.episodes_batch(ep, track, row, steps_file)?;
+        if steps_batch.num_rows() != ep.num_steps || episodes_batch.num_rows() != 1 {
             return Err(SinkError::Episode {
-                identity: id.clone(),
+                identity: ep.identity.clone(),
                 message: "row counts".into(),
             });
         }
-        self.steps.write_group(&steps_batch)?;
-        self.episodes.write_group(&episodes_batch)?;
-        Ok(())
+        Ok(Encoded {
+            steps: encode_batch(&self.steps, &steps_batch)?,
+            episodes: encode_batch(&self.episodes, &episodes_batch)?,
+            steps_rows: steps_batch.num_rows() as u64,
+        })
     }
 
     fn steps_batch(
@@ -622,7 +702,7 @@ impl ShardWriter {
         ep: &Episode,
         track: &AudioTrack,
         row: &EpisodeRow,
-        steps_row_group: i64,
+        steps_file: &str,
     ) -> Result<RecordBatch, SinkError> {
         let s = &ep.source;
         let str1 = |v: &str| Arc::new(StringArray::from(vec![v])) as ArrayRef;
@@ -694,8 +774,7 @@ impl ShardWriter {
                         .collect::<Vec<_>>(),
                 )),
             )?,
-            str1(&self.steps.rel),
-            i64_1(steps_row_group),
+            str1(steps_file),
         ];
         let fixed = cols.len();
         for (i, leaf) in self.schemas.episode_leaves.iter().enumerate() {
@@ -708,17 +787,6 @@ impl ShardWriter {
             )?);
         }
         Ok(RecordBatch::try_new(self.schemas.episodes.clone(), cols)?)
-    }
-
-    pub fn rows(&self) -> (u64, u64) {
-        (self.steps.rows, self.episodes.rows)
-    }
-
-    /// Writes both footers, fsyncs and renames both files into place.
-    pub fn finish(self) -> Result<(FileSummary, FileSummary), SinkError> {
-        let steps = self.steps.finish(&self.root)?;
-        let episodes = self.episodes.finish(&self.root)?;
-        Ok((steps, episodes))
     }
 }
 
