@@ -111,11 +111,7 @@ fn script(i: usize) -> Script {
         let (bx, by, gz) = (s.blocks[b].x, s.blocks[b].y, s.gz);
         move_to(&mut s, &mut states, bx, gz, 6);
         move_to(&mut s, &mut states, bx, by - 2, 7);
-        events.push(Event {
-            kind: "grasp_contact",
-            step: states.len() - 1,
-            block: b,
-        });
+        mark(&mut events, "grasp_contact", &states, b);
         // Close on the block.
         while s.open > BLOCK {
             s.open = (s.open - 4).max(BLOCK);
@@ -129,31 +125,19 @@ fn script(i: usize) -> Script {
         s.open = BLOCK + 8;
         s.held = None;
         push(&s, &mut states);
-        events.push(Event {
-            kind: "release",
-            step: states.len() - 1,
-            block: b,
-        });
+        mark(&mut events, "release", &states, b);
         for v in (1..=n_fall).map(|k| GRAVITY * k) {
             s.blocks[b].y += v;
             push(&s, &mut states);
         }
-        events.push(Event {
-            kind: "impact",
-            step: states.len() - 1,
-            block: b,
-        });
+        mark(&mut events, "impact", &states, b);
         // At rest for a step, then a small bounce that lands at 4 px/step.
         push(&s, &mut states);
         for v in [-4, -2, 2, 4] {
             s.blocks[b].y += v;
             push(&s, &mut states);
         }
-        events.push(Event {
-            kind: "bounce_impact",
-            step: states.len() - 1,
-            block: b,
-        });
+        mark(&mut events, "bounce_impact", &states, b);
         // Settle for a moment, gripper rising.
         for _ in 0..4 {
             s.gz = (s.gz - 3).max(20);
@@ -165,6 +149,15 @@ fn script(i: usize) -> Script {
         events,
         instruction,
     }
+}
+
+/// Records that the latest frame shows event `kind` of block `b`.
+fn mark(events: &mut Vec<Event>, kind: &'static str, states: &[State], b: usize) {
+    events.push(Event {
+        kind,
+        step: states.len() - 1,
+        block: b,
+    });
 }
 
 fn move_to(s: &mut State, states: &mut Vec<State>, x: i32, z: i32, speed: i32) {

@@ -14,8 +14,8 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use crate::error::{Error, Result};
-use crate::model::{AudioTrack, Episode};
-use crate::pipeline::plan::{Plan, ShardPlan, WorkUnit};
+use crate::model::AudioTrack;
+use crate::pipeline::plan::{Plan, ShardPlan};
 use crate::pipeline::run;
 use crate::sink::dataset::{
     self, BuildIdentity, DatasetEntry, DatasetManifest, EpisodeAudio, EpisodeEntry, ShardEntry,
@@ -24,7 +24,7 @@ use crate::sink::dataset::{
 use crate::sink::parquet::{
     self, Encoded, Encoder, EpisodeRow, FileSummary, ShardWriter, SinkError, TableSchemas,
 };
-use crate::source::tfds::{self, Build};
+use crate::source::tfds::Build;
 use crate::transform::pack::Pack;
 use crate::transform::runtime::Provider;
 use crate::transform::synth::{Prepared, StageTimes, Synth};
@@ -370,18 +370,7 @@ pub fn build(
             let unit = &plan.units[ui];
             let d = &plan.datasets[unit.dataset];
             let t0 = Instant::now();
-            let ep = tfds::read_record(
-                &w.builds[unit.dataset],
-                &unit.split,
-                unit.shard_index,
-                unit.record_index,
-                unit.offset,
-            )
-            .map_err(|s| s.to_string())
-            .and_then(|raw| {
-                tfds::decode_episode(&w.builds[unit.dataset].schema, raw).map_err(|e| e.to_string())
-            })
-            .and_then(|ep| check_unit(&ep, unit).map(|()| ep));
+            let ep = run::read_unit(&w.builds[unit.dataset], unit);
             let t1 = Instant::now();
             w.read_s += (t1 - t0).as_secs_f64();
             let p = ep.and_then(|ep| {
@@ -653,17 +642,6 @@ fn sink_error(e: SinkError) -> Error {
         },
         other => Error::Invalid(other.to_string()),
     }
-}
-
-/// The record a plan pointed at must still be the same record.
-fn check_unit(ep: &Episode, unit: &WorkUnit) -> std::result::Result<(), String> {
-    if hex::encode(ep.sha256) != unit.source_sha256 || ep.num_steps as u64 != unit.num_steps {
-        return Err(format!(
-            "{}: the source record changed since planning (sha256 or step count differs)",
-            ep.source
-        ));
-    }
-    Ok(())
 }
 
 /// Verifies every shard's receipt and files, then writes dataset.json (atomically, last).

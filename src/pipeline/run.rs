@@ -10,6 +10,30 @@ use crate::pipeline::plan::{Plan, WorkUnit};
 use crate::source::tfds::{self, Build};
 use crate::transform::synth::{Prepared, Synth};
 
+/// Reads and decodes the record a work unit points at, checking it is still the record
+/// that was planned (same sha256 and step count).
+pub fn read_unit(
+    build: &Build,
+    unit: &WorkUnit,
+) -> std::result::Result<crate::model::Episode, String> {
+    let raw = tfds::read_record(
+        build,
+        &unit.split,
+        unit.shard_index,
+        unit.record_index,
+        unit.offset,
+    )
+    .map_err(|s| s.to_string())?;
+    let ep = tfds::decode_episode(&build.schema, raw).map_err(|e| e.to_string())?;
+    if hex::encode(ep.sha256) != unit.source_sha256 || ep.num_steps as u64 != unit.num_steps {
+        return Err(format!(
+            "{}: the source record changed since planning (sha256 or step count differs)",
+            ep.source
+        ));
+    }
+    Ok(ep)
+}
+
 /// What became of one work unit.
 pub type Outcome = std::result::Result<AudioTrack, String>;
 
@@ -37,16 +61,7 @@ pub fn synthesize(
         for unit in group {
             let d = &plan.datasets[unit.dataset];
             let build = &builds[unit.dataset];
-            let p = tfds::read_record(
-                build,
-                &unit.split,
-                unit.shard_index,
-                unit.record_index,
-                unit.offset,
-            )
-            .map_err(|s| s.to_string())
-            .and_then(|raw| tfds::decode_episode(&build.schema, raw).map_err(|e| e.to_string()))
-            .and_then(|ep| {
+            let p = read_unit(build, unit).and_then(|ep| {
                 Prepared::from_episode(&ep, &d.camera, d.control_hz, unit.seed, &synth.pack)
                     .map_err(|e| format!("{}: {e}", ep.source))
             });

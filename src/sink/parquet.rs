@@ -251,12 +251,7 @@ impl TableSchemas {
         control: Rate,
     ) -> std::result::Result<TableSchemas, String> {
         let prefix = schema.steps_prefix.clone().unwrap_or_default();
-        let step_leaves: Vec<Leaf> = schema
-            .leaves
-            .iter()
-            .filter(|l| l.per_step)
-            .cloned()
-            .collect();
+        let step_leaves: Vec<Leaf> = schema.step_leaves().cloned().collect();
         let episode_leaves: Vec<Leaf> = schema
             .leaves
             .iter()

@@ -145,13 +145,6 @@ pub fn source_index(j: u64, fps: Rate, control: Rate) -> u64 {
     u64::try_from(n / d).unwrap_or(u64::MAX)
 }
 
-/// Model frames that cover an episode of `steps` control steps: `ceil(steps * fps / f_c)`.
-pub fn model_frames(steps: u64, fps: Rate, control: Rate) -> u64 {
-    let n = steps as u128 * fps.num() as u128 * control.den() as u128;
-    let d = fps.den() as u128 * control.num() as u128;
-    u64::try_from(n.div_ceil(d)).unwrap_or(u64::MAX)
-}
-
 /// Resizes an RGB frame per the video spec and writes it as normalized planar CHW floats.
 pub fn prepare(frame: &Frame, spec: &VideoSpec, out: &mut Vec<f32>) -> Result<(), FrameError> {
     let Frame::Rgb8 {
@@ -229,8 +222,6 @@ mod tests {
                 }
             }
         }
-        assert_eq!(model_frames(3, Rate::hz(25), Rate::hz(3)), 25);
-        assert_eq!(model_frames(10, Rate::hz(25), Rate::hz(3)), 84);
     }
 
     #[test]
