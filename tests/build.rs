@@ -163,9 +163,19 @@ fn real_sigkill_mid_build_then_resume() {
     }
     child.kill().unwrap();
     child.wait().unwrap();
+    let finished_before_kill = tmp.path().join("out/dataset.json").exists();
     let (code, out, err) = util::run(&["build", "--manifest", m.to_str().unwrap(), "-q"]);
     assert_eq!(code, 0, "{err}");
-    assert!(out.contains("kept"), "{out}");
+    // "N shards built, K kept": the shard finished before the kill must be kept, not redone.
+    let kept: usize = out
+        .split(" kept")
+        .next()
+        .and_then(|h| h.rsplit(' ').next())
+        .and_then(|k| k.parse().ok())
+        .unwrap_or_else(|| panic!("{out}"));
+    if !finished_before_kill {
+        assert!(kept >= 1, "the finished shard was redone: {out}");
+    }
     assert_same_tree(&reference.path().join("out"), &tmp.path().join("out"));
 }
 

@@ -64,7 +64,11 @@ fn sample_events_match_what_the_frames_show() {
                     assert!(prev_y < y, "and was above it the frame before");
                 }
                 "release" => assert_eq!((prev[7], s[7]), (1.0, 0.0)),
-                "grasp_contact" => assert!(s[1] > prev[1] || step == 0 || s[1] >= prev[1]),
+                // Finger tips reach the top of the resting block (2 px above its base) and stop descending.
+                "grasp_contact" => {
+                    assert_eq!(s[1], 98.0 / 128.0, "gripper at the block");
+                    assert!(prev[1] < s[1], "and was still descending");
+                }
                 other => panic!("unknown event {other}"),
             }
         }
