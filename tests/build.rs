@@ -492,3 +492,47 @@ fn disk_full_is_a_clear_error_and_resumes_once_there_is_room() {
     assert!(out.contains("dataset.json written"), "{out}");
     assert_same_tree(&reference.path().join("out"), &mnt.join("out"));
 }
+
+#[test]
+fn concurrent_worker_processes_share_one_output_tree() {
+    // Regression: a starting worker once removed every *.partial file, including the
+    // in-progress shards of workers already running, whose commits then failed.
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let (ma, mb) = (
+        manifest_in(a.path(), &util::sample_build(), SMALL_SHARDS),
+        manifest_in(b.path(), &util::sample_build(), SMALL_SHARDS),
+    );
+    build_with(&ma, 1, None).unwrap();
+    for _round in 0..3 {
+        std::fs::remove_dir_all(b.path().join("out")).ok();
+        let children: Vec<_> = (0..3)
+            .map(|i| {
+                util::bin()
+                    .args([
+                        "build",
+                        "--manifest",
+                        mb.to_str().unwrap(),
+                        "-q",
+                        "--worker",
+                        &i.to_string(),
+                        "--workers",
+                        "3",
+                    ])
+                    .spawn()
+                    .unwrap()
+            })
+            .collect();
+        for mut c in children {
+            assert!(c.wait().unwrap().success());
+        }
+        let (code, _, err) = util::run(&[
+            "build",
+            "--manifest",
+            mb.to_str().unwrap(),
+            "--finalize",
+            "-q",
+        ]);
+        assert_eq!(code, 0, "{err}");
+        assert_same_tree(&a.path().join("out"), &b.path().join("out"));
+    }
+}

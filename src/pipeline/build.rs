@@ -188,17 +188,30 @@ fn claim_output(out: &Path, id: &BuildIdentity) -> Result<()> {
 }
 
 /// Removes partial files a killed run left behind (they are never finished output).
-fn remove_partials(out: &Path) -> Result<()> {
-    let data = out.join("data");
-    let Ok(dirs) = std::fs::read_dir(&data) else {
-        return Ok(());
-    };
-    for d in dirs.filter_map(|e| e.ok()) {
-        let Ok(files) = std::fs::read_dir(d.path()) else {
+fn remove_partials(out: &Path, plan: &Plan, mine: &[&ShardPlan]) -> Result<()> {
+    // Only this worker's shards: other workers sharing the tree may be writing theirs now.
+    for s in mine {
+        let name = &plan.datasets[s.dataset].name;
+        let (steps, episodes) = parquet::shard_paths(name, s.index);
+        let receipt = dataset::receipt_path(name, s.index);
+        let dir = out.join("data").join(name);
+        let Ok(files) = std::fs::read_dir(&dir) else {
             continue;
         };
+        let ours: Vec<String> = [steps, episodes, receipt]
+            .iter()
+            .filter_map(|p| {
+                Path::new(p)
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+            })
+            .collect();
         for f in files.filter_map(|e| e.ok()) {
-            if f.file_name().to_string_lossy().ends_with(".partial") {
+            let file_name = f.file_name().to_string_lossy().into_owned();
+            if ours
+                .iter()
+                .any(|n| crate::sink::atomic::is_partial_of(&file_name, n))
+            {
                 std::fs::remove_file(f.path())
                     .map_err(|e| Error::io(e, "cannot remove a partial file", f.path()))?;
             }
@@ -285,7 +298,6 @@ pub fn build(
     let out = plan.output.clone();
     let id = identity(plan, &pack);
     claim_output(&out, &id)?;
-    remove_partials(&out)?;
     let (me, of) = opts.worker.unwrap_or((0, 1));
     if of == 0 || me >= of {
         return Err(Error::Invalid(format!(
@@ -298,6 +310,7 @@ pub fn build(
         .iter()
         .filter(|s| s.ordinal % of == me)
         .collect();
+    remove_partials(&out, plan, &mine)?;
     let mut todo: Vec<&ShardPlan> = Vec::new();
     let mut kept = 0;
     for s in &mine {

@@ -7,6 +7,26 @@ use std::fs::File;
 use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
 
+/// Temp name for `name`: `.{name}.{unique}.partial`. Unique per process (pid and start
+/// time), so workers on other processes or machines sharing a directory never write into
+/// each other's temp files.
+pub fn partial_name(name: &str) -> String {
+    use std::sync::OnceLock;
+    static UNIQUE: OnceLock<String> = OnceLock::new();
+    let unique = UNIQUE.get_or_init(|| {
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos());
+        format!("{}-{:x}", std::process::id(), nanos)
+    });
+    format!(".{name}.{unique}.partial")
+}
+
+/// Whether `file_name` is a temp file of `name` written by any process.
+pub fn is_partial_of(file_name: &str, name: &str) -> bool {
+    file_name.starts_with(&format!(".{name}.")) && file_name.ends_with(".partial")
+}
+
 /// A file being written; becomes visible under its final name only on [`AtomicFile::commit`].
 pub struct AtomicFile {
     tmp: PathBuf,
@@ -20,7 +40,7 @@ impl AtomicFile {
         let name = dest.file_name().ok_or_else(|| {
             io::Error::new(io::ErrorKind::InvalidInput, "destination has no file name")
         })?;
-        let tmp = dest.with_file_name(format!(".{}.partial", name.to_string_lossy()));
+        let tmp = dest.with_file_name(partial_name(&name.to_string_lossy()));
         let file = File::create(&tmp)?;
         Ok(AtomicFile {
             tmp,
@@ -91,6 +111,19 @@ pub fn write(dest: &Path, bytes: &[u8]) -> io::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn temp_names_are_per_process_and_recognized() {
+        let t = partial_name("steps-00001.parquet");
+        assert!(
+            t.starts_with(".steps-00001.parquet.") && t.ends_with(".partial"),
+            "{t}"
+        );
+        assert!(t.contains(&std::process::id().to_string()));
+        assert!(is_partial_of(&t, "steps-00001.parquet"));
+        assert!(!is_partial_of(&t, "steps-00000.parquet"));
+        assert!(!is_partial_of("steps-00001.parquet", "steps-00001.parquet"));
+    }
 
     #[test]
     fn uncommitted_file_never_appears() {
