@@ -15,6 +15,8 @@ cleanup() {
   sleep 1
 }
 trap cleanup EXIT
+# Most steps are quiet; on failure say where, and show the job logs.
+trap 'echo "slurm test FAILED at line $LINENO (exit $?)"; tail -n 20 "$work"/log/*.log "$work"/finalize.err 2>/dev/null' ERR
 
 if ! command -v sbatch >/dev/null || ! command -v munged >/dev/null; then
   export DEBIAN_FRONTEND=noninteractive
