@@ -89,11 +89,13 @@ done
 
 export OXS_BIN="$bin" MANIFEST="$work/array/subset.yaml"
 # First run: worker 1 is killed by the test hook before it writes anything.
-set +e
-OXS_TEST_ABORT_WORKER=1 OXS_TEST_ABORT_AFTER=0 sbatch --wait --array=0-2 --cpus-per-task=1 \
-  --output="$work/log/task-%a.log" "$repo/pipelines/slurm/build-array.sbatch" >/dev/null
-rc=$?
-set -e
+# (A condition, so the ERR trap does not report this expected failure.)
+if OXS_TEST_ABORT_WORKER=1 OXS_TEST_ABORT_AFTER=0 sbatch --wait --array=0-2 --cpus-per-task=1 \
+  --output="$work/log/task-%a.log" "$repo/pipelines/slurm/build-array.sbatch" >/dev/null; then
+  rc=0
+else
+  rc=$?
+fi
 if [ "$rc" -eq 0 ]; then echo "FAIL: the array should have failed"; exit 1; fi
 if "$bin" build --manifest "$MANIFEST" --finalize --quiet 2>"$work/finalize.err"; then
   echo "FAIL: finalize accepted a build with a failed worker"; exit 1
