@@ -73,9 +73,9 @@ pub enum Command {
     Build {
         #[arg(long, short)]
         manifest: PathBuf,
-        /// Worker threads (each with its own model session).
-        #[arg(long, short, default_value_t = 1)]
-        jobs: usize,
+        /// Worker threads, each with its own model session [default: every core].
+        #[arg(long, short)]
+        jobs: Option<usize>,
         /// Print the plan instead of building.
         #[arg(long)]
         dry_run: bool,
@@ -111,5 +111,9 @@ pub enum Command {
         /// Output folder; the build lands in OUT/oxs_tabletop/1.0.0.
         #[arg(long)]
         out: PathBuf,
+        /// Write a larger synthetic set of the same scenes instead (one train split, shards of 50),
+        /// for benchmarks and load tests.
+        #[arg(long)]
+        episodes: Option<usize>,
     },
 }

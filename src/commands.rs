@@ -54,7 +54,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Plan { manifest, json } => {
             let m = openx_sound::manifest::Manifest::load(&manifest)?;
             let bar = Progress::new("records", None, cli.quiet);
-            let p = plan::plan(&m, || bar.inc())?;
+            let p = plan::plan(&m, default_jobs(), || bar.inc())?;
             bar.finish();
             print_json_or_text(&mut out, json, &p, || p.to_text())?;
             let skipped = p.datasets.iter().any(|d| !d.skipped.is_empty());
@@ -78,7 +78,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             };
             let mut synth = Synth::load(pack, provider)?;
             let bar = Progress::new("records", None, cli.quiet);
-            let p = plan::plan(&m, || bar.inc())?;
+            let p = plan::plan(&m, default_jobs(), || bar.inc())?;
             bar.finish();
             std::fs::create_dir_all(&wav_dir)
                 .map_err(|e| Error::io(e, "cannot create the WAV folder", &wav_dir))?;
@@ -153,9 +153,20 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             finalize,
         } => {
             let m = openx_sound::manifest::Manifest::load(&manifest)?;
+            let jobs = jobs.unwrap_or_else(default_jobs).max(1);
+            // Loading ONNX Runtime (dlopen, hashing the library) overlaps planning; a failure
+            // here is reported again, with context, when the workers open their sessions.
+            let warm = (!dry_run && !finalize).then(|| {
+                std::thread::spawn(move || {
+                    let _ = openx_sound::transform::runtime::environment(provider);
+                })
+            });
             let bar = Progress::new("planning", None, cli.quiet);
-            let p = plan::plan(&m, || bar.inc())?;
+            let p = plan::plan(&m, jobs, || bar.inc())?;
             bar.finish();
+            if let Some(w) = warm {
+                let _ = w.join();
+            }
             if dry_run {
                 print_json_or_text(&mut out, json, &p, || p.to_text())?;
                 return Ok(ExitCode::SUCCESS);
@@ -296,8 +307,11 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Command::MakeSample { out: dir } => {
-            sample::write(&dir)?;
+        Command::MakeSample { out: dir, episodes } => {
+            match episodes {
+                Some(n) => sample::write_synthetic(&dir, n)?,
+                None => sample::write(&dir)?,
+            }
             writeln!(
                 out,
                 "wrote {}",
@@ -306,6 +320,11 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+/// Threads when `--jobs` is not given: every core.
+fn default_jobs() -> usize {
+    std::thread::available_parallelism().map_or(1, usize::from)
 }
 
 /// Writes `value` as pretty JSON (`--json`) or its human-readable text.

@@ -22,7 +22,7 @@ fn build_with(
     worker: Option<(usize, usize)>,
 ) -> openx_sound::Result<build::BuildOutcome> {
     let m = Manifest::load(manifest).unwrap();
-    let p = plan::plan(&m, || {}).unwrap();
+    let p = plan::plan(&m, 2, || {}).unwrap();
     build::build(
         &p,
         Pack::embedded().unwrap(),
@@ -103,7 +103,7 @@ fn workers_plus_finalize_equal_one_process() {
     assert!(!w0.finalized);
     // Finalizing before every worker is done names what is missing.
     let m = Manifest::load(&mb).unwrap();
-    let p = plan::plan(&m, || {}).unwrap();
+    let p = plan::plan(&m, 2, || {}).unwrap();
     let e = build::finalize(&p, &Pack::embedded().unwrap())
         .unwrap_err()
         .to_string();
@@ -200,7 +200,7 @@ fn corrupt_episode_is_skipped_and_reported_the_rest_lands() {
     let m = manifest_in(tmp.path(), &sample, "");
     // Plan first (the record is good), then corrupt it: the build must skip it, not abort.
     let manifest = Manifest::load(&m).unwrap();
-    let p = plan::plan(&manifest, || {}).unwrap();
+    let p = plan::plan(&manifest, 1, || {}).unwrap();
     let unit = p
         .units
         .iter()

@@ -204,3 +204,56 @@ fn frames_decode_for_every_view() {
         }
     }
 }
+
+/// The build decodes camera JPEGs with zune-jpeg directly; every pixel must equal what
+/// `image` decodes, on every frame of the real fixtures and the sample.
+#[test]
+fn direct_jpeg_decode_equals_image_crate() {
+    use openx_sound::model::ImageFormat;
+    use openx_sound::transform::frames::decode_rgb8_into;
+    let mut builds = util::fixture_builds();
+    builds.push(("sample", util::sample_build()));
+    let mut buf = Vec::new();
+    let mut checked = 0;
+    for (name, dir) in builds {
+        let build = Build::open(&dir).unwrap();
+        let (episodes, _) = tfds::read_all(&build, &[]).unwrap();
+        for ep in &episodes {
+            for view in ep.views() {
+                for t in 0..ep.num_steps {
+                    let bytes = view.bytes_step(t).unwrap();
+                    if ImageFormat::sniff(bytes) != ImageFormat::Jpeg {
+                        continue;
+                    }
+                    let (w, h) = decode_rgb8_into(bytes, &mut buf).unwrap();
+                    let want = image::load_from_memory(bytes).unwrap().to_rgb8();
+                    assert_eq!(
+                        (w, h),
+                        want.dimensions(),
+                        "{name} {} step {t}",
+                        view.leaf.key
+                    );
+                    assert!(
+                        buf == want.as_raw().as_slice(),
+                        "{name} {} step {t}",
+                        view.leaf.key
+                    );
+                    checked += 1;
+                }
+            }
+        }
+    }
+    assert!(checked > 1000, "only {checked} JPEG frames checked");
+    // Grayscale JPEGs come out as RGB with three equal channels, as image's to_rgb8 gives.
+    let gray = image::GrayImage::from_fn(24, 16, |x, y| image::Luma([(x * 10 + y) as u8]));
+    let mut jpg = Vec::new();
+    image::DynamicImage::ImageLuma8(gray)
+        .write_to(
+            &mut std::io::Cursor::new(&mut jpg),
+            image::ImageFormat::Jpeg,
+        )
+        .unwrap();
+    assert_eq!(decode_rgb8_into(&jpg, &mut buf).unwrap(), (24, 16));
+    let want = image::load_from_memory(&jpg).unwrap().to_rgb8();
+    assert!(buf == want.as_raw().as_slice());
+}

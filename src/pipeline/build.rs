@@ -243,14 +243,29 @@ fn file_matches(out: &Path, f: &FileSummary) -> bool {
     hash_file(&out.join(&f.path)).is_ok_and(|(sha, n)| sha == f.sha256 && n == f.bytes)
 }
 
+/// Only the size: for files this process hashed itself (while writing or on resume).
+fn size_matches(out: &Path, f: &FileSummary) -> bool {
+    std::fs::metadata(out.join(&f.path)).is_ok_and(|m| m.len() == f.bytes)
+}
+
 /// The receipt of a finished shard, if the shard is really finished.
 fn finished(out: &Path, plan_hash: &str, name: &str, shard: &ShardPlan) -> Option<ShardReceipt> {
+    finished_with(out, plan_hash, name, shard, file_matches)
+}
+
+fn finished_with(
+    out: &Path,
+    plan_hash: &str,
+    name: &str,
+    shard: &ShardPlan,
+    check: fn(&Path, &FileSummary) -> bool,
+) -> Option<ShardReceipt> {
     let r: ShardReceipt =
         dataset::read_json(&out.join(dataset::receipt_path(name, shard.index))).ok()?;
     (r.plan_hash == plan_hash
         && r.ordinal == shard.ordinal
-        && file_matches(out, &r.steps)
-        && file_matches(out, &r.episodes))
+        && check(out, &r.steps)
+        && check(out, &r.episodes))
     .then_some(r)
 }
 
@@ -350,21 +365,30 @@ pub fn build(
                 .map_err(|m| Error::schema(m, d.dir.join("features.json")))
         })
         .collect::<Result<_>>()?;
-    let workers = (0..jobs)
-        .map(|_| {
-            Ok(Worker {
-                synth: Synth::load(pack.clone(), opts.provider)?,
-                builds: builds()?,
-                encoders: schemas
-                    .iter()
-                    .map(|t| Encoder::new(t.clone()).map_err(sink_error))
-                    .collect::<Result<_>>()?,
-                read_s: 0.0,
-                prep_s: 0.0,
-                encode_s: 0.0,
-            })
+    let new_worker = || {
+        Ok(Worker {
+            synth: Synth::load(pack.clone(), opts.provider)?,
+            builds: builds()?,
+            encoders: schemas
+                .iter()
+                .map(|t| Encoder::new(t.clone()).map_err(sink_error))
+                .collect::<Result<_>>()?,
+            read_s: 0.0,
+            prep_s: 0.0,
+            encode_s: 0.0,
         })
-        .collect::<Result<Vec<_>>>()?;
+    };
+    // Opening sessions (graph optimization) takes tens of ms each: do it in parallel.
+    let workers = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..jobs).map(|_| scope.spawn(new_worker)).collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join()
+                    .unwrap_or_else(|_| Err(Error::Invalid("a worker failed to start".into())))
+            })
+            .collect::<Result<Vec<_>>>()
+    })?;
     let shard_ends: std::collections::BTreeMap<usize, usize> =
         todo.iter().map(|s| (s.ordinal, s.units.end)).collect();
     let mut unit_shard = vec![0usize; plan.units.len()];
@@ -628,7 +652,9 @@ pub fn build(
     }
     let finalized = opts.worker.is_none_or(|(_, n)| n == 1);
     if finalized {
-        finalize(plan, &pack)?;
+        // Every shard was hashed by this process, kept ones on resume and new ones while
+        // written: reading them all again would be a serial pass over the whole output.
+        finalize_verified(plan, &pack, true)?;
         crate::report::write(&out)?;
     }
     Ok(BuildOutcome {
@@ -659,6 +685,11 @@ fn sink_error(e: SinkError) -> Error {
 
 /// Verifies every shard's receipt and files, then writes dataset.json (atomically, last).
 pub fn finalize(plan: &Plan, pack: &Pack) -> Result<DatasetManifest> {
+    finalize_verified(plan, pack, false)
+}
+
+/// `hashed`: this process has hashed every shard file already, so only sizes are checked.
+fn finalize_verified(plan: &Plan, pack: &Pack, hashed: bool) -> Result<DatasetManifest> {
     let out = &plan.output;
     let id = identity(plan, pack);
     let have: BuildIdentity = dataset::read_json(&out.join(dataset::BUILD_FILE))?;
@@ -674,7 +705,8 @@ pub fn finalize(plan: &Plan, pack: &Pack) -> Result<DatasetManifest> {
     let mut missing = Vec::new();
     for s in &plan.shards {
         let name = &plan.datasets[s.dataset].name;
-        match finished(out, &id.plan_hash, name, s) {
+        let check = if hashed { size_matches } else { file_matches };
+        match finished_with(out, &id.plan_hash, name, s, check) {
             Some(r) => {
                 shards.push(ShardEntry {
                     dataset: r.dataset,

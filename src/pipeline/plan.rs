@@ -13,6 +13,7 @@ use sha2::{Digest, Sha256};
 use crate::error::{Error, Result};
 use crate::inspect::resolve_rate;
 use crate::manifest::{parse_range, DatasetSpec, Manifest, Selection};
+use crate::pipeline::run;
 use crate::source::registry::RateSource;
 use crate::source::tfds::{self, Build, RecordStream, Skip};
 use crate::time::Rate;
@@ -170,11 +171,13 @@ struct Candidate {
 }
 
 /// Resolves a manifest into a plan.
-pub fn plan(manifest: &Manifest, mut on_record: impl FnMut()) -> Result<Plan> {
+/// Records are decoded on `jobs` threads; the plan is the same for any `jobs`.
+pub fn plan(manifest: &Manifest, jobs: usize, mut on_record: impl FnMut()) -> Result<Plan> {
+    let jobs = jobs.max(1);
     let mut datasets = Vec::new();
     let mut units = Vec::new();
     for (di, spec) in manifest.datasets.iter().enumerate() {
-        let (planned, mut selected) = plan_dataset(manifest, di, spec, &mut on_record)?;
+        let (planned, mut selected) = plan_dataset(manifest, di, spec, jobs, &mut on_record)?;
         datasets.push(planned);
         units.append(&mut selected);
     }
@@ -211,6 +214,9 @@ pub fn plan(manifest: &Manifest, mut on_record: impl FnMut()) -> Result<Plan> {
         shards,
     })
 }
+
+/// Raw record bytes read ahead while planning (memory bound of the planner).
+const PLAN_CHUNK_BYTES: usize = 64 << 20;
 
 /// Default target shard size: a few hundred MB keeps files easy to move and row groups
 /// (one episode each) far below the 300 MB the HF viewer accepts.
@@ -254,6 +260,7 @@ fn plan_dataset(
     manifest: &Manifest,
     di: usize,
     spec: &DatasetSpec,
+    jobs: usize,
     on_record: &mut impl FnMut(),
 ) -> Result<(PlannedDataset, Vec<WorkUnit>)> {
     let at_path = |e: Error| manifest.error_at(spec.path_pos, e.to_string());
@@ -313,20 +320,14 @@ fn plan_dataset(
     };
     let mut candidates = Vec::new();
     let mut skipped = Vec::new();
-    for item in RecordStream::new(&build, &spec.splits)? {
-        on_record();
+    let seed = manifest.pipeline.seed;
+    let to_candidate = |item: std::result::Result<tfds::RawEpisode, Skip>| {
         let record_bytes = item.as_ref().map_or(0, |r| r.data.len() as u64);
-        let ep = match item
+        let ep = item
             .and_then(|raw| tfds::decode_episode(&build.schema, raw).map_err(Skip::Episode))
-        {
-            Ok(ep) => ep,
-            Err(skip) => {
-                skipped.push(skip.to_string());
-                continue;
-            }
-        };
+            .map_err(|skip| skip.to_string())?;
         let t = ep.num_steps as u64;
-        candidates.push(Candidate {
+        Ok(Candidate {
             instruction: ep.instruction(),
             unit: WorkUnit {
                 episode_index: 0,
@@ -339,13 +340,35 @@ fn plan_dataset(
                 record_index: ep.source.record_index,
                 offset: ep.source.offset,
                 index_in_split: ep.source.index_in_split,
-                seed: episode_seed(manifest.pipeline.seed, &name, &ep.identity),
+                seed: episode_seed(seed, &name, &ep.identity),
                 identity: ep.identity,
                 num_steps: t,
                 num_samples: rate.track_len(t),
                 source_sha256: hex::encode(ep.sha256),
             },
-        });
+        })
+    };
+    // Records are read in file order and decoded in parallel a bounded chunk at a time;
+    // results are taken in file order, so the plan does not depend on `jobs`.
+    let mut stream = RecordStream::new(&build, &spec.splits)?;
+    loop {
+        let mut chunk = Vec::new();
+        let mut bytes = 0usize;
+        while chunk.len() < 16 * jobs && bytes < PLAN_CHUNK_BYTES {
+            let Some(item) = stream.next() else { break };
+            on_record();
+            bytes += item.as_ref().map_or(0, |r| r.data.len());
+            chunk.push(item);
+        }
+        if chunk.is_empty() {
+            break;
+        }
+        for r in run::parallel_map(chunk, jobs, &to_candidate) {
+            match r {
+                Ok(c) => candidates.push(c),
+                Err(reason) => skipped.push(reason),
+            }
+        }
     }
     let available = candidates.len() as u64;
     let selected = select(candidates, &spec.episodes)

@@ -414,9 +414,15 @@ struct TableWriter {
     row_groups: u64,
 }
 
+/// Values per row from which a tensor column is compressed.
+const LARGE_TENSOR: i32 = 1024;
+
 fn properties(schema: &SchemaRef) -> WriterProperties {
+    // Only columns where it pays are compressed. Per-step scalars and small vectors are a few
+    // hundred bytes per row group, already shrunk by dictionary/RLE encoding, and a zstd
+    // context per column chunk (one chunk per episode) cost more time than they saved bytes.
     let mut b = WriterProperties::builder()
-        .set_compression(Compression::ZSTD(ZstdLevel::try_new(3).unwrap_or_default()))
+        .set_compression(Compression::UNCOMPRESSED)
         // Row groups are cut by hand, one per episode.
         .set_max_row_group_row_count(Some(usize::MAX))
         .set_max_row_group_bytes(None)
@@ -435,8 +441,17 @@ fn properties(schema: &SchemaRef) -> WriterProperties {
             audio,
             Compression::ZSTD(ZstdLevel::try_new(1).unwrap_or_default()),
         );
-    // Encoded images are already compressed: store them as they are.
+    // Encoded images are already compressed: store them as they are. Large per-step tensors
+    // (depth maps, point clouds) are worth zstd.
     for f in schema.fields() {
+        if let DataType::FixedSizeList(item, n) = f.data_type() {
+            if *n >= LARGE_TENSOR {
+                b = b.set_column_compression(
+                    ColumnPath::new(vec![f.name().clone(), item.name().clone()]),
+                    Compression::ZSTD(ZstdLevel::try_new(1).unwrap_or_default()),
+                );
+            }
+        }
         if matches!(f.data_type(), DataType::Struct(_)) {
             let path = ColumnPath::new(vec![f.name().clone(), "bytes".into()]);
             b = b

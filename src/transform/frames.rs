@@ -96,13 +96,74 @@ pub fn dimensions(bytes: &[u8]) -> Result<(u32, u32), FrameError> {
     Ok(dec.dimensions())
 }
 
-/// Decodes one frame. `dtype` is the feature's declared dtype: uint8 → RGB, uint16 → 16-bit
-/// gray, float32 → depth from RGBA bits.
-pub fn decode(bytes: &[u8], dtype: DType) -> Result<Frame, FrameError> {
-    let (width, height) = dimensions(bytes)?;
+fn check_size(width: u32, height: u32) -> Result<(), FrameError> {
     if width > MAX_SIDE || height > MAX_SIDE || width as u64 * height as u64 > MAX_PIXELS {
         return Err(FrameError::TooLarge { width, height });
     }
+    Ok(())
+}
+
+/// Decodes an 8-bit camera frame as packed RGB into `out` (its allocation is reused, so a
+/// worker decoding frame after frame allocates once). Returns width and height.
+///
+/// JPEG goes to zune-jpeg directly: through `image`, every frame's headers and Huffman
+/// tables were parsed three times and its bytes copied once, a fifth of the decode time on
+/// small frames. The pixels are the same (tested against `image` on the fixtures).
+pub fn decode_rgb8_into(bytes: &[u8], out: &mut Vec<u8>) -> Result<(u32, u32), FrameError> {
+    use zune_jpeg::zune_core::{bytestream::ZCursor, colorspace::ColorSpace, options};
+    if ImageFormat::sniff(bytes) != ImageFormat::Jpeg {
+        let Frame::Rgb8 {
+            width,
+            height,
+            data,
+        } = decode(bytes, DType::Uint8)?
+        else {
+            return Err(FrameError::Decode("not an RGB frame".into()));
+        };
+        out.clear();
+        out.extend_from_slice(&data);
+        return Ok((width, height));
+    }
+    let decode_err = |e: zune_jpeg::errors::DecodeErrors| FrameError::Decode(e.to_string());
+    let opts = options::DecoderOptions::default()
+        .set_strict_mode(false)
+        .set_max_width(MAX_SIDE as usize)
+        .set_max_height(MAX_SIDE as usize)
+        .jpeg_set_out_colorspace(ColorSpace::RGB);
+    let mut dec = zune_jpeg::JpegDecoder::new_with_options(ZCursor::new(bytes), opts);
+    dec.decode_headers().map_err(decode_err)?;
+    let (w, h) = dec
+        .dimensions()
+        .ok_or_else(|| FrameError::Decode("no dimensions after the JPEG header".into()))?;
+    let (width, height) = (w as u32, h as u32);
+    check_size(width, height)?;
+    let len = dec
+        .output_buffer_size()
+        .ok_or_else(|| FrameError::Decode("no output size after the JPEG header".into()))?;
+    if len != width as usize * height as usize * 3 {
+        return Err(FrameError::Decode(format!(
+            "JPEG decoder output of {len} bytes for {width}x{height} RGB"
+        )));
+    }
+    out.resize(len, 0);
+    dec.decode_into(out).map_err(decode_err)?;
+    Ok((width, height))
+}
+
+/// Decodes one frame. `dtype` is the feature's declared dtype: uint8 → RGB, uint16 → 16-bit
+/// gray, float32 → depth from RGBA bits.
+pub fn decode(bytes: &[u8], dtype: DType) -> Result<Frame, FrameError> {
+    if dtype == DType::Uint8 && ImageFormat::sniff(bytes) == ImageFormat::Jpeg {
+        let mut data = Vec::new();
+        let (width, height) = decode_rgb8_into(bytes, &mut data)?;
+        return Ok(Frame::Rgb8 {
+            width,
+            height,
+            data,
+        });
+    }
+    let (width, height) = dimensions(bytes)?;
+    check_size(width, height)?;
     // Room for the decoded frame at 8 bytes per pixel plus decoder scratch.
     let budget = width as u64 * height as u64 * 8 + (16 << 20);
     let mut r = reader(bytes)?;
@@ -145,7 +206,7 @@ pub fn source_index(j: u64, fps: Rate, control: Rate) -> u64 {
     u64::try_from(n / d).unwrap_or(u64::MAX)
 }
 
-/// Resizes an RGB frame per the video spec and writes it as normalized planar CHW floats.
+/// Resizes an RGB frame per the video spec and appends it to `out` as normalized planar CHW floats.
 pub fn prepare(frame: &Frame, spec: &VideoSpec, out: &mut Vec<f32>) -> Result<(), FrameError> {
     let Frame::Rgb8 {
         width,
@@ -157,12 +218,23 @@ pub fn prepare(frame: &Frame, spec: &VideoSpec, out: &mut Vec<f32>) -> Result<()
             "a model's video input needs an 8-bit RGB camera view, not depth".into(),
         ));
     };
+    prepare_rgb8(*width, *height, data, spec, out)
+}
+
+/// [`prepare`] for packed RGB pixels.
+pub fn prepare_rgb8(
+    width: u32,
+    height: u32,
+    data: &[u8],
+    spec: &VideoSpec,
+    out: &mut Vec<f32>,
+) -> Result<(), FrameError> {
     let [th, tw] = spec.size;
     // fast_image_resize: SIMD convolution, several times faster than image's generic filters
     // on this hot path (every frame of every episode). Bilinear = a triangle kernel.
     let src = fast_image_resize::images::ImageRef::new(
-        *width,
-        *height,
+        width,
+        height,
         data,
         fast_image_resize::PixelType::U8x3,
     )

@@ -91,6 +91,13 @@ pub struct VideoSpec {
     pub layout: String,
 }
 
+impl VideoSpec {
+    /// Floats in one prepared frame: 3 · H · W.
+    pub fn frame_len(&self) -> usize {
+        3 * self.size[0] as usize * self.size[1] as usize
+    }
+}
+
 #[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct NoiseSpec {

@@ -19,10 +19,10 @@ use rand_distr::Distribution as _;
 use sha2::{Digest, Sha256};
 
 use ort::session::Session;
-use ort::value::Tensor;
+use ort::value::{Tensor, TensorRef};
 
 use crate::error::{Error, Result};
-use crate::model::{AudioTrack, Episode, WindowRecord};
+use crate::model::{AudioTrack, DType, Episode, WindowRecord};
 use crate::time::Rate;
 use crate::transform::align::{Aligner, AudioError};
 use crate::transform::frames::{self, source_index};
@@ -54,8 +54,8 @@ pub struct Prepared {
     pub steps: u64,
     pub control: Rate,
     pub seed: u64,
-    /// `[video input][control step]` → C·H·W normalized floats.
-    frames: Vec<Vec<Vec<f32>>>,
+    /// Per video input, every control step's C·H·W normalized floats, back to back.
+    frames: Vec<Vec<f32>>,
 }
 
 impl Prepared {
@@ -75,26 +75,41 @@ impl Prepared {
         if ep.num_steps == 0 {
             return Err(SynthError::NoSteps);
         }
-        let mut per_input: Vec<Vec<Vec<f32>>> = pack
+        if col.leaf.dtype != DType::Uint8 {
+            return Err(SynthError::Frame {
+                key: col.leaf.key.clone(),
+                step: 0,
+                message: "a model's video input needs an 8-bit RGB camera view, not depth".into(),
+            });
+        }
+        let mut per_input: Vec<Vec<f32>> = pack
             .manifest
             .video
             .iter()
-            .map(|_| Vec::with_capacity(ep.num_steps))
+            .map(|v| Vec::with_capacity(ep.num_steps * v.frame_len()))
             .collect();
-        for t in 0..ep.num_steps {
-            let fail = |message: String| SynthError::Frame {
-                key: col.leaf.key.clone(),
-                step: t,
-                message,
-            };
-            let bytes = col.bytes_step(t).ok_or_else(|| fail("no frame".into()))?;
-            let frame = frames::decode(bytes, col.leaf.dtype).map_err(|e| fail(e.to_string()))?;
-            for (v, spec) in pack.manifest.video.iter().enumerate() {
-                let mut buf = Vec::new();
-                frames::prepare(&frame, spec, &mut buf).map_err(|e| fail(e.to_string()))?;
-                per_input[v].push(buf);
-            }
+        thread_local! {
+            // Decoded pixels of the current frame; one allocation per worker thread.
+            static PIXELS: std::cell::RefCell<Vec<u8>> = const { std::cell::RefCell::new(Vec::new()) };
         }
+        PIXELS.with(|px| {
+            let px = &mut *px.borrow_mut();
+            for t in 0..ep.num_steps {
+                let fail = |message: String| SynthError::Frame {
+                    key: col.leaf.key.clone(),
+                    step: t,
+                    message,
+                };
+                let bytes = col.bytes_step(t).ok_or_else(|| fail("no frame".into()))?;
+                let (w, h) =
+                    frames::decode_rgb8_into(bytes, px).map_err(|e| fail(e.to_string()))?;
+                for (v, spec) in pack.manifest.video.iter().enumerate() {
+                    frames::prepare_rgb8(w, h, px, spec, &mut per_input[v])
+                        .map_err(|e| fail(e.to_string()))?;
+                }
+            }
+            Ok::<(), SynthError>(())
+        })?;
         Ok(Prepared {
             steps: ep.num_steps as u64,
             control,
@@ -117,7 +132,7 @@ impl Prepared {
             steps,
             control,
             seed,
-            frames,
+            frames: frames.into_iter().map(|v| v.concat()).collect(),
         })
     }
 }
@@ -133,12 +148,19 @@ pub fn window_seed(episode_seed: u64, w: usize) -> u64 {
     u64::from_le_bytes(b)
 }
 
+/// Fills `out` with the noise of the window with seed `seed`: the same values as `window_noise`.
+fn fill_noise(seed: u64, out: &mut [f32]) {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    for x in out {
+        *x = rand_distr::StandardNormal.sample(&mut rng);
+    }
+}
+
 /// The noise a window starts from: `len` standard-normal floats.
 pub fn window_noise(seed: u64, len: usize) -> Vec<f32> {
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    (0..len)
-        .map(|_| rand_distr::StandardNormal.sample(&mut rng))
-        .collect()
+    let mut v = vec![0.0; len];
+    fill_noise(seed, &mut v);
+    v
 }
 
 /// How windows tile the model timeline.
@@ -272,6 +294,16 @@ pub struct Synth {
     pub times: StageTimes,
     graphs: Graphs,
     aligner: Aligner,
+    /// Input buffers kept between batches: a window's frames are ~10 MB, and fresh
+    /// allocations of that size cost page faults that were a third of the input time.
+    scratch: Scratch,
+}
+
+#[derive(Default)]
+struct Scratch {
+    /// One `[b, frames, 3, H, W]` buffer per video input.
+    video: Vec<Vec<f32>>,
+    noise: Vec<f32>,
 }
 
 /// An episode's audio at the model's rate, before alignment, and the windows it came from.
@@ -312,6 +344,7 @@ impl Synth {
             times: StageTimes::default(),
             graphs,
             aligner: Aligner::new(),
+            scratch: Scratch::default(),
         })
     }
 
@@ -425,30 +458,52 @@ impl Synth {
         episodes: &[Prepared],
         jobs: &[Job],
     ) -> std::result::Result<Vec<Vec<f32>>, SynthError> {
-        let m = &self.pack.manifest;
+        let Synth {
+            pack,
+            layout,
+            times,
+            graphs,
+            scratch,
+            ..
+        } = self;
+        let m = &pack.manifest;
         let b = jobs.len();
         let ws = m.audio.window_samples;
         let model_err = |e: ort::Error| SynthError::Model(e.to_string());
-        // Frame tensors, one per video input: [b, frames, 3, H, W].
-        let mut video: Vec<(String, Tensor<f32>)> = Vec::new();
+        // Frames, one buffer per video input: [b, frames, 3, H, W].
+        scratch.video.resize_with(m.video.len(), Vec::new);
         for (v, spec) in m.video.iter().enumerate() {
-            let [h, w] = spec.size;
-            let per = 3 * h as usize * w as usize;
-            let mut buf = Vec::with_capacity(b * spec.window_frames * per);
+            let per = spec.frame_len();
+            let buf = &mut scratch.video[v];
+            buf.clear();
             for job in jobs {
                 let ep = &episodes[job.episode];
-                let start = (job.window * self.layout.hop_frames[v]) as u64;
+                let start = (job.window * layout.hop_frames[v]) as u64;
                 for f in 0..spec.window_frames as u64 {
                     // Past the end of the episode the last frame repeats.
                     let k =
                         source_index(start + f, spec.fps, ep.control).min(ep.steps - 1) as usize;
-                    buf.extend_from_slice(&ep.frames[v][k]);
+                    let frame = ep.frames[v].get(k * per..(k + 1) * per).ok_or_else(|| {
+                        SynthError::Model(format!("video input {v} has no frame {k}"))
+                    })?;
+                    buf.extend_from_slice(frame);
                 }
             }
+        }
+        let noise_len = m.noise_len();
+        scratch.noise.resize(b * noise_len, 0.0);
+        for (job, out) in jobs.iter().zip(scratch.noise.chunks_exact_mut(noise_len)) {
+            fill_noise(window_seed(episodes[job.episode].seed, job.window), out);
+        }
+        let mut video: Vec<(std::borrow::Cow<str>, ort::session::SessionInputValue)> = Vec::new();
+        for (spec, buf) in m.video.iter().zip(&scratch.video) {
+            let [h, w] = spec.size;
             let shape = vec![b as i64, spec.window_frames as i64, 3, h as i64, w as i64];
             video.push((
-                spec.input.clone(),
-                Tensor::from_array((shape, buf)).map_err(model_err)?,
+                spec.input.as_str().into(),
+                TensorRef::from_array_view((shape, buf.as_slice()))
+                    .map_err(model_err)?
+                    .into(),
             ));
         }
         for cond in &m.conditioning {
@@ -461,32 +516,28 @@ impl Synth {
                 })
                 .collect();
             video.push((
-                cond.input.clone(),
-                Tensor::from_array((vec![b as i64, 1], values)).map_err(model_err)?,
+                cond.input.as_str().into(),
+                Tensor::from_array((vec![b as i64, 1], values))
+                    .map_err(model_err)?
+                    .into(),
             ));
         }
-        let noise_len = m.noise_len();
-        let mut noise = Vec::with_capacity(b * noise_len);
-        for job in jobs {
-            noise.extend(window_noise(
-                window_seed(episodes[job.episode].seed, job.window),
-                noise_len,
-            ));
-        }
-        let audio: Vec<f32> = match &mut self.graphs {
+        let audio: Vec<Vec<f32>> = match graphs {
             Graphs::Oneshot { model } => {
-                let mut inputs: Vec<(std::borrow::Cow<str>, ort::session::SessionInputValue)> =
-                    video
-                        .into_iter()
-                        .map(|(n, t)| (n.into(), t.into()))
-                        .collect();
-                let noise_t = Tensor::from_array((vec![b as i64, noise_len as i64], noise))
-                    .map_err(model_err)?;
-                inputs.push((m.noise.input.clone().into(), noise_t.into()));
+                let mut inputs = video;
+                inputs.push((
+                    m.noise.input.as_str().into(),
+                    TensorRef::from_array_view((
+                        vec![b as i64, noise_len as i64],
+                        scratch.noise.as_slice(),
+                    ))
+                    .map_err(model_err)?
+                    .into(),
+                ));
                 let started = Instant::now();
                 let out = model.run(inputs).map_err(model_err)?;
-                self.times.model_s += started.elapsed().as_secs_f64();
-                extract(&out, "audio", b * ws)?
+                times.model_s += started.elapsed().as_secs_f64();
+                extract_windows(&out, "audio", b, ws)?
             }
             Graphs::Iterative {
                 encoder,
@@ -496,13 +547,9 @@ impl Synth {
                 let Some(it) = &m.iterative else {
                     return Err(SynthError::Model("iterative section missing".into()));
                 };
-                let inputs: Vec<(std::borrow::Cow<str>, ort::session::SessionInputValue)> = video
-                    .into_iter()
-                    .map(|(n, t)| (n.into(), t.into()))
-                    .collect();
                 let started = Instant::now();
-                let enc = encoder.run(inputs).map_err(model_err)?;
-                self.times.model_s += started.elapsed().as_secs_f64();
+                let enc = encoder.run(video).map_err(model_err)?;
+                times.model_s += started.elapsed().as_secs_f64();
                 let mut conds: Vec<(String, Vec<i64>, Vec<f32>)> = Vec::new();
                 for name in &it.conditions {
                     let (shape, data) = enc[name.as_str()]
@@ -511,7 +558,7 @@ impl Synth {
                     conds.push((name.clone(), shape.iter().copied().collect(), data.to_vec()));
                 }
                 drop(enc);
-                let mut x = noise;
+                let mut x = scratch.noise.clone();
                 let n = it.steps;
                 let h = (it.t_end - it.t_start) / n as f32;
                 let guided = it.cfg_scale != 1.0;
@@ -551,7 +598,7 @@ impl Synth {
                     }
                     let started = Instant::now();
                     let out = velocity.run(inputs).map_err(model_err)?;
-                    self.times.model_s += started.elapsed().as_secs_f64();
+                    times.model_s += started.elapsed().as_secs_f64();
                     let v = extract(&out, "v", rows * noise_len)?;
                     let s = it.cfg_scale;
                     for (j, xj) in x.iter_mut().enumerate() {
@@ -572,12 +619,23 @@ impl Synth {
                         ort::session::SessionInputValue::from(xt),
                     )])
                     .map_err(model_err)?;
-                self.times.model_s += started.elapsed().as_secs_f64();
-                extract(&out, "audio", b * ws)?
+                times.model_s += started.elapsed().as_secs_f64();
+                extract_windows(&out, "audio", b, ws)?
             }
         };
-        Ok(audio.chunks_exact(ws).map(<[f32]>::to_vec).collect())
+        Ok(audio)
     }
+}
+
+/// Output `name` split into `b` windows of `ws` samples.
+fn extract_windows(
+    out: &ort::session::SessionOutputs,
+    name: &str,
+    b: usize,
+    ws: usize,
+) -> std::result::Result<Vec<Vec<f32>>, SynthError> {
+    let data = extract_slice(out, name, b * ws)?;
+    Ok(data.chunks_exact(ws).map(<[f32]>::to_vec).collect())
 }
 
 fn extract(
@@ -585,6 +643,14 @@ fn extract(
     name: &str,
     want: usize,
 ) -> std::result::Result<Vec<f32>, SynthError> {
+    Ok(extract_slice(out, name, want)?.to_vec())
+}
+
+fn extract_slice<'o>(
+    out: &'o ort::session::SessionOutputs,
+    name: &str,
+    want: usize,
+) -> std::result::Result<&'o [f32], SynthError> {
     let (_, data) = out[name]
         .try_extract_tensor::<f32>()
         .map_err(|e| SynthError::Model(e.to_string()))?;
@@ -594,7 +660,7 @@ fn extract(
             data.len()
         )));
     }
-    Ok(data.to_vec())
+    Ok(data)
 }
 
 #[cfg(test)]
