@@ -1,12 +1,20 @@
-//! End-to-end build throughput: episodes/s, frames/s, audio-seconds/s, time per stage and peak RSS,
-//! for --jobs 1 and 2, on the embedded sample and on synthetic sets of 20 and 200 episodes.
-//! Each build runs as a fresh `openx-sound build` process, so its peak RSS is its own.
+//! End-to-end build throughput: episodes/s, frames/s, audio-seconds/s, time per stage and peak
+//! RSS for --jobs 1 and 2, the 2-job speed-up, and non-model overhead against decoding the
+//! frames alone; on the embedded sample and on synthetic sets (20 and 200 episodes with the
+//! sample's 128x128 camera, 200 with a 256x256 camera, Bridge V2's size).
+//! Each build runs as a fresh `openx-sound build` process, so its peak RSS is its own; each
+//! configuration runs `REPS` times and the run with the median wall time is shown.
 //! `cargo bench --bench build`
 
 use std::path::Path;
 use std::time::Instant;
 
-fn build(bin: &str, dir: &Path, sample: &Path, jobs: usize) -> serde_json::Value {
+use openx_sound::source::tfds::{self, Build, RecordStream};
+use openx_sound::transform::frames;
+
+const REPS: usize = 3;
+
+fn build(bin: &str, dir: &Path, data: &Path, jobs: usize) -> serde_json::Value {
     let out = dir.join(format!("out-j{jobs}"));
     std::fs::remove_dir_all(&out).ok();
     let m = dir.join(format!("subset-j{jobs}.yaml"));
@@ -14,7 +22,7 @@ fn build(bin: &str, dir: &Path, sample: &Path, jobs: usize) -> serde_json::Value
         &m,
         format!(
             "version: 1\noutput: out-j{jobs}\ndatasets:\n  - path: {}\n    control_hz: 10\n",
-            sample.display()
+            data.display()
         ),
     )
     .expect("manifest");
@@ -28,6 +36,7 @@ fn build(bin: &str, dir: &Path, sample: &Path, jobs: usize) -> serde_json::Value
             &jobs.to_string(),
             "--quiet",
         ])
+        .stdout(std::process::Stdio::null())
         .status()
         .expect("run");
     assert!(status.success(), "build failed");
@@ -40,48 +49,85 @@ fn build(bin: &str, dir: &Path, sample: &Path, jobs: usize) -> serde_json::Value
     run
 }
 
+/// Seconds to decode every frame of the camera the build uses (the first view), on one
+/// thread, with the decoder the build uses: the floor any pipeline over these frames pays.
+fn decode_alone(data: &Path) -> (f64, u64) {
+    let build = Build::open(data).expect("open");
+    let mut px = Vec::new();
+    let (mut secs, mut n) = (0.0, 0u64);
+    for raw in RecordStream::new(&build, &[]).expect("stream") {
+        let ep = tfds::decode_episode(&build.schema, raw.expect("record")).expect("episode");
+        let view = ep.views().next().expect("a camera");
+        let t = Instant::now();
+        for k in 0..ep.num_steps {
+            frames::decode_rgb8_into(view.bytes_step(k).expect("frame"), &mut px).expect("decode");
+            std::hint::black_box(&px);
+        }
+        secs += t.elapsed().as_secs_f64();
+        n += ep.num_steps as u64;
+    }
+    (secs, n)
+}
+
 fn main() {
     let bin = env!("CARGO_BIN_EXE_openx-sound");
     let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
     let tmp = std::env::temp_dir().join(format!("oxs-bench-build-{}", std::process::id()));
     std::fs::create_dir_all(&tmp).expect("tmp");
-    println!("openx-sound build benchmark (reference pack, CPU; release binary; each build a fresh process)");
+    println!(
+        "openx-sound build benchmark (reference pack, CPU, release binary; fresh process per build; median of {REPS})"
+    );
     let mut sets = vec![(
-        "embedded sample (6 ep)".to_string(),
+        "sample (6 ep, 128px)".to_string(),
         repo.join("sample/oxs_tabletop/1.0.0"),
     )];
-    for n in [20usize, 200] {
-        let d = tmp.join(format!("synthetic-{n}"));
+    for (n, side) in [(20usize, 128u32), (200, 128), (200, 256)] {
+        let d = tmp.join(format!("synthetic-{n}-{side}"));
         let t = Instant::now();
-        openx_sound::sample::write_synthetic(&d, n).expect("synthetic");
+        openx_sound::sample::write_synthetic_sized(&d, n, side).expect("synthetic");
         println!(
-            "generated synthetic set of {n} episodes in {:.1} s",
+            "generated {n} synthetic episodes ({side}x{side} camera) in {:.1} s",
             t.elapsed().as_secs_f64()
         );
-        sets.push((format!("synthetic ({n} ep)"), d.join("oxs_tabletop/1.0.0")));
+        sets.push((
+            format!("synthetic ({n} ep, {side}px)"),
+            d.join("oxs_tabletop/1.0.0"),
+        ));
     }
     let mut rss = Vec::new();
     for (name, dir) in &sets {
-        let work = tmp.join(name.replace([' ', '(', ')'], "_"));
+        let work = tmp.join(name.replace([' ', '(', ')', ','], "_"));
         std::fs::create_dir_all(&work).expect("work");
+        let (decode_s, frames_n) = decode_alone(dir);
         let mut walls = Vec::new();
         for jobs in [1usize, 2] {
-            let r = build(bin, &work, dir, jobs);
+            let mut runs: Vec<serde_json::Value> =
+                (0..REPS).map(|_| build(bin, &work, dir, jobs)).collect();
+            runs.sort_by(|a, b| {
+                a["process_wall_s"]
+                    .as_f64()
+                    .partial_cmp(&b["process_wall_s"].as_f64())
+                    .unwrap_or(std::cmp::Ordering::Equal)
+            });
+            let r = &runs[REPS / 2];
             let f = |k: &str| r[k].as_f64().unwrap_or(0.0);
             let wall = f("process_wall_s");
             walls.push(wall);
-            let frames = f("steps");
+            // read, decode, resample, write (and the crossfade); model inputs are separate.
             let non_model = f("read_decode_s")
                 + f("frame_prep_s")
-                + f("inputs_s")
                 + f("assemble_s")
                 + f("align_s")
                 + f("write_s");
             println!(
-                "{name:<24} jobs {jobs}: {:>5.1} episodes/s {:>7.0} frames/s {:>6.1} audio-s/s | wall {wall:.2} s | stages (thread-s): read+decode {:.2} frame-prep {:.2} inputs {:.2} model {:.2} crossfade {:.2} resample {:.2} write {:.2} | non-model {:.2} | peak RSS {:.0} MB",
+                "{name:<28} jobs {jobs}: {:>5.1} episodes/s {:>6.0} frames/s {:>6.1} audio-s/s | wall {wall:.2} s (runs {}) | thread-s: read {:.2} decode+prep {:.2} model-inputs {:.2} model {:.2} crossfade {:.2} resample {:.2} write {:.2} | peak RSS {:.0} MB",
                 f("episodes") / wall,
-                frames / wall,
+                f("steps") / wall,
                 f("audio_seconds") / wall,
+                runs.iter()
+                    .map(|r| format!("{:.2}", r["process_wall_s"].as_f64().unwrap_or(0.0)))
+                    .collect::<Vec<_>>()
+                    .join("/"),
                 f("read_decode_s"),
                 f("frame_prep_s"),
                 f("inputs_s"),
@@ -89,21 +135,26 @@ fn main() {
                 f("assemble_s"),
                 f("align_s"),
                 f("write_s"),
-                non_model,
                 f("peak_rss_mb")
             );
             if jobs == 1 {
+                println!(
+                    "{name:<28} decoding the {frames_n} frames alone: {decode_s:.2} s | non-model (read, decode+prep, crossfade, resample, write) {non_model:.2} s = {:.2}x | with model inputs (tensors, noise) {:.2} s = {:.2}x",
+                    non_model / decode_s,
+                    non_model + f("inputs_s"),
+                    (non_model + f("inputs_s")) / decode_s
+                );
                 rss.push((name.clone(), f("peak_rss_mb")));
             }
         }
         println!(
-            "{name:<24} speed-up jobs 2 / jobs 1: {:.2}x",
+            "{name:<28} speed-up jobs 2 / jobs 1: {:.2}x",
             walls[0] / walls[1]
         );
     }
     if let (Some(a), Some(b)) = (
         rss.iter().find(|r| r.0.contains("20 ep")),
-        rss.iter().find(|r| r.0.contains("200 ep")),
+        rss.iter().find(|r| r.0.contains("200 ep, 128")),
     ) {
         println!(
             "peak RSS 20 -> 200 episodes (jobs 1): {:.0} -> {:.0} MB ({:+.1}%)",

@@ -115,5 +115,8 @@ pub enum Command {
         /// for benchmarks and load tests.
         #[arg(long)]
         episodes: Option<usize>,
+        /// With --episodes: main camera size in pixels (the scenes are rendered at 128 and resized).
+        #[arg(long, default_value_t = 128, requires = "episodes")]
+        side: u32,
     },
 }

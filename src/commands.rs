@@ -307,9 +307,13 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Command::MakeSample { out: dir, episodes } => {
+        Command::MakeSample {
+            out: dir,
+            episodes,
+            side,
+        } => {
             match episodes {
-                Some(n) => sample::write_synthetic(&dir, n)?,
+                Some(n) => sample::write_synthetic_sized(&dir, n, side)?,
                 None => sample::write(&dir)?,
             }
             writeln!(

@@ -23,6 +23,7 @@ pub struct RunFigures {
     pub steps: u64,
     pub audio_seconds: f64,
     pub wall_s: f64,
+    /// Stage times below are CPU seconds of the threads that ran them, summed.
     pub read_decode_s: f64,
     pub frame_prep_s: f64,
     pub inputs_s: f64,
@@ -38,6 +39,39 @@ pub struct RunFigures {
 
 pub fn run_figures_path(worker: usize) -> String {
     format!("reports/run-worker-{worker:03}.json")
+}
+
+/// CPU time of the calling thread, in seconds. Stage times are CPU time, not wall time:
+/// on a busy machine a preempted thread's wall clock keeps running, and the writer's waits
+/// for the disk would count as work.
+pub fn thread_cpu_s() -> f64 {
+    #[cfg(unix)]
+    {
+        let mut ts = libc::timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
+        // SAFETY: clock_gettime only writes the timespec it is given, which we own.
+        if unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) } == 0 {
+            return ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9;
+        }
+    }
+    0.0
+}
+
+/// Measures the calling thread's CPU time from `start()`.
+#[derive(Clone, Copy)]
+pub struct CpuTimer(f64);
+
+impl CpuTimer {
+    pub fn start() -> CpuTimer {
+        CpuTimer(thread_cpu_s())
+    }
+
+    /// CPU seconds since `start()`.
+    pub fn secs(&self) -> f64 {
+        (thread_cpu_s() - self.0).max(0.0)
+    }
 }
 
 /// Peak resident memory of this process (VmHWM), in MB.
@@ -278,7 +312,7 @@ pub fn write(out: &Path) -> Result<Report> {
             ("write".to_string(), sum(|r| r.write_s)),
         ];
         h.push_str(&svg_bars(
-            "Time per stage (summed over worker threads)",
+            "CPU time per stage (summed over threads)",
             &stages,
         ));
         h.push_str("</div>");
@@ -287,4 +321,25 @@ pub fn write(out: &Path) -> Result<Report> {
     crate::sink::atomic::write(&out.join("report.html"), h.as_bytes())
         .map_err(|e| crate::Error::io(e, "cannot write report.html", out))?;
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cpu_timer_counts_work_not_sleep() {
+        let t = CpuTimer::start();
+        std::thread::sleep(std::time::Duration::from_millis(60));
+        let slept = t.secs();
+        let t = CpuTimer::start();
+        let mut x = 0u64;
+        let wall = std::time::Instant::now();
+        while wall.elapsed().as_millis() < 60 {
+            x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+        }
+        let busy = t.secs();
+        assert!(slept < 0.02, "sleeping counted {slept} s of CPU");
+        assert!(busy > 0.03, "a 60 ms busy loop counted only {busy} s");
+    }
 }

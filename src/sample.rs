@@ -282,7 +282,7 @@ fn jpeg(img: &image::RgbImage) -> Vec<u8> {
     out
 }
 
-fn episode_features(i: usize, split: &str, sc: &Script) -> BTreeMap<String, Feature> {
+fn episode_features(i: usize, split: &str, sc: &Script, side: u32) -> BTreeMap<String, Feature> {
     let t = sc.states.len();
     let mut image = Vec::with_capacity(t);
     let mut wrist = Vec::with_capacity(t);
@@ -291,7 +291,12 @@ fn episode_features(i: usize, split: &str, sc: &Script) -> BTreeMap<String, Feat
     for (k, s) in sc.states.iter().enumerate() {
         let main = render(s);
         wrist.push(jpeg(&render_wrist(&main, s)));
-        image.push(jpeg(&main));
+        if side == W as u32 {
+            image.push(jpeg(&main));
+        } else {
+            let big = image::imageops::resize(&main, side, side, image::imageops::Triangle);
+            image.push(jpeg(&big));
+        }
         let b0 = s.blocks[0];
         let b1 = s.blocks.get(1).copied().unwrap_or(b0);
         let f = |v: i32| v as f32 / W as f32;
@@ -345,15 +350,19 @@ fn episode_features(i: usize, split: &str, sc: &Script) -> BTreeMap<String, Feat
     m
 }
 
-fn leaves() -> (Vec<crate::model::Leaf>, Vec<crate::model::Leaf>) {
+fn leaves(side: u32) -> (Vec<crate::model::Leaf>, Vec<crate::model::Leaf>) {
     use rlds::leaf;
     let steps = vec![
         leaf(
             "observation/image",
             LeafKind::Image,
             DType::Uint8,
-            &[H as usize, W as usize, 3],
-            "Main camera, 128x128 RGB.",
+            &[side as usize, side as usize, 3],
+            if side == W as u32 {
+                "Main camera, 128x128 RGB."
+            } else {
+                "Main camera, RGB (the 128x128 render, resized)."
+            },
         ),
         leaf(
             "observation/wrist_image",
@@ -418,20 +427,26 @@ fn sample_layout() -> Vec<(&'static str, Vec<usize>)> {
 
 /// Writes the sample build to `out/oxs_tabletop/1.0.0/` plus `out/oxs_tabletop/events.json`.
 pub fn write(out: &Path) -> std::io::Result<()> {
-    write_layout(out, &sample_layout())
+    write_layout(out, &sample_layout(), W as u32)
 }
 
 /// A larger synthetic set of the same scenes for benchmarks: `episodes` training episodes
 /// in shards of 50.
 pub fn write_synthetic(out: &Path, episodes: usize) -> std::io::Result<()> {
+    write_synthetic_sized(out, episodes, W as u32)
+}
+
+/// [`write_synthetic`] with the main camera at `side`×`side` (e.g. 256, Bridge V2's size):
+/// the same scenes, resized before JPEG encoding.
+pub fn write_synthetic_sized(out: &Path, episodes: usize, side: u32) -> std::io::Result<()> {
     let mut shards: Vec<usize> = vec![50; episodes / 50];
     if episodes % 50 > 0 {
         shards.push(episodes % 50);
     }
-    write_layout(out, &[("train", shards)])
+    write_layout(out, &[("train", shards)], side.clamp(16, 4096))
 }
 
-fn write_layout(out: &Path, layout: &[(&str, Vec<usize>)]) -> std::io::Result<()> {
+fn write_layout(out: &Path, layout: &[(&str, Vec<usize>)], side: u32) -> std::io::Result<()> {
     let dir = out.join(NAME).join(VERSION);
     std::fs::create_dir_all(&dir)?;
     let mut splits = Vec::new();
@@ -445,7 +460,7 @@ fn write_layout(out: &Path, layout: &[(&str, Vec<usize>)]) -> std::io::Result<()
             w.new_shard()?;
             for record in 0..n {
                 let sc = script(episode_no);
-                w.push(episode_features(episode_no, split, &sc))?;
+                w.push(episode_features(episode_no, split, &sc, side))?;
                 let count = shards.len();
                 ep_events.push(json!({
                     "split": split,
@@ -463,7 +478,7 @@ fn write_layout(out: &Path, layout: &[(&str, Vec<usize>)]) -> std::io::Result<()
         }
         splits.push(w.finish()?);
     }
-    let (steps, episode) = leaves();
+    let (steps, episode) = leaves(side);
     let features = rlds::features_json(&steps, &episode);
     rlds::write_metadata(
         &dir,

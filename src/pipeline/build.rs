@@ -17,6 +17,7 @@ use crate::error::{Error, Result};
 use crate::model::AudioTrack;
 use crate::pipeline::plan::{Plan, ShardPlan};
 use crate::pipeline::run;
+use crate::report::CpuTimer;
 use crate::sink::dataset::{
     self, BuildIdentity, DatasetEntry, DatasetManifest, EpisodeAudio, EpisodeEntry, ShardEntry,
     ShardReceipt, SkippedEntry,
@@ -406,17 +407,17 @@ pub fn build(
         for ui in task.units.clone() {
             let unit = &plan.units[ui];
             let d = &plan.datasets[unit.dataset];
-            let t0 = Instant::now();
+            let t0 = CpuTimer::start();
             let ep = run::read_unit(&w.builds[unit.dataset], unit);
-            let t1 = Instant::now();
-            w.read_s += (t1 - t0).as_secs_f64();
+            w.read_s += t0.secs();
+            let t1 = CpuTimer::start();
             let p = ep.and_then(|ep| {
                 let p =
                     Prepared::from_episode(&ep, &d.camera, d.control_hz, unit.seed, &w.synth.pack)
                         .map_err(|e| format!("{}: {e}", ep.source))?;
                 Ok((ep, p))
             });
-            w.prep_s += t1.elapsed().as_secs_f64();
+            w.prep_s += t1.secs();
             match p {
                 Ok((ep, p)) => {
                     slots.push((ui, Ok(eps.len())));
@@ -455,7 +456,7 @@ pub fn build(
                         pack_sha256: &pack.sha256,
                         seed: unit.seed,
                     };
-                    let t0 = Instant::now();
+                    let t0 = CpuTimer::start();
                     let (steps_file, _) = parquet::shard_paths(&d.name, unit.shard);
                     let encoded = w.encoders[unit.dataset]
                         .encode(&ep, &track, &row, &steps_file)
@@ -463,7 +464,7 @@ pub fn build(
                             SinkError::Episode { message, .. } => message,
                             other => other.to_string(),
                         });
-                    w.encode_s += t0.elapsed().as_secs_f64();
+                    w.encode_s += t0.secs();
                     Ok(Done {
                         encoded: encoded?,
                         samples: track.samples.len() as u64,
@@ -487,7 +488,7 @@ pub fn build(
         .filter(|_| abort_worker.is_none_or(|w| w == me));
     let mut handed = 0u64;
     let sink = |_: usize, results: TaskResult| -> Result<()> {
-        let t0 = Instant::now();
+        let t0 = CpuTimer::start();
         for (ui, r) in results {
             if abort_after == Some(handed) {
                 std::process::abort();
@@ -595,7 +596,7 @@ pub fn build(
                 }
             }
         }
-        times.write_s += t0.elapsed().as_secs_f64();
+        times.write_s += t0.secs();
         Ok(())
     };
     let window = jobs + 1;

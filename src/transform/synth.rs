@@ -12,7 +12,7 @@
 //! `sha256(s, w)[..8]` and rand_distr's StandardNormal, so it is reproducible and
 //! independent of other windows and episodes.
 
-use std::time::Instant;
+use crate::report::CpuTimer;
 
 use rand::SeedableRng as _;
 use rand_distr::Distribution as _;
@@ -363,7 +363,7 @@ impl Synth {
         let raw = self.generate_model_rate(episodes);
         let sr = self.pack.manifest.audio.sample_rate;
         let delay = self.pack.manifest.audio.output_delay_samples;
-        let started = Instant::now();
+        let started = CpuTimer::start();
         let tracks = raw
             .into_iter()
             .zip(episodes)
@@ -374,7 +374,7 @@ impl Synth {
                     .align(&audio, sr, delay, ep.steps, ep.control, windows)?)
             })
             .collect();
-        self.times.align_s += started.elapsed().as_secs_f64();
+        self.times.align_s += started.secs();
         tracks
     }
 
@@ -402,11 +402,10 @@ impl Synth {
         let mut failed: Vec<Option<SynthError>> = vec![None; episodes.len()];
         let batch = self.pack.manifest.batch.max;
         for chunk in jobs.chunks(batch) {
-            let (started, model_before) = (Instant::now(), self.times.model_s);
+            let (started, model_before) = (CpuTimer::start(), self.times.model_s);
             let result = self.run_batch(episodes, chunk);
             // Everything in a batch that is not inside ONNX Runtime: tensors, noise, the ODE arithmetic.
-            self.times.inputs_s +=
-                started.elapsed().as_secs_f64() - (self.times.model_s - model_before);
+            self.times.inputs_s += started.secs() - (self.times.model_s - model_before);
             match result {
                 Ok(audio) => {
                     for (job, a) in chunk.iter().zip(audio) {
@@ -444,9 +443,9 @@ impl Synth {
                         }
                     })
                     .collect();
-                let started = Instant::now();
+                let started = CpuTimer::start();
                 let audio = self.layout.assemble(&windows, total);
-                self.times.assemble_s += started.elapsed().as_secs_f64();
+                self.times.assemble_s += started.secs();
                 Ok((audio, records))
             })
             .collect()
@@ -534,9 +533,9 @@ impl Synth {
                     .map_err(model_err)?
                     .into(),
                 ));
-                let started = Instant::now();
+                let started = CpuTimer::start();
                 let out = model.run(inputs).map_err(model_err)?;
-                times.model_s += started.elapsed().as_secs_f64();
+                times.model_s += started.secs();
                 extract_windows(&out, "audio", b, ws)?
             }
             Graphs::Iterative {
@@ -547,9 +546,9 @@ impl Synth {
                 let Some(it) = &m.iterative else {
                     return Err(SynthError::Model("iterative section missing".into()));
                 };
-                let started = Instant::now();
+                let started = CpuTimer::start();
                 let enc = encoder.run(video).map_err(model_err)?;
-                times.model_s += started.elapsed().as_secs_f64();
+                times.model_s += started.secs();
                 let mut conds: Vec<(String, Vec<i64>, Vec<f32>)> = Vec::new();
                 for name in &it.conditions {
                     let (shape, data) = enc[name.as_str()]
@@ -596,9 +595,9 @@ impl Synth {
                             Tensor::from_array((shape, d)).map_err(model_err)?.into(),
                         ));
                     }
-                    let started = Instant::now();
+                    let started = CpuTimer::start();
                     let out = velocity.run(inputs).map_err(model_err)?;
-                    times.model_s += started.elapsed().as_secs_f64();
+                    times.model_s += started.secs();
                     let v = extract(&out, "v", rows * noise_len)?;
                     let s = it.cfg_scale;
                     for (j, xj) in x.iter_mut().enumerate() {
@@ -612,14 +611,14 @@ impl Synth {
                 }
                 let xt =
                     Tensor::from_array((vec![b as i64, noise_len as i64], x)).map_err(model_err)?;
-                let started = Instant::now();
+                let started = CpuTimer::start();
                 let out = decoder
                     .run(vec![(
                         std::borrow::Cow::from(m.noise.input.clone()),
                         ort::session::SessionInputValue::from(xt),
                     )])
                     .map_err(model_err)?;
-                times.model_s += started.elapsed().as_secs_f64();
+                times.model_s += started.secs();
                 extract_windows(&out, "audio", b, ws)?
             }
         };
