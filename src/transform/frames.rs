@@ -120,8 +120,8 @@ pub fn decode_rgb8_into(bytes: &[u8], out: &mut Vec<u8>) -> Result<(u32, u32), F
         else {
             return Err(FrameError::Decode("not an RGB frame".into()));
         };
-        out.clear();
-        out.extend_from_slice(&data);
+        // image allocates PNG pixels itself: take them rather than copy them.
+        *out = data;
         return Ok((width, height));
     }
     let decode_err = |e: zune_jpeg::errors::DecodeErrors| FrameError::Decode(e.to_string());
@@ -373,5 +373,24 @@ mod tests {
             Err(FrameError::UnknownFormat(_))
         ));
         assert!(decode(&[0xFF, 0xD8, 0xFF, 0x00, 0x01], DType::Uint8).is_err());
+        // The direct JPEG path checks the header too: a valid JPEG whose SOF0 claims
+        // 16000 x 16000 pixels (256 Mpx) is refused without decoding.
+        let mut jpg = Vec::new();
+        image::DynamicImage::ImageRgb8(image::RgbImage::new(8, 8))
+            .write_to(&mut Cursor::new(&mut jpg), image::ImageFormat::Jpeg)
+            .unwrap();
+        let sof = jpg.windows(2).position(|w| w == [0xFF, 0xC0]).unwrap();
+        jpg[sof + 5..sof + 7].copy_from_slice(&16_000u16.to_be_bytes());
+        jpg[sof + 7..sof + 9].copy_from_slice(&16_000u16.to_be_bytes());
+        let mut buf = Vec::new();
+        let e = decode_rgb8_into(&jpg, &mut buf).unwrap_err();
+        assert_eq!(
+            e,
+            FrameError::TooLarge {
+                width: 16_000,
+                height: 16_000
+            }
+        );
+        assert!(buf.capacity() < 1 << 20);
     }
 }
