@@ -72,7 +72,8 @@ pub fn sample_index_at(t: u64, fs: u32, rate: Rate) -> u64 {
     u64::try_from(n).unwrap_or(u64::MAX)
 }
 
-fn gcd(mut a: u64, mut b: u64) -> u64 {
+/// Greatest common divisor (0 with 0 gives 0).
+pub fn gcd(mut a: u64, mut b: u64) -> u64 {
     while b != 0 {
         (a, b) = (b, a % b);
     }

@@ -536,3 +536,32 @@ fn concurrent_worker_processes_share_one_output_tree() {
         assert_same_tree(&a.path().join("out"), &b.path().join("out"));
     }
 }
+
+#[test]
+fn a_record_that_changed_since_planning_is_refused() {
+    let d = tempfile::tempdir().unwrap();
+    let m = Manifest::load(&manifest_in(d.path(), &util::sample_build(), "")).unwrap();
+    let p = plan::plan(&m, 1, || {}).unwrap();
+    let build = openx_sound::source::tfds::Build::open(&p.datasets[0].dir).unwrap();
+    let (a, b) = (&p.units[0], &p.units[1]);
+    assert_eq!(
+        (a.split.as_str(), a.shard_index),
+        (b.split.as_str(), b.shard_index)
+    );
+    // As planned: read back, carrying the hash taken when planning.
+    let ep = openx_sound::pipeline::run::read_unit(&build, a).unwrap();
+    assert_eq!(ep.sha256_hex(), a.source_sha256);
+    // The file now holds another record where `a` was: refused, naming the record.
+    let mut moved = a.clone();
+    (moved.offset, moved.record_index) = (b.offset, b.record_index);
+    let e = openx_sound::pipeline::run::read_unit(&build, &moved).unwrap_err();
+    assert!(
+        e.contains("changed since planning (CRC32C or length"),
+        "{e}"
+    );
+    // Same CRC and length but another step count (a stale plan) is refused too.
+    let mut stale = a.clone();
+    stale.num_steps += 1;
+    let e = openx_sound::pipeline::run::read_unit(&build, &stale).unwrap_err();
+    assert!(e.contains("(step count differs)"), "{e}");
+}

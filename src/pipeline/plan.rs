@@ -61,6 +61,9 @@ pub struct WorkUnit {
     pub num_samples: u64,
     /// sha256 of the source record (hex).
     pub source_sha256: String,
+    /// The record's masked CRC32C (TFRecord framing): the run matches the record it reads to
+    /// this one by CRC and length instead of hashing it again.
+    pub source_crc32c: u32,
     /// Seed of this episode's generation, derived from the base seed and the identity.
     pub seed: u64,
 }
@@ -323,6 +326,7 @@ fn plan_dataset(
     let seed = manifest.pipeline.seed;
     let to_candidate = |item: std::result::Result<tfds::RawEpisode, Skip>| {
         let record_bytes = item.as_ref().map_or(0, |r| r.data.len() as u64);
+        let source_crc32c = item.as_ref().map_or(0, |r| r.crc);
         let ep = item
             .and_then(|raw| tfds::decode_episode(&build.schema, raw).map_err(Skip::Episode))
             .map_err(|skip| skip.to_string())?;
@@ -345,6 +349,7 @@ fn plan_dataset(
                 num_steps: t,
                 num_samples: rate.track_len(t),
                 source_sha256: hex::encode(ep.sha256),
+                source_crc32c,
             },
         })
     };

@@ -25,12 +25,21 @@ pub fn read_unit(
         unit.offset,
     )
     .map_err(|s| s.to_string())?;
-    let ep = tfds::decode_episode(&build.schema, raw).map_err(|e| e.to_string())?;
-    if hex::encode(ep.sha256) != unit.source_sha256 || ep.num_steps as u64 != unit.num_steps {
-        return Err(format!(
-            "{}: the source record changed since planning (sha256 or step count differs)",
-            ep.source
-        ));
+    let planned = <[u8; 32]>::try_from(hex::decode(&unit.source_sha256).unwrap_or_default());
+    let source = raw.source.to_string();
+    let changed =
+        |what: &str| format!("{source}: the source record changed since planning ({what} differs)");
+    // A record that changed has another CRC (or length) but for a 2^-32 chance; the full hash
+    // of every record was taken when planning, in this same process.
+    let (Ok(sha256), true) = (
+        planned,
+        raw.crc == unit.source_crc32c && raw.data.len() as u64 == unit.record_bytes,
+    ) else {
+        return Err(changed("CRC32C or length"));
+    };
+    let ep = tfds::decode_episode_hashed(&build.schema, raw, sha256).map_err(|e| e.to_string())?;
+    if ep.num_steps as u64 != unit.num_steps {
+        return Err(changed("step count"));
     }
     Ok(ep)
 }

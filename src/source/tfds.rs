@@ -304,6 +304,8 @@ pub struct RawEpisode {
     pub source: SourceRef,
     pub file: PathBuf,
     pub data: Vec<u8>,
+    /// Masked CRC32C of `data` from the TFRecord framing (already verified).
+    pub crc: u32,
 }
 
 /// A problem that loses more than decoding one record would: a whole shard, or its tail.
@@ -445,6 +447,7 @@ impl Iterator for RecordStream<'_> {
                         source,
                         file,
                         data: rec.data,
+                        crc: rec.crc,
                     }));
                 }
                 Ok(Some(Item::Bad { index, error, .. })) => {
@@ -545,6 +548,7 @@ pub fn read_record(
             source,
             file: file.clone(),
             data: rec.data,
+            crc: rec.crc,
         }),
         Ok(Some(Item::Bad { error, .. })) => Err(episode_error(EpisodeErrorKind::Record(error))),
         Ok(None) => Err(episode_error(EpisodeErrorKind::Record(
@@ -568,7 +572,21 @@ const IDENTITY_KEYS: [&str; 3] = [
 
 /// Decodes one record into an episode, driven by the schema. Pure: safe to run on any thread.
 pub fn decode_episode(schema: &Schema, raw: RawEpisode) -> Result<Episode, Box<EpisodeError>> {
-    let RawEpisode { source, file, data } = raw;
+    let sha256: [u8; 32] = Sha256::digest(&raw.data).into();
+    decode_episode_hashed(schema, raw, sha256)
+}
+
+/// [`decode_episode`] for a record whose sha256 is already known: one hashed when planned and
+/// matched to the plan since by its verified CRC and length. Hashing every record twice cost
+/// ~2% of a build.
+pub fn decode_episode_hashed(
+    schema: &Schema,
+    raw: RawEpisode,
+    sha256: [u8; 32],
+) -> Result<Episode, Box<EpisodeError>> {
+    let RawEpisode {
+        source, file, data, ..
+    } = raw;
     let fail = |kind: EpisodeErrorKind, identity: Option<String>| {
         Box::new(EpisodeError {
             split: source.split.clone(),
@@ -580,7 +598,6 @@ pub fn decode_episode(schema: &Schema, raw: RawEpisode) -> Result<Episode, Box<E
             file: file.clone(),
         })
     };
-    let sha256: [u8; 32] = Sha256::digest(&data).into();
     let mut map = example::parse(&data).map_err(|k| fail(k, None))?;
     drop(data);
     let identity = identity_of(&map);

@@ -73,6 +73,8 @@ pub struct Record {
     /// Byte offset of the record header.
     pub offset: u64,
     pub data: Vec<u8>,
+    /// The record's masked CRC32C of `data`, as stored and verified.
+    pub crc: u32,
 }
 
 /// One item of a shard: a good record, or a bad one that was skipped.
@@ -221,6 +223,7 @@ impl<R: Read + Seek> RecordReader<R> {
             index,
             offset,
             data,
+            crc: stored,
         })))
     }
 

@@ -29,6 +29,20 @@ pub enum AudioError {
 /// Peak below which a track counts as silent.
 pub const SILENCE_PEAK: f32 = 1e-4;
 
+/// Input chunk of the FFT resampler at `sr`: the rate's smallest whole block (`sr / gcd`
+/// samples) times the power of two that reaches 1024 samples. rubato's FFT sizes are
+/// multiples of the chunk, so a chunk of 1024 at 24 kHz gave FFTs of 2052 = 4*27*19 points,
+/// twice as slow as 1536 = 3*512 with a longer (sharper) filter.
+fn fft_chunk(sr: u32) -> usize {
+    let g = crate::time::gcd(sr as u64, SAMPLE_RATE as u64).max(1);
+    let block = (sr as u64 / g) as usize;
+    let mut chunk = block.max(1);
+    while chunk < 1024 {
+        chunk *= 2;
+    }
+    chunk
+}
+
 /// Resamples model output to 16 kHz; keeps one FFT resampler per input rate.
 #[derive(Default)]
 pub struct Aligner {
@@ -46,8 +60,14 @@ impl Aligner {
             return Ok(audio.to_vec());
         }
         if self.fft.as_ref().is_none_or(|(r, _)| *r != sr) {
-            let f = Fft::<f32>::new(sr as usize, SAMPLE_RATE as usize, 1024, 1, FixedSync::Both)
-                .map_err(|e| AudioError::Resample(e.to_string()))?;
+            let f = Fft::<f32>::new(
+                sr as usize,
+                SAMPLE_RATE as usize,
+                fft_chunk(sr),
+                1,
+                FixedSync::Both,
+            )
+            .map_err(|e| AudioError::Resample(e.to_string()))?;
             self.fft = Some((sr, f));
         }
         let Some((_, fft)) = self.fft.as_mut() else {
@@ -109,26 +129,43 @@ impl Aligner {
 }
 
 pub fn stats(samples: &[f32]) -> AudioStats {
+    // One pass, 10 ms frames, each summed in 8 lanes: the compiler vectorises lanes, not a
+    // single running float sum, and the fixed order keeps the result independent of anything.
     let n = samples.len().max(1) as f64;
-    let peak = samples.iter().fold(0f32, |m, x| m.max(x.abs()));
-    let sum_sq: f64 = samples.iter().map(|&x| x as f64 * x as f64).sum();
-    let rms = (sum_sq / n).sqrt();
-    let clipped = samples.iter().filter(|x| x.abs() >= 0.999).count();
     let frame = (SAMPLE_RATE / 100) as usize;
-    let frames = samples.chunks(frame);
-    let total = frames.len().max(1);
-    let quiet = samples
-        .chunks(frame)
-        .filter(|c| {
-            (c.iter().map(|&x| x as f64 * x as f64).sum::<f64>() / c.len() as f64).sqrt() < 1e-3
-        })
-        .count();
+    let (mut peak, mut clipped, mut quiet, mut frames) = (0f32, 0usize, 0usize, 0usize);
+    let (mut sum_sq, mut sum) = (0f64, 0f64);
+    for c in samples.chunks(frame) {
+        let (mut sq, mut s) = ([0f64; 8], [0f64; 8]);
+        let mut lanes = c.chunks_exact(8);
+        for v in &mut lanes {
+            for k in 0..8 {
+                let x = v[k] as f64;
+                sq[k] += x * x;
+                s[k] += x;
+            }
+        }
+        for (k, &x) in lanes.remainder().iter().enumerate() {
+            sq[k] += x as f64 * x as f64;
+            s[k] += x as f64;
+        }
+        let fsq: f64 = sq.iter().sum();
+        for &x in c {
+            peak = peak.max(x.abs());
+            clipped += (x.abs() >= 0.999) as usize;
+        }
+        quiet += ((fsq / c.len() as f64).sqrt() < 1e-3) as usize;
+        frames += 1;
+        sum_sq += fsq;
+        sum += s.iter().sum::<f64>();
+    }
+    let rms = (sum_sq / n).sqrt();
     AudioStats {
         peak,
         rms_dbfs: (20.0 * rms.max(1e-10).log10()) as f32,
         clip_fraction: (clipped as f64 / n) as f32,
-        silent_fraction: (quiet as f64 / total as f64) as f32,
-        dc_offset: (samples.iter().map(|&x| x as f64).sum::<f64>() / n) as f32,
+        silent_fraction: (quiet as f64 / frames.max(1) as f64) as f32,
+        dc_offset: (sum / n) as f32,
     }
 }
 
@@ -150,6 +187,62 @@ mod tests {
                 |b, (i, &v)| if v.abs() > b.1 { (i, v.abs()) } else { b },
             );
         assert!(peak_at.abs_diff(8000) <= 1, "peak at {peak_at}");
+    }
+
+    #[test]
+    fn stats_of_a_known_signal() {
+        // 1 s: 0.5 s of a full-scale square wave (clipped), then 0.5 s of silence.
+        let mut x: Vec<f32> = (0..8000)
+            .map(|i| if i % 2 == 0 { 1.0 } else { -1.0 })
+            .collect();
+        x.extend(std::iter::repeat_n(0.0, 8000));
+        x[100] = 0.25; // DC: (0.25 - 1) / 16000
+        let s = stats(&x);
+        assert_eq!(s.peak, 1.0);
+        assert!((s.rms_dbfs - 20.0 * (7999.0625f64 / 16000.0).sqrt().log10() as f32).abs() < 1e-4);
+        assert!((s.clip_fraction - 7999.0 / 16000.0).abs() < 1e-7);
+        assert_eq!(s.silent_fraction, 0.5);
+        assert!(
+            (s.dc_offset - (-0.75 / 16000.0)).abs() < 1e-9,
+            "{}",
+            s.dc_offset
+        );
+        assert_eq!(stats(&[]).peak, 0.0);
+    }
+
+    #[test]
+    fn resampler_blocks_have_smooth_fft_sizes() {
+        assert_eq!(fft_chunk(24_000), 1536);
+        assert_eq!(fft_chunk(48_000), 1536);
+        assert_eq!(fft_chunk(44_100), 1764);
+        assert_eq!(fft_chunk(22_050), 1764);
+        assert_eq!(fft_chunk(32_000), 1024);
+    }
+
+    #[test]
+    fn resampler_keeps_the_band_and_removes_what_16k_cannot_hold() {
+        // A 1 kHz tone keeps its amplitude; a 10 kHz tone (above 8 kHz Nyquist) must not fold
+        // back as an alias: at least 45 dB down (rubato's filter gives ~50 at every chunk
+        // size tried). Measured on the middle second, away from the edges.
+        let mut a = Aligner::new();
+        for sr in [24_000u32, 44_100, 48_000] {
+            let tone = |f: f32| -> Vec<f32> {
+                (0..3 * sr as usize)
+                    .map(|i| 0.5 * (std::f32::consts::TAU * f * i as f32 / sr as f32).sin())
+                    .collect()
+            };
+            let rms = |y: &[f32]| {
+                let mid = &y[16_000..32_000];
+                (mid.iter().map(|&v| v as f64 * v as f64).sum::<f64>() / mid.len() as f64).sqrt()
+            };
+            let pass = rms(&a.resample(&tone(1000.0), sr).unwrap());
+            assert!(
+                (pass - 0.5 / 2f64.sqrt()).abs() < 0.005,
+                "{sr}: 1 kHz rms {pass}"
+            );
+            let stop = rms(&a.resample(&tone(10_000.0), sr).unwrap());
+            assert!(stop < 2e-3, "{sr}: 10 kHz leaks rms {stop}");
+        }
     }
 
     #[test]

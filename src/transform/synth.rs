@@ -188,7 +188,7 @@ impl WindowLayout {
                 )));
             }
             let spf = num / den;
-            step = step / gcd(step, spf) * spf;
+            step = step / crate::time::gcd(step, spf) * spf;
         }
         let ws = m.audio.window_samples as u64;
         let overlap = (ws / 4) / step * step;
@@ -253,13 +253,6 @@ impl WindowLayout {
         }
         out
     }
-}
-
-fn gcd(mut a: u64, mut b: u64) -> u64 {
-    while b != 0 {
-        (a, b) = (b, a % b);
-    }
-    a
 }
 
 enum Graphs {
