@@ -45,7 +45,8 @@ CELL = 4
 CELLS = (H // CELL) * (W // CELL)
 DILATE = 5  # cells: motion that moves on by up to 2 cells (8 px of 64) is not a stop
 MAX_LOOKAHEAD = 16  # model frames: control steps of up to 0.64 s (rates >= 1.6 Hz)
-KNOCK = 4800  # 0.2 s impact kernel
+KNOCK = 4800  # 0.2 s impact kernel (a whole number of frames)
+PHASES = 32  # polyphase split of the noise band-pass filters
 IMPACT_GAIN = 8.0
 STOP_THRESHOLD = 0.02
 STOP_RATIO = 2.0
@@ -80,6 +81,38 @@ def hann_overlap_kernel():
     # Periodic Hann of 2*SPF: windows at stride SPF sum to exactly 1.
     n = np.arange(2 * SPF)
     return (0.5 - 0.5 * np.cos(2 * np.pi * n / (2 * SPF))).astype(np.float32).reshape(1, 1, 2 * SPF)
+
+
+def polyphase_bandpass(filters, phases):
+    """Weights of one Conv over `phases` interleaved phases of the noise that computes every
+    `filters` FIR (odd taps, centred) at once: out channel f*P + r holds y_f[P*q + r].
+
+    A 1-channel, 63-tap Conv over 192000 samples is a GEMM with one row, which ONNX Runtime's
+    kernels run at a few GFLOP/s; this form is a 64-row GEMM doing the same sums, several
+    times faster. Returns (weights [F*P, P, D], left pad)."""
+    P = phases
+    lo = min(-((k.size - 1) // 2) for k in filters)
+    hi = max(P - 1 + (k.size - 1) // 2 for k in filters)
+    dmin, dmax = lo // P, hi // P
+    w = np.zeros((len(filters) * P, P, dmax - dmin + 1), dtype=np.float32)
+    for f, k in enumerate(filters):
+        taps, pad = k.size, (k.size - 1) // 2
+        for r in range(P):
+            for s_ in range(P):
+                for j, d in enumerate(range(dmin, dmax + 1)):
+                    i = P * d + s_ - r + pad
+                    if 0 <= i < taps:
+                        w[f * P + r, s_, j] = k[i]
+    return w, -dmin
+
+
+def shift_rows(shifts):
+    """Conv weights [D, 1, D] that turn a sequence x [B, 1, L] (left padded by D-1) into
+    rows x[f - d] for d < D, so a kernel placed at every frame becomes one small MatMul."""
+    e = np.zeros((shifts, 1, shifts), dtype=np.float32)
+    for d in range(shifts):
+        e[d, 0, shifts - 1 - d] = 1.0
+    return e
 
 
 def reference_graph():
@@ -128,20 +161,34 @@ def reference_graph():
     energy = n("ReduceSum", [n("Mul", [stop_b, stop_b], ["stop2"]), c("ax1b", i64([1]))], ["energy"], keepdims=1)  # [B,1,T]
     amp = n("Tanh", [n("Mul", [n("Sqrt", [energy], ["mag"]), c("g_imp", f32(IMPACT_GAIN))], ["amp_lin"])], ["amp"])
     c("ax2", i64([2]))
-    impact_full = n("ConvTranspose", [amp, c("w_knock", knock_kernel())], ["impact_full"], strides=[SPF])
-    impact = n("Slice", [impact_full, c("i0", i64([0])), c("i1", i64([S])), "ax2"], ["impact"])  # [B,1,S]
+    # Knock at every frame start: sample SPF*f + j is sum_d amp[f - d] * knock[SPF*d + j]
+    # (the ConvTranspose with stride SPF, written as a MatMul over frames).
+    dk = KNOCK // SPF
+    amp_rows = n("Transpose", [n("Conv", [amp, c("w_shift_k", shift_rows(dk))], ["amp_sh"], pads=[dk - 1, 0])], ["amp_rows"], perm=[0, 2, 1])  # [B,T,dk]
+    knock_mat = c("knock_mat", knock_kernel().reshape(dk, SPF))
+    impact = n("Reshape", [n("MatMul", [amp_rows, knock_mat], ["impact_f"]), c("shp_b1s", i64([-1, 1, S]))], ["impact"])  # [B,1,S]
 
     motion = n("ReduceMean", [cm], ["motion"], axes=[1], keepdims=1)  # [B,1,T]
     smooth = n("AveragePool", [motion], ["smooth"], kernel_shape=[5], strides=[1], pads=[2, 2], count_include_pad=1)
     menv = n("Tanh", [n("Mul", [smooth, c("g_mot", f32(MOTION_GAIN))], ["menv_lin"])], ["menv"])
     menv_p = n("Pad", [menv, c("pads_env", i64([0, 0, 0, 0, 0, 1]))], ["menv_p"])
-    env_full = n("ConvTranspose", [menv_p, c("w_hann", hann_overlap_kernel())], ["env_full"], strides=[SPF])
+    # Overlapping Hanns at stride SPF, as the knocks above: [B,T+2,SPF] rows, then flattened.
+    env_rows = n("Transpose", [n("Conv", [menv_p, c("w_shift_h", shift_rows(2))], ["menv_sh"], pads=[1, 1])], ["env_rows"], perm=[0, 2, 1])  # [B,T+2,2]
+    hann_mat = c("hann_mat", hann_overlap_kernel().reshape(2, SPF))
+    env_full = n("Reshape", [n("MatMul", [env_rows, hann_mat], ["env_f"]), c("shp_b1x", i64([0, 1, -1]))], ["env_full"])
     # Centre each frame's Hann on the middle of the interval its motion happened in.
     env = n("Slice", [env_full, c("e0", i64([SPF + SPF // 2])), c("e1", i64([SPF + SPF // 2 + S])), "ax2"], ["env"])
 
     nz = n("Reshape", ["noise", c("shp_noise", i64([-1, 1, S]))], ["nz"])
-    scrape = n("Conv", [nz, c("w_band", bandpass(31, 300.0, 3500.0, SR))], ["scrape"], pads=[15, 15])
-    bed = n("Conv", [nz, c("w_bed", bandpass(63, 80.0, 600.0, SR))], ["bed"], pads=[31, 31])
+    # Both band-passes (31 and 63 taps) as one polyphase Conv over PHASES interleaved phases.
+    w_poly, pad_poly = polyphase_bandpass([bandpass(31, 300.0, 3500.0, SR).ravel(), bandpass(63, 80.0, 600.0, SR).ravel()], PHASES)
+    phases = n("Transpose", [n("Reshape", ["noise", c("shp_ph", i64([-1, S // PHASES, PHASES]))], ["nz_q"])], ["nz_ph"], perm=[0, 2, 1])  # [B,P,S/P]
+    banded = n("Conv", [phases, c("w_poly", w_poly)], ["banded_ph"], pads=[pad_poly, w_poly.shape[2] - 1 - pad_poly])  # [B,2P,S/P]
+    banded_4 = n("Reshape", [banded, c("shp_2pq", i64([0, 2, PHASES, S // PHASES]))], ["banded_4"])
+    banded_t = n("Transpose", [banded_4], ["banded_t"], perm=[0, 1, 3, 2])
+    bands = n("Reshape", [banded_t, c("shp_2s", i64([0, 2, S]))], ["bands"])  # [B,2,S]
+    scrape = n("Slice", [bands, c("b0", i64([0])), c("b1", i64([1])), c("ax1c", i64([1]))], ["scrape"])
+    bed = n("Slice", [bands, "b1", c("b2", i64([2])), "ax1c"], ["bed"])
     textured = n("Mul", [impact, n("Add", [c("one", f32(1.0)), n("Mul", [nz, c("g_tex", f32(0.25))], ["tex"])], ["tex1"])], ["impact_tex"])
     moving = n("Mul", [n("Mul", [env, scrape], ["moving_raw"]), c("g_move", f32(0.08))], ["moving"])
     ambient = n("Mul", [bed, c("g_bed", f32(0.02))], ["ambient"])
@@ -201,7 +248,7 @@ def reference_pack(out):
             "format": "openx-sound-pack",
             "format_version": 1,
             "id": "oxs-reference",
-            "version": "1.0.0",
+            "version": "1.1.0",
             "description": "Embedded reference V2A model: motion stops -> impact knocks, motion energy -> band-passed noise, plus a quiet bed. Synchronized with the video by construction.",
             "license": {"code": "Apache-2.0", "weights": "Apache-2.0 (no learned weights; all kernels are generated by pipelines/tools/make_packs.py)"},
             "kind": "oneshot",
