@@ -140,15 +140,15 @@ def reference_graph():
     # Motion of the next control step: the maximum over the next ceil(frames_per_step) model
     # frames (held frames repeat a step, so their difference is zero and says nothing).
     padded = n("Pad", [cm, c("pads_fut", i64([0, 0, 0, 0, 0, MAX_LOOKAHEAD]))], ["padded"])  # [B,CELLS,T+M]
-    shifts = []
+    # Motion is >= 0, so the masked maximum is one variadic Max over the shifted copies, each
+    # zeroed when its offset is past the step (a [B,1,1] mask): no [B,CELLS,M,T] stack.
+    lim = n("Reshape", [n("Add", ["frames_per_step", c("one_f", f32(1.0))], ["lim0"]), c("shp_lim", i64([-1, 1, 1]))], ["lim"])
+    terms = []
     for m in range(1, MAX_LOOKAHEAD + 1):
         sh = n("Slice", [padded, c(f"sh{m}a", i64([m])), c(f"sh{m}b", i64([m + T])), c(f"ax2_{m}", i64([2]))], [f"shift{m}"])
-        shifts.append(n("Unsqueeze", [sh, c(f"ax2u_{m}", i64([2]))], [f"shift{m}u"]))
-    stack = n("Concat", shifts, ["stack"], axis=2)  # [B,CELLS,M,T]
-    lim = n("Reshape", [n("Add", ["frames_per_step", c("one_f", f32(1.0))], ["lim0"]), c("shp_lim", i64([-1, 1, 1, 1]))], ["lim"])
-    offsets = c("offsets", np.arange(1, MAX_LOOKAHEAD + 1, dtype=np.float32).reshape(1, 1, MAX_LOOKAHEAD, 1))
-    mask = n("Cast", [n("Less", [offsets, lim], ["in_step"])], ["mask"], to=TensorProto.FLOAT)  # [B,1,M,1]
-    fnext = n("ReduceMax", [n("Mul", [stack, mask], ["masked"])], ["fnext"], axes=[2], keepdims=0)  # [B,CELLS,T]
+        mk = n("Cast", [n("Less", [c(f"off{m}", f32(m)), lim], [f"in_step{m}"])], [f"mask{m}"], to=TensorProto.FLOAT)  # [B,1,1]
+        terms.append(n("Mul", [sh, mk], [f"masked{m}"]))
+    fnext = n("Max", terms, ["fnext"])  # [B,CELLS,T]
     # Dilate the next step's motion over neighbouring cells: motion that moves on into a
     # neighbouring cell is not a stop.
     fgrid = n("Transpose", [n("Reshape", [fnext, c("shp_grid", i64([0, H // CELL, W // CELL, T]))], ["fgrid0"])], ["fgrid"], perm=[0, 3, 1, 2])

@@ -34,7 +34,6 @@ use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;
 use parquet::file::writer::SerializedFileWriter;
-use parquet::schema::types::ColumnPath;
 use serde_json::json;
 use sha2::{Digest, Sha256};
 
@@ -418,6 +417,7 @@ struct TableWriter {
 const LARGE_TENSOR: i32 = 1024;
 
 fn properties(schema: &SchemaRef) -> WriterProperties {
+    use parquet::file::properties::EnabledStatistics;
     // Only columns where it pays are compressed. Per-step scalars and small vectors are a few
     // hundred bytes per row group, already shrunk by dictionary/RLE encoding, and a zstd
     // context per column chunk (one chunk per episode) cost more time than they saved bytes.
@@ -426,37 +426,49 @@ fn properties(schema: &SchemaRef) -> WriterProperties {
         // Row groups are cut by hand, one per episode.
         .set_max_row_group_row_count(Some(usize::MAX))
         .set_max_row_group_bytes(None)
+        // Row-group statistics, not page ones: a row group is one episode, so they prune as
+        // well, and the writer holds less per row group until the footer.
+        .set_statistics_enabled(EnabledStatistics::Chunk)
         .set_created_by(format!("openx-sound {}", env!("CARGO_PKG_VERSION")));
-    // Float audio is noise-like: dictionaries never help and plain zstd barely does, but
-    // byte-stream-split (exponent bytes together) compresses, cheaply.
-    let audio = ColumnPath::new(vec!["audio".into(), "list".into(), "item".into()]);
-    b = b
-        .set_column_dictionary_enabled(audio.clone(), false)
-        .set_column_encoding(audio.clone(), parquet::basic::Encoding::BYTE_STREAM_SPLIT)
-        .set_column_statistics_enabled(
-            audio.clone(),
-            parquet::file::properties::EnabledStatistics::None,
-        )
-        .set_column_compression(
-            audio,
-            Compression::ZSTD(ZstdLevel::try_new(1).unwrap_or_default()),
-        );
-    // Encoded images are already compressed: store them as they are. Large per-step tensors
-    // (depth maps, point clouds) are worth zstd.
-    for f in schema.fields() {
-        if let DataType::FixedSizeList(item, n) = f.data_type() {
-            if *n >= LARGE_TENSOR {
-                b = b.set_column_compression(
-                    ColumnPath::new(vec![f.name().clone(), item.name().clone()]),
-                    Compression::ZSTD(ZstdLevel::try_new(1).unwrap_or_default()),
-                );
-            }
+    let zstd1 = Compression::ZSTD(ZstdLevel::try_new(1).unwrap_or_default());
+    // Settings go by the Parquet leaf columns the Arrow writer makes, so the paths match
+    // (a list's leaf is `name.list.item`).
+    let leaves = match parquet::arrow::ArrowSchemaConverter::new().convert(schema) {
+        Ok(d) => d.columns().to_vec(),
+        Err(_) => Vec::new(),
+    };
+    for leaf in leaves {
+        let path = leaf.path().clone();
+        let parts = path.parts();
+        let top = parts.first().map(String::as_str).unwrap_or_default();
+        let field = schema.field_with_name(top).ok();
+        // Min/max of JPEG bytes or of list values (audio, state, action) prune nothing, and
+        // their values and level histograms would be held per row group until the footer.
+        if leaf.max_rep_level() > 0
+            || matches!(field.map(|f| f.data_type()), Some(DataType::Struct(_)))
+        {
+            b = b.set_column_statistics_enabled(path.clone(), EnabledStatistics::None);
         }
-        if matches!(f.data_type(), DataType::Struct(_)) {
-            let path = ColumnPath::new(vec![f.name().clone(), "bytes".into()]);
-            b = b
-                .set_column_compression(path.clone(), Compression::UNCOMPRESSED)
-                .set_column_dictionary_enabled(path, false);
+        match field.map(|f| f.data_type()) {
+            // Float audio is noise-like: dictionaries never help and plain zstd barely does,
+            // but byte-stream-split (exponent bytes together) compresses, cheaply.
+            Some(_) if top == "audio" => {
+                b = b
+                    .set_column_dictionary_enabled(path.clone(), false)
+                    .set_column_encoding(path.clone(), parquet::basic::Encoding::BYTE_STREAM_SPLIT)
+                    .set_column_compression(path, zstd1);
+            }
+            // Large per-step tensors (depth maps, point clouds) are worth zstd.
+            Some(DataType::FixedSizeList(_, n)) if *n >= LARGE_TENSOR => {
+                b = b.set_column_compression(path, zstd1);
+            }
+            // Encoded images are already compressed: store them as they are.
+            Some(DataType::Struct(_)) if parts.last().is_some_and(|p| p == "bytes") => {
+                b = b
+                    .set_column_compression(path.clone(), Compression::UNCOMPRESSED)
+                    .set_column_dictionary_enabled(path, false);
+            }
+            _ => {}
         }
     }
     // Also in the Parquet key-value metadata, for readers that do not decode ARROW:schema; sorted for stable bytes.
@@ -822,4 +834,105 @@ pub fn schema_json(schema: &ArrowSchema) -> serde_json::Value {
             json!({"name": f.name(), "type": dt(f.data_type()), "nullable": f.is_nullable(), "metadata": meta})
         })
         .collect::<Vec<_>>())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+
+    #[test]
+    fn large_tensors_and_audio_are_compressed_and_only_scalars_carry_statistics() {
+        let item = Arc::new(Field::new("item", DataType::Float32, true));
+        let image = Fields::from(vec![
+            Field::new("bytes", DataType::Binary, true),
+            Field::new("path", DataType::Utf8, true),
+        ]);
+        let schema = Arc::new(ArrowSchema::new(vec![
+            Field::new("episode_index", DataType::Int64, false),
+            Field::new(
+                "depth",
+                DataType::FixedSizeList(item.clone(), LARGE_TENSOR),
+                true,
+            ),
+            Field::new("state", DataType::FixedSizeList(item.clone(), 8), true),
+            Field::new("audio", DataType::List(item.clone()), true),
+            Field::new("image", DataType::Struct(image.clone()), true),
+        ]));
+        let rows = 3;
+        let floats = |n: usize| Arc::new(Float32Array::from(vec![0.25f32; n]));
+        let batch = RecordBatch::try_new(
+            schema.clone(),
+            vec![
+                Arc::new(Int64Array::from(vec![7i64; rows])),
+                Arc::new(
+                    FixedSizeListArray::try_new(
+                        item.clone(),
+                        LARGE_TENSOR,
+                        floats(rows * LARGE_TENSOR as usize),
+                        None,
+                    )
+                    .unwrap(),
+                ),
+                Arc::new(
+                    FixedSizeListArray::try_new(item.clone(), 8, floats(rows * 8), None).unwrap(),
+                ),
+                Arc::new(
+                    arrow_array::ListArray::try_new(
+                        item,
+                        OffsetBuffer::from_lengths([4000, 4000, 4000]),
+                        floats(12000),
+                        None,
+                    )
+                    .unwrap(),
+                ),
+                Arc::new(
+                    arrow_array::StructArray::try_new(
+                        image,
+                        vec![
+                            Arc::new(arrow_array::BinaryArray::from(vec![
+                                &b"\xff\xd8jpeg"[..];
+                                rows
+                            ])),
+                            Arc::new(arrow_array::StringArray::from(vec![""; rows])),
+                        ],
+                        None,
+                    )
+                    .unwrap(),
+                ),
+            ],
+        )
+        .unwrap();
+        let mut w =
+            ArrowWriter::try_new(Vec::new(), schema.clone(), Some(properties(&schema))).unwrap();
+        w.write(&batch).unwrap();
+        let mut file = tempfile::tempfile().unwrap();
+        file.write_all(&w.into_inner().unwrap()).unwrap();
+        let reader = SerializedFileReader::new(file).unwrap();
+        let rg = reader.metadata().row_group(0);
+        let got: Vec<(String, Compression, bool)> = rg
+            .columns()
+            .iter()
+            .map(|c| {
+                (
+                    c.column_path().string(),
+                    c.compression(),
+                    c.statistics().is_some(),
+                )
+            })
+            .collect();
+        let zstd = Compression::ZSTD(ZstdLevel::try_new(1).unwrap());
+        let plain = Compression::UNCOMPRESSED;
+        assert_eq!(
+            got,
+            vec![
+                ("episode_index".to_string(), plain, true),
+                ("depth.list.item".to_string(), zstd, false),
+                ("state.list.item".to_string(), plain, false),
+                ("audio.list.item".to_string(), zstd, false),
+                ("image.bytes".to_string(), plain, false),
+                ("image.path".to_string(), plain, false),
+            ]
+        );
+    }
 }
