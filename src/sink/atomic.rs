@@ -33,7 +33,12 @@ pub struct AtomicFile {
     dest: PathBuf,
     writer: Option<BufWriter<File>>,
     committed: bool,
+    /// Bytes written since the kernel was last asked to start writing back.
+    unsynced: u64,
 }
+
+/// Dirty bytes after which writeback is started, so the fsync at commit has little left.
+const WRITEBACK_BYTES: u64 = 16 << 20;
 
 impl AtomicFile {
     pub fn create(dest: &Path) -> io::Result<AtomicFile> {
@@ -47,6 +52,7 @@ impl AtomicFile {
             dest: dest.to_path_buf(),
             writer: Some(BufWriter::with_capacity(1 << 20, file)),
             committed: false,
+            unsynced: 0,
         })
     }
 
@@ -94,7 +100,13 @@ impl std::io::Seek for AtomicFile {
 
 impl Write for AtomicFile {
     fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
-        self.writer().write(buf)
+        let n = self.writer().write(buf)?;
+        self.unsynced += n as u64;
+        if self.unsynced >= WRITEBACK_BYTES {
+            self.unsynced = 0;
+            start_writeback(self.writer().get_ref());
+        }
+        Ok(n)
     }
     fn flush(&mut self) -> io::Result<()> {
         self.writer().flush()
@@ -102,6 +114,21 @@ impl Write for AtomicFile {
 }
 
 /// Writes a whole file atomically.
+/// Asks the kernel to start writing the file's dirty pages back, without waiting. A shard's
+/// commit fsyncs ~100 MB; left to the end, that was ~40 ms per file of a build's serial tail.
+/// Only a hint: errors surface at the fsync in `commit`.
+#[cfg(target_os = "linux")]
+fn start_writeback(file: &File) {
+    use std::os::fd::AsRawFd;
+    // SAFETY: a plain syscall on an open descriptor; no memory is passed.
+    unsafe {
+        libc::sync_file_range(file.as_raw_fd(), 0, 0, libc::SYNC_FILE_RANGE_WRITE);
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn start_writeback(_: &File) {}
+
 pub fn write(dest: &Path, bytes: &[u8]) -> io::Result<()> {
     let mut f = AtomicFile::create(dest)?;
     f.write_all(bytes)?;
