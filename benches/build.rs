@@ -3,7 +3,8 @@
 //! frames alone; on the embedded sample and on synthetic sets (20 and 200 episodes with the
 //! sample's 128x128 camera, 200 with a 256x256 camera, Bridge V2's size).
 //! Each build runs as a fresh `openx-sound build` process, so its peak RSS is its own; each
-//! configuration runs `REPS` times and the run with the median wall time is shown.
+//! configuration runs `REPS` times (jobs 1 and 2 alternating) and the run with the median
+//! wall time is shown.
 //! `cargo bench --bench build`
 
 use std::path::Path;
@@ -98,11 +99,20 @@ fn main() {
     for (name, dir) in &sets {
         let work = tmp.join(name.replace([' ', '(', ')', ','], "_"));
         std::fs::create_dir_all(&work).expect("work");
-        let (decode_s, frames_n) = decode_alone(dir);
+        // The machine is shared and its speed drifts: the baseline is a median too, and the
+        // --jobs 1 and 2 runs alternate so drift hits both alike.
+        let mut decodes: Vec<(f64, u64)> = (0..REPS).map(|_| decode_alone(dir)).collect();
+        decodes.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let (decode_s, frames_n) = decodes[REPS / 2];
+        let mut by_jobs: [Vec<serde_json::Value>; 2] = [Vec::new(), Vec::new()];
+        for _ in 0..REPS {
+            for (k, jobs) in [1usize, 2].into_iter().enumerate() {
+                by_jobs[k].push(build(bin, &work, dir, jobs));
+            }
+        }
         let mut walls = Vec::new();
-        for jobs in [1usize, 2] {
-            let mut runs: Vec<serde_json::Value> =
-                (0..REPS).map(|_| build(bin, &work, dir, jobs)).collect();
+        for (k, jobs) in [1usize, 2].into_iter().enumerate() {
+            let mut runs = std::mem::take(&mut by_jobs[k]);
             runs.sort_by(|a, b| {
                 a["process_wall_s"]
                     .as_f64()
