@@ -208,6 +208,7 @@ fn same_episode_gives_identical_samples_alone_or_batched() {
         .unwrap()
     };
     let (a, b) = (prep(0), prep(1));
+    let all: Vec<Prepared> = (0..episodes.len()).map(prep).collect();
     let alone = synth
         .generate(std::slice::from_ref(&a))
         .pop()
@@ -225,6 +226,24 @@ fn same_episode_gives_identical_samples_alone_or_batched() {
         alone.samples,
         "batching changed the output"
     );
+    // Every episode of the sample, first and second in a batch: the model's reductions must
+    // not depend on the batch size (a sum over a middle axis once did, by rounding).
+    for i in 0..all.len() {
+        let (x, y) = (&all[i], &all[(i + 1) % all.len()]);
+        let solo = synth
+            .generate(std::slice::from_ref(x))
+            .pop()
+            .unwrap()
+            .unwrap();
+        for pair in [[x.clone(), y.clone()], [y.clone(), x.clone()]] {
+            let pos = if pair[0].seed == x.seed { 0 } else { 1 };
+            let got = synth.generate(&pair);
+            assert!(
+                got[pos].as_ref().unwrap().samples == solo.samples,
+                "episode {i} changed when batched at position {pos}"
+            );
+        }
+    }
     let other_seed = Prepared::from_episode(
         &episodes[0],
         "observation/image",

@@ -16,7 +16,7 @@ use image::{ImageDecoder, ImageReader, Limits};
 
 use crate::model::{DType, ImageFormat};
 use crate::time::Rate;
-use crate::transform::pack::{Resize, VideoSpec};
+use crate::transform::pack::{Filter, Resize, VideoSpec};
 
 /// Largest frame accepted, in pixels (a 16k × 4k frame). Checked from the header, before the
 /// decoder allocates anything.
@@ -240,9 +240,15 @@ pub fn prepare_rgb8(
     )
     .map_err(|e| FrameError::Decode(format!("frame buffer: {e}")))?;
     let mut dst = fast_image_resize::images::Image::new(tw, th, fast_image_resize::PixelType::U8x3);
-    let mut options = fast_image_resize::ResizeOptions::new().resize_alg(
-        fast_image_resize::ResizeAlg::Convolution(fast_image_resize::FilterType::Bilinear),
-    );
+    use fast_image_resize::FilterType;
+    let filter = match spec.filter {
+        Filter::Bilinear => FilterType::Bilinear,
+        Filter::Box => FilterType::Box,
+        Filter::Bicubic => FilterType::CatmullRom,
+        Filter::Lanczos3 => FilterType::Lanczos3,
+    };
+    let mut options = fast_image_resize::ResizeOptions::new()
+        .resize_alg(fast_image_resize::ResizeAlg::Convolution(filter));
     if spec.resize == Resize::ShortSideCenterCrop {
         // Keep the aspect ratio: crop the centre of the source to the target's shape.
         options = options.fit_into_destination(Some((0.5, 0.5)));
@@ -297,6 +303,36 @@ mod tests {
     }
 
     #[test]
+    fn the_declared_filter_is_the_one_applied() {
+        // 8x8, left half black, right half white, shrunk 4x: an area average keeps the edge
+        // between the two output columns; a triangle kernel (8 px wide here) blurs across it.
+        let data: Vec<u8> = (0..64)
+            .flat_map(|i| [if i % 8 < 4 { 0u8 } else { 255 }; 3])
+            .collect();
+        let shrink = |filter| {
+            let spec = VideoSpec {
+                input: "frames".into(),
+                fps: Rate::hz(25),
+                window_frames: 1,
+                size: [2, 2],
+                resize: Resize::Stretch,
+                filter,
+                range: [0.0, 1.0],
+                mean: [0.0; 3],
+                std: [1.0; 3],
+                layout: "NTCHW".into(),
+            };
+            let mut out = Vec::new();
+            prepare_rgb8(8, 8, &data, &spec, &mut out).unwrap();
+            out[..2].to_vec() // first row of the red plane
+        };
+        assert_eq!(shrink(Filter::Box), vec![0.0, 1.0]);
+        let tri = shrink(Filter::Bilinear);
+        assert!(tri[0] > 0.05 && tri[1] < 0.95, "{tri:?}");
+        assert_ne!(shrink(Filter::Bicubic), tri);
+    }
+
+    #[test]
     fn prepare_normalizes_planar() {
         let spec = VideoSpec {
             input: "frames".into(),
@@ -304,6 +340,7 @@ mod tests {
             window_frames: 1,
             size: [2, 2],
             resize: Resize::Stretch,
+            filter: Filter::Bilinear,
             range: [-1.0, 1.0],
             mean: [0.0, 0.5, 0.0],
             std: [1.0, 0.5, 2.0],

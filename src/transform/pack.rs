@@ -73,6 +73,21 @@ pub enum Resize {
     ShortSideCenterCrop,
 }
 
+/// The resampling kernel of the resize: preprocessing must match what the model was trained
+/// with. Each one widens with the scale when shrinking, so none aliases.
+#[derive(Debug, Clone, Copy, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum Filter {
+    /// Triangle kernel (PIL's and torchvision's antialiased bilinear).
+    #[default]
+    Bilinear,
+    /// Area average (PIL's BOX, OpenCV's INTER_AREA for whole factors).
+    Box,
+    /// Catmull-Rom cubic (PIL's BICUBIC).
+    Bicubic,
+    Lanczos3,
+}
+
 #[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct VideoSpec {
@@ -83,6 +98,9 @@ pub struct VideoSpec {
     /// `[height, width]`.
     pub size: [u32; 2],
     pub resize: Resize,
+    /// Resize kernel; `bilinear` when absent.
+    #[serde(default)]
+    pub filter: Filter,
     /// Pixel values are mapped from [0, 255] to this range before mean/std.
     pub range: [f32; 2],
     pub mean: [f32; 3],
