@@ -113,7 +113,6 @@ impl Write for AtomicFile {
     }
 }
 
-/// Writes a whole file atomically.
 /// Asks the kernel to start writing the file's dirty pages back, without waiting. A shard's
 /// commit fsyncs ~100 MB; left to the end, that was ~40 ms per file of a build's serial tail.
 /// Only a hint: errors surface at the fsync in `commit`.
@@ -129,6 +128,7 @@ fn start_writeback(file: &File) {
 #[cfg(not(target_os = "linux"))]
 fn start_writeback(_: &File) {}
 
+/// Writes a whole file atomically.
 pub fn write(dest: &Path, bytes: &[u8]) -> io::Result<()> {
     let mut f = AtomicFile::create(dest)?;
     f.write_all(bytes)?;

@@ -433,6 +433,7 @@ fn properties(schema: &SchemaRef) -> WriterProperties {
     let zstd1 = Compression::ZSTD(ZstdLevel::try_new(1).unwrap_or_default());
     // Settings go by the Parquet leaf columns the Arrow writer makes, so the paths match
     // (a list's leaf is `name.list.item`).
+    // (A schema Parquet cannot hold fails, with its reason, when the writer is created.)
     let leaves = match parquet::arrow::ArrowSchemaConverter::new().convert(schema) {
         Ok(d) => d.columns().to_vec(),
         Err(_) => Vec::new(),

@@ -129,8 +129,9 @@ impl Aligner {
 }
 
 pub fn stats(samples: &[f32]) -> AudioStats {
-    // One pass, 10 ms frames, each summed in 8 lanes: the compiler vectorises lanes, not a
-    // single running float sum, and the fixed order keeps the result independent of anything.
+    // Frame by frame (10 ms, in cache), each summed in 8 lanes: the compiler vectorises lanes,
+    // not a single running float sum, and the fixed order keeps the result independent of
+    // anything.
     let n = samples.len().max(1) as f64;
     let frame = (SAMPLE_RATE / 100) as usize;
     let (mut peak, mut clipped, mut quiet, mut frames) = (0f32, 0usize, 0usize, 0usize);

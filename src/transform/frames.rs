@@ -302,6 +302,22 @@ mod tests {
         }
     }
 
+    /// A 2x2 stretched video input with the given kernel and value mapping.
+    fn spec_2x2(filter: Filter, range: [f32; 2], mean: [f32; 3], std: [f32; 3]) -> VideoSpec {
+        VideoSpec {
+            input: "frames".into(),
+            fps: Rate::hz(25),
+            window_frames: 1,
+            size: [2, 2],
+            resize: Resize::Stretch,
+            filter,
+            range,
+            mean,
+            std,
+            layout: "NTCHW".into(),
+        }
+    }
+
     #[test]
     fn the_declared_filter_is_the_one_applied() {
         // 8x8, left half black, right half white, shrunk 4x: an area average keeps the edge
@@ -310,18 +326,7 @@ mod tests {
             .flat_map(|i| [if i % 8 < 4 { 0u8 } else { 255 }; 3])
             .collect();
         let shrink = |filter| {
-            let spec = VideoSpec {
-                input: "frames".into(),
-                fps: Rate::hz(25),
-                window_frames: 1,
-                size: [2, 2],
-                resize: Resize::Stretch,
-                filter,
-                range: [0.0, 1.0],
-                mean: [0.0; 3],
-                std: [1.0; 3],
-                layout: "NTCHW".into(),
-            };
+            let spec = spec_2x2(filter, [0.0, 1.0], [0.0; 3], [1.0; 3]);
             let mut out = Vec::new();
             prepare_rgb8(8, 8, &data, &spec, &mut out).unwrap();
             out[..2].to_vec() // first row of the red plane
@@ -334,18 +339,12 @@ mod tests {
 
     #[test]
     fn prepare_normalizes_planar() {
-        let spec = VideoSpec {
-            input: "frames".into(),
-            fps: Rate::hz(25),
-            window_frames: 1,
-            size: [2, 2],
-            resize: Resize::Stretch,
-            filter: Filter::Bilinear,
-            range: [-1.0, 1.0],
-            mean: [0.0, 0.5, 0.0],
-            std: [1.0, 0.5, 2.0],
-            layout: "NTCHW".into(),
-        };
+        let spec = spec_2x2(
+            Filter::Bilinear,
+            [-1.0, 1.0],
+            [0.0, 0.5, 0.0],
+            [1.0, 0.5, 2.0],
+        );
         let f = Frame::Rgb8 {
             width: 2,
             height: 2,
