@@ -12,12 +12,13 @@ byte-reproducible for those versions; a test regenerates into a temp dir and com
 
 The reference model ("oxs-reference") turns visual motion into plausible sound, so its output
 is synchronized with the video by construction:
-  * frames -> grey -> per-frame absolute difference -> 8x8 grid of cell motion energies;
+  * frames -> grey -> per-frame absolute difference -> 16x16 grid of cell motion energies;
   * a cell whose motion stops (clearly more motion in this control step than in the next one
     anywhere in or next to the cell, so motion that moves on is not a stop; the
     `frames_per_step` input, model fps / control rate, says how far the next step is) makes
-    an impact: a damped multi-mode "knock" placed at that frame's first sample (ConvTranspose with
-    stride = samples per frame, so the onset lands exactly at the frame time);
+    an impact: a damped multi-mode "knock" placed at that frame's first sample (a MatMul over
+    frames: sample SPF*f + j sums amp[f - d] * knock[SPF*d + j], so the onset lands exactly
+    at the frame time);
   * overall motion energy drives band-passed noise (sliding, moving);
   * a quiet band-passed noise bed keeps it from being silent.
 The noise input makes every window's texture seed-dependent; the timing depends on frames only.
