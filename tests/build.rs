@@ -565,3 +565,31 @@ fn a_record_that_changed_since_planning_is_refused() {
     let e = openx_sound::pipeline::run::read_unit(&build, &stale).unwrap_err();
     assert!(e.contains("(step count differs)"), "{e}");
 }
+
+#[test]
+fn the_plan_is_the_same_whatever_the_jobs() {
+    // Planning decodes records on a thread pool; on every real fixture (61 episodes, four
+    // builds) the plan must not depend on how many threads did it.
+    let tmp = tempfile::tempdir().unwrap();
+    let f = util::fixtures();
+    let p = tmp.path().join("subset.yaml");
+    std::fs::write(
+        &p,
+        format!(
+            "version: 1\noutput: out\ndatasets:\n  - path: {}\n  - path: {}\n    control_hz: 3\n  - path: {}\n  - path: {}\n    control_hz: 10\n",
+            f.join("octo_bridge_debug/bridge_dataset/1.0.0").display(),
+            f.join("ds_b/1.0.0").display(),
+            f.join("tfds_bridge_dummy/bridge/1.0.0").display(),
+            f.join("ds_a/1.0.0").display()
+        ),
+    )
+    .unwrap();
+    let m = Manifest::load(&p).unwrap();
+    let plans: Vec<serde_json::Value> = [1usize, 2, 3]
+        .iter()
+        .map(|&jobs| serde_json::to_value(plan::plan(&m, jobs, || {}).unwrap()).unwrap())
+        .collect();
+    assert_eq!(plans[0]["units"].as_array().unwrap().len(), 61);
+    assert_eq!(plans[0], plans[1]);
+    assert_eq!(plans[0], plans[2]);
+}

@@ -13,7 +13,6 @@ use sha2::{Digest, Sha256};
 use crate::error::{Error, Result};
 use crate::inspect::resolve_rate;
 use crate::manifest::{parse_range, DatasetSpec, Manifest, Selection};
-use crate::pipeline::run;
 use crate::source::registry::RateSource;
 use crate::source::tfds::{self, Build, RecordStream, Skip};
 use crate::time::Rate;
@@ -176,11 +175,17 @@ struct Candidate {
 /// Resolves a manifest into a plan.
 /// Records are decoded on `jobs` threads; the plan is the same for any `jobs`.
 pub fn plan(manifest: &Manifest, jobs: usize, mut on_record: impl FnMut()) -> Result<Plan> {
-    let jobs = jobs.max(1);
+    // One pool for the whole planning; without threads (it could not be built) records are
+    // decoded on this thread, with the same result.
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(jobs.max(1))
+        .build()
+        .ok();
     let mut datasets = Vec::new();
     let mut units = Vec::new();
     for (di, spec) in manifest.datasets.iter().enumerate() {
-        let (planned, mut selected) = plan_dataset(manifest, di, spec, jobs, &mut on_record)?;
+        let (planned, mut selected) =
+            plan_dataset(manifest, di, spec, pool.as_ref(), &mut on_record)?;
         datasets.push(planned);
         units.append(&mut selected);
     }
@@ -263,7 +268,7 @@ fn plan_dataset(
     manifest: &Manifest,
     di: usize,
     spec: &DatasetSpec,
-    jobs: usize,
+    pool: Option<&rayon::ThreadPool>,
     on_record: &mut impl FnMut(),
 ) -> Result<(PlannedDataset, Vec<WorkUnit>)> {
     let at_path = |e: Error| manifest.error_at(spec.path_pos, e.to_string());
@@ -354,7 +359,9 @@ fn plan_dataset(
         })
     };
     // Records are read in file order and decoded in parallel a bounded chunk at a time;
-    // results are taken in file order, so the plan does not depend on `jobs`.
+    // results are taken in file order (rayon's indexed collect), so the plan does not
+    // depend on `jobs`.
+    let jobs = pool.map_or(1, |p| p.current_num_threads());
     let mut stream = RecordStream::new(&build, &spec.splits)?;
     loop {
         let mut chunk = Vec::new();
@@ -368,7 +375,14 @@ fn plan_dataset(
         if chunk.is_empty() {
             break;
         }
-        for r in run::parallel_map(chunk, jobs, &to_candidate) {
+        let decoded: Vec<_> = match pool {
+            Some(p) if jobs > 1 => {
+                use rayon::prelude::*;
+                p.install(|| chunk.into_par_iter().map(&to_candidate).collect())
+            }
+            _ => chunk.into_iter().map(&to_candidate).collect(),
+        };
+        for r in decoded {
             match r {
                 Ok(c) => candidates.push(c),
                 Err(reason) => skipped.push(reason),

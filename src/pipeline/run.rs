@@ -1,5 +1,5 @@
 //! Running work in parallel with bounded memory and ordered results: the ordered executor
-//! the build uses, a chunk-wise parallel map, and the sequential synthesis path of `synth`.
+//! the build uses, and the sequential synthesis path of `synth`.
 //!
 //! Episodes are read one record at a time by the offset the plan recorded, decoded, and
 //! handed to the model in groups of the pack's batch size, so memory holds the batches in
@@ -12,7 +12,7 @@ use crate::source::tfds::{self, Build};
 use crate::transform::synth::{Prepared, Synth};
 
 /// Reads and decodes the record a work unit points at, checking it is still the record
-/// that was planned (same sha256 and step count).
+/// that was planned (same CRC32C, length and step count).
 pub fn read_unit(
     build: &Build,
     unit: &WorkUnit,
@@ -192,51 +192,9 @@ where
     })
 }
 
-/// Maps `items` on up to `jobs` threads (one contiguous part each) and returns the results
-/// in input order. A panic in `f` is re-raised here.
-pub fn parallel_map<T: Send, R: Send>(
-    items: Vec<T>,
-    jobs: usize,
-    f: &(impl Fn(T) -> R + Sync),
-) -> Vec<R> {
-    if jobs <= 1 || items.len() <= 1 {
-        return items.into_iter().map(f).collect();
-    }
-    let per = items.len().div_ceil(jobs);
-    let mut parts: Vec<Vec<T>> = Vec::new();
-    let mut rest = items.into_iter();
-    loop {
-        let part: Vec<T> = rest.by_ref().take(per).collect();
-        if part.is_empty() {
-            break;
-        }
-        parts.push(part);
-    }
-    std::thread::scope(|scope| {
-        let handles: Vec<_> = parts
-            .into_iter()
-            .map(|part| scope.spawn(move || part.into_iter().map(f).collect::<Vec<R>>()))
-            .collect();
-        handles
-            .into_iter()
-            .flat_map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
-            .collect()
-    })
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn parallel_map_keeps_input_order() {
-        for jobs in [1usize, 2, 3, 8] {
-            for n in [0usize, 1, 5, 17] {
-                let got = parallel_map((0..n).collect(), jobs, &|x: usize| x * x);
-                assert_eq!(got, (0..n).map(|x| x * x).collect::<Vec<_>>(), "{jobs} {n}");
-            }
-        }
-    }
 
     #[test]
     fn results_arrive_in_order_whatever_the_workers() {
