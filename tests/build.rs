@@ -354,15 +354,15 @@ fn promised_arrow_schema_matches_the_snapshot_and_the_files() {
     assert_eq!(schema_json(b.schema()), now["steps"]);
 }
 
-#[test]
-fn builds_and_validates_every_real_fixture() {
-    let tmp = tempfile::tempdir().unwrap();
+/// A manifest over the four real fixture builds (61 episodes), output `out` in `dir`;
+/// `ds_a_extra` adds lines to the ds_a entry.
+fn all_fixtures_manifest(dir: &Path, ds_a_extra: &str) -> PathBuf {
     let f = util::fixtures();
-    let p = tmp.path().join("subset.yaml");
+    let p = dir.join("subset.yaml");
     std::fs::write(
         &p,
         format!(
-            "version: 1\noutput: out\ndatasets:\n  - path: {}\n  - path: {}\n    control_hz: 3\n  - path: {}\n  - path: {}\n    control_hz: 10\n    camera: observation/wrist_image\n",
+            "version: 1\noutput: out\ndatasets:\n  - path: {}\n  - path: {}\n    control_hz: 3\n  - path: {}\n  - path: {}\n    control_hz: 10\n{ds_a_extra}",
             f.join("octo_bridge_debug/bridge_dataset/1.0.0").display(),
             f.join("ds_b/1.0.0").display(),
             f.join("tfds_bridge_dummy/bridge/1.0.0").display(),
@@ -370,6 +370,13 @@ fn builds_and_validates_every_real_fixture() {
         ),
     )
     .unwrap();
+    p
+}
+
+#[test]
+fn builds_and_validates_every_real_fixture() {
+    let tmp = tempfile::tempdir().unwrap();
+    let p = all_fixtures_manifest(tmp.path(), "    camera: observation/wrist_image\n");
     let outcome = build_with(&p, 2, None).unwrap();
     assert_eq!(outcome.episodes_written, 61);
     assert!(outcome.skipped.is_empty(), "{:?}", outcome.skipped);
@@ -571,19 +578,7 @@ fn the_plan_is_the_same_whatever_the_jobs() {
     // Planning decodes records on a thread pool; on every real fixture (61 episodes, four
     // builds) the plan must not depend on how many threads did it.
     let tmp = tempfile::tempdir().unwrap();
-    let f = util::fixtures();
-    let p = tmp.path().join("subset.yaml");
-    std::fs::write(
-        &p,
-        format!(
-            "version: 1\noutput: out\ndatasets:\n  - path: {}\n  - path: {}\n    control_hz: 3\n  - path: {}\n  - path: {}\n    control_hz: 10\n",
-            f.join("octo_bridge_debug/bridge_dataset/1.0.0").display(),
-            f.join("ds_b/1.0.0").display(),
-            f.join("tfds_bridge_dummy/bridge/1.0.0").display(),
-            f.join("ds_a/1.0.0").display()
-        ),
-    )
-    .unwrap();
+    let p = all_fixtures_manifest(tmp.path(), "");
     let m = Manifest::load(&p).unwrap();
     let plans: Vec<serde_json::Value> = [1usize, 2, 3]
         .iter()
