@@ -4,6 +4,9 @@ set -euo pipefail
 repo=$(cd "$(dirname "$0")/.." && pwd)
 cd "$repo"
 bash scripts/setup.sh
+# In-process tests and Python's onnxruntime load the runtime directly, without the binary's
+# opt-out: keep its telemetry store out of ~/.cache.
+export ORT_DISABLE_TELEMETRY=1
 cargo test --locked
 # The Python loader: equations, agreement with the Rust loader, and third-party readers
 # (pyarrow, polars, duckdb, HF datasets) on real shards built by the binary.

@@ -10,6 +10,12 @@ use std::process::ExitCode;
 use clap::Parser as _;
 
 fn main() -> ExitCode {
+    // ONNX Runtime (1.31+) keeps a device id and a telemetry store under ~/.cache unless this
+    // is set before it loads; a build writes nothing outside its output tree. Set here, while
+    // the process has one thread (setting the environment later races with getenv).
+    if std::env::var_os(openx_sound::transform::runtime::TELEMETRY_ENV).is_none() {
+        std::env::set_var(openx_sound::transform::runtime::TELEMETRY_ENV, "1");
+    }
     let cli = cli::Cli::parse();
     match commands::run(cli) {
         Ok(code) => code,

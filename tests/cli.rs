@@ -236,3 +236,41 @@ fn missing_onnx_runtime_is_a_clear_error_not_a_panic() {
     );
     assert!(!err.contains("panicked"), "{err}");
 }
+
+#[test]
+fn a_run_writes_nothing_outside_its_output() {
+    // ONNX Runtime 1.31 keeps a device id and a telemetry store in ~/.cache unless told not to.
+    let tmp = tempfile::tempdir().unwrap();
+    let home = tmp.path().join("home");
+    std::fs::create_dir(&home).unwrap();
+    let wavs = tmp.path().join("wavs");
+    let manifest = util::repo().join("manifests/demo.yaml");
+    let out = util::bin()
+        .args(["synth", "--manifest", manifest.to_str().unwrap()])
+        .args(["--wav-dir", wavs.to_str().unwrap(), "--limit", "1", "-q"])
+        .env("HOME", &home)
+        .env_remove("XDG_CACHE_HOME")
+        .env_remove("ORT_DISABLE_TELEMETRY")
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let left: Vec<_> = walk(&home);
+    assert!(left.is_empty(), "the run wrote into HOME: {left:?}");
+}
+
+fn walk(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
+    let mut v = Vec::new();
+    for e in std::fs::read_dir(dir).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_dir() {
+            v.extend(walk(&p));
+        }
+        v.push(p);
+    }
+    v
+}

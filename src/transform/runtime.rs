@@ -17,6 +17,10 @@ use crate::transform::pack::{check_graph_io, ActualTensor, GraphSpec};
 
 /// Environment variable naming the ONNX Runtime shared library.
 pub const DYLIB_ENV: &str = "ORT_DYLIB_PATH";
+/// Environment variable that, set to 1 before the library loads, turns off ONNX Runtime's
+/// telemetry completely (no device id, no event store under `~/.cache`). The binary sets it;
+/// a program embedding this crate should set it before starting threads.
+pub const TELEMETRY_ENV: &str = "ORT_DISABLE_TELEMETRY";
 
 /// Which execution provider sessions use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, Default)]
@@ -111,8 +115,10 @@ pub fn environment(
         let sha = std::fs::read(&lib)
             .map(|b| hex::encode(<sha2::Sha256 as sha2::Digest>::digest(&b)))
             .map_err(|e| format!("{}: {e}", lib.display()))?;
+        // Also suppresses runtime events where TELEMETRY_ENV was not set.
         let builder = ort::init_from(&lib)
-            .map_err(|e| format!("cannot load ONNX Runtime from {}: {e}", lib.display()))?;
+            .map_err(|e| format!("cannot load ONNX Runtime from {}: {e}", lib.display()))?
+            .with_telemetry(false);
         let builder = match provider {
             Provider::Cpu => builder,
             #[cfg(feature = "cuda")]
