@@ -173,8 +173,9 @@ struct Candidate {
 }
 
 /// Resolves a manifest into a plan.
-/// Records are decoded on `jobs` threads; the plan is the same for any `jobs`.
-pub fn plan(manifest: &Manifest, jobs: usize, mut on_record: impl FnMut()) -> Result<Plan> {
+/// Shard files are read and records decoded on `jobs` threads; the plan is the same for any
+/// `jobs`. `on_record` is called once per record read, from those threads.
+pub fn plan(manifest: &Manifest, jobs: usize, on_record: impl Fn() + Sync) -> Result<Plan> {
     // One pool for the whole planning; without threads (it could not be built) records are
     // decoded on this thread, with the same result.
     let pool = rayon::ThreadPoolBuilder::new()
@@ -184,8 +185,7 @@ pub fn plan(manifest: &Manifest, jobs: usize, mut on_record: impl FnMut()) -> Re
     let mut datasets = Vec::new();
     let mut units = Vec::new();
     for (di, spec) in manifest.datasets.iter().enumerate() {
-        let (planned, mut selected) =
-            plan_dataset(manifest, di, spec, pool.as_ref(), &mut on_record)?;
+        let (planned, mut selected) = plan_dataset(manifest, di, spec, pool.as_ref(), &on_record)?;
         datasets.push(planned);
         units.append(&mut selected);
     }
@@ -269,7 +269,7 @@ fn plan_dataset(
     di: usize,
     spec: &DatasetSpec,
     pool: Option<&rayon::ThreadPool>,
-    on_record: &mut impl FnMut(),
+    on_record: &(impl Fn() + Sync),
 ) -> Result<(PlannedDataset, Vec<WorkUnit>)> {
     let at_path = |e: Error| manifest.error_at(spec.path_pos, e.to_string());
     let dir = tfds::resolve_one(&spec.path).map_err(at_path)?;
@@ -358,35 +358,49 @@ fn plan_dataset(
             },
         })
     };
-    // Records are read in file order and decoded in parallel a bounded chunk at a time;
-    // results are taken in file order (rayon's indexed collect), so the plan does not
-    // depend on `jobs`.
+    // Shard files are read in parallel, each by one thread (reading is the serial part of
+    // a file: CRC checks, copies), and within a file records are decoded in parallel a
+    // bounded chunk at a time. Results are taken in file order (rayon's indexed collect),
+    // so the plan does not depend on `jobs`.
     let jobs = pool.map_or(1, |p| p.current_num_threads());
-    let mut stream = RecordStream::new(&build, &spec.splits)?;
-    loop {
-        let mut chunk = Vec::new();
-        let mut bytes = 0usize;
-        while chunk.len() < 16 * jobs && bytes < PLAN_CHUNK_BYTES {
-            let Some(item) = stream.next() else { break };
-            on_record();
-            bytes += item.as_ref().map_or(0, |r| r.data.len());
-            chunk.push(item);
-        }
-        if chunk.is_empty() {
-            break;
-        }
-        let decoded: Vec<_> = match pool {
-            Some(p) if jobs > 1 => {
+    // Files in flight at once share the read-ahead bound.
+    let chunk_bytes = (PLAN_CHUNK_BYTES / jobs).max(1);
+    let per_file = |&(split, shard): &(usize, usize)| {
+        let mut stream = RecordStream::shard(&build, split, shard);
+        let mut out = Vec::new();
+        loop {
+            let mut chunk = Vec::new();
+            let mut bytes = 0usize;
+            while chunk.len() < 16 * jobs && bytes < chunk_bytes {
+                let Some(item) = stream.next() else { break };
+                on_record();
+                bytes += item.as_ref().map_or(0, |r| r.data.len());
+                chunk.push(item);
+            }
+            if chunk.is_empty() {
+                break;
+            }
+            if jobs > 1 {
                 use rayon::prelude::*;
-                p.install(|| chunk.into_par_iter().map(&to_candidate).collect())
+                out.par_extend(chunk.into_par_iter().map(&to_candidate));
+            } else {
+                out.extend(chunk.into_iter().map(&to_candidate));
             }
-            _ => chunk.into_iter().map(&to_candidate).collect(),
-        };
-        for r in decoded {
-            match r {
-                Ok(c) => candidates.push(c),
-                Err(reason) => skipped.push(reason),
-            }
+        }
+        out
+    };
+    let files = RecordStream::shards(&build, &spec.splits)?;
+    let per_file_results: Vec<Vec<_>> = match pool {
+        Some(p) if jobs > 1 => {
+            use rayon::prelude::*;
+            p.install(|| files.par_iter().map(per_file).collect())
+        }
+        _ => files.iter().map(per_file).collect(),
+    };
+    for r in per_file_results.into_iter().flatten() {
+        match r {
+            Ok(c) => candidates.push(c),
+            Err(reason) => skipped.push(reason),
         }
     }
     let available = candidates.len() as u64;

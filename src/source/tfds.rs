@@ -353,7 +353,34 @@ struct Current {
 impl<'a> RecordStream<'a> {
     /// Streams `splits` (all splits when empty) in the order given.
     pub fn new(build: &'a Build, splits: &[String]) -> Result<RecordStream<'a>> {
-        let mut queue = std::collections::VecDeque::new();
+        Ok(RecordStream {
+            build,
+            queue: Self::shards(build, splits)?.into(),
+            current: None,
+            max_record_len: crate::source::tfrecord::DEFAULT_MAX_RECORD_LEN,
+        })
+    }
+
+    /// Streams one shard file: (split index, shard index) as [`RecordStream::shards`] lists
+    /// them (nothing for indices the build does not have). Files are independent, so a
+    /// reader can take several at once.
+    pub fn shard(build: &'a Build, split: usize, shard: usize) -> RecordStream<'a> {
+        RecordStream {
+            build,
+            queue: build
+                .splits
+                .get(split)
+                .is_some_and(|s| shard < s.shards.len())
+                .then_some((split, shard))
+                .into_iter()
+                .collect(),
+            current: None,
+            max_record_len: crate::source::tfrecord::DEFAULT_MAX_RECORD_LEN,
+        }
+    }
+
+    /// The (split index, shard index) files of `splits` (all when empty), in stream order.
+    pub fn shards(build: &Build, splits: &[String]) -> Result<Vec<(usize, usize)>> {
         let order: Vec<usize> = if splits.is_empty() {
             (0..build.splits.len()).collect()
         } else {
@@ -379,17 +406,10 @@ impl<'a> RecordStream<'a> {
                 })
                 .collect::<Result<_>>()?
         };
-        for si in order {
-            for shard in 0..build.splits[si].shards.len() {
-                queue.push_back((si, shard));
-            }
-        }
-        Ok(RecordStream {
-            build,
-            queue,
-            current: None,
-            max_record_len: crate::source::tfrecord::DEFAULT_MAX_RECORD_LEN,
-        })
+        Ok(order
+            .into_iter()
+            .flat_map(|si| (0..build.splits[si].shards.len()).map(move |shard| (si, shard)))
+            .collect())
     }
 
     pub fn with_max_record_len(mut self, max: u64) -> Self {
