@@ -193,6 +193,35 @@ fn changed_manifest_is_refused_not_mixed() {
 }
 
 #[test]
+fn a_tree_from_an_older_generator_is_refused_not_resumed() {
+    // Same plan, same pack, but code whose bytes differ (e.g. preprocessing changed).
+    let tmp = tempfile::tempdir().unwrap();
+    let m = manifest_in(tmp.path(), &util::sample_build(), SMALL_SHARDS);
+    build_with(&m, 1, None).unwrap();
+    let build_json = tmp.path().join("out/build.json");
+    let mut id: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&build_json).unwrap()).unwrap();
+    assert!(id["generator"]
+        .as_str()
+        .unwrap()
+        .starts_with("openx-sound "));
+    // Resuming with the same code is fine.
+    build_with(&m, 1, None).unwrap();
+    id["generator"] = "openx-sound 0.0.9 r1".into();
+    std::fs::write(&build_json, id.to_string()).unwrap();
+    let e = build_with(&m, 1, None).unwrap_err().to_string();
+    assert!(
+        e.contains("refusing to mix") && e.contains("written by openx-sound 0.0.9 r1"),
+        "{e}"
+    );
+    // A tree from before the generator was recorded is refused too.
+    id.as_object_mut().unwrap().remove("generator");
+    std::fs::write(&build_json, id.to_string()).unwrap();
+    let e = build_with(&m, 1, None).unwrap_err().to_string();
+    assert!(e.contains("an earlier openx-sound"), "{e}");
+}
+
+#[test]
 fn corrupt_episode_is_skipped_and_reported_the_rest_lands() {
     let (_src_tmp, sample) = util::copy_build(&util::sample_build());
     let shard = sample.join("oxs_tabletop-train.tfrecord-00000-of-00002");

@@ -148,6 +148,12 @@ pub trait Progress: Sync {
 
 impl Progress for () {}
 
+/// Bumped whenever this code writes different bytes for the same plan and pack (frame
+/// preprocessing, resampling, crossfades, the Parquet layout). It is part of the build
+/// identity, so a newer binary never resumes a tree an older one started.
+/// r2: the box filter at whole-number factors is the exact block mean.
+pub const OUTPUT_REVISION: u32 = 2;
+
 pub fn identity(plan: &Plan, pack: &Pack) -> BuildIdentity {
     BuildIdentity {
         schema_version: parquet::SCHEMA_VERSION.to_string(),
@@ -157,6 +163,10 @@ pub fn identity(plan: &Plan, pack: &Pack) -> BuildIdentity {
         pack_version: pack.manifest.version.clone(),
         pack_sha256: pack.sha256.clone(),
         shards: plan.shards.len(),
+        generator: format!(
+            "openx-sound {} r{OUTPUT_REVISION}",
+            env!("CARGO_PKG_VERSION")
+        ),
     }
 }
 
@@ -168,8 +178,20 @@ fn claim_output(out: &Path, id: &BuildIdentity) -> Result<()> {
     if path.exists() {
         let have: BuildIdentity = dataset::read_json(&path)?;
         if &have != id {
+            let generator;
             let what = if have.plan_hash != id.plan_hash {
                 "the manifest's plan (datasets, selection, seed or shard size) changed"
+            } else if have.generator != id.generator {
+                let old = if have.generator.is_empty() {
+                    "an earlier openx-sound"
+                } else {
+                    &have.generator
+                };
+                generator = format!(
+                    "it was written by {old}, whose output differs from {}",
+                    id.generator
+                );
+                &generator
             } else {
                 "the model pack changed"
             };

@@ -22,6 +22,10 @@ pub struct BuildIdentity {
     pub pack_version: String,
     pub pack_sha256: String,
     pub shards: usize,
+    /// The code that turned plan and pack into bytes: `openx-sound <version> r<revision>`
+    /// (see `pipeline::build::OUTPUT_REVISION`). Empty in trees written before it was recorded.
+    #[serde(default)]
+    pub generator: String,
 }
 
 /// One episode as the shards hold it.
