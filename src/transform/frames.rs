@@ -242,7 +242,8 @@ pub fn prepare_rgb8(
 /// The box filter at whole-number factors (256 -> 64, 128 -> 64, the common OXE cases): each
 /// output pixel is the exact mean of its fx x fy block, summed in integers and normalized
 /// once, straight into the planar output. The same kernel as the general path, without its
-/// per-call coefficient tables and intermediate 8-bit image (4-5x faster per frame).
+/// per-call coefficient tables and intermediate 8-bit image (2.8x faster per 128px frame,
+/// 1.6x at 256px, where reading the pixels dominates).
 /// Returns false, doing nothing, when the sizes are not whole multiples.
 fn box_whole_factor(
     width: u32,
