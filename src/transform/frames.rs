@@ -229,14 +229,49 @@ pub fn prepare_rgb8(
     spec: &VideoSpec,
     out: &mut Vec<f32>,
 ) -> Result<(), FrameError> {
-    // v = (p / 255 * (hi - lo) + lo - mean) / std, folded into one multiply-add per channel.
-    let (lo, hi) = (spec.range[0], spec.range[1]);
-    let scale: [f32; 3] = std::array::from_fn(|c| (hi - lo) / 255.0 / spec.std[c]);
-    let bias: [f32; 3] = std::array::from_fn(|c| (lo - spec.mean[c]) / spec.std[c]);
-    if box_whole_factor(width, height, data, spec, scale, bias, out) {
+    let px = Pixels {
+        width: width as usize,
+        height: height as usize,
+        data,
+    };
+    let norm = Normalize::of(spec);
+    if box_whole_factor(px, spec, &norm, out) {
         return Ok(());
     }
-    resize_convolution(width, height, data, spec, scale, bias, out)
+    resize_convolution(px, spec, &norm, out)
+}
+
+/// Packed 8-bit RGB pixels of one decoded frame.
+#[derive(Clone, Copy)]
+struct Pixels<'a> {
+    width: usize,
+    height: usize,
+    data: &'a [u8],
+}
+
+/// v = (p / 255 * (hi - lo) + lo - mean) / std, folded into one multiply-add per channel.
+struct Normalize {
+    scale: [f32; 3],
+    bias: [f32; 3],
+}
+
+impl Normalize {
+    fn of(spec: &VideoSpec) -> Normalize {
+        let (lo, hi) = (spec.range[0], spec.range[1]);
+        Normalize {
+            scale: std::array::from_fn(|c| (hi - lo) / 255.0 / spec.std[c]),
+            bias: std::array::from_fn(|c| (lo - spec.mean[c]) / spec.std[c]),
+        }
+    }
+}
+
+/// Appends the three channel planes of one frame (`plane` values each) and returns them.
+fn append_planes(out: &mut Vec<f32>, plane: usize) -> (&mut [f32], &mut [f32], &mut [f32]) {
+    let base = out.len();
+    out.resize(base + 3 * plane, 0.0);
+    let (r, gb) = out[base..].split_at_mut(plane);
+    let (g, b) = gb.split_at_mut(plane);
+    (r, g, b)
 }
 
 /// The box filter at whole-number factors (256 -> 64, 128 -> 64, the common OXE cases): each
@@ -245,17 +280,13 @@ pub fn prepare_rgb8(
 /// per-call coefficient tables and intermediate 8-bit image (2.8x faster per 128px frame,
 /// 1.6x at 256px, where reading the pixels dominates).
 /// Returns false, doing nothing, when the sizes are not whole multiples.
-fn box_whole_factor(
-    width: u32,
-    height: u32,
-    data: &[u8],
-    spec: &VideoSpec,
-    scale: [f32; 3],
-    bias: [f32; 3],
-    out: &mut Vec<f32>,
-) -> bool {
+fn box_whole_factor(px: Pixels, spec: &VideoSpec, norm: &Normalize, out: &mut Vec<f32>) -> bool {
     let [th, tw] = spec.size.map(|v| v as usize);
-    let (w, h) = (width as usize, height as usize);
+    let Pixels {
+        width: w,
+        height: h,
+        data,
+    } = px;
     if spec.filter != Filter::Box || tw == 0 || th == 0 || w % tw != 0 || h % th != 0 {
         return false;
     }
@@ -269,12 +300,10 @@ fn box_whole_factor(
         return false;
     }
     let n = (fx * fy) as f32;
-    let k: [f32; 3] = std::array::from_fn(|c| scale[c] / n);
-    let (plane, w3) = (tw * th, w * 3);
-    let base = out.len();
-    out.resize(base + 3 * plane, 0.0);
-    let (r, gb) = out[base..].split_at_mut(plane);
-    let (g, b) = gb.split_at_mut(plane);
+    let k: [f32; 3] = std::array::from_fn(|c| norm.scale[c] / n);
+    let bias = norm.bias;
+    let w3 = w * 3;
+    let (r, g, b) = append_planes(out, tw * th);
     let mut acc = vec![0u16; w3];
     let rows_out = r
         .chunks_exact_mut(tw)
@@ -329,15 +358,13 @@ fn block_row(
 
 /// Any size, any kernel: fast_image_resize to 8-bit, then normalized to planar floats.
 fn resize_convolution(
-    width: u32,
-    height: u32,
-    data: &[u8],
+    px: Pixels,
     spec: &VideoSpec,
-    scale: [f32; 3],
-    bias: [f32; 3],
+    norm: &Normalize,
     out: &mut Vec<f32>,
 ) -> Result<(), FrameError> {
     let [th, tw] = spec.size;
+    let (width, height, data) = (px.width as u32, px.height as u32, px.data);
     // fast_image_resize: SIMD convolution, several times faster than image's generic filters
     // on this hot path (every frame of every episode). Bilinear = a triangle kernel.
     let src = fast_image_resize::images::ImageRef::new(
@@ -368,13 +395,9 @@ fn resize_convolution(
     RESIZER
         .with(|r| r.borrow_mut().resize(&src, &mut dst, &options))
         .map_err(|e| FrameError::Decode(format!("resize: {e}")))?;
-    let px = dst.buffer();
-    let plane = (tw * th) as usize;
-    let base = out.len();
-    out.resize(base + 3 * plane, 0.0);
-    let (r, rest) = out[base..].split_at_mut(plane);
-    let (g, b) = rest.split_at_mut(plane);
-    for (i, p) in px.chunks_exact(3).enumerate() {
+    let (scale, bias) = (norm.scale, norm.bias);
+    let (r, g, b) = append_planes(out, (tw * th) as usize);
+    for (i, p) in dst.buffer().chunks_exact(3).enumerate() {
         r[i] = p[0] as f32 * scale[0] + bias[0];
         g[i] = p[1] as f32 * scale[1] + bias[1];
         b[i] = p[2] as f32 * scale[2] + bias[2];
@@ -495,14 +518,19 @@ mod tests {
                 .unwrap();
             let mut spec = spec_2x2(Filter::Box, [0.0, 1.0], [0.0; 3], [1.0; 3]);
             (spec.size, spec.resize) = (size, resize);
-            let (scale, bias) = ([1.0 / 255.0; 3], [0.0; 3]);
+            let norm = Normalize::of(&spec);
             for k in [0, ep.num_steps / 2, ep.num_steps - 1] {
                 let mut px = Vec::new();
                 let (w, h) = decode_rgb8_into(col.bytes_step(k).unwrap(), &mut px).unwrap();
                 let (mut fast, mut general) = (Vec::new(), Vec::new());
-                let took = box_whole_factor(w, h, &px, &spec, scale, bias, &mut fast);
+                let pixels = Pixels {
+                    width: w as usize,
+                    height: h as usize,
+                    data: &px,
+                };
+                let took = box_whole_factor(pixels, &spec, &norm, &mut fast);
                 assert_eq!(took, whole, "{dir} {view} {size:?}");
-                resize_convolution(w, h, &px, &spec, scale, bias, &mut general).unwrap();
+                resize_convolution(pixels, &spec, &norm, &mut general).unwrap();
                 if !took {
                     assert!(fast.is_empty());
                     continue;
