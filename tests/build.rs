@@ -214,11 +214,22 @@ fn a_tree_from_an_older_generator_is_refused_not_resumed() {
         e.contains("refusing to mix") && e.contains("written by openx-sound 0.0.9 r1"),
         "{e}"
     );
+    // Finalizing it is refused as well, for the same reason.
+    let p = plan::plan(&Manifest::load(&m).unwrap(), 1, || {}).unwrap();
+    let e = build::finalize(&p, &Pack::embedded().unwrap())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("written by openx-sound 0.0.9 r1"), "{e}");
     // A tree from before the generator was recorded is refused too.
     id.as_object_mut().unwrap().remove("generator");
     std::fs::write(&build_json, id.to_string()).unwrap();
     let e = build_with(&m, 1, None).unwrap_err().to_string();
     assert!(e.contains("an earlier openx-sound"), "{e}");
+    // A hand-edited build.json with a short hash is a refusal, not a panic.
+    id["plan_hash"] = "abc".into();
+    std::fs::write(&build_json, id.to_string()).unwrap();
+    let e = build_with(&m, 1, None).unwrap_err().to_string();
+    assert!(e.contains("plan abc vs"), "{e}");
 }
 
 #[test]

@@ -178,36 +178,44 @@ fn claim_output(out: &Path, id: &BuildIdentity) -> Result<()> {
     if path.exists() {
         let have: BuildIdentity = dataset::read_json(&path)?;
         if &have != id {
-            let generator;
-            let what = if have.plan_hash != id.plan_hash {
-                "the manifest's plan (datasets, selection, seed or shard size) changed"
-            } else if have.generator != id.generator {
-                let old = if have.generator.is_empty() {
-                    "an earlier openx-sound"
-                } else {
-                    &have.generator
-                };
-                generator = format!(
-                    "it was written by {old}, whose output differs from {}",
-                    id.generator
-                );
-                &generator
-            } else {
-                "the model pack changed"
-            };
             return Err(Error::Invalid(format!(
-                "{} already holds a different build ({what}: plan {} vs {}, pack {} vs {}); refusing to mix them. \
+                "{} already holds a different build ({}); refusing to mix them. \
                  Use a new output directory, or delete this one to rebuild.",
                 out.display(),
-                &have.plan_hash[..12],
-                &id.plan_hash[..12],
-                &have.pack_sha256[..12],
-                &id.pack_sha256[..12]
+                mismatch(&have, id)
             )));
         }
         return Ok(());
     }
     dataset::write_json(&path, id)
+}
+
+/// What differs between the build a tree holds and this one, for refusals.
+fn mismatch(have: &BuildIdentity, id: &BuildIdentity) -> String {
+    let what = if have.plan_hash != id.plan_hash {
+        "the manifest's plan (datasets, selection, seed or shard size) changed".to_string()
+    } else if have.generator != id.generator {
+        let old = if have.generator.is_empty() {
+            "an earlier openx-sound"
+        } else {
+            &have.generator
+        };
+        format!(
+            "it was written by {old}, whose output differs from {}",
+            id.generator
+        )
+    } else {
+        "the model pack changed".to_string()
+    };
+    // build.json is read from disk: a short or hand-edited hash must not panic here.
+    let short = |h: &str| h.get(..12).unwrap_or(h).to_string();
+    format!(
+        "{what}: plan {} vs {}, pack {} vs {}",
+        short(&have.plan_hash),
+        short(&id.plan_hash),
+        short(&have.pack_sha256),
+        short(&id.pack_sha256)
+    )
 }
 
 /// Removes partial files a killed run left behind (they are never finished output).
@@ -718,8 +726,9 @@ fn finalize_verified(plan: &Plan, pack: &Pack, hashed: bool) -> Result<DatasetMa
     let have: BuildIdentity = dataset::read_json(&out.join(dataset::BUILD_FILE))?;
     if have != id {
         return Err(Error::Invalid(format!(
-            "{} holds a build of a different plan or pack; cannot finalize this one",
-            out.display()
+            "{} holds a different build ({}); cannot finalize this one",
+            out.display(),
+            mismatch(&have, &id)
         )));
     }
     let mut shards = Vec::new();
