@@ -253,14 +253,15 @@ pub fn write(out: &Path) -> Result<Report> {
         esc(&d.schema_version),
         d.sample_rate
     );
-    let _ = write!(h, "<h2>Inputs</h2><table><tr><td>manifest sha256</td><td><code>{}</code></td></tr><tr><td>plan hash</td><td><code>{}</code></td></tr><tr><td>model pack</td><td>{} {} <code>{}</code></td></tr>", d.build.manifest_sha256, d.build.plan_hash, esc(&d.build.pack_id), esc(&d.build.pack_version), d.build.pack_sha256);
+    // Everything here is read back from dataset.json, so it is escaped like any other text.
+    let _ = write!(h, "<h2>Inputs</h2><table><tr><td>manifest sha256</td><td><code>{}</code></td></tr><tr><td>plan hash</td><td><code>{}</code></td></tr><tr><td>model pack</td><td>{} {} <code>{}</code></td></tr><tr><td>generator</td><td>{}</td></tr>", esc(&d.build.manifest_sha256), esc(&d.build.plan_hash), esc(&d.build.pack_id), esc(&d.build.pack_version), esc(&d.build.pack_sha256), esc(&d.build.generator));
     if let Some(r) = report.runs.first() {
         let _ = write!(
             h,
             "<tr><td>runtime</td><td>{} ({}) <code>{}</code></td></tr>",
             esc(&r.runtime_library),
             esc(&r.provider),
-            r.runtime_sha256
+            esc(&r.runtime_sha256)
         );
     }
     h.push_str("</table><h2>Episodes per source dataset</h2><table><tr><th>dataset</th><th>version</th><th>control Hz</th><th>camera</th><th>planned</th><th>written</th><th>skipped</th><th>steps</th><th>audio s</th></tr>");

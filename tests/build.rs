@@ -232,6 +232,68 @@ fn a_tree_from_an_older_generator_is_refused_not_resumed() {
     assert!(e.contains("plan abc vs"), "{e}");
 }
 
+/// report.json and report.html of a build with one skipped episode hold what the issue asks:
+/// episodes in/out, the skip and its reason, audio statistics, stage times, throughput, peak
+/// memory and the exact inputs; the page is self-contained, with its plots inline.
+fn check_report(out: &Path, d: &openx_sound::sink::dataset::DatasetManifest) {
+    let r: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    let ds = &r["dataset"]["datasets"][0];
+    assert_eq!(
+        (ds["planned"].as_u64(), ds["written"].as_u64()),
+        (Some(6), Some(5))
+    );
+    assert_eq!(ds["skipped"].as_u64(), Some(1));
+    assert!(r["dataset"]["skipped"][0]["reason"]
+        .as_str()
+        .unwrap()
+        .contains("data CRC"));
+    // The duration summary is of the five written episodes, in seconds of audio.
+    let secs: Vec<f64> = d
+        .episodes
+        .iter()
+        .map(|e| e.num_samples as f64 / 16000.0)
+        .collect();
+    assert_eq!(r["duration_s"]["count"].as_u64(), Some(5));
+    let max = secs.iter().copied().fold(0.0, f64::max);
+    assert!((r["duration_s"]["max"].as_f64().unwrap() - max).abs() < 1e-9);
+    for k in ["rms_dbfs", "peak", "clip_fraction", "silent_fraction"] {
+        assert_eq!(r[k]["count"].as_u64(), Some(5), "{k}");
+    }
+    let peak = r["peak"]["max"].as_f64().unwrap();
+    assert!(peak > 0.0 && peak.is_finite());
+    let run = &r["runs"][0];
+    assert_eq!(run["episodes"].as_u64(), Some(5));
+    for k in [
+        "wall_s",
+        "read_decode_s",
+        "frame_prep_s",
+        "model_s",
+        "write_s",
+        "peak_rss_mb",
+    ] {
+        assert!(run[k].as_f64().unwrap() > 0.0, "{k}: {}", run[k]);
+    }
+    assert_eq!(run["runtime_sha256"].as_str().unwrap().len(), 64);
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    for needle in [
+        d.build.plan_hash.as_str(),
+        d.build.manifest_sha256.as_str(),
+        d.build.pack_sha256.as_str(),
+        d.build.generator.as_str(),
+        "data CRC",
+        "aria-label=\"Episode duration\"",
+        "aria-label=\"CPU time per stage",
+    ] {
+        assert!(html.contains(needle), "report.html lacks {needle:?}");
+    }
+    assert!(html.matches("<svg").count() >= 3, "plots are inline SVG");
+    // Self-contained: nothing fetched from elsewhere.
+    for external in ["src=\"http", "href=\"http", "<script src", "<link"] {
+        assert!(!html.contains(external), "report.html loads {external}");
+    }
+}
+
 #[test]
 fn corrupt_episode_is_skipped_and_reported_the_rest_lands() {
     let (_src_tmp, sample) = util::copy_build(&util::sample_build());
@@ -272,6 +334,7 @@ fn corrupt_episode_is_skipped_and_reported_the_rest_lands() {
     assert_eq!(d.skipped[0].episode_index, unit.episode_index);
     assert_eq!(d.episodes.len(), 5);
     assert!(openx_sound::loader::validate(&tmp.path().join("out")).is_empty());
+    check_report(&tmp.path().join("out"), &d);
     // The CLI exits 1 when episodes were skipped (here: planning already skips the bad record).
     let (code, _, _) = util::run(&["build", "--manifest", m.to_str().unwrap(), "-q"]);
     assert_eq!(
