@@ -358,20 +358,27 @@ fn plan_dataset(
             },
         })
     };
-    // Shard files are read in parallel, each by one thread (reading is the serial part of
-    // a file: CRC checks, copies), and within a file records are decoded in parallel a
-    // bounded chunk at a time. Results are taken in file order (rayon's indexed collect),
-    // so the plan does not depend on `jobs`.
+    // Results are taken in file order (rayon's indexed collect), so the plan does not
+    // depend on `jobs`. With at least as many shard files as threads, each thread reads and
+    // decodes whole files, one record in memory at a time (reading, with its CRC checks and
+    // copies, is the serial part of a file). With fewer files, files go one at a time and a
+    // file's records are decoded in parallel a bounded chunk at a time. Never both: a thread
+    // waiting on nested work would pick up further files, past the read-ahead bound.
     let jobs = pool.map_or(1, |p| p.current_num_threads());
-    // Files in flight at once share the read-ahead bound.
-    let chunk_bytes = (PLAN_CHUNK_BYTES / jobs).max(1);
-    let per_file = |&(split, shard): &(usize, usize)| {
+    let files = RecordStream::shards(&build, &spec.splits)?;
+    let whole_file = |&(split, shard): &(usize, usize)| -> Vec<_> {
+        RecordStream::shard(&build, split, shard)
+            .inspect(|_| on_record())
+            .map(&to_candidate)
+            .collect()
+    };
+    let chunked = |&(split, shard): &(usize, usize)| {
         let mut stream = RecordStream::shard(&build, split, shard);
         let mut out = Vec::new();
         loop {
             let mut chunk = Vec::new();
             let mut bytes = 0usize;
-            while chunk.len() < 16 * jobs && bytes < chunk_bytes {
+            while chunk.len() < 16 * jobs && bytes < PLAN_CHUNK_BYTES {
                 let Some(item) = stream.next() else { break };
                 on_record();
                 bytes += item.as_ref().map_or(0, |r| r.data.len());
@@ -380,22 +387,22 @@ fn plan_dataset(
             if chunk.is_empty() {
                 break;
             }
-            if jobs > 1 {
-                use rayon::prelude::*;
-                out.par_extend(chunk.into_par_iter().map(&to_candidate));
-            } else {
-                out.extend(chunk.into_iter().map(&to_candidate));
+            match pool {
+                Some(p) if jobs > 1 => {
+                    use rayon::prelude::*;
+                    p.install(|| out.par_extend(chunk.into_par_iter().map(&to_candidate)));
+                }
+                _ => out.extend(chunk.into_iter().map(&to_candidate)),
             }
         }
         out
     };
-    let files = RecordStream::shards(&build, &spec.splits)?;
     let per_file_results: Vec<Vec<_>> = match pool {
-        Some(p) if jobs > 1 => {
+        Some(p) if jobs > 1 && files.len() >= jobs => {
             use rayon::prelude::*;
-            p.install(|| files.par_iter().map(per_file).collect())
+            p.install(|| files.par_iter().map(whole_file).collect())
         }
-        _ => files.iter().map(per_file).collect(),
+        _ => files.iter().map(chunked).collect(),
     };
     for r in per_file_results.into_iter().flatten() {
         match r {
