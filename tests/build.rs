@@ -679,7 +679,9 @@ fn a_record_that_changed_since_planning_is_refused() {
 #[test]
 fn the_plan_is_the_same_whatever_the_jobs() {
     // Planning decodes records on a thread pool; on every real fixture (61 episodes, four
-    // builds) the plan must not depend on how many threads did it.
+    // builds) the plan must not depend on how many threads did it. With 2 jobs the two-file
+    // builds are read a file per thread and the one-file builds chunk-parallel; with 3 jobs
+    // every build is chunk-parallel.
     let tmp = tempfile::tempdir().unwrap();
     let p = all_fixtures_manifest(tmp.path(), "");
     let m = Manifest::load(&p).unwrap();
