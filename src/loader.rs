@@ -556,19 +556,22 @@ pub fn validate(root: &Path) -> Vec<String> {
         if e.num_samples != want_n || ep.audio.len() as u64 != want_n {
             problems.push(format!("{at}: audio has {} samples, dataset.json says {}, the time rule gives N = {want_n}", ep.audio.len(), e.num_samples));
         }
+        if ep.steps.num_rows() as u64 != e.num_steps {
+            problems.push(format!(
+                "{at}: {} step rows, expected {}",
+                ep.steps.num_rows(),
+                e.num_steps
+            ));
+            // The checks below are per step; a step count from disk that the file does not
+            // bear out must not size an allocation.
+            continue;
+        }
         let want_b: Vec<u64> = (0..=e.num_steps)
             .map(|t| ep.control.sample_index(t))
             .collect();
         if ep.boundaries != want_b {
             problems.push(format!(
                 "{at}: step boundaries differ from n_t = floor(t * 16000 / f_c)"
-            ));
-        }
-        if ep.steps.num_rows() as u64 != e.num_steps {
-            problems.push(format!(
-                "{at}: {} step rows, expected {}",
-                ep.steps.num_rows(),
-                e.num_steps
             ));
         }
         let ints = |c: &str| {
@@ -586,7 +589,10 @@ pub fn validate(root: &Path) -> Vec<String> {
             ints("frame_index"),
             ints("episode_index"),
         );
-        let ok = starts.len() as u64 == e.num_steps
+        // A missing or short column (a damaged file) is a mismatch, not an index panic.
+        let ok = [&starts, &ends, &frames, &idx]
+            .iter()
+            .all(|v| v.len() as u64 == e.num_steps)
             && (0..e.num_steps as usize).all(|t| {
                 starts[t] as u64 == want_b[t]
                     && ends[t] as u64 == want_b[t + 1]

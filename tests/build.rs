@@ -417,6 +417,19 @@ fn validate_catches_flipped_byte_missing_shard_and_wrong_row_count() {
     );
     let (code, stdout, _) = util::run(&["validate", rows.to_str().unwrap()]);
     assert_eq!(code, 2, "{stdout}");
+    // An absurd step count in dataset.json is reported, not used to size the per-step checks.
+    let steps = copy("steps");
+    let path = steps.join("dataset.json");
+    let mut j: serde_json::Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    j["episodes"][0]["num_steps"] = serde_json::json!(1u64 << 50);
+    std::fs::write(&path, serde_json::to_vec(&j).unwrap()).unwrap();
+    let problems = openx_sound::loader::validate(&steps);
+    assert!(
+        problems
+            .iter()
+            .any(|p| p.contains("episode 0") && p.contains("step rows, expected 1125899906842624")),
+        "{problems:?}"
+    );
 }
 
 #[test]
