@@ -16,6 +16,13 @@ fn manifest_in(dir: &Path, sample: &Path, extra: &str) -> PathBuf {
     p
 }
 
+/// A temp dir holding a manifest over the sample with small shards (several per build).
+fn small_shards_sample() -> (tempfile::TempDir, PathBuf) {
+    let tmp = tempfile::tempdir().unwrap();
+    let m = manifest_in(tmp.path(), &util::sample_build(), SMALL_SHARDS);
+    (tmp, m)
+}
+
 fn build_with(
     manifest: &Path,
     jobs: usize,
@@ -120,8 +127,7 @@ fn killed_builds_resume_to_the_same_bytes() {
     let m = manifest_in(reference.path(), &util::sample_build(), SMALL_SHARDS);
     build_with(&m, 1, None).unwrap();
     for kill_after in [0u64, 1, 3, 5] {
-        let tmp = tempfile::tempdir().unwrap();
-        let m = manifest_in(tmp.path(), &util::sample_build(), SMALL_SHARDS);
+        let (tmp, m) = small_shards_sample();
         let killed = util::bin()
             .args(["build", "--manifest", m.to_str().unwrap(), "-q"])
             .env("OXS_TEST_ABORT_AFTER", kill_after.to_string())
@@ -145,8 +151,7 @@ fn real_sigkill_mid_build_then_resume() {
     let reference = tempfile::tempdir().unwrap();
     let m = manifest_in(reference.path(), &util::sample_build(), SMALL_SHARDS);
     build_with(&m, 1, None).unwrap();
-    let tmp = tempfile::tempdir().unwrap();
-    let m = manifest_in(tmp.path(), &util::sample_build(), SMALL_SHARDS);
+    let (tmp, m) = small_shards_sample();
     let mut child = util::bin()
         .args(["build", "--manifest", m.to_str().unwrap(), "-q"])
         .spawn()
@@ -181,8 +186,7 @@ fn real_sigkill_mid_build_then_resume() {
 
 #[test]
 fn changed_manifest_is_refused_not_mixed() {
-    let tmp = tempfile::tempdir().unwrap();
-    let m = manifest_in(tmp.path(), &util::sample_build(), SMALL_SHARDS);
+    let (tmp, m) = small_shards_sample();
     build_with(&m, 1, None).unwrap();
     let text = std::fs::read_to_string(&m)
         .unwrap()
@@ -195,8 +199,7 @@ fn changed_manifest_is_refused_not_mixed() {
 #[test]
 fn a_tree_from_an_older_generator_is_refused_not_resumed() {
     // Same plan, same pack, but code whose bytes differ (e.g. preprocessing changed).
-    let tmp = tempfile::tempdir().unwrap();
-    let m = manifest_in(tmp.path(), &util::sample_build(), SMALL_SHARDS);
+    let (tmp, m) = small_shards_sample();
     build_with(&m, 1, None).unwrap();
     let build_json = tmp.path().join("out/build.json");
     let mut id: serde_json::Value =
@@ -366,8 +369,7 @@ fn unwritable_output_is_a_clear_error() {
 
 #[test]
 fn validate_catches_flipped_byte_missing_shard_and_wrong_row_count() {
-    let tmp = tempfile::tempdir().unwrap();
-    let m = manifest_in(tmp.path(), &util::sample_build(), SMALL_SHARDS);
+    let (tmp, m) = small_shards_sample();
     build_with(&m, 2, None).unwrap();
     let out = tmp.path().join("out");
     let (code, stdout, _) = util::run(&["validate", out.to_str().unwrap()]);
@@ -402,13 +404,20 @@ fn validate_catches_flipped_byte_missing_shard_and_wrong_row_count() {
             .any(|p| p.contains("steps-00000.parquet") && p.contains("missing")),
         "{problems:?}"
     );
-    let rows = copy("rows");
-    let path = rows.join("dataset.json");
-    let mut j: serde_json::Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
-    j["shards"][0]["steps"]["rows"] =
-        serde_json::json!(j["shards"][0]["steps"]["rows"].as_u64().unwrap() + 1);
-    std::fs::write(&path, serde_json::to_vec(&j).unwrap()).unwrap();
-    let problems = openx_sound::loader::validate(&rows);
+    // A copy whose dataset.json `edit` changes; returns it and what validate finds.
+    let edited = |name: &str, edit: &dyn Fn(&mut serde_json::Value)| {
+        let d = copy(name);
+        let path = d.join("dataset.json");
+        let mut j: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+        edit(&mut j);
+        std::fs::write(&path, serde_json::to_vec(&j).unwrap()).unwrap();
+        (d.clone(), openx_sound::loader::validate(&d))
+    };
+    let (rows, problems) = edited("rows", &|j| {
+        j["shards"][0]["steps"]["rows"] =
+            serde_json::json!(j["shards"][0]["steps"]["rows"].as_u64().unwrap() + 1);
+    });
     assert!(
         problems
             .iter()
@@ -418,12 +427,9 @@ fn validate_catches_flipped_byte_missing_shard_and_wrong_row_count() {
     let (code, stdout, _) = util::run(&["validate", rows.to_str().unwrap()]);
     assert_eq!(code, 2, "{stdout}");
     // An absurd step count in dataset.json is reported, not used to size the per-step checks.
-    let steps = copy("steps");
-    let path = steps.join("dataset.json");
-    let mut j: serde_json::Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
-    j["episodes"][0]["num_steps"] = serde_json::json!(1u64 << 50);
-    std::fs::write(&path, serde_json::to_vec(&j).unwrap()).unwrap();
-    let problems = openx_sound::loader::validate(&steps);
+    let (_, problems) = edited("steps", &|j| {
+        j["episodes"][0]["num_steps"] = serde_json::json!(1u64 << 50);
+    });
     assert!(
         problems
             .iter()
