@@ -193,10 +193,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 });
             }
             let share = build::worker_share(worker, workers, &|k| std::env::var(k).ok())?;
-            let progress = openx_sound::pipeline::progress::BuildProgress::new(
-                p.units.len() as u64,
-                cli.quiet,
-            );
+            let progress = openx_sound::pipeline::progress::BuildProgress::new(cli.quiet);
             let opts = build::BuildOptions {
                 jobs,
                 worker: share,

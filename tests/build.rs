@@ -186,7 +186,7 @@ fn real_sigkill_mid_build_then_resume() {
 
 #[test]
 fn changed_manifest_is_refused_not_mixed() {
-    let (tmp, m) = small_shards_sample();
+    let (_tmp, m) = small_shards_sample();
     build_with(&m, 1, None).unwrap();
     let text = std::fs::read_to_string(&m)
         .unwrap()
@@ -711,4 +711,100 @@ fn the_plan_is_the_same_whatever_the_jobs() {
     assert_eq!(plans[0]["units"].as_array().unwrap().len(), 61);
     assert_eq!(plans[0], plans[1]);
     assert_eq!(plans[0], plans[2]);
+}
+
+/// Records what a build reports through its progress callbacks.
+#[derive(Default)]
+struct Recorder {
+    begun: std::sync::Mutex<Vec<(build::Work, build::Work)>>,
+    done: std::sync::Mutex<build::Work>,
+}
+
+impl build::Progress for Recorder {
+    fn begin(&self, share: build::Work, kept: build::Work) {
+        self.begun.lock().unwrap().push((share, kept));
+    }
+    fn done(&self, w: build::Work) {
+        let mut d = self.done.lock().unwrap();
+        d.episodes += w.episodes;
+        d.steps += w.steps;
+        d.samples += w.samples;
+    }
+}
+
+#[test]
+fn progress_counts_this_workers_share_and_starts_resumed_builds_at_what_was_kept() {
+    let (_tmp, m) = small_shards_sample();
+    let p = plan::plan(&Manifest::load(&m).unwrap(), 2, || {}).unwrap();
+    assert!(p.shards.len() > 2, "want several shards");
+    let run = |worker| {
+        let rec = Recorder::default();
+        let opts = BuildOptions {
+            jobs: 2,
+            worker,
+            provider: Provider::Cpu,
+        };
+        build::build(&p, Pack::embedded().unwrap(), &opts, &rec).unwrap();
+        let begun = rec.begun.into_inner().unwrap();
+        assert_eq!(begun.len(), 1, "begin is called once");
+        (begun[0], rec.done.into_inner().unwrap())
+    };
+    let units_of = |pick: &dyn Fn(usize) -> bool| {
+        build::Work::of_units(
+            p.shards
+                .iter()
+                .filter(|s| pick(s.ordinal))
+                .flat_map(|s| &p.units[s.units.clone()]),
+        )
+    };
+    let none = build::Work::default();
+    // Worker 0 of 2: its own shards only, all of them to do.
+    let share0 = units_of(&|o| o % 2 == 0);
+    assert!(share0.episodes > 0 && share0.episodes < p.units.len() as u64);
+    assert_eq!(run(Some((0, 2))), ((share0, none), share0));
+    // Run again: everything is kept, nothing is done.
+    assert_eq!(run(Some((0, 2))), ((share0, share0), none));
+    // One process over the whole plan resumes from worker 0's shards.
+    let all = units_of(&|_| true);
+    let rest = units_of(&|o| o % 2 == 1);
+    assert_eq!(all.episodes, p.units.len() as u64);
+    assert_eq!(all.steps, p.units.iter().map(|u| u.num_steps).sum::<u64>());
+    assert_eq!(run(None), ((all, share0), rest));
+}
+
+#[test]
+fn without_a_terminal_progress_is_plain_log_lines_with_counts_and_rates() {
+    let (tmp, m) = small_shards_sample();
+    let build = || util::run(&["build", "--manifest", m.to_str().unwrap()]);
+    let (code, _, err) = build();
+    assert_eq!(code, 0, "{err}");
+    assert!(!err.contains('\x1b'), "terminal codes in a log: {err:?}");
+    let p = plan::plan(&Manifest::load(&m).unwrap(), 1, || {}).unwrap();
+    let steps: u64 = p.units.iter().map(|u| u.num_steps).sum();
+    let secs = p.units.iter().map(|u| u.num_samples).sum::<u64>() as f64 / 16000.0;
+    let last = err
+        .lines()
+        .rfind(|l| l.starts_with("build: "))
+        .unwrap_or_else(|| panic!("no progress line in {err}"));
+    for part in [
+        "build: 6/6 episodes (".to_string(),
+        format!(" {steps}/{steps} steps ("),
+        format!(" {secs:.0}/{secs:.0} s of audio ("),
+        "/s), eta ".to_string(),
+    ] {
+        assert!(last.contains(&part), "{part:?} not in {last:?}");
+    }
+    // A resumed build says how much it kept.
+    let receipt = tmp.path().join("out/data/oxs_tabletop/shard-00000.json");
+    std::fs::remove_file(receipt).unwrap();
+    let (code, _, err) = build();
+    assert_eq!(code, 0, "{err}");
+    let first_shard = p.units.iter().filter(|u| u.shard == 0).count() as u64;
+    assert!(
+        err.contains(&format!(
+            "build: resuming, {} of 6 episodes are in finished shards",
+            6 - first_shard
+        )),
+        "{err}"
+    );
 }

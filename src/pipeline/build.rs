@@ -15,7 +15,7 @@ use std::time::Instant;
 
 use crate::error::{Error, Result};
 use crate::model::AudioTrack;
-use crate::pipeline::plan::{Plan, ShardPlan};
+use crate::pipeline::plan::{Plan, ShardPlan, WorkUnit};
 use crate::pipeline::run;
 use crate::report::CpuTimer;
 use crate::sink::dataset::{
@@ -140,10 +140,32 @@ pub struct BuildOutcome {
     pub times: BuildTimes,
 }
 
-/// Progress callbacks: episodes done (written or skipped) and audio seconds written.
+/// An amount of build work, counted three ways (as planned, so it sums to the plan's figures).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Work {
+    pub episodes: u64,
+    pub steps: u64,
+    /// Audio samples at 16 kHz.
+    pub samples: u64,
+}
+
+impl Work {
+    pub fn of_units<'a>(units: impl IntoIterator<Item = &'a WorkUnit>) -> Work {
+        units.into_iter().fold(Work::default(), |w, u| Work {
+            episodes: w.episodes + 1,
+            steps: w.steps + u.num_steps,
+            samples: w.samples + u.num_samples,
+        })
+    }
+}
+
+/// Progress callbacks.
 pub trait Progress: Sync {
-    fn episode(&self, _audio_seconds: f64) {}
-    fn shard_kept(&self, _episodes: u64) {}
+    /// Once, before any `done`: this process's share of the plan, and the part of it that
+    /// finished shards (kept on resume) already hold.
+    fn begin(&self, _share: Work, _kept: Work) {}
+    /// One episode is done, written or skipped.
+    fn done(&self, _work: Work) {}
 }
 
 impl Progress for () {}
@@ -357,17 +379,14 @@ pub fn build(
         .filter(|s| s.ordinal % of == me)
         .collect();
     remove_partials(&out, plan, &mine)?;
-    let mut todo: Vec<&ShardPlan> = Vec::new();
-    let mut kept = 0;
-    for s in &mine {
-        match finished(&out, &plan_hash, &plan.datasets[s.dataset].name, s) {
-            Some(r) => {
-                kept += 1;
-                progress.shard_kept((r.written.len() + r.skipped.len()) as u64);
-            }
-            None => todo.push(s),
-        }
-    }
+    let (kept_shards, todo): (Vec<&ShardPlan>, Vec<&ShardPlan>) = mine
+        .iter()
+        .partition(|s| finished(&out, &plan_hash, &plan.datasets[s.dataset].name, s).is_some());
+    let kept = kept_shards.len();
+    let work_of = |shards: &[&ShardPlan]| {
+        Work::of_units(shards.iter().flat_map(|s| &plan.units[s.units.clone()]))
+    };
+    progress.begin(work_of(&mine), work_of(&kept_shards));
     let batch = pack.manifest.batch.max;
     let tasks: Vec<Task> = todo
         .iter()
@@ -561,7 +580,6 @@ pub fn build(
                     let seconds = done.samples as f64 / crate::time::SAMPLE_RATE as f64;
                     match w.append(done.encoded) {
                         Ok(()) => {
-                            progress.episode(seconds);
                             audio.push(EpisodeAudio {
                                 episode_index: unit.episode_index,
                                 seconds,
@@ -582,18 +600,13 @@ pub fn build(
                                 source_sha256: unit.source_sha256.clone(),
                             });
                         }
-                        Err(SinkError::Episode { message, .. }) => {
-                            progress.episode(0.0);
-                            bad.push(skip(message));
-                        }
+                        Err(SinkError::Episode { message, .. }) => bad.push(skip(message)),
                         Err(e) => return Err(sink_error(e)),
                     }
                 }
-                Err(reason) => {
-                    progress.episode(0.0);
-                    bad.push(skip(reason));
-                }
+                Err(reason) => bad.push(skip(reason)),
             }
+            progress.done(Work::of_units([unit]));
             if shard_ends.get(&ordinal) == Some(&(ui + 1)) {
                 if let Some(OpenShard {
                     ordinal,

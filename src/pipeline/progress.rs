@@ -1,6 +1,8 @@
 //! Progress display: indicatif bars on a terminal, nothing (or periodic log lines) otherwise.
 
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
+
+use crate::pipeline::build::Work;
 
 /// A counter shown as a bar with rate and ETA when stderr is a terminal.
 pub struct Progress {
@@ -38,61 +40,141 @@ impl Progress {
     }
 }
 
-/// Build progress: a bar with rate and ETA on a terminal; otherwise a plain log line every
-/// 10 seconds (and at the end), so batch-engine logs stay readable.
+/// Build progress, three bars (episodes, steps, audio seconds) with rate and ETA on a
+/// terminal; otherwise a plain log line every 10 seconds and at the end, so batch-engine logs
+/// stay readable. Kept shards of a resumed build start the bars part-way, not in the rate.
 pub struct BuildProgress {
-    bar: ProgressBar,
+    multi: MultiProgress,
+    episodes: ProgressBar,
+    steps: ProgressBar,
+    samples: ProgressBar,
     plain: bool,
-    state: std::sync::Mutex<(u64, f64, std::time::Instant)>,
-    total: u64,
+    last_line: std::sync::Mutex<std::time::Instant>,
+}
+
+/// Which count of a `Work` a bar shows.
+type Count = fn(&Work) -> u64;
+
+/// Audio positions are counted in samples and shown in seconds.
+fn seconds(samples: u64) -> f64 {
+    samples as f64 / crate::time::SAMPLE_RATE as f64
 }
 
 impl BuildProgress {
-    pub fn new(total: u64, quiet: bool) -> BuildProgress {
+    pub fn new(quiet: bool) -> BuildProgress {
         use std::io::IsTerminal as _;
         let tty = std::io::stderr().is_terminal();
-        let bar = ProgressBar::new(total);
-        if quiet || !tty {
-            bar.set_draw_target(ProgressDrawTarget::hidden());
-        } else if let Ok(style) = ProgressStyle::with_template(
-            "{prefix:>10} [{bar:30}] {pos}/{len} episodes {per_sec} eta {eta} {msg}",
-        ) {
-            bar.set_style(style.progress_chars("=> "));
-            bar.set_prefix("build");
-        }
+        let multi = if quiet || !tty {
+            MultiProgress::with_draw_target(ProgressDrawTarget::hidden())
+        } else {
+            MultiProgress::new()
+        };
+        // Added to the display in `begin`, once their lengths are known.
+        let bar = |prefix: &'static str, style: Option<ProgressStyle>| {
+            let b = ProgressBar::with_draw_target(Some(0), ProgressDrawTarget::hidden());
+            if let Some(style) = style {
+                b.set_style(style.progress_chars("=> "));
+            }
+            b.set_prefix(prefix);
+            b
+        };
+        // Positions shown divided by `scale` (audio is counted in samples, shown in seconds).
+        let style = |template: &str, scale: f64, decimals: usize| {
+            ProgressStyle::with_template(template).ok().map(|s| {
+                s.with_key(
+                    "done",
+                    move |st: &ProgressState, w: &mut dyn std::fmt::Write| {
+                        let _ = write!(w, "{:.0}", st.pos() as f64 / scale);
+                    },
+                )
+                .with_key(
+                    "total",
+                    move |st: &ProgressState, w: &mut dyn std::fmt::Write| {
+                        let _ = write!(w, "{:.0}", st.len().unwrap_or(0) as f64 / scale);
+                    },
+                )
+                .with_key(
+                    "rate",
+                    move |st: &ProgressState, w: &mut dyn std::fmt::Write| {
+                        let _ = write!(w, "{:.decimals$}", st.per_sec() / scale);
+                    },
+                )
+            })
+        };
+        let template = |unit: &str| {
+            format!("{{prefix:>10}} [{{bar:30}}] {{done}}/{{total}} {unit} {{rate}}/s eta {{eta}}")
+        };
+        let sr = crate::time::SAMPLE_RATE as f64;
         BuildProgress {
-            bar,
+            episodes: bar("build", style(&template("episodes"), 1.0, 1)),
+            steps: bar("steps", style(&template("steps"), 1.0, 0)),
+            samples: bar("audio", style(&template("s"), sr, 1)),
+            multi,
             plain: !quiet && !tty,
-            state: std::sync::Mutex::new((0, 0.0, std::time::Instant::now())),
-            total,
+            last_line: std::sync::Mutex::new(std::time::Instant::now()),
         }
     }
 
-    fn tick(&self, episodes: u64, seconds: f64) {
-        let mut s = self.state.lock().unwrap_or_else(|e| e.into_inner());
-        s.0 += episodes;
-        s.1 += seconds;
-        self.bar.inc(episodes);
-        self.bar.set_message(format!("{:.0} s of audio", s.1));
-        if self.plain && (s.2.elapsed().as_secs() >= 10 || s.0 == self.total) {
-            eprintln!(
-                "build: {}/{} episodes, {:.0} s of audio",
-                s.0, self.total, s.1
-            );
-            s.2 = std::time::Instant::now();
-        }
+    fn bars(&self) -> [(&ProgressBar, Count); 3] {
+        [
+            (&self.episodes, |w| w.episodes),
+            (&self.steps, |w| w.steps),
+            (&self.samples, |w| w.samples),
+        ]
+    }
+
+    /// The plain log line: counts, rates and ETA.
+    fn line(&self) -> String {
+        let (e, s, a) = (&self.episodes, &self.steps, &self.samples);
+        format!(
+            "build: {}/{} episodes ({:.1}/s), {}/{} steps ({:.0}/s), {:.0}/{:.0} s of audio ({:.1} s/s), eta {}",
+            e.position(),
+            e.length().unwrap_or(0),
+            e.per_sec(),
+            s.position(),
+            s.length().unwrap_or(0),
+            s.per_sec(),
+            seconds(a.position()),
+            seconds(a.length().unwrap_or(0)),
+            a.per_sec() / crate::time::SAMPLE_RATE as f64,
+            indicatif::HumanDuration(e.eta()),
+        )
     }
 
     pub fn finish(&self) {
-        self.bar.finish_and_clear();
+        for (b, _) in self.bars() {
+            b.finish_and_clear();
+        }
     }
 }
 
 impl crate::pipeline::build::Progress for BuildProgress {
-    fn episode(&self, audio_seconds: f64) {
-        self.tick(1, audio_seconds);
+    fn begin(&self, share: Work, kept: Work) {
+        for (b, of) in self.bars() {
+            b.set_length(of(&share));
+            b.set_position(of(&kept));
+            b.reset_eta();
+            self.multi.add(b.clone());
+        }
+        if self.plain && kept.episodes > 0 {
+            eprintln!(
+                "build: resuming, {} of {} episodes are in finished shards",
+                kept.episodes, share.episodes
+            );
+        }
     }
-    fn shard_kept(&self, episodes: u64) {
-        self.tick(episodes, 0.0);
+
+    fn done(&self, work: Work) {
+        for (b, of) in self.bars() {
+            b.inc(of(&work));
+        }
+        if self.plain {
+            let mut last = self.last_line.lock().unwrap_or_else(|e| e.into_inner());
+            let end = self.episodes.position() == self.episodes.length().unwrap_or(0);
+            if end || last.elapsed().as_secs() >= 10 {
+                eprintln!("{}", self.line());
+                *last = std::time::Instant::now();
+            }
+        }
     }
 }
