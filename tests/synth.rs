@@ -3,6 +3,7 @@ use openx_sound::time::Rate;
 use openx_sound::transform::onsets;
 use openx_sound::transform::pack::Pack;
 use openx_sound::transform::runtime::Provider;
+use openx_sound::transform::synccheck::{self, SyncCheck};
 use openx_sound::transform::synth::{Prepared, Synth};
 use serde_json::Value;
 
@@ -335,6 +336,110 @@ fn regenerating_the_packs_gives_the_same_graphs() {
             let a = std::fs::read(util::repo().join(rel).join(&name)).unwrap();
             let b = std::fs::read(tmp.path().join(rel).join(&name)).unwrap();
             assert!(a == b, "{rel}/{name:?} differs from a fresh make_packs.py");
+        }
+    }
+}
+
+/// The sync check of every episode of a build, and of its track delayed by `shift_ms`
+/// (negative: advanced).
+fn sync_checks(
+    dir: &std::path::Path,
+    camera: &str,
+    control: Rate,
+    shift_ms: i64,
+) -> Vec<(SyncCheck, SyncCheck)> {
+    let build = Build::open(dir).unwrap();
+    let (episodes, _) = tfds::read_all(&build, &[]).unwrap();
+    let mut synth = reference();
+    episodes
+        .iter()
+        .map(|ep| {
+            let prepared = Prepared::from_episode(ep, camera, control, 1, &synth.pack).unwrap();
+            let motion = prepared.motion(&synth.pack);
+            let track = synth.generate(&[prepared]).pop().unwrap().unwrap().samples;
+            let n = (shift_ms.unsigned_abs() * 16) as usize;
+            let shifted: Vec<f32> = if shift_ms >= 0 {
+                std::iter::repeat_n(0.0, n)
+                    .chain(track.iter().copied())
+                    .take(track.len())
+                    .collect()
+            } else {
+                track
+                    .iter()
+                    .copied()
+                    .skip(n)
+                    .chain(std::iter::repeat_n(0.0, n))
+                    .collect()
+            };
+            (
+                synccheck::check(&motion, control, &track),
+                synccheck::check(&motion, control, &shifted),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn sync_check_passes_reference_tracks_and_catches_shifted_ones_on_the_event_fixtures() {
+    use synccheck::Verdict::*;
+    for (name, dir, hz) in [
+        ("sample", util::sample_build(), 10),
+        ("ds_a", util::fixtures().join("ds_a/1.0.0"), 10),
+        ("ds_b", util::fixtures().join("ds_b/1.0.0"), 3),
+    ] {
+        for shift in [400i64, -300] {
+            let checks = sync_checks(&dir, "observation/image", Rate::hz(hz), shift);
+            let n = checks.len();
+            let count = |f: &dyn Fn(&(SyncCheck, SyncCheck)) -> bool| {
+                checks.iter().filter(|c| f(c)).count()
+            };
+            let in_sync = count(&|c| c.0.verdict == InSync);
+            let caught = count(&|c| c.1.verdict == OutOfSync);
+            eprintln!("{name} ({hz} Hz): {in_sync}/{n} aligned tracks in sync; shifted by {shift} ms: {caught}/{n} caught");
+            for (aligned, shifted) in &checks {
+                // A conclusive check is never wrong about which side of the tolerance it is.
+                assert_ne!(aligned.verdict, OutOfSync, "{name}: {aligned:?}");
+                assert_ne!(shifted.verdict, InSync, "{name} {shift}: {shifted:?}");
+                if aligned.verdict == InSync {
+                    assert!(aligned.offset_ms.abs() < 50.0, "{name}: {aligned:?}");
+                }
+                if shifted.verdict == OutOfSync {
+                    let err = f64::from(shifted.offset_ms) - shift as f64;
+                    assert!(err.abs() < 60.0, "{name} {shift}: {shifted:?}");
+                }
+                assert_eq!(aligned.resolution_ms, (1000.0 / hz as f64) as f32);
+            }
+            assert!(in_sync * 5 >= n * 4, "{name}: {in_sync}/{n} in sync");
+            assert!(caught * 5 >= n * 3, "{name} {shift}: {caught}/{n} caught");
+        }
+    }
+}
+
+#[test]
+fn sync_check_of_real_bridge_episodes_too_short_to_judge_is_inconclusive() {
+    // 10 steps at 5 Hz (2 s) and 3 steps: too little to tell a +-1 s offset.
+    for (dir, camera) in [
+        (
+            util::fixtures().join("octo_bridge_debug/bridge_dataset/1.0.0"),
+            "observation/image_0",
+        ),
+        (
+            util::fixtures().join("tfds_bridge_dummy/bridge/1.0.0"),
+            "observation/image",
+        ),
+    ] {
+        for (c, _) in sync_checks(&dir, camera, Rate::hz(5), 0) {
+            assert!(
+                c.offset_ms.is_finite() && c.correlation.is_finite(),
+                "{c:?}"
+            );
+            assert_eq!(c.resolution_ms, 200.0);
+            assert_eq!(
+                c.verdict,
+                synccheck::Verdict::Inconclusive,
+                "{}: {c:?}",
+                dir.display()
+            );
         }
     }
 }

@@ -5,4 +5,5 @@ pub mod frames;
 pub mod onsets;
 pub mod pack;
 pub mod runtime;
+pub mod synccheck;
 pub mod synth;

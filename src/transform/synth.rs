@@ -118,6 +118,14 @@ impl Prepared {
         })
     }
 
+    /// Motion of every control interval in the first video input, for the sync check.
+    pub fn motion(&self, pack: &Pack) -> Vec<f32> {
+        match (self.frames.first(), pack.manifest.video.first()) {
+            (Some(f), Some(spec)) => crate::transform::synccheck::motion(f, spec.frame_len()),
+            _ => Vec::new(),
+        }
+    }
+
     /// From already prepared frames (`[video input][step]`); for tests and other sources.
     pub fn from_frames(
         frames: Vec<Vec<Vec<f32>>>,

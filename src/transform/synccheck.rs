@@ -1,0 +1,313 @@
+//! Automatic synchronization check: each episode's audio-to-video offset, estimated from its
+//! visual motion and its audio onsets, with a confidence and the time resolution it had.
+//!
+//! Contact sounds (impacts, set-downs, grasps closing) come when motion stops, so the visual
+//! side is the drop in motion (mean absolute frame difference, as the model saw the frames)
+//! from one control interval to the next, at the frame between them. The audio side is the
+//! rise of the 10 ms RMS envelope, spread by the same one-control-period triangle that
+//! interpolates the visual side. Both go on a 100 Hz grid and are compared by normalized
+//! cross-correlation over lags of +-1 s; the best lag is refined with a parabola. A check with
+//! no motion, a flat track, or a weak or ambiguous peak is inconclusive rather than a verdict.
+
+use serde::{Deserialize, Serialize};
+
+use crate::time::{Rate, SAMPLE_RATE};
+
+/// The comparison grid.
+pub const GRID_HZ: u32 = 100;
+/// Largest offset searched, either way.
+pub const MAX_LAG_MS: f64 = 1000.0;
+/// Offsets up to this are in sync (the paper's 100 ms tolerance).
+pub const TOLERANCE_MS: f64 = 100.0;
+/// Below this peak correlation, or peak-to-sidelobe ratio, a check is inconclusive.
+const MIN_CORRELATION: f64 = 0.3;
+const MIN_PSR: f64 = 3.0;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Verdict {
+    InSync,
+    OutOfSync,
+    Inconclusive,
+}
+
+/// One episode's check.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SyncCheck {
+    /// Estimated delay of the audio behind the video, ms (negative: audio early).
+    pub offset_ms: f32,
+    /// Normalized cross-correlation at the best lag.
+    pub correlation: f32,
+    /// How far the peak stands above the other lags (in their standard deviations).
+    pub peak_to_sidelobe: f32,
+    /// One control period: finer offsets are interpolated, not seen.
+    pub resolution_ms: f32,
+    pub verdict: Verdict,
+}
+
+/// Motion of every control interval: `out[k-1]` is the mean absolute difference between
+/// frames `k-1` and `k`. `frames` holds `frame_len` values per step.
+pub fn motion(frames: &[f32], frame_len: usize) -> Vec<f32> {
+    if frame_len == 0 {
+        return Vec::new();
+    }
+    let steps: Vec<&[f32]> = frames.chunks_exact(frame_len).collect();
+    steps
+        .windows(2)
+        .map(|w| {
+            let s: f32 = w[0].iter().zip(w[1]).map(|(a, b)| (a - b).abs()).sum();
+            s / frame_len as f32
+        })
+        .collect()
+}
+
+/// RMS of consecutive 10 ms frames of a 16 kHz track.
+fn audio_envelope(samples: &[f32]) -> Vec<f64> {
+    let hop = (SAMPLE_RATE / GRID_HZ) as usize;
+    samples
+        .chunks_exact(hop)
+        .map(|c| (c.iter().map(|&x| f64::from(x) * f64::from(x)).sum::<f64>() / hop as f64).sqrt())
+        .collect()
+}
+
+/// Visual events on the grid: how much motion drops, `max(0, motion[k-1] - motion[k])`, at
+/// the frame between the two intervals (time `k / f_c`), linearly interpolated; cells outside
+/// the first and last such frame are None.
+fn visual_on_grid(motion: &[f32], control: Rate, cells: usize) -> Vec<Option<f64>> {
+    let fc = control.as_f64();
+    let change: Vec<f64> = motion
+        .windows(2)
+        .map(|w| f64::from((w[0] - w[1]).max(0.0)))
+        .collect();
+    (0..cells)
+        .map(|i| {
+            let t = (i as f64 + 0.5) / f64::from(GRID_HZ);
+            // change[j] sits at (j + 1) / f_c.
+            let x = t * fc - 1.0;
+            if change.is_empty() || x < 0.0 || x > (change.len() - 1) as f64 {
+                return None;
+            }
+            let j = (x.floor() as usize).min(change.len() - 1);
+            let f = x - j as f64;
+            let a = change[j];
+            let b = *change.get(j + 1).unwrap_or(&a);
+            Some(a + (b - a) * f)
+        })
+        .collect()
+}
+
+/// Audio onsets on the grid: the rise of the 10 ms RMS envelope, spread by the same
+/// triangle (one control period each side) that interpolates the visual side, so a sharp
+/// knock and a frame-resolution event can line up.
+fn onsets_on_grid(samples: &[f32], control: Rate) -> Vec<f64> {
+    let e = audio_envelope(samples);
+    let rise: Vec<f64> = (0..e.len())
+        .map(|i| {
+            if i == 0 {
+                0.0
+            } else {
+                (e[i] - e[i - 1]).max(0.0)
+            }
+        })
+        .collect();
+    let h = (f64::from(GRID_HZ) / control.as_f64()).round().max(1.0) as isize;
+    (0..rise.len() as isize)
+        .map(|i| {
+            (-h + 1..h)
+                .filter_map(|d| {
+                    let v = rise.get(usize::try_from(i + d).ok()?)?;
+                    Some(v * (h - d.abs()) as f64 / h as f64)
+                })
+                .sum()
+        })
+        .collect()
+}
+
+/// Normalized cross-correlation of `m[i]` with `a[i + lag]`: means and norms are those of
+/// the whole signals, so a lag whose overlap is a sliver of the episode cannot score high on
+/// a few cells. None when either side is flat.
+fn correlations(m: &[Option<f64>], a: &[f64], max_lag: isize) -> Option<Vec<f64>> {
+    let present: Vec<(usize, f64)> = m
+        .iter()
+        .enumerate()
+        .filter_map(|(i, v)| Some((i, (*v)?)))
+        .collect();
+    if present.len() < 2 || a.len() < 2 {
+        return None;
+    }
+    let mm = present.iter().map(|p| p.1).sum::<f64>() / present.len() as f64;
+    let am = a.iter().sum::<f64>() / a.len() as f64;
+    let mn = present
+        .iter()
+        .map(|p| (p.1 - mm).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    let an = a.iter().map(|v| (v - am).powi(2)).sum::<f64>().sqrt();
+    if mn <= 1e-9 || an <= 1e-9 {
+        return None;
+    }
+    Some(
+        (-max_lag..=max_lag)
+            .map(|lag| {
+                present
+                    .iter()
+                    .filter_map(|&(i, v)| {
+                        let y = a.get(usize::try_from(i as isize + lag).ok()?)?;
+                        Some((v - mm) * (y - am))
+                    })
+                    .sum::<f64>()
+                    / (mn * an)
+            })
+            .collect(),
+    )
+}
+
+/// Checks one episode: `motion` from [`motion`], `samples` its 16 kHz track.
+pub fn check(motion: &[f32], control: Rate, samples: &[f32]) -> SyncCheck {
+    let resolution_ms = (1000.0 / control.as_f64()) as f32;
+    let inconclusive = SyncCheck {
+        offset_ms: 0.0,
+        correlation: 0.0,
+        peak_to_sidelobe: 0.0,
+        resolution_ms,
+        verdict: Verdict::Inconclusive,
+    };
+    let a = onsets_on_grid(samples, control);
+    let m = visual_on_grid(motion, control, a.len());
+    let max_lag = (MAX_LAG_MS * f64::from(GRID_HZ) / 1000.0) as isize;
+    // Shorter than the lags searched, an episode cannot show which one is right.
+    let Some(r) = correlations(&m, &a, max_lag).filter(|_| a.len() as isize > 2 * max_lag) else {
+        return inconclusive;
+    };
+    let Some((best, peak)) = r
+        .iter()
+        .copied()
+        .enumerate()
+        .max_by(|x, y| x.1.total_cmp(&y.1))
+    else {
+        return inconclusive;
+    };
+    // Parabolic refinement between the neighbouring lags.
+    let refine = match (best.checked_sub(1).map(|i| r[i]), r.get(best + 1)) {
+        (Some(l), Some(&h)) if l - 2.0 * peak + h < 0.0 => 0.5 * (l - h) / (l - 2.0 * peak + h),
+        _ => 0.0,
+    };
+    let lag = best as f64 - max_lag as f64 + refine;
+    // Sidelobes: every lag farther from the peak than one control period (or 50 ms).
+    let guard = (f64::from(GRID_HZ) / control.as_f64()).max(5.0);
+    let side: Vec<f64> = r
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| (*i as f64 - best as f64).abs() > guard)
+        .map(|(_, v)| *v)
+        .collect();
+    let psr = if side.len() >= 2 {
+        let mean = side.iter().sum::<f64>() / side.len() as f64;
+        let sd =
+            (side.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / side.len() as f64).sqrt();
+        if sd > 0.0 {
+            (peak - mean) / sd
+        } else {
+            0.0
+        }
+    } else {
+        0.0
+    };
+    let offset_ms = lag * 1000.0 / f64::from(GRID_HZ);
+    let verdict = if peak < MIN_CORRELATION || psr < MIN_PSR {
+        Verdict::Inconclusive
+    } else if offset_ms.abs() <= TOLERANCE_MS {
+        Verdict::InSync
+    } else {
+        Verdict::OutOfSync
+    };
+    SyncCheck {
+        offset_ms: offset_ms as f32,
+        correlation: peak as f32,
+        peak_to_sidelobe: psr as f32,
+        resolution_ms,
+        verdict,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Frames of a 1-pixel "video" whose value jumps at the given steps.
+    fn moving(steps: usize, jumps: &[usize]) -> Vec<f32> {
+        let mut v = 0.0;
+        (0..steps)
+            .map(|k| {
+                if jumps.contains(&k) {
+                    v = 1.0 - v;
+                }
+                v
+            })
+            .collect()
+    }
+
+    #[test]
+    fn motion_is_the_mean_absolute_frame_difference() {
+        let frames = [0.0, 0.0, 1.0, 1.0, 1.0, 0.5];
+        assert_eq!(motion(&frames, 2), vec![1.0, 0.25]);
+        assert!(motion(&frames, 0).is_empty());
+        assert!(motion(&frames[..2], 2).is_empty());
+    }
+
+    /// A track with a 20 ms burst centred on each of `times` (s).
+    fn bursts(len_s: f64, times: &[f64]) -> Vec<f32> {
+        let n = (len_s * 16000.0) as usize;
+        (0..n)
+            .map(|i| {
+                let t = i as f64 / 16000.0;
+                if times.iter().any(|c| (t - c).abs() < 0.01) {
+                    ((i * 7919) % 13) as f32 / 13.0 - 0.5
+                } else {
+                    0.0
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_shifted_track_is_detected_and_an_aligned_one_passes() {
+        let control = Rate::hz(10);
+        let jumps = [5, 14, 22, 37, 41, 58, 66, 80];
+        let m = motion(&moving(90, &jumps), 1);
+        // The jump at step k moves the interval ending at k; the next one is still, so the
+        // motion stops at frame k, time k / 10 s.
+        let at =
+            |shift: f64| -> Vec<f64> { jumps.iter().map(|&k| k as f64 / 10.0 + shift).collect() };
+        let aligned = check(&m, control, &bursts(9.0, &at(0.0)));
+        assert_eq!(aligned.verdict, Verdict::InSync, "{aligned:?}");
+        assert!(aligned.offset_ms.abs() < 15.0, "{aligned:?}");
+        assert_eq!(aligned.resolution_ms, 100.0);
+        for shift in [0.3, -0.25, 0.6] {
+            let c = check(&m, control, &bursts(9.0, &at(shift)));
+            assert_eq!(c.verdict, Verdict::OutOfSync, "{shift}: {c:?}");
+            assert!(
+                (f64::from(c.offset_ms) - shift * 1000.0).abs() < 15.0,
+                "{shift}: {c:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn no_motion_or_silence_is_inconclusive_not_a_verdict() {
+        let control = Rate::hz(10);
+        let still = motion(&vec![0.5; 50], 1);
+        let c = check(&still, control, &bursts(5.0, &[1.0, 2.0]));
+        assert_eq!(c.verdict, Verdict::Inconclusive);
+        let m = motion(&moving(50, &[10, 30]), 1);
+        assert_eq!(
+            check(&m, control, &vec![0.0; 80000]).verdict,
+            Verdict::Inconclusive
+        );
+        assert_eq!(check(&m, control, &[]).verdict, Verdict::Inconclusive);
+        assert_eq!(
+            check(&[], control, &bursts(5.0, &[1.0])).verdict,
+            Verdict::Inconclusive
+        );
+    }
+}
