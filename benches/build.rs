@@ -123,14 +123,16 @@ fn main() {
             let f = |k: &str| r[k].as_f64().unwrap_or(0.0);
             let wall = f("process_wall_s");
             walls.push(wall);
-            // read, decode, resample, write (and the crossfade); model inputs are separate.
+            // read, decode, resample, write (and the crossfade and sync check); model inputs
+            // are separate.
             let non_model = f("read_decode_s")
                 + f("frame_prep_s")
                 + f("assemble_s")
                 + f("align_s")
+                + f("sync_check_s")
                 + f("write_s");
             println!(
-                "{name:<28} jobs {jobs}: {:>5.1} episodes/s {:>6.0} frames/s {:>6.1} audio-s/s | wall {wall:.2} s (runs {}) | thread-s: read {:.2} decode+prep {:.2} model-inputs {:.2} model {:.2} crossfade {:.2} resample {:.2} write {:.2} | peak RSS {:.0} MB",
+                "{name:<28} jobs {jobs}: {:>5.1} episodes/s {:>6.0} frames/s {:>6.1} audio-s/s | wall {wall:.2} s (runs {}) | thread-s: read {:.2} decode+prep {:.2} model-inputs {:.2} model {:.2} crossfade {:.2} resample {:.2} sync-check {:.3} write {:.2} | peak RSS {:.0} MB",
                 f("episodes") / wall,
                 f("steps") / wall,
                 f("audio_seconds") / wall,
@@ -144,12 +146,13 @@ fn main() {
                 f("model_s"),
                 f("assemble_s"),
                 f("align_s"),
+                f("sync_check_s"),
                 f("write_s"),
                 f("peak_rss_mb")
             );
             if jobs == 1 {
                 println!(
-                    "{name:<28} decoding the {frames_n} frames alone: {decode_s:.2} s | non-model (read, decode+prep, crossfade, resample, write) {non_model:.2} s = {:.2}x | with model inputs (tensors, noise) {:.2} s = {:.2}x",
+                    "{name:<28} decoding the {frames_n} frames alone: {decode_s:.2} s | non-model (read, decode+prep, crossfade, resample, sync check, write) {non_model:.2} s = {:.2}x | with model inputs (tensors, noise) {:.2} s = {:.2}x",
                     non_model / decode_s,
                     non_model + f("inputs_s"),
                     (non_model + f("inputs_s")) / decode_s

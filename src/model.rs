@@ -400,6 +400,8 @@ pub struct AudioTrack {
     /// Samples the fit to N added (zeros at the end) or cut, after resampling.
     pub fit_padded: u64,
     pub fit_trimmed: u64,
+    /// The automatic sync check, when the track was generated from frames.
+    pub sync: Option<crate::transform::synccheck::SyncCheck>,
 }
 
 impl Values {

@@ -5,6 +5,7 @@
 //! run of a plan. Timings, throughput and peak memory are of the runs that built it (one per
 //! worker) and naturally differ between runs; they live only here, never in the dataset.
 
+use crate::transform::synccheck::{self, SyncCheck, Verdict};
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -30,6 +31,8 @@ pub struct RunFigures {
     pub model_s: f64,
     pub assemble_s: f64,
     pub align_s: f64,
+    #[serde(default)]
+    pub sync_check_s: f64,
     pub write_s: f64,
     pub peak_rss_mb: f64,
     pub provider: String,
@@ -120,8 +123,96 @@ pub struct Report {
     pub peak: Summary,
     pub clip_fraction: Summary,
     pub silent_fraction: Summary,
-    pub sync_check: &'static str,
+    pub sync_check: SyncSummary,
     pub runs: Vec<RunFigures>,
+}
+
+/// The automatic sync check over every written episode.
+#[derive(Debug, Clone, Serialize)]
+pub struct SyncSummary {
+    pub checked: usize,
+    pub in_sync: usize,
+    pub out_of_sync: usize,
+    pub inconclusive: usize,
+    pub tolerance_ms: f64,
+    /// In sync among the conclusive checks; None when none was conclusive.
+    pub in_sync_fraction: Option<f64>,
+    /// |offset| of the conclusive checks.
+    pub abs_offset_ms: Summary,
+    /// How many episodes were checked at each resolution (one control period).
+    pub resolutions: Vec<ResolutionCount>,
+    /// Every out-of-sync episode, largest offset first.
+    pub flagged: Vec<FlaggedEpisode>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ResolutionCount {
+    pub resolution_ms: f32,
+    pub episodes: usize,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct FlaggedEpisode {
+    pub dataset: String,
+    pub episode_index: u64,
+    #[serde(flatten)]
+    pub check: SyncCheck,
+}
+
+fn sync_summary(audio: &[(String, EpisodeAudio)]) -> SyncSummary {
+    let checks: Vec<(&str, u64, SyncCheck)> = audio
+        .iter()
+        .filter_map(|(d, a)| Some((d.as_str(), a.episode_index, a.sync?)))
+        .collect();
+    let count = |v: Verdict| checks.iter().filter(|c| c.2.verdict == v).count();
+    let (in_sync, out_of_sync) = (count(Verdict::InSync), count(Verdict::OutOfSync));
+    let conclusive: Vec<f64> = checks
+        .iter()
+        .filter(|c| c.2.verdict != Verdict::Inconclusive)
+        .map(|c| f64::from(c.2.offset_ms.abs()))
+        .collect();
+    let mut resolutions: Vec<ResolutionCount> = Vec::new();
+    for c in &checks {
+        match resolutions
+            .iter_mut()
+            .find(|r| r.resolution_ms == c.2.resolution_ms)
+        {
+            Some(r) => r.episodes += 1,
+            None => resolutions.push(ResolutionCount {
+                resolution_ms: c.2.resolution_ms,
+                episodes: 1,
+            }),
+        }
+    }
+    resolutions.sort_by(|a, b| a.resolution_ms.total_cmp(&b.resolution_ms));
+    let mut flagged: Vec<FlaggedEpisode> = checks
+        .iter()
+        .filter(|c| c.2.verdict == Verdict::OutOfSync)
+        .map(|&(d, e, check)| FlaggedEpisode {
+            dataset: d.to_string(),
+            episode_index: e,
+            check,
+        })
+        .collect();
+    flagged.sort_by(|a, b| {
+        b.check
+            .offset_ms
+            .abs()
+            .total_cmp(&a.check.offset_ms.abs())
+            .then(a.episode_index.cmp(&b.episode_index))
+    });
+    SyncSummary {
+        checked: checks.len(),
+        in_sync,
+        out_of_sync,
+        inconclusive: count(Verdict::Inconclusive),
+        tolerance_ms: synccheck::TOLERANCE_MS,
+        in_sync_fraction: (!conclusive.is_empty())
+            .then(|| in_sync as f64 / conclusive.len() as f64),
+        abs_offset_ms: summary(&conclusive),
+        resolutions,
+        flagged,
+    }
 }
 
 fn svg_histogram(title: &str, unit: &str, values: &[f64], bins: usize) -> String {
@@ -201,14 +292,73 @@ fn esc(s: &str) -> String {
         .replace('>', "&gt;")
 }
 
+/// The sync-check part of the page: verdict counts, the offset distribution, resolutions,
+/// and the flagged episodes.
+fn sync_section(h: &mut String, s: &SyncSummary, audio: &[(String, EpisodeAudio)]) {
+    h.push_str("<h2>Synchronization check</h2>");
+    if s.checked == 0 {
+        h.push_str("<p>No episode of this build carries a sync check.</p>");
+        return;
+    }
+    let _ = write!(
+        h,
+        "<p>Audio-to-video offset of every written episode, estimated from the drop in visual motion against audio onsets (tolerance {:.0} ms). {} checked: <b>{}</b> in sync, <b>{}</b> out of sync, {} inconclusive (too little motion, too short, or no clear peak){}.</p>",
+        s.tolerance_ms,
+        s.checked,
+        s.in_sync,
+        s.out_of_sync,
+        s.inconclusive,
+        s.in_sync_fraction
+            .map(|f| format!("; {:.1}% of the conclusive checks are in sync", 100.0 * f))
+            .unwrap_or_default()
+    );
+    h.push_str("<p>Resolution (one control period; finer offsets are interpolated, not seen): ");
+    let res: Vec<String> = s
+        .resolutions
+        .iter()
+        .map(|r| format!("{:.0} ms: {} episodes", r.resolution_ms, r.episodes))
+        .collect();
+    h.push_str(&esc(&res.join(", ")));
+    h.push_str("</p><div class=\"plots\">");
+    let offsets: Vec<f64> = audio
+        .iter()
+        .filter_map(|(_, a)| a.sync)
+        .filter(|c| c.verdict != Verdict::Inconclusive)
+        .map(|c| f64::from(c.offset_ms))
+        .collect();
+    h.push_str(&svg_histogram(
+        "Estimated offset (conclusive checks)",
+        "ms",
+        &offsets,
+        20,
+    ));
+    h.push_str("</div>");
+    if !s.flagged.is_empty() {
+        h.push_str("<h3>Out of sync</h3><table><tr><th>dataset</th><th>episode</th><th>offset ms</th><th>correlation</th><th>peak/sidelobe</th><th>resolution ms</th></tr>");
+        for f in &s.flagged {
+            let _ = write!(
+                h,
+                "<tr><td>{}</td><td>{}</td><td>{:.0}</td><td>{:.2}</td><td>{:.1}</td><td>{:.0}</td></tr>",
+                esc(&f.dataset),
+                f.episode_index,
+                f.check.offset_ms,
+                f.check.correlation,
+                f.check.peak_to_sidelobe,
+                f.check.resolution_ms
+            );
+        }
+        h.push_str("</table>");
+    }
+}
+
 /// Builds the report from a finalized dataset directory and writes report.json and report.html.
 pub fn write(out: &Path) -> Result<Report> {
     let dataset = DatasetManifest::read(out)?;
-    let mut audio: Vec<EpisodeAudio> = Vec::new();
+    let mut audio: Vec<(String, EpisodeAudio)> = Vec::new();
     for s in &dataset.shards {
         let r: ShardReceipt =
             dataset::read_json(&out.join(dataset::receipt_path(&s.dataset, s.index)))?;
-        audio.extend(r.audio);
+        audio.extend(r.audio.into_iter().map(|a| (r.dataset.clone(), a)));
     }
     let mut runs = Vec::new();
     if let Ok(entries) = std::fs::read_dir(out.join("reports")) {
@@ -224,7 +374,7 @@ pub fn write(out: &Path) -> Result<Report> {
             }
         }
     }
-    let col = |f: fn(&EpisodeAudio) -> f64| audio.iter().map(f).collect::<Vec<f64>>();
+    let col = |f: fn(&EpisodeAudio) -> f64| audio.iter().map(|(_, a)| f(a)).collect::<Vec<f64>>();
     let (dur, rms, peak, clip, silent) = (
         col(|a| a.seconds),
         col(|a| a.rms_dbfs as f64),
@@ -238,7 +388,7 @@ pub fn write(out: &Path) -> Result<Report> {
         peak: summary(&peak),
         clip_fraction: summary(&clip),
         silent_fraction: summary(&silent),
-        sync_check: "not run by this build (the automatic sync check is part of the audit stage)",
+        sync_check: sync_summary(&audio),
         runs,
         dataset,
     };
@@ -295,7 +445,7 @@ pub fn write(out: &Path) -> Result<Report> {
         20,
     ));
     h.push_str("</div>");
-    let _ = write!(h, "<p>Synchronization check: {}.</p>", report.sync_check);
+    sync_section(&mut h, &report.sync_check, &audio);
     if !report.runs.is_empty() {
         h.push_str("<h2>Runs</h2><table><tr><th>worker</th><th>jobs</th><th>episodes</th><th>wall s</th><th>episodes/s</th><th>audio-s/s</th><th>peak RSS MB</th></tr>");
         for r in &report.runs {
@@ -310,6 +460,7 @@ pub fn write(out: &Path) -> Result<Report> {
             ("model (ORT)".to_string(), sum(|r| r.model_s)),
             ("crossfade".to_string(), sum(|r| r.assemble_s)),
             ("resample + align".to_string(), sum(|r| r.align_s)),
+            ("sync check".to_string(), sum(|r| r.sync_check_s)),
             ("write".to_string(), sum(|r| r.write_s)),
         ];
         h.push_str(&svg_bars(
@@ -342,5 +493,55 @@ mod tests {
         let busy = t.secs();
         assert!(slept < 0.02, "sleeping counted {slept} s of CPU");
         assert!(busy > 0.03, "a 60 ms busy loop counted only {busy} s");
+    }
+
+    #[test]
+    fn sync_summary_counts_verdicts_and_lists_the_flagged_largest_first() {
+        let ep = |i: u64, offset_ms: f32, verdict: Verdict, resolution_ms: f32| {
+            let a = EpisodeAudio {
+                episode_index: i,
+                seconds: 1.0,
+                peak: 0.5,
+                rms_dbfs: -20.0,
+                clip_fraction: 0.0,
+                silent_fraction: 0.0,
+                sync: Some(SyncCheck {
+                    offset_ms,
+                    correlation: 0.6,
+                    peak_to_sidelobe: 5.0,
+                    resolution_ms,
+                    verdict,
+                }),
+            };
+            ("d".to_string(), a)
+        };
+        let mut audio = vec![
+            ep(0, 10.0, Verdict::InSync, 100.0),
+            ep(1, -250.0, Verdict::OutOfSync, 100.0),
+            ep(2, 30.0, Verdict::Inconclusive, 333.33),
+            ep(3, 600.0, Verdict::OutOfSync, 100.0),
+            ep(4, -40.0, Verdict::InSync, 333.33),
+        ];
+        // An episode from a build without the check counts nowhere.
+        let mut unchecked = ep(5, 0.0, Verdict::InSync, 100.0);
+        unchecked.1.sync = None;
+        audio.push(unchecked);
+        let s = sync_summary(&audio);
+        assert_eq!(
+            (s.checked, s.in_sync, s.out_of_sync, s.inconclusive),
+            (5, 2, 2, 1)
+        );
+        assert_eq!(s.in_sync_fraction, Some(0.5));
+        assert_eq!(s.abs_offset_ms.count, 4);
+        assert_eq!(s.abs_offset_ms.max, 600.0);
+        let flagged: Vec<u64> = s.flagged.iter().map(|f| f.episode_index).collect();
+        assert_eq!(flagged, vec![3, 1]);
+        let res: Vec<(f32, usize)> = s
+            .resolutions
+            .iter()
+            .map(|r| (r.resolution_ms, r.episodes))
+            .collect();
+        assert_eq!(res, vec![(100.0, 3), (333.33, 2)]);
+        assert_eq!(sync_summary(&[]).in_sync_fraction, None);
     }
 }

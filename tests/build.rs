@@ -278,6 +278,40 @@ fn check_report(out: &Path, d: &openx_sound::sink::dataset::DatasetManifest) {
         assert!(run[k].as_f64().unwrap() > 0.0, "{k}: {}", run[k]);
     }
     assert_eq!(run["runtime_sha256"].as_str().unwrap().len(), 64);
+    // Every written episode was sync-checked, and the reference pack is in sync by
+    // construction: nothing is flagged.
+    let s = &r["sync_check"];
+    assert_eq!(s["checked"].as_u64(), Some(5), "{s}");
+    let n = |k: &str| s[k].as_u64().unwrap();
+    assert_eq!(n("in_sync") + n("out_of_sync") + n("inconclusive"), 5);
+    assert!(n("in_sync") >= 4 && n("out_of_sync") == 0, "{s}");
+    assert!(s["flagged"].as_array().unwrap().is_empty());
+    assert_eq!(s["resolutions"][0]["resolution_ms"].as_f64(), Some(100.0));
+    assert!(run["sync_check_s"].as_f64().unwrap() > 0.0);
+    // The episodes table carries each verdict; they add up to the report's counts.
+    let mut verdicts = Vec::new();
+    for sh in &d.shards {
+        let (_, episodes) = openx_sound::sink::parquet::shard_paths(&sh.dataset, sh.index);
+        let f = std::fs::File::open(out.join(episodes)).unwrap();
+        let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(f)
+            .unwrap()
+            .build()
+            .unwrap();
+        for b in reader {
+            let b = b.unwrap();
+            let col = b.column_by_name("sync_verdict").unwrap();
+            let col = col
+                .as_any()
+                .downcast_ref::<arrow_array::StringArray>()
+                .unwrap();
+            verdicts.extend(col.iter().map(|v| v.unwrap().to_string()));
+        }
+    }
+    assert_eq!(verdicts.len(), 5);
+    assert_eq!(
+        verdicts.iter().filter(|v| *v == "in_sync").count() as u64,
+        n("in_sync")
+    );
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     for needle in [
         d.build.plan_hash.as_str(),
@@ -286,6 +320,7 @@ fn check_report(out: &Path, d: &openx_sound::sink::dataset::DatasetManifest) {
         d.build.generator.as_str(),
         "data CRC",
         "aria-label=\"Episode duration\"",
+        "aria-label=\"Estimated offset",
         "aria-label=\"CPU time per stage",
     ] {
         assert!(html.contains(needle), "report.html lacks {needle:?}");

@@ -355,7 +355,7 @@ fn sync_checks(
         .iter()
         .map(|ep| {
             let prepared = Prepared::from_episode(ep, camera, control, 1, &synth.pack).unwrap();
-            let motion = prepared.motion(&synth.pack);
+            let motion = prepared.motion.clone();
             let track = synth.generate(&[prepared]).pop().unwrap().unwrap().samples;
             let n = (shift_ms.unsigned_abs() * 16) as usize;
             let shifted: Vec<f32> = if shift_ms >= 0 {

@@ -118,6 +118,7 @@ pub struct StageTimesSum {
     pub model_s: f64,
     pub assemble_s: f64,
     pub align_s: f64,
+    pub sync_s: f64,
 }
 
 impl StageTimesSum {
@@ -126,6 +127,7 @@ impl StageTimesSum {
         self.model_s += t.model_s;
         self.assemble_s += t.assemble_s;
         self.align_s += t.align_s;
+        self.sync_s += t.sync_s;
     }
 }
 
@@ -174,7 +176,8 @@ impl Progress for () {}
 /// preprocessing, resampling, crossfades, the Parquet layout). It is part of the build
 /// identity, so a newer binary never resumes a tree an older one started.
 /// r2: the box filter at whole-number factors is the exact block mean.
-pub const OUTPUT_REVISION: u32 = 2;
+/// r3: the sync check's columns in the episodes table and its results in shard receipts.
+pub const OUTPUT_REVISION: u32 = 3;
 
 pub fn identity(plan: &Plan, pack: &Pack) -> BuildIdentity {
     BuildIdentity {
@@ -341,6 +344,7 @@ struct Done {
     encoded: Encoded,
     samples: u64,
     stats: crate::model::AudioStats,
+    sync: Option<crate::transform::synccheck::SyncCheck>,
 }
 
 type TaskResult = Vec<(usize, std::result::Result<Done, String>)>;
@@ -518,6 +522,7 @@ pub fn build(
                         encoded: encoded?,
                         samples: track.samples.len() as u64,
                         stats: track.stats,
+                        sync: track.sync,
                     })
                 });
                 (ui, r)
@@ -587,6 +592,7 @@ pub fn build(
                                 rms_dbfs: done.stats.rms_dbfs,
                                 clip_fraction: done.stats.clip_fraction,
                                 silent_fraction: done.stats.silent_fraction,
+                                sync: done.sync,
                             });
                             ok.push(EpisodeEntry {
                                 episode_index: unit.episode_index,
@@ -679,6 +685,7 @@ pub fn build(
         model_s: times.synth.model_s,
         assemble_s: times.synth.assemble_s,
         align_s: times.synth.align_s,
+        sync_check_s: times.synth.sync_s,
         write_s: times.write_s,
         peak_rss_mb: crate::report::peak_rss_mb(),
         provider: format!("{:?}", opts.provider).to_lowercase(),

@@ -61,6 +61,9 @@ pub struct EpisodeAudio {
     pub rms_dbfs: f32,
     pub clip_fraction: f32,
     pub silent_fraction: f32,
+    /// The automatic sync check (absent in receipts of builds that did not run it).
+    #[serde(default)]
+    pub sync: Option<crate::transform::synccheck::SyncCheck>,
 }
 
 /// Written next to a finished shard; proves it is complete and says what it holds.

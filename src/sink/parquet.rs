@@ -191,6 +191,19 @@ fn episode_fixed_fields() -> Vec<(Field, serde_json::Value)> {
         fixed("audio_rms_dbfs", DataType::Float32),
         fixed("audio_clip_fraction", DataType::Float32),
         fixed("audio_silent_fraction", DataType::Float32),
+    ]);
+    // Null when the track did not come from frames (no sync check ran).
+    for (name, dt) in [
+        ("sync_offset_ms", DataType::Float32),
+        ("sync_correlation", DataType::Float32),
+        ("sync_peak_to_sidelobe", DataType::Float32),
+        ("sync_resolution_ms", DataType::Float32),
+        ("sync_verdict", DataType::Utf8),
+    ] {
+        let (f, hf) = fixed(name, dt);
+        v.push((f.with_nullable(true), hf));
+    }
+    v.extend([
         fixed("pack_id", DataType::Utf8),
         fixed("pack_version", DataType::Utf8),
         fixed("pack_sha256", DataType::Utf8),
@@ -741,6 +754,7 @@ impl Encoder {
             )?))
         };
         let st = &track.stats;
+        let sync = track.sync;
         let mut cols: Vec<ArrayRef> = vec![
             i64_1(row.episode_index),
             str1(row.dataset),
@@ -777,6 +791,11 @@ impl Encoder {
             f32_1(st.rms_dbfs),
             f32_1(st.clip_fraction),
             f32_1(st.silent_fraction),
+            Arc::new(Float32Array::from(vec![sync.map(|s| s.offset_ms)])),
+            Arc::new(Float32Array::from(vec![sync.map(|s| s.correlation)])),
+            Arc::new(Float32Array::from(vec![sync.map(|s| s.peak_to_sidelobe)])),
+            Arc::new(Float32Array::from(vec![sync.map(|s| s.resolution_ms)])),
+            Arc::new(StringArray::from(vec![sync.map(|s| s.verdict.as_str())])),
             str1(row.pack_id),
             str1(row.pack_version),
             str1(row.pack_sha256),

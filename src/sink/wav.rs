@@ -49,6 +49,7 @@ mod tests {
             windows: vec![],
             fit_padded: 0,
             fit_trimmed: 0,
+            sync: None,
         };
         let p = dir.path().join("a.wav");
         write(&p, &t).unwrap();

@@ -124,6 +124,7 @@ impl Aligner {
             windows,
             fit_padded,
             fit_trimmed,
+            sync: None,
         })
     }
 }

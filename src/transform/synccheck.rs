@@ -31,6 +31,17 @@ pub enum Verdict {
     Inconclusive,
 }
 
+impl Verdict {
+    /// The name stored in the episodes table and receipts.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Verdict::InSync => "in_sync",
+            Verdict::OutOfSync => "out_of_sync",
+            Verdict::Inconclusive => "inconclusive",
+        }
+    }
+}
+
 /// One episode's check.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct SyncCheck {
@@ -54,11 +65,23 @@ pub fn motion(frames: &[f32], frame_len: usize) -> Vec<f32> {
     let steps: Vec<&[f32]> = frames.chunks_exact(frame_len).collect();
     steps
         .windows(2)
-        .map(|w| {
-            let s: f32 = w[0].iter().zip(w[1]).map(|(a, b)| (a - b).abs()).sum();
-            s / frame_len as f32
-        })
+        .map(|w| mean_abs_diff(w[0], w[1]))
         .collect()
+}
+
+/// Mean of `|a - b|`, summed in 8 lanes so the compiler vectorises it (a single running float
+/// sum cannot be reordered); the fixed order keeps the result the same everywhere.
+pub fn mean_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+    let mut lanes = [0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..8 {
+            lanes[k] += (x[k] - y[k]).abs();
+        }
+    }
+    let tail: f32 = ra.iter().zip(rb).map(|(x, y)| (x - y).abs()).sum();
+    (lanes.iter().sum::<f32>() + tail) / a.len().max(1) as f32
 }
 
 /// RMS of consecutive 10 ms frames of a 16 kHz track.
@@ -146,15 +169,29 @@ fn correlations(m: &[Option<f64>], a: &[f64], max_lag: isize) -> Option<Vec<f64>
     if mn <= 1e-9 || an <= 1e-9 {
         return None;
     }
+    // The visual side is present on one run of cells: centre both once, then each lag is a
+    // dot product over the overlap.
+    let (first, last) = (present[0].0, present[present.len() - 1].0);
+    let mc: Vec<f64> = m[first..=last]
+        .iter()
+        .map(|v| v.map_or(0.0, |x| x - mm))
+        .collect();
+    let ac: Vec<f64> = a.iter().map(|y| y - am).collect();
     Some(
         (-max_lag..=max_lag)
             .map(|lag| {
-                present
+                // Cells i of mc (grid first + i) pair with ac[first + i + lag].
+                let start = -(first as isize + lag);
+                let lo = start.max(0) as usize;
+                let hi = (ac.len() as isize + start).clamp(0, mc.len() as isize) as usize;
+                if lo >= hi {
+                    return 0.0;
+                }
+                let off = (first as isize + lag + lo as isize) as usize;
+                mc[lo..hi]
                     .iter()
-                    .filter_map(|&(i, v)| {
-                        let y = a.get(usize::try_from(i as isize + lag).ok()?)?;
-                        Some((v - mm) * (y - am))
-                    })
+                    .zip(&ac[off..off + (hi - lo)])
+                    .map(|(x, y)| x * y)
                     .sum::<f64>()
                     / (mn * an)
             })
@@ -248,6 +285,13 @@ mod tests {
     }
 
     #[test]
+    fn verdict_names_are_their_serde_names() {
+        for v in [Verdict::InSync, Verdict::OutOfSync, Verdict::Inconclusive] {
+            assert_eq!(serde_json::to_value(v).unwrap(), v.as_str());
+        }
+    }
+
+    #[test]
     fn motion_is_the_mean_absolute_frame_difference() {
         let frames = [0.0, 0.0, 1.0, 1.0, 1.0, 0.5];
         assert_eq!(motion(&frames, 2), vec![1.0, 0.25]);
@@ -296,7 +340,7 @@ mod tests {
     #[test]
     fn no_motion_or_silence_is_inconclusive_not_a_verdict() {
         let control = Rate::hz(10);
-        let still = motion(&vec![0.5; 50], 1);
+        let still = motion(&[0.5; 50], 1);
         let c = check(&still, control, &bursts(5.0, &[1.0, 2.0]));
         assert_eq!(c.verdict, Verdict::Inconclusive);
         let m = motion(&moving(50, &[10, 30]), 1);

@@ -28,6 +28,7 @@ use crate::transform::align::{Aligner, AudioError};
 use crate::transform::frames::{self, source_index};
 use crate::transform::pack::{ConditioningValue, Pack, PackKind};
 use crate::transform::runtime::{self, Provider};
+use crate::transform::synccheck;
 
 /// Why one episode got no audio. The build skips it and reports the reason.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -56,6 +57,8 @@ pub struct Prepared {
     pub seed: u64,
     /// Per video input, every control step's C·H·W normalized floats, back to back.
     frames: Vec<Vec<f32>>,
+    /// Motion of every control interval in the first video input, for the sync check.
+    pub motion: Vec<f32>,
 }
 
 impl Prepared {
@@ -92,6 +95,7 @@ impl Prepared {
             // Decoded pixels of the current frame; one allocation per worker thread.
             static PIXELS: std::cell::RefCell<Vec<u8>> = const { std::cell::RefCell::new(Vec::new()) };
         }
+        let mut motion = Vec::with_capacity(ep.num_steps.saturating_sub(1));
         PIXELS.with(|px| {
             let px = &mut *px.borrow_mut();
             for t in 0..ep.num_steps {
@@ -107,6 +111,17 @@ impl Prepared {
                     frames::prepare_rgb8(w, h, px, spec, &mut per_input[v])
                         .map_err(|e| fail(e.to_string()))?;
                 }
+                // While the last two frames are still in cache.
+                if let (Some(f), Some(spec), true) =
+                    (per_input.first(), pack.manifest.video.first(), t > 0)
+                {
+                    let n = spec.frame_len();
+                    if let (Some(a), Some(b)) =
+                        (f.get((t - 1) * n..t * n), f.get(t * n..(t + 1) * n))
+                    {
+                        motion.push(synccheck::mean_abs_diff(a, b));
+                    }
+                }
             }
             Ok::<(), SynthError>(())
         })?;
@@ -115,15 +130,8 @@ impl Prepared {
             control,
             seed,
             frames: per_input,
+            motion,
         })
-    }
-
-    /// Motion of every control interval in the first video input, for the sync check.
-    pub fn motion(&self, pack: &Pack) -> Vec<f32> {
-        match (self.frames.first(), pack.manifest.video.first()) {
-            (Some(f), Some(spec)) => crate::transform::synccheck::motion(f, spec.frame_len()),
-            _ => Vec::new(),
-        }
     }
 
     /// From already prepared frames (`[video input][step]`); for tests and other sources.
@@ -136,11 +144,17 @@ impl Prepared {
         if steps == 0 {
             return Err(SynthError::NoSteps);
         }
+        let motion = frames.first().map_or_else(Vec::new, |f| {
+            f.windows(2)
+                .map(|w| synccheck::mean_abs_diff(&w[0], &w[1]))
+                .collect()
+        });
         Ok(Prepared {
             steps,
             control,
             seed,
             frames: frames.into_iter().map(|v| v.concat()).collect(),
+            motion,
         })
     }
 }
@@ -285,6 +299,8 @@ pub struct StageTimes {
     pub assemble_s: f64,
     /// Resampling to 16 kHz, fitting to N, checks.
     pub align_s: f64,
+    /// The automatic sync check (motion and onsets).
+    pub sync_s: f64,
 }
 
 /// A loaded pack with its sessions, ready to generate.
@@ -365,7 +381,7 @@ impl Synth {
         let sr = self.pack.manifest.audio.sample_rate;
         let delay = self.pack.manifest.audio.output_delay_samples;
         let started = CpuTimer::start();
-        let tracks = raw
+        let tracks: Vec<_> = raw
             .into_iter()
             .zip(episodes)
             .map(|(r, ep)| {
@@ -376,6 +392,18 @@ impl Synth {
             })
             .collect();
         self.times.align_s += started.secs();
+        let started = CpuTimer::start();
+        let tracks = tracks
+            .into_iter()
+            .zip(episodes)
+            .map(|(t, ep)| {
+                t.map(|mut t: AudioTrack| {
+                    t.sync = Some(synccheck::check(&ep.motion, ep.control, &t.samples));
+                    t
+                })
+            })
+            .collect();
+        self.times.sync_s += started.secs();
         tracks
     }
 
