@@ -5,7 +5,7 @@
 //! Each build runs as a fresh `openx-sound build` process, so its peak RSS is its own; each
 //! configuration runs `REPS` times (jobs 1 and 2 alternating) and the run with the median
 //! wall time is shown.
-//! `cargo bench --bench build`
+//! `cargo bench --bench build` (`OXS_BENCH_SIDE=256` for the 256x256 set alone)
 
 use std::path::Path;
 use std::time::Instant;
@@ -78,11 +78,21 @@ fn main() {
     println!(
         "openx-sound build benchmark (reference pack, CPU, release binary; fresh process per build; median of {REPS})"
     );
+    // OXS_BENCH_SIDE=256 (or 128) runs only the synthetic sets of that camera size.
+    let only_side: Option<u32> = std::env::var("OXS_BENCH_SIDE")
+        .ok()
+        .and_then(|v| v.parse().ok());
     let mut sets = vec![(
         "sample (6 ep, 128px)".to_string(),
         repo.join("sample/oxs_tabletop/1.0.0"),
     )];
+    if only_side.is_some() {
+        sets.clear();
+    }
     for (n, side) in [(20usize, 128u32), (200, 128), (200, 256)] {
+        if only_side.is_some_and(|s| s != side) {
+            continue;
+        }
         let d = tmp.join(format!("synthetic-{n}-{side}"));
         let t = Instant::now();
         openx_sound::sample::write_synthetic_sized(&d, n, side).expect("synthetic");
