@@ -144,17 +144,16 @@ impl Prepared {
         if steps == 0 {
             return Err(SynthError::NoSteps);
         }
-        let motion = frames.first().map_or_else(Vec::new, |f| {
-            f.windows(2)
-                .map(|w| synccheck::mean_abs_diff(&w[0], &w[1]))
-                .collect()
-        });
+        let frame_len = frames.first().and_then(|f| f.first()).map_or(0, Vec::len);
+        let frames: Vec<Vec<f32>> = frames.into_iter().map(|v| v.concat()).collect();
         Ok(Prepared {
             steps,
             control,
             seed,
-            frames: frames.into_iter().map(|v| v.concat()).collect(),
-            motion,
+            motion: frames
+                .first()
+                .map_or_else(Vec::new, |f| synccheck::motion(f, frame_len)),
+            frames,
         })
     }
 }
@@ -299,7 +298,7 @@ pub struct StageTimes {
     pub assemble_s: f64,
     /// Resampling to 16 kHz, fitting to N, checks.
     pub align_s: f64,
-    /// The automatic sync check (motion and onsets).
+    /// The automatic sync check (onsets, correlation; motion is taken in frame prep).
     pub sync_s: f64,
 }
 
