@@ -443,3 +443,26 @@ fn sync_check_of_real_bridge_episodes_too_short_to_judge_is_inconclusive() {
         }
     }
 }
+
+#[test]
+fn crossfaded_reference_tracks_stay_below_full_scale() {
+    // With an equal-power fade the knock both windows carry rose by up to 3 dB at the seam:
+    // the sample's two-window episode peaked at 1.09.
+    let build = Build::open(&util::sample_build()).unwrap();
+    let (episodes, _) = tfds::read_all(&build, &[]).unwrap();
+    let mut synth = reference();
+    let mut multi = 0;
+    for ep in &episodes {
+        let p =
+            Prepared::from_episode(ep, "observation/image", Rate::hz(10), 1, &synth.pack).unwrap();
+        let t = synth.generate(&[p]).pop().unwrap().unwrap();
+        multi += usize::from(t.windows.len() > 1);
+        assert!(
+            t.stats.peak < 0.99,
+            "{}: peak {}",
+            ep.identity,
+            t.stats.peak
+        );
+    }
+    assert!(multi > 0, "the sample has a multi-window episode");
+}

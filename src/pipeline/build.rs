@@ -177,7 +177,8 @@ impl Progress for () {}
 /// identity, so a newer binary never resumes a tree an older one started.
 /// r2: the box filter at whole-number factors is the exact block mean.
 /// r3: the sync check's columns in the episodes table and its results in shard receipts.
-pub const OUTPUT_REVISION: u32 = 3;
+/// r4: crossfades adapt to the windows' correlation (equal-gain for alike windows).
+pub const OUTPUT_REVISION: u32 = 4;
 
 pub fn identity(plan: &Plan, pack: &Pack) -> BuildIdentity {
     BuildIdentity {

@@ -2,8 +2,10 @@
 //!
 //! Every episode is cut into model windows on the model's own timeline. Longer episodes get
 //! overlapping windows (overlap = a quarter window, rounded to whole frames of every video
-//! input); the crossfade between two windows is equal-power and spans the middle half of
-//! their overlap, so neither window's edges (where a model lacks context) are heard.
+//! input); the crossfade between two windows keeps the power of the sum constant for however
+//! alike the two are (equal-power when uncorrelated, equal-gain when identical) and spans the
+//! middle half of their overlap, so neither window's edges (where a model lacks context) are
+//! heard.
 //! Shorter episodes are padded by repeating the last frame and cropped back. Windows of
 //! several episodes share a batch when the pack allows it; the batch composition is a pure
 //! function of the input order, so results do not depend on threads.
@@ -236,11 +238,47 @@ impl WindowLayout {
         }
     }
 
-    /// Overlap-adds windows into a track of `total` samples with equal-power crossfades over
-    /// the middle half of each overlap.
+    /// Overlap-adds windows into a track of `total` samples with power-preserving crossfades
+    /// over the middle half of each overlap.
+    ///
+    /// The law adapts to how alike the two windows are over the fade (their correlation rho,
+    /// clamped to [0, 1]): gains `g cos`, `g sin` with `g = 1 / sqrt(1 + 2 rho cos sin)`
+    /// keep the power of the sum constant. Uncorrelated windows (different noise) get the
+    /// equal-power fade; identical ones (the same frame-driven knock in both) get an
+    /// equal-gain fade, where an equal-power one would lift them by up to 3 dB, past full scale.
     pub fn assemble(&self, windows: &[Vec<f32>], total: usize) -> Vec<f32> {
         let mut out = vec![0f32; total];
         let fade = self.overlap_samples / 2;
+        // rho[i]: correlation of windows i and i + 1 over the fade between them.
+        let rho: Vec<f32> = windows
+            .windows(2)
+            .enumerate()
+            .map(|(i, pair)| {
+                let b = (i + 1) * self.hop_samples + self.overlap_samples / 4;
+                let (x0, y0) = (b - i * self.hop_samples, b - (i + 1) * self.hop_samples);
+                let len = fade
+                    .min(pair[0].len().saturating_sub(x0))
+                    .min(pair[1].len().saturating_sub(y0))
+                    .min(total.saturating_sub(b));
+                let (mut xy, mut xx, mut yy) = (0f64, 0f64, 0f64);
+                for k in 0..len {
+                    let (x, y) = (f64::from(pair[0][x0 + k]), f64::from(pair[1][y0 + k]));
+                    xy += x * y;
+                    xx += x * x;
+                    yy += y * y;
+                }
+                if xx > 0.0 && yy > 0.0 {
+                    (xy / (xx * yy).sqrt()).clamp(0.0, 1.0) as f32
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let gains = |p: f32, rho: f32| {
+            let (s, c) = (std::f32::consts::FRAC_PI_2 * p).sin_cos();
+            let g = 1.0 / (1.0 + 2.0 * rho * c * s).sqrt();
+            (g * c, g * s)
+        };
         for (i, w) in windows.iter().enumerate() {
             let start = i * self.hop_samples;
             // Fade in where the previous window fades out; fade out before the next one.
@@ -258,7 +296,7 @@ impl WindowLayout {
                         continue;
                     }
                     if n < a + fade {
-                        g *= (std::f32::consts::FRAC_PI_2 * (n - a) as f32 / fade as f32).sin();
+                        g *= gains((n - a) as f32 / fade as f32, rho[i - 1]).1;
                     }
                 }
                 if let Some(b) = fade_out {
@@ -266,7 +304,7 @@ impl WindowLayout {
                         break;
                     }
                     if n >= b {
-                        g *= (std::f32::consts::FRAC_PI_2 * (n - b) as f32 / fade as f32).cos();
+                        g *= gains((n - b) as f32 / fade as f32, rho[i]).0;
                     }
                 }
                 out[n] += g * x;
@@ -704,22 +742,35 @@ mod tests {
     }
 
     #[test]
-    fn crossfade_is_equal_power_and_covers_every_sample() {
+    fn crossfade_preserves_power_for_alike_and_unlike_windows_and_covers_every_sample() {
         let l = layout();
         assert_eq!(l.windows_for(800), 1);
         assert_eq!(l.windows_for(801), 2);
         assert_eq!(l.windows_for(2000), 3);
-        // Two windows of ones: the gains sum to 1 in power over the fade.
+        // Identical windows: the fade is equal-gain, so the track stays exactly at 1 (an
+        // equal-power fade would peak at sqrt 2 mid-fade).
         let ones = vec![vec![1.0f32; 800]; 3];
         let out = l.assemble(&ones, 2000);
         for (n, &v) in out.iter().enumerate() {
-            let in_fade = (650..750).contains(&n) || (1250..1350).contains(&n);
-            if in_fade {
-                assert!(v >= 1.0 - 1e-6 && v <= 2f32.sqrt() + 1e-6, "n={n} v={v}");
-            } else {
-                assert!((v - 1.0).abs() < 1e-6, "n={n} v={v}");
-            }
+            assert!((v - 1.0).abs() < 1e-5, "n={n} v={v}");
         }
+        // Uncorrelated windows (independent noise): the sum keeps the power of one window.
+        let noise = |seed: u64| -> Vec<f32> {
+            let mut x = seed;
+            (0..800)
+                .map(|_| {
+                    x = x
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    ((x >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+                })
+                .collect()
+        };
+        let (p, q) = (noise(1), noise(2));
+        let out = l.assemble(&[p.clone(), q.clone()], 1400);
+        let power = |v: &[f32]| v.iter().map(|x| x * x).sum::<f32>() / v.len() as f32;
+        let (fade, before) = (power(&out[650..750]), power(&p[550..650]));
+        assert!((fade / before - 1.0).abs() < 0.2, "{fade} vs {before}");
         // Power of crossfaded independent signals: sin^2 + cos^2 = 1.
         let a = vec![vec![1.0f32; 800], vec![0.0; 800]];
         let b = vec![vec![0.0f32; 800], vec![1.0; 800]];
