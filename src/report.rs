@@ -141,8 +141,18 @@ pub struct SyncSummary {
     pub abs_offset_ms: Summary,
     /// How many episodes were checked at each resolution (one control period).
     pub resolutions: Vec<ResolutionCount>,
+    /// The verdicts per source dataset, in order of first appearance.
+    pub per_dataset: Vec<DatasetSync>,
     /// Every out-of-sync episode, largest offset first.
     pub flagged: Vec<FlaggedEpisode>,
+}
+
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct DatasetSync {
+    pub dataset: String,
+    pub in_sync: usize,
+    pub out_of_sync: usize,
+    pub inconclusive: usize,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -185,6 +195,25 @@ fn sync_summary(audio: &[(String, EpisodeAudio)]) -> SyncSummary {
         }
     }
     resolutions.sort_by(|a, b| a.resolution_ms.total_cmp(&b.resolution_ms));
+    let mut per_dataset: Vec<DatasetSync> = Vec::new();
+    for &(d, _, c) in &checks {
+        let i = match per_dataset.iter().position(|x| x.dataset == d) {
+            Some(i) => i,
+            None => {
+                per_dataset.push(DatasetSync {
+                    dataset: d.to_string(),
+                    ..DatasetSync::default()
+                });
+                per_dataset.len() - 1
+            }
+        };
+        let x = &mut per_dataset[i];
+        match c.verdict {
+            Verdict::InSync => x.in_sync += 1,
+            Verdict::OutOfSync => x.out_of_sync += 1,
+            Verdict::Inconclusive => x.inconclusive += 1,
+        }
+    }
     let mut flagged: Vec<FlaggedEpisode> = checks
         .iter()
         .filter(|c| c.2.verdict == Verdict::OutOfSync)
@@ -211,6 +240,7 @@ fn sync_summary(audio: &[(String, EpisodeAudio)]) -> SyncSummary {
             .then(|| in_sync as f64 / conclusive.len() as f64),
         abs_offset_ms: summary(&conclusive),
         resolutions,
+        per_dataset,
         flagged,
     }
 }
@@ -319,7 +349,22 @@ fn sync_section(h: &mut String, s: &SyncSummary, audio: &[(String, EpisodeAudio)
         .map(|r| format!("{:.0} ms: {} episodes", r.resolution_ms, r.episodes))
         .collect();
     h.push_str(&esc(&res.join(", ")));
-    h.push_str("</p><div class=\"plots\">");
+    h.push_str("</p>");
+    if s.per_dataset.len() > 1 {
+        h.push_str("<table><tr><th>dataset</th><th>in sync</th><th>out of sync</th><th>inconclusive</th></tr>");
+        for d in &s.per_dataset {
+            let _ = write!(
+                h,
+                "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+                esc(&d.dataset),
+                d.in_sync,
+                d.out_of_sync,
+                d.inconclusive
+            );
+        }
+        h.push_str("</table>");
+    }
+    h.push_str("<div class=\"plots\">");
     let offsets: Vec<f64> = audio
         .iter()
         .filter_map(|(_, a)| a.sync)
@@ -526,6 +571,7 @@ mod tests {
         let mut unchecked = ep(5, 0.0, Verdict::InSync, 100.0);
         unchecked.1.sync = None;
         audio.push(unchecked);
+        audio[4].0 = "e".to_string();
         let s = sync_summary(&audio);
         assert_eq!(
             (s.checked, s.in_sync, s.out_of_sync, s.inconclusive),
@@ -542,6 +588,12 @@ mod tests {
             .map(|r| (r.resolution_ms, r.episodes))
             .collect();
         assert_eq!(res, vec![(100.0, 3), (333.33, 2)]);
+        let per: Vec<(&str, usize, usize, usize)> = s
+            .per_dataset
+            .iter()
+            .map(|d| (d.dataset.as_str(), d.in_sync, d.out_of_sync, d.inconclusive))
+            .collect();
+        assert_eq!(per, vec![("d", 1, 2, 1), ("e", 1, 0, 0)]);
         assert_eq!(sync_summary(&[]).in_sync_fraction, None);
     }
 }

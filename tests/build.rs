@@ -588,6 +588,43 @@ fn builds_and_validates_every_real_fixture() {
     );
     // ds_b has no `action` column: the chunk concatenates action.* (gripper 1 + rotation 3 + terminate 3 + world 3).
     assert_eq!(o.actions[0].len(), 10);
+    // The sync check per source dataset: the real Bridge episodes (2 s and 0.6 s) are too
+    // short to judge; ds_b at 3 Hz is judged at 333 ms resolution; nothing is flagged.
+    let r: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    let s = &r["sync_check"];
+    let per: Vec<(String, u64, u64, u64)> = s["per_dataset"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| {
+            let n = |k: &str| d[k].as_u64().unwrap();
+            (
+                d["dataset"].as_str().unwrap().to_string(),
+                n("in_sync"),
+                n("out_of_sync"),
+                n("inconclusive"),
+            )
+        })
+        .collect();
+    assert_eq!(per.len(), 4, "{per:?}");
+    for (name, ok, bad, unsure) in &per {
+        assert_eq!(*bad, 0, "{name}: {per:?}");
+        if name.starts_with("bridge") {
+            assert_eq!(*ok, 0, "{name}: {per:?}");
+        }
+        let planned = d.datasets.iter().find(|x| &x.name == name).unwrap().written;
+        assert_eq!(ok + bad + unsure, planned, "{name}");
+    }
+    let res: Vec<f64> = s["resolutions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x["resolution_ms"].as_f64().unwrap())
+        .collect();
+    assert_eq!(res.len(), 3, "100, 200 and 333 ms: {res:?}");
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(html.contains("<th>inconclusive</th>"), "per-dataset table");
 }
 
 /// A small tmpfs, unmounted on drop.
