@@ -260,13 +260,28 @@ impl WindowLayout {
                     .min(pair[0].len().saturating_sub(x0))
                     .min(pair[1].len().saturating_sub(y0))
                     .min(total.saturating_sub(b));
-                let (mut xy, mut xx, mut yy) = (0f64, 0f64, 0f64);
-                for k in 0..len {
-                    let (x, y) = (f64::from(pair[0][x0 + k]), f64::from(pair[1][y0 + k]));
-                    xy += x * y;
-                    xx += x * x;
-                    yy += y * y;
+                // Summed in 8 lanes so the compiler vectorises it, in a fixed order.
+                let (mut xy, mut xx, mut yy) = ([0f32; 8], [0f32; 8], [0f32; 8]);
+                let (a, b) = (&pair[0][x0..x0 + len], &pair[1][y0..y0 + len]);
+                for (x, y) in a.chunks_exact(8).zip(b.chunks_exact(8)) {
+                    for k in 0..8 {
+                        xy[k] += x[k] * y[k];
+                        xx[k] += x[k] * x[k];
+                        yy[k] += y[k] * y[k];
+                    }
                 }
+                let tail = len - len % 8;
+                let sum = |l: [f32; 8], f: &dyn Fn(f32, f32) -> f32| {
+                    l.iter().map(|&v| f64::from(v)).sum::<f64>()
+                        + a[tail..]
+                            .iter()
+                            .zip(&b[tail..])
+                            .map(|(&x, &y)| f64::from(f(x, y)))
+                            .sum::<f64>()
+                };
+                let xy = sum(xy, &|x, y| x * y);
+                let xx = sum(xx, &|x, _| x * x);
+                let yy = sum(yy, &|_, y| y * y);
                 if xx > 0.0 && yy > 0.0 {
                     (xy / (xx * yy).sqrt()).clamp(0.0, 1.0) as f32
                 } else {
@@ -274,11 +289,20 @@ impl WindowLayout {
                 }
             })
             .collect();
-        let gains = |p: f32, rho: f32| {
-            let (s, c) = (std::f32::consts::FRAC_PI_2 * p).sin_cos();
-            let g = 1.0 / (1.0 + 2.0 * rho * c * s).sqrt();
-            (g * c, g * s)
-        };
+        // Per seam, the fade-out gains of the window before it and the fade-in gains of the one after.
+        let seams: Vec<(Vec<f32>, Vec<f32>)> = rho
+            .iter()
+            .map(|&rho| {
+                (0..fade)
+                    .map(|k| {
+                        let p = k as f32 / fade as f32;
+                        let (s, c) = (std::f32::consts::FRAC_PI_2 * p).sin_cos();
+                        let g = 1.0 / (1.0 + 2.0 * rho * c * s).sqrt();
+                        (g * c, g * s)
+                    })
+                    .unzip()
+            })
+            .collect();
         for (i, w) in windows.iter().enumerate() {
             let start = i * self.hop_samples;
             // Fade in where the previous window fades out; fade out before the next one.
@@ -296,7 +320,7 @@ impl WindowLayout {
                         continue;
                     }
                     if n < a + fade {
-                        g *= gains((n - a) as f32 / fade as f32, rho[i - 1]).1;
+                        g *= seams[i - 1].1[n - a];
                     }
                 }
                 if let Some(b) = fade_out {
@@ -304,7 +328,7 @@ impl WindowLayout {
                         break;
                     }
                     if n >= b {
-                        g *= gains((n - b) as f32 / fade as f32, rho[i]).0;
+                        g *= seams[i].0[n - b];
                     }
                 }
                 out[n] += g * x;
