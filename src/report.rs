@@ -351,18 +351,18 @@ fn sync_section(h: &mut String, s: &SyncSummary, audio: &[(String, EpisodeAudio)
     h.push_str(&esc(&res.join(", ")));
     h.push_str("</p>");
     if s.per_dataset.len() > 1 {
-        h.push_str("<table><tr><th>dataset</th><th>in sync</th><th>out of sync</th><th>inconclusive</th></tr>");
-        for d in &s.per_dataset {
-            let _ = write!(
-                h,
-                "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
-                esc(&d.dataset),
-                d.in_sync,
-                d.out_of_sync,
-                d.inconclusive
-            );
-        }
-        h.push_str("</table>");
+        table(
+            h,
+            &["dataset", "in sync", "out of sync", "inconclusive"],
+            s.per_dataset.iter().map(|d| {
+                vec![
+                    d.dataset.clone(),
+                    d.in_sync.to_string(),
+                    d.out_of_sync.to_string(),
+                    d.inconclusive.to_string(),
+                ]
+            }),
+        );
     }
     h.push_str("<div class=\"plots\">");
     let offsets: Vec<f64> = audio
@@ -379,21 +379,46 @@ fn sync_section(h: &mut String, s: &SyncSummary, audio: &[(String, EpisodeAudio)
     ));
     h.push_str("</div>");
     if !s.flagged.is_empty() {
-        h.push_str("<h3>Out of sync</h3><table><tr><th>dataset</th><th>episode</th><th>offset ms</th><th>correlation</th><th>peak/sidelobe</th><th>resolution ms</th></tr>");
-        for f in &s.flagged {
-            let _ = write!(
-                h,
-                "<tr><td>{}</td><td>{}</td><td>{:.0}</td><td>{:.2}</td><td>{:.1}</td><td>{:.0}</td></tr>",
-                esc(&f.dataset),
-                f.episode_index,
-                f.check.offset_ms,
-                f.check.correlation,
-                f.check.peak_to_sidelobe,
-                f.check.resolution_ms
-            );
-        }
-        h.push_str("</table>");
+        h.push_str("<h3>Out of sync</h3>");
+        table(
+            h,
+            &[
+                "dataset",
+                "episode",
+                "offset ms",
+                "correlation",
+                "peak/sidelobe",
+                "resolution ms",
+            ],
+            s.flagged.iter().map(|f| {
+                vec![
+                    f.dataset.clone(),
+                    f.episode_index.to_string(),
+                    format!("{:.0}", f.check.offset_ms),
+                    format!("{:.2}", f.check.correlation),
+                    format!("{:.1}", f.check.peak_to_sidelobe),
+                    format!("{:.0}", f.check.resolution_ms),
+                ]
+            }),
+        );
     }
+}
+
+/// An HTML table; every cell is escaped.
+fn table(h: &mut String, headers: &[&str], rows: impl Iterator<Item = Vec<String>>) {
+    h.push_str("<table><tr>");
+    for c in headers {
+        let _ = write!(h, "<th>{}</th>", esc(c));
+    }
+    h.push_str("</tr>");
+    for row in rows {
+        h.push_str("<tr>");
+        for c in row {
+            let _ = write!(h, "<td>{}</td>", esc(&c));
+        }
+        h.push_str("</tr>");
+    }
+    h.push_str("</table>");
 }
 
 /// Builds the report from a finalized dataset directory and writes report.json and report.html.
@@ -594,6 +619,20 @@ mod tests {
             .map(|d| (d.dataset.as_str(), d.in_sync, d.out_of_sync, d.inconclusive))
             .collect();
         assert_eq!(per, vec![("d", 1, 2, 1), ("e", 1, 0, 0)]);
+        // The page lists the flagged episodes, largest offset first, and the per-dataset table.
+        let mut h = String::new();
+        sync_section(&mut h, &s, &audio);
+        let row = |e: u64, ms: &str| format!("<tr><td>d</td><td>{e}</td><td>{ms}</td>");
+        let (first, second) = (h.find(&row(3, "600")), h.find(&row(1, "-250")));
+        assert!(first.is_some() && second.is_some() && first < second, "{h}");
+        assert!(
+            h.contains("<tr><td>e</td><td>1</td><td>0</td><td>0</td></tr>"),
+            "{h}"
+        );
+        assert!(
+            h.contains("50.0% of the conclusive checks are in sync"),
+            "{h}"
+        );
         assert_eq!(sync_summary(&[]).in_sync_fraction, None);
     }
 }
