@@ -142,7 +142,7 @@ fn main() {
                 + f("sync_check_s")
                 + f("write_s");
             println!(
-                "{name:<28} jobs {jobs}: {:>5.1} episodes/s {:>6.0} frames/s {:>6.1} audio-s/s | wall {wall:.2} s (runs {}) | thread-s: read {:.2} decode+prep {:.2} model-inputs {:.2} model {:.2} crossfade {:.2} resample {:.2} sync-check {:.3} write {:.2} | peak RSS {:.0} MB",
+                "{name:<28} jobs {jobs}: {:>5.1} episodes/s {:>6.0} frames/s {:>6.1} audio-s/s | wall {wall:.2} s (runs {}) | thread-s: read {:.2} decode+prep {:.2} model-inputs {:.2} model {:.2} crossfade {:.2} resample {:.2} sync-check {:.3} write {:.2} | process user {:.2} sys {:.2} | peak RSS {:.0} MB",
                 f("episodes") / wall,
                 f("steps") / wall,
                 f("audio_seconds") / wall,
@@ -158,6 +158,8 @@ fn main() {
                 f("align_s"),
                 f("sync_check_s"),
                 f("write_s"),
+                f("user_s"),
+                f("sys_s"),
                 f("peak_rss_mb")
             );
             if jobs == 1 {

@@ -34,6 +34,11 @@ pub struct RunFigures {
     #[serde(default)]
     pub sync_check_s: f64,
     pub write_s: f64,
+    /// CPU of the whole process (user, system) by the end of its run.
+    #[serde(default)]
+    pub user_s: f64,
+    #[serde(default)]
+    pub sys_s: f64,
     pub peak_rss_mb: f64,
     pub provider: String,
     pub runtime_library: String,
@@ -75,6 +80,21 @@ impl CpuTimer {
     pub fn secs(&self) -> f64 {
         (thread_cpu_s() - self.0).max(0.0)
     }
+}
+
+/// User and system CPU seconds of this whole process so far (all threads, the kernel's
+/// share of writes and page faults included).
+pub fn process_cpu_s() -> (f64, f64) {
+    #[cfg(unix)]
+    {
+        // SAFETY: getrusage only writes the rusage it is given, which we own.
+        let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+        if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) } == 0 {
+            let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+            return (s(ru.ru_utime), s(ru.ru_stime));
+        }
+    }
+    (0.0, 0.0)
 }
 
 /// Peak resident memory of this process (VmHWM), in MB.

@@ -273,6 +273,8 @@ fn check_report(out: &Path, d: &openx_sound::sink::dataset::DatasetManifest) {
         "frame_prep_s",
         "model_s",
         "write_s",
+        "user_s",
+        "sys_s",
         "peak_rss_mb",
     ] {
         assert!(run[k].as_f64().unwrap() > 0.0, "{k}: {}", run[k]);

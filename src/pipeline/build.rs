@@ -672,6 +672,7 @@ pub fn build(
     let runtime = crate::transform::runtime::environment(opts.provider)
         .map(|(_, r)| r.clone())
         .ok();
+    let cpu = crate::report::process_cpu_s();
     let figures = crate::report::RunFigures {
         worker: me,
         workers: of,
@@ -688,6 +689,8 @@ pub fn build(
         align_s: times.synth.align_s,
         sync_check_s: times.synth.sync_s,
         write_s: times.write_s,
+        user_s: cpu.0,
+        sys_s: cpu.1,
         peak_rss_mb: crate::report::peak_rss_mb(),
         provider: format!("{:?}", opts.provider).to_lowercase(),
         runtime_library: runtime
