@@ -167,6 +167,19 @@ class Dataset:
     def __len__(self) -> int:
         return len(self.episodes)
 
+    def sync_verdicts(self) -> dict:
+        """episode_index -> the build's sync-check verdict ("in_sync", "out_of_sync",
+        "inconclusive", or None where no check ran). Reads two small columns per shard."""
+        out = {}
+        for shard in self.manifest["shards"]:
+            path = os.path.join(self.root, shard["episodes"]["path"])
+            names = pq.ParquetFile(path).schema_arrow.names
+            cols = ["episode_index"] + (["sync_verdict"] if "sync_verdict" in names else [])
+            t = pq.read_table(path, columns=cols)
+            verdicts = t.column("sync_verdict").to_pylist() if len(cols) == 2 else [None] * t.num_rows
+            out.update(zip(t.column("episode_index").to_pylist(), verdicts))
+        return out
+
     def episode(self, episode_index: int) -> Episode:
         e = self._by_index[episode_index]
         shard = self.manifest["shards"][e["shard"]]

@@ -16,12 +16,17 @@ class VSLADataset:
     """One sample per (episode, decision step), decisions every `stride` steps."""
 
     def __init__(self, root: str, tau_sys: int = 0, t_win=4, packet: int = 640, horizon: int = 32, stride: int = 1,
-                 augment_seed: Optional[int] = None):
+                 augment_seed: Optional[int] = None, drop_out_of_sync: bool = False):
+        """`drop_out_of_sync` leaves out episodes the build's sync check flagged."""
         self.ds = Dataset(root)
+        flagged = set()
+        if drop_out_of_sync:
+            flagged = {i for i, v in self.ds.sync_verdicts().items() if v == "out_of_sync"}
         self.kw = dict(tau_sys=tau_sys, t_win=t_win, packet=packet, horizon=horizon)
         self.stride = stride
         self.augment_seed = augment_seed
-        self.index = [(e["episode_index"], t) for e in self.ds.episodes for t in range(0, int(e["num_steps"]), stride)]
+        self.index = [(e["episode_index"], t) for e in self.ds.episodes if e["episode_index"] not in flagged
+                      for t in range(0, int(e["num_steps"]), stride)]
         self._cache = (None, None)
 
     def __len__(self) -> int:

@@ -109,6 +109,23 @@ def test_vsla_dataset_works_without_torch(built):
     assert "torch" not in sys.modules
 
 
+def test_sync_verdicts_are_read_and_flagged_episodes_can_be_dropped(built, monkeypatch):
+    ds = Dataset(str(built["10"]))
+    v = ds.sync_verdicts()
+    assert sorted(v) == sorted(e["episode_index"] for e in ds.episodes)
+    assert set(v.values()) <= {"in_sync", "out_of_sync", "inconclusive"}
+    # The reference pack is in sync by construction: nothing to drop here.
+    assert "out_of_sync" not in v.values()
+    full = VSLADataset(str(built["10"]), stride=4)
+    assert len(VSLADataset(str(built["10"]), stride=4, drop_out_of_sync=True)) == len(full)
+    # A flagged episode leaves the index, and only that one.
+    bad = ds.episodes[1]
+    monkeypatch.setattr(Dataset, "sync_verdicts", lambda self: {**v, bad["episode_index"]: "out_of_sync"})
+    d = VSLADataset(str(built["10"]), stride=4, drop_out_of_sync=True)
+    assert len(d) == len(full) - (-(-bad["num_steps"] // 4))
+    assert all(i != bad["episode_index"] for i, _ in d.index)
+
+
 def test_shards_read_without_custom_code(built):
     import duckdb
     import polars as pl
