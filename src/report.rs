@@ -189,6 +189,16 @@ pub struct FlaggedEpisode {
     pub check: SyncCheck,
 }
 
+/// Signed offsets (ms) of the conclusive sync checks, in episode order.
+fn conclusive_offsets(audio: &[(String, EpisodeAudio)]) -> Vec<f64> {
+    audio
+        .iter()
+        .filter_map(|(_, a)| a.sync)
+        .filter(|c| c.verdict != Verdict::Inconclusive)
+        .map(|c| f64::from(c.offset_ms))
+        .collect()
+}
+
 fn sync_summary(audio: &[(String, EpisodeAudio)]) -> SyncSummary {
     let checks: Vec<(&str, u64, SyncCheck)> = audio
         .iter()
@@ -196,11 +206,7 @@ fn sync_summary(audio: &[(String, EpisodeAudio)]) -> SyncSummary {
         .collect();
     let count = |v: Verdict| checks.iter().filter(|c| c.2.verdict == v).count();
     let (in_sync, out_of_sync) = (count(Verdict::InSync), count(Verdict::OutOfSync));
-    let conclusive: Vec<f64> = checks
-        .iter()
-        .filter(|c| c.2.verdict != Verdict::Inconclusive)
-        .map(|c| f64::from(c.2.offset_ms.abs()))
-        .collect();
+    let conclusive: Vec<f64> = conclusive_offsets(audio).iter().map(|o| o.abs()).collect();
     let mut resolutions: Vec<ResolutionCount> = Vec::new();
     for c in &checks {
         match resolutions
@@ -385,12 +391,7 @@ fn sync_section(h: &mut String, s: &SyncSummary, audio: &[(String, EpisodeAudio)
         );
     }
     h.push_str("<div class=\"plots\">");
-    let offsets: Vec<f64> = audio
-        .iter()
-        .filter_map(|(_, a)| a.sync)
-        .filter(|c| c.verdict != Verdict::Inconclusive)
-        .map(|c| f64::from(c.offset_ms))
-        .collect();
+    let offsets = conclusive_offsets(audio);
     h.push_str(&svg_histogram(
         "Estimated offset (conclusive checks)",
         "ms",

@@ -254,12 +254,13 @@ impl WindowLayout {
             .windows(2)
             .enumerate()
             .map(|(i, pair)| {
-                let b = (i + 1) * self.hop_samples + self.overlap_samples / 4;
-                let (x0, y0) = (b - i * self.hop_samples, b - (i + 1) * self.hop_samples);
+                // The fade starts at track sample `at`: x0 into window i, y0 into window i + 1.
+                let at = (i + 1) * self.hop_samples + self.overlap_samples / 4;
+                let (x0, y0) = (at - i * self.hop_samples, at - (i + 1) * self.hop_samples);
                 let len = fade
                     .min(pair[0].len().saturating_sub(x0))
                     .min(pair[1].len().saturating_sub(y0))
-                    .min(total.saturating_sub(b));
+                    .min(total.saturating_sub(at));
                 // Summed in 8 lanes so the compiler vectorises it, in a fixed order.
                 let (mut xy, mut xx, mut yy) = ([0f32; 8], [0f32; 8], [0f32; 8]);
                 let (a, b) = (&pair[0][x0..x0 + len], &pair[1][y0..y0 + len]);
