@@ -50,6 +50,42 @@ fn build(bin: &str, dir: &Path, data: &Path, jobs: usize) -> serde_json::Value {
     run
 }
 
+/// Wall seconds of `build --plan-only` from an empty output folder (reads every record) and
+/// again (reads the plan cache), each a fresh process.
+fn plan_fresh_and_cached(bin: &str, dir: &Path, data: &Path) -> (f64, f64) {
+    let out = dir.join("out-plan");
+    std::fs::remove_dir_all(&out).ok();
+    let m = dir.join("subset-plan.yaml");
+    std::fs::write(
+        &m,
+        format!(
+            "version: 1\noutput: out-plan\ndatasets:\n  - path: {}\n    control_hz: 10\n",
+            data.display()
+        ),
+    )
+    .expect("manifest");
+    let once = || {
+        let t = Instant::now();
+        let status = std::process::Command::new(bin)
+            .args([
+                "build",
+                "--manifest",
+                m.to_str().expect("utf-8"),
+                "--plan-only",
+                "--quiet",
+            ])
+            .stdout(std::process::Stdio::null())
+            .status()
+            .expect("run");
+        assert!(status.success(), "plan failed");
+        t.elapsed().as_secs_f64()
+    };
+    let fresh = once();
+    let cached = once();
+    std::fs::remove_dir_all(&out).ok();
+    (fresh, cached)
+}
+
 /// Seconds to decode every frame of the camera the build uses (the first view), on one
 /// thread, with the decoder the build uses: the floor any pipeline over these frames pays.
 fn decode_alone(data: &Path) -> (f64, u64) {
@@ -114,6 +150,10 @@ fn main() {
         let mut decodes: Vec<(f64, u64)> = (0..REPS).map(|_| decode_alone(dir)).collect();
         decodes.sort_by(|a, b| a.0.total_cmp(&b.0));
         let (decode_s, frames_n) = decodes[REPS / 2];
+        let (fresh, cached) = plan_fresh_and_cached(bin, &work, dir);
+        println!(
+            "{name:<28} plan (--plan-only, all cores): {fresh:.3} s reading every record, {cached:.3} s from the plan cache"
+        );
         let mut by_jobs: [Vec<serde_json::Value>; 2] = [Vec::new(), Vec::new()];
         for _ in 0..REPS {
             for (k, jobs) in [1usize, 2].into_iter().enumerate() {

@@ -96,6 +96,10 @@ pub enum Command {
         /// Only verify every worker's shards and write dataset.json.
         #[arg(long)]
         finalize: bool,
+        /// Plan, claim the output folder and cache the plan there, then stop: run it once
+        /// before starting many workers, so they read the plan instead of every record.
+        #[arg(long, conflicts_with_all = ["dry_run", "finalize"])]
+        plan_only: bool,
     },
     /// Check a built dataset: checksums, schema, and the time invariants of every episode.
     Validate { dir: PathBuf },

@@ -4,7 +4,7 @@ use std::io::Write as _;
 use std::process::ExitCode;
 
 use crate::cli::{Cli, Command};
-use openx_sound::pipeline::{build, plan, progress::Progress, run};
+use openx_sound::pipeline::{build, cache, plan, progress::Progress, run};
 use openx_sound::sink::wav;
 use openx_sound::transform::{pack::Pack, synth::Synth};
 use openx_sound::{inspect, sample, source::tfds, Error};
@@ -151,18 +151,24 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             worker,
             workers,
             finalize,
+            plan_only,
         } => {
             let m = openx_sound::manifest::Manifest::load(&manifest)?;
             let jobs = jobs.unwrap_or_else(default_jobs).max(1);
             // Loading ONNX Runtime (dlopen, hashing the library) overlaps planning; a failure
             // here is reported again, with context, when the workers open their sessions.
-            let warm = (!dry_run && !finalize).then(|| {
+            let warm = (!dry_run && !finalize && !plan_only).then(|| {
                 std::thread::spawn(move || {
                     let _ = openx_sound::transform::runtime::environment(provider);
                 })
             });
             let bar = Progress::new("planning", None, cli.quiet);
-            let p = plan::plan(&m, jobs, || bar.inc())?;
+            // A dry run shows what the sources hold now: always planned from the records.
+            let (p, fresh_key) = if dry_run {
+                (plan::plan(&m, jobs, || bar.inc())?, None)
+            } else {
+                cache::plan(&m, jobs, || bar.inc())?
+            };
             bar.finish();
             if let Some(w) = warm {
                 let _ = w.join();
@@ -175,6 +181,31 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 Some(dir) => Pack::load(&dir)?,
                 None => Pack::embedded()?,
             };
+            if !finalize {
+                build::claim(&p, &pack)?;
+                if let Some(key) = &fresh_key {
+                    let at = p.output.join(cache::CACHE_FILE);
+                    cache::save(&p, key)
+                        .map_err(|e| Error::io(e, "cannot write the plan cache", &at))?;
+                }
+            }
+            if plan_only {
+                writeln!(
+                    out,
+                    "{}: plan of {} episodes in {} shard{} {} {}",
+                    p.output.display(),
+                    p.units.len(),
+                    p.shards.len(),
+                    if p.shards.len() == 1 { "" } else { "s" },
+                    if fresh_key.is_some() {
+                        "saved to"
+                    } else {
+                        "already in"
+                    },
+                    cache::CACHE_FILE
+                )?;
+                return Ok(ExitCode::SUCCESS);
+            }
             if finalize {
                 let d = build::finalize(&p, &pack)?;
                 openx_sound::report::write(&p.output)?;

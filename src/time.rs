@@ -68,7 +68,11 @@ impl Rate {
 
 /// `floor(t * fs / rate)`, computed as `floor(t * fs * den / num)` in 128-bit integers.
 pub fn sample_index_at(t: u64, fs: u32, rate: Rate) -> u64 {
-    let n = t as u128 * fs as u128 * rate.den as u128 / rate.num as u128;
+    // fs * den < 2^96 always fits; times t can pass 2^128 only for step counts no record
+    // holds (a plan read from disk can claim any): saturate, never wrap.
+    let n = (t as u128)
+        .checked_mul(fs as u128 * rate.den as u128)
+        .map_or(u128::MAX, |x| x / rate.num as u128);
     u64::try_from(n).unwrap_or(u64::MAX)
 }
 
@@ -246,6 +250,14 @@ mod tests {
         for s in ["3", "3.75", "12.5", "66.6", "30000/1001", "15"] {
             assert_eq!(s.parse::<Rate>().unwrap().to_string(), s);
         }
+    }
+
+    #[test]
+    fn sample_indices_saturate_instead_of_wrapping() {
+        let odd = Rate::new(1, u64::MAX).unwrap();
+        assert_eq!(odd.track_len(u64::MAX), u64::MAX);
+        assert_eq!(Rate::hz(10).track_len(u64::MAX), u64::MAX);
+        assert_eq!(odd.track_len(0), 0);
     }
 
     #[test]

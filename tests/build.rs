@@ -48,8 +48,9 @@ fn tree(dir: &Path) -> Vec<(String, Vec<u8>)> {
         for e in std::fs::read_dir(d).unwrap() {
             let p = e.unwrap().path();
             let rel = p.strip_prefix(root).unwrap().display().to_string();
-            // Reports carry timings and peak memory of the runs: meant to differ.
-            if rel == "reports" || rel.starts_with("report.") {
+            // Reports carry timings and peak memory of the runs: meant to differ. The plan
+            // cache is not part of the dataset: it names the manifest and source paths.
+            if rel == "reports" || rel.starts_with("report.") || rel == ".openx-sound" {
                 continue;
             }
             if p.is_dir() {
@@ -741,6 +742,51 @@ fn concurrent_worker_processes_share_one_output_tree() {
 }
 
 #[test]
+fn workers_started_after_plan_only_build_from_the_cached_plan_what_one_process_builds() {
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let (ma, mb) = (
+        manifest_in(a.path(), &util::sample_build(), SMALL_SHARDS),
+        manifest_in(b.path(), &util::sample_build(), SMALL_SHARDS),
+    );
+    build_with(&ma, 2, None).unwrap();
+    let mb = mb.to_str().unwrap();
+    let (code, out, err) = util::run(&["build", "--manifest", mb, "--plan-only", "-q"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("saved to .openx-sound/plan.json"), "{out}");
+    let cache = b.path().join("out/.openx-sound/plan.json");
+    let saved = std::fs::read(&cache).unwrap();
+    assert!(
+        b.path().join("out/build.json").exists(),
+        "the output is claimed"
+    );
+    assert!(!b.path().join("out/data").exists(), "and nothing is built");
+    let (code, out, _) = util::run(&["build", "--manifest", mb, "--plan-only", "-q"]);
+    assert_eq!(code, 0);
+    assert!(out.contains("already in"), "{out}");
+    for i in ["0", "1"] {
+        let (code, _, err) = util::run(&[
+            "build",
+            "--manifest",
+            mb,
+            "-q",
+            "--worker",
+            i,
+            "--workers",
+            "2",
+        ]);
+        assert_eq!(code, 0, "{err}");
+    }
+    assert_eq!(
+        std::fs::read(&cache).unwrap(),
+        saved,
+        "workers only read the cache"
+    );
+    let (code, _, err) = util::run(&["build", "--manifest", mb, "--finalize", "-q"]);
+    assert_eq!(code, 0, "{err}");
+    assert_same_tree(&a.path().join("out"), &b.path().join("out"));
+}
+
+#[test]
 fn a_record_that_changed_since_planning_is_refused() {
     let d = tempfile::tempdir().unwrap();
     let m = Manifest::load(&manifest_in(d.path(), &util::sample_build(), "")).unwrap();
@@ -752,12 +798,13 @@ fn a_record_that_changed_since_planning_is_refused() {
         (b.split.as_str(), b.shard_index)
     );
     // As planned: read back, carrying the hash taken when planning.
-    let ep = openx_sound::pipeline::run::read_unit(&build, a).unwrap();
+    let ep = openx_sound::pipeline::run::read_unit(&build, a, false).unwrap();
     assert_eq!(ep.sha256_hex(), a.source_sha256);
+    assert!(openx_sound::pipeline::run::read_unit(&build, a, true).is_ok());
     // The file now holds another record where `a` was: refused, naming the record.
     let mut moved = a.clone();
     (moved.offset, moved.record_index) = (b.offset, b.record_index);
-    let e = openx_sound::pipeline::run::read_unit(&build, &moved).unwrap_err();
+    let e = openx_sound::pipeline::run::read_unit(&build, &moved, false).unwrap_err();
     assert!(
         e.contains("changed since planning (CRC32C or length"),
         "{e}"
@@ -765,8 +812,148 @@ fn a_record_that_changed_since_planning_is_refused() {
     // Same CRC and length but another step count (a stale plan) is refused too.
     let mut stale = a.clone();
     stale.num_steps += 1;
-    let e = openx_sound::pipeline::run::read_unit(&build, &stale).unwrap_err();
+    let e = openx_sound::pipeline::run::read_unit(&build, &stale, false).unwrap_err();
     assert!(e.contains("(step count differs)"), "{e}");
+    // A plan read back from disk (not hashed here) is held to the full hash: a record whose
+    // CRC and length still match but whose planned sha256 does not is refused.
+    let mut forged = a.clone();
+    forged.source_sha256 = "00".repeat(32);
+    assert!(openx_sound::pipeline::run::read_unit(&build, &forged, false).is_ok());
+    let e = openx_sound::pipeline::run::read_unit(&build, &forged, true).unwrap_err();
+    assert!(e.contains("(sha256 differs)"), "{e}");
+}
+
+fn plan_json(p: &plan::Plan) -> serde_json::Value {
+    serde_json::to_value(p).unwrap()
+}
+
+#[test]
+fn a_cached_plan_is_the_plan_and_any_change_to_the_inputs_misses_it() {
+    use openx_sound::pipeline::cache;
+    let (tmp, copy) = util::copy_build(&util::sample_build());
+    let m = Manifest::load(&manifest_in(tmp.path(), &copy, SMALL_SHARDS)).unwrap();
+    let key = cache::key(&m).unwrap();
+    assert_eq!(
+        cache::key(&m).unwrap(),
+        key,
+        "the key is a function of the inputs"
+    );
+    let (fresh, to_save) = cache::plan(&m, 2, || {}).unwrap();
+    assert!(fresh.records_hashed);
+    assert_eq!(to_save.as_deref(), Some(key.as_str()), "nothing cached yet");
+    cache::save(&fresh, &key).unwrap();
+    let read = std::sync::atomic::AtomicUsize::new(0);
+    let on_record = || {
+        read.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    };
+    let (cached, to_save) = cache::plan(&m, 2, on_record).unwrap();
+    assert_eq!(read.into_inner(), 0, "a cached plan reads no record");
+    assert_eq!(to_save, None);
+    assert!(
+        !cached.records_hashed,
+        "so a build hashes each record again"
+    );
+    assert_eq!(plan_json(&cached), plan_json(&fresh));
+    assert_eq!(cached.hash(), fresh.hash());
+
+    // Damaged or edited cache files are misses, never errors or panics.
+    let at = m.output.join(cache::CACHE_FILE);
+    let good = std::fs::read(&at).unwrap();
+    for bad in [&b"not json"[..], &good[..good.len() / 2], b"{}"] {
+        std::fs::write(&at, bad).unwrap();
+        assert!(cache::load(&m, &key).is_none());
+        assert!(cache::plan(&m, 1, || {}).unwrap().0.records_hashed);
+    }
+    let mut edited: serde_json::Value = serde_json::from_slice(&good).unwrap();
+    edited["plan"]["units"][0]["seed"] = 7.into();
+    std::fs::write(&at, edited.to_string()).unwrap();
+    assert!(
+        cache::load(&m, &key).is_none(),
+        "plan hash no longer matches"
+    );
+    // A consistent hash over an inconsistent plan (shard ranges past the units) is refused by
+    // the plan's own check, before a build could index by it.
+    let mut broken = fresh.clone();
+    broken.shards[0].units.end = broken.units.len() + 5;
+    assert!(broken.check().is_err());
+    cache::save(&broken, &key).unwrap();
+    assert!(cache::load(&m, &key).is_none());
+    cache::save(&fresh, &key).unwrap();
+    assert!(cache::load(&m, &key).is_some());
+
+    // Another manifest is another key.
+    let other = Manifest::load(&manifest_in(tmp.path(), &copy, "")).unwrap();
+    let other_key = cache::key(&other).unwrap();
+    assert_ne!(other_key, key);
+    assert!(
+        cache::load(&other, &other_key).is_none(),
+        "the file holds the first one's plan"
+    );
+    // Rewriting a source file with the very same bytes and putting its mtime back still
+    // misses: the ctime moved.
+    std::thread::sleep(std::time::Duration::from_millis(20));
+    let shard = std::fs::read_dir(&copy)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.to_string_lossy().contains(".tfrecord"))
+        .unwrap();
+    let mtime = std::fs::metadata(&shard).unwrap().modified().unwrap();
+    std::fs::write(&shard, std::fs::read(&shard).unwrap()).unwrap();
+    std::fs::File::options()
+        .write(true)
+        .open(&shard)
+        .unwrap()
+        .set_modified(mtime)
+        .unwrap();
+    let key2 = cache::key(&m).unwrap();
+    assert_ne!(key2, key);
+    let (replanned, to_save) = cache::plan(&m, 2, || {}).unwrap();
+    assert!(replanned.records_hashed);
+    assert_eq!(to_save, Some(key2));
+    assert_eq!(
+        plan_json(&replanned),
+        plan_json(&fresh),
+        "same bytes, same plan"
+    );
+}
+
+#[test]
+fn a_build_from_a_cached_plan_skips_a_record_whose_hash_is_not_the_planned_one() {
+    use openx_sound::pipeline::cache;
+    let tmp = tempfile::tempdir().unwrap();
+    let m = Manifest::load(&manifest_in(tmp.path(), &util::sample_build(), "")).unwrap();
+    let key = cache::key(&m).unwrap();
+    let fresh = plan::plan(&m, 2, || {}).unwrap();
+    // A plan in the cache whose sha256 for episode 1 is not that record's (as after a change
+    // that kept the record's CRC32C and length).
+    let mut forged = fresh.clone();
+    forged.units[1].source_sha256 = "00".repeat(32);
+    cache::save(&forged, &key).unwrap();
+    let (p, _) = cache::plan(&m, 2, || {}).unwrap();
+    assert_eq!(
+        p.units[1].source_sha256,
+        "00".repeat(32),
+        "read from the cache"
+    );
+    let outcome = build::build(
+        &p,
+        Pack::embedded().unwrap(),
+        &BuildOptions {
+            jobs: 2,
+            worker: None,
+            provider: Provider::Cpu,
+        },
+        &(),
+    )
+    .unwrap();
+    assert_eq!(outcome.skipped.len(), 1, "{:?}", outcome.skipped);
+    assert_eq!(outcome.skipped[0].episode_index, 1);
+    assert!(
+        outcome.skipped[0].reason.contains("(sha256 differs)"),
+        "{}",
+        outcome.skipped[0].reason
+    );
+    assert_eq!(outcome.episodes_written, p.units.len() as u64 - 1);
 }
 
 #[test]

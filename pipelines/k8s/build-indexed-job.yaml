@@ -1,6 +1,8 @@
 # openx-sound as a Kubernetes Indexed Job: pod i builds worker share i of N into a shared
-# volume. Keep `completions`, `parallelism` and OXS_WORKERS equal. After it completes, run
-# the finalize Job below (kubectl apply -f ... ; kubectl wait --for=condition=complete job/openx-sound).
+# volume. Keep `completions`, `parallelism` and OXS_WORKERS equal. Before it, plan once
+# (`openx-sound build --manifest /data/subset.yaml --plan-only` in a one-off pod on the same
+# volume) so the pods read the cached plan instead of every source record each. After it
+# completes, run the finalize Job below (kubectl apply -f ... ; kubectl wait --for=condition=complete job/openx-sound).
 apiVersion: batch/v1
 kind: Job
 metadata:

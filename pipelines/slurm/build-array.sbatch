@@ -1,8 +1,12 @@
 #!/usr/bin/env bash
 # openx-sound on a Slurm cluster: one array task per worker, all writing into the same output
-# tree on a shared filesystem. Edit the #SBATCH lines and the variables, then
-#   jid=$(sbatch --parsable pipelines/slurm/build-array.sbatch)
+# tree on a shared filesystem. Edit the #SBATCH lines and the variables, then plan once (it
+# reads every source record; the tasks then read the cached plan instead of all the records
+# each), build, finalize:
+#   pid=$(sbatch --parsable --wrap "openx-sound build --manifest $MANIFEST --plan-only --quiet")
+#   jid=$(sbatch --parsable --dependency=afterok:$pid pipelines/slurm/build-array.sbatch)
 #   sbatch --dependency=afterok:$jid pipelines/slurm/finalize.sbatch
+# (Without the plan step every task plans for itself, with the same result.)
 # Keep the array dense (0-(N-1)). A task that failed can be resubmitted alone and keeps its
 # share: sbatch --array=5 --export=ALL,OXS_WORKERS=8 pipelines/slurm/build-array.sbatch
 #SBATCH --job-name=openx-sound

@@ -196,6 +196,12 @@ pub fn identity(plan: &Plan, pack: &Pack) -> BuildIdentity {
     }
 }
 
+/// Records in `plan`'s output folder that it holds this build (or checks that it does), as
+/// a build does before any work: then the plan can be cached there.
+pub fn claim(plan: &Plan, pack: &Pack) -> Result<()> {
+    claim_output(&plan.output, &identity(plan, pack))
+}
+
 /// Checks or records what `out` is a build of.
 fn claim_output(out: &Path, id: &BuildIdentity) -> Result<()> {
     std::fs::create_dir_all(out)
@@ -462,7 +468,7 @@ pub fn build(
             let unit = &plan.units[ui];
             let d = &plan.datasets[unit.dataset];
             let t0 = CpuTimer::start();
-            let ep = run::read_unit(&w.builds[unit.dataset], unit);
+            let ep = run::read_unit(&w.builds[unit.dataset], unit, !plan.records_hashed);
             w.read_s += t0.secs();
             let t1 = CpuTimer::start();
             let p = ep.and_then(|ep| {

@@ -7,7 +7,7 @@
 
 use std::path::PathBuf;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 use crate::error::{Error, Result};
@@ -18,7 +18,7 @@ use crate::source::tfds::{self, Build, RecordStream, Skip};
 use crate::time::Rate;
 
 /// One dataset of the plan.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct PlannedDataset {
     pub dir: PathBuf,
     /// Name used in outputs (manifest `name`, else dataset_info `name`).
@@ -37,7 +37,7 @@ pub struct PlannedDataset {
 }
 
 /// One episode to build.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct WorkUnit {
     /// Position in the plan; the episode's `episode_index` in the output (skipped episodes leave gaps).
     pub episode_index: u64,
@@ -68,7 +68,7 @@ pub struct WorkUnit {
 }
 
 /// One output shard: a steps file and an episodes file holding a run of consecutive units.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ShardPlan {
     /// Position among all shards of the build (datasets in manifest order).
     pub ordinal: usize,
@@ -79,7 +79,7 @@ pub struct ShardPlan {
     pub units: std::ops::Range<usize>,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Plan {
     pub manifest: PathBuf,
     pub manifest_sha256: String,
@@ -90,9 +90,60 @@ pub struct Plan {
     pub datasets: Vec<PlannedDataset>,
     pub units: Vec<WorkUnit>,
     pub shards: Vec<ShardPlan>,
+    /// Whether this process hashed every record while planning (a plan read back from the
+    /// plan cache did not, so a build hashes each record again when it reads it).
+    #[serde(skip)]
+    pub records_hashed: bool,
 }
 
 impl Plan {
+    /// The invariants a build indexes by, checked on a plan read back from disk so that a
+    /// damaged or edited file is refused instead of panicking: units numbered in order with
+    /// running step counts and exact track lengths, shards covering them in order, every
+    /// index in range.
+    pub fn check(&self) -> std::result::Result<(), String> {
+        let mut step = 0u64;
+        for (i, u) in self.units.iter().enumerate() {
+            let d = self.datasets.get(u.dataset).ok_or_else(|| {
+                format!(
+                    "unit {i} names dataset {} of {}",
+                    u.dataset,
+                    self.datasets.len()
+                )
+            })?;
+            if u.episode_index != i as u64 || u.first_step_index != step {
+                return Err(format!("unit {i} is out of order"));
+            }
+            if u.num_samples != d.control_hz.track_len(u.num_steps) {
+                return Err(format!(
+                    "unit {i} has a track length its step count does not give"
+                ));
+            }
+            step = step
+                .checked_add(u.num_steps)
+                .ok_or_else(|| format!("unit {i}: step count overflows"))?;
+        }
+        let mut next = 0usize;
+        for (k, s) in self.shards.iter().enumerate() {
+            let units = self
+                .units
+                .get(s.units.clone())
+                .filter(|u| s.ordinal == k && s.units.start == next && !u.is_empty())
+                .ok_or_else(|| format!("shard {k} does not follow the one before it"))?;
+            if units
+                .iter()
+                .any(|u| u.dataset != s.dataset || u.shard != s.index)
+            {
+                return Err(format!("shard {k} holds units of another shard"));
+            }
+            next = s.units.end;
+        }
+        if next != self.units.len() {
+            return Err("the shards do not cover every unit".into());
+        }
+        Ok(())
+    }
+
     /// sha256 over everything that determines the build's output, in canonical JSON.
     pub fn hash(&self) -> String {
         let key = serde_json::json!({
@@ -220,6 +271,7 @@ pub fn plan(manifest: &Manifest, jobs: usize, on_record: impl Fn() + Sync) -> Re
         datasets,
         units,
         shards,
+        records_hashed: true,
     })
 }
 

@@ -12,10 +12,12 @@ use crate::source::tfds::{self, Build};
 use crate::transform::synth::{Prepared, Synth};
 
 /// Reads and decodes the record a work unit points at, checking it is still the record
-/// that was planned (same CRC32C, length and step count).
+/// that was planned (same CRC32C, length and step count; with `rehash`, for a plan this
+/// process did not make, the same sha256 too).
 pub fn read_unit(
     build: &Build,
     unit: &WorkUnit,
+    rehash: bool,
 ) -> std::result::Result<crate::model::Episode, String> {
     let raw = tfds::read_record(
         build,
@@ -29,15 +31,23 @@ pub fn read_unit(
     let source = raw.source.to_string();
     let changed =
         |what: &str| format!("{source}: the source record changed since planning ({what} differs)");
-    // A record that changed has another CRC (or length) but for a 2^-32 chance; the full hash
-    // of every record was taken when planning, in this same process.
+    // A record that changed has another CRC (or length) but for a 2^-32 chance; a plan made
+    // in this process hashed every record already.
     let (Ok(sha256), true) = (
         planned,
         raw.crc == unit.source_crc32c && raw.data.len() as u64 == unit.record_bytes,
     ) else {
         return Err(changed("CRC32C or length"));
     };
-    let ep = tfds::decode_episode_hashed(&build.schema, raw, sha256).map_err(|e| e.to_string())?;
+    let ep = if rehash {
+        let ep = tfds::decode_episode(&build.schema, raw).map_err(|e| e.to_string())?;
+        if ep.sha256 != sha256 {
+            return Err(changed("sha256"));
+        }
+        ep
+    } else {
+        tfds::decode_episode_hashed(&build.schema, raw, sha256).map_err(|e| e.to_string())?
+    };
     if ep.num_steps as u64 != unit.num_steps {
         return Err(changed("step count"));
     }
@@ -71,7 +81,7 @@ pub fn synthesize(
         for unit in group {
             let d = &plan.datasets[unit.dataset];
             let build = &builds[unit.dataset];
-            let p = read_unit(build, unit).and_then(|ep| {
+            let p = read_unit(build, unit, !plan.records_hashed).and_then(|ep| {
                 Prepared::from_episode(&ep, &d.camera, d.control_hz, unit.seed, &synth.pack)
                     .map_err(|e| format!("{}: {e}", ep.source))
             });

@@ -80,7 +80,7 @@ const ENTRIES: &[Entry] = &[
 ];
 
 /// Where a control rate came from, for reports.
-#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum RateSource {
     /// Set in the manifest (line given) or on the command line.

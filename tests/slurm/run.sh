@@ -88,6 +88,10 @@ done
 "$bin" build --manifest "$work/single/subset.yaml" --quiet >/dev/null
 
 export OXS_BIN="$bin" MANIFEST="$work/array/subset.yaml"
+# Plan once, as a job, as the template's header says; the tasks read the cached plan.
+sbatch --wait --output="$work/log/plan.log" --wrap "$bin build --manifest $MANIFEST --plan-only --quiet" >/dev/null
+test -s "$work/array/out/.openx-sound/plan.json"
+plan_sha=$(sha256sum "$work/array/out/.openx-sound/plan.json")
 # First run: worker 1 is killed by the test hook before it writes anything.
 # (A condition, so the ERR trap does not report this expected failure.)
 if OXS_TEST_ABORT_WORKER=1 OXS_TEST_ABORT_AFTER=0 sbatch --wait --array=0-2 --cpus-per-task=1 \
@@ -107,6 +111,8 @@ sbatch --wait --array=1 --cpus-per-task=1 --export=ALL,OXS_WORKERS=3 \
 sbatch --wait --output="$work/log/finalize.log" "$repo/pipelines/slurm/finalize.sbatch" >/dev/null
 "$bin" validate "$work/array/out" >/dev/null
 # Reports hold each run's timings and memory: the rest must be byte-identical.
-diff -r -x reports -x report.json -x report.html "$work/single/out" "$work/array/out"
+# The plan cache names the manifest and source paths: not part of the dataset.
+diff -r -x reports -x report.json -x report.html -x .openx-sound "$work/single/out" "$work/array/out"
+[ "$(sha256sum "$work/array/out/.openx-sound/plan.json")" = "$plan_sha" ]
 test -s "$work/array/out/report.html"
-echo "slurm: 3-task array + failed-task rerun + finalize == one-process build: 1 passed, 0 failed"
+echo "slurm: plan job + 3-task array + failed-task rerun + finalize == one-process build: 1 passed, 0 failed"

@@ -1,0 +1,131 @@
+//! The plan cache: the plan a build made, kept in its output tree so that reruns, resumes,
+//! other workers and `--finalize` need not read every source record again.
+//!
+//! Planning reads and hashes every record of the selected splits. On a cluster every array
+//! task would do it again over the shared filesystem, and every resume too: at OXE scale,
+//! hours of reading per task. The cache is keyed by what planning is a function of, taken
+//! without reading a record: the manifest's bytes and path, the tool version, and per
+//! dataset the resolved build folder with each file's size, mtime, ctime and inode. Any
+//! write to a source file changes its ctime, which no tool can set back, so a changed source
+//! misses the cache and is planned afresh. A build from a cached plan hashes each record
+//! again as it reads it and skips, with a reason, any that differs from the plan.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use crate::manifest::Manifest;
+use crate::pipeline::plan::Plan;
+use crate::source::tfds;
+
+/// Where the cache lives, relative to the output folder.
+pub const CACHE_FILE: &str = ".openx-sound/plan.json";
+
+/// Bumped when the file's layout or what the key covers changes.
+const FORMAT: u32 = 1;
+
+/// The file: `P` is `Plan` when reading, `&Plan` when writing (no copy of a large plan).
+#[derive(Serialize, Deserialize)]
+struct CachedPlan<K, P> {
+    format: u32,
+    key: K,
+    plan_hash: String,
+    plan: P,
+}
+
+/// The cache key of `manifest`'s plan, or `None` when the inputs cannot be fingerprinted
+/// (a dataset folder that does not resolve: planning then reports it, with its line).
+pub fn key(manifest: &Manifest) -> Option<String> {
+    let mut datasets = Vec::new();
+    for spec in &manifest.datasets {
+        let dir = tfds::resolve_one(&spec.path).ok()?;
+        datasets.push(serde_json::json!({
+            "path": spec.path,
+            "dir": dir,
+            "canonical": std::fs::canonicalize(&dir).ok()?,
+            "files": files(&dir)?,
+        }));
+    }
+    let key = serde_json::json!({
+        "format": FORMAT,
+        "tool": env!("CARGO_PKG_VERSION"),
+        "manifest": manifest.path,
+        "manifest_sha256": manifest.sha256,
+        "datasets": datasets,
+    });
+    Some(hex::encode(Sha256::digest(key.to_string().as_bytes())))
+}
+
+/// Name, size, mtime, ctime and inode of every entry of a build folder, by name.
+#[cfg(unix)]
+fn files(dir: &Path) -> Option<Vec<serde_json::Value>> {
+    use std::os::unix::fs::MetadataExt as _;
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).ok()? {
+        let e = e.ok()?;
+        let m = e.metadata().ok()?;
+        out.push(serde_json::json!([
+            e.file_name().to_string_lossy(),
+            m.len(),
+            [m.mtime(), m.mtime_nsec()],
+            [m.ctime(), m.ctime_nsec()],
+            [m.dev(), m.ino()],
+        ]));
+    }
+    out.sort_by_key(|v| v[0].as_str().unwrap_or_default().to_string());
+    Some(out)
+}
+
+/// Without ctime there is no sound fingerprint: no cache.
+#[cfg(not(unix))]
+fn files(_dir: &Path) -> Option<Vec<serde_json::Value>> {
+    None
+}
+
+fn path(manifest: &Manifest) -> PathBuf {
+    manifest.output.join(CACHE_FILE)
+}
+
+/// The cached plan of `manifest` when the cache holds one for exactly these inputs. Anything
+/// else (no file, another key, a damaged or edited file) is a miss, never an error: the
+/// caller plans afresh.
+pub fn load(manifest: &Manifest, key: &str) -> Option<Plan> {
+    let bytes = std::fs::read(path(manifest)).ok()?;
+    let c: CachedPlan<String, Plan> = serde_json::from_slice(&bytes).ok()?;
+    let plan = c.plan;
+    (c.format == FORMAT && c.key == key && plan.hash() == c.plan_hash && plan.check().is_ok())
+        .then_some(plan)
+}
+
+/// Writes `plan` to the cache under `key` (atomically: concurrent workers writing the same
+/// plan leave one whole copy).
+pub fn save(plan: &Plan, key: &str) -> std::io::Result<()> {
+    let c = CachedPlan {
+        format: FORMAT,
+        key,
+        plan_hash: plan.hash(),
+        plan,
+    };
+    let bytes = serde_json::to_vec(&c).map_err(std::io::Error::other)?;
+    let dest = plan.output.join(CACHE_FILE);
+    if let Some(dir) = dest.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    crate::sink::atomic::write(&dest, &bytes)
+}
+
+/// The plan of `manifest` for a build: the cached one when the cache holds the plan of
+/// exactly these inputs, else planned afresh (reading every record). The key comes back
+/// with a fresh plan, for [`save`] once the build has claimed its output folder.
+pub fn plan(
+    manifest: &Manifest,
+    jobs: usize,
+    on_record: impl Fn() + Sync,
+) -> crate::Result<(Plan, Option<String>)> {
+    let key = key(manifest);
+    if let Some(plan) = key.as_deref().and_then(|k| load(manifest, k)) {
+        return Ok((plan, None));
+    }
+    Ok((crate::pipeline::plan::plan(manifest, jobs, on_record)?, key))
+}
