@@ -302,8 +302,54 @@ fn box_whole_factor(px: Pixels, spec: &VideoSpec, norm: &Normalize, out: &mut Ve
     let n = (fx * fy) as f32;
     let k: [f32; 3] = std::array::from_fn(|c| norm.scale[c] / n);
     let bias = norm.bias;
-    let w3 = w * 3;
     let (r, g, b) = append_planes(out, tw * th);
+    let planes = Planes { r, g, b, tw };
+    // The same integer sums whatever the vector width, so the same bytes on every CPU.
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        unsafe { box_blocks_avx2(data, w * 3, fx, fy, k, bias, planes) };
+        return true;
+    }
+    box_blocks(data, w * 3, fx, fy, k, bias, planes);
+    true
+}
+
+/// The output planes of one frame, `tw` values per row.
+struct Planes<'a> {
+    r: &'a mut [f32],
+    g: &'a mut [f32],
+    b: &'a mut [f32],
+    tw: usize,
+}
+
+/// [`box_blocks`] compiled for AVX2: column sums twice as wide (frame prep of 200 episodes
+/// of 256px frames: 3.2 -> 3.0 thread-s, with the decode).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn box_blocks_avx2(
+    data: &[u8],
+    w3: usize,
+    fx: usize,
+    fy: usize,
+    k: [f32; 3],
+    bias: [f32; 3],
+    planes: Planes,
+) {
+    box_blocks(data, w3, fx, fy, k, bias, planes)
+}
+
+/// The block means of [`box_whole_factor`], row of blocks by row of blocks.
+#[inline(always)]
+fn box_blocks(
+    data: &[u8],
+    w3: usize,
+    fx: usize,
+    fy: usize,
+    k: [f32; 3],
+    bias: [f32; 3],
+    Planes { r, g, b, tw }: Planes,
+) {
     let mut acc = vec![0u16; w3];
     let rows_out = r
         .chunks_exact_mut(tw)
@@ -330,7 +376,6 @@ fn box_whole_factor(px: Pixels, spec: &VideoSpec, norm: &Normalize, out: &mut Ve
             f => block_row(&acc, f, k, bias, out_row),
         }
     }
-    true
 }
 
 /// One output row of [`box_whole_factor`]: sums of `fx` packed RGB column sums per channel.
@@ -464,6 +509,31 @@ mod tests {
         assert_ne!(shrink(Filter::Bicubic), tri);
     }
 
+    fn bits(v: &[f32]) -> Vec<u32> {
+        v.iter().map(|x| x.to_bits()).collect()
+    }
+
+    /// [`box_whole_factor`] without the AVX2 dispatch.
+    fn portable_box(px: Pixels, spec: &VideoSpec) -> Vec<f32> {
+        let norm = Normalize::of(spec);
+        let [th, tw] = spec.size.map(|v| v as usize);
+        let (fx, fy) = (px.width / tw, px.height / th);
+        let n = (fx * fy) as f32;
+        let k: [f32; 3] = std::array::from_fn(|c| norm.scale[c] / n);
+        let mut out = Vec::new();
+        let (r, g, b) = append_planes(&mut out, tw * th);
+        box_blocks(
+            px.data,
+            px.width * 3,
+            fx,
+            fy,
+            k,
+            norm.bias,
+            Planes { r, g, b, tw },
+        );
+        out
+    }
+
     #[test]
     fn whole_factor_box_matches_the_general_resize_on_real_frames() {
         use crate::source::tfds::{self, Build, RecordStream};
@@ -530,6 +600,13 @@ mod tests {
                 };
                 let took = box_whole_factor(pixels, &spec, &norm, &mut fast);
                 assert_eq!(took, whole, "{dir} {view} {size:?}");
+                if took {
+                    assert_eq!(
+                        bits(&fast),
+                        bits(&portable_box(pixels, &spec)),
+                        "{dir} {view}"
+                    );
+                }
                 resize_convolution(pixels, &spec, &norm, &mut general).unwrap();
                 if !took {
                     assert!(fast.is_empty());
