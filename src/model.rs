@@ -134,8 +134,8 @@ pub enum Values {
     U64(Vec<u64>),
     F32(Vec<f32>),
     F64(Vec<f64>),
-    /// One entry per element: encoded images, text, string tensors.
-    Bytes(Vec<Vec<u8>>),
+    /// One entry per element: encoded images, text, string tensors (slices of the record).
+    Bytes(Vec<bytes::Bytes>),
 }
 
 impl Values {
@@ -245,7 +245,7 @@ impl Column {
 
     pub fn bytes_step(&self, t: usize) -> Option<&[u8]> {
         match &self.values {
-            Values::Bytes(v) => v.get(self.range(t)?.start).map(|b| b.as_slice()),
+            Values::Bytes(v) => v.get(self.range(t)?.start).map(|b| b.as_ref()),
             _ => None,
         }
     }

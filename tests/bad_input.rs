@@ -209,7 +209,8 @@ fn inconsistent_step_lengths_name_both_keys() {
         records.push(rec.data);
     }
     // Drop the last step of `steps/action` in record 0 only.
-    let mut m: BTreeMap<String, example::Feature> = example::parse(&records[0]).unwrap();
+    let mut m: BTreeMap<String, example::Feature> =
+        example::parse(records[0].clone().into()).unwrap();
     if let Some(example::Kind::FloatList(f)) = &mut m.get_mut("steps/action").unwrap().kind {
         f.value.truncate(f.value.len() - 7);
     }

@@ -42,8 +42,9 @@ pub enum Kind {
 
 #[derive(Clone, PartialEq, Message)]
 pub struct BytesList {
-    #[prost(bytes = "vec", repeated, tag = "1")]
-    pub value: Vec<Vec<u8>>,
+    /// Slices of the record's buffer when decoded from `bytes::Bytes`: frames are not copied.
+    #[prost(bytes = "bytes", repeated, tag = "1")]
+    pub value: Vec<bytes::Bytes>,
 }
 
 #[derive(Clone, PartialEq, Message)]
@@ -61,7 +62,9 @@ pub struct Int64List {
 impl Feature {
     pub fn bytes(v: Vec<Vec<u8>>) -> Feature {
         Feature {
-            kind: Some(Kind::BytesList(BytesList { value: v })),
+            kind: Some(Kind::BytesList(BytesList {
+                value: v.into_iter().map(bytes::Bytes::from).collect(),
+            })),
         }
     }
     pub fn floats(v: Vec<f32>) -> Feature {
@@ -85,8 +88,8 @@ fn kind_name(k: &Option<Kind>) -> &'static str {
     }
 }
 
-/// Parses a serialized Example into its feature map.
-pub fn parse(data: &[u8]) -> Result<BTreeMap<String, Feature>, EpisodeErrorKind> {
+/// Parses a serialized Example into its feature map; byte-list values share `data`'s buffer.
+pub fn parse(data: bytes::Bytes) -> Result<BTreeMap<String, Feature>, EpisodeErrorKind> {
     let ex = Example::decode(data).map_err(|e| EpisodeErrorKind::Proto(e.to_string()))?;
     Ok(ex.features.map(|f| f.feature).unwrap_or_default())
 }
@@ -203,7 +206,7 @@ pub fn decode_leaf(leaf: &Leaf, feature: Feature) -> Result<Column, EpisodeError
 
 /// `encoding: bytes|zlib`: each list entry is one element's `ndarray.tobytes()` (little-endian,
 /// C order), optionally zlib-compressed. Decoded to the declared dtype exactly.
-fn decode_encoded(leaf: &Leaf, list: Vec<Vec<u8>>) -> Result<Column, EpisodeErrorKind> {
+fn decode_encoded(leaf: &Leaf, list: Vec<bytes::Bytes>) -> Result<Column, EpisodeErrorKind> {
     let key = &leaf.key;
     let size = leaf
         .dtype
@@ -218,7 +221,7 @@ fn decode_encoded(leaf: &Leaf, list: Vec<Vec<u8>>) -> Result<Column, EpisodeErro
     for (step, entry) in list.iter().enumerate() {
         let raw: std::borrow::Cow<[u8]> = if leaf.encoding == Encoding::Zlib {
             let mut out = Vec::new();
-            flate2::read::ZlibDecoder::new(entry.as_slice())
+            flate2::read::ZlibDecoder::new(entry.as_ref())
                 // Bound the inflated size so a zlib bomb cannot exhaust memory.
                 .take(1 << 31)
                 .read_to_end(&mut out)
@@ -229,7 +232,7 @@ fn decode_encoded(leaf: &Leaf, list: Vec<Vec<u8>>) -> Result<Column, EpisodeErro
                 })?;
             out.into()
         } else {
-            entry.as_slice().into()
+            entry.as_ref().into()
         };
         if raw.len() % size != 0 {
             return Err(EpisodeErrorKind::BadEncoded {
@@ -370,8 +373,8 @@ mod tests {
         m.insert("a".to_string(), Feature::bytes(vec![b"x".to_vec()]));
         let bytes = serialize(m.clone());
         assert_eq!(bytes, serialize(m.clone()));
-        assert_eq!(parse(&bytes).unwrap(), m);
-        assert!(parse(&[0xff, 0xff, 0xff]).is_err());
+        assert_eq!(parse(bytes.clone().into()).unwrap(), m);
+        assert!(parse(bytes::Bytes::from_static(&[0xff, 0xff, 0xff])).is_err());
     }
 
     #[test]
@@ -394,7 +397,7 @@ mod tests {
         features.extend_from_slice(&entry);
         let mut example = vec![0x0a, features.len() as u8];
         example.extend_from_slice(&features);
-        let m = parse(&example).unwrap();
+        let m = parse(example.clone().into()).unwrap();
         assert_eq!(m["k"], Feature::floats(vec![1.5, 2.5]));
     }
 }

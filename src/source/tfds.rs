@@ -618,8 +618,8 @@ pub fn decode_episode_hashed(
             file: file.clone(),
         })
     };
-    let mut map = example::parse(&data).map_err(|k| fail(k, None))?;
-    drop(data);
+    // Byte lists (frames) become slices of the record: it stays in memory while they do.
+    let mut map = example::parse(bytes::Bytes::from(data)).map_err(|k| fail(k, None))?;
     let identity = identity_of(&map);
     let steps_prefix = schema.steps_prefix.clone().unwrap_or_default();
     let mut steps: Vec<Column> = Vec::new();
