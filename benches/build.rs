@@ -15,33 +15,38 @@ use openx_sound::transform::frames;
 
 const REPS: usize = 3;
 
-fn build(bin: &str, dir: &Path, data: &Path, jobs: usize) -> serde_json::Value {
-    let out = dir.join(format!("out-j{jobs}"));
+/// Writes `dir/subset-{tag}.yaml` over `data` with output `out-{tag}` (removed first).
+fn manifest(dir: &Path, data: &Path, tag: &str) -> (std::path::PathBuf, std::path::PathBuf) {
+    let out = dir.join(format!("out-{tag}"));
     std::fs::remove_dir_all(&out).ok();
-    let m = dir.join(format!("subset-j{jobs}.yaml"));
+    let m = dir.join(format!("subset-{tag}.yaml"));
     std::fs::write(
         &m,
         format!(
-            "version: 1\noutput: out-j{jobs}\ndatasets:\n  - path: {}\n    control_hz: 10\n",
+            "version: 1\noutput: out-{tag}\ndatasets:\n  - path: {}\n    control_hz: 10\n",
             data.display()
         ),
     )
     .expect("manifest");
+    (m, out)
+}
+
+/// Runs `openx-sound build --manifest m --quiet ARGS` as a fresh process; its wall seconds.
+fn run_build(bin: &str, m: &Path, args: &[&str]) -> f64 {
     let t = Instant::now();
     let status = std::process::Command::new(bin)
-        .args([
-            "build",
-            "--manifest",
-            m.to_str().expect("utf-8"),
-            "--jobs",
-            &jobs.to_string(),
-            "--quiet",
-        ])
+        .args(["build", "--manifest", m.to_str().expect("utf-8"), "--quiet"])
+        .args(args)
         .stdout(std::process::Stdio::null())
         .status()
         .expect("run");
-    assert!(status.success(), "build failed");
-    let wall = t.elapsed().as_secs_f64();
+    assert!(status.success(), "build {args:?} failed");
+    t.elapsed().as_secs_f64()
+}
+
+fn build(bin: &str, dir: &Path, data: &Path, jobs: usize) -> serde_json::Value {
+    let (m, out) = manifest(dir, data, &format!("j{jobs}"));
+    let wall = run_build(bin, &m, &["--jobs", &jobs.to_string()]);
     let report: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("report.json")).expect("report"))
             .expect("json");
@@ -53,35 +58,9 @@ fn build(bin: &str, dir: &Path, data: &Path, jobs: usize) -> serde_json::Value {
 /// Wall seconds of `build --plan-only` from an empty output folder (reads every record) and
 /// again (reads the plan cache), each a fresh process.
 fn plan_fresh_and_cached(bin: &str, dir: &Path, data: &Path) -> (f64, f64) {
-    let out = dir.join("out-plan");
-    std::fs::remove_dir_all(&out).ok();
-    let m = dir.join("subset-plan.yaml");
-    std::fs::write(
-        &m,
-        format!(
-            "version: 1\noutput: out-plan\ndatasets:\n  - path: {}\n    control_hz: 10\n",
-            data.display()
-        ),
-    )
-    .expect("manifest");
-    let once = || {
-        let t = Instant::now();
-        let status = std::process::Command::new(bin)
-            .args([
-                "build",
-                "--manifest",
-                m.to_str().expect("utf-8"),
-                "--plan-only",
-                "--quiet",
-            ])
-            .stdout(std::process::Stdio::null())
-            .status()
-            .expect("run");
-        assert!(status.success(), "plan failed");
-        t.elapsed().as_secs_f64()
-    };
-    let fresh = once();
-    let cached = once();
+    let (m, out) = manifest(dir, data, "plan");
+    let fresh = run_build(bin, &m, &["--plan-only"]);
+    let cached = run_build(bin, &m, &["--plan-only"]);
     std::fs::remove_dir_all(&out).ok();
     (fresh, cached)
 }

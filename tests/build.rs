@@ -29,9 +29,17 @@ fn build_with(
     worker: Option<(usize, usize)>,
 ) -> openx_sound::Result<build::BuildOutcome> {
     let m = Manifest::load(manifest).unwrap();
-    let p = plan::plan(&m, 2, || {}).unwrap();
+    build_plan(&plan::plan(&m, 2, || {}).unwrap(), jobs, worker)
+}
+
+/// Builds `p` with the embedded pack on the CPU.
+fn build_plan(
+    p: &plan::Plan,
+    jobs: usize,
+    worker: Option<(usize, usize)>,
+) -> openx_sound::Result<build::BuildOutcome> {
     build::build(
-        &p,
+        p,
         Pack::embedded().unwrap(),
         &BuildOptions {
             jobs,
@@ -353,17 +361,7 @@ fn corrupt_episode_is_skipped_and_reported_the_rest_lands() {
     let mut bytes = std::fs::read(&shard).unwrap();
     bytes[(unit.offset + 12 + 500) as usize] ^= 0x55;
     std::fs::write(&shard, bytes).unwrap();
-    let outcome = build::build(
-        &p,
-        Pack::embedded().unwrap(),
-        &BuildOptions {
-            jobs: 2,
-            worker: None,
-            provider: Provider::Cpu,
-        },
-        &(),
-    )
-    .unwrap();
+    let outcome = build_plan(&p, 2, None).unwrap();
     assert_eq!(outcome.episodes_written, 5);
     assert_eq!(outcome.skipped.len(), 1);
     assert!(
@@ -935,17 +933,7 @@ fn a_build_from_a_cached_plan_skips_a_record_whose_hash_is_not_the_planned_one()
         "00".repeat(32),
         "read from the cache"
     );
-    let outcome = build::build(
-        &p,
-        Pack::embedded().unwrap(),
-        &BuildOptions {
-            jobs: 2,
-            worker: None,
-            provider: Provider::Cpu,
-        },
-        &(),
-    )
-    .unwrap();
+    let outcome = build_plan(&p, 2, None).unwrap();
     assert_eq!(outcome.skipped.len(), 1, "{:?}", outcome.skipped);
     assert_eq!(outcome.skipped[0].episode_index, 1);
     assert!(

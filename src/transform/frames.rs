@@ -303,15 +303,23 @@ fn box_whole_factor(px: Pixels, spec: &VideoSpec, norm: &Normalize, out: &mut Ve
     let k: [f32; 3] = std::array::from_fn(|c| norm.scale[c] / n);
     let bias = norm.bias;
     let (r, g, b) = append_planes(out, tw * th);
-    let planes = Planes { r, g, b, tw };
+    let job = BoxJob {
+        data,
+        w3: w * 3,
+        fx,
+        fy,
+        k,
+        bias,
+        planes: Planes { r, g, b, tw },
+    };
     // The same integer sums whatever the vector width, so the same bytes on every CPU.
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has AVX2 (checked just above).
-        unsafe { box_blocks_avx2(data, w * 3, fx, fy, k, bias, planes) };
+        unsafe { box_blocks_avx2(job) };
         return true;
     }
-    box_blocks(data, w * 3, fx, fy, k, bias, planes);
+    box_blocks(job);
     true
 }
 
@@ -323,33 +331,38 @@ struct Planes<'a> {
     tw: usize,
 }
 
+/// One frame's block means: packed RGB rows of `w3` bytes, `fx` x `fy` blocks, the
+/// normalization folded into `k` (per block sum) and `bias`.
+struct BoxJob<'a> {
+    data: &'a [u8],
+    w3: usize,
+    fx: usize,
+    fy: usize,
+    k: [f32; 3],
+    bias: [f32; 3],
+    planes: Planes<'a>,
+}
+
 /// [`box_blocks`] compiled for AVX2: column sums twice as wide (frame prep of 200 episodes
 /// of 256px frames: 3.2 -> 3.0 thread-s, with the decode).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn box_blocks_avx2(
-    data: &[u8],
-    w3: usize,
-    fx: usize,
-    fy: usize,
-    k: [f32; 3],
-    bias: [f32; 3],
-    planes: Planes,
-) {
-    box_blocks(data, w3, fx, fy, k, bias, planes)
+fn box_blocks_avx2(job: BoxJob) {
+    box_blocks(job)
 }
 
 /// The block means of [`box_whole_factor`], row of blocks by row of blocks.
 #[inline(always)]
-fn box_blocks(
-    data: &[u8],
-    w3: usize,
-    fx: usize,
-    fy: usize,
-    k: [f32; 3],
-    bias: [f32; 3],
-    Planes { r, g, b, tw }: Planes,
-) {
+fn box_blocks(job: BoxJob) {
+    let BoxJob {
+        data,
+        w3,
+        fx,
+        fy,
+        k,
+        bias,
+        planes: Planes { r, g, b, tw },
+    } = job;
     let mut acc = vec![0u16; w3];
     let rows_out = r
         .chunks_exact_mut(tw)
@@ -522,15 +535,15 @@ mod tests {
         let k: [f32; 3] = std::array::from_fn(|c| norm.scale[c] / n);
         let mut out = Vec::new();
         let (r, g, b) = append_planes(&mut out, tw * th);
-        box_blocks(
-            px.data,
-            px.width * 3,
+        box_blocks(BoxJob {
+            data: px.data,
+            w3: px.width * 3,
             fx,
             fy,
             k,
-            norm.bias,
-            Planes { r, g, b, tw },
-        );
+            bias: norm.bias,
+            planes: Planes { r, g, b, tw },
+        });
         out
     }
 
