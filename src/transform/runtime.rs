@@ -197,6 +197,13 @@ pub fn open_session(
     builder = builder
         .with_deterministic_compute(true)
         .map_err(|e| fail(e.to_string()))?;
+    // Memory patterns allocate one block per run for the intermediate tensors, beside the
+    // arena. Without them peak RSS of a 200-episode build is 129 MB instead of 144 (203
+    // instead of 234 with --jobs 2), at the same speed and with the same bytes.
+    builder = builder
+        .with_memory_pattern(false)
+        .map_err(|e| fail(e.to_string()))?;
+
     let session = builder
         .commit_from_memory(bytes)
         .map_err(|e| fail(e.to_string()))?;
