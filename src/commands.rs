@@ -163,6 +163,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 })
             });
             let bar = Progress::new("planning", None, cli.quiet);
+            let planning_started = std::time::Instant::now();
             // A dry run shows what the sources hold now: always planned from the records.
             let (p, fresh_key) = if dry_run {
                 (plan::plan(&m, jobs, || bar.inc())?, None)
@@ -170,6 +171,8 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 cache::plan(&m, jobs, || bar.inc())?
             };
             bar.finish();
+            let planning_s = planning_started.elapsed().as_secs_f64();
+            let cached = !p.records_hashed;
             if let Some(w) = warm {
                 let _ = w.join();
             }
@@ -229,6 +232,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 jobs,
                 worker: share,
                 provider,
+                planning: (planning_s, cached),
             };
             let outcome = build::build(&p, pack, &opts, &progress)?;
             progress.finish();

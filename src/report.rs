@@ -39,6 +39,11 @@ pub struct RunFigures {
     pub user_s: f64,
     #[serde(default)]
     pub sys_s: f64,
+    /// Wall seconds of planning before the run (reading every record, or the plan cache).
+    #[serde(default)]
+    pub planning_s: f64,
+    #[serde(default)]
+    pub plan_from_cache: bool,
     pub peak_rss_mb: f64,
     pub provider: String,
     pub runtime_library: String,
@@ -538,9 +543,14 @@ pub fn write(out: &Path) -> Result<Report> {
     h.push_str("</div>");
     sync_section(&mut h, &report.sync_check, &audio);
     if !report.runs.is_empty() {
-        h.push_str("<h2>Runs</h2><table><tr><th>worker</th><th>jobs</th><th>episodes</th><th>wall s</th><th>episodes/s</th><th>audio-s/s</th><th>peak RSS MB</th></tr>");
+        h.push_str("<h2>Runs</h2><table><tr><th>worker</th><th>jobs</th><th>planning s</th><th>episodes</th><th>wall s</th><th>episodes/s</th><th>audio-s/s</th><th>peak RSS MB</th></tr>");
         for r in &report.runs {
-            let _ = write!(h, "<tr><td>{}/{}</td><td>{}</td><td>{}</td><td>{:.2}</td><td>{:.2}</td><td>{:.1}</td><td>{:.0}</td></tr>", r.worker, r.workers, r.jobs, r.episodes, r.wall_s, r.episodes as f64 / r.wall_s.max(1e-9), r.audio_seconds / r.wall_s.max(1e-9), r.peak_rss_mb);
+            let from = if r.plan_from_cache {
+                "plan cache"
+            } else {
+                "records"
+            };
+            let _ = write!(h, "<tr><td>{}/{}</td><td>{}</td><td>{:.2} ({from})</td><td>{}</td><td>{:.2}</td><td>{:.2}</td><td>{:.1}</td><td>{:.0}</td></tr>", r.worker, r.workers, r.jobs, r.planning_s, r.episodes, r.wall_s, r.episodes as f64 / r.wall_s.max(1e-9), r.audio_seconds / r.wall_s.max(1e-9), r.peak_rss_mb);
         }
         h.push_str("</table><div class=\"plots\">");
         let sum = |f: fn(&RunFigures) -> f64| report.runs.iter().map(f).sum::<f64>();

@@ -45,6 +45,7 @@ fn build_plan(
             jobs,
             worker,
             provider: Provider::Cpu,
+            planning: (0.0, false),
         },
         &(),
     )
@@ -779,9 +780,23 @@ fn workers_started_after_plan_only_build_from_the_cached_plan_what_one_process_b
         saved,
         "workers only read the cache"
     );
+    for w in [0, 1] {
+        let at = b
+            .path()
+            .join("out")
+            .join(openx_sound::report::run_figures_path(w));
+        let run: serde_json::Value = serde_json::from_slice(&std::fs::read(at).unwrap()).unwrap();
+        assert_eq!(run["plan_from_cache"], true, "worker {w}");
+        assert!(run["planning_s"].as_f64().unwrap() > 0.0);
+    }
     let (code, _, err) = util::run(&["build", "--manifest", mb, "--finalize", "-q"]);
     assert_eq!(code, 0, "{err}");
     assert_same_tree(&a.path().join("out"), &b.path().join("out"));
+    let page = std::fs::read_to_string(b.path().join("out/report.html")).unwrap();
+    assert!(
+        page.contains("(plan cache)"),
+        "the runs table says where the plan came from"
+    );
 }
 
 #[test]
@@ -992,6 +1007,7 @@ fn progress_counts_this_workers_share_and_starts_resumed_builds_at_what_was_kept
             jobs: 2,
             worker,
             provider: Provider::Cpu,
+            planning: (0.0, false),
         };
         build::build(&p, Pack::embedded().unwrap(), &opts, &rec).unwrap();
         let begun = rec.begun.into_inner().unwrap();

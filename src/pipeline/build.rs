@@ -36,6 +36,9 @@ pub struct BuildOptions {
     /// `(worker, workers)`: build only this worker's share and do not finalize.
     pub worker: Option<(usize, usize)>,
     pub provider: Provider,
+    /// How the plan was made, for the run's figures: wall seconds, and whether it was read
+    /// from the plan cache instead of the records.
+    pub planning: (f64, bool),
 }
 
 /// Which share of a multi-machine build this process runs: explicit flags win, then Slurm job
@@ -697,6 +700,8 @@ pub fn build(
         write_s: times.write_s,
         user_s: cpu.0,
         sys_s: cpu.1,
+        planning_s: opts.planning.0,
+        plan_from_cache: opts.planning.1,
         peak_rss_mb: crate::report::peak_rss_mb(),
         provider: format!("{:?}", opts.provider).to_lowercase(),
         runtime_library: runtime
