@@ -198,9 +198,13 @@ impl<R: Read + Seek> RecordReader<R> {
                 resync_to: None,
             }));
         }
-        // Safe to allocate: the length passed its CRC, the bound, and fits in the file.
-        let mut data = vec![0u8; len as usize];
-        self.inner.read_exact(&mut data)?;
+        // Safe to allocate: the length passed its CRC, the bound, and fits in the file. Read
+        // into spare capacity: zeroing it first was 3% of planning.
+        let mut data = Vec::with_capacity(len as usize);
+        (&mut self.inner).take(len).read_to_end(&mut data)?;
+        if data.len() as u64 != len {
+            return Err(io::ErrorKind::UnexpectedEof.into());
+        }
         let mut footer = [0u8; FOOTER_LEN as usize];
         self.inner.read_exact(&mut footer)?;
         self.pos = offset + HEADER_LEN + len + FOOTER_LEN;
