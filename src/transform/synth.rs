@@ -249,7 +249,7 @@ impl WindowLayout {
     pub fn assemble(&self, windows: &[Vec<f32>], total: usize) -> Vec<f32> {
         // Zeros written, not calloc'd: calloc leaves fresh pages unwritten, and the first `+=`
         // on one then maps the shared zero page and faults again to copy it, a TLB flush sent
-        // to the other workers' cores each time (800 per 200 episodes at --jobs 2).
+        // to the other workers' cores each time (at --jobs 2, 2900 more per 2000 episodes).
         let mut out = Vec::with_capacity(total);
         out.resize(total, 0f32);
         let fade = self.overlap_samples / 2;
