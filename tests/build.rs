@@ -886,9 +886,20 @@ fn a_cached_plan_is_the_plan_and_any_change_to_the_inputs_misses_it() {
     );
     // A consistent hash over an inconsistent plan (shard ranges past the units) is refused by
     // the plan's own check, before a build could index by it.
+    assert!(fresh.check().is_ok());
     let mut broken = fresh.clone();
     broken.shards[0].units.end = broken.units.len() + 5;
     assert!(broken.check().is_err());
+    assert!(fresh.shards.len() > 1, "want several shards");
+    let mut twice = fresh.clone();
+    twice.shards[1].index = 0;
+    for u in &mut twice.units[twice.shards[1].units.clone()] {
+        u.shard = 0;
+    }
+    assert!(
+        twice.check().unwrap_err().contains("index 0"),
+        "two shards, one file name"
+    );
     cache::save(&broken, &key).unwrap();
     assert!(cache::load(&m, &key).is_none());
     cache::save(&fresh, &key).unwrap();

@@ -124,6 +124,9 @@ impl Plan {
                 .ok_or_else(|| format!("unit {i}: step count overflows"))?;
         }
         let mut next = 0usize;
+        // Shards of a dataset are numbered 0, 1, ... in order: two with one index would
+        // write the same files.
+        let mut per_dataset = vec![0usize; self.datasets.len()];
         for (k, s) in self.shards.iter().enumerate() {
             let units = self
                 .units
@@ -136,6 +139,15 @@ impl Plan {
             {
                 return Err(format!("shard {k} holds units of another shard"));
             }
+            // In range: its units' dataset was checked above.
+            let count = &mut per_dataset[s.dataset];
+            if s.index != *count {
+                return Err(format!(
+                    "shard {k} has index {} of its dataset, not {count}",
+                    s.index
+                ));
+            }
+            *count += 1;
             next = s.units.end;
         }
         if next != self.units.len() {
