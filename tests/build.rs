@@ -153,6 +153,13 @@ fn killed_builds_resume_to_the_same_bytes() {
         assert_eq!(code, 0, "{err}");
         assert!(out.contains("dataset.json written"), "{out}");
         assert_same_tree(&reference.path().join("out"), &tmp.path().join("out"));
+        // The killed run had cached its plan before any work: the resume read no record to plan.
+        let at = tmp
+            .path()
+            .join("out")
+            .join(openx_sound::report::run_figures_path(0));
+        let run: serde_json::Value = serde_json::from_slice(&std::fs::read(at).unwrap()).unwrap();
+        assert_eq!(run["plan_from_cache"], true, "kill after {kill_after}");
     }
 }
 
