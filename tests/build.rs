@@ -909,8 +909,26 @@ fn a_cached_plan_is_the_plan_and_any_change_to_the_inputs_misses_it() {
     );
     cache::save(&broken, &key).unwrap();
     assert!(cache::load(&m, &key).is_none());
+    // A temp file a killed save left behind is removed by the next save once it is old; a
+    // young one may be another worker's save in progress and stays.
+    let dir = at.parent().unwrap();
+    let (old, young) = (
+        dir.join(".plan.json.111-aa.partial"),
+        dir.join(".plan.json.222-bb.partial"),
+    );
+    for p in [&old, &young] {
+        std::fs::write(p, b"{").unwrap();
+    }
+    let hour_ago = std::time::SystemTime::now() - std::time::Duration::from_secs(3600);
+    std::fs::File::options()
+        .write(true)
+        .open(&old)
+        .unwrap()
+        .set_modified(hour_ago)
+        .unwrap();
     cache::save(&fresh, &key).unwrap();
     assert!(cache::load(&m, &key).is_some());
+    assert!(!old.exists() && young.exists());
 
     // Another manifest is another key.
     let other = Manifest::load(&manifest_in(tmp.path(), &copy, "")).unwrap();

@@ -111,8 +111,36 @@ pub fn save(plan: &Plan, key: &str) -> std::io::Result<()> {
     let dest = plan.output.join(CACHE_FILE);
     if let Some(dir) = dest.parent() {
         std::fs::create_dir_all(dir)?;
+        remove_stale_partials(dir, &dest);
     }
     crate::sink::atomic::write(&dest, &bytes)
+}
+
+/// A save takes well under a second; a temp file of the cache this old was left by a killed
+/// process. Younger ones may be another worker's save in progress, so they stay.
+const STALE_PARTIAL: std::time::Duration = std::time::Duration::from_secs(600);
+
+/// Removes temp files of `dest` that killed saves left behind (best effort: a failure only
+/// leaves clutter).
+fn remove_stale_partials(dir: &Path, dest: &Path) {
+    let Some(name) = dest.file_name().map(|n| n.to_string_lossy().into_owned()) else {
+        return;
+    };
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    let now = std::time::SystemTime::now();
+    for e in entries.filter_map(|e| e.ok()) {
+        let stale = e
+            .metadata()
+            .and_then(|m| m.modified())
+            .ok()
+            .and_then(|t| now.duration_since(t).ok())
+            .is_some_and(|age| age > STALE_PARTIAL);
+        if stale && crate::sink::atomic::is_partial_of(&e.file_name().to_string_lossy(), &name) {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
 }
 
 /// The plan of `manifest` for a build: the cached one when the cache holds the plan of
