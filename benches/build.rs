@@ -5,7 +5,8 @@
 //! Each build runs as a fresh `openx-sound build` process, so its peak RSS is its own; each
 //! configuration runs `REPS` times (jobs 1 and 2 alternating) and the run with the median
 //! wall time is shown.
-//! `cargo bench --bench build` (`OXS_BENCH_SIDE=256` for the 256x256 set alone)
+//! `cargo bench --bench build` (`OXS_BENCH_SIDE=256` for the 256x256 set alone,
+//! `OXS_BENCH_LARGE=1` to add a 2000-episode build for the next 10x step of peak RSS)
 
 use std::path::Path;
 use std::time::Instant;
@@ -206,6 +207,21 @@ fn main() {
             b.1,
             (b.1 / a.1 - 1.0) * 100.0
         );
+        // OXS_BENCH_LARGE=1: one more 10x step, 2000 episodes (7 shards; about 2 minutes).
+        if std::env::var_os("OXS_BENCH_LARGE").is_some() {
+            let d = tmp.join("synthetic-2000-128");
+            openx_sound::sample::write_synthetic_sized(&d, 2000, 128).expect("synthetic");
+            let work = tmp.join("large");
+            std::fs::create_dir_all(&work).expect("work");
+            let r = build(bin, &work, &d.join("oxs_tabletop/1.0.0"), 1);
+            let rss = r["peak_rss_mb"].as_f64().unwrap_or(0.0);
+            println!(
+                "peak RSS 200 -> 2000 episodes (jobs 1): {:.0} -> {rss:.0} MB ({:+.1}%), {:.1} episodes/s",
+                b.1,
+                (rss / b.1 - 1.0) * 100.0,
+                r["episodes"].as_f64().unwrap_or(0.0) / r["process_wall_s"].as_f64().unwrap_or(1.0)
+            );
+        }
     }
     std::fs::remove_dir_all(&tmp).ok();
 }
