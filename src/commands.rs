@@ -195,11 +195,10 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             if plan_only {
                 writeln!(
                     out,
-                    "{}: plan of {} episodes in {} shard{} {} {}",
+                    "{}: plan of {} in {} {} {}",
                     p.output.display(),
-                    p.units.len(),
-                    p.shards.len(),
-                    if p.shards.len() == 1 { "" } else { "s" },
+                    counted(p.units.len() as u64, "episode"),
+                    counted(p.shards.len() as u64, "shard"),
                     if fresh_key.is_some() {
                         "saved to"
                     } else {
@@ -244,11 +243,11 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             }
             writeln!(
                 out,
-                "{}: {} shards built, {} kept, {} episodes written, {} skipped{}",
+                "{}: {} built, {} kept, {} written, {} skipped{}",
                 outcome.output.display(),
-                outcome.shards_built,
+                counted(outcome.shards_built as u64, "shard"),
                 outcome.shards_kept,
-                outcome.episodes_written,
+                counted(outcome.episodes_written, "episode"),
                 outcome.skipped.len(),
                 if outcome.finalized {
                     ", dataset.json written"
@@ -377,4 +376,9 @@ fn print_json_or_text<T: serde::Serialize>(
         write!(out, "{}", text())?;
     }
     Ok(())
+}
+
+/// "1 shard", "7 shards".
+fn counted(n: u64, what: &str) -> String {
+    format!("{n} {what}{}", if n == 1 { "" } else { "s" })
 }
