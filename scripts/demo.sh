@@ -8,6 +8,8 @@ cargo build --release --locked
 bin=target/release/openx-sound
 "$bin" inspect sample --control-hz 10
 "$bin" build --manifest manifests/demo.yaml --dry-run
+# The demo builds from scratch: a tree left by an earlier openx-sound would be refused, not mixed.
+rm -rf out/demo out/demo-wav
 "$bin" build --manifest manifests/demo.yaml --jobs 2
 "$bin" validate out/demo
 "$bin" synth --manifest manifests/demo.yaml --wav-dir out/demo-wav --quiet
