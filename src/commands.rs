@@ -187,9 +187,9 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             if !finalize {
                 build::claim(&p, &pack)?;
                 if let Some(key) = &fresh_key {
-                    let at = p.output.join(cache::CACHE_FILE);
-                    cache::save(&p, key)
-                        .map_err(|e| Error::io(e, "cannot write the plan cache", &at))?;
+                    cache::save(&p, key).map_err(|e| {
+                        Error::io(e, "cannot write the plan cache", cache::path(&p.output))
+                    })?;
                 }
             }
             if plan_only {

@@ -1011,6 +1011,13 @@ fn the_plan_is_the_same_whatever_the_jobs() {
     assert_eq!(plans[0]["units"].as_array().unwrap().len(), 61);
     assert_eq!(plans[0], plans[1]);
     assert_eq!(plans[0], plans[2]);
+    // The plan cache keys and round-trips them too (real TFDS folders, Bridge among them).
+    use openx_sound::pipeline::cache;
+    let key = cache::key(&m).expect("every fixture folder fingerprints");
+    let fresh = plan::plan(&m, 2, || {}).unwrap();
+    cache::save(&fresh, &key).unwrap();
+    let cached = cache::load(&m, &key).expect("a hit");
+    assert_eq!(serde_json::to_value(&cached).unwrap(), plans[0]);
 }
 
 /// Records what a build reports through its progress callbacks.

@@ -83,15 +83,16 @@ fn files(_dir: &Path) -> Option<Vec<serde_json::Value>> {
     None
 }
 
-fn path(manifest: &Manifest) -> PathBuf {
-    manifest.output.join(CACHE_FILE)
+/// The cache file of the build whose output folder is `output`.
+pub fn path(output: &Path) -> PathBuf {
+    output.join(CACHE_FILE)
 }
 
 /// The cached plan of `manifest` when the cache holds one for exactly these inputs. Anything
 /// else (no file, another key, a damaged or edited file) is a miss, never an error: the
 /// caller plans afresh.
 pub fn load(manifest: &Manifest, key: &str) -> Option<Plan> {
-    let bytes = std::fs::read(path(manifest)).ok()?;
+    let bytes = std::fs::read(path(&manifest.output)).ok()?;
     let c: CachedPlan<String, Plan> = serde_json::from_slice(&bytes).ok()?;
     let plan = c.plan;
     (c.format == FORMAT && c.key == key && plan.hash() == c.plan_hash && plan.check().is_ok())
@@ -108,7 +109,7 @@ pub fn save(plan: &Plan, key: &str) -> std::io::Result<()> {
         plan,
     };
     let bytes = serde_json::to_vec(&c).map_err(std::io::Error::other)?;
-    let dest = plan.output.join(CACHE_FILE);
+    let dest = path(&plan.output);
     if let Some(dir) = dest.parent() {
         std::fs::create_dir_all(dir)?;
         remove_stale_partials(dir, &dest);
