@@ -241,25 +241,42 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     s.episode_index, s.identity, s.reason
                 );
             }
+            if !outcome.skipped_earlier.is_empty() {
+                eprintln!(
+                    "{} in the kept shards were skipped by an earlier run (listed in {}; a rerun keeps finished shards as they are)",
+                    counted(outcome.skipped_earlier.len() as u64, "episode"),
+                    if outcome.finalized {
+                        "dataset.json"
+                    } else {
+                        "the shard receipts"
+                    }
+                );
+            }
             writeln!(
                 out,
-                "{}: {} built, {} kept, {} written, {} skipped{}",
+                "{}: {} built, {} kept, {} written, {} skipped{}{}",
                 outcome.output.display(),
                 counted(outcome.shards_built as u64, "shard"),
                 outcome.shards_kept,
                 counted(outcome.episodes_written, "episode"),
                 outcome.skipped.len(),
+                match outcome.skipped_earlier.len() {
+                    0 => String::new(),
+                    n => format!(" ({n} more skipped earlier)"),
+                },
                 if outcome.finalized {
                     ", dataset.json written"
                 } else {
                     " (worker share; run --finalize when all workers are done)"
                 }
             )?;
-            Ok(if outcome.skipped.is_empty() {
-                ExitCode::SUCCESS
-            } else {
-                ExitCode::from(1)
-            })
+            Ok(
+                if outcome.skipped.is_empty() && outcome.skipped_earlier.is_empty() {
+                    ExitCode::SUCCESS
+                } else {
+                    ExitCode::from(1)
+                },
+            )
         }
         Command::Validate { dir } => {
             let problems = openx_sound::loader::validate(&dir);

@@ -1116,3 +1116,114 @@ fn without_a_terminal_progress_is_plain_log_lines_with_counts_and_rates() {
         "{err}"
     );
 }
+
+/// `pipeline.pack` = the NaN test pack, over real Bridge V2 episodes (5 Hz: the pack's
+/// output is NaN) and then ds_b (3 Hz: finite); or over ds_b alone.
+fn nan_pack_manifest(dir: &Path, with_bridge: bool) -> PathBuf {
+    let f = util::fixtures();
+    let bridge = format!(
+        "  - path: {}\n",
+        f.join("octo_bridge_debug/bridge_dataset/1.0.0").display()
+    );
+    let p = dir.join("subset.yaml");
+    std::fs::write(
+        &p,
+        format!(
+            "version: 1\noutput: out\npipeline:\n  pack: {}\ndatasets:\n{}  - path: {}\n    control_hz: 3\n",
+            util::repo().join("tests/data/packs/nan-above-4hz").display(),
+            if with_bridge { bridge.as_str() } else { "" },
+            f.join("ds_b/1.0.0").display()
+        ),
+    )
+    .unwrap();
+    p
+}
+
+#[test]
+fn model_output_that_is_not_finite_skips_the_episode_and_the_rest_lands() {
+    let tmp = tempfile::tempdir().unwrap();
+    let m = nan_pack_manifest(tmp.path(), true);
+    let out = tmp.path().join("out");
+    let p = plan::plan(&Manifest::load(&m).unwrap(), 1, || {}).unwrap();
+    let bridge = p.units.iter().filter(|u| u.dataset == 0).count();
+    let ds_b = p.units.len() - bridge;
+    assert_eq!((bridge, ds_b), (50, 4));
+    // Batches of 4 run units 48..52 together: two NaN episodes beside two good ones.
+    assert_eq!(bridge % 4, 2);
+    let (code, stdout, err) = util::run(&["build", "--manifest", m.to_str().unwrap(), "-q"]);
+    assert_eq!(
+        code, 1,
+        "exit status 1: episodes were skipped\n{stdout}{err}"
+    );
+    assert!(
+        err.contains("skipped episode 49")
+            && err.contains("model output is not finite at sample 0"),
+        "{err}"
+    );
+    let d = openx_sound::sink::dataset::DatasetManifest::read(&out).unwrap();
+    assert_eq!(d.skipped.len(), 50);
+    assert!(d
+        .skipped
+        .iter()
+        .all(|s| s.dataset == "bridge_dataset" && s.reason.contains("not finite")));
+    assert_eq!(d.episodes.len(), 4);
+    assert!(d.episodes.iter().all(|e| e.dataset == "ds_b"));
+    assert_eq!(openx_sound::loader::validate(&out), Vec::<String>::new());
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    let per: Vec<(Option<&str>, Option<u64>, Option<u64>)> = report["dataset"]["datasets"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| {
+            (
+                x["name"].as_str(),
+                x["written"].as_u64(),
+                x["skipped"].as_u64(),
+            )
+        })
+        .collect();
+    assert_eq!(
+        per,
+        vec![
+            (Some("bridge_dataset"), Some(0), Some(50)),
+            (Some("ds_b"), Some(4), Some(0))
+        ]
+    );
+    // The good episodes of the mixed batch are the audio ds_b gets built alone.
+    let alone = tempfile::tempdir().unwrap();
+    let (code, _, err) = util::run(&[
+        "build",
+        "--manifest",
+        nan_pack_manifest(alone.path(), false).to_str().unwrap(),
+        "-q",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let (a, b) = (
+        openx_sound::loader::Dataset::open(&out).unwrap(),
+        openx_sound::loader::Dataset::open(&alone.path().join("out")).unwrap(),
+    );
+    for (x, y) in a.episodes().iter().zip(b.episodes()) {
+        assert_eq!(x.identity, y.identity);
+        let (ax, ay) = (
+            a.episode(x.episode_index).unwrap().audio,
+            b.episode(y.episode_index).unwrap().audio,
+        );
+        assert!(!ax.is_empty() && ax.iter().any(|v| *v != 0.0));
+        assert!(
+            ax == ay,
+            "episode {} differs when batched with NaN ones",
+            x.identity
+        );
+    }
+    // A rerun keeps both shards and is still not clean: the dataset still lacks 50 episodes.
+    let before = tree(&out);
+    let (code, stdout, err) = util::run(&["build", "--manifest", m.to_str().unwrap(), "-q"]);
+    assert_eq!(code, 1, "{stdout}{err}");
+    assert!(
+        stdout.contains("0 skipped (50 more skipped earlier)")
+            && err.contains("50 episodes in the kept shards were skipped by an earlier run"),
+        "{stdout}{err}"
+    );
+    assert!(tree(&out) == before, "the rerun changed the dataset");
+}

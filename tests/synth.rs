@@ -330,7 +330,11 @@ fn regenerating_the_packs_gives_the_same_graphs() {
         .status()
         .unwrap();
     assert!(status.success());
-    for rel in ["pipelines/reference", "tests/data/packs/iterative-linear"] {
+    for rel in [
+        "pipelines/reference",
+        "tests/data/packs/iterative-linear",
+        "tests/data/packs/nan-above-4hz",
+    ] {
         for e in std::fs::read_dir(util::repo().join(rel)).unwrap() {
             let name = e.unwrap().file_name();
             let a = std::fs::read(util::repo().join(rel).join(&name)).unwrap();

@@ -6,6 +6,7 @@
 writes
     OUT_ROOT/pipelines/reference/{pack.json, reference.onnx}
     OUT_ROOT/tests/data/packs/iterative-linear/{pack.json, encoder.onnx, velocity.onnx, decoder.onnx}
+    OUT_ROOT/tests/data/packs/nan-above-4hz/{pack.json, model.onnx}
 
 Needs the `onnx` and `numpy` packages (scripts/setup.sh installs pinned versions). Output is
 byte-reproducible for those versions; a test regenerates into a temp dir and compares.
@@ -365,7 +366,69 @@ def iterative_pack(out):
     )
 
 
+# NaN test pack: audio = 0.1 * noise * sqrt(frames_per_step - 1) (+ 0 * mean(frames), so the
+# frames are an input): finite at control rates up to its 4 fps, NaN above, so a build over
+# datasets of both kinds skips whole datasets' episodes for a model output that is not finite.
+NAN_FPS = 4
+
+
+def nan_pack(out):
+    os.makedirs(out, exist_ok=True)
+    g = helper.make_graph(
+        [
+            helper.make_node("ReduceMean", ["frames"], ["m"], axes=[1, 2, 3, 4], keepdims=0),
+            helper.make_node("Reshape", ["m", "shp"], ["m1"]),
+            helper.make_node("Mul", ["m1", "zero"], ["m0"]),
+            helper.make_node("Sub", ["frames_per_step", "one"], ["slack"]),
+            helper.make_node("Sqrt", ["slack"], ["gate"]),
+            helper.make_node("Add", ["gate", "m0"], ["gate_m"]),
+            helper.make_node("Mul", ["noise", "gate_m"], ["loud"]),
+            helper.make_node("Mul", ["loud", "gain"], ["audio"]),
+        ],
+        "nan_above_4hz",
+        [
+            helper.make_tensor_value_info("frames", TensorProto.FLOAT, ["B", IT_T, 3, IT_HW, IT_HW]),
+            helper.make_tensor_value_info("noise", TensorProto.FLOAT, ["B", IT_S]),
+            helper.make_tensor_value_info("frames_per_step", TensorProto.FLOAT, ["B", 1]),
+        ],
+        [helper.make_tensor_value_info("audio", TensorProto.FLOAT, ["B", IT_S])],
+        initializer=[
+            const("shp", np.array([-1, 1], dtype=np.int64)),
+            const("zero", np.array(0.0, dtype=np.float32)),
+            const("one", np.array(1.0, dtype=np.float32)),
+            const("gain", np.array(0.1, dtype=np.float32)),
+        ],
+    )
+    sha = save(model_of(g), os.path.join(out, "model.onnx"))
+    write_json(
+        {
+            "format": "openx-sound-pack",
+            "format_version": 1,
+            "id": "test-nan-above-4hz",
+            "version": "1.0.0",
+            "description": f"Test pack: audio = 0.1 * noise * sqrt(frames_per_step - 1); NaN for control rates above {NAN_FPS} Hz.",
+            "license": {"code": "Apache-2.0", "weights": "Apache-2.0"},
+            "kind": "oneshot",
+            "audio": {"sample_rate": IT_SR, "window_samples": IT_S, "output_delay_samples": 0},
+            "video": [video_input(NAN_FPS, IT_T, IT_HW, IT_HW)],
+            "noise": {"input": "noise", "distribution": "standard_normal"},
+            "conditioning": [{"input": "frames_per_step", "value": "model_frames_per_control_step"}],
+            "batch": {"max": 4},
+            "graphs": {
+                "model": {
+                    "file": "model.onnx",
+                    "sha256": sha,
+                    "inputs": {"frames": io(["B", IT_T, 3, IT_HW, IT_HW]), "noise": io(["B", IT_S]), "frames_per_step": io(["B", 1])},
+                    "outputs": {"audio": io(["B", IT_S])},
+                }
+            },
+        },
+        os.path.join(out, "pack.json"),
+    )
+
+
 if __name__ == "__main__":
     root = sys.argv[1]
     reference_pack(os.path.join(root, "pipelines", "reference"))
     iterative_pack(os.path.join(root, "tests", "data", "packs", "iterative-linear"))
+    nan_pack(os.path.join(root, "tests", "data", "packs", "nan-above-4hz"))

@@ -140,7 +140,11 @@ pub struct BuildOutcome {
     pub shards_built: usize,
     pub shards_kept: usize,
     pub episodes_written: u64,
+    /// Episodes this run skipped.
     pub skipped: Vec<SkippedEntry>,
+    /// Episodes an earlier run skipped in the shards this run kept: still missing from the
+    /// dataset, so a rerun of a build with skips is not clean either.
+    pub skipped_earlier: Vec<SkippedEntry>,
     pub finalized: bool,
     pub times: BuildTimes,
 }
@@ -393,9 +397,17 @@ pub fn build(
         .filter(|s| s.ordinal % of == me)
         .collect();
     remove_partials(&out, plan, &mine)?;
-    let (kept_shards, todo): (Vec<&ShardPlan>, Vec<&ShardPlan>) = mine
-        .iter()
-        .partition(|s| finished(&out, &plan_hash, &plan.datasets[s.dataset].name, s).is_some());
+    let (mut kept_shards, mut todo) = (Vec::new(), Vec::new());
+    let mut skipped_earlier = Vec::new();
+    for s in &mine {
+        match finished(&out, &plan_hash, &plan.datasets[s.dataset].name, s) {
+            Some(r) => {
+                skipped_earlier.extend(r.skipped);
+                kept_shards.push(*s);
+            }
+            None => todo.push(*s),
+        }
+    }
     let kept = kept_shards.len();
     let work_of = |shards: &[&ShardPlan]| {
         Work::of_units(shards.iter().flat_map(|s| &plan.units[s.units.clone()]))
@@ -729,6 +741,7 @@ pub fn build(
         shards_kept: kept,
         episodes_written: written,
         skipped: skipped_all,
+        skipped_earlier,
         finalized,
         times,
     })
