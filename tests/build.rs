@@ -1227,3 +1227,74 @@ fn model_output_that_is_not_finite_skips_the_episode_and_the_rest_lands() {
     );
     assert!(tree(&out) == before, "the rerun changed the dataset");
 }
+
+/// Keeps the first `keep` steps of every `steps/*` feature of a serialized episode.
+fn truncate_steps(data: &[u8], keep: usize) -> Vec<u8> {
+    use openx_sound::source::example::{self, Kind};
+    let mut f = example::parse(bytes::Bytes::copy_from_slice(data)).unwrap();
+    let steps = match &f["steps/is_first"].kind {
+        Some(Kind::Int64List(l)) => l.value.len(),
+        _ => panic!("steps/is_first is not an int64 list"),
+    };
+    for (k, v) in f.iter_mut() {
+        if !k.starts_with("steps/") {
+            continue;
+        }
+        match &mut v.kind {
+            Some(Kind::BytesList(l)) => {
+                let per = l.value.len() / steps;
+                l.value.truncate(per * keep)
+            }
+            Some(Kind::FloatList(l)) => {
+                let per = l.value.len() / steps;
+                l.value.truncate(per * keep)
+            }
+            Some(Kind::Int64List(l)) => {
+                let per = l.value.len() / steps;
+                l.value.truncate(per * keep)
+            }
+            None => {}
+        }
+    }
+    example::serialize(f)
+}
+
+#[test]
+fn an_episode_without_steps_is_skipped_and_a_one_step_episode_gets_its_exact_track() {
+    use openx_sound::source::tfrecord::{self, Item, RecordReader};
+    let (_src_tmp, sample) = util::copy_build(&util::sample_build());
+    let shard = sample.join("oxs_tabletop-train.tfrecord-00000-of-00002");
+    let mut records = Vec::new();
+    let mut r = RecordReader::open(&shard).unwrap();
+    while let Some(item) = r.next_item().unwrap() {
+        let Item::Record(rec) = item else {
+            panic!("the sample's records frame")
+        };
+        records.push(rec.data);
+    }
+    assert_eq!(records.len(), 3);
+    records[1] = truncate_steps(&records[1], 0);
+    records[2] = truncate_steps(&records[2], 1);
+    let mut file = Vec::new();
+    for rec in &records {
+        tfrecord::write_record(&mut file, rec).unwrap();
+    }
+    std::fs::write(&shard, file).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let m = manifest_in(tmp.path(), &sample, "");
+    let (code, stdout, err) = util::run(&["build", "--manifest", m.to_str().unwrap(), "-q"]);
+    assert_eq!(code, 1, "{stdout}{err}");
+    let out = tmp.path().join("out");
+    let d = openx_sound::sink::dataset::DatasetManifest::read(&out).unwrap();
+    assert_eq!(d.skipped.len(), 1, "{:?}", d.skipped);
+    assert_eq!(d.skipped[0].episode_index, 1);
+    assert!(d.skipped[0].reason.contains("no steps"), "{}", d.skipped[0].reason);
+    assert!(err.contains("skipped episode 1") && err.contains("no steps"), "{err}");
+    assert_eq!(d.episodes.len(), 5);
+    assert_eq!(openx_sound::loader::validate(&out), Vec::<String>::new());
+    // One step at 10 Hz is floor(1 * 16000 / 10) samples, the spec's exact length.
+    let ds = openx_sound::loader::Dataset::open(&out).unwrap();
+    let one = ds.episode(2).unwrap();
+    assert_eq!((one.num_steps(), one.audio.len()), (1, 1600));
+    assert_eq!(one.boundaries, vec![0, 1600]);
+}
