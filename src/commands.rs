@@ -185,7 +185,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 None => Pack::embedded()?,
             };
             if !finalize {
-                build::claim(&p, &pack)?;
+                build::claim(&p, &pack, provider)?;
                 if let Some(key) = &fresh_key {
                     cache::save(&p, key).map_err(|e| {
                         Error::io(e, "cannot write the plan cache", cache::path(&p.output))

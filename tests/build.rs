@@ -1288,8 +1288,15 @@ fn an_episode_without_steps_is_skipped_and_a_one_step_episode_gets_its_exact_tra
     let d = openx_sound::sink::dataset::DatasetManifest::read(&out).unwrap();
     assert_eq!(d.skipped.len(), 1, "{:?}", d.skipped);
     assert_eq!(d.skipped[0].episode_index, 1);
-    assert!(d.skipped[0].reason.contains("no steps"), "{}", d.skipped[0].reason);
-    assert!(err.contains("skipped episode 1") && err.contains("no steps"), "{err}");
+    assert!(
+        d.skipped[0].reason.contains("no steps"),
+        "{}",
+        d.skipped[0].reason
+    );
+    assert!(
+        err.contains("skipped episode 1") && err.contains("no steps"),
+        "{err}"
+    );
     assert_eq!(d.episodes.len(), 5);
     assert_eq!(openx_sound::loader::validate(&out), Vec::<String>::new());
     // One step at 10 Hz is floor(1 * 16000 / 10) samples, the spec's exact length.
@@ -1297,4 +1304,42 @@ fn an_episode_without_steps_is_skipped_and_a_one_step_episode_gets_its_exact_tra
     let one = ds.episode(2).unwrap();
     assert_eq!((one.num_steps(), one.audio.len()), (1, 1600));
     assert_eq!(one.boundaries, vec![0, 1600]);
+}
+
+#[test]
+fn a_tree_built_on_another_runtime_is_refused_not_resumed() {
+    let (tmp, m) = small_shards_sample();
+    build_with(&m, 1, None).unwrap();
+    let build_json = tmp.path().join("out/build.json");
+    let mut id: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&build_json).unwrap()).unwrap();
+    // The identity names the library this process loaded, by its bytes.
+    let lib = openx_sound::transform::runtime::find_library().unwrap();
+    let sha = {
+        use sha2::Digest;
+        hex::encode(sha2::Sha256::digest(std::fs::read(&lib).unwrap()))
+    };
+    assert_eq!(
+        (id["provider"].as_str(), id["runtime_sha256"].as_str()),
+        (Some("cpu"), Some(sha.as_str()))
+    );
+    // Another ONNX Runtime build (or a GPU) computes other floats: resuming is refused.
+    id["runtime_sha256"] = "ab".repeat(32).into();
+    std::fs::write(&build_json, id.to_string()).unwrap();
+    let e = build_with(&m, 1, None).unwrap_err().to_string();
+    assert!(
+        e.contains("refusing to mix")
+            && e.contains("another execution provider or ONNX Runtime")
+            && e.contains("runtime abababababab"),
+        "{e}"
+    );
+    id["runtime_sha256"] = sha.clone().into();
+    id["provider"] = "cuda".into();
+    std::fs::write(&build_json, id.to_string()).unwrap();
+    let e = build_with(&m, 1, None).unwrap_err().to_string();
+    assert!(e.contains("provider \"cuda\""), "{e}");
+    // Finalizing runs no model: it takes the runtime the tree was claimed with.
+    let p = plan::plan(&Manifest::load(&m).unwrap(), 1, || {}).unwrap();
+    let d = build::finalize(&p, &Pack::embedded().unwrap()).unwrap();
+    assert_eq!(d.build.provider, "cuda");
 }

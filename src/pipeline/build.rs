@@ -185,9 +185,21 @@ impl Progress for () {}
 /// r2: the box filter at whole-number factors is the exact block mean.
 /// r3: the sync check's columns in the episodes table and its results in shard receipts.
 /// r4: crossfades adapt to the windows' correlation (equal-gain for alike windows).
-pub const OUTPUT_REVISION: u32 = 4;
+/// r5: build.json and dataset.json name the execution provider and ONNX Runtime library.
+pub const OUTPUT_REVISION: u32 = 5;
 
-pub fn identity(plan: &Plan, pack: &Pack) -> BuildIdentity {
+/// What a build of `plan` with `pack` on `provider` is; fails when the runtime is missing.
+pub fn identity(plan: &Plan, pack: &Pack, provider: Provider) -> Result<BuildIdentity> {
+    let (_, runtime_sha256) = crate::transform::runtime::library().map_err(Error::Invalid)?;
+    Ok(BuildIdentity {
+        provider: provider.name().to_string(),
+        runtime_sha256: runtime_sha256.clone(),
+        ..identity_of_plan(plan, pack)
+    })
+}
+
+/// [`identity`] without the provider and runtime (left empty).
+fn identity_of_plan(plan: &Plan, pack: &Pack) -> BuildIdentity {
     BuildIdentity {
         schema_version: parquet::SCHEMA_VERSION.to_string(),
         plan_hash: plan.hash(),
@@ -195,6 +207,8 @@ pub fn identity(plan: &Plan, pack: &Pack) -> BuildIdentity {
         pack_id: pack.manifest.id.clone(),
         pack_version: pack.manifest.version.clone(),
         pack_sha256: pack.sha256.clone(),
+        provider: String::new(),
+        runtime_sha256: String::new(),
         shards: plan.shards.len(),
         generator: format!(
             "openx-sound {} r{OUTPUT_REVISION}",
@@ -205,8 +219,8 @@ pub fn identity(plan: &Plan, pack: &Pack) -> BuildIdentity {
 
 /// Records in `plan`'s output folder that it holds this build (or checks that it does), as
 /// a build does before any work: then the plan can be cached there.
-pub fn claim(plan: &Plan, pack: &Pack) -> Result<()> {
-    claim_output(&plan.output, &identity(plan, pack))
+pub fn claim(plan: &Plan, pack: &Pack, provider: Provider) -> Result<()> {
+    claim_output(&plan.output, &identity(plan, pack, provider)?)
 }
 
 /// Checks or records what `out` is a build of.
@@ -243,8 +257,18 @@ fn mismatch(have: &BuildIdentity, id: &BuildIdentity) -> String {
             "it was written by {old}, whose output differs from {}",
             id.generator
         )
-    } else {
+    } else if have.pack_sha256 != id.pack_sha256 {
         "the model pack changed".to_string()
+    } else {
+        let runtime = |i: &BuildIdentity| {
+            let sha = i.runtime_sha256.get(..12).unwrap_or(&i.runtime_sha256);
+            format!("provider {:?}, runtime {sha}", i.provider)
+        };
+        format!(
+            "it was built on another execution provider or ONNX Runtime ({} vs {}), whose floats differ",
+            runtime(have),
+            runtime(id)
+        )
     };
     // build.json is read from disk: a short or hand-edited hash must not panic here.
     let short = |h: &str| h.get(..12).unwrap_or(h).to_string();
@@ -382,7 +406,7 @@ pub fn build(
 ) -> Result<BuildOutcome> {
     let started = Instant::now();
     let out = plan.output.clone();
-    let id = identity(plan, &pack);
+    let id = identity(plan, &pack, opts.provider)?;
     claim_output(&out, &id)?;
     let (me, of) = opts.worker.unwrap_or((0, 1));
     if of == 0 || me >= of {
@@ -770,8 +794,14 @@ pub fn finalize(plan: &Plan, pack: &Pack) -> Result<DatasetManifest> {
 /// `hashed`: this process has hashed every shard file already, so only sizes are checked.
 fn finalize_verified(plan: &Plan, pack: &Pack, hashed: bool) -> Result<DatasetManifest> {
     let out = &plan.output;
-    let id = identity(plan, pack);
     let have: BuildIdentity = dataset::read_json(&out.join(dataset::BUILD_FILE))?;
+    // Finalizing runs no model: the provider and runtime are the ones the workers claimed
+    // the tree with (each worker checked its own against them).
+    let id = BuildIdentity {
+        provider: have.provider.clone(),
+        runtime_sha256: have.runtime_sha256.clone(),
+        ..identity_of_plan(plan, pack)
+    };
     if have != id {
         return Err(Error::Invalid(format!(
             "{} holds a different build ({}); cannot finalize this one",

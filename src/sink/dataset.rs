@@ -21,6 +21,12 @@ pub struct BuildIdentity {
     pub pack_id: String,
     pub pack_version: String,
     pub pack_sha256: String,
+    /// Execution provider (`cpu`, `cuda`) and sha256 of the ONNX Runtime library: another
+    /// provider or runtime build computes other floats, so its shards must not be mixed in.
+    #[serde(default)]
+    pub provider: String,
+    #[serde(default)]
+    pub runtime_sha256: String,
     pub shards: usize,
     /// The code that turned plan and pack into bytes: `openx-sound <version> r<revision>`
     /// (see `pipeline::build::OUTPUT_REVISION`). Empty in trees written before it was recorded.

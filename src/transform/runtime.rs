@@ -32,6 +32,16 @@ pub enum Provider {
     Cuda,
 }
 
+impl Provider {
+    /// The name `--provider` takes and reports carry.
+    pub fn name(self) -> &'static str {
+        match self {
+            Provider::Cpu => "cpu",
+            Provider::Cuda => "cuda",
+        }
+    }
+}
+
 impl std::str::FromStr for Provider {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Provider, String> {
@@ -52,6 +62,22 @@ pub struct RuntimeInfo {
     pub library_sha256: String,
     pub ort_crate: &'static str,
     pub provider: Provider,
+}
+
+static LIBRARY: OnceLock<std::result::Result<(PathBuf, String), String>> = OnceLock::new();
+
+/// The ONNX Runtime library this process uses, and its sha256 (read once per process).
+pub fn library() -> std::result::Result<&'static (PathBuf, String), String> {
+    LIBRARY
+        .get_or_init(|| {
+            let lib = find_library()?;
+            let sha = std::fs::read(&lib)
+                .map(|b| hex::encode(<sha2::Sha256 as sha2::Digest>::digest(&b)))
+                .map_err(|e| format!("{}: {e}", lib.display()))?;
+            Ok((lib, sha))
+        })
+        .as_ref()
+        .map_err(Clone::clone)
 }
 
 static ENV: OnceLock<std::result::Result<(ort::environment::Environment, RuntimeInfo), String>> =
@@ -111,10 +137,7 @@ pub fn environment(
     provider: Provider,
 ) -> Result<&'static (ort::environment::Environment, RuntimeInfo)> {
     let env = ENV.get_or_init(|| {
-        let lib = find_library()?;
-        let sha = std::fs::read(&lib)
-            .map(|b| hex::encode(<sha2::Sha256 as sha2::Digest>::digest(&b)))
-            .map_err(|e| format!("{}: {e}", lib.display()))?;
+        let (lib, sha) = library()?.clone();
         // Also suppresses runtime events where TELEMETRY_ENV was not set.
         let builder = ort::init_from(&lib)
             .map_err(|e| format!("cannot load ONNX Runtime from {}: {e}", lib.display()))?
