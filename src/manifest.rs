@@ -59,6 +59,10 @@ pub struct PipelineSpec {
     /// Target shard size in MB (default 256).
     #[serde(default)]
     pub shard_mb: Option<f64>,
+    /// Most episodes per shard (default 128): a shard's writer holds every row group's
+    /// metadata until it closes the shard, so this bounds memory however small episodes are.
+    #[serde(default)]
+    pub shard_episodes: Option<std::num::NonZeroU64>,
 }
 
 /// Which episodes of a dataset to take. Absent or `all` = every episode.

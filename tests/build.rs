@@ -1343,3 +1343,42 @@ fn a_tree_built_on_another_runtime_is_refused_not_resumed() {
     let d = build::finalize(&p, &Pack::embedded().unwrap()).unwrap();
     assert_eq!(d.build.provider, "cuda");
 }
+
+#[test]
+fn shards_hold_at_most_shard_episodes_episodes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let f = util::fixtures();
+    let p = tmp.path().join("subset.yaml");
+    let write = |extra: &str| {
+        std::fs::write(
+            &p,
+            format!(
+                "version: 1\noutput: out\npipeline:\n{extra}datasets:\n  - path: {}\n",
+                f.join("octo_bridge_debug/bridge_dataset/1.0.0").display()
+            ),
+        )
+        .unwrap();
+        Manifest::load(&p)
+    };
+    // Real Bridge V2 episodes are ~130 KB: 256 MB would hold all 50; the default caps at 128.
+    let all = plan::plan(&write("  seed: 1\n").unwrap(), 1, || {}).unwrap();
+    assert_eq!((all.shards.len(), all.shard_episodes), (1, 128));
+    let capped = plan::plan(&write("  shard_episodes: 7\n").unwrap(), 1, || {}).unwrap();
+    let sizes: Vec<usize> = capped.shards.iter().map(|s| s.units.len()).collect();
+    assert_eq!(sizes, vec![7, 7, 7, 7, 7, 7, 7, 1]);
+    assert!(capped.check().is_ok());
+    let mut forged = capped.clone();
+    forged.shard_episodes = 6;
+    assert!(forged.check().unwrap_err().contains("more than 6"));
+    // Zero is refused where it is written.
+    let e = write("  shard_episodes: 0\n").unwrap_err().to_string();
+    assert!(e.contains("subset.yaml") && e.contains("line 4"), "{e}");
+    // A capped build writes and validates those shards.
+    write("  shard_episodes: 20\n").unwrap();
+    let outcome = build_with(&p, 2, None).unwrap();
+    assert_eq!((outcome.shards_built, outcome.episodes_written), (3, 50));
+    assert_eq!(
+        openx_sound::loader::validate(&tmp.path().join("out")),
+        Vec::<String>::new()
+    );
+}

@@ -196,6 +196,10 @@ fn long_episode_uses_overlapping_windows_and_keeps_timing() {
 #[test]
 fn same_episode_gives_identical_samples_alone_or_batched() {
     let mut synth = reference();
+    // On a CPU the pack runs one window at a time; a GPU runs its batch.max of 2.
+    assert_eq!(synth.batch(), 1);
+    synth.set_batch(2);
+    assert_eq!(synth.batch(), 2);
     let build = Build::open(&util::sample_build()).unwrap();
     let (episodes, _) = tfds::read_all(&build, &[]).unwrap();
     let prep = |i: usize| {

@@ -437,7 +437,7 @@ pub fn build(
         Work::of_units(shards.iter().flat_map(|s| &plan.units[s.units.clone()]))
     };
     progress.begin(work_of(&mine), work_of(&kept_shards));
-    let batch = pack.manifest.batch.max;
+    let batch = pack.manifest.batch.size(opts.provider);
     let tasks: Vec<Task> = todo
         .iter()
         .flat_map(|s| {

@@ -87,6 +87,8 @@ pub struct Plan {
     pub base_seed: u64,
     /// Target size of one shard in bytes (source record bytes + 4 bytes per audio sample).
     pub shard_bytes: u64,
+    /// Most episodes in one shard.
+    pub shard_episodes: u64,
     pub datasets: Vec<PlannedDataset>,
     pub units: Vec<WorkUnit>,
     pub shards: Vec<ShardPlan>,
@@ -138,6 +140,14 @@ impl Plan {
                 .any(|u| u.dataset != s.dataset || u.shard != s.index)
             {
                 return Err(format!("shard {k} holds units of another shard"));
+            }
+            // The writer's memory bound.
+            if units.len() as u64 > self.shard_episodes {
+                return Err(format!(
+                    "shard {k} holds {} episodes, more than {}",
+                    units.len(),
+                    self.shard_episodes
+                ));
             }
             // In range: its units' dataset was checked above.
             let count = &mut per_dataset[s.dataset];
@@ -273,13 +283,18 @@ pub fn plan(manifest: &Manifest, jobs: usize, on_record: impl Fn() + Sync) -> Re
     }
     let shard_bytes =
         (manifest.pipeline.shard_mb.unwrap_or(DEFAULT_SHARD_MB) * 1e6).max(1.0) as u64;
-    let shards = assign_shards(&mut units, shard_bytes);
+    let shard_episodes = manifest
+        .pipeline
+        .shard_episodes
+        .map_or(DEFAULT_SHARD_EPISODES, |n| n.get());
+    let shards = assign_shards(&mut units, shard_bytes, shard_episodes);
     Ok(Plan {
         manifest: manifest.path.clone(),
         manifest_sha256: manifest.sha256.clone(),
         output: manifest.output.clone(),
         base_seed: manifest.pipeline.seed,
         shard_bytes,
+        shard_episodes,
         datasets,
         units,
         shards,
@@ -294,9 +309,15 @@ const PLAN_CHUNK_BYTES: usize = 64 << 20;
 /// (one episode each) far below the 300 MB the HF viewer accepts.
 pub const DEFAULT_SHARD_MB: f64 = 256.0;
 
+/// Default most episodes per shard. The Parquet writer keeps ~38 KB of metadata per episode
+/// (a row group in each file) until the shard closes: 128 bound that to ~5 MB, where 256 MB
+/// of small episodes (64x64 Bridge frames are ~130 KB an episode) would hold ~2000 of them.
+/// Real OXE episodes reach 256 MB first.
+pub const DEFAULT_SHARD_EPISODES: u64 = 128;
+
 /// Numbers units and cuts them into shards in plan order: a new shard when the dataset
 /// changes or the estimate would pass the target. A pure function of the plan.
-fn assign_shards(units: &mut [WorkUnit], target: u64) -> Vec<ShardPlan> {
+fn assign_shards(units: &mut [WorkUnit], target: u64, max_episodes: u64) -> Vec<ShardPlan> {
     let mut shards: Vec<ShardPlan> = Vec::new();
     let mut size = 0u64;
     let mut step = 0u64;
@@ -307,7 +328,11 @@ fn assign_shards(units: &mut [WorkUnit], target: u64) -> Vec<ShardPlan> {
         let est = u.record_bytes + 4 * u.num_samples;
         let new_shard = match shards.last() {
             None => true,
-            Some(last) => last.dataset != u.dataset || (size > 0 && size + est > target),
+            Some(last) => {
+                last.dataset != u.dataset
+                    || (size > 0 && size + est > target)
+                    || last.units.len() as u64 >= max_episodes
+            }
         };
         if new_shard {
             let index = shards.iter().filter(|s| s.dataset == u.dataset).count();

@@ -74,7 +74,7 @@ pub fn synthesize(
         .iter()
         .take(limit.unwrap_or(usize::MAX))
         .collect();
-    let batch = synth.pack.manifest.batch.max;
+    let batch = synth.batch();
     for group in units.chunks(batch) {
         let mut prepared: Vec<Prepared> = Vec::new();
         let mut slots: Vec<std::result::Result<usize, String>> = Vec::new();

@@ -143,12 +143,31 @@ pub enum ConditioningValue {
 #[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct BatchSpec {
+    /// The most windows the graphs take in one run (the `B` of their shapes).
     pub max: usize,
+    /// Windows per run on the CPU provider, when fewer than `max` run faster there (small
+    /// models gain nothing from batching on a CPU and lose cache locality); GPU providers
+    /// use `max`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cpu: Option<usize>,
 }
 
 impl Default for BatchSpec {
     fn default() -> Self {
-        BatchSpec { max: 1 }
+        BatchSpec { max: 1, cpu: None }
+    }
+}
+
+impl BatchSpec {
+    /// Windows per run on `provider`: a pure function of pack and provider, both of which
+    /// the build identity pins, so the batching of a build never changes between runs.
+    pub fn size(&self, provider: crate::transform::runtime::Provider) -> usize {
+        use crate::transform::runtime::Provider;
+        match provider {
+            Provider::Cpu => self.cpu.unwrap_or(self.max),
+            Provider::Cuda => self.max,
+        }
+        .clamp(1, self.max.max(1))
     }
 }
 
@@ -303,6 +322,12 @@ impl PackManifest {
         }
         if self.batch.max == 0 {
             return Err("batch.max must be at least 1".into());
+        }
+        if let Some(cpu) = self.batch.cpu.filter(|&c| c == 0 || c > self.batch.max) {
+            return Err(format!(
+                "batch.cpu is {cpu}; it must be between 1 and batch.max ({})",
+                self.batch.max
+            ));
         }
         if self.noise.distribution != "standard_normal" {
             return Err(format!(
@@ -485,6 +510,24 @@ mod tests {
         let d = Pack::load(&repo().join("pipelines/reference")).unwrap();
         assert_eq!(e.sha256, d.sha256);
         assert_eq!(e.graph("model"), d.graph("model"));
+    }
+
+    #[test]
+    fn batch_size_follows_the_provider_and_is_checked() {
+        use crate::transform::runtime::Provider;
+        let mut m = Pack::load(&repo().join("pipelines/reference"))
+            .unwrap()
+            .manifest;
+        assert_eq!(
+            (m.batch.size(Provider::Cpu), m.batch.size(Provider::Cuda)),
+            (1, 2)
+        );
+        m.batch.cpu = None;
+        assert_eq!(m.batch.size(Provider::Cpu), 2);
+        m.batch.cpu = Some(3);
+        assert!(m.check().unwrap_err().contains("batch.cpu is 3"));
+        m.batch.cpu = Some(0);
+        assert!(m.check().is_err());
     }
 
     #[test]

@@ -374,6 +374,8 @@ pub struct Synth {
     pub pack: Pack,
     pub layout: WindowLayout,
     pub provider: Provider,
+    /// Windows per model run (`BatchSpec::size` for the provider).
+    batch: usize,
     pub times: StageTimes,
     graphs: Graphs,
     aligner: Aligner,
@@ -421,6 +423,7 @@ impl Synth {
             },
         };
         Ok(Synth {
+            batch: pack.manifest.batch.size(provider),
             pack,
             layout,
             provider,
@@ -429,6 +432,16 @@ impl Synth {
             aligner: Aligner::new(),
             scratch: Scratch::default(),
         })
+    }
+
+    /// Windows per model run.
+    pub fn batch(&self) -> usize {
+        self.batch
+    }
+
+    /// Runs up to `n` windows per model run (at least 1, at most the pack's `batch.max`).
+    pub fn set_batch(&mut self, n: usize) {
+        self.batch = n.clamp(1, self.pack.manifest.batch.max.max(1));
     }
 
     /// Model-rate samples that cover an episode: `ceil(T * sr / f_c)`.
@@ -495,8 +508,7 @@ impl Synth {
             .map(|&t| vec![None; self.layout.windows_for(t)])
             .collect();
         let mut failed: Vec<Option<SynthError>> = vec![None; episodes.len()];
-        let batch = self.pack.manifest.batch.max;
-        for chunk in jobs.chunks(batch) {
+        for chunk in jobs.chunks(self.batch) {
             let (started, model_before) = (CpuTimer::start(), self.times.model_s);
             let result = self.run_batch(episodes, chunk);
             // Everything in a batch that is not inside ONNX Runtime: tensors, noise, the ODE arithmetic.
