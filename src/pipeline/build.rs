@@ -694,7 +694,11 @@ pub fn build(
         times.write_s += t0.secs();
         Ok(())
     };
-    let window = jobs + 1;
+    // Two tasks per worker and two more: a worker that finished while the head of the line
+    // (an episode of two windows, say) is still running keeps working instead of waiting for
+    // it. With jobs + 1, the two cores were busy 1.87 of 2 at --jobs 2, with this 1.94, at
+    // the same peak RSS (waiting results are encoded episodes, ~1 MB each here).
+    let window = 2 * jobs + 2;
     let done = run::ordered(tasks, workers, window, work, sink)?;
     let (mut run_steps, mut run_audio) = (0u64, 0f64);
     for s in &todo {
