@@ -141,6 +141,9 @@ fn main() {
             }
         }
         let mut walls = Vec::new();
+        // (cores kept busy, CPU seconds) of each median run: the speed-up is their product of
+        // ratios, which says whether it is lost to idle cores or to costlier CPU seconds.
+        let mut busy = Vec::new();
         for (k, jobs) in [1usize, 2].into_iter().enumerate() {
             let mut runs = std::mem::take(&mut by_jobs[k]);
             runs.sort_by(|a, b| {
@@ -153,6 +156,8 @@ fn main() {
             let f = |k: &str| r[k].as_f64().unwrap_or(0.0);
             let wall = f("process_wall_s");
             walls.push(wall);
+            let cpu = f("user_s") + f("sys_s");
+            busy.push((cpu / wall, cpu));
             // read, decode, resample, write (and the crossfade and sync check); model inputs
             // are separate.
             let non_model = f("read_decode_s")
@@ -193,8 +198,12 @@ fn main() {
             }
         }
         println!(
-            "{name:<28} speed-up jobs 2 / jobs 1: {:.2}x",
-            walls[0] / walls[1]
+            "{name:<28} speed-up jobs 2 / jobs 1: {:.2}x = cores busy {:.2} / {:.2} x CPU-s {:.2} / {:.2}",
+            walls[0] / walls[1],
+            busy[1].0,
+            busy[0].0,
+            busy[0].1,
+            busy[1].1
         );
     }
     if let (Some(a), Some(b)) = (
