@@ -6,6 +6,9 @@ output: /data/openx-sound/v1
 camera: image
 pipeline:
   seed: 20260317
+  # Shards close at ~256 MB or 128 episodes, whichever comes first (the defaults).
+  shard_mb: 256
+  shard_episodes: 128
 datasets:
   # Google's RT-1 data: 3 Hz from the OXE registry; all episodes whose instruction
   # mentions a contact-rich verb.
