@@ -210,7 +210,20 @@ fn changed_manifest_is_refused_not_mixed() {
         .replace("seed: 3", "seed: 4");
     std::fs::write(&m, text).unwrap();
     let e = build_with(&m, 1, None).unwrap_err().to_string();
-    assert!(e.contains("refusing to mix") && e.contains("plan"), "{e}");
+    assert!(
+        e.contains("refusing to mix") && e.contains("the manifest's plan"),
+        "{e}"
+    );
+    // Back to the built plan, but not to the same text: refused, and said so.
+    let text = std::fs::read_to_string(&m)
+        .unwrap()
+        .replace("seed: 4", "seed: 3  # as built");
+    std::fs::write(&m, text).unwrap();
+    let e = build_with(&m, 1, None).unwrap_err().to_string();
+    assert!(
+        e.contains("the manifest's text changed (its plan did not)"),
+        "{e}"
+    );
 }
 
 #[test]

@@ -257,9 +257,11 @@ fn mismatch(have: &BuildIdentity, id: &BuildIdentity) -> String {
             "it was written by {old}, whose output differs from {}",
             id.generator
         )
-    } else if have.pack_sha256 != id.pack_sha256 {
+    } else if (&have.pack_id, &have.pack_version, &have.pack_sha256)
+        != (&id.pack_id, &id.pack_version, &id.pack_sha256)
+    {
         "the model pack changed".to_string()
-    } else {
+    } else if (&have.provider, &have.runtime_sha256) != (&id.provider, &id.runtime_sha256) {
         let runtime = |i: &BuildIdentity| {
             let sha = i.runtime_sha256.get(..12).unwrap_or(&i.runtime_sha256);
             format!("provider {:?}, runtime {sha}", i.provider)
@@ -268,6 +270,13 @@ fn mismatch(have: &BuildIdentity, id: &BuildIdentity) -> String {
             "it was built on another execution provider or ONNX Runtime ({} vs {}), whose floats differ",
             runtime(have),
             runtime(id)
+        )
+    } else if have.manifest_sha256 != id.manifest_sha256 {
+        "the manifest's text changed (its plan did not)".to_string()
+    } else {
+        format!(
+            "its schema or shard count differs ({} with {} shards vs {} with {})",
+            have.schema_version, have.shards, id.schema_version, id.shards
         )
     };
     // build.json is read from disk: a short or hand-edited hash must not panic here.
