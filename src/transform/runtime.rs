@@ -70,10 +70,21 @@ static LIBRARY: OnceLock<std::result::Result<(PathBuf, String), String>> = OnceL
 pub fn library() -> std::result::Result<&'static (PathBuf, String), String> {
     LIBRARY
         .get_or_init(|| {
+            use sha2::Digest as _;
             let lib = find_library()?;
-            let sha = std::fs::read(&lib)
-                .map(|b| hex::encode(<sha2::Sha256 as sha2::Digest>::digest(&b)))
-                .map_err(|e| format!("{}: {e}", lib.display()))?;
+            // Streamed: the library is ~30 MB, which read whole would be a spike in peak RSS.
+            let hash = |path: &Path| -> std::io::Result<String> {
+                use std::io::Read as _;
+                let (mut f, mut h) = (std::fs::File::open(path)?, sha2::Sha256::new());
+                let mut buf = vec![0u8; 1 << 16];
+                loop {
+                    match f.read(&mut buf)? {
+                        0 => return Ok(hex::encode(h.finalize())),
+                        n => h.update(&buf[..n]),
+                    }
+                }
+            };
+            let sha = hash(&lib).map_err(|e| format!("{}: {e}", lib.display()))?;
             Ok((lib, sha))
         })
         .as_ref()
