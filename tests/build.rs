@@ -1161,8 +1161,6 @@ fn model_output_that_is_not_finite_skips_the_episode_and_the_rest_lands() {
     let bridge = p.units.iter().filter(|u| u.dataset == 0).count();
     let ds_b = p.units.len() - bridge;
     assert_eq!((bridge, ds_b), (50, 4));
-    // Batches of 4 run units 48..52 together: two NaN episodes beside two good ones.
-    assert_eq!(bridge % 4, 2);
     let (code, stdout, err) = util::run(&["build", "--manifest", m.to_str().unwrap(), "-q"]);
     assert_eq!(
         code, 1,
@@ -1203,7 +1201,8 @@ fn model_output_that_is_not_finite_skips_the_episode_and_the_rest_lands() {
             (Some("ds_b"), Some(4), Some(0))
         ]
     );
-    // The good episodes of the mixed batch are the audio ds_b gets built alone.
+    // ds_b's episodes are the audio ds_b gets built alone (a NaN partner within one batch is
+    // tests/synth.rs's case: batches never span shards, so never datasets).
     let alone = tempfile::tempdir().unwrap();
     let (code, _, err) = util::run(&[
         "build",
@@ -1225,7 +1224,7 @@ fn model_output_that_is_not_finite_skips_the_episode_and_the_rest_lands() {
         assert!(!ax.is_empty() && ax.iter().any(|v| *v != 0.0));
         assert!(
             ax == ay,
-            "episode {} differs when batched with NaN ones",
+            "episode {} differs from the build of ds_b alone",
             x.identity
         );
     }

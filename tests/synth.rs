@@ -474,3 +474,34 @@ fn crossfaded_reference_tracks_stay_below_full_scale() {
     }
     assert!(multi > 0, "the sample has a multi-window episode");
 }
+
+#[test]
+fn an_episode_whose_model_output_is_nan_does_not_touch_its_batch_partner() {
+    // The NaN test pack: finite at control rates up to 4 Hz, NaN above.
+    let pack = Pack::load(&util::repo().join("tests/data/packs/nan-above-4hz")).unwrap();
+    let mut synth = Synth::load(pack, Provider::Cpu).unwrap();
+    assert_eq!(synth.batch(), 4);
+    let frames = |steps: usize, level: f32| vec![vec![vec![level; 3 * 4 * 4]; steps]];
+    let bad = Prepared::from_frames(frames(30, 0.2), Rate::hz(10), 1).unwrap();
+    let good = Prepared::from_frames(frames(9, 0.7), Rate::hz(3), 2).unwrap();
+    let alone = synth
+        .generate(std::slice::from_ref(&good))
+        .pop()
+        .unwrap()
+        .unwrap();
+    assert!(alone.samples.iter().all(|x| x.is_finite()) && alone.samples.iter().any(|x| *x != 0.0));
+    for pair in [[bad.clone(), good.clone()], [good.clone(), bad.clone()]] {
+        let got = synth.generate(&pair);
+        let (b, g) = if pair[0].seed == 1 {
+            (&got[0], &got[1])
+        } else {
+            (&got[1], &got[0])
+        };
+        let e = b.as_ref().err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("not finite at sample 0"), "{e}");
+        assert!(
+            g.as_ref().unwrap().samples == alone.samples,
+            "the finite episode changed beside a NaN one"
+        );
+    }
+}
