@@ -1354,6 +1354,27 @@ fn a_tree_built_on_another_runtime_is_refused_not_resumed() {
     let p = plan::plan(&Manifest::load(&m).unwrap(), 1, || {}).unwrap();
     let d = build::finalize(&p, &Pack::embedded().unwrap()).unwrap();
     assert_eq!(d.build.provider, "cuda");
+    // A plan job that named another provider than its workers: the workers are refused, and
+    // told what must agree.
+    let fresh = tempfile::tempdir().unwrap();
+    let m = manifest_in(fresh.path(), &util::sample_build(), "");
+    let m = m.to_str().unwrap();
+    let (code, _, err) = util::run(&[
+        "build",
+        "--manifest",
+        m,
+        "--plan-only",
+        "--provider",
+        "cuda",
+        "-q",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let (code, _, err) = util::run(&["build", "--manifest", m, "-q"]);
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("provider \"cuda\"") && err.contains("must all use the same --provider"),
+        "{err}"
+    );
 }
 
 #[test]

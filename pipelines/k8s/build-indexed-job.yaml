@@ -1,7 +1,9 @@
 # openx-sound as a Kubernetes Indexed Job: pod i builds worker share i of N into a shared
 # volume. Keep `completions`, `parallelism` and OXS_WORKERS equal. Before it, plan once
 # (`openx-sound build --manifest /data/subset.yaml --plan-only` in a one-off pod on the same
-# volume) so the pods read the cached plan instead of every source record each. After it
+# volume, with the pods' --provider) so the pods read the cached plan instead of every source
+# record each; the plan pod, the build pods and any rerun must name the same provider and
+# ONNX Runtime library (build.json records both and refuses others). After it
 # completes, run the finalize Job below (kubectl apply -f ... ; kubectl wait --for=condition=complete job/openx-sound).
 apiVersion: batch/v1
 kind: Job
@@ -18,7 +20,7 @@ spec:
       containers:
         - name: build
           image: your-registry/openx-sound:0.1.0   # an image with the binary and target/onnxruntime
-          command: ["openx-sound", "build", "--manifest", "/data/subset.yaml", "--jobs", "2", "--quiet"]
+          command: ["openx-sound", "build", "--manifest", "/data/subset.yaml", "--provider", "cpu", "--jobs", "2", "--quiet"]
           env:
             - name: OXS_WORKERS                      # JOB_COMPLETION_INDEX is set by Kubernetes
               value: "8"

@@ -267,7 +267,7 @@ fn mismatch(have: &BuildIdentity, id: &BuildIdentity) -> String {
             format!("provider {:?}, runtime {sha}", i.provider)
         };
         format!(
-            "it was built on another execution provider or ONNX Runtime ({} vs {}), whose floats differ",
+            "it was built on another execution provider or ONNX Runtime ({} vs {}), whose floats differ; a plan job, its workers and reruns must all use the same --provider and library",
             runtime(have),
             runtime(id)
         )
