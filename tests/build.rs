@@ -820,6 +820,33 @@ fn workers_started_after_plan_only_build_from_the_cached_plan_what_one_process_b
 }
 
 #[test]
+fn plan_hash_is_the_sha256_of_the_sorted_json_of_the_plan() {
+    // The hash is streamed unit by unit; it must stay the digest of the whole plan as one
+    // canonical JSON value (what receipts and build.json of earlier builds carry).
+    use sha2::{Digest, Sha256};
+    let (_tmp, m) = small_shards_sample();
+    let mut p = plan::plan(&Manifest::load(&m).unwrap(), 1, || {}).unwrap();
+    assert!(p.shards.len() > 1, "several shards");
+    let whole = |p: &plan::Plan| {
+        let v = serde_json::json!({
+            "datasets": p.datasets.iter().map(|d| serde_json::json!({
+                "name": d.name, "version": d.version, "control_hz": d.control_hz, "camera": d.camera,
+            })).collect::<Vec<_>>(),
+            "units": p.units,
+            "shards": p.shards,
+            "base_seed": p.base_seed,
+        });
+        hex::encode(Sha256::digest(v.to_string().as_bytes()))
+    };
+    assert_eq!(p.hash(), whole(&p));
+    // And it still sees every field of every unit.
+    let before = p.hash();
+    p.units.last_mut().unwrap().seed ^= 1;
+    assert_ne!(p.hash(), before);
+    assert_eq!(p.hash(), whole(&p));
+}
+
+#[test]
 fn a_record_that_changed_since_planning_is_refused() {
     let d = tempfile::tempdir().unwrap();
     let m = Manifest::load(&manifest_in(d.path(), &util::sample_build(), "")).unwrap();

@@ -92,8 +92,10 @@ pub fn path(output: &Path) -> PathBuf {
 /// else (no file, another key, a damaged or edited file) is a miss, never an error: the
 /// caller plans afresh.
 pub fn load(manifest: &Manifest, key: &str) -> Option<Plan> {
-    let bytes = std::fs::read(path(&manifest.output)).ok()?;
-    let c: CachedPlan<String, Plan> = serde_json::from_slice(&bytes).ok()?;
+    // Parsed as it is read: the file is ~400 bytes per episode, 50 MB at OXE scale.
+    let file = std::fs::File::open(path(&manifest.output)).ok()?;
+    let c: CachedPlan<String, Plan> =
+        serde_json::from_reader(std::io::BufReader::new(file)).ok()?;
     let plan = c.plan;
     (c.format == FORMAT && c.key == key && plan.hash() == c.plan_hash && plan.check().is_ok())
         .then_some(plan)
@@ -108,13 +110,14 @@ pub fn save(plan: &Plan, key: &str) -> std::io::Result<()> {
         plan_hash: plan.hash(),
         plan,
     };
-    let bytes = serde_json::to_vec(&c).map_err(std::io::Error::other)?;
     let dest = path(&plan.output);
     if let Some(dir) = dest.parent() {
         std::fs::create_dir_all(dir)?;
         remove_stale_partials(dir, &dest);
     }
-    crate::sink::atomic::write(&dest, &bytes)
+    let mut f = crate::sink::atomic::AtomicFile::create(&dest)?;
+    serde_json::to_writer(&mut f, &c).map_err(std::io::Error::other)?;
+    f.commit()
 }
 
 /// A save takes well under a second; a temp file of the cache this old was left by a killed

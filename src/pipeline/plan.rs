@@ -166,17 +166,43 @@ impl Plan {
         Ok(())
     }
 
-    /// sha256 over everything that determines the build's output, in canonical JSON.
+    /// sha256 over everything that determines the build's output, in canonical JSON (keys
+    /// sorted at every level, as `serde_json::Value` writes them).
     pub fn hash(&self) -> String {
-        let key = serde_json::json!({
-            "datasets": self.datasets.iter().map(|d| serde_json::json!({
-                "name": d.name, "version": d.version, "control_hz": d.control_hz, "camera": d.camera,
-            })).collect::<Vec<_>>(),
-            "units": self.units,
-            "shards": self.shards,
-            "base_seed": self.base_seed,
-        });
-        hex::encode(Sha256::digest(key.to_string().as_bytes()))
+        let mut h = crate::sink::parquet::HashingWriter::new(std::io::sink());
+        self.write_canonical(&mut h);
+        hex::encode(h.hasher.finalize())
+    }
+
+    /// Streams the canonical JSON one unit at a time: a `Value` of the whole plan costs about
+    /// 2 KB per unit, which at 120k episodes outweighs everything else a build holds.
+    fn write_canonical(&self, w: &mut impl std::io::Write) {
+        use serde_json::Value;
+        // Writing into a hasher or a Vec cannot fail, and neither can turning these plain
+        // structs into values, so errors are dropped rather than threaded through.
+        fn list<T: Serialize>(w: &mut impl std::io::Write, items: &[T]) {
+            let _ = w.write_all(b"[");
+            for (i, item) in items.iter().enumerate() {
+                if i > 0 {
+                    let _ = w.write_all(b",");
+                }
+                let v = serde_json::to_value(item).unwrap_or(Value::Null);
+                let _ = serde_json::to_writer(&mut *w, &v);
+            }
+            let _ = w.write_all(b"]");
+        }
+        let datasets: Vec<Value> = self
+            .datasets
+            .iter()
+            .map(|d| serde_json::json!({"name": d.name, "version": d.version, "control_hz": d.control_hz, "camera": d.camera}))
+            .collect();
+        let _ = write!(w, "{{\"base_seed\":{},\"datasets\":", self.base_seed);
+        list(w, &datasets);
+        let _ = w.write_all(b",\"shards\":");
+        list(w, &self.shards);
+        let _ = w.write_all(b",\"units\":");
+        list(w, &self.units);
+        let _ = w.write_all(b"}");
     }
 
     pub fn to_text(&self) -> String {

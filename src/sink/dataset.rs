@@ -138,9 +138,18 @@ pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> crate::Result<T
 
 /// Writes `value` as pretty JSON, atomically.
 pub fn write_json<T: Serialize>(path: &Path, value: &T) -> crate::Result<()> {
-    let mut bytes =
-        serde_json::to_vec_pretty(value).map_err(|e| crate::Error::Invalid(e.to_string()))?;
-    bytes.push(b'\n');
-    crate::sink::atomic::write(path, &bytes)
-        .map_err(|e| crate::Error::io(e, "cannot write (disk full or read-only?)", path))
+    use std::io::Write;
+    let io =
+        |e: std::io::Error| crate::Error::io(e, "cannot write (disk full or read-only?)", path);
+    // Streamed into the file: dataset.json lists every episode, ~350 bytes each.
+    let mut f = crate::sink::atomic::AtomicFile::create(path).map_err(io)?;
+    serde_json::to_writer_pretty(&mut f, value).map_err(|e| {
+        if e.is_io() {
+            io(e.into())
+        } else {
+            crate::Error::Invalid(e.to_string())
+        }
+    })?;
+    f.write_all(b"\n").map_err(io)?;
+    f.commit().map_err(io)
 }

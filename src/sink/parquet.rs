@@ -401,10 +401,21 @@ pub struct FileSummary {
     pub row_groups: u64,
 }
 
-struct HashingWriter<W> {
-    inner: W,
-    hasher: Sha256,
-    bytes: u64,
+/// Passes writes through to `inner` while hashing them (sha256) and counting bytes.
+pub(crate) struct HashingWriter<W> {
+    pub(crate) inner: W,
+    pub(crate) hasher: Sha256,
+    pub(crate) bytes: u64,
+}
+
+impl<W> HashingWriter<W> {
+    pub(crate) fn new(inner: W) -> HashingWriter<W> {
+        HashingWriter {
+            inner,
+            hasher: Sha256::new(),
+            bytes: 0,
+        }
+    }
 }
 
 impl<W: Write> Write for HashingWriter<W> {
@@ -508,11 +519,7 @@ impl TableWriter {
         }
         let file = crate::sink::atomic::AtomicFile::create(&path)
             .map_err(|e| io(e, "cannot create shard"))?;
-        let w = HashingWriter {
-            inner: file,
-            hasher: Sha256::new(),
-            bytes: 0,
-        };
+        let w = HashingWriter::new(file);
         // The writer only appends column chunks that workers encoded (see `Encoder`).
         let (writer, _) = ArrowWriter::try_new(w, schema.clone(), Some(properties(schema)))?
             .into_serialized_writer()?;
