@@ -6,7 +6,8 @@
 //! configuration runs `REPS` times (jobs 1 and 2 alternating) and the run with the median
 //! wall time is shown.
 //! `cargo bench --bench build` (`OXS_BENCH_SIDE=256` for the 256x256 set alone,
-//! `OXS_BENCH_LARGE=1` to add a 2000-episode build for the next 10x step of peak RSS)
+//! `OXS_BENCH_LARGE=1` to add a 2000-episode build for the next 10x step of peak RSS, and
+//! one worker's share of it, for peak RSS under a 10x larger plan)
 
 use std::path::Path;
 use std::time::Instant;
@@ -216,7 +217,7 @@ fn main() {
             b.1,
             (b.1 / a.1 - 1.0) * 100.0
         );
-        // OXS_BENCH_LARGE=1: one more 10x step, 2000 episodes (7 shards; about 2 minutes).
+        // OXS_BENCH_LARGE=1: one more 10x step, 2000 episodes (16 shards; about 2 minutes).
         if std::env::var_os("OXS_BENCH_LARGE").is_some() {
             let d = tmp.join("synthetic-2000-128");
             openx_sound::sample::write_synthetic_sized(&d, 2000, 128).expect("synthetic");
@@ -229,6 +230,22 @@ fn main() {
                 b.1,
                 (rss / b.1 - 1.0) * 100.0,
                 r["episodes"].as_f64().unwrap_or(0.0) / r["process_wall_s"].as_f64().unwrap_or(1.0)
+            );
+            // The same work in flight under a 10x larger plan: worker 0 of 8 builds 2 of the
+            // 16 shards (256 episodes), as an array task of a cluster build does, while
+            // holding the plan of all 2000.
+            let (m, out) = manifest(&work, &d.join("oxs_tabletop/1.0.0"), "w0");
+            run_build(bin, &m, &["--jobs", "1", "--worker", "0", "--workers", "8"]);
+            let w: serde_json::Value = serde_json::from_slice(
+                &std::fs::read(out.join("reports/run-worker-000.json")).expect("worker report"),
+            )
+            .expect("json");
+            let wrss = w["peak_rss_mb"].as_f64().unwrap_or(0.0);
+            println!(
+                "peak RSS, worker 0 of 8 over the 2000-episode plan ({} episodes) against the 200-episode build: {wrss:.0} vs {:.0} MB ({:+.1}%)",
+                w["episodes"],
+                b.1,
+                (wrss / b.1 - 1.0) * 100.0
             );
         }
     }

@@ -444,6 +444,9 @@ fn plan_dataset(
     let mut candidates = Vec::new();
     let mut skipped = Vec::new();
     let seed = manifest.pipeline.seed;
+    // Instructions are kept only for a selection by instruction: they can be longer than
+    // everything else a unit holds.
+    let by_instruction = spec.episodes.instruction.is_some();
     let to_candidate = |item: std::result::Result<tfds::RawEpisode, Skip>| {
         let record_bytes = item.as_ref().map_or(0, |r| r.data.len() as u64);
         let source_crc32c = item.as_ref().map_or(0, |r| r.crc);
@@ -452,7 +455,11 @@ fn plan_dataset(
             .map_err(|skip| skip.to_string())?;
         let t = ep.num_steps as u64;
         Ok(Candidate {
-            instruction: ep.instruction(),
+            instruction: if by_instruction {
+                ep.instruction()
+            } else {
+                None
+            },
             unit: WorkUnit {
                 episode_index: 0,
                 first_step_index: 0,
@@ -519,6 +526,7 @@ fn plan_dataset(
         }
         _ => files.iter().map(chunked).collect(),
     };
+    candidates.reserve_exact(per_file_results.iter().map(Vec::len).sum());
     for r in per_file_results.into_iter().flatten() {
         match r {
             Ok(c) => candidates.push(c),
