@@ -579,12 +579,23 @@ fn select(
         .iter()
         .map(|r| parse_range(r))
         .collect::<std::result::Result<_, _>>()?;
+    // Sets, not scans: a manifest may list thousands of ids over a 100k-episode dataset.
+    let ids: std::collections::HashSet<&str> = sel.ids.iter().map(String::as_str).collect();
+    let present: std::collections::HashSet<&str> = if ids.is_empty() {
+        Default::default()
+    } else {
+        candidates
+            .iter()
+            .map(|c| c.unit.identity.as_str())
+            .collect()
+    };
     let mut missing: Vec<&str> = sel
         .ids
         .iter()
         .map(String::as_str)
-        .filter(|id| !candidates.iter().any(|c| c.unit.identity == *id))
+        .filter(|id| !present.contains(id))
         .collect();
+    drop(present);
     if !missing.is_empty() {
         missing.truncate(5);
         return Err(format!("episode ids not found: {}", missing.join(", ")));
@@ -597,7 +608,7 @@ fn select(
                 || ranges
                     .iter()
                     .any(|&(a, b)| (a..b).contains(&c.unit.index_in_split))
-                || sel.ids.contains(&c.unit.identity)
+                || ids.contains(c.unit.identity.as_str())
         })
         .filter(|c| match &sel.instruction {
             None => true,
