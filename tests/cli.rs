@@ -123,6 +123,54 @@ fn plan_selects_ranges_ids_instructions_and_samples() {
 }
 
 #[test]
+fn plan_selects_by_id_in_file_order_and_names_ids_it_cannot_find() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds_a = util::fixtures().join("ds_a/1.0.0");
+    let plan_of = |episodes: &str| {
+        let m = write_manifest(
+            tmp.path(),
+            &format!(
+                "version: 1\noutput: out\ndatasets:\n  - path: {}\n    control_hz: 10\n{episodes}",
+                ds_a.display()
+            ),
+        );
+        util::run(&["plan", "--manifest", m.to_str().unwrap(), "--json", "-q"])
+    };
+    let units = |out: &str| -> Vec<(u64, String)> {
+        let p: Value = serde_json::from_str(out).unwrap();
+        p["units"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|u| {
+                let i = u["index_in_split"].as_u64().unwrap();
+                (i, u["identity"].as_str().unwrap().to_string())
+            })
+            .collect()
+    };
+    let (code, out, err) = plan_of("");
+    assert_eq!(code, 0, "{err}");
+    let all = units(&out);
+    assert_eq!(all.len(), 6);
+    // Listed out of order: planned in file order.
+    let (code, out, err) = plan_of(&format!(
+        "    episodes:\n      ids: [{:?}, {:?}]\n",
+        all[5].1, all[3].1
+    ));
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(units(&out), vec![all[3].clone(), all[5].clone()]);
+    let (code, _, err) = plan_of(&format!(
+        "    episodes:\n      ids: [{:?}, \"no/such/episode\"]\n",
+        all[0].1
+    ));
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("episode ids not found: no/such/episode") && err.contains("subset.yaml:"),
+        "{err}"
+    );
+}
+
+#[test]
 fn manifest_typo_names_line_and_key() {
     let tmp = tempfile::tempdir().unwrap();
     let m = write_manifest(
