@@ -266,3 +266,104 @@ fn cli_reports_corrupt_episode_and_exits_1() {
     assert!(out.contains("5 read, 1 SKIPPED"), "{out}");
     assert!(out.contains("data CRC mismatch at byte offset 0"), "{out}");
 }
+
+/// Deterministic xorshift, so a failing mutation can be replayed by its number.
+struct Rng(u64);
+impl Rng {
+    fn below(&mut self, n: usize) -> usize {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        (self.0 % n.max(1) as u64) as usize
+    }
+}
+
+#[test]
+fn mutated_records_of_every_fixture_never_panic_the_decoders() {
+    // A record whose framing CRC is intact but whose Example is damaged (a writer bug, a
+    // flipped bit before the CRC was taken) must come back as an error or an episode, and
+    // its frames as errors or pixels: never a panic. Mutations: byte flips anywhere, bytes
+    // in the first 1 KB (keys, tags, lengths), truncations and spliced copies.
+    let fx = util::fixtures();
+    let builds = [
+        (fx.join("octo_bridge_debug/bridge_dataset/1.0.0"), 400),
+        (fx.join("tfds_bridge_dummy/bridge/1.0.0"), 200),
+        (fx.join("ds_b/1.0.0"), 40),
+        (fx.join("ds_a/1.0.0"), 40),
+    ];
+    let (mut episodes, mut refused, mut frames_ok, mut frames_bad) = (0, 0, 0, 0);
+    for (dir, mutations) in builds {
+        let build = Build::open(&dir).unwrap();
+        let raw = tfds::RecordStream::new(&build, &[])
+            .unwrap()
+            .next()
+            .unwrap()
+            .unwrap();
+        let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
+        for m in 0..mutations {
+            let mut data = raw.data.clone();
+            let n = data.len();
+            match m % 4 {
+                0 => {
+                    let i = rng.below(n);
+                    data[i] ^= 1 << rng.below(8);
+                }
+                1 => {
+                    let i = rng.below(n.min(1024));
+                    data[i] = rng.below(256) as u8;
+                }
+                2 => data.truncate(rng.below(n)),
+                _ => {
+                    let (a, len) = (rng.below(n), rng.below(64));
+                    let piece: Vec<u8> = data[a..(a + len).min(n)].to_vec();
+                    let at = rng.below(n);
+                    data.splice(at..at, piece);
+                }
+            }
+            let mutated = tfds::RawEpisode {
+                data,
+                ..raw.clone()
+            };
+            let decoded = std::panic::catch_unwind(|| tfds::decode_episode(&build.schema, mutated))
+                .unwrap_or_else(|_| panic!("{}: mutation {m} panicked the decoder", dir.display()));
+            let Ok(ep) = decoded else {
+                refused += 1;
+                continue;
+            };
+            episodes += 1;
+            for view in ep.views() {
+                for t in 0..ep.num_steps {
+                    let Some(bytes) = view.bytes_step(t) else {
+                        continue;
+                    };
+                    let r = std::panic::catch_unwind(|| {
+                        openx_sound::transform::frames::decode_rgb8_into(bytes, &mut Vec::new())
+                    })
+                    .unwrap_or_else(|_| {
+                        panic!(
+                            "{}: mutation {m} step {t} panicked the frame decoder",
+                            dir.display()
+                        )
+                    });
+                    if r.is_ok() {
+                        frames_ok += 1;
+                    } else {
+                        frames_bad += 1;
+                    }
+                }
+            }
+        }
+    }
+    eprintln!(
+        "{episodes} decoded, {refused} refused; frames {frames_ok} decoded, {frames_bad} refused"
+    );
+    // The mutations reached both outcomes of both decoders.
+    assert!(
+        episodes > 0 && refused > 0,
+        "{episodes} decoded, {refused} refused"
+    );
+    assert!(
+        frames_ok > 0 && frames_bad > 0,
+        "{frames_ok} frames decoded, {frames_bad} refused"
+    );
+}
