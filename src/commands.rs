@@ -209,7 +209,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 return Ok(ExitCode::SUCCESS);
             }
             if finalize {
-                let d = build::finalize(&p, &pack)?;
+                let d = build::finalize(&p, &pack, jobs)?;
                 openx_sound::report::write(&p.output)?;
                 writeln!(
                     out,

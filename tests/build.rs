@@ -121,13 +121,13 @@ fn workers_plus_finalize_equal_one_process() {
     // Finalizing before every worker is done names what is missing.
     let m = Manifest::load(&mb).unwrap();
     let p = plan::plan(&m, 2, || {}).unwrap();
-    let e = build::finalize(&p, &Pack::embedded().unwrap())
+    let e = build::finalize(&p, &Pack::embedded().unwrap(), 2)
         .unwrap_err()
         .to_string();
     assert!(e.contains("not finished"), "{e}");
     build_with(&mb, 1, Some((2, 3))).unwrap();
     build_with(&mb, 1, Some((1, 3))).unwrap();
-    build::finalize(&p, &Pack::embedded().unwrap()).unwrap();
+    build::finalize(&p, &Pack::embedded().unwrap(), 2).unwrap();
     assert_same_tree(&a.path().join("out"), &b.path().join("out"));
 }
 
@@ -249,7 +249,7 @@ fn a_tree_from_an_older_generator_is_refused_not_resumed() {
     );
     // Finalizing it is refused as well, for the same reason.
     let p = plan::plan(&Manifest::load(&m).unwrap(), 1, || {}).unwrap();
-    let e = build::finalize(&p, &Pack::embedded().unwrap())
+    let e = build::finalize(&p, &Pack::embedded().unwrap(), 1)
         .unwrap_err()
         .to_string();
     assert!(e.contains("written by openx-sound 0.0.9 r1"), "{e}");
@@ -1379,7 +1379,7 @@ fn a_tree_built_on_another_runtime_is_refused_not_resumed() {
     assert!(e.contains("provider \"cuda\""), "{e}");
     // Finalizing runs no model: it takes the runtime the tree was claimed with.
     let p = plan::plan(&Manifest::load(&m).unwrap(), 1, || {}).unwrap();
-    let d = build::finalize(&p, &Pack::embedded().unwrap()).unwrap();
+    let d = build::finalize(&p, &Pack::embedded().unwrap(), 2).unwrap();
     assert_eq!(d.build.provider, "cuda");
     // A plan job that named another provider than its workers: the workers are refused, and
     // told what must agree.

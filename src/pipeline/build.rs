@@ -372,6 +372,22 @@ fn finished_with(
     .then_some(r)
 }
 
+/// `f` over `shards` on `jobs` threads, results in shard order: checking a finished shard
+/// hashes its files, which dominates a resume or a finalize of a large tree.
+fn each_shard<T: Send>(
+    shards: &[&ShardPlan],
+    jobs: usize,
+    f: impl Fn(&ShardPlan) -> T + Sync,
+) -> Vec<T> {
+    use rayon::prelude::*;
+    match rayon::ThreadPoolBuilder::new().num_threads(jobs).build() {
+        Ok(pool) if jobs > 1 && shards.len() > 1 => {
+            pool.install(|| shards.par_iter().map(|s| f(s)).collect())
+        }
+        _ => shards.iter().map(|s| f(s)).collect(),
+    }
+}
+
 /// One task: one batch of consecutive units of one shard.
 struct Task {
     units: std::ops::Range<usize>,
@@ -432,10 +448,13 @@ pub fn build(
     remove_partials(&out, plan, &mine)?;
     let (mut kept_shards, mut todo) = (Vec::new(), Vec::new());
     let mut skipped_earlier = Vec::new();
-    for s in &mine {
-        match finished(&out, &plan_hash, &plan.datasets[s.dataset].name, s) {
-            Some(r) => {
-                skipped_earlier.extend(r.skipped);
+    let checked = each_shard(&mine, opts.jobs, |s| {
+        finished(&out, &plan_hash, &plan.datasets[s.dataset].name, s).map(|r| r.skipped)
+    });
+    for (s, kept) in mine.iter().zip(checked) {
+        match kept {
+            Some(skipped) => {
+                skipped_earlier.extend(skipped);
                 kept_shards.push(*s);
             }
             None => todo.push(*s),
@@ -769,7 +788,7 @@ pub fn build(
     if finalized {
         // Every shard was hashed by this process, kept ones on resume and new ones while
         // written: reading them all again would be a serial pass over the whole output.
-        finalize_verified(plan, &pack, true)?;
+        finalize_verified(plan, &pack, true, opts.jobs)?;
         crate::report::write(&out)?;
     }
     Ok(BuildOutcome {
@@ -800,12 +819,18 @@ fn sink_error(e: SinkError) -> Error {
 }
 
 /// Verifies every shard's receipt and files, then writes dataset.json (atomically, last).
-pub fn finalize(plan: &Plan, pack: &Pack) -> Result<DatasetManifest> {
-    finalize_verified(plan, pack, false)
+/// Shards are checked on `jobs` threads.
+pub fn finalize(plan: &Plan, pack: &Pack, jobs: usize) -> Result<DatasetManifest> {
+    finalize_verified(plan, pack, false, jobs)
 }
 
 /// `hashed`: this process has hashed every shard file already, so only sizes are checked.
-fn finalize_verified(plan: &Plan, pack: &Pack, hashed: bool) -> Result<DatasetManifest> {
+fn finalize_verified(
+    plan: &Plan,
+    pack: &Pack,
+    hashed: bool,
+    jobs: usize,
+) -> Result<DatasetManifest> {
     let out = &plan.output;
     let have: BuildIdentity = dataset::read_json(&out.join(dataset::BUILD_FILE))?;
     // Finalizing runs no model: the provider and runtime are the ones the workers claimed
@@ -826,10 +851,19 @@ fn finalize_verified(plan: &Plan, pack: &Pack, hashed: bool) -> Result<DatasetMa
     let mut episodes = Vec::new();
     let mut skipped = Vec::new();
     let mut missing = Vec::new();
-    for s in &plan.shards {
+    let all: Vec<&ShardPlan> = plan.shards.iter().collect();
+    let check = if hashed { size_matches } else { file_matches };
+    let receipts = each_shard(&all, jobs, |s| {
         let name = &plan.datasets[s.dataset].name;
-        let check = if hashed { size_matches } else { file_matches };
-        match finished_with(out, &id.plan_hash, name, s, check) {
+        // Loudness figures are the report's, not dataset.json's: not held for every shard.
+        finished_with(out, &id.plan_hash, name, s, check).map(|r| ShardReceipt {
+            audio: Vec::new(),
+            ..r
+        })
+    });
+    for (s, receipt) in all.iter().zip(receipts) {
+        let name = &plan.datasets[s.dataset].name;
+        match receipt {
             Some(r) => {
                 shards.push(ShardEntry {
                     dataset: r.dataset,
