@@ -164,6 +164,62 @@ fn killed_builds_resume_to_the_same_bytes() {
 }
 
 #[test]
+fn a_damaged_finished_shard_is_rebuilt_on_rerun_and_refused_by_finalize() {
+    let reference = tempfile::tempdir().unwrap();
+    let m = manifest_in(reference.path(), &util::sample_build(), SMALL_SHARDS);
+    build_with(&m, 1, None).unwrap();
+    let (tmp, m) = small_shards_sample();
+    let out = tmp.path().join("out");
+    let args = [
+        "build",
+        "--manifest",
+        m.to_str().unwrap(),
+        "-q",
+        "--jobs",
+        "2",
+    ];
+    assert_eq!(util::run(&args).0, 0);
+    let shards = std::fs::read_dir(out.join("data/oxs_tabletop"))
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .file_name()
+                .to_string_lossy()
+                .starts_with("steps-")
+        })
+        .count();
+    assert!(shards > 2, "several shards to check side by side");
+    // One flipped byte, same size: only its sha256 can tell.
+    let f = out.join("data/oxs_tabletop/episodes-00001.parquet");
+    let mut b = std::fs::read(&f).unwrap();
+    let mid = b.len() / 2;
+    b[mid] ^= 1;
+    std::fs::write(&f, &b).unwrap();
+    let (code, _, err) = util::run(&[
+        "build",
+        "--manifest",
+        m.to_str().unwrap(),
+        "-q",
+        "--finalize",
+        "--jobs",
+        "2",
+    ]);
+    assert_ne!(code, 0);
+    assert!(
+        err.contains("1 of") && err.contains("shard 1 "),
+        "finalize names the damaged shard: {err}"
+    );
+    let (code, stdout, err) = util::run(&args);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        stdout.contains(&format!("1 shard built, {} kept", shards - 1)),
+        "{stdout}"
+    );
+    assert_same_tree(&reference.path().join("out"), &out);
+}
+
+#[test]
 fn real_sigkill_mid_build_then_resume() {
     let reference = tempfile::tempdir().unwrap();
     let m = manifest_in(reference.path(), &util::sample_build(), SMALL_SHARDS);
