@@ -380,11 +380,17 @@ fn each_shard<T: Send>(
     f: impl Fn(&ShardPlan) -> T + Sync,
 ) -> Vec<T> {
     use rayon::prelude::*;
-    match rayon::ThreadPoolBuilder::new().num_threads(jobs).build() {
-        Ok(pool) if jobs > 1 && shards.len() > 1 => {
-            pool.install(|| shards.par_iter().map(|s| f(s)).collect())
-        }
-        _ => shards.iter().map(|s| f(s)).collect(),
+    let pool = (jobs > 1 && shards.len() > 1)
+        .then(|| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(jobs)
+                .build()
+                .ok()
+        })
+        .flatten();
+    match pool {
+        Some(pool) => pool.install(|| shards.par_iter().map(|s| f(s)).collect()),
+        None => shards.iter().map(|s| f(s)).collect(),
     }
 }
 

@@ -178,8 +178,8 @@ impl Plan {
     /// 2 KB per unit, which at 120k episodes outweighs everything else a build holds.
     fn write_canonical(&self, w: &mut impl std::io::Write) {
         use serde_json::Value;
-        // Writing into a hasher or a Vec cannot fail, and neither can turning these plain
-        // structs into values, so errors are dropped rather than threaded through.
+        // Writing into the hasher cannot fail, and neither can turning these plain structs
+        // into values, so errors are dropped rather than threaded through.
         fn list<T: Serialize>(w: &mut impl std::io::Write, items: &[T]) {
             let _ = w.write_all(b"[");
             for (i, item) in items.iter().enumerate() {
