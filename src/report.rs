@@ -142,6 +142,8 @@ fn summary(v: &[f64]) -> Summary {
 
 #[derive(Debug, Clone, Serialize)]
 pub struct Report {
+    /// dataset.json without its per-episode index, which stays in dataset.json alone.
+    #[serde(serialize_with = "without_episodes")]
     pub dataset: DatasetManifest,
     pub duration_s: Summary,
     pub rms_dbfs: Summary,
@@ -150,6 +152,45 @@ pub struct Report {
     pub silent_fraction: Summary,
     pub sync_check: SyncSummary,
     pub runs: Vec<RunFigures>,
+}
+
+/// Writes `d` as dataset.json does, less `episodes`: ~350 bytes per episode that would make
+/// the report of a 120k-episode build 40 MB of copy.
+fn without_episodes<S: serde::Serializer>(
+    d: &DatasetManifest,
+    s: S,
+) -> std::result::Result<S::Ok, S::Error> {
+    #[derive(Serialize)]
+    struct Summary<'a> {
+        schema_version: &'a str,
+        tool: &'a str,
+        build: &'a dataset::BuildIdentity,
+        sample_rate: u32,
+        datasets: &'a [dataset::DatasetEntry],
+        shards: &'a [dataset::ShardEntry],
+        skipped: &'a [dataset::SkippedEntry],
+    }
+    // Exhaustive: a field added to DatasetManifest fails to compile here until it is placed.
+    let DatasetManifest {
+        schema_version,
+        tool,
+        build,
+        sample_rate,
+        datasets,
+        shards,
+        episodes: _,
+        skipped,
+    } = d;
+    Summary {
+        schema_version,
+        tool,
+        build,
+        sample_rate: *sample_rate,
+        datasets,
+        shards,
+        skipped,
+    }
+    .serialize(s)
 }
 
 /// The automatic sync check over every written episode.

@@ -332,6 +332,10 @@ fn check_report(out: &Path, d: &openx_sound::sink::dataset::DatasetManifest) {
         (ds["planned"].as_u64(), ds["written"].as_u64()),
         (Some(6), Some(5))
     );
+    // dataset.json less its per-episode index, which the report does not repeat.
+    let mut summary = serde_json::to_value(d).unwrap();
+    summary.as_object_mut().unwrap().remove("episodes");
+    assert_eq!(r["dataset"], summary);
     assert_eq!(ds["skipped"].as_u64(), Some(1));
     assert!(r["dataset"]["skipped"][0]["reason"]
         .as_str()
