@@ -209,7 +209,9 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 return Ok(ExitCode::SUCCESS);
             }
             if finalize {
-                let d = build::finalize(&p, &pack, jobs)?;
+                let progress = openx_sound::pipeline::progress::BuildProgress::new(cli.quiet);
+                let d = build::finalize(&p, &pack, jobs, &progress)?;
+                progress.finish();
                 openx_sound::report::write(&p.output)?;
                 writeln!(
                     out,

@@ -121,13 +121,13 @@ fn workers_plus_finalize_equal_one_process() {
     // Finalizing before every worker is done names what is missing.
     let m = Manifest::load(&mb).unwrap();
     let p = plan::plan(&m, 2, || {}).unwrap();
-    let e = build::finalize(&p, &Pack::embedded().unwrap(), 2)
+    let e = build::finalize(&p, &Pack::embedded().unwrap(), 2, &())
         .unwrap_err()
         .to_string();
     assert!(e.contains("not finished"), "{e}");
     build_with(&mb, 1, Some((2, 3))).unwrap();
     build_with(&mb, 1, Some((1, 3))).unwrap();
-    build::finalize(&p, &Pack::embedded().unwrap(), 2).unwrap();
+    build::finalize(&p, &Pack::embedded().unwrap(), 2, &()).unwrap();
     assert_same_tree(&a.path().join("out"), &b.path().join("out"));
 }
 
@@ -305,7 +305,7 @@ fn a_tree_from_an_older_generator_is_refused_not_resumed() {
     );
     // Finalizing it is refused as well, for the same reason.
     let p = plan::plan(&Manifest::load(&m).unwrap(), 1, || {}).unwrap();
-    let e = build::finalize(&p, &Pack::embedded().unwrap(), 1)
+    let e = build::finalize(&p, &Pack::embedded().unwrap(), 1, &())
         .unwrap_err()
         .to_string();
     assert!(e.contains("written by openx-sound 0.0.9 r1"), "{e}");
@@ -1187,6 +1187,10 @@ fn without_a_terminal_progress_is_plain_log_lines_with_counts_and_rates() {
     let (code, _, err) = build();
     assert_eq!(code, 0, "{err}");
     assert!(!err.contains('\x1b'), "terminal codes in a log: {err:?}");
+    assert!(
+        !err.contains("check:"),
+        "a fresh build has nothing to check: {err}"
+    );
     let p = plan::plan(&Manifest::load(&m).unwrap(), 1, || {}).unwrap();
     let steps: u64 = p.units.iter().map(|u| u.num_steps).sum();
     let secs = p.units.iter().map(|u| u.num_samples).sum::<u64>() as f64 / 16000.0;
@@ -1215,6 +1219,14 @@ fn without_a_terminal_progress_is_plain_log_lines_with_counts_and_rates() {
         )),
         "{err}"
     );
+    // Before that, it says it is checking the shards that have receipts, and --finalize
+    // says so for every shard.
+    let n = p.shards.len();
+    let checking = |k: usize| format!("check: {k} shards against their receipts");
+    assert!(err.contains(&checking(n - 1)), "{err}");
+    let (code, _, err) = util::run(&["build", "--manifest", m.to_str().unwrap(), "--finalize"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains(&checking(n)), "{err}");
 }
 
 /// `pipeline.pack` = the NaN test pack, over real Bridge V2 episodes (5 Hz: the pack's
@@ -1439,7 +1451,7 @@ fn a_tree_built_on_another_runtime_is_refused_not_resumed() {
     assert!(e.contains("provider \"cuda\""), "{e}");
     // Finalizing runs no model: it takes the runtime the tree was claimed with.
     let p = plan::plan(&Manifest::load(&m).unwrap(), 1, || {}).unwrap();
-    let d = build::finalize(&p, &Pack::embedded().unwrap(), 2).unwrap();
+    let d = build::finalize(&p, &Pack::embedded().unwrap(), 2, &()).unwrap();
     assert_eq!(d.build.provider, "cuda");
     // A plan job that named another provider than its workers: the workers are refused, and
     // told what must agree.

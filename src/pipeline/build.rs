@@ -175,6 +175,10 @@ pub trait Progress: Sync {
     fn begin(&self, _share: Work, _kept: Work) {}
     /// One episode is done, written or skipped.
     fn done(&self, _work: Work) {}
+    /// Finished shards are about to be checked against their receipts (hashing every file).
+    fn checking(&self, _shards: usize) {}
+    /// One shard is checked, whatever the outcome.
+    fn checked(&self) {}
 }
 
 impl Progress for () {}
@@ -454,8 +458,21 @@ pub fn build(
     remove_partials(&out, plan, &mine)?;
     let (mut kept_shards, mut todo) = (Vec::new(), Vec::new());
     let mut skipped_earlier = Vec::new();
+    let receipt_of = |s: &ShardPlan| {
+        out.join(dataset::receipt_path(
+            &plan.datasets[s.dataset].name,
+            s.index,
+        ))
+    };
+    // Only shards with a receipt are checked (and counted): a fresh build has none.
+    progress.checking(mine.iter().filter(|s| receipt_of(s).exists()).count());
     let checked = each_shard(&mine, opts.jobs, |s| {
-        finished(&out, &plan_hash, &plan.datasets[s.dataset].name, s).map(|r| r.skipped)
+        if !receipt_of(s).exists() {
+            return None;
+        }
+        let kept = finished(&out, &plan_hash, &plan.datasets[s.dataset].name, s);
+        progress.checked();
+        kept.map(|r| r.skipped)
     });
     for (s, kept) in mine.iter().zip(checked) {
         match kept {
@@ -794,7 +811,7 @@ pub fn build(
     if finalized {
         // Every shard was hashed by this process, kept ones on resume and new ones while
         // written: reading them all again would be a serial pass over the whole output.
-        finalize_verified(plan, &pack, true, opts.jobs)?;
+        finalize_verified(plan, &pack, true, opts.jobs, &())?;
         crate::report::write(&out)?;
     }
     Ok(BuildOutcome {
@@ -826,8 +843,14 @@ fn sink_error(e: SinkError) -> Error {
 
 /// Verifies every shard's receipt and files, then writes dataset.json (atomically, last).
 /// Shards are checked on `jobs` threads.
-pub fn finalize(plan: &Plan, pack: &Pack, jobs: usize) -> Result<DatasetManifest> {
-    finalize_verified(plan, pack, false, jobs)
+pub fn finalize(
+    plan: &Plan,
+    pack: &Pack,
+    jobs: usize,
+    progress: &dyn Progress,
+) -> Result<DatasetManifest> {
+    progress.checking(plan.shards.len());
+    finalize_verified(plan, pack, false, jobs, progress)
 }
 
 /// `hashed`: this process has hashed every shard file already, so only sizes are checked.
@@ -836,6 +859,7 @@ fn finalize_verified(
     pack: &Pack,
     hashed: bool,
     jobs: usize,
+    progress: &dyn Progress,
 ) -> Result<DatasetManifest> {
     let out = &plan.output;
     let have: BuildIdentity = dataset::read_json(&out.join(dataset::BUILD_FILE))?;
@@ -862,7 +886,9 @@ fn finalize_verified(
     let receipts = each_shard(&all, jobs, |s| {
         let name = &plan.datasets[s.dataset].name;
         // Loudness figures are the report's, not dataset.json's: not held for every shard.
-        finished_with(out, &id.plan_hash, name, s, check).map(|r| ShardReceipt {
+        let r = finished_with(out, &id.plan_hash, name, s, check);
+        progress.checked();
+        r.map(|r| ShardReceipt {
             audio: Vec::new(),
             ..r
         })

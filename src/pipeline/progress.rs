@@ -45,6 +45,8 @@ impl Progress {
 /// stay readable. Kept shards of a resumed build start the bars part-way, not in the rate.
 pub struct BuildProgress {
     multi: MultiProgress,
+    /// Finished shards checked against their receipts, before a resume or a finalize.
+    checks: ProgressBar,
     episodes: ProgressBar,
     steps: ProgressBar,
     samples: ProgressBar,
@@ -106,6 +108,7 @@ impl BuildProgress {
         };
         let sr = crate::time::SAMPLE_RATE as f64;
         BuildProgress {
+            checks: bar("check", style(&template("shards"), 1.0, 1)),
             episodes: bar("build", style(&template("episodes"), 1.0, 1)),
             steps: bar("steps", style(&template("steps"), 1.0, 0)),
             samples: bar("audio", style(&template("s"), sr, 1)),
@@ -142,6 +145,7 @@ impl BuildProgress {
     }
 
     pub fn finish(&self) {
+        self.checks.finish_and_clear();
         for (b, _) in self.bars() {
             b.finish_and_clear();
         }
@@ -161,6 +165,25 @@ impl crate::pipeline::build::Progress for BuildProgress {
                 "build: resuming, {} of {} episodes are in finished shards",
                 kept.episodes, share.episodes
             );
+        }
+    }
+
+    fn checking(&self, shards: usize) {
+        if shards == 0 {
+            return;
+        }
+        self.checks.set_length(shards as u64);
+        self.checks.reset_eta();
+        self.multi.add(self.checks.clone());
+        if self.plain {
+            eprintln!("check: {shards} shards against their receipts (sha256 of every file)");
+        }
+    }
+
+    fn checked(&self) {
+        self.checks.inc(1);
+        if self.checks.position() == self.checks.length().unwrap_or(0) {
+            self.checks.finish_and_clear();
         }
     }
 
