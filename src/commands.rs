@@ -165,7 +165,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let bar = Progress::new("planning", None, cli.quiet);
             let planning_started = std::time::Instant::now();
             // A dry run shows what the sources hold now: always planned from the records.
-            let (p, fresh_key) = if dry_run {
+            let (mut p, fresh_key) = if dry_run {
                 (plan::plan(&m, jobs, || bar.inc())?, None)
             } else {
                 cache::plan(&m, jobs, || bar.inc())?
@@ -190,6 +190,14 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     cache::save(&p, key).map_err(|e| {
                         Error::io(e, "cannot write the plan cache", cache::path(&p.output))
                     })?;
+                    // From here on the units come from the cache as the run needs them,
+                    // as in any later run: their ~280 bytes each are not held throughout.
+                    if let Some(cached) = cache::load(&m, key) {
+                        p = plan::Plan {
+                            records_hashed: p.records_hashed,
+                            ..cached
+                        };
+                    }
                 }
             }
             if plan_only {
@@ -197,7 +205,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     out,
                     "{}: plan of {} in {} {} {}",
                     p.output.display(),
-                    counted(p.units.len() as u64, "episode"),
+                    counted(p.unit_count() as u64, "episode"),
                     counted(p.shards.len() as u64, "shard"),
                     if fresh_key.is_some() {
                         "saved to"

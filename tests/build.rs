@@ -973,8 +973,13 @@ fn a_cached_plan_is_the_plan_and_any_change_to_the_inputs_misses_it() {
         !cached.records_hashed,
         "so a build hashes each record again"
     );
-    assert_eq!(plan_json(&cached), plan_json(&fresh));
+    assert!(cached.units.is_empty(), "units stay in the cache's file");
+    assert_eq!(cached.unit_count(), fresh.units.len());
     assert_eq!(cached.hash(), fresh.hash());
+    assert_eq!(
+        plan_json(&cached.clone().into_loaded().unwrap()),
+        plan_json(&fresh)
+    );
 
     // Damaged or edited cache files are misses, never errors or panics.
     let at = m.output.join(cache::CACHE_FILE);
@@ -984,13 +989,39 @@ fn a_cached_plan_is_the_plan_and_any_change_to_the_inputs_misses_it() {
         assert!(cache::load(&m, &key).is_none());
         assert!(cache::plan(&m, 1, || {}).unwrap().0.records_hashed);
     }
-    let mut edited: serde_json::Value = serde_json::from_slice(&good).unwrap();
-    edited["plan"]["units"][0]["seed"] = 7.into();
-    std::fs::write(&at, edited.to_string()).unwrap();
+    std::fs::write(&at, &good).unwrap();
+    assert!(cache::load(&m, &key).is_some());
+    // An edited unit: the units file no longer has the sha256 plan.json names, and with
+    // that sha256 edited too, the plan hash no longer matches.
+    let units_at = m.output.join(cache::UNITS_FILE);
+    let units = std::fs::read_to_string(&units_at).unwrap();
+    let mut first: serde_json::Value = serde_json::from_str(units.lines().next().unwrap()).unwrap();
+    first["seed"] = 7.into();
+    let edited_units = units.replacen(units.lines().next().unwrap(), &first.to_string(), 1);
+    std::fs::write(&units_at, &edited_units).unwrap();
+    assert!(cache::load(&m, &key).is_none(), "units file changed");
+    let mut header: serde_json::Value = serde_json::from_slice(&good).unwrap();
+    header["units_sha256"] = hex::encode(<sha2::Sha256 as sha2::Digest>::digest(
+        edited_units.as_bytes(),
+    ))
+    .into();
+    std::fs::write(&at, header.to_string()).unwrap();
     assert!(
         cache::load(&m, &key).is_none(),
         "plan hash no longer matches"
     );
+    std::fs::write(&units_at, &units).unwrap();
+    std::fs::write(&at, &good).unwrap();
+    assert!(
+        cache::load(&m, &key).is_some(),
+        "both restored: a hit again"
+    );
+    // A loaded plan reads the units file it checked, even once that name is gone.
+    let held = cache::load(&m, &key).unwrap();
+    std::fs::remove_file(&units_at).unwrap();
+    assert_eq!(held.units_in(0..2).unwrap(), fresh.units[0..2].to_vec());
+    assert!(cache::load(&m, &key).is_none(), "no units file: a miss");
+    std::fs::write(&units_at, &units).unwrap();
     // A consistent hash over an inconsistent plan (shard ranges past the units) is refused by
     // the plan's own check, before a build could index by it.
     assert!(fresh.check().is_ok());
@@ -1079,8 +1110,9 @@ fn a_build_from_a_cached_plan_skips_a_record_whose_hash_is_not_the_planned_one()
     forged.units[1].source_sha256 = "00".repeat(32);
     cache::save(&forged, &key).unwrap();
     let (p, _) = cache::plan(&m, 2, || {}).unwrap();
+    assert!(p.units.is_empty(), "units stay in the cache's file");
     assert_eq!(
-        p.units[1].source_sha256,
+        p.units_in(1..2).unwrap()[0].source_sha256,
         "00".repeat(32),
         "read from the cache"
     );
@@ -1092,7 +1124,7 @@ fn a_build_from_a_cached_plan_skips_a_record_whose_hash_is_not_the_planned_one()
         "{}",
         outcome.skipped[0].reason
     );
-    assert_eq!(outcome.episodes_written, p.units.len() as u64 - 1);
+    assert_eq!(outcome.episodes_written, p.unit_count() as u64 - 1);
 }
 
 #[test]
@@ -1117,7 +1149,10 @@ fn the_plan_is_the_same_whatever_the_jobs() {
     let fresh = plan::plan(&m, 2, || {}).unwrap();
     cache::save(&fresh, &key).unwrap();
     let cached = cache::load(&m, &key).expect("a hit");
-    assert_eq!(serde_json::to_value(&cached).unwrap(), plans[0]);
+    assert_eq!(
+        serde_json::to_value(cached.into_loaded().unwrap()).unwrap(),
+        plans[0]
+    );
 }
 
 /// Records what a build reports through its progress callbacks.

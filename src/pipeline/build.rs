@@ -420,7 +420,9 @@ struct Done {
     sync: Option<crate::transform::synccheck::SyncCheck>,
 }
 
-type TaskResult = Vec<(usize, std::result::Result<Done, String>)>;
+/// Each unit of a task with its outcome; `Err` when the plan's units could not be read
+/// (fatal: the plan cache changed under the build).
+type TaskResult = std::result::Result<Vec<(WorkUnit, std::result::Result<Done, String>)>, String>;
 
 struct Worker {
     synth: Synth,
@@ -485,7 +487,14 @@ pub fn build(
     }
     let kept = kept_shards.len();
     let work_of = |shards: &[&ShardPlan]| {
-        Work::of_units(shards.iter().flat_map(|s| &plan.units[s.units.clone()]))
+        shards.iter().fold(Work::default(), |w, s| {
+            let (steps, samples) = plan.shard_totals(s.ordinal);
+            Work {
+                episodes: w.episodes + s.units.len() as u64,
+                steps: w.steps + steps,
+                samples: w.samples + samples,
+            }
+        })
     };
     progress.begin(work_of(&mine), work_of(&kept_shards));
     let batch = pack.manifest.batch.size(opts.provider);
@@ -542,20 +551,16 @@ pub fn build(
     })?;
     let shard_ends: std::collections::BTreeMap<usize, usize> =
         todo.iter().map(|s| (s.ordinal, s.units.end)).collect();
-    let mut unit_shard = vec![0usize; plan.units.len()];
-    for s in &plan.shards {
-        unit_shard[s.units.clone()].fill(s.ordinal);
-    }
     let mut times = BuildTimes::default();
     let mut current: Option<OpenShard> = None;
     let mut written = 0u64;
     let mut skipped_all = Vec::new();
     let work = |w: &mut Worker, task: Task| -> TaskResult {
+        let units = plan.units_in(task.units.clone())?;
         let mut eps = Vec::new();
         let mut prepared = Vec::new();
         let mut slots = Vec::new();
-        for ui in task.units.clone() {
-            let unit = &plan.units[ui];
+        for unit in &units {
             let d = &plan.datasets[unit.dataset];
             let t0 = CpuTimer::start();
             let ep = run::read_unit(&w.builds[unit.dataset], unit, !plan.records_hashed);
@@ -570,11 +575,11 @@ pub fn build(
             w.prep_s += t1.secs();
             match p {
                 Ok((ep, p)) => {
-                    slots.push((ui, Ok(eps.len())));
+                    slots.push(Ok(eps.len()));
                     eps.push(Some(ep));
                     prepared.push(p);
                 }
-                Err(e) => slots.push((ui, Err(e))),
+                Err(e) => slots.push(Err(e)),
             }
         }
         let mut tracks: Vec<Option<std::result::Result<AudioTrack, String>>> = w
@@ -584,15 +589,15 @@ pub fn build(
             .map(|r| Some(r.map_err(|e| e.to_string())))
             .collect();
         drop(prepared);
-        slots
+        Ok(slots
             .into_iter()
-            .map(|(ui, slot)| {
+            .zip(units)
+            .map(|(slot, unit)| {
                 let r = slot.and_then(|i| {
                     let track = tracks[i]
                         .take()
                         .unwrap_or_else(|| Err("no result".into()))?;
                     let ep = eps[i].take().ok_or("no episode")?;
-                    let unit = &plan.units[ui];
                     let d = &plan.datasets[unit.dataset];
                     let row = EpisodeRow {
                         episode_index: unit.episode_index as i64,
@@ -622,9 +627,9 @@ pub fn build(
                         sync: track.sync,
                     })
                 });
-                (ui, r)
+                (unit, r)
             })
-            .collect()
+            .collect())
     };
     let shard_of = |ordinal: usize| &plan.shards[ordinal];
     // Test hook: abort the process (no cleanup, like `kill -9`) after this many episodes
@@ -640,14 +645,16 @@ pub fn build(
     let mut handed = 0u64;
     let sink = |_: usize, results: TaskResult| -> Result<()> {
         let t0 = CpuTimer::start();
-        for (ui, r) in results {
+        for (unit, r) in results.map_err(Error::Invalid)? {
             if abort_after == Some(handed) {
                 std::process::abort();
             }
             handed += 1;
-            let unit = &plan.units[ui];
+            let unit = &unit;
+            let ui = unit.episode_index as usize;
             let d = &plan.datasets[unit.dataset];
-            let ordinal = unit_shard[ui];
+            // Shards cover the units in order (the plan check).
+            let ordinal = plan.shards.partition_point(|s| s.units.end <= ui);
             if current.as_ref().is_none_or(|c| c.ordinal != ordinal) {
                 let sp = shard_of(ordinal);
                 let w = ShardWriter::create(&out, &d.name, sp.index, schemas[unit.dataset].clone())
@@ -930,10 +937,11 @@ fn finalize_verified(
                 camera: d.camera.clone(),
                 splits: d.splits.clone(),
                 planned: plan
-                    .units
+                    .shards
                     .iter()
-                    .filter(|u| plan.datasets[u.dataset].name == d.name)
-                    .count() as u64,
+                    .filter(|s| plan.datasets[s.dataset].name == d.name)
+                    .map(|s| s.units.len() as u64)
+                    .sum(),
                 written: mine.len() as u64,
                 skipped: skipped.iter().filter(|s| s.dataset == d.name).count() as u64,
                 steps: mine.iter().map(|e| e.num_steps).sum(),

@@ -19,19 +19,66 @@ use crate::manifest::Manifest;
 use crate::pipeline::plan::Plan;
 use crate::source::tfds;
 
-/// Where the cache lives, relative to the output folder.
+/// Where the cache lives, relative to the output folder: the plan without its units, and
+/// beside it the units, one JSON line each, so a build reads a task's units when it runs
+/// the task instead of holding every episode's.
 pub const CACHE_FILE: &str = ".openx-sound/plan.json";
+pub const UNITS_FILE: &str = ".openx-sound/units.jsonl";
 
-/// Bumped when the file's layout or what the key covers changes.
-const FORMAT: u32 = 1;
+/// Bumped when the files' layout or what the key covers changes.
+const FORMAT: u32 = 2;
 
-/// The file: `P` is `Plan` when reading, `&Plan` when writing (no copy of a large plan).
+/// plan.json: `P` is `Plan` when reading, a view without units when writing.
 #[derive(Serialize, Deserialize)]
 struct CachedPlan<K, P> {
     format: u32,
     key: K,
     plan_hash: String,
+    /// sha256 of units.jsonl: the pair is one cache only when this matches.
+    units_sha256: String,
     plan: P,
+}
+
+/// A plan as plan.json holds it: everything but the units.
+#[derive(Serialize)]
+struct PlanHeader<'a> {
+    manifest: &'a Path,
+    manifest_sha256: &'a str,
+    output: &'a Path,
+    base_seed: u64,
+    shard_bytes: u64,
+    shard_episodes: u64,
+    datasets: &'a [crate::pipeline::plan::PlannedDataset],
+    shards: &'a [crate::pipeline::plan::ShardPlan],
+}
+
+impl<'a> PlanHeader<'a> {
+    fn of(p: &'a Plan) -> PlanHeader<'a> {
+        // Exhaustive: a field added to Plan fails to compile here until it is placed.
+        let Plan {
+            manifest,
+            manifest_sha256,
+            output,
+            base_seed,
+            shard_bytes,
+            shard_episodes,
+            datasets,
+            units: _,
+            shards,
+            records_hashed: _,
+            store: _,
+        } = p;
+        PlanHeader {
+            manifest,
+            manifest_sha256,
+            output,
+            base_seed: *base_seed,
+            shard_bytes: *shard_bytes,
+            shard_episodes: *shard_episodes,
+            datasets,
+            shards,
+        }
+    }
 }
 
 /// The cache key of `manifest`'s plan, or `None` when the inputs cannot be fingerprinted
@@ -90,31 +137,93 @@ pub fn path(output: &Path) -> PathBuf {
 
 /// The cached plan of `manifest` when the cache holds one for exactly these inputs. Anything
 /// else (no file, another key, a damaged or edited file) is a miss, never an error: the
-/// caller plans afresh.
+/// caller plans afresh. The units stay in their file: the plan reads them as the build
+/// needs them, after one pass here that checks and hashes them all.
 pub fn load(manifest: &Manifest, key: &str) -> Option<Plan> {
-    // Parsed as it is read: the file is ~400 bytes per episode, 50 MB at OXE scale.
+    use std::io::BufRead as _;
     let file = std::fs::File::open(path(&manifest.output)).ok()?;
     let c: CachedPlan<String, Plan> =
         serde_json::from_reader(std::io::BufReader::new(file)).ok()?;
+    if c.format != FORMAT || c.key != key || !c.plan.units.is_empty() {
+        return None;
+    }
     let plan = c.plan;
-    (c.format == FORMAT && c.key == key && plan.hash() == c.plan_hash && plan.check().is_ok())
-        .then_some(plan)
+    let units_path = manifest.output.join(UNITS_FILE);
+    let units_file = std::fs::File::open(&units_path).ok()?;
+    let mut f = std::io::BufReader::new(units_file.try_clone().ok()?);
+    let count = plan.shards.last().map_or(0, |s| s.units.end);
+    let mut check = crate::pipeline::plan::UnitCheck::new(&plan, count).ok()?;
+    let mut hasher = crate::pipeline::plan::PlanHasher::new(&plan);
+    let mut file_hash = Sha256::new();
+    let mut offsets = Vec::with_capacity(count);
+    let mut shard_totals = vec![(0u64, 0u64); plan.shards.len()];
+    let (mut at, mut line) = (0u64, String::new());
+    loop {
+        line.clear();
+        let n = f.read_line(&mut line).ok()?;
+        if n == 0 {
+            break;
+        }
+        file_hash.update(line.as_bytes());
+        let u: crate::pipeline::plan::WorkUnit = serde_json::from_str(&line).ok()?;
+        let shard = check.next(&u).ok()?;
+        hasher.unit(&u);
+        let t = shard_totals.get_mut(shard)?;
+        *t = (t.0 + u.num_steps, t.1 + u.num_samples);
+        offsets.push(at);
+        at += n as u64;
+    }
+    let plan_hash = hasher.finish();
+    let units = offsets.len();
+    offsets.push(at);
+    (units == count
+        && hex::encode(file_hash.finalize()) == c.units_sha256
+        && plan_hash == c.plan_hash)
+        .then(|| Plan {
+            store: Some(std::sync::Arc::new(crate::pipeline::plan::UnitStore {
+                path: units_path,
+                file: std::sync::Mutex::new(units_file),
+                offsets,
+                shard_totals,
+                plan_hash,
+            })),
+            ..plan
+        })
 }
 
-/// Writes `plan` to the cache under `key` (atomically: concurrent workers writing the same
-/// plan leave one whole copy).
+/// Writes `plan` to the cache under `key`: units.jsonl, then plan.json naming its sha256
+/// (each atomically, so concurrent workers writing the same plan leave one whole copy).
 pub fn save(plan: &Plan, key: &str) -> std::io::Result<()> {
-    let c = CachedPlan {
-        format: FORMAT,
-        key,
-        plan_hash: plan.hash(),
-        plan,
-    };
+    use std::io::Write as _;
     let dest = path(&plan.output);
     if let Some(dir) = dest.parent() {
         std::fs::create_dir_all(dir)?;
         remove_stale_partials(dir, &dest);
+        remove_stale_partials(dir, &plan.output.join(UNITS_FILE));
     }
+    let mut units = crate::sink::parquet::HashingWriter::new(
+        crate::sink::atomic::AtomicFile::create(&plan.output.join(UNITS_FILE))?,
+    );
+    // A chunk at a time: a plan from the cache reads its units from its own file.
+    let n = plan.unit_count();
+    for start in (0..n).step_by(1024) {
+        for u in plan
+            .units_in(start..(start + 1024).min(n))
+            .map_err(std::io::Error::other)?
+        {
+            serde_json::to_writer(&mut units, &u).map_err(std::io::Error::other)?;
+            units.write_all(b"\n")?;
+        }
+    }
+    let units_sha256 = hex::encode(units.hasher.finalize());
+    units.inner.commit()?;
+    let c = CachedPlan {
+        format: FORMAT,
+        key,
+        plan_hash: plan.hash(),
+        units_sha256,
+        plan: PlanHeader::of(plan),
+    };
     let mut f = crate::sink::atomic::AtomicFile::create(&dest)?;
     serde_json::to_writer(&mut f, &c).map_err(std::io::Error::other)?;
     f.commit()

@@ -90,12 +90,67 @@ pub struct Plan {
     /// Most episodes in one shard.
     pub shard_episodes: u64,
     pub datasets: Vec<PlannedDataset>,
+    /// Every unit, in order; empty when they live in `store` (a plan read from the cache).
+    #[serde(default)]
     pub units: Vec<WorkUnit>,
     pub shards: Vec<ShardPlan>,
     /// Whether this process hashed every record while planning (a plan read back from the
     /// plan cache did not, so a build hashes each record again when it reads it).
     #[serde(skip)]
     pub records_hashed: bool,
+    /// Where the units are when they are not in memory.
+    #[serde(skip)]
+    pub store: Option<std::sync::Arc<UnitStore>>,
+}
+
+/// The units of a cached plan, read from the cache's units file when a task's turn comes:
+/// a build then holds 8 bytes per episode instead of its ~280-byte plan entry. The file
+/// stays open, so what is read is the inode that was checked, whatever renames follow.
+#[derive(Debug)]
+pub struct UnitStore {
+    pub(crate) path: PathBuf,
+    pub(crate) file: std::sync::Mutex<std::fs::File>,
+    /// Byte offset of each unit's line, and the file's length last.
+    pub(crate) offsets: Vec<u64>,
+    /// (steps, samples) of each shard, for progress totals.
+    pub(crate) shard_totals: Vec<(u64, u64)>,
+    /// The plan hash, verified while the file was read.
+    pub(crate) plan_hash: String,
+}
+
+impl UnitStore {
+    fn count(&self) -> usize {
+        self.offsets.len().saturating_sub(1)
+    }
+
+    fn read(&self, range: std::ops::Range<usize>) -> std::result::Result<Vec<WorkUnit>, String> {
+        use std::io::{Read as _, Seek as _};
+        let at = |e: std::io::Error| format!("{}: {e}", self.path.display());
+        let (Some(&a), Some(&b)) = (self.offsets.get(range.start), self.offsets.get(range.end))
+        else {
+            return Err(format!("{}: no units {range:?}", self.path.display()));
+        };
+        let mut bytes = vec![0u8; b.saturating_sub(a) as usize];
+        {
+            let mut f = self.file.lock().unwrap_or_else(|e| e.into_inner());
+            f.seek(std::io::SeekFrom::Start(a)).map_err(at)?;
+            f.read_exact(&mut bytes).map_err(at)?;
+        }
+        let mut out = Vec::with_capacity(range.len());
+        let mut lines = bytes.split(|&c| c == b'\n');
+        for i in range {
+            let u: WorkUnit = serde_json::from_slice(lines.next().unwrap_or_default())
+                .map_err(|e| format!("{}: unit {i}: {e}", self.path.display()))?;
+            if u.episode_index != i as u64 {
+                return Err(format!(
+                    "{}: unit {i} is not where it was",
+                    self.path.display()
+                ));
+            }
+            out.push(u);
+        }
+        Ok(out)
+    }
 }
 
 impl Plan {
@@ -104,105 +159,72 @@ impl Plan {
     /// running step counts and exact track lengths, shards covering them in order, every
     /// index in range.
     pub fn check(&self) -> std::result::Result<(), String> {
-        let mut step = 0u64;
-        for (i, u) in self.units.iter().enumerate() {
-            let d = self.datasets.get(u.dataset).ok_or_else(|| {
-                format!(
-                    "unit {i} names dataset {} of {}",
-                    u.dataset,
-                    self.datasets.len()
-                )
-            })?;
-            if u.episode_index != i as u64 || u.first_step_index != step {
-                return Err(format!("unit {i} is out of order"));
-            }
-            if u.num_samples != d.control_hz.track_len(u.num_steps) {
-                return Err(format!(
-                    "unit {i} has a track length its step count does not give"
-                ));
-            }
-            step = step
-                .checked_add(u.num_steps)
-                .ok_or_else(|| format!("unit {i}: step count overflows"))?;
-        }
-        let mut next = 0usize;
-        // Shards of a dataset are numbered 0, 1, ... in order: two with one index would
-        // write the same files.
-        let mut per_dataset = vec![0usize; self.datasets.len()];
-        for (k, s) in self.shards.iter().enumerate() {
-            let units = self
-                .units
-                .get(s.units.clone())
-                .filter(|u| s.ordinal == k && s.units.start == next && !u.is_empty())
-                .ok_or_else(|| format!("shard {k} does not follow the one before it"))?;
-            if units
-                .iter()
-                .any(|u| u.dataset != s.dataset || u.shard != s.index)
-            {
-                return Err(format!("shard {k} holds units of another shard"));
-            }
-            // The writer's memory bound.
-            if units.len() as u64 > self.shard_episodes {
-                return Err(format!(
-                    "shard {k} holds {} episodes, more than {}",
-                    units.len(),
-                    self.shard_episodes
-                ));
-            }
-            // In range: its units' dataset was checked above.
-            let count = &mut per_dataset[s.dataset];
-            if s.index != *count {
-                return Err(format!(
-                    "shard {k} has index {} of its dataset, not {count}",
-                    s.index
-                ));
-            }
-            *count += 1;
-            next = s.units.end;
-        }
-        if next != self.units.len() {
-            return Err("the shards do not cover every unit".into());
+        let mut c = UnitCheck::new(self, self.units.len())?;
+        for u in &self.units {
+            c.next(u)?;
         }
         Ok(())
+    }
+
+    /// This plan with every unit in memory (a cached plan's are read from its file).
+    pub fn into_loaded(self) -> std::result::Result<Plan, String> {
+        let Some(store) = &self.store else {
+            return Ok(self);
+        };
+        let units = store.read(0..store.count())?;
+        Ok(Plan {
+            units,
+            store: None,
+            ..self
+        })
+    }
+
+    /// How many units the plan has, in memory or in its store.
+    pub fn unit_count(&self) -> usize {
+        self.store.as_ref().map_or(self.units.len(), |s| s.count())
+    }
+
+    /// The units `range` (a task's, or a shard's), from memory or from the store.
+    pub fn units_in(
+        &self,
+        range: std::ops::Range<usize>,
+    ) -> std::result::Result<Vec<WorkUnit>, String> {
+        match &self.store {
+            Some(store) => store.read(range),
+            None => self
+                .units
+                .get(range.clone())
+                .map(<[WorkUnit]>::to_vec)
+                .ok_or_else(|| format!("the plan has no units {range:?}")),
+        }
+    }
+
+    /// (steps, samples) of the shard with this ordinal.
+    pub fn shard_totals(&self, ordinal: usize) -> (u64, u64) {
+        if let Some(store) = &self.store {
+            return store.shard_totals.get(ordinal).copied().unwrap_or_default();
+        }
+        let units = self
+            .shards
+            .get(ordinal)
+            .and_then(|s| self.units.get(s.units.clone()))
+            .unwrap_or_default();
+        units
+            .iter()
+            .fold((0, 0), |(t, n), u| (t + u.num_steps, n + u.num_samples))
     }
 
     /// sha256 over everything that determines the build's output, in canonical JSON (keys
     /// sorted at every level, as `serde_json::Value` writes them).
     pub fn hash(&self) -> String {
-        let mut h = crate::sink::parquet::HashingWriter::new(std::io::sink());
-        self.write_canonical(&mut h);
-        hex::encode(h.hasher.finalize())
-    }
-
-    /// Streams the canonical JSON one unit at a time: a `Value` of the whole plan costs about
-    /// 2 KB per unit, which at 120k episodes outweighs everything else a build holds.
-    fn write_canonical(&self, w: &mut impl std::io::Write) {
-        use serde_json::Value;
-        // Writing into the hasher cannot fail, and neither can turning these plain structs
-        // into values, so errors are dropped rather than threaded through.
-        fn list<T: Serialize>(w: &mut impl std::io::Write, items: &[T]) {
-            let _ = w.write_all(b"[");
-            for (i, item) in items.iter().enumerate() {
-                if i > 0 {
-                    let _ = w.write_all(b",");
-                }
-                let v = serde_json::to_value(item).unwrap_or(Value::Null);
-                let _ = serde_json::to_writer(&mut *w, &v);
-            }
-            let _ = w.write_all(b"]");
+        if let Some(store) = &self.store {
+            return store.plan_hash.clone();
         }
-        let datasets: Vec<Value> = self
-            .datasets
-            .iter()
-            .map(|d| serde_json::json!({"name": d.name, "version": d.version, "control_hz": d.control_hz, "camera": d.camera}))
-            .collect();
-        let _ = write!(w, "{{\"base_seed\":{},\"datasets\":", self.base_seed);
-        list(w, &datasets);
-        let _ = w.write_all(b",\"shards\":");
-        list(w, &self.shards);
-        let _ = w.write_all(b",\"units\":");
-        list(w, &self.units);
-        let _ = w.write_all(b"}");
+        let mut h = PlanHasher::new(self);
+        for u in &self.units {
+            h.unit(u);
+        }
+        h.finish()
     }
 
     pub fn to_text(&self) -> String {
@@ -258,10 +280,157 @@ impl Plan {
         let _ = writeln!(
             s,
             "  {} work units, plan hash {}",
-            self.units.len(),
+            self.unit_count(),
             &self.hash()[..16]
         );
         s
+    }
+}
+
+/// The plan hash, fed one unit at a time: the canonical JSON (keys sorted at every level, as
+/// `serde_json::Value` writes them) streamed into sha256. A `Value` of the whole plan costs
+/// about 2 KB per unit, which at 120k episodes outweighs everything else a build holds.
+pub(crate) struct PlanHasher {
+    w: crate::sink::parquet::HashingWriter<std::io::Sink>,
+    first: bool,
+}
+
+// Writing into the hasher cannot fail, and neither can turning these plain structs into
+// values, so errors are dropped rather than threaded through.
+impl PlanHasher {
+    pub(crate) fn new(plan: &Plan) -> PlanHasher {
+        use serde_json::Value;
+        use std::io::Write as _;
+        let mut w = crate::sink::parquet::HashingWriter::new(std::io::sink());
+        let list = |w: &mut crate::sink::parquet::HashingWriter<std::io::Sink>,
+                    items: Vec<Value>| {
+            let _ = serde_json::to_writer(w, &Value::Array(items));
+        };
+        let datasets: Vec<Value> = plan
+            .datasets
+            .iter()
+            .map(|d| serde_json::json!({"name": d.name, "version": d.version, "control_hz": d.control_hz, "camera": d.camera}))
+            .collect();
+        let _ = write!(w, "{{\"base_seed\":{},\"datasets\":", plan.base_seed);
+        list(&mut w, datasets);
+        let _ = w.write_all(b",\"shards\":");
+        let shards = plan
+            .shards
+            .iter()
+            .map(|s| serde_json::to_value(s).unwrap_or(Value::Null))
+            .collect();
+        list(&mut w, shards);
+        let _ = w.write_all(b",\"units\":[");
+        PlanHasher { w, first: true }
+    }
+
+    pub(crate) fn unit(&mut self, u: &WorkUnit) {
+        use std::io::Write as _;
+        if !std::mem::take(&mut self.first) {
+            let _ = self.w.write_all(b",");
+        }
+        let v = serde_json::to_value(u).unwrap_or(serde_json::Value::Null);
+        let _ = serde_json::to_writer(&mut self.w, &v);
+    }
+
+    pub(crate) fn finish(mut self) -> String {
+        use std::io::Write as _;
+        let _ = self.w.write_all(b"]}");
+        hex::encode(self.w.hasher.finalize())
+    }
+}
+
+/// [`Plan::check`], fed one unit at a time (a cached plan's units are checked as they are
+/// read from its file).
+pub(crate) struct UnitCheck<'a> {
+    plan: &'a Plan,
+    next: usize,
+    step: u64,
+    shard: usize,
+}
+
+impl<'a> UnitCheck<'a> {
+    /// Checks the shards against each other and against `count` units.
+    pub(crate) fn new(plan: &'a Plan, count: usize) -> std::result::Result<UnitCheck<'a>, String> {
+        let mut next = 0usize;
+        // Shards of a dataset are numbered 0, 1, ... in order: two with one index would
+        // write the same files.
+        let mut per_dataset = vec![0usize; plan.datasets.len()];
+        for (k, s) in plan.shards.iter().enumerate() {
+            if s.ordinal != k || s.units.start != next || s.units.is_empty() || s.units.end > count
+            {
+                return Err(format!("shard {k} does not follow the one before it"));
+            }
+            // The writer's memory bound.
+            if s.units.len() as u64 > plan.shard_episodes {
+                return Err(format!(
+                    "shard {k} holds {} episodes, more than {}",
+                    s.units.len(),
+                    plan.shard_episodes
+                ));
+            }
+            let count = per_dataset
+                .get_mut(s.dataset)
+                .ok_or_else(|| format!("shard {k} names dataset {}", s.dataset))?;
+            if s.index != *count {
+                return Err(format!(
+                    "shard {k} has index {} of its dataset, not {count}",
+                    s.index
+                ));
+            }
+            *count += 1;
+            next = s.units.end;
+        }
+        if next != count {
+            return Err("the shards do not cover every unit".into());
+        }
+        Ok(UnitCheck {
+            plan,
+            next: 0,
+            step: 0,
+            shard: 0,
+        })
+    }
+
+    /// The next unit, in order; the ordinal of its shard.
+    pub(crate) fn next(&mut self, u: &WorkUnit) -> std::result::Result<usize, String> {
+        let (i, plan) = (self.next, self.plan);
+        let d = plan.datasets.get(u.dataset).ok_or_else(|| {
+            format!(
+                "unit {i} names dataset {} of {}",
+                u.dataset,
+                plan.datasets.len()
+            )
+        })?;
+        if u.episode_index != i as u64 || u.first_step_index != self.step {
+            return Err(format!("unit {i} is out of order"));
+        }
+        if u.num_samples != d.control_hz.track_len(u.num_steps) {
+            return Err(format!(
+                "unit {i} has a track length its step count does not give"
+            ));
+        }
+        self.step = self
+            .step
+            .checked_add(u.num_steps)
+            .ok_or_else(|| format!("unit {i}: step count overflows"))?;
+        // `new` checked that the shards cover 0..count in order.
+        while plan
+            .shards
+            .get(self.shard)
+            .is_some_and(|s| s.units.end <= i)
+        {
+            self.shard += 1;
+        }
+        let s = plan
+            .shards
+            .get(self.shard)
+            .ok_or_else(|| format!("unit {i} is in no shard"))?;
+        if u.dataset != s.dataset || u.shard != s.index {
+            return Err(format!("shard {} holds units of another shard", self.shard));
+        }
+        self.next += 1;
+        Ok(self.shard)
     }
 }
 
@@ -325,6 +494,7 @@ pub fn plan(manifest: &Manifest, jobs: usize, on_record: impl Fn() + Sync) -> Re
         units,
         shards,
         records_hashed: true,
+        store: None,
     })
 }
 
