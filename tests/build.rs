@@ -975,6 +975,7 @@ fn a_cached_plan_is_the_plan_and_any_change_to_the_inputs_misses_it() {
     );
     assert!(cached.units.is_empty(), "units stay in the cache's file");
     assert_eq!(cached.unit_count(), fresh.units.len());
+    assert!(cached.check().is_ok());
     assert_eq!(cached.hash(), fresh.hash());
     assert_eq!(
         plan_json(&cached.clone().into_loaded().unwrap()),

@@ -159,9 +159,12 @@ impl Plan {
     /// running step counts and exact track lengths, shards covering them in order, every
     /// index in range.
     pub fn check(&self) -> std::result::Result<(), String> {
-        let mut c = UnitCheck::new(self, self.units.len())?;
-        for u in &self.units {
-            c.next(u)?;
+        let mut c = UnitCheck::new(self, self.unit_count())?;
+        // A store's units were checked one by one as the cache was read.
+        if self.store.is_none() {
+            for u in &self.units {
+                c.next(u)?;
+            }
         }
         Ok(())
     }
@@ -369,16 +372,16 @@ impl<'a> UnitCheck<'a> {
                     plan.shard_episodes
                 ));
             }
-            let count = per_dataset
+            let before = per_dataset
                 .get_mut(s.dataset)
                 .ok_or_else(|| format!("shard {k} names dataset {}", s.dataset))?;
-            if s.index != *count {
+            if s.index != *before {
                 return Err(format!(
-                    "shard {k} has index {} of its dataset, not {count}",
+                    "shard {k} has index {} of its dataset, not {before}",
                     s.index
                 ));
             }
-            *count += 1;
+            *before += 1;
             next = s.units.end;
         }
         if next != count {
