@@ -190,8 +190,9 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     cache::save(&p, key).map_err(|e| {
                         Error::io(e, "cannot write the plan cache", cache::path(&p.output))
                     })?;
-                    // From here on the units come from the cache as the run needs them,
-                    // as in any later run: their ~280 bytes each are not held throughout.
+                    // From here on the units come from the saved cache, as in any later
+                    // run: this run reads the bytes later runs will check, and the
+                    // planning temp file goes.
                     if let Some(cached) = cache::load(&m, key) {
                         p = plan::Plan {
                             records_hashed: p.records_hashed,

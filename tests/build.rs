@@ -958,10 +958,34 @@ fn a_cached_plan_is_the_plan_and_any_change_to_the_inputs_misses_it() {
         key,
         "the key is a function of the inputs"
     );
-    let (fresh, to_save) = cache::plan(&m, 2, || {}).unwrap();
-    assert!(fresh.records_hashed);
+    let (spilled, to_save) = cache::plan(&m, 2, || {}).unwrap();
+    assert!(spilled.records_hashed);
     assert_eq!(to_save.as_deref(), Some(key.as_str()), "nothing cached yet");
-    cache::save(&fresh, &key).unwrap();
+    // A fresh plan's units wait in an unnamed temp file: nothing new is visible in the
+    // output, and the plan is the one planned in memory.
+    assert!(spilled.units.is_empty());
+    let listed = |d: &std::path::Path| -> Vec<_> {
+        std::fs::read_dir(d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect()
+    };
+    assert!(listed(&m.output.join(".openx-sound")).is_empty());
+    let fresh = plan::plan(&m, 1, || {}).unwrap();
+    assert_eq!(spilled.hash(), fresh.hash());
+    assert!(spilled.check().is_ok());
+    assert_eq!(
+        plan_json(&spilled.clone().into_loaded().unwrap()),
+        plan_json(&fresh)
+    );
+    for s in &fresh.shards {
+        assert_eq!(
+            spilled.shard_totals(s.ordinal),
+            fresh.shard_totals(s.ordinal)
+        );
+    }
+    cache::save(&spilled, &key).unwrap();
+    assert_eq!(listed(&m.output.join(".openx-sound")).len(), 2);
     let read = std::sync::atomic::AtomicUsize::new(0);
     let on_record = || {
         read.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -1092,7 +1116,7 @@ fn a_cached_plan_is_the_plan_and_any_change_to_the_inputs_misses_it() {
     assert!(replanned.records_hashed);
     assert_eq!(to_save, Some(key2));
     assert_eq!(
-        plan_json(&replanned),
+        plan_json(&replanned.into_loaded().unwrap()),
         plan_json(&fresh),
         "same bytes, same plan"
     );
@@ -1144,8 +1168,18 @@ fn the_plan_is_the_same_whatever_the_jobs() {
     assert_eq!(plans[0]["units"].as_array().unwrap().len(), 61);
     assert_eq!(plans[0], plans[1]);
     assert_eq!(plans[0], plans[2]);
-    // The plan cache keys and round-trips them too (real TFDS folders, Bridge among them).
+    // A build's fresh plan streams its units to a temp file as planning numbers them: the
+    // same plan, whatever the jobs.
     use openx_sound::pipeline::cache;
+    for jobs in [1usize, 2, 3] {
+        let (spilled, to_save) = cache::plan(&m, jobs, || {}).unwrap();
+        assert!(to_save.is_some() && spilled.units.is_empty());
+        assert_eq!(
+            serde_json::to_value(spilled.into_loaded().unwrap()).unwrap(),
+            plans[0]
+        );
+    }
+    // The plan cache keys and round-trips them too (real TFDS folders, Bridge among them).
     let key = cache::key(&m).expect("every fixture folder fingerprints");
     let fresh = plan::plan(&m, 2, || {}).unwrap();
     cache::save(&fresh, &key).unwrap();
@@ -1548,5 +1582,48 @@ fn shards_hold_at_most_shard_episodes_episodes() {
     assert_eq!(
         openx_sound::loader::validate(&tmp.path().join("out")),
         Vec::<String>::new()
+    );
+}
+
+#[test]
+fn a_build_whose_plan_fails_leaves_no_output_and_a_spilled_sample_is_the_planned_one() {
+    use openx_sound::pipeline::cache;
+    let tmp = tempfile::tempdir().unwrap();
+    let with = |episodes: &str| {
+        let p = tmp.path().join("subset.yaml");
+        std::fs::write(
+            &p,
+            format!(
+                "version: 1\noutput: out\ndatasets:\n  - path: {}\n    control_hz: 10\n{episodes}",
+                util::sample_build().display()
+            ),
+        )
+        .unwrap();
+        p
+    };
+    let m = with("    episodes:\n      ids: [\"no/such/episode\"]\n");
+    let (code, _, err) = util::run(&["build", "--manifest", m.to_str().unwrap(), "-q"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("no/such/episode"), "{err}");
+    assert!(
+        !tmp.path().join("out").exists(),
+        "the folders made for the plan's temp file are gone"
+    );
+    // `sample` keeps its K best candidates while the others stream past: the same K, in
+    // file order, as the plan made in memory, and the units around them numbered alike.
+    let m = Manifest::load(&with("    episodes:\n      sample: {k: 3, seed: 11}\n")).unwrap();
+    let (spilled, _) = cache::plan(&m, 2, || {}).unwrap();
+    let fresh = plan::plan(&m, 1, || {}).unwrap();
+    assert_eq!(fresh.units.len(), 3);
+    let everything = plan::plan(&Manifest::load(&with("")).unwrap(), 1, || {}).unwrap();
+    let position = |id: &str| everything.units.iter().position(|u| u.identity == id);
+    let at: Vec<Option<usize>> = fresh.units.iter().map(|u| position(&u.identity)).collect();
+    assert!(
+        at.iter().all(Option::is_some) && at.windows(2).all(|w| w[0] < w[1]),
+        "file order: {at:?}"
+    );
+    assert_eq!(
+        plan_json(&spilled.into_loaded().unwrap()),
+        plan_json(&fresh)
     );
 }

@@ -140,20 +140,36 @@ pub fn path(output: &Path) -> PathBuf {
 /// caller plans afresh. The units stay in their file: the plan reads them as the build
 /// needs them, after one pass here that checks and hashes them all.
 pub fn load(manifest: &Manifest, key: &str) -> Option<Plan> {
-    use std::io::BufRead as _;
     let file = std::fs::File::open(path(&manifest.output)).ok()?;
     let c: CachedPlan<String, Plan> =
         serde_json::from_reader(std::io::BufReader::new(file)).ok()?;
     if c.format != FORMAT || c.key != key || !c.plan.units.is_empty() {
         return None;
     }
-    let plan = c.plan;
     let units_path = manifest.output.join(UNITS_FILE);
     let units_file = std::fs::File::open(&units_path).ok()?;
-    let mut f = std::io::BufReader::new(units_file.try_clone().ok()?);
+    let (store, units_sha256) = read_units(&c.plan, units_file, units_path)?;
+    (units_sha256 == c.units_sha256 && store.plan_hash == c.plan_hash).then(|| Plan {
+        store: Some(std::sync::Arc::new(store)),
+        ..c.plan
+    })
+}
+
+/// One pass over a units file from its start: checks every unit against `plan`, hashes the
+/// plan and the file, and records where each line starts. `None` for a file that is not
+/// exactly `plan`'s units.
+fn read_units(
+    plan: &Plan,
+    file: std::fs::File,
+    path: PathBuf,
+) -> Option<(crate::pipeline::plan::UnitStore, String)> {
+    use std::io::{BufRead as _, Seek as _};
+    let mut reader = file.try_clone().ok()?;
+    reader.seek(std::io::SeekFrom::Start(0)).ok()?;
+    let mut f = std::io::BufReader::new(reader);
     let count = plan.shards.last().map_or(0, |s| s.units.end);
-    let mut check = crate::pipeline::plan::UnitCheck::new(&plan, count).ok()?;
-    let mut hasher = crate::pipeline::plan::PlanHasher::new(&plan);
+    let mut check = crate::pipeline::plan::UnitCheck::new(plan, count).ok()?;
+    let mut hasher = crate::pipeline::plan::PlanHasher::new(plan);
     let mut file_hash = Sha256::new();
     let mut offsets = Vec::with_capacity(count);
     let mut shard_totals = vec![(0u64, 0u64); plan.shards.len()];
@@ -173,22 +189,20 @@ pub fn load(manifest: &Manifest, key: &str) -> Option<Plan> {
         offsets.push(at);
         at += n as u64;
     }
-    let plan_hash = hasher.finish();
     let units = offsets.len();
     offsets.push(at);
-    (units == count
-        && hex::encode(file_hash.finalize()) == c.units_sha256
-        && plan_hash == c.plan_hash)
-        .then(|| Plan {
-            store: Some(std::sync::Arc::new(crate::pipeline::plan::UnitStore {
-                path: units_path,
-                file: std::sync::Mutex::new(units_file),
+    (units == count).then(|| {
+        (
+            crate::pipeline::plan::UnitStore {
+                path,
+                file: std::sync::Mutex::new(file),
                 offsets,
                 shard_totals,
-                plan_hash,
-            })),
-            ..plan
-        })
+                plan_hash: hasher.finish(),
+            },
+            hex::encode(file_hash.finalize()),
+        )
+    })
 }
 
 /// Writes `plan` to the cache under `key`: units.jsonl, then plan.json naming its sha256
@@ -259,6 +273,11 @@ fn remove_stale_partials(dir: &Path, dest: &Path) {
 /// The plan of `manifest` for a build: the cached one when the cache holds the plan of
 /// exactly these inputs, else planned afresh (reading every record). The key comes back
 /// with a fresh plan, for [`save`] once the build has claimed its output folder.
+///
+/// A fresh plan's units go, as planning numbers them, to an unnamed temp file in the cache's
+/// folder (on the output's filesystem, not a /tmp that may be memory), and are read from
+/// there as from the cache: planning holds a few shard files' candidates and 8 bytes per
+/// episode, not ~1 KB per episode. The file vanishes with the process.
 pub fn plan(
     manifest: &Manifest,
     jobs: usize,
@@ -268,5 +287,81 @@ pub fn plan(
     if let Some(plan) = key.as_deref().and_then(|k| load(manifest, k)) {
         return Ok((plan, None));
     }
-    Ok((crate::pipeline::plan::plan(manifest, jobs, on_record)?, key))
+    let out = &manifest.output;
+    let dir = path(out)
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| out.clone());
+    // Folders this call creates go again if planning fails (a typo in the manifest, say),
+    // so a failed plan leaves the disk as it found it.
+    let created: Vec<PathBuf> = [out.clone(), dir.clone()]
+        .into_iter()
+        .filter(|d| !d.exists())
+        .collect();
+    let planned = spilled(manifest, jobs, on_record, &dir);
+    if planned.is_err() {
+        for d in created.iter().rev() {
+            let _ = std::fs::remove_dir(d);
+        }
+    }
+    Ok((planned?, key))
+}
+
+/// A fresh plan whose units are in an unnamed temp file in `dir`.
+fn spilled(
+    manifest: &Manifest,
+    jobs: usize,
+    on_record: impl Fn() + Sync,
+    dir: &Path,
+) -> crate::Result<Plan> {
+    use crate::error::Error;
+    use std::io::Write as _;
+    let out = &manifest.output;
+    std::fs::create_dir_all(out)
+        .map_err(|e| Error::io(e, "cannot create the output directory", out))?;
+    let spill = std::fs::create_dir_all(dir)
+        .and_then(|_| tempfile::tempfile_in(dir))
+        .map_err(|e| Error::io(e, "cannot write the plan's temp file", dir))?;
+    let write_err =
+        |e: std::io::Error| Error::io(e, "cannot write the plan's temp file (disk full?)", dir);
+    let mut lines = JsonLines {
+        w: std::io::BufWriter::new(spill.try_clone().map_err(write_err)?),
+        dir,
+    };
+    let head = crate::pipeline::plan::plan_into(manifest, jobs, on_record, &mut lines)?;
+    lines.w.flush().map_err(write_err)?;
+    drop(lines);
+    let (store, _) = read_units(&head, spill, dir.join("(the plan's unnamed temp file)"))
+        .ok_or_else(|| {
+            Error::Invalid(format!(
+                "the plan written to a temp file in {} did not read back",
+                dir.display()
+            ))
+        })?;
+    Ok(Plan {
+        store: Some(std::sync::Arc::new(store)),
+        ..head
+    })
+}
+
+/// Units as JSON lines, the units file's format.
+struct JsonLines<'a> {
+    w: std::io::BufWriter<std::fs::File>,
+    dir: &'a Path,
+}
+
+impl crate::pipeline::plan::UnitSink for JsonLines<'_> {
+    fn push(&mut self, unit: crate::pipeline::plan::WorkUnit) -> crate::Result<()> {
+        use std::io::Write as _;
+        serde_json::to_writer(&mut self.w, &unit)
+            .map_err(std::io::Error::other)
+            .and_then(|_| self.w.write_all(b"\n"))
+            .map_err(|e| {
+                crate::error::Error::io(
+                    e,
+                    "cannot write the plan's temp file (disk full?)",
+                    self.dir,
+                )
+            })
+    }
 }

@@ -1,9 +1,11 @@
 //! Manifest + datasets → the ordered list of work units (episodes) a build runs, printable and hashable.
 //!
 //! Planning streams every record of the selected splits once (selection by id or
-//! instruction needs the content), keeping only small facts per episode: where its record
-//! is (shard, byte offset), its identity, step count and sample count. A build then reads
-//! exactly those records by offset.
+//! instruction needs the content), turning each into small facts about its episode: where
+//! its record is (shard, byte offset), its identity, step count and sample count. Selected
+//! units are numbered and cut into shards as they come, and handed to a [`UnitSink`]: a
+//! build's goes to a file, so planning holds a few shard files' worth, not the dataset's.
+//! A build then reads exactly those records by offset.
 
 use std::path::PathBuf;
 
@@ -90,7 +92,8 @@ pub struct Plan {
     /// Most episodes in one shard.
     pub shard_episodes: u64,
     pub datasets: Vec<PlannedDataset>,
-    /// Every unit, in order; empty when they live in `store` (a plan read from the cache).
+    /// Every unit, in order; empty when they live in `store` (a build's plan: read from the
+    /// cache, or spilled to a temp file while planning).
     #[serde(default)]
     pub units: Vec<WorkUnit>,
     pub shards: Vec<ShardPlan>,
@@ -443,26 +446,56 @@ struct Candidate {
     instruction: Option<String>,
 }
 
-/// Resolves a manifest into a plan.
+/// Where planning hands each unit, numbered and assigned to its shard, in plan order.
+pub trait UnitSink {
+    fn push(&mut self, unit: WorkUnit) -> Result<()>;
+}
+
+impl UnitSink for Vec<WorkUnit> {
+    fn push(&mut self, unit: WorkUnit) -> Result<()> {
+        Vec::push(self, unit);
+        Ok(())
+    }
+}
+
+/// Resolves a manifest into a plan held in memory (a dry run, tests; a build spills its
+/// units to a file instead, see `cache::plan`).
 /// Shard files are read and records decoded on `jobs` threads; the plan is the same for any
 /// `jobs`. `on_record` is called once per record read, from those threads.
 pub fn plan(manifest: &Manifest, jobs: usize, on_record: impl Fn() + Sync) -> Result<Plan> {
+    let mut units = Vec::new();
+    let head = plan_into(manifest, jobs, on_record, &mut units)?;
+    Ok(Plan { units, ..head })
+}
+
+/// [`plan`], handing the units to `sink` as they are numbered instead of keeping them:
+/// planning then holds a bounded number of shard files' candidates, whatever the dataset
+/// size. The plan comes back without its units.
+pub fn plan_into(
+    manifest: &Manifest,
+    jobs: usize,
+    on_record: impl Fn() + Sync,
+    sink: &mut dyn UnitSink,
+) -> Result<Plan> {
     // One pool for the whole planning; without threads (it could not be built) records are
     // decoded on this thread, with the same result.
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(jobs.max(1))
         .build()
         .ok();
-    let mut datasets = Vec::new();
-    let mut units = Vec::new();
+    let shard_bytes =
+        (manifest.pipeline.shard_mb.unwrap_or(DEFAULT_SHARD_MB) * 1e6).max(1.0) as u64;
+    let shard_episodes = manifest
+        .pipeline
+        .shard_episodes
+        .map_or(DEFAULT_SHARD_EPISODES, |n| n.get());
+    let mut shards = ShardAssigner::new(shard_bytes, shard_episodes);
+    let mut datasets: Vec<PlannedDataset> = Vec::new();
     for (di, spec) in manifest.datasets.iter().enumerate() {
-        let (planned, mut selected) = plan_dataset(manifest, di, spec, pool.as_ref(), &on_record)?;
-        datasets.push(planned);
-        units.append(&mut selected);
-    }
-    // Two entries naming the same dataset would write the same episodes twice.
-    for (i, a) in datasets.iter().enumerate() {
-        if let Some(b) = datasets[i + 1..].iter().find(|b| b.name == a.name) {
+        let mut emit = |u: WorkUnit| sink.push(shards.assign(u));
+        let planned = plan_dataset(manifest, di, spec, pool.as_ref(), &on_record, &mut emit)?;
+        // Two entries naming the same dataset would write the same episodes twice.
+        if let Some(i) = datasets.iter().position(|a| a.name == planned.name) {
             let p = manifest
                 .datasets
                 .get(i)
@@ -472,20 +505,14 @@ pub fn plan(manifest: &Manifest, jobs: usize, on_record: impl Fn() + Sync) -> Re
                 p,
                 format!(
                     "dataset name {:?} is used twice ({} and {}); give one a distinct `name`",
-                    a.name,
-                    a.dir.display(),
-                    b.dir.display()
+                    planned.name,
+                    datasets[i].dir.display(),
+                    planned.dir.display()
                 ),
             ));
         }
+        datasets.push(planned);
     }
-    let shard_bytes =
-        (manifest.pipeline.shard_mb.unwrap_or(DEFAULT_SHARD_MB) * 1e6).max(1.0) as u64;
-    let shard_episodes = manifest
-        .pipeline
-        .shard_episodes
-        .map_or(DEFAULT_SHARD_EPISODES, |n| n.get());
-    let shards = assign_shards(&mut units, shard_bytes, shard_episodes);
     Ok(Plan {
         manifest: manifest.path.clone(),
         manifest_sha256: manifest.sha256.clone(),
@@ -494,8 +521,8 @@ pub fn plan(manifest: &Manifest, jobs: usize, on_record: impl Fn() + Sync) -> Re
         shard_bytes,
         shard_episodes,
         datasets,
-        units,
-        shards,
+        units: Vec::new(),
+        shards: shards.shards,
         records_hashed: true,
         store: None,
     })
@@ -514,42 +541,71 @@ pub const DEFAULT_SHARD_MB: f64 = 256.0;
 /// Real OXE episodes reach 256 MB first.
 pub const DEFAULT_SHARD_EPISODES: u64 = 128;
 
-/// Numbers units and cuts them into shards in plan order: a new shard when the dataset
-/// changes or the estimate would pass the target. A pure function of the plan.
-fn assign_shards(units: &mut [WorkUnit], target: u64, max_episodes: u64) -> Vec<ShardPlan> {
-    let mut shards: Vec<ShardPlan> = Vec::new();
-    let mut size = 0u64;
-    let mut step = 0u64;
-    for (i, u) in units.iter_mut().enumerate() {
+/// Numbers units and cuts them into shards in plan order, one unit at a time: a new shard
+/// when the dataset changes or the estimate would pass the target. A pure function of the
+/// plan.
+struct ShardAssigner {
+    target: u64,
+    max_episodes: u64,
+    shards: Vec<ShardPlan>,
+    /// Estimated bytes of the last shard.
+    size: u64,
+    /// Units and steps numbered so far.
+    next: usize,
+    step: u64,
+    /// Shards of each dataset so far.
+    per_dataset: Vec<usize>,
+}
+
+impl ShardAssigner {
+    fn new(target: u64, max_episodes: u64) -> ShardAssigner {
+        ShardAssigner {
+            target,
+            max_episodes,
+            shards: Vec::new(),
+            size: 0,
+            next: 0,
+            step: 0,
+            per_dataset: Vec::new(),
+        }
+    }
+
+    fn assign(&mut self, mut u: WorkUnit) -> WorkUnit {
+        let i = self.next;
         u.episode_index = i as u64;
-        u.first_step_index = step;
-        step += u.num_steps;
+        u.first_step_index = self.step;
+        self.step += u.num_steps;
+        self.next += 1;
         let est = u.record_bytes + 4 * u.num_samples;
-        let new_shard = match shards.last() {
+        let new_shard = match self.shards.last() {
             None => true,
             Some(last) => {
                 last.dataset != u.dataset
-                    || (size > 0 && size + est > target)
-                    || last.units.len() as u64 >= max_episodes
+                    || (self.size > 0 && self.size + est > self.target)
+                    || last.units.len() as u64 >= self.max_episodes
             }
         };
         if new_shard {
-            let index = shards.iter().filter(|s| s.dataset == u.dataset).count();
-            shards.push(ShardPlan {
-                ordinal: shards.len(),
+            if self.per_dataset.len() <= u.dataset {
+                self.per_dataset.resize(u.dataset + 1, 0);
+            }
+            let index = self.per_dataset[u.dataset];
+            self.per_dataset[u.dataset] += 1;
+            self.shards.push(ShardPlan {
+                ordinal: self.shards.len(),
                 dataset: u.dataset,
                 index,
                 units: i..i,
             });
-            size = 0;
+            self.size = 0;
         }
-        size += est;
-        if let Some(last) = shards.last_mut() {
+        self.size += est;
+        if let Some(last) = self.shards.last_mut() {
             last.units.end = i + 1;
             u.shard = last.index;
         }
+        u
     }
-    shards
 }
 
 fn plan_dataset(
@@ -558,7 +614,8 @@ fn plan_dataset(
     spec: &DatasetSpec,
     pool: Option<&rayon::ThreadPool>,
     on_record: &(impl Fn() + Sync),
-) -> Result<(PlannedDataset, Vec<WorkUnit>)> {
+    emit: &mut dyn FnMut(WorkUnit) -> Result<()>,
+) -> Result<PlannedDataset> {
     let at_path = |e: Error| manifest.error_at(spec.path_pos, e.to_string());
     let dir = tfds::resolve_one(&spec.path).map_err(at_path)?;
     let build = Build::open(&dir).map_err(at_path)?;
@@ -614,8 +671,10 @@ fn plan_dataset(
             )
         })?,
     };
-    let mut candidates = Vec::new();
+    let at_selection = |m: String| manifest.error_at(spec.episodes_pos.unwrap_or(spec.pos), m);
+    let mut selector = Selector::new(&spec.episodes).map_err(at_selection)?;
     let mut skipped = Vec::new();
+    let mut available = 0u64;
     let seed = manifest.pipeline.seed;
     // Instructions are kept only for a selection by instruction: they can be longer than
     // everything else a unit holds.
@@ -656,59 +715,77 @@ fn plan_dataset(
     // Results are taken in file order (rayon's indexed collect), so the plan does not
     // depend on `jobs`. With at least as many shard files as threads, each thread reads and
     // decodes whole files, one record in memory at a time (reading, with its CRC checks and
-    // copies, is the serial part of a file). With fewer files, files go one at a time and a
-    // file's records are decoded in parallel a bounded chunk at a time. Never both: a thread
-    // waiting on nested work would pick up further files, past the read-ahead bound.
+    // copies, is the serial part of a file), a group of files at a time. With fewer files,
+    // files go one at a time and a file's records are decoded in parallel a bounded chunk at
+    // a time. Never both: a thread waiting on nested work would pick up further files, past
+    // the read-ahead bound. Each group's or chunk's results are selected and handed on before
+    // the next is read, so planning holds a few files' candidates, not the dataset's.
     let jobs = pool.map_or(1, |p| p.current_num_threads());
     let files = RecordStream::shards(&build, &spec.splits)?;
+    let mut take = |results: Vec<std::result::Result<Candidate, String>>| -> Result<()> {
+        for r in results {
+            match r {
+                Ok(c) => {
+                    available += 1;
+                    if let Some(u) = selector.offer(c) {
+                        emit(u)?;
+                    }
+                }
+                Err(reason) => skipped.push(reason),
+            }
+        }
+        Ok(())
+    };
     let whole_file = |&(split, shard): &(usize, usize)| -> Vec<_> {
         RecordStream::shard(&build, split, shard)
             .inspect(|_| on_record())
             .map(&to_candidate)
             .collect()
     };
-    let chunked = |&(split, shard): &(usize, usize)| {
-        let mut stream = RecordStream::shard(&build, split, shard);
-        let mut out = Vec::new();
-        loop {
-            let mut chunk = Vec::new();
-            let mut bytes = 0usize;
-            while chunk.len() < 16 * jobs && bytes < PLAN_CHUNK_BYTES {
-                let Some(item) = stream.next() else { break };
-                on_record();
-                bytes += item.as_ref().map_or(0, |r| r.data.len());
-                chunk.push(item);
-            }
-            if chunk.is_empty() {
-                break;
-            }
-            match pool {
-                Some(p) if jobs > 1 => {
-                    use rayon::prelude::*;
-                    p.install(|| out.par_extend(chunk.into_par_iter().map(&to_candidate)));
-                }
-                _ => out.extend(chunk.into_iter().map(&to_candidate)),
-            }
-        }
-        out
-    };
-    let per_file_results: Vec<Vec<_>> = match pool {
+    match pool {
         Some(p) if jobs > 1 && files.len() >= jobs => {
             use rayon::prelude::*;
-            p.install(|| files.par_iter().map(whole_file).collect())
+            // Two files per thread per group: one slow file leaves the others' threads less idle.
+            for group in files.chunks(2 * jobs) {
+                let per_file: Vec<Vec<_>> =
+                    p.install(|| group.par_iter().map(whole_file).collect());
+                for results in per_file {
+                    take(results)?;
+                }
+            }
         }
-        _ => files.iter().map(chunked).collect(),
-    };
-    candidates.reserve_exact(per_file_results.iter().map(Vec::len).sum());
-    for r in per_file_results.into_iter().flatten() {
-        match r {
-            Ok(c) => candidates.push(c),
-            Err(reason) => skipped.push(reason),
+        _ => {
+            for &(split, shard) in &files {
+                let mut stream = RecordStream::shard(&build, split, shard);
+                loop {
+                    let mut chunk = Vec::new();
+                    let mut bytes = 0usize;
+                    while chunk.len() < 16 * jobs && bytes < PLAN_CHUNK_BYTES {
+                        let Some(item) = stream.next() else { break };
+                        on_record();
+                        bytes += item.as_ref().map_or(0, |r| r.data.len());
+                        chunk.push(item);
+                    }
+                    if chunk.is_empty() {
+                        break;
+                    }
+                    let results = match pool {
+                        Some(p) if jobs > 1 => {
+                            use rayon::prelude::*;
+                            p.install(|| chunk.into_par_iter().map(&to_candidate).collect())
+                        }
+                        _ => chunk.into_iter().map(&to_candidate).collect(),
+                    };
+                    take(results)?;
+                }
+            }
         }
     }
-    let available = candidates.len() as u64;
-    let selected = select(candidates, &spec.episodes)
-        .map_err(|m| manifest.error_at(spec.episodes_pos.unwrap_or(spec.pos), m))?;
+    let mut selected = selector.passed;
+    for u in selector.finish().map_err(at_selection)? {
+        selected += 1;
+        emit(u)?;
+    }
     let planned = PlannedDataset {
         dir,
         name,
@@ -722,10 +799,10 @@ fn plan_dataset(
             spec.splits.clone()
         },
         available,
-        selected: selected.len() as u64,
+        selected,
         skipped,
     };
-    Ok((planned, selected))
+    Ok(planned)
 }
 
 /// Seed of one episode: the first 8 bytes of sha256(base seed, dataset, identity). Independent
@@ -742,85 +819,132 @@ pub fn episode_seed(base: u64, dataset: &str, identity: &str) -> u64 {
     u64::from_le_bytes(b)
 }
 
-/// Applies a selection to candidates in file order; the result stays in file order.
-fn select(
-    candidates: Vec<Candidate>,
-    sel: &Selection,
-) -> std::result::Result<Vec<WorkUnit>, String> {
-    let ranges: Vec<(u64, u64)> = sel
-        .ranges
-        .iter()
-        .map(|r| parse_range(r))
-        .collect::<std::result::Result<_, _>>()?;
-    // Sets, not scans: a manifest may list thousands of ids over a 100k-episode dataset.
-    let ids: std::collections::HashSet<&str> = sel.ids.iter().map(String::as_str).collect();
-    let present: std::collections::HashSet<&str> = if ids.is_empty() {
-        Default::default()
-    } else {
-        candidates
+/// Applies a selection to candidates one at a time, in file order; what it keeps stays in
+/// file order.
+struct Selector<'a> {
+    sel: &'a Selection,
+    ranges: Vec<(u64, u64)>,
+    /// Sets, not scans: a manifest may list thousands of ids over a 100k-episode dataset.
+    ids: std::collections::HashSet<&'a str>,
+    found: std::collections::HashSet<&'a str>,
+    /// For `sample`: the K kept candidates with the smallest keys so far (a max-heap, so the
+    /// largest is the one to drop). It holds at most K units, the size of the selection.
+    sampled: std::collections::BinaryHeap<Sampled>,
+    kept: u64,
+    /// Units handed on by `offer` (the sampled ones come from `finish`).
+    passed: u64,
+}
+
+/// A kept candidate under `sample`: its key, then its position among the kept ones.
+struct Sampled {
+    key: [u8; 32],
+    seq: u64,
+    unit: WorkUnit,
+}
+
+impl PartialEq for Sampled {
+    fn eq(&self, other: &Sampled) -> bool {
+        (self.key, self.seq) == (other.key, other.seq)
+    }
+}
+impl Eq for Sampled {}
+impl PartialOrd for Sampled {
+    fn partial_cmp(&self, other: &Sampled) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl Ord for Sampled {
+    fn cmp(&self, other: &Sampled) -> std::cmp::Ordering {
+        (self.key, self.seq).cmp(&(other.key, other.seq))
+    }
+}
+
+impl<'a> Selector<'a> {
+    fn new(sel: &'a Selection) -> std::result::Result<Selector<'a>, String> {
+        let ranges = sel
+            .ranges
             .iter()
-            .map(|c| c.unit.identity.as_str())
-            .collect()
-    };
-    let mut missing: Vec<&str> = sel
-        .ids
-        .iter()
-        .map(String::as_str)
-        .filter(|id| !present.contains(id))
-        .collect();
-    drop(present);
-    if !missing.is_empty() {
-        missing.truncate(5);
-        return Err(format!("episode ids not found: {}", missing.join(", ")));
-    }
-    let by_index_or_id = !ranges.is_empty() || !sel.ids.is_empty();
-    let mut kept: Vec<Candidate> = candidates
-        .into_iter()
-        .filter(|c| {
-            !by_index_or_id
-                || ranges
-                    .iter()
-                    .any(|&(a, b)| (a..b).contains(&c.unit.index_in_split))
-                || ids.contains(c.unit.identity.as_str())
+            .map(|r| parse_range(r))
+            .collect::<std::result::Result<_, _>>()?;
+        Ok(Selector {
+            sel,
+            ranges,
+            ids: sel.ids.iter().map(String::as_str).collect(),
+            found: Default::default(),
+            sampled: Default::default(),
+            kept: 0,
+            passed: 0,
         })
-        .filter(|c| match &sel.instruction {
-            None => true,
-            Some(f) => {
-                let text = c.instruction.as_deref().unwrap_or("");
-                f.contains.iter().any(|needle| {
-                    if f.ignore_case {
-                        text.to_lowercase().contains(&needle.to_lowercase())
-                    } else {
-                        text.contains(needle.as_str())
-                    }
-                })
+    }
+
+    /// The candidate's unit when it is selected and can be handed on now.
+    fn offer(&mut self, c: Candidate) -> Option<WorkUnit> {
+        let sel = self.sel;
+        let id = self.ids.get(c.unit.identity.as_str()).copied();
+        if let Some(id) = id {
+            self.found.insert(id);
+        }
+        let by_index_or_id = !self.ranges.is_empty() || !sel.ids.is_empty();
+        let in_ranges = self
+            .ranges
+            .iter()
+            .any(|&(a, b)| (a..b).contains(&c.unit.index_in_split));
+        if by_index_or_id && !in_ranges && id.is_none() {
+            return None;
+        }
+        if let Some(f) = &sel.instruction {
+            let text = c.instruction.as_deref().unwrap_or("");
+            let hit = f.contains.iter().any(|needle| {
+                if f.ignore_case {
+                    text.to_lowercase().contains(&needle.to_lowercase())
+                } else {
+                    text.contains(needle.as_str())
+                }
+            });
+            if !hit {
+                return None;
             }
-        })
-        .collect();
-    if let Some(sample) = &sel.sample {
-        // The K episodes with the smallest sha256(seed, identity): reproducible, and
-        // independent of file order and of the crate versions that built the tool.
-        let key = |c: &Candidate| {
-            let mut h = Sha256::new();
-            h.update(sample.seed.to_le_bytes());
-            h.update(c.unit.split.as_bytes());
-            h.update([0]);
-            h.update(c.unit.identity.as_bytes());
-            let d: [u8; 32] = h.finalize().into();
-            d
+        }
+        let Some(sample) = &sel.sample else {
+            self.passed += 1;
+            return Some(c.unit);
         };
-        let mut keyed: Vec<([u8; 32], usize)> =
-            kept.iter().enumerate().map(|(i, c)| (key(c), i)).collect();
-        keyed.sort();
-        let mut chosen: Vec<usize> = keyed.into_iter().take(sample.k).map(|(_, i)| i).collect();
-        chosen.sort_unstable();
-        let mut it = chosen.into_iter().peekable();
-        kept = kept
-            .into_iter()
-            .enumerate()
-            .filter(|(i, _)| it.next_if_eq(i).is_some())
-            .map(|(_, c)| c)
-            .collect();
+        // The K episodes with the smallest sha256(seed, split, identity): reproducible, and
+        // independent of file order and of the crate versions that built the tool.
+        let mut h = Sha256::new();
+        h.update(sample.seed.to_le_bytes());
+        h.update(c.unit.split.as_bytes());
+        h.update([0]);
+        h.update(c.unit.identity.as_bytes());
+        let seq = self.kept;
+        self.kept += 1;
+        self.sampled.push(Sampled {
+            key: h.finalize().into(),
+            seq,
+            unit: c.unit,
+        });
+        if self.sampled.len() > sample.k {
+            self.sampled.pop();
+        }
+        None
     }
-    Ok(kept.into_iter().map(|c| c.unit).collect())
+
+    /// After the last candidate: the sampled units in file order, or the ids that were not
+    /// found.
+    fn finish(self) -> std::result::Result<Vec<WorkUnit>, String> {
+        let mut missing: Vec<&str> = self
+            .sel
+            .ids
+            .iter()
+            .map(String::as_str)
+            .filter(|id| !self.found.contains(id))
+            .collect();
+        if !missing.is_empty() {
+            missing.truncate(5);
+            return Err(format!("episode ids not found: {}", missing.join(", ")));
+        }
+        let mut chosen = self.sampled.into_vec();
+        chosen.sort_unstable_by_key(|s| s.seq);
+        Ok(chosen.into_iter().map(|s| s.unit).collect())
+    }
 }
