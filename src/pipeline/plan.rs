@@ -553,8 +553,6 @@ struct ShardAssigner {
     /// Units and steps numbered so far.
     next: usize,
     step: u64,
-    /// Shards of each dataset so far.
-    per_dataset: Vec<usize>,
 }
 
 impl ShardAssigner {
@@ -566,7 +564,6 @@ impl ShardAssigner {
             size: 0,
             next: 0,
             step: 0,
-            per_dataset: Vec::new(),
         }
     }
 
@@ -586,11 +583,11 @@ impl ShardAssigner {
             }
         };
         if new_shard {
-            if self.per_dataset.len() <= u.dataset {
-                self.per_dataset.resize(u.dataset + 1, 0);
-            }
-            let index = self.per_dataset[u.dataset];
-            self.per_dataset[u.dataset] += 1;
+            // A dataset's units come together, so its shards follow one another.
+            let index = match self.shards.last() {
+                Some(last) if last.dataset == u.dataset => last.index + 1,
+                _ => 0,
+            };
             self.shards.push(ShardPlan {
                 ordinal: self.shards.len(),
                 dataset: u.dataset,
@@ -830,6 +827,7 @@ struct Selector<'a> {
     /// For `sample`: the K kept candidates with the smallest keys so far (a max-heap, so the
     /// largest is the one to drop). It holds at most K units, the size of the selection.
     sampled: std::collections::BinaryHeap<Sampled>,
+    /// Candidates kept under `sample` so far: the next one's `seq`.
     kept: u64,
     /// Units handed on by `offer` (the sampled ones come from `finish`).
     passed: u64,
