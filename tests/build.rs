@@ -125,6 +125,25 @@ fn workers_plus_finalize_equal_one_process() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("not finished"), "{e}");
+    // Missing shards are named with the worker that owns them (ordinal mod 3): shard 4 is
+    // worker 1's, and worker 0 has finished its share.
+    assert!(p.shards.len() > 3, "want a shard past the worker count");
+    assert!(
+        e.contains("shard 4 (worker 1 of 3)") && !e.contains("worker 0 of 3"),
+        "{e}"
+    );
+    // Without the workers' run reports the count is unknown: plan ordinals, and the rule.
+    let reports = b.path().join("out/reports");
+    let aside = b.path().join("reports-aside");
+    std::fs::rename(&reports, &aside).unwrap();
+    let e = build::finalize(&p, &Pack::embedded().unwrap(), 2, &())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("shard 4 (plan shard 4)") && e.contains("K mod N"),
+        "{e}"
+    );
+    std::fs::rename(&aside, &reports).unwrap();
     build_with(&mb, 1, Some((2, 3))).unwrap();
     build_with(&mb, 1, Some((1, 3))).unwrap();
     build::finalize(&p, &Pack::embedded().unwrap(), 2, &()).unwrap();

@@ -860,6 +860,23 @@ pub fn finalize(
     finalize_verified(plan, pack, false, jobs, progress)
 }
 
+/// The worker count N that every worker run report in `out` names, if they agree on one.
+fn workers_of(out: &Path) -> Option<usize> {
+    let mut n = None;
+    for e in std::fs::read_dir(out.join("reports")).ok()?.flatten() {
+        let Ok(r) = dataset::read_json::<crate::report::RunFigures>(&e.path()) else {
+            continue;
+        };
+        if r.workers > 1 {
+            if n.is_some_and(|k| k != r.workers) {
+                return None;
+            }
+            n = Some(r.workers);
+        }
+    }
+    n
+}
+
 /// `hashed`: this process has hashed every shard file already, so only sizes are checked.
 fn finalize_verified(
     plan: &Plan,
@@ -913,15 +930,25 @@ fn finalize_verified(
                 episodes.extend(r.written);
                 skipped.extend(r.skipped);
             }
-            None => missing.push(format!("{} shard {} (worker {})", name, s.index, s.ordinal)),
+            None => missing.push((name, s)),
         }
     }
     if !missing.is_empty() {
+        // A shard belongs to worker `ordinal % N`; N is what the workers' run reports say.
+        let workers = workers_of(out);
+        let named: Vec<String> = missing
+            .iter()
+            .map(|(name, s)| match workers {
+                Some(n) => format!("{name} shard {} (worker {} of {n})", s.index, s.ordinal % n),
+                None => format!("{name} shard {} (plan shard {})", s.index, s.ordinal),
+            })
+            .collect();
         return Err(Error::Invalid(format!(
-            "cannot finalize: {} of {} shards are not finished (rerun the build, or the worker that owns them): {}",
+            "cannot finalize: {} of {} shards are not finished (rerun the build, or the worker that owns them{}): {}",
             missing.len(),
             plan.shards.len(),
-            missing.join(", ")
+            if workers.is_some() { "" } else { ": plan shard K is worker K mod N's of N" },
+            named.join(", ")
         )));
     }
     let datasets = plan
