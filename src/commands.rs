@@ -226,8 +226,8 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     out,
                     "finalized {}: {} shards, {} episodes, {} skipped",
                     p.output.display(),
-                    d.shards.len(),
-                    d.episodes.len(),
+                    d.shards,
+                    d.episodes,
                     d.skipped.len()
                 )?;
                 return Ok(if d.skipped.is_empty() {

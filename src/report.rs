@@ -143,8 +143,7 @@ fn summary(v: &[f64]) -> Summary {
 #[derive(Debug, Clone, Serialize)]
 pub struct Report {
     /// dataset.json without its per-episode index, which stays in dataset.json alone.
-    #[serde(serialize_with = "without_episodes")]
-    pub dataset: DatasetManifest,
+    pub dataset: DatasetSummary,
     pub duration_s: Summary,
     pub rms_dbfs: Summary,
     pub peak: Summary,
@@ -154,43 +153,42 @@ pub struct Report {
     pub runs: Vec<RunFigures>,
 }
 
-/// Writes `d` as dataset.json does, less `episodes`: ~350 bytes per episode that would make
-/// the report of a 120k-episode build 40 MB of copy.
-fn without_episodes<S: serde::Serializer>(
-    d: &DatasetManifest,
-    s: S,
-) -> std::result::Result<S::Ok, S::Error> {
-    #[derive(Serialize)]
-    struct Summary<'a> {
-        schema_version: &'a str,
-        tool: &'a str,
-        build: &'a dataset::BuildIdentity,
-        sample_rate: u32,
-        datasets: &'a [dataset::DatasetEntry],
-        shards: &'a [dataset::ShardEntry],
-        skipped: &'a [dataset::SkippedEntry],
+/// dataset.json less `episodes`, in its field order: ~350 bytes per episode that would make
+/// the report of a 120k-episode build 40 MB of copy, and are skipped unread (not held) when
+/// dataset.json is read for the report.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct DatasetSummary {
+    pub schema_version: String,
+    pub tool: String,
+    pub build: dataset::BuildIdentity,
+    pub sample_rate: u32,
+    pub datasets: Vec<dataset::DatasetEntry>,
+    pub shards: Vec<dataset::ShardEntry>,
+    pub skipped: Vec<dataset::SkippedEntry>,
+}
+
+impl DatasetSummary {
+    /// Reads dataset.json of `out`, passing over its episode index.
+    pub fn read(out: &Path) -> Result<DatasetSummary> {
+        // Exhaustive: a field added to DatasetManifest fails to compile here until it is placed.
+        let _ = |d: DatasetManifest| {
+            let DatasetManifest {
+                schema_version: _,
+                tool: _,
+                build: _,
+                sample_rate: _,
+                datasets: _,
+                shards: _,
+                episodes: _,
+                skipped: _,
+            } = d;
+        };
+        let path = out.join(dataset::DATASET_FILE);
+        let f =
+            std::fs::File::open(&path).map_err(|e| crate::Error::io(e, "cannot read", &path))?;
+        serde_json::from_reader(std::io::BufReader::new(f))
+            .map_err(|e| crate::Error::json(&e, &path))
     }
-    // Exhaustive: a field added to DatasetManifest fails to compile here until it is placed.
-    let DatasetManifest {
-        schema_version,
-        tool,
-        build,
-        sample_rate,
-        datasets,
-        shards,
-        episodes: _,
-        skipped,
-    } = d;
-    Summary {
-        schema_version,
-        tool,
-        build,
-        sample_rate: *sample_rate,
-        datasets,
-        shards,
-        skipped,
-    }
-    .serialize(s)
 }
 
 /// The automatic sync check over every written episode.
@@ -490,7 +488,7 @@ fn table(h: &mut String, headers: &[&str], rows: impl Iterator<Item = Vec<String
 
 /// Builds the report from a finalized dataset directory and writes report.json and report.html.
 pub fn write(out: &Path) -> Result<Report> {
-    let dataset = DatasetManifest::read(out)?;
+    let dataset = DatasetSummary::read(out)?;
     let mut audio: Vec<(String, EpisodeAudio)> = Vec::new();
     for s in &dataset.shards {
         let r: ShardReceipt =

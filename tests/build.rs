@@ -641,6 +641,15 @@ fn builds_and_validates_every_real_fixture() {
     let out = tmp.path().join("out");
     assert_eq!(openx_sound::loader::validate(&out), Vec::<String>::new());
     let d = openx_sound::sink::dataset::DatasetManifest::read(&out).unwrap();
+    // dataset.json is written streaming, its episode index copied from the receipts: the
+    // bytes are those of `DatasetManifest` itself, every episode in plan order.
+    let written = std::fs::read_to_string(out.join("dataset.json")).unwrap();
+    assert_eq!(serde_json::to_string_pretty(&d).unwrap() + "\n", written);
+    assert_eq!(d.episodes.len(), 61);
+    assert!(d
+        .episodes
+        .windows(2)
+        .all(|w| w[0].episode_index < w[1].episode_index));
     let rates: Vec<(&str, &str, &str)> = d
         .datasets
         .iter()

@@ -19,8 +19,8 @@ use crate::pipeline::plan::{Plan, ShardPlan, WorkUnit};
 use crate::pipeline::run;
 use crate::report::CpuTimer;
 use crate::sink::dataset::{
-    self, BuildIdentity, DatasetEntry, DatasetManifest, EpisodeAudio, EpisodeEntry, ShardEntry,
-    ShardReceipt, SkippedEntry,
+    self, BuildIdentity, DatasetEntry, EpisodeAudio, EpisodeEntry, ShardEntry, ShardReceipt,
+    SkippedEntry,
 };
 use crate::sink::parquet::{
     self, Encoded, Encoder, EpisodeRow, FileSummary, ShardWriter, SinkError, TableSchemas,
@@ -855,7 +855,7 @@ pub fn finalize(
     pack: &Pack,
     jobs: usize,
     progress: &dyn Progress,
-) -> Result<DatasetManifest> {
+) -> Result<Finalized> {
     progress.checking(plan.shards.len());
     finalize_verified(plan, pack, false, jobs, progress)
 }
@@ -884,7 +884,7 @@ fn finalize_verified(
     hashed: bool,
     jobs: usize,
     progress: &dyn Progress,
-) -> Result<DatasetManifest> {
+) -> Result<Finalized> {
     let out = &plan.output;
     let have: BuildIdentity = dataset::read_json(&out.join(dataset::BUILD_FILE))?;
     // Finalizing runs no model: the provider and runtime are the ones the workers claimed
@@ -902,33 +902,43 @@ fn finalize_verified(
         )));
     }
     let mut shards = Vec::new();
-    let mut episodes = Vec::new();
     let mut skipped = Vec::new();
     let mut missing = Vec::new();
+    // Per dataset: episodes, steps and samples written.
+    let mut totals: std::collections::HashMap<String, (u64, u64, u64)> = Default::default();
     let all: Vec<&ShardPlan> = plan.shards.iter().collect();
     let check = if hashed { size_matches } else { file_matches };
-    let receipts = each_shard(&all, jobs, |s| {
+    // Only each shard's totals are kept: dataset.json's episode index is copied from the
+    // receipts one shard at a time as it is written, so finalizing holds one receipt, not
+    // an entry per episode.
+    let facts = each_shard(&all, jobs, |s| {
         let name = &plan.datasets[s.dataset].name;
-        // Loudness figures are the report's, not dataset.json's: not held for every shard.
         let r = finished_with(out, &id.plan_hash, name, s, check);
         progress.checked();
-        r.map(|r| ShardReceipt {
-            audio: Vec::new(),
-            ..r
+        r.map(|r| {
+            let sum = |f: fn(&EpisodeEntry) -> u64| r.written.iter().map(f).sum::<u64>();
+            let written = (
+                r.written.len() as u64,
+                sum(|e| e.num_steps),
+                sum(|e| e.num_samples),
+            );
+            let entry = ShardEntry {
+                dataset: r.dataset,
+                index: r.index,
+                steps: r.steps,
+                episodes: r.episodes,
+            };
+            (entry, written, r.skipped)
         })
     });
-    for (s, receipt) in all.iter().zip(receipts) {
+    for (s, f) in all.iter().zip(facts) {
         let name = &plan.datasets[s.dataset].name;
-        match receipt {
-            Some(r) => {
-                shards.push(ShardEntry {
-                    dataset: r.dataset,
-                    index: r.index,
-                    steps: r.steps,
-                    episodes: r.episodes,
-                });
-                episodes.extend(r.written);
-                skipped.extend(r.skipped);
+        match f {
+            Some((entry, (n, steps, samples), bad)) => {
+                let t = totals.entry(entry.dataset.clone()).or_default();
+                *t = (t.0 + n, t.1 + steps, t.2 + samples);
+                shards.push((entry, n));
+                skipped.extend(bad);
             }
             None => missing.push((name, s)),
         }
@@ -951,12 +961,11 @@ fn finalize_verified(
             named.join(", ")
         )));
     }
-    let datasets = plan
+    let datasets: Vec<DatasetEntry> = plan
         .datasets
         .iter()
         .map(|d| {
-            let mine: Vec<&EpisodeEntry> =
-                episodes.iter().filter(|e| e.dataset == d.name).collect();
+            let (written, steps, samples) = totals.get(&d.name).copied().unwrap_or_default();
             DatasetEntry {
                 name: d.name.clone(),
                 version: d.version.clone(),
@@ -969,26 +978,95 @@ fn finalize_verified(
                     .filter(|s| plan.datasets[s.dataset].name == d.name)
                     .map(|s| s.units.len() as u64)
                     .sum(),
-                written: mine.len() as u64,
+                written,
                 skipped: skipped.iter().filter(|s| s.dataset == d.name).count() as u64,
-                steps: mine.iter().map(|e| e.num_steps).sum(),
-                audio_seconds: mine.iter().map(|e| e.num_samples).sum::<u64>() as f64
-                    / crate::time::SAMPLE_RATE as f64,
+                steps,
+                audio_seconds: samples as f64 / crate::time::SAMPLE_RATE as f64,
             }
         })
         .collect();
-    let m = DatasetManifest {
-        schema_version: parquet::SCHEMA_VERSION.to_string(),
-        tool: format!("openx-sound {}", env!("CARGO_PKG_VERSION")),
-        build: id,
+    let episodes = shards.iter().map(|(_, n)| n).sum();
+    let (entries, counts): (Vec<ShardEntry>, Vec<u64>) = shards.into_iter().unzip();
+    let m = DatasetOut {
+        schema_version: parquet::SCHEMA_VERSION,
+        tool: &format!("openx-sound {}", env!("CARGO_PKG_VERSION")),
+        build: &id,
         sample_rate: crate::time::SAMPLE_RATE,
-        datasets,
-        shards,
-        episodes,
-        skipped,
+        datasets: &datasets,
+        shards: &entries,
+        episodes: EpisodeIndex {
+            out,
+            plan_hash: &id.plan_hash,
+            shards: &entries,
+            counts: &counts,
+        },
+        skipped: &skipped,
     };
     dataset::write_json(&out.join(dataset::DATASET_FILE), &m)?;
-    Ok(m)
+    Ok(Finalized {
+        shards: entries.len(),
+        episodes,
+        skipped,
+        build: id,
+    })
+}
+
+/// What `finalize` wrote, in counts (dataset.json holds the rest).
+#[derive(Debug)]
+pub struct Finalized {
+    pub build: BuildIdentity,
+    pub shards: usize,
+    pub episodes: u64,
+    pub skipped: Vec<SkippedEntry>,
+}
+
+/// [`dataset::DatasetManifest`] as it is written: the same fields in the same order (so the same
+/// bytes; a test reads dataset.json back into `DatasetManifest` and writes it again), with
+/// the episode index streamed from the receipts.
+#[derive(serde::Serialize)]
+struct DatasetOut<'a> {
+    schema_version: &'a str,
+    tool: &'a str,
+    build: &'a BuildIdentity,
+    sample_rate: u32,
+    datasets: &'a [DatasetEntry],
+    shards: &'a [ShardEntry],
+    episodes: EpisodeIndex<'a>,
+    skipped: &'a [SkippedEntry],
+}
+
+/// The written episodes of `shards`, read from their receipts one shard at a time.
+struct EpisodeIndex<'a> {
+    out: &'a Path,
+    plan_hash: &'a str,
+    shards: &'a [ShardEntry],
+    /// Episodes each receipt held when it was checked.
+    counts: &'a [u64],
+}
+
+impl serde::Serialize for EpisodeIndex<'_> {
+    fn serialize<S: serde::Serializer>(&self, ser: S) -> std::result::Result<S::Ok, S::Error> {
+        use serde::ser::{Error as _, SerializeSeq as _};
+        let mut seq = ser.serialize_seq(None)?;
+        for (s, &n) in self.shards.iter().zip(self.counts) {
+            let path = self.out.join(dataset::receipt_path(&s.dataset, s.index));
+            let r: ShardReceipt = dataset::read_json(&path).map_err(S::Error::custom)?;
+            // The receipt was checked a moment ago; one rewritten since is not this build's.
+            if r.plan_hash != self.plan_hash
+                || r.written.len() as u64 != n
+                || (&r.steps, &r.episodes) != (&s.steps, &s.episodes)
+            {
+                return Err(S::Error::custom(format!(
+                    "{} changed while the build was finalized",
+                    path.display()
+                )));
+            }
+            for e in &r.written {
+                seq.serialize_element(e)?;
+            }
+        }
+        seq.end()
+    }
 }
 
 #[cfg(test)]
