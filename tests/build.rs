@@ -774,6 +774,23 @@ fn disk_full_is_a_clear_error_and_resumes_once_there_is_room() {
     assert!(ok.success(), "mount failed");
     let _guard = SmallFs(mnt.clone());
     let m = manifest_in(&mnt, &util::sample_build(), SMALL_SHARDS);
+    // A disk already full when planning writes its units: the error names the folder, and
+    // the folders made for the plan are gone again.
+    let filler = mnt.join("filler");
+    {
+        use std::io::Write as _;
+        let mut f = std::fs::File::create(&filler).unwrap();
+        while f.write_all(&[7u8; 4096]).is_ok() {}
+        let _ = f.sync_all();
+    }
+    let (code, _, err) = util::run(&["build", "--manifest", m.to_str().unwrap(), "-q"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("cannot write the plan's temp file") && err.contains(".openx-sound"),
+        "{err}"
+    );
+    assert!(!mnt.join("out").exists(), "nothing left behind");
+    std::fs::remove_file(&filler).unwrap();
     let (code, _, err) = util::run(&["build", "--manifest", m.to_str().unwrap(), "-q"]);
     assert_eq!(code, 2, "{err}");
     assert!(
