@@ -12,7 +12,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::error::Result;
-use crate::sink::dataset::{self, DatasetManifest, EpisodeAudio, ShardReceipt};
+use crate::sink::dataset::{self, EpisodeAudio, ShardReceipt};
 
 /// What one process measured while building its share.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
@@ -143,7 +143,7 @@ fn summary(v: &[f64]) -> Summary {
 #[derive(Debug, Clone, Serialize)]
 pub struct Report {
     /// dataset.json without its per-episode index, which stays in dataset.json alone.
-    pub dataset: DatasetSummary,
+    pub dataset: dataset::DatasetDoc<dataset::NoIndex>,
     pub duration_s: Summary,
     pub rms_dbfs: Summary,
     pub peak: Summary,
@@ -151,44 +151,6 @@ pub struct Report {
     pub silent_fraction: Summary,
     pub sync_check: SyncSummary,
     pub runs: Vec<RunFigures>,
-}
-
-/// dataset.json less `episodes`, in its field order: ~350 bytes per episode that would make
-/// the report of a 120k-episode build 40 MB of copy, and are skipped unread (not held) when
-/// dataset.json is read for the report.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct DatasetSummary {
-    pub schema_version: String,
-    pub tool: String,
-    pub build: dataset::BuildIdentity,
-    pub sample_rate: u32,
-    pub datasets: Vec<dataset::DatasetEntry>,
-    pub shards: Vec<dataset::ShardEntry>,
-    pub skipped: Vec<dataset::SkippedEntry>,
-}
-
-impl DatasetSummary {
-    /// Reads dataset.json of `out`, passing over its episode index.
-    pub fn read(out: &Path) -> Result<DatasetSummary> {
-        // Exhaustive: a field added to DatasetManifest fails to compile here until it is placed.
-        let _ = |d: DatasetManifest| {
-            let DatasetManifest {
-                schema_version: _,
-                tool: _,
-                build: _,
-                sample_rate: _,
-                datasets: _,
-                shards: _,
-                episodes: _,
-                skipped: _,
-            } = d;
-        };
-        let path = out.join(dataset::DATASET_FILE);
-        let f =
-            std::fs::File::open(&path).map_err(|e| crate::Error::io(e, "cannot read", &path))?;
-        serde_json::from_reader(std::io::BufReader::new(f))
-            .map_err(|e| crate::Error::json(&e, &path))
-    }
 }
 
 /// The automatic sync check over every written episode.
@@ -488,7 +450,7 @@ fn table(h: &mut String, headers: &[&str], rows: impl Iterator<Item = Vec<String
 
 /// Builds the report from a finalized dataset directory and writes report.json and report.html.
 pub fn write(out: &Path) -> Result<Report> {
-    let dataset = DatasetSummary::read(out)?;
+    let dataset = dataset::DatasetDoc::read_summary(out)?;
     let mut audio: Vec<(String, EpisodeAudio)> = Vec::new();
     for s in &dataset.shards {
         let r: ShardReceipt =

@@ -986,28 +986,28 @@ fn finalize_verified(
         })
         .collect();
     let episodes = shards.iter().map(|(_, n)| n).sum();
-    let (entries, counts): (Vec<ShardEntry>, Vec<u64>) = shards.into_iter().unzip();
-    let m = DatasetOut {
-        schema_version: parquet::SCHEMA_VERSION,
-        tool: &format!("openx-sound {}", env!("CARGO_PKG_VERSION")),
-        build: &id,
+    let entries: Vec<ShardEntry> = shards.iter().map(|(e, _)| e.clone()).collect();
+    let plan_hash = id.plan_hash.clone();
+    let m = dataset::DatasetDoc {
+        schema_version: parquet::SCHEMA_VERSION.to_string(),
+        tool: format!("openx-sound {}", env!("CARGO_PKG_VERSION")),
+        build: id,
         sample_rate: crate::time::SAMPLE_RATE,
-        datasets: &datasets,
-        shards: &entries,
-        episodes: EpisodeIndex {
+        datasets,
+        shards: entries,
+        episodes: FromReceipts {
             out,
-            plan_hash: &id.plan_hash,
-            shards: &entries,
-            counts: &counts,
+            plan_hash,
+            shards,
         },
-        skipped: &skipped,
+        skipped,
     };
     dataset::write_json(&out.join(dataset::DATASET_FILE), &m)?;
     Ok(Finalized {
-        shards: entries.len(),
+        shards: m.shards.len(),
         episodes,
-        skipped,
-        build: id,
+        skipped: m.skipped,
+        build: m.build,
     })
 }
 
@@ -1020,40 +1020,27 @@ pub struct Finalized {
     pub skipped: Vec<SkippedEntry>,
 }
 
-/// [`dataset::DatasetManifest`] as it is written: the same fields in the same order (so the same
-/// bytes; a test reads dataset.json back into `DatasetManifest` and writes it again), with
-/// the episode index streamed from the receipts.
-#[derive(serde::Serialize)]
-struct DatasetOut<'a> {
-    schema_version: &'a str,
-    tool: &'a str,
-    build: &'a BuildIdentity,
-    sample_rate: u32,
-    datasets: &'a [DatasetEntry],
-    shards: &'a [ShardEntry],
-    episodes: EpisodeIndex<'a>,
-    skipped: &'a [SkippedEntry],
-}
-
-/// The written episodes of `shards`, read from their receipts one shard at a time.
-struct EpisodeIndex<'a> {
+/// dataset.json's episode index as finalize writes it: each shard's written episodes, read
+/// from its receipt one shard at a time.
+struct FromReceipts<'a> {
     out: &'a Path,
-    plan_hash: &'a str,
-    shards: &'a [ShardEntry],
-    /// Episodes each receipt held when it was checked.
-    counts: &'a [u64],
+    plan_hash: String,
+    /// Each shard, with the episodes its receipt held when it was checked.
+    shards: Vec<(ShardEntry, u64)>,
 }
 
-impl serde::Serialize for EpisodeIndex<'_> {
+impl dataset::EpisodeIndex for FromReceipts<'_> {}
+
+impl serde::Serialize for FromReceipts<'_> {
     fn serialize<S: serde::Serializer>(&self, ser: S) -> std::result::Result<S::Ok, S::Error> {
         use serde::ser::{Error as _, SerializeSeq as _};
         let mut seq = ser.serialize_seq(None)?;
-        for (s, &n) in self.shards.iter().zip(self.counts) {
+        for (s, n) in &self.shards {
             let path = self.out.join(dataset::receipt_path(&s.dataset, s.index));
             let r: ShardReceipt = dataset::read_json(&path).map_err(S::Error::custom)?;
             // The receipt was checked a moment ago; one rewritten since is not this build's.
             if r.plan_hash != self.plan_hash
-                || r.written.len() as u64 != n
+                || r.written.len() as u64 != *n
                 || (&r.steps, &r.episodes) != (&s.steps, &s.episodes)
             {
                 return Err(S::Error::custom(format!(

@@ -112,21 +112,75 @@ pub struct DatasetEntry {
     pub audio_seconds: f64,
 }
 
+/// dataset.json, one field list for every way it is held. `E` is its episode index: a `Vec`
+/// when read ([`DatasetManifest`]), streamed from the shard receipts when finalize writes
+/// it, left out of the report's copy ([`NoIndex`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct DatasetManifest {
+#[serde(bound(
+    serialize = "E: Serialize + EpisodeIndex",
+    deserialize = "E: Deserialize<'de>"
+))]
+pub struct DatasetDoc<E> {
     pub schema_version: String,
     pub tool: String,
     pub build: BuildIdentity,
     pub sample_rate: u32,
     pub datasets: Vec<DatasetEntry>,
     pub shards: Vec<ShardEntry>,
-    pub episodes: Vec<EpisodeEntry>,
+    #[serde(skip_serializing_if = "EpisodeIndex::omitted")]
+    pub episodes: E,
     pub skipped: Vec<SkippedEntry>,
+}
+
+/// dataset.json with every episode in memory, as loaders and validation read it.
+pub type DatasetManifest = DatasetDoc<Vec<EpisodeEntry>>;
+
+/// An episode index `DatasetDoc` can hold; `omitted` ones are not written at all.
+pub trait EpisodeIndex {
+    fn omitted(&self) -> bool {
+        false
+    }
+}
+
+impl EpisodeIndex for Vec<EpisodeEntry> {}
+
+/// No episode index: read past unread (nothing is held), and not written. The report's copy
+/// of dataset.json, where ~350 bytes per episode would be 40 MB of copy at 120k episodes.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct NoIndex;
+
+impl EpisodeIndex for NoIndex {
+    fn omitted(&self) -> bool {
+        true
+    }
+}
+
+impl Serialize for NoIndex {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_unit()
+    }
+}
+
+impl<'de> Deserialize<'de> for NoIndex {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<NoIndex, D::Error> {
+        serde::de::IgnoredAny::deserialize(d).map(|_| NoIndex)
+    }
 }
 
 impl DatasetManifest {
     pub fn read(dir: &Path) -> crate::Result<DatasetManifest> {
         read_json(&dir.join(DATASET_FILE))
+    }
+}
+
+impl DatasetDoc<NoIndex> {
+    /// dataset.json of `dir` without its episode index, streamed from the file.
+    pub fn read_summary(dir: &Path) -> crate::Result<DatasetDoc<NoIndex>> {
+        let path = dir.join(DATASET_FILE);
+        let f =
+            std::fs::File::open(&path).map_err(|e| crate::Error::io(e, "cannot read", &path))?;
+        serde_json::from_reader(std::io::BufReader::new(f))
+            .map_err(|e| crate::Error::json(&e, &path))
     }
 }
 
