@@ -165,7 +165,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let bar = Progress::new("planning", None, cli.quiet);
             let planning_started = std::time::Instant::now();
             // A dry run shows what the sources hold now: always planned from the records.
-            let (mut p, fresh_key) = if dry_run {
+            let (p, fresh_key) = if dry_run {
                 (plan::plan(&m, jobs, || bar.inc())?, None)
             } else {
                 cache::plan(&m, jobs, || bar.inc())?
@@ -190,15 +190,8 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     cache::save(&p, key).map_err(|e| {
                         Error::io(e, "cannot write the plan cache", cache::path(&p.output))
                     })?;
-                    // From here on the units come from the saved cache, as in any later
-                    // run: this run reads the bytes later runs will check, and the
-                    // planning temp file goes.
-                    if let Some(cached) = cache::load(&m, key) {
-                        p = plan::Plan {
-                            records_hashed: p.records_hashed,
-                            ..cached
-                        };
-                    }
+                    // The run goes on reading its units from the planning temp file: the
+                    // same lines the cache now holds, checked when they were read back.
                 }
             }
             if plan_only {
