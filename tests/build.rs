@@ -1667,6 +1667,26 @@ fn a_build_whose_plan_fails_leaves_no_output_and_a_spilled_sample_is_the_planned
         at.iter().all(Option::is_some) && at.windows(2).all(|w| w[0] < w[1]),
         "file order: {at:?}"
     );
+    // The three are those with the smallest sha256(seed, split, 0, identity) of all six.
+    let key = |u: &plan::WorkUnit| {
+        use sha2::Digest as _;
+        let mut h = sha2::Sha256::new();
+        h.update(11u64.to_le_bytes());
+        h.update(u.split.as_bytes());
+        h.update([0]);
+        h.update(u.identity.as_bytes());
+        h.finalize().to_vec()
+    };
+    let mut keyed: Vec<(Vec<u8>, usize)> = everything
+        .units
+        .iter()
+        .enumerate()
+        .map(|(i, u)| (key(u), i))
+        .collect();
+    keyed.sort();
+    let mut smallest: Vec<usize> = keyed.iter().take(3).map(|&(_, i)| i).collect();
+    smallest.sort_unstable();
+    assert_eq!(at, smallest.into_iter().map(Some).collect::<Vec<_>>());
     assert_eq!(
         plan_json(&spilled.into_loaded().unwrap()),
         plan_json(&fresh)
