@@ -1123,4 +1123,87 @@ mod tests {
         assert!(worker_share(Some(3), Some(3), &env(&[])).is_err());
         assert!(worker_share(Some(1), None, &env(&[])).is_err());
     }
+
+    /// finalize checks each receipt, then copies its episodes into dataset.json in a second
+    /// pass: a receipt rewritten in between (another build on the same tree) must stop the
+    /// write, not put foreign episodes in the index, and leave no dataset.json behind.
+    #[test]
+    fn receipt_rewritten_between_check_and_write_stops_dataset_json() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = |path: &str| FileSummary {
+            path: path.into(),
+            sha256: "ab".repeat(32),
+            bytes: 10,
+            rows: 1,
+            row_groups: 1,
+        };
+        let episode = |i: u64| EpisodeEntry {
+            episode_index: i,
+            dataset: "ds".into(),
+            split: "train".into(),
+            identity: format!("train/{i}"),
+            shard: 0,
+            row_group: i,
+            num_steps: 3,
+            num_samples: 4800,
+            source_sha256: "cd".repeat(32),
+        };
+        let receipt = ShardReceipt {
+            plan_hash: "p1".into(),
+            ordinal: 0,
+            dataset: "ds".into(),
+            index: 0,
+            steps: file("data/ds/steps-00000.parquet"),
+            episodes: file("data/ds/episodes-00000.parquet"),
+            written: vec![episode(0), episode(1)],
+            skipped: vec![],
+            audio: vec![],
+        };
+        let path = dir.path().join(dataset::receipt_path("ds", 0));
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        let checked = ShardEntry {
+            dataset: "ds".into(),
+            index: 0,
+            steps: receipt.steps.clone(),
+            episodes: receipt.episodes.clone(),
+        };
+        let index = || FromReceipts {
+            out: dir.path(),
+            plan_hash: "p1".into(),
+            shards: vec![(checked.clone(), 2)],
+        };
+        dataset::write_json(&path, &receipt).unwrap();
+        let got: Vec<EpisodeEntry> =
+            serde_json::from_slice(&serde_json::to_vec(&index()).unwrap()).unwrap();
+        assert_eq!(got, receipt.written);
+
+        // Another plan's receipt, fewer episodes, other files: each stops the write.
+        let target = dir.path().join(dataset::DATASET_FILE);
+        let rewritten = [
+            ShardReceipt {
+                plan_hash: "p2".into(),
+                ..receipt.clone()
+            },
+            ShardReceipt {
+                written: vec![episode(0)],
+                ..receipt.clone()
+            },
+            ShardReceipt {
+                steps: file("data/ds/steps-00001.parquet"),
+                ..receipt.clone()
+            },
+        ];
+        for r in rewritten {
+            dataset::write_json(&path, &r).unwrap();
+            let err = dataset::write_json(&target, &index())
+                .unwrap_err()
+                .to_string();
+            assert!(
+                err.contains("changed while the build was finalized")
+                    && err.contains("shard-00000.json"),
+                "{err}"
+            );
+            assert!(!target.exists(), "a partial dataset.json is visible");
+        }
+    }
 }
