@@ -486,15 +486,7 @@ fn corrupt_episode_is_skipped_and_reported_the_rest_lands() {
 fn unwritable_output_is_a_clear_error() {
     let tmp = tempfile::tempdir().unwrap();
     std::fs::write(tmp.path().join("file"), b"x").unwrap();
-    let p = tmp.path().join("subset.yaml");
-    std::fs::write(
-        &p,
-        format!(
-            "version: 1\noutput: file/out\ndatasets:\n  - path: {}\n    control_hz: 10\n",
-            util::sample_build().display()
-        ),
-    )
-    .unwrap();
+    let p = util::one_dataset_manifest(tmp.path(), "file/out", &util::sample_build(), "");
     let (code, _, err) = util::run(&["build", "--manifest", p.to_str().unwrap(), "-q"]);
     assert_eq!(code, 2);
     assert!(
@@ -1635,16 +1627,7 @@ fn a_build_whose_plan_fails_leaves_no_output_and_a_spilled_sample_is_the_planned
     use openx_sound::pipeline::cache;
     let tmp = tempfile::tempdir().unwrap();
     let with = |episodes: &str| {
-        let p = tmp.path().join("subset.yaml");
-        std::fs::write(
-            &p,
-            format!(
-                "version: 1\noutput: out\ndatasets:\n  - path: {}\n    control_hz: 10\n{episodes}",
-                util::sample_build().display()
-            ),
-        )
-        .unwrap();
-        p
+        util::one_dataset_manifest(tmp.path(), "out", &util::sample_build(), episodes)
     };
     let m = with("    episodes:\n      ids: [\"no/such/episode\"]\n");
     let (code, _, err) = util::run(&["build", "--manifest", m.to_str().unwrap(), "-q"]);

@@ -127,13 +127,7 @@ fn plan_selects_by_id_in_file_order_and_names_ids_it_cannot_find() {
     let tmp = tempfile::tempdir().unwrap();
     let ds_a = util::fixtures().join("ds_a/1.0.0");
     let plan_of = |episodes: &str| {
-        let m = write_manifest(
-            tmp.path(),
-            &format!(
-                "version: 1\noutput: out\ndatasets:\n  - path: {}\n    control_hz: 10\n{episodes}",
-                ds_a.display()
-            ),
-        );
+        let m = util::one_dataset_manifest(tmp.path(), "out", &ds_a, episodes);
         util::run(&["plan", "--manifest", m.to_str().unwrap(), "--json", "-q"])
     };
     let units = |out: &str| -> Vec<(u64, String)> {

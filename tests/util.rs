@@ -33,6 +33,18 @@ pub fn sample_build() -> PathBuf {
     repo().join("sample/oxs_tabletop/1.0.0")
 }
 
+/// Writes `dir/subset.yaml`: one dataset at `build` (10 Hz), output `output`, and `extra`
+/// lines under the dataset (an `episodes:` block, say).
+pub fn one_dataset_manifest(dir: &Path, output: &str, build: &Path, extra: &str) -> PathBuf {
+    let p = dir.join("subset.yaml");
+    let body = format!(
+        "version: 1\noutput: {output}\ndatasets:\n  - path: {}\n    control_hz: 10\n{extra}",
+        build.display()
+    );
+    std::fs::write(&p, body).unwrap();
+    p
+}
+
 /// Copies a build directory into a fresh temp dir (tests never modify ../shared).
 pub fn copy_build(src: &Path) -> (tempfile::TempDir, PathBuf) {
     let tmp = tempfile::tempdir().unwrap();
