@@ -23,6 +23,14 @@ fn small_shards_sample() -> (tempfile::TempDir, PathBuf) {
     (tmp, m)
 }
 
+/// The small-shards sample built in one process with one job: what every interrupted,
+/// damaged or split build of it must end up equal to.
+fn small_shards_reference() -> tempfile::TempDir {
+    let (tmp, m) = small_shards_sample();
+    build_with(&m, 1, None).unwrap();
+    tmp
+}
+
 fn build_with(
     manifest: &Path,
     jobs: usize,
@@ -152,9 +160,7 @@ fn workers_plus_finalize_equal_one_process() {
 
 #[test]
 fn killed_builds_resume_to_the_same_bytes() {
-    let reference = tempfile::tempdir().unwrap();
-    let m = manifest_in(reference.path(), &util::sample_build(), SMALL_SHARDS);
-    build_with(&m, 1, None).unwrap();
+    let reference = small_shards_reference();
     for kill_after in [0u64, 1, 3, 5] {
         let (tmp, m) = small_shards_sample();
         let killed = util::bin()
@@ -184,9 +190,7 @@ fn killed_builds_resume_to_the_same_bytes() {
 
 #[test]
 fn a_damaged_finished_shard_is_rebuilt_on_rerun_and_refused_by_finalize() {
-    let reference = tempfile::tempdir().unwrap();
-    let m = manifest_in(reference.path(), &util::sample_build(), SMALL_SHARDS);
-    build_with(&m, 1, None).unwrap();
+    let reference = small_shards_reference();
     let (tmp, m) = small_shards_sample();
     let out = tmp.path().join("out");
     let args = [
@@ -240,9 +244,7 @@ fn a_damaged_finished_shard_is_rebuilt_on_rerun_and_refused_by_finalize() {
 
 #[test]
 fn real_sigkill_mid_build_then_resume() {
-    let reference = tempfile::tempdir().unwrap();
-    let m = manifest_in(reference.path(), &util::sample_build(), SMALL_SHARDS);
-    build_with(&m, 1, None).unwrap();
+    let reference = small_shards_reference();
     let (tmp, m) = small_shards_sample();
     let mut child = util::bin()
         .args(["build", "--manifest", m.to_str().unwrap(), "-q"])
@@ -752,9 +754,7 @@ fn disk_full_is_a_clear_error_and_resumes_once_there_is_room() {
         eprintln!("skipped: mounting a small tmpfs needs root (CI runs as root)");
         return;
     }
-    let reference = tempfile::tempdir().unwrap();
-    let m = manifest_in(reference.path(), &util::sample_build(), SMALL_SHARDS);
-    build_with(&m, 1, None).unwrap();
+    let reference = small_shards_reference();
     let tmp = tempfile::tempdir().unwrap();
     let mnt = tmp.path().join("fs");
     std::fs::create_dir_all(&mnt).unwrap();
