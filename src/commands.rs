@@ -239,6 +239,15 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             };
             let outcome = build::build(&p, pack, &opts, &progress)?;
             progress.finish();
+            if let (Some((me, of)), 0) = (share, outcome.share_shards) {
+                // Not an error (an array may be sized before the plan is known), but an idle
+                // machine the user is paying for.
+                eprintln!(
+                    "worker {me} of {of} has no shards to build: the plan has {} for {of} workers (use at most {} workers, or a smaller pipeline.shard_mb)",
+                    counted(outcome.plan_shards as u64, "shard"),
+                    outcome.plan_shards
+                );
+            }
             for s in &outcome.skipped {
                 eprintln!(
                     "skipped episode {} ({}): {}",

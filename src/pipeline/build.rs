@@ -146,6 +146,10 @@ pub struct BuildOutcome {
     /// dataset, so a rerun of a build with skips is not clean either.
     pub skipped_earlier: Vec<SkippedEntry>,
     pub finalized: bool,
+    /// Shards in this process's share, and in the whole plan: a worker of more workers than
+    /// shards has none.
+    pub share_shards: usize,
+    pub plan_shards: usize,
     pub times: BuildTimes,
 }
 
@@ -822,6 +826,8 @@ pub fn build(
         crate::report::write(&out)?;
     }
     Ok(BuildOutcome {
+        share_shards: mine.len(),
+        plan_shards: plan.shards.len(),
         output: out,
         shards_built: built,
         shards_kept: kept,
