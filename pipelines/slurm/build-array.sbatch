@@ -9,8 +9,9 @@
 # (Without the plan step every task plans for itself, with the same result.) The plan job,
 # the tasks and any rerun must name the same execution provider and run the same ONNX
 # Runtime library: build.json records both, and a tree claimed with others is refused.
-# Keep the array dense (0-(N-1)). A task that failed can be resubmitted alone and keeps its
-# share: sbatch --array=5 --export=ALL,OXS_WORKERS=8 pipelines/slurm/build-array.sbatch
+# Keep the array dense (0-(N-1)) and no larger than the plan's shard count (the plan step
+# prints it; a task past it has nothing to build). A task that failed can be resubmitted
+# alone and keeps its share: sbatch --array=5 --export=ALL,OXS_WORKERS=8 pipelines/slurm/build-array.sbatch
 #SBATCH --job-name=openx-sound
 #SBATCH --array=0-7
 #SBATCH --cpus-per-task=2
