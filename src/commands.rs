@@ -176,9 +176,16 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             if let Some(w) = warm {
                 let _ = w.join();
             }
+            // Records no episode can come from: the plan lists them; the build or finalize
+            // that writes dataset.json records them there and exits 1, as for skipped episodes.
+            let unreadable: Vec<&String> = p.datasets.iter().flat_map(|d| &d.skipped).collect();
             if dry_run {
                 print_json_or_text(&mut out, json, &p, || p.to_text())?;
-                return Ok(ExitCode::SUCCESS);
+                return Ok(if unreadable.is_empty() {
+                    ExitCode::SUCCESS
+                } else {
+                    ExitCode::from(1)
+                });
             }
             let pack = match pack.or(m.pack.clone()) {
                 Some(dir) => Pack::load(&dir)?,
@@ -195,9 +202,10 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 }
             }
             if plan_only {
+                print_unreadable(&unreadable);
                 writeln!(
                     out,
-                    "{}: plan of {} in {} {} {}",
+                    "{}: plan of {} in {} {} {}{}",
                     p.output.display(),
                     counted(p.unit_count() as u64, "episode"),
                     counted(p.shards.len() as u64, "shard"),
@@ -206,8 +214,11 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     } else {
                         "already in"
                     },
-                    cache::CACHE_FILE
+                    cache::CACHE_FILE,
+                    unreadable_note(unreadable.len())
                 )?;
+                // Exit 0: the plan is saved and the build can go on (a cluster's next job
+                // waits on this one); the build that finalizes exits 1 for these records.
                 return Ok(ExitCode::SUCCESS);
             }
             if finalize {
@@ -215,15 +226,17 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 let d = build::finalize(&p, &pack, jobs, &progress)?;
                 progress.finish();
                 openx_sound::report::write(&p.output)?;
+                print_unreadable(&d.unreadable);
                 writeln!(
                     out,
-                    "finalized {}: {} shards, {} episodes, {} skipped",
+                    "finalized {}: {} shards, {} episodes, {} skipped{}",
                     p.output.display(),
                     d.shards,
                     d.episodes,
-                    d.skipped.len()
+                    d.skipped.len(),
+                    unreadable_note(d.unreadable.len())
                 )?;
-                return Ok(if d.skipped.is_empty() {
+                return Ok(if d.skipped.is_empty() && d.unreadable.is_empty() {
                     ExitCode::SUCCESS
                 } else {
                     ExitCode::from(1)
@@ -265,9 +278,10 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     }
                 );
             }
+            print_unreadable(&outcome.unreadable);
             writeln!(
                 out,
-                "{}: {} built, {} kept, {} written, {} skipped{}{}",
+                "{}: {} built, {} kept, {} written, {} skipped{}{}{}",
                 outcome.output.display(),
                 counted(outcome.shards_built as u64, "shard"),
                 outcome.shards_kept,
@@ -277,6 +291,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     0 => String::new(),
                     n => format!(" ({n} more skipped earlier)"),
                 },
+                unreadable_note(outcome.unreadable.len()),
                 if outcome.finalized {
                     ", dataset.json written"
                 } else {
@@ -284,7 +299,10 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 }
             )?;
             Ok(
-                if outcome.skipped.is_empty() && outcome.skipped_earlier.is_empty() {
+                if outcome.skipped.is_empty()
+                    && outcome.skipped_earlier.is_empty()
+                    && outcome.unreadable.is_empty()
+                {
                     ExitCode::SUCCESS
                 } else {
                     ExitCode::from(1)
@@ -409,6 +427,21 @@ fn print_json_or_text<T: serde::Serialize>(
 }
 
 /// "1 shard", "7 shards".
+/// Source records planning could not read, one line each on stderr.
+fn print_unreadable<S: AsRef<str>>(lines: &[S]) {
+    for l in lines {
+        eprintln!("skipped while planning: {}", l.as_ref());
+    }
+}
+
+/// ", N unreadable source records" for a summary line, or nothing.
+fn unreadable_note(n: usize) -> String {
+    match n {
+        0 => String::new(),
+        n => format!(", {} unreadable", counted(n as u64, "source record")),
+    }
+}
+
 fn counted(n: u64, what: &str) -> String {
     format!("{n} {what}{}", if n == 1 { "" } else { "s" })
 }

@@ -511,11 +511,25 @@ pub fn write(out: &Path) -> Result<Report> {
             esc(&r.runtime_sha256)
         );
     }
-    h.push_str("</table><h2>Episodes per source dataset</h2><table><tr><th>dataset</th><th>version</th><th>control Hz</th><th>camera</th><th>planned</th><th>written</th><th>skipped</th><th>steps</th><th>audio s</th></tr>");
+    h.push_str("</table><h2>Episodes per source dataset</h2><table><tr><th>dataset</th><th>version</th><th>control Hz</th><th>camera</th><th>unreadable records</th><th>planned</th><th>written</th><th>skipped</th><th>steps</th><th>audio s</th></tr>");
     for x in &d.datasets {
-        let _ = write!(h, "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{:.1}</td></tr>", esc(&x.name), esc(&x.version), x.control_hz, esc(&x.camera), x.planned, x.written, x.skipped, x.steps, x.audio_seconds);
+        let _ = write!(h, "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{:.1}</td></tr>", esc(&x.name), esc(&x.version), x.control_hz, esc(&x.camera), x.unreadable.len(), x.planned, x.written, x.skipped, x.steps, x.audio_seconds);
     }
     h.push_str("</table>");
+    if d.datasets.iter().any(|x| !x.unreadable.is_empty()) {
+        h.push_str("<h2>Unreadable source records</h2><p>Read while planning and refused, so no episode came from them (they have no episode index).</p><table><tr><th>dataset</th><th>record</th></tr>");
+        for x in &d.datasets {
+            for r in &x.unreadable {
+                let _ = write!(
+                    h,
+                    "<tr><td>{}</td><td style=\"text-align:left;white-space:pre-wrap\">{}</td></tr>",
+                    esc(&x.name),
+                    esc(r)
+                );
+            }
+        }
+        h.push_str("</table>");
+    }
     if !d.skipped.is_empty() {
         h.push_str("<h2>Skipped episodes</h2><table><tr><th>episode</th><th>dataset</th><th>identity</th><th>reason</th></tr>");
         for s in &d.skipped {

@@ -484,6 +484,91 @@ fn corrupt_episode_is_skipped_and_reported_the_rest_lands() {
     );
 }
 
+/// A record already corrupt when the build plans never becomes a unit: it has no episode
+/// index, and no receipt lists it. It must still be reported wherever a skipped episode is
+/// (stderr, the summary line, exit status 1, dataset.json, the report), once per build:
+/// by the one process, or by finalize after the workers (which exit 0 for their shares).
+#[test]
+fn a_record_unreadable_at_planning_is_reported_and_exits_1_in_one_process_and_on_finalize() {
+    let (_src, sample) = util::copy_build(&util::sample_build());
+    let shard = sample.join("oxs_tabletop-train.tfrecord-00000-of-00002");
+    let mut bytes = std::fs::read(&shard).unwrap();
+    let first_len = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    bytes[12 + first_len / 2] ^= 0x55;
+    std::fs::write(&shard, bytes).unwrap();
+    let (one, split) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let (m1, m2) = (
+        manifest_in(one.path(), &sample, SMALL_SHARDS),
+        manifest_in(split.path(), &sample, SMALL_SHARDS),
+    );
+    let said = |err: &str| {
+        err.matches("skipped while planning: train record 0 of shard oxs_tabletop-train.tfrecord-00000-of-00002 (byte offset 0): data CRC mismatch")
+            .count()
+    };
+
+    let (code, stdout, err) = util::run(&["build", "--manifest", m1.to_str().unwrap(), "-q"]);
+    assert_eq!(code, 1, "{stdout}{err}");
+    assert_eq!(said(&err), 1, "{err}");
+    assert!(
+        stdout.contains("5 episodes written, 0 skipped, 1 source record unreadable"),
+        "{stdout}"
+    );
+    let out = one.path().join("out");
+    let d = openx_sound::sink::dataset::DatasetManifest::read(&out).unwrap();
+    assert_eq!(d.episodes.len(), 5);
+    assert!(d.skipped.is_empty(), "no episode index to list it under");
+    let [unreadable] = d.datasets[0].unreadable.as_slice() else {
+        panic!("{:?}", d.datasets[0].unreadable)
+    };
+    assert!(
+        unreadable.contains("data CRC mismatch")
+            && unreadable.contains(&shard.display().to_string())
+    );
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(html.contains("Unreadable source records") && html.contains("data CRC mismatch"));
+    assert_eq!(openx_sound::loader::validate(&out), Vec::<String>::new());
+    // A rerun keeps every shard and says it again: the dataset still lacks that episode.
+    let (code, _, err) = util::run(&["build", "--manifest", m1.to_str().unwrap(), "-q"]);
+    assert_eq!((code, said(&err)), (1, 1), "{err}");
+
+    // Plan, two workers, finalize: the plan step says it (and exits 0, so a cluster's next
+    // job runs), the workers leave it to finalize, finalize says it and exits 1.
+    let (code, _, err) = util::run(&[
+        "build",
+        "--manifest",
+        m2.to_str().unwrap(),
+        "-q",
+        "--plan-only",
+    ]);
+    assert_eq!((code, said(&err)), (0, 1), "{err}");
+    for w in ["0", "1"] {
+        let (code, _, err) = util::run(&[
+            "build",
+            "--manifest",
+            m2.to_str().unwrap(),
+            "-q",
+            "--worker",
+            w,
+            "--workers",
+            "2",
+        ]);
+        assert_eq!((code, said(&err)), (0, 0), "worker {w}: {err}");
+    }
+    let (code, stdout, err) = util::run(&[
+        "build",
+        "--manifest",
+        m2.to_str().unwrap(),
+        "-q",
+        "--finalize",
+    ]);
+    assert_eq!((code, said(&err)), (1, 1), "{stdout}{err}");
+    assert!(stdout.contains("1 source record unreadable"), "{stdout}");
+    assert_eq!(
+        std::fs::read(out.join("dataset.json")).unwrap(),
+        std::fs::read(split.path().join("out/dataset.json")).unwrap()
+    );
+}
+
 #[test]
 fn unwritable_output_is_a_clear_error() {
     let tmp = tempfile::tempdir().unwrap();

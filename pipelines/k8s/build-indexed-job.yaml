@@ -14,14 +14,25 @@ spec:
   completionMode: Indexed
   completions: 8
   parallelism: 8
-  backoffLimitPerIndex: 2        # a failed index is retried on its own; it keeps its share
+  backoffLimitPerIndex: 2        # a failed index is retried on its own and keeps its share (Kubernetes 1.29+)
   template:
     spec:
       restartPolicy: Never
       containers:
         - name: build
-          image: your-registry/openx-sound:0.1.0   # an image with the binary and target/onnxruntime
-          command: ["openx-sound", "build", "--manifest", "/data/subset.yaml", "--provider", "cpu", "--jobs", "2", "--quiet"]
+          image: your-registry/openx-sound:0.1.0   # an image with the binary, target/onnxruntime and /bin/sh
+          # Exit 1 means the share finished with some episodes skipped (listed in the shard
+          # receipts and the report): the index is done, and a retry would only skip them again.
+          command: ["/bin/sh", "-c"]
+          args:
+            - |
+              openx-sound build --manifest /data/subset.yaml --provider cpu --jobs 2 --quiet
+              rc=$?
+              if [ "$rc" -eq 1 ]; then
+                echo "openx-sound: worker $JOB_COMPLETION_INDEX finished with skipped episodes (see the report)"
+                exit 0
+              fi
+              exit "$rc"
           env:
             - name: OXS_WORKERS                      # JOB_COMPLETION_INDEX is set by Kubernetes
               value: "8"
@@ -40,13 +51,20 @@ kind: Job
 metadata:
   name: openx-sound-finalize
 spec:
+  backoffLimit: 1                # missing or damaged shards stay so: say it, do not retry six times
   template:
     spec:
       restartPolicy: Never
       containers:
         - name: finalize
           image: your-registry/openx-sound:0.1.0
-          command: ["openx-sound", "build", "--manifest", "/data/subset.yaml", "--finalize"]
+          # Exit 1: dataset.json and the report are written, with skipped episodes listed.
+          command: ["/bin/sh", "-c"]
+          args:
+            - |
+              openx-sound build --manifest /data/subset.yaml --finalize
+              rc=$?
+              [ "$rc" -le 1 ] || exit "$rc"
           volumeMounts:
             - { name: data, mountPath: /data }
       volumes:

@@ -1,15 +1,20 @@
 """The shipped Kubernetes Indexed Job template, run as its pods would be.
 
 No cluster runs here, so the test plays the Job controller: it reads the manifest we ship,
-checks the fields the build depends on, then runs each container's own command and
+checks the fields the build depends on, then runs each container's own command, script and
 environment with JOB_COMPLETION_INDEX set per pod (all pods at once, as `parallelism`
 allows), retries one failed index on its own (as `backoffLimitPerIndex` does), runs the
-finalize Job, and compares the tree with a one-process build.
+finalize Job, and compares the tree with a one-process build. The build has skipped
+episodes and an unreadable source record, so the scripts' handling of exit status 1 is
+what decides whether the Job succeeds.
 """
 import filecmp
 import json
 import os
 import pathlib
+import shlex
+import shutil
+import struct
 import subprocess
 
 import yaml
@@ -17,6 +22,7 @@ import yaml
 from conftest import REPO, binary
 
 TEMPLATE = REPO / "pipelines" / "k8s" / "build-indexed-job.yaml"
+FIXTURES = REPO.parent / "shared" / "fixtures" / "rlds"
 
 
 def jobs():
@@ -37,6 +43,13 @@ def mount(job, c):
     return m["mountPath"], v["persistentVolumeClaim"]["claimName"]
 
 
+def invocation(c):
+    """The openx-sound command line in a container's shell script."""
+    assert c["command"] == ["/bin/sh", "-c"]
+    [line] = [l for l in c["args"][0].splitlines() if l.startswith("openx-sound ")]
+    return shlex.split(line)
+
+
 def test_template_fields_agree():
     build, finalize = jobs()
     spec = build["spec"]
@@ -47,66 +60,86 @@ def test_template_fields_agree():
     assert spec["completions"] == spec["parallelism"] == int(env["OXS_WORKERS"])
     assert spec["backoffLimitPerIndex"] >= 1
     assert build["spec"]["template"]["spec"]["restartPolicy"] == "Never"
-    assert c["command"][:2] == ["openx-sound", "build"]
+    argv = invocation(c)
+    assert argv[:2] == ["openx-sound", "build"] and "--worker" not in argv
     # Both Jobs read the same manifest on the same claim.
     (path, claim), (fpath, fclaim) = mount(build, c), mount(finalize, container(finalize))
     assert (path, claim) == (fpath, fclaim)
-    manifest = c["command"][c["command"].index("--manifest") + 1]
+    manifest = argv[argv.index("--manifest") + 1]
     assert manifest.startswith(path + "/")
-    f = container(finalize)["command"]
+    f = invocation(container(finalize))
     assert "--finalize" in f and f[f.index("--manifest") + 1] == manifest
 
 
-def pod_command(c, data_path: str, volume: pathlib.Path):
+def pod(c, data_path: str, volume: pathlib.Path):
     """A container's command on this machine: our binary, the volume at a temp dir."""
-    cmd = [binary()] + [a.replace(data_path, str(volume)) for a in c["command"][1:]]
+    script = "\n".join(
+        shlex.quote(binary()) + l[len("openx-sound"):] if l.startswith("openx-sound ") else l
+        for l in c["args"][0].splitlines()
+    ).replace(data_path + "/", f"{volume}/")
     # The image's runtime path does not exist here; the binary finds ours without it.
     env = {e["name"]: e["value"] for e in c.get("env", []) if e["name"] != "ORT_DYLIB_PATH"}
-    return cmd, env
+    return [*c["command"], script], env
 
 
 def test_indexed_job_pods_then_finalize_equal_one_process_build(tmp_path):
     build, finalize = jobs()
     c = container(build)
     data_path, _ = mount(build, c)
-    manifest = pathlib.PurePosixPath(c["command"][c["command"].index("--manifest") + 1])
+    argv = invocation(c)
+    manifest = pathlib.PurePosixPath(argv[argv.index("--manifest") + 1]).relative_to(data_path)
+    # The sample with its first record corrupt (unreadable when planned), and the NaN test
+    # pack, whose output is NaN above 4 Hz: the sample's episodes are skipped, ds_b's land.
+    source = tmp_path / "source"
+    shutil.copytree(REPO / "sample" / "oxs_tabletop" / "1.0.0", source)
+    shard = source / "oxs_tabletop-train.tfrecord-00000-of-00002"
+    b = bytearray(shard.read_bytes())
+    b[12 + struct.unpack("<Q", b[:8])[0] // 2] ^= 0x55
+    shard.write_bytes(b)
     body = (
-        "version: 1\noutput: out\npipeline:\n  seed: 5\n  shard_mb: 1.5\n"
-        f"datasets:\n  - path: {REPO / 'sample' / 'oxs_tabletop' / '1.0.0'}\n    control_hz: 10\n"
+        f"version: 1\noutput: out\npipeline:\n  seed: 5\n  shard_mb: 3\n"
+        f"  pack: {REPO / 'tests' / 'data' / 'packs' / 'nan-above-4hz'}\n"
+        f"datasets:\n  - path: {source}\n    control_hz: 10\n"
+        f"  - path: {FIXTURES / 'ds_b' / '1.0.0'}\n    control_hz: 3\n"
     )
     volume, single = tmp_path / "volume", tmp_path / "single"
     for d in (volume, single):
-        (d / manifest.relative_to(data_path)).parent.mkdir(parents=True, exist_ok=True)
-        (d / manifest.relative_to(data_path)).write_text(body)
-    base = {k: v for k, v in os.environ.items() if not k.startswith(("SLURM_", "OXS_TEST_"))}
-    subprocess.run([binary(), "build", "--manifest", str(single / manifest.relative_to(data_path)), "-q"],
-                   check=True, env=base)
+        (d / manifest).parent.mkdir(parents=True, exist_ok=True)
+        (d / manifest).write_text(body)
+    base = {k: v for k, v in os.environ.items() if not k.startswith(("SLURM_", "OXS_", "JOB_"))}
+    one = subprocess.run([binary(), "build", "--manifest", str(single / manifest), "-q"], env=base)
+    assert one.returncode == 1, "episodes were skipped"
 
-    cmd, env = pod_command(c, data_path, volume)
-    # The one-off planning pod the template's header asks for.
-    subprocess.run([*cmd, "--plan-only"], check=True, env={**base, **env})
+    cmd, env = pod(c, data_path, volume)
+    # The one-off planning pod the template's header asks for: the pods' invocation, --plan-only.
+    plan = [binary()] + [a.replace(data_path + "/", f"{volume}/") for a in argv[1:]] + ["--plan-only"]
+    planned = subprocess.run(plan, env=base, capture_output=True, text=True)
+    assert planned.returncode == 0 and "skipped while planning" in planned.stderr, planned.stderr
     n = build["spec"]["completions"]
-    assert (volume / "out" / ".openx-sound" / "plan.json").is_file(), "the planning pod cached a plan"
     # Index 2 dies before writing (the test hook), the others finish.
     hook = {"OXS_TEST_ABORT_WORKER": "2", "OXS_TEST_ABORT_AFTER": "0"}
     pods = [
         subprocess.Popen(cmd, env={**base, **env, **hook, "JOB_COMPLETION_INDEX": str(i)},
-                         stderr=subprocess.PIPE, text=True)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         for i in range(n)
     ]
-    codes = [(p.wait(), p.stderr.read()) for p in pods]
-    assert [i for i, (rc, _) in enumerate(codes) if rc != 0] == [2], codes
-    fcmd, fenv = pod_command(container(finalize), data_path, volume)
+    runs = [(p.wait(), *p.communicate()) for p in pods]
+    assert [i for i, (rc, _, _) in enumerate(runs) if rc != 0] == [2], runs
+    fcmd, fenv = pod(container(finalize), data_path, volume)
     refused = subprocess.run(fcmd, env={**base, **fenv}, capture_output=True, text=True)
     assert refused.returncode != 0 and "not finished" in refused.stderr, refused.stderr
     # The controller retries index 2 alone, with the same environment.
-    subprocess.run(cmd, check=True, env={**base, **env, "JOB_COMPLETION_INDEX": "2"})
-    subprocess.run(fcmd, check=True, env={**base, **fenv})
+    retry = subprocess.run(cmd, env={**base, **env, "JOB_COMPLETION_INDEX": "2"}, capture_output=True, text=True)
+    assert retry.returncode == 0, retry.stderr
+    runs[2] = (0, retry.stdout, retry.stderr)
+    done = subprocess.run(fcmd, env={**base, **fenv}, capture_output=True, text=True)
+    # Skipped episodes and the unreadable record are reported, and the Job still succeeds.
+    assert done.returncode == 0, done.stderr
+    assert "1 source record unreadable" in done.stdout and "skipped while planning" in done.stderr
 
     # Reports hold each run's timings and memory, the plan cache names paths: the rest is
     # the dataset, and must be byte-identical.
     ignore = ["reports", "report.json", "report.html", ".openx-sound"]
-    cmp = filecmp.dircmp(single / "out", volume / "out", ignore=ignore)
 
     def same(d):
         _, mismatch, errors = filecmp.cmpfiles(d.left, d.right, d.common_files, shallow=False)
@@ -114,12 +147,18 @@ def test_indexed_job_pods_then_finalize_equal_one_process_build(tmp_path):
         for sub in d.subdirs.values():
             same(sub)
 
-    same(cmp)
+    same(filecmp.dircmp(single / "out", volume / "out", ignore=ignore))
+    d = json.loads((volume / "out" / "dataset.json").read_text())
+    shards = len(d["shards"])
+    assert [(x["written"], x["skipped"], len(x["unreadable"])) for x in d["datasets"]] == [(0, 5, 1), (4, 0, 0)]
+    # The pods whose shards hold the skipped episodes exited 1 inside the script, 0 outside.
+    said = [i for i, (_, out, _) in enumerate(runs) if "finished with skipped episodes" in out]
+    owners = sorted({i % n for i, s in enumerate(d["shards"]) if s["dataset"] == "oxs_tabletop"})
+    assert said == owners, runs
     # More pods than shards: the ones without a shard say so, and leave no run report.
-    shards = len(json.loads((volume / "out" / "dataset.json").read_text())["shards"])
     assert 2 < shards < n
-    idle = [i for i, (_, err) in enumerate(codes) if "has no shards to build" in err]
-    assert idle == list(range(shards, n)), codes
-    assert f"the plan has {shards} shards for {n} workers" in codes[n - 1][1]
+    idle = [i for i, (_, _, err) in enumerate(runs) if "has no shards to build" in err]
+    assert idle == list(range(shards, n)), runs
+    assert f"the plan has {shards} shards for {n} workers" in runs[n - 1][2]
     reports = sorted(p.name for p in (volume / "out" / "reports").glob("run-worker-*.json"))
     assert reports == [f"run-worker-{i:03}.json" for i in range(shards)]

@@ -145,6 +145,9 @@ pub struct BuildOutcome {
     /// Episodes an earlier run skipped in the shards this run kept: still missing from the
     /// dataset, so a rerun of a build with skips is not clean either.
     pub skipped_earlier: Vec<SkippedEntry>,
+    /// Source records planning could not read (when this run finalized; a worker leaves
+    /// them to finalize, which reports them once for the whole build).
+    pub unreadable: Vec<String>,
     pub finalized: bool,
     /// Shards in this process's share, and in the whole plan: a worker of more workers than
     /// shards has none.
@@ -819,13 +822,15 @@ pub fn build(
         dataset::write_json(&path, &figures)?;
     }
     let finalized = opts.worker.is_none_or(|(_, n)| n == 1);
+    let mut unreadable = Vec::new();
     if finalized {
         // Every shard was hashed by this process, kept ones on resume and new ones while
         // written: reading them all again would be a serial pass over the whole output.
-        finalize_verified(plan, &pack, true, opts.jobs, &())?;
+        unreadable = finalize_verified(plan, &pack, true, opts.jobs, &())?.unreadable;
         crate::report::write(&out)?;
     }
     Ok(BuildOutcome {
+        unreadable,
         share_shards: mine.len(),
         plan_shards: plan.shards.len(),
         output: out,
@@ -986,6 +991,7 @@ fn finalize_verified(
                     .sum(),
                 written,
                 skipped: skipped.iter().filter(|s| s.dataset == d.name).count() as u64,
+                unreadable: d.skipped.clone(),
                 steps,
                 audio_seconds: samples as f64 / crate::time::SAMPLE_RATE as f64,
             }
@@ -1013,6 +1019,7 @@ fn finalize_verified(
         shards: m.shards.len(),
         episodes,
         skipped: m.skipped,
+        unreadable: m.datasets.into_iter().flat_map(|d| d.unreadable).collect(),
         build: m.build,
     })
 }
@@ -1024,6 +1031,8 @@ pub struct Finalized {
     pub shards: usize,
     pub episodes: u64,
     pub skipped: Vec<SkippedEntry>,
+    /// Source records planning could not read, every dataset's (as in dataset.json).
+    pub unreadable: Vec<String>,
 }
 
 /// dataset.json's episode index as finalize writes it: each shard's written episodes, read

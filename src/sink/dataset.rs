@@ -107,7 +107,13 @@ pub struct DatasetEntry {
     pub splits: Vec<String>,
     pub planned: u64,
     pub written: u64,
+    /// Planned episodes the build skipped (listed in `DatasetDoc::skipped`).
     pub skipped: u64,
+    /// Source records (or shard files) of the selected splits that could not be read while
+    /// planning, one line each with its file and byte offset: episodes that never got an
+    /// `episode_index`.
+    #[serde(default)]
+    pub unreadable: Vec<String>,
     pub steps: u64,
     pub audio_seconds: f64,
 }
