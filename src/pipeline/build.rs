@@ -197,7 +197,8 @@ impl Progress for () {}
 /// r3: the sync check's columns in the episodes table and its results in shard receipts.
 /// r4: crossfades adapt to the windows' correlation (equal-gain for alike windows).
 /// r5: build.json and dataset.json name the execution provider and ONNX Runtime library.
-pub const OUTPUT_REVISION: u32 = 5;
+/// r6: dataset.json lists each dataset's source records that could not be read.
+pub const OUTPUT_REVISION: u32 = 6;
 
 /// What a build of `plan` with `pack` on `provider` is; fails when the runtime is missing.
 pub fn identity(plan: &Plan, pack: &Pack, provider: Provider) -> Result<BuildIdentity> {
