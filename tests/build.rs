@@ -533,34 +533,16 @@ fn a_record_unreadable_at_planning_is_reported_and_exits_1_in_one_process_and_on
 
     // Plan, two workers, finalize: the plan step says it (and exits 0, so a cluster's next
     // job runs), the workers leave it to finalize, finalize says it and exits 1.
-    let (code, _, err) = util::run(&[
-        "build",
-        "--manifest",
-        m2.to_str().unwrap(),
-        "-q",
-        "--plan-only",
-    ]);
+    let run2 = |extra: &[&str]| {
+        util::run(&[&["build", "--manifest", m2.to_str().unwrap(), "-q"], extra].concat())
+    };
+    let (code, _, err) = run2(&["--plan-only"]);
     assert_eq!((code, said(&err)), (0, 1), "{err}");
     for w in ["0", "1"] {
-        let (code, _, err) = util::run(&[
-            "build",
-            "--manifest",
-            m2.to_str().unwrap(),
-            "-q",
-            "--worker",
-            w,
-            "--workers",
-            "2",
-        ]);
+        let (code, _, err) = run2(&["--worker", w, "--workers", "2"]);
         assert_eq!((code, said(&err)), (0, 0), "worker {w}: {err}");
     }
-    let (code, stdout, err) = util::run(&[
-        "build",
-        "--manifest",
-        m2.to_str().unwrap(),
-        "-q",
-        "--finalize",
-    ]);
+    let (code, stdout, err) = run2(&["--finalize"]);
     assert_eq!((code, said(&err)), (1, 1), "{stdout}{err}");
     assert!(stdout.contains("1 source record unreadable"), "{stdout}");
     assert_eq!(
