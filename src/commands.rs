@@ -80,6 +80,8 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let bar = Progress::new("records", None, cli.quiet);
             let p = plan::plan(&m, default_jobs(), || bar.inc())?;
             bar.finish();
+            let unreadable: Vec<&String> = p.datasets.iter().flat_map(|d| &d.skipped).collect();
+            print_unreadable(&unreadable);
             std::fs::create_dir_all(&wav_dir)
                 .map_err(|e| Error::io(e, "cannot create the WAV folder", &wav_dir))?;
             let total = limit.map_or(p.units.len(), |l| l.min(p.units.len()));
@@ -121,6 +123,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 "plan_hash": p.hash(),
                 "episodes": total,
                 "skipped": skipped,
+                "unreadable": unreadable,
                 "stage_seconds": synth.times,
             });
             let mut bytes = serde_json::to_vec_pretty(&summary)?;
@@ -129,13 +132,14 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 .map_err(|e| Error::io(e, "cannot write synth.json", &wav_dir))?;
             writeln!(
                 out,
-                "{} episodes -> {} ({} skipped), pack {}",
+                "{} episodes -> {} ({} skipped{}), pack {}",
                 total,
                 wav_dir.display(),
                 skipped,
+                unreadable_note(unreadable.len()),
                 synth.pack.label()
             )?;
-            Ok(if skipped > 0 {
+            Ok(if skipped > 0 || !unreadable.is_empty() {
                 ExitCode::from(1)
             } else {
                 ExitCode::SUCCESS

@@ -490,12 +490,7 @@ fn corrupt_episode_is_skipped_and_reported_the_rest_lands() {
 /// by the one process, or by finalize after the workers (which exit 0 for their shares).
 #[test]
 fn a_record_unreadable_at_planning_is_reported_and_exits_1_in_one_process_and_on_finalize() {
-    let (_src, sample) = util::copy_build(&util::sample_build());
-    let shard = sample.join("oxs_tabletop-train.tfrecord-00000-of-00002");
-    let mut bytes = std::fs::read(&shard).unwrap();
-    let first_len = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
-    bytes[12 + first_len / 2] ^= 0x55;
-    std::fs::write(&shard, bytes).unwrap();
+    let (_src, sample, shard) = util::sample_with_a_corrupt_first_record();
     let (one, split) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
     let (m1, m2) = (
         manifest_in(one.path(), &sample, SMALL_SHARDS),

@@ -255,6 +255,36 @@ fn synth_writes_exact_length_wavs_for_the_demo() {
 }
 
 #[test]
+fn synth_reports_a_record_it_could_not_plan_and_exits_1() {
+    let (_src, sample, _) = util::sample_with_a_corrupt_first_record();
+    let tmp = tempfile::tempdir().unwrap();
+    let m = util::one_dataset_manifest(tmp.path(), "out", &sample, "");
+    let wavs = tmp.path().join("wavs");
+    let (code, out, err) = util::run(&[
+        "synth",
+        "--manifest",
+        m.to_str().unwrap(),
+        "--wav-dir",
+        wavs.to_str().unwrap(),
+        "--limit",
+        "1",
+        "-q",
+    ]);
+    assert_eq!(code, 1, "{out}{err}");
+    assert!(
+        err.contains("skipped while planning: train record 0") && err.contains("data CRC"),
+        "{err}"
+    );
+    assert!(
+        out.contains("(0 skipped, 1 source record unreadable)"),
+        "{out}"
+    );
+    let summary: Value =
+        serde_json::from_slice(&std::fs::read(wavs.join("synth.json")).unwrap()).unwrap();
+    assert_eq!(summary["unreadable"].as_array().map(Vec::len), Some(1));
+}
+
+#[test]
 fn missing_onnx_runtime_is_a_clear_error_not_a_panic() {
     let tmp = tempfile::tempdir().unwrap();
     let manifest = util::repo().join("manifests/demo.yaml");

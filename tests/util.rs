@@ -45,6 +45,18 @@ pub fn one_dataset_manifest(dir: &Path, output: &str, build: &Path, extra: &str)
     p
 }
 
+/// A copy of the sample whose first train record has a flipped data byte (its data CRC
+/// fails): the copy's temp dir, its build dir and the damaged shard file.
+pub fn sample_with_a_corrupt_first_record() -> (tempfile::TempDir, PathBuf, PathBuf) {
+    let (tmp, sample) = copy_build(&sample_build());
+    let shard = sample.join("oxs_tabletop-train.tfrecord-00000-of-00002");
+    let mut bytes = std::fs::read(&shard).unwrap();
+    let first_len = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    bytes[12 + first_len / 2] ^= 0x55;
+    std::fs::write(&shard, bytes).unwrap();
+    (tmp, sample, shard)
+}
+
 /// Copies a build directory into a fresh temp dir (tests never modify ../shared).
 pub fn copy_build(src: &Path) -> (tempfile::TempDir, PathBuf) {
     let tmp = tempfile::tempdir().unwrap();
