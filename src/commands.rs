@@ -430,7 +430,6 @@ fn print_json_or_text<T: serde::Serialize>(
     Ok(())
 }
 
-/// "1 shard", "7 shards".
 /// Source records planning could not read, one line each on stderr.
 fn print_unreadable<S: AsRef<str>>(lines: &[S]) {
     for l in lines {
@@ -438,7 +437,7 @@ fn print_unreadable<S: AsRef<str>>(lines: &[S]) {
     }
 }
 
-/// ", N unreadable source records" for a summary line, or nothing.
+/// ", N source records unreadable" for a summary line, or nothing.
 fn unreadable_note(n: usize) -> String {
     match n {
         0 => String::new(),
@@ -446,6 +445,7 @@ fn unreadable_note(n: usize) -> String {
     }
 }
 
+/// "1 shard", "7 shards".
 fn counted(n: u64, what: &str) -> String {
     format!("{n} {what}{}", if n == 1 { "" } else { "s" })
 }
