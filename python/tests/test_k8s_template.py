@@ -123,7 +123,8 @@ def test_indexed_job_pods_then_finalize_equal_one_process_build(tmp_path):
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         for i in range(n)
     ]
-    runs = [(p.wait(), *p.communicate()) for p in pods]
+    outs = [p.communicate() for p in pods]
+    runs = [(p.returncode, o, e) for p, (o, e) in zip(pods, outs)]
     assert [i for i, (rc, _, _) in enumerate(runs) if rc != 0] == [2], runs
     fcmd, fenv = pod(container(finalize), data_path, volume)
     refused = subprocess.run(fcmd, env={**base, **fenv}, capture_output=True, text=True)
