@@ -71,7 +71,11 @@ if ! sinfo -h -o %T | grep -q idle; then
   echo "slurm did not come up"; cat "$work"/log/*.log; exit 1
 fi
 
-# The manifest (several small shards so three workers each get some).
+# The manifest (several small shards so three workers each get some), over a copy of the
+# sample with one episode whose frames do not decode: the task that owns it finishes with
+# exit 1, which the templates must take as done.
+cp -r "$repo/sample/oxs_tabletop/1.0.0" "$work/source"
+python3 "$repo/tests/slurm/break_frames.py" "$work/source/oxs_tabletop-train.tfrecord-00001-of-00002" 0
 mkdir -p "$work/array" "$work/single"
 for d in array single; do
   cat > "$work/$d/subset.yaml" <<YAML
@@ -81,11 +85,13 @@ pipeline:
   seed: 5
   shard_mb: 1.5
 datasets:
-  - path: $repo/sample/oxs_tabletop/1.0.0
+  - path: $work/source
     control_hz: 10
 YAML
 done
-"$bin" build --manifest "$work/single/subset.yaml" --quiet >/dev/null
+rc=0
+"$bin" build --manifest "$work/single/subset.yaml" --quiet >/dev/null 2>"$work/single.err" || rc=$?
+if [ "$rc" -ne 1 ]; then echo "FAIL: the one-process build should exit 1 (one episode skipped), got $rc"; cat "$work/single.err"; exit 1; fi
 
 export OXS_BIN="$bin" MANIFEST="$work/array/subset.yaml"
 # Plan once, as a job, as the template's header says; the tasks read the cached plan.
@@ -108,11 +114,14 @@ grep -q "not finished" "$work/finalize.err"
 # Rerun just the failed task; it keeps its share through OXS_WORKERS.
 sbatch --wait --array=1 --cpus-per-task=1 --export=ALL,OXS_WORKERS=3 \
   --output="$work/log/rerun-%a.log" "$repo/pipelines/slurm/build-array.sbatch" >/dev/null
+# The finalize job succeeds although finalize exits 1 (the skipped episode is reported).
 sbatch --wait --output="$work/log/finalize.log" "$repo/pipelines/slurm/finalize.sbatch" >/dev/null
+grep -q "finished with skipped episodes" "$work"/log/task-*.log "$work"/log/rerun-*.log
+grep -q "skipped episode 3" "$work/log/finalize.log" "$work"/log/task-*.log "$work"/log/rerun-*.log
 "$bin" validate "$work/array/out" >/dev/null
 # Reports hold each run's timings and memory: the rest must be byte-identical.
 # The plan cache names the manifest and source paths: not part of the dataset.
 diff -r -x reports -x report.json -x report.html -x .openx-sound "$work/single/out" "$work/array/out"
 [ "$(sha256sum "$work/array/out/.openx-sound/plan.json")" = "$plan_sha" ]
 test -s "$work/array/out/report.html"
-echo "slurm: plan job + 3-task array + failed-task rerun + finalize == one-process build: 1 passed, 0 failed"
+echo "slurm: plan job + 3-task array (one task failing, one skipping an episode) + failed-task rerun + finalize == one-process build: 1 passed, 0 failed"
