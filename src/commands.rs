@@ -437,11 +437,12 @@ fn print_unreadable<S: AsRef<str>>(lines: &[S]) {
     }
 }
 
-/// ", N source records unreadable" for a summary line, or nothing.
+/// ", N unreadable while planning" for a summary line, or nothing. N counts the lines:
+/// a record each, or a shard file's problem (missing, truncated, short of records).
 fn unreadable_note(n: usize) -> String {
     match n {
         0 => String::new(),
-        n => format!(", {} unreadable", counted(n as u64, "source record")),
+        n => format!(", {n} unreadable while planning"),
     }
 }
 

@@ -511,13 +511,13 @@ pub fn write(out: &Path) -> Result<Report> {
             esc(&r.runtime_sha256)
         );
     }
-    h.push_str("</table><h2>Episodes per source dataset</h2><table><tr><th>dataset</th><th>version</th><th>control Hz</th><th>camera</th><th>unreadable records</th><th>planned</th><th>written</th><th>skipped</th><th>steps</th><th>audio s</th></tr>");
+    h.push_str("</table><h2>Episodes per source dataset</h2><table><tr><th>dataset</th><th>version</th><th>control Hz</th><th>camera</th><th>unreadable while planning</th><th>planned</th><th>written</th><th>skipped</th><th>steps</th><th>audio s</th></tr>");
     for x in &d.datasets {
         let _ = write!(h, "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{:.1}</td></tr>", esc(&x.name), esc(&x.version), x.control_hz, esc(&x.camera), x.unreadable.len(), x.planned, x.written, x.skipped, x.steps, x.audio_seconds);
     }
     h.push_str("</table>");
     if d.datasets.iter().any(|x| !x.unreadable.is_empty()) {
-        h.push_str("<h2>Unreadable source records</h2><p>Read while planning and refused, so no episode came from them (they have no episode index).</p><table><tr><th>dataset</th><th>record</th></tr>");
+        h.push_str("<h2>Unreadable while planning</h2><p>Source records and shard files that planning read and refused: no episode came from them, so they have no episode index.</p><table><tr><th>dataset</th><th>record</th></tr>");
         for x in &d.datasets {
             for r in &x.unreadable {
                 let _ = write!(

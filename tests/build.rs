@@ -505,7 +505,7 @@ fn a_record_unreadable_at_planning_is_reported_and_exits_1_in_one_process_and_on
     assert_eq!(code, 1, "{stdout}{err}");
     assert_eq!(said(&err), 1, "{err}");
     assert!(
-        stdout.contains("5 episodes written, 0 skipped, 1 source record unreadable"),
+        stdout.contains("5 episodes written, 0 skipped, 1 unreadable while planning"),
         "{stdout}"
     );
     let out = one.path().join("out");
@@ -520,7 +520,7 @@ fn a_record_unreadable_at_planning_is_reported_and_exits_1_in_one_process_and_on
             && unreadable.contains(&shard.display().to_string())
     );
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
-    assert!(html.contains("Unreadable source records") && html.contains("data CRC mismatch"));
+    assert!(html.contains("Unreadable while planning") && html.contains("data CRC mismatch"));
     assert_eq!(openx_sound::loader::validate(&out), Vec::<String>::new());
     // A rerun keeps every shard and says it again: the dataset still lacks that episode.
     let (code, _, err) = util::run(&["build", "--manifest", m1.to_str().unwrap(), "-q"]);
@@ -539,7 +539,7 @@ fn a_record_unreadable_at_planning_is_reported_and_exits_1_in_one_process_and_on
     }
     let (code, stdout, err) = run2(&["--finalize"]);
     assert_eq!((code, said(&err)), (1, 1), "{stdout}{err}");
-    assert!(stdout.contains("1 source record unreadable"), "{stdout}");
+    assert!(stdout.contains("1 unreadable while planning"), "{stdout}");
     assert_eq!(
         std::fs::read(out.join("dataset.json")).unwrap(),
         std::fs::read(split.path().join("out/dataset.json")).unwrap()

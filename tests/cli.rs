@@ -276,7 +276,7 @@ fn synth_reports_a_record_it_could_not_plan_and_exits_1() {
         "{err}"
     );
     assert!(
-        out.contains("(0 skipped, 1 source record unreadable)"),
+        out.contains("(0 skipped, 1 unreadable while planning)"),
         "{out}"
     );
     let summary: Value =

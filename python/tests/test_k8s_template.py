@@ -136,7 +136,7 @@ def test_indexed_job_pods_then_finalize_equal_one_process_build(tmp_path):
     done = subprocess.run(fcmd, env={**base, **fenv}, capture_output=True, text=True)
     # Skipped episodes and the unreadable record are reported, and the Job still succeeds.
     assert done.returncode == 0, done.stderr
-    assert "1 source record unreadable" in done.stdout and "skipped while planning" in done.stderr
+    assert "1 unreadable while planning" in done.stdout and "skipped while planning" in done.stderr
 
     # Reports hold each run's timings and memory, the plan cache names paths: the rest is
     # the dataset, and must be byte-identical.
