@@ -501,6 +501,22 @@ fn a_record_unreadable_at_planning_is_reported_and_exits_1_in_one_process_and_on
             .count()
     };
 
+    // A dry run lists it with the plan and exits 1, as `plan` does.
+    let (code, stdout, _) = util::run(&[
+        "build",
+        "--manifest",
+        m1.to_str().unwrap(),
+        "-q",
+        "--dry-run",
+    ]);
+    assert_eq!(code, 1, "{stdout}");
+    assert!(
+        stdout.contains(
+            "skipped: train record 0 of shard oxs_tabletop-train.tfrecord-00000-of-00002"
+        ),
+        "{stdout}"
+    );
+    assert!(!one.path().join("out").exists(), "a dry run writes nothing");
     let (code, stdout, err) = util::run(&["build", "--manifest", m1.to_str().unwrap(), "-q"]);
     assert_eq!(code, 1, "{stdout}{err}");
     assert_eq!(said(&err), 1, "{err}");
