@@ -1,11 +1,12 @@
 # openx-sound as a Kubernetes Indexed Job: pod i builds worker share i of N into a shared
 # volume. Keep `completions`, `parallelism` and OXS_WORKERS equal, and no larger than the
 # plan's shard count (the plan pod prints it; a pod past it has nothing to build).
-# Before it, plan once (`openx-sound build --manifest /data/subset.yaml --plan-only` in a one-off pod on the same
-# volume, with the pods' --provider) so the pods read the cached plan instead of every source
-# record each; the plan pod, the build pods and any rerun must name the same provider and
-# ONNX Runtime library (build.json records both and refuses others). After it
-# completes, run the finalize Job below (kubectl apply -f ... ; kubectl wait --for=condition=complete job/openx-sound).
+# Before it, plan once (`openx-sound build --manifest /data/subset.yaml --plan-only` in a
+# one-off pod on the same volume, with the pods' --provider) so the pods read the cached plan
+# instead of every source record each; the plan pod, the build pods and any rerun must name
+# the same provider and ONNX Runtime library (build.json records both and refuses others).
+# After it completes, run the finalize Job below
+# (kubectl apply -f ... ; kubectl wait --for=condition=complete job/openx-sound).
 apiVersion: batch/v1
 kind: Job
 metadata:
