@@ -140,6 +140,7 @@ fn workers_plus_finalize_equal_one_process() {
         e.contains("shard 4 (worker 1 of 3)") && !e.contains("worker 0 of 3"),
         "{e}"
     );
+    assert!(e.contains("(rerun the build, or workers 1, 2 of 3)"), "{e}");
     // Without the workers' run reports the count is unknown: plan ordinals, and the rule.
     let reports = b.path().join("out/reports");
     let aside = b.path().join("reports-aside");
@@ -560,6 +561,32 @@ fn a_record_unreadable_at_planning_is_reported_and_exits_1_in_one_process_and_on
         std::fs::read(out.join("dataset.json")).unwrap(),
         std::fs::read(split.path().join("out/dataset.json")).unwrap()
     );
+}
+
+#[test]
+fn finalize_names_the_first_missing_shards_not_all_of_them() {
+    // 50 real Bridge V2 episodes, one a shard, planned and claimed but never built.
+    let tmp = tempfile::tempdir().unwrap();
+    let bridge = util::fixtures().join("octo_bridge_debug/bridge_dataset/1.0.0");
+    let p = tmp.path().join("subset.yaml");
+    std::fs::write(
+        &p,
+        format!(
+            "version: 1\noutput: out\npipeline:\n  shard_episodes: 1\ndatasets:\n  - path: {}\n",
+            bridge.display()
+        ),
+    )
+    .unwrap();
+    let m = p.to_str().unwrap();
+    assert_eq!(
+        util::run(&["build", "--manifest", m, "-q", "--plan-only"]).0,
+        0
+    );
+    let (code, _, err) = util::run(&["build", "--manifest", m, "-q", "--finalize"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("50 of 50 shards are not finished"), "{err}");
+    assert_eq!(err.matches("(plan shard ").count(), 20, "{err}");
+    assert!(err.contains("plan shard 19), and 30 more"), "{err}");
 }
 
 #[test]

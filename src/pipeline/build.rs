@@ -958,18 +958,38 @@ fn finalize_verified(
     if !missing.is_empty() {
         // A shard belongs to worker `ordinal % N`; N is what the workers' run reports say.
         let workers = workers_of(out);
-        let named: Vec<String> = missing
+        // At scale a whole worker's share can be missing (a thousand shards): name the
+        // workers to rerun, and the first shards, not every one.
+        const NAMED: usize = 20;
+        let mut named: Vec<String> = missing
             .iter()
+            .take(NAMED)
             .map(|(name, s)| match workers {
                 Some(n) => format!("{name} shard {} (worker {} of {n})", s.index, s.ordinal % n),
                 None => format!("{name} shard {} (plan shard {})", s.index, s.ordinal),
             })
             .collect();
+        if missing.len() > NAMED {
+            named.push(format!("and {} more", missing.len() - NAMED));
+        }
+        let rerun = match workers {
+            Some(n) => {
+                let mut owners: Vec<usize> = missing.iter().map(|(_, s)| s.ordinal % n).collect();
+                owners.sort_unstable();
+                owners.dedup();
+                let list: Vec<String> = owners.iter().map(|w| w.to_string()).collect();
+                format!(
+                    "rerun the build, or worker{} {} of {n}",
+                    if owners.len() == 1 { "" } else { "s" },
+                    list.join(", ")
+                )
+            }
+            None => "rerun the build, or the worker that owns them: plan shard K is worker K mod N's of N".to_string(),
+        };
         return Err(Error::Invalid(format!(
-            "cannot finalize: {} of {} shards are not finished (rerun the build, or the worker that owns them{}): {}",
+            "cannot finalize: {} of {} shards are not finished ({rerun}): {}",
             missing.len(),
             plan.shards.len(),
-            if workers.is_some() { "" } else { ": plan shard K is worker K mod N's of N" },
             named.join(", ")
         )));
     }
