@@ -478,10 +478,14 @@ fn corrupt_episode_is_skipped_and_reported_the_rest_lands() {
     assert!(openx_sound::loader::validate(&tmp.path().join("out")).is_empty());
     check_report(&tmp.path().join("out"), &d);
     // The CLI exits 1 when episodes were skipped (here: planning already skips the bad record).
-    let (code, _, _) = util::run(&["build", "--manifest", m.to_str().unwrap(), "-q"]);
+    let (code, _, err) = util::run(&["build", "--manifest", m.to_str().unwrap(), "-q"]);
     assert_eq!(
         code, 2,
         "a rerun plans differently (the bad record is gone) and is refused as a different build"
+    );
+    assert!(
+        err.contains("the source records the manifest selects changed since this tree was planned"),
+        "the refusal says the sources changed, not the manifest: {err}"
     );
 }
 

@@ -258,7 +258,17 @@ fn claim_output(out: &Path, id: &BuildIdentity) -> Result<()> {
 /// What differs between the build a tree holds and this one, for refusals.
 fn mismatch(have: &BuildIdentity, id: &BuildIdentity) -> String {
     let what = if have.plan_hash != id.plan_hash {
-        "the manifest's plan (datasets, selection, seed or shard size) changed".to_string()
+        let shards = if have.shards == id.shards {
+            String::new()
+        } else {
+            format!("; {} shards now, {} then", id.shards, have.shards)
+        };
+        if have.manifest_sha256 == id.manifest_sha256 {
+            // Same manifest, other plan: what it selects changed on disk.
+            format!("the source records the manifest selects changed since this tree was planned: a shard file added, removed or rewritten, or a record now unreadable{shards}")
+        } else {
+            format!("the manifest's plan (datasets, selection, seed or shard size) changed{shards}")
+        }
     } else if have.generator != id.generator {
         let old = if have.generator.is_empty() {
             "an earlier openx-sound"
