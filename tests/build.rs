@@ -477,7 +477,8 @@ fn corrupt_episode_is_skipped_and_reported_the_rest_lands() {
     assert_eq!(d.episodes.len(), 5);
     assert!(openx_sound::loader::validate(&tmp.path().join("out")).is_empty());
     check_report(&tmp.path().join("out"), &d);
-    // The CLI exits 1 when episodes were skipped (here: planning already skips the bad record).
+    // A rerun plans afresh (the source changed), the bad record is now unreadable at
+    // planning, so the plan differs and the tree is refused as another build.
     let (code, _, err) = util::run(&["build", "--manifest", m.to_str().unwrap(), "-q"]);
     assert_eq!(
         code, 2,
