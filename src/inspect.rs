@@ -190,32 +190,7 @@ fn inspect_build(
                 instructions.push(i);
             }
         }
-        for col in ep.views() {
-            let Some(f) = features.iter_mut().find(|f| f.key == col.leaf.key) else {
-                continue;
-            };
-            if let Values::Bytes(frames) = &col.values {
-                for b in frames {
-                    *f.sniffed
-                        .entry(ImageFormat::sniff(b).name().to_string())
-                        .or_default() += 1;
-                }
-            }
-            if let Some(first) = col.bytes_step(0) {
-                match frames::decode(first, col.leaf.dtype) {
-                    Ok(frame) => {
-                        let (w, h) = frame.dims();
-                        f.frame_sizes.insert(format!("{w}x{h}"));
-                        if let Frame::Rgb8 { data, .. } = &frame {
-                            if data.iter().all(|&p| p <= 2) {
-                                f.blank_episodes += 1;
-                            }
-                        }
-                    }
-                    Err(e) => problems.push(format!("{}: {} step 0: {e}", ep.source, col.leaf.key)),
-                }
-            }
-        }
+        sniff_views(&ep, &mut features, &mut problems);
         if !ep.undeclared_keys.is_empty() {
             problems.push(format!(
                 "{}: keys not declared in features.json: {}",
@@ -239,6 +214,37 @@ fn inspect_build(
         problems,
         truncated,
     })
+}
+
+/// Per camera view of one episode: the formats its frames sniff as, the size of its first
+/// frame, and whether that frame is blank (a placeholder camera).
+fn sniff_views(ep: &Episode, features: &mut [FeatureReport], problems: &mut Vec<String>) {
+    for col in ep.views() {
+        let Some(f) = features.iter_mut().find(|f| f.key == col.leaf.key) else {
+            continue;
+        };
+        if let Values::Bytes(frames) = &col.values {
+            for b in frames {
+                *f.sniffed
+                    .entry(ImageFormat::sniff(b).name().to_string())
+                    .or_default() += 1;
+            }
+        }
+        if let Some(first) = col.bytes_step(0) {
+            match frames::decode(first, col.leaf.dtype) {
+                Ok(frame) => {
+                    let (w, h) = frame.dims();
+                    f.frame_sizes.insert(format!("{w}x{h}"));
+                    if let Frame::Rgb8 { data, .. } = &frame {
+                        if data.iter().all(|&p| p <= 2) {
+                            f.blank_episodes += 1;
+                        }
+                    }
+                }
+                Err(e) => problems.push(format!("{}: {} step 0: {e}", ep.source, col.leaf.key)),
+            }
+        }
+    }
 }
 
 impl Inspection {

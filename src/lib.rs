@@ -8,6 +8,7 @@ pub mod error;
 pub mod inspect;
 pub mod loader;
 pub mod manifest;
+pub mod measure;
 pub mod model;
 pub mod pipeline;
 pub mod report;

@@ -54,66 +54,6 @@ pub fn run_figures_path(worker: usize) -> String {
     format!("reports/run-worker-{worker:03}.json")
 }
 
-/// CPU time of the calling thread, in seconds. Stage times are CPU time, not wall time:
-/// on a busy machine a preempted thread's wall clock keeps running, and the writer's waits
-/// for the disk would count as work.
-pub fn thread_cpu_s() -> f64 {
-    #[cfg(unix)]
-    {
-        let mut ts = libc::timespec {
-            tv_sec: 0,
-            tv_nsec: 0,
-        };
-        // SAFETY: clock_gettime only writes the timespec it is given, which we own.
-        if unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) } == 0 {
-            return ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9;
-        }
-    }
-    0.0
-}
-
-/// Measures the calling thread's CPU time from `start()`.
-#[derive(Clone, Copy)]
-pub struct CpuTimer(f64);
-
-impl CpuTimer {
-    pub fn start() -> CpuTimer {
-        CpuTimer(thread_cpu_s())
-    }
-
-    /// CPU seconds since `start()`.
-    pub fn secs(&self) -> f64 {
-        (thread_cpu_s() - self.0).max(0.0)
-    }
-}
-
-/// User and system CPU seconds of this whole process so far (all threads, the kernel's
-/// share of writes and page faults included).
-pub fn process_cpu_s() -> (f64, f64) {
-    #[cfg(unix)]
-    {
-        // SAFETY: getrusage only writes the rusage it is given, which we own.
-        let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
-        if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) } == 0 {
-            let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
-            return (s(ru.ru_utime), s(ru.ru_stime));
-        }
-    }
-    (0.0, 0.0)
-}
-
-/// Peak resident memory of this process (VmHWM), in MB.
-pub fn peak_rss_mb() -> f64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find_map(|l| l.strip_prefix("VmHWM:"))
-                .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
-        })
-        .map_or(0.0, |kb| kb / 1024.0)
-}
-
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
     pub count: usize,
@@ -471,14 +411,7 @@ pub fn write(out: &Path) -> Result<Report> {
             }
         }
     }
-    let col = |f: fn(&EpisodeAudio) -> f64| audio.iter().map(|(_, a)| f(a)).collect::<Vec<f64>>();
-    let (dur, rms, peak, clip, silent) = (
-        col(|a| a.seconds),
-        col(|a| a.rms_dbfs as f64),
-        col(|a| a.peak as f64),
-        col(|a| a.clip_fraction as f64),
-        col(|a| a.silent_fraction as f64),
-    );
+    let [dur, rms, peak, clip, silent] = audio_columns(&audio);
     let report = Report {
         duration_s: summary(&dur),
         rms_dbfs: summary(&rms),
@@ -490,6 +423,27 @@ pub fn write(out: &Path) -> Result<Report> {
         dataset,
     };
     dataset::write_json(&out.join("report.json"), &report)?;
+    let h = render_html(&report, &audio);
+    crate::sink::atomic::write(&out.join("report.html"), h.as_bytes())
+        .map_err(|e| crate::Error::io(e, "cannot write report.html", out))?;
+    Ok(report)
+}
+
+/// Per-episode duration, RMS, peak, clipped and silent fractions, in episode order.
+fn audio_columns(audio: &[(String, EpisodeAudio)]) -> [Vec<f64>; 5] {
+    let col = |f: fn(&EpisodeAudio) -> f64| audio.iter().map(|(_, a)| f(a)).collect::<Vec<f64>>();
+    [
+        col(|a| a.seconds),
+        col(|a| a.rms_dbfs as f64),
+        col(|a| a.peak as f64),
+        col(|a| a.clip_fraction as f64),
+        col(|a| a.silent_fraction as f64),
+    ]
+}
+
+/// report.html: inputs, per-dataset counts, skips, audio histograms, the sync check, runs.
+fn render_html(report: &Report, audio: &[(String, EpisodeAudio)]) -> String {
+    let [dur, rms, peak, clip, silent] = audio_columns(audio);
     let mut h = String::new();
     let d = &report.dataset;
     let _ = write!(h, "<!doctype html><html><head><meta charset=\"utf-8\"><title>OpenX-Sound build report</title><style>body{{font-family:sans-serif;max-width:980px;margin:2em auto;color:#222}}table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:3px 8px;text-align:right}}th{{background:#f3f3f3}}td:first-child{{text-align:left}}.plots svg{{margin:4px;border:1px solid #ddd}}code{{font-size:12px}}</style></head><body>");
@@ -556,60 +510,48 @@ pub fn write(out: &Path) -> Result<Report> {
         20,
     ));
     h.push_str("</div>");
-    sync_section(&mut h, &report.sync_check, &audio);
-    if !report.runs.is_empty() {
-        h.push_str("<h2>Runs</h2><table><tr><th>worker</th><th>jobs</th><th>planning s</th><th>episodes</th><th>wall s</th><th>episodes/s</th><th>audio-s/s</th><th>peak RSS MB</th></tr>");
-        for r in &report.runs {
-            let from = if r.plan_from_cache {
-                "plan cache"
-            } else {
-                "records"
-            };
-            let _ = write!(h, "<tr><td>{}/{}</td><td>{}</td><td>{:.2} ({from})</td><td>{}</td><td>{:.2}</td><td>{:.2}</td><td>{:.1}</td><td>{:.0}</td></tr>", r.worker, r.workers, r.jobs, r.planning_s, r.episodes, r.wall_s, r.episodes as f64 / r.wall_s.max(1e-9), r.audio_seconds / r.wall_s.max(1e-9), r.peak_rss_mb);
-        }
-        h.push_str("</table><div class=\"plots\">");
-        let sum = |f: fn(&RunFigures) -> f64| report.runs.iter().map(f).sum::<f64>();
-        let stages = vec![
-            ("read + decode".to_string(), sum(|r| r.read_decode_s)),
-            ("frame prep".to_string(), sum(|r| r.frame_prep_s)),
-            ("model inputs".to_string(), sum(|r| r.inputs_s)),
-            ("model (ORT)".to_string(), sum(|r| r.model_s)),
-            ("crossfade".to_string(), sum(|r| r.assemble_s)),
-            ("resample + align".to_string(), sum(|r| r.align_s)),
-            ("sync check".to_string(), sum(|r| r.sync_check_s)),
-            ("write".to_string(), sum(|r| r.write_s)),
-        ];
-        h.push_str(&svg_bars(
-            "CPU time per stage (summed over threads)",
-            &stages,
-        ));
-        h.push_str("</div>");
-    }
+    sync_section(&mut h, &report.sync_check, audio);
+    runs_section(&mut h, &report.runs);
     h.push_str("</body></html>\n");
-    crate::sink::atomic::write(&out.join("report.html"), h.as_bytes())
-        .map_err(|e| crate::Error::io(e, "cannot write report.html", out))?;
-    Ok(report)
+    h
+}
+
+/// The runs table and the CPU time per stage, when workers left run reports.
+fn runs_section(h: &mut String, runs: &[RunFigures]) {
+    if runs.is_empty() {
+        return;
+    }
+    h.push_str("<h2>Runs</h2><table><tr><th>worker</th><th>jobs</th><th>planning s</th><th>episodes</th><th>wall s</th><th>episodes/s</th><th>audio-s/s</th><th>peak RSS MB</th></tr>");
+    for r in runs {
+        let from = if r.plan_from_cache {
+            "plan cache"
+        } else {
+            "records"
+        };
+        let _ = write!(h, "<tr><td>{}/{}</td><td>{}</td><td>{:.2} ({from})</td><td>{}</td><td>{:.2}</td><td>{:.2}</td><td>{:.1}</td><td>{:.0}</td></tr>", r.worker, r.workers, r.jobs, r.planning_s, r.episodes, r.wall_s, r.episodes as f64 / r.wall_s.max(1e-9), r.audio_seconds / r.wall_s.max(1e-9), r.peak_rss_mb);
+    }
+    h.push_str("</table><div class=\"plots\">");
+    let sum = |f: fn(&RunFigures) -> f64| runs.iter().map(f).sum::<f64>();
+    let stages = vec![
+        ("read + decode".to_string(), sum(|r| r.read_decode_s)),
+        ("frame prep".to_string(), sum(|r| r.frame_prep_s)),
+        ("model inputs".to_string(), sum(|r| r.inputs_s)),
+        ("model (ORT)".to_string(), sum(|r| r.model_s)),
+        ("crossfade".to_string(), sum(|r| r.assemble_s)),
+        ("resample + align".to_string(), sum(|r| r.align_s)),
+        ("sync check".to_string(), sum(|r| r.sync_check_s)),
+        ("write".to_string(), sum(|r| r.write_s)),
+    ];
+    h.push_str(&svg_bars(
+        "CPU time per stage (summed over threads)",
+        &stages,
+    ));
+    h.push_str("</div>");
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn cpu_timer_counts_work_not_sleep() {
-        let t = CpuTimer::start();
-        std::thread::sleep(std::time::Duration::from_millis(60));
-        let slept = t.secs();
-        let t = CpuTimer::start();
-        let mut x = 0u64;
-        let wall = std::time::Instant::now();
-        while wall.elapsed().as_millis() < 60 {
-            x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
-        }
-        let busy = t.secs();
-        assert!(slept < 0.02, "sleeping counted {slept} s of CPU");
-        assert!(busy > 0.03, "a 60 ms busy loop counted only {busy} s");
-    }
 
     #[test]
     fn sync_summary_counts_verdicts_and_lists_the_flagged_largest_first() {

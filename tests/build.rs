@@ -113,7 +113,7 @@ fn jobs_1_and_2_give_byte_identical_output() {
     );
     assert_eq!((oa.episodes_written, ob.episodes_written), (6, 6));
     assert_same_tree(&a.path().join("out"), &b.path().join("out"));
-    assert!(openx_sound::loader::validate(&a.path().join("out")).is_empty());
+    assert!(openx_sound::sink::validate::validate(&a.path().join("out")).is_empty());
 }
 
 #[test]
@@ -475,7 +475,7 @@ fn corrupt_episode_is_skipped_and_reported_the_rest_lands() {
     let d = openx_sound::sink::dataset::DatasetManifest::read(&tmp.path().join("out")).unwrap();
     assert_eq!(d.skipped[0].episode_index, unit.episode_index);
     assert_eq!(d.episodes.len(), 5);
-    assert!(openx_sound::loader::validate(&tmp.path().join("out")).is_empty());
+    assert!(openx_sound::sink::validate::validate(&tmp.path().join("out")).is_empty());
     check_report(&tmp.path().join("out"), &d);
     // A rerun plans afresh (the source changed), the bad record is now unreadable at
     // planning, so the plan differs and the tree is refused as another build.
@@ -543,7 +543,10 @@ fn a_record_unreadable_at_planning_is_reported_and_exits_1_in_one_process_and_on
     );
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert!(html.contains("Unreadable while planning") && html.contains("data CRC mismatch"));
-    assert_eq!(openx_sound::loader::validate(&out), Vec::<String>::new());
+    assert_eq!(
+        openx_sound::sink::validate::validate(&out),
+        Vec::<String>::new()
+    );
     // A rerun keeps every shard and says it again: the dataset still lacks that episode.
     let (code, _, err) = util::run(&["build", "--manifest", m1.to_str().unwrap(), "-q"]);
     assert_eq!((code, said(&err)), (1, 1), "{err}");
@@ -628,7 +631,7 @@ fn validate_catches_flipped_byte_missing_shard_and_wrong_row_count() {
     let mid = b.len() / 2;
     b[mid] ^= 1;
     std::fs::write(&f, b).unwrap();
-    let problems = openx_sound::loader::validate(&flipped);
+    let problems = openx_sound::sink::validate::validate(&flipped);
     assert!(
         problems
             .iter()
@@ -637,7 +640,7 @@ fn validate_catches_flipped_byte_missing_shard_and_wrong_row_count() {
     );
     let missing = copy("missing");
     std::fs::remove_file(missing.join("data/oxs_tabletop/steps-00000.parquet")).unwrap();
-    let problems = openx_sound::loader::validate(&missing);
+    let problems = openx_sound::sink::validate::validate(&missing);
     assert!(
         problems
             .iter()
@@ -652,7 +655,7 @@ fn validate_catches_flipped_byte_missing_shard_and_wrong_row_count() {
             serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
         edit(&mut j);
         std::fs::write(&path, serde_json::to_vec(&j).unwrap()).unwrap();
-        (d.clone(), openx_sound::loader::validate(&d))
+        (d.clone(), openx_sound::sink::validate::validate(&d))
     };
     let (rows, problems) = edited("rows", &|j| {
         j["shards"][0]["steps"]["rows"] =
@@ -743,7 +746,10 @@ fn builds_and_validates_every_real_fixture() {
     assert_eq!(outcome.episodes_written, 61);
     assert!(outcome.skipped.is_empty(), "{:?}", outcome.skipped);
     let out = tmp.path().join("out");
-    assert_eq!(openx_sound::loader::validate(&out), Vec::<String>::new());
+    assert_eq!(
+        openx_sound::sink::validate::validate(&out),
+        Vec::<String>::new()
+    );
     let d = openx_sound::sink::dataset::DatasetManifest::read(&out).unwrap();
     // dataset.json is written streaming, its episode index copied from the receipts: the
     // bytes are those of `DatasetManifest` itself, every episode in plan order.
@@ -1065,13 +1071,13 @@ fn a_record_that_changed_since_planning_is_refused() {
         (b.split.as_str(), b.shard_index)
     );
     // As planned: read back, carrying the hash taken when planning.
-    let ep = openx_sound::pipeline::run::read_unit(&build, a, false).unwrap();
+    let ep = openx_sound::pipeline::units::read_unit(&build, a, false).unwrap();
     assert_eq!(ep.sha256_hex(), a.source_sha256);
-    assert!(openx_sound::pipeline::run::read_unit(&build, a, true).is_ok());
+    assert!(openx_sound::pipeline::units::read_unit(&build, a, true).is_ok());
     // The file now holds another record where `a` was: refused, naming the record.
     let mut moved = a.clone();
     (moved.offset, moved.record_index) = (b.offset, b.record_index);
-    let e = openx_sound::pipeline::run::read_unit(&build, &moved, false).unwrap_err();
+    let e = openx_sound::pipeline::units::read_unit(&build, &moved, false).unwrap_err();
     assert!(
         e.contains("changed since planning (CRC32C or length"),
         "{e}"
@@ -1079,14 +1085,14 @@ fn a_record_that_changed_since_planning_is_refused() {
     // Same CRC and length but another step count (a stale plan) is refused too.
     let mut stale = a.clone();
     stale.num_steps += 1;
-    let e = openx_sound::pipeline::run::read_unit(&build, &stale, false).unwrap_err();
+    let e = openx_sound::pipeline::units::read_unit(&build, &stale, false).unwrap_err();
     assert!(e.contains("(step count differs)"), "{e}");
     // A plan read back from disk (not hashed here) is held to the full hash: a record whose
     // CRC and length still match but whose planned sha256 does not is refused.
     let mut forged = a.clone();
     forged.source_sha256 = "00".repeat(32);
-    assert!(openx_sound::pipeline::run::read_unit(&build, &forged, false).is_ok());
-    let e = openx_sound::pipeline::run::read_unit(&build, &forged, true).unwrap_err();
+    assert!(openx_sound::pipeline::units::read_unit(&build, &forged, false).is_ok());
+    let e = openx_sound::pipeline::units::read_unit(&build, &forged, true).unwrap_err();
     assert!(e.contains("(sha256 differs)"), "{e}");
 }
 
@@ -1495,7 +1501,10 @@ fn model_output_that_is_not_finite_skips_the_episode_and_the_rest_lands() {
         .all(|s| s.dataset == "bridge_dataset" && s.reason.contains("not finite")));
     assert_eq!(d.episodes.len(), 4);
     assert!(d.episodes.iter().all(|e| e.dataset == "ds_b"));
-    assert_eq!(openx_sound::loader::validate(&out), Vec::<String>::new());
+    assert_eq!(
+        openx_sound::sink::validate::validate(&out),
+        Vec::<String>::new()
+    );
     let report: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
     let per: Vec<(Option<&str>, Option<u64>, Option<u64>)> = report["dataset"]["datasets"]
@@ -1626,7 +1635,10 @@ fn an_episode_without_steps_is_skipped_and_a_one_step_episode_gets_its_exact_tra
         "{err}"
     );
     assert_eq!(d.episodes.len(), 5);
-    assert_eq!(openx_sound::loader::validate(&out), Vec::<String>::new());
+    assert_eq!(
+        openx_sound::sink::validate::validate(&out),
+        Vec::<String>::new()
+    );
     // One step at 10 Hz is floor(1 * 16000 / 10) samples, the spec's exact length.
     let ds = openx_sound::loader::Dataset::open(&out).unwrap();
     let one = ds.episode(2).unwrap();
@@ -1727,7 +1739,7 @@ fn shards_hold_at_most_shard_episodes_episodes() {
     let outcome = build_with(&p, 2, None).unwrap();
     assert_eq!((outcome.shards_built, outcome.episodes_written), (3, 50));
     assert_eq!(
-        openx_sound::loader::validate(&tmp.path().join("out")),
+        openx_sound::sink::validate::validate(&tmp.path().join("out")),
         Vec::<String>::new()
     );
 }

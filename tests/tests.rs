@@ -15,3 +15,5 @@ mod cli;
 mod synth;
 // The build: shards, determinism across --jobs, resume after kills, workers, validate.
 mod build;
+// The house: ARCHITECTURE.md names every module, no import circles, stages import downward.
+mod docs;

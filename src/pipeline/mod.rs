@@ -5,3 +5,4 @@ pub mod cache;
 pub mod plan;
 pub mod progress;
 pub mod run;
+pub mod units;

@@ -477,12 +477,9 @@ pub fn plan_into(
     on_record: impl Fn() + Sync,
     sink: &mut dyn UnitSink,
 ) -> Result<Plan> {
-    // One pool for the whole planning; without threads (it could not be built) records are
-    // decoded on this thread, with the same result.
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(jobs.max(1))
-        .build()
-        .ok();
+    // One pool for the whole planning; without threads (one job, or it could not be built)
+    // records are decoded on this thread, with the same result.
+    let pool = crate::pipeline::run::Pool::new(jobs.max(1));
     let shard_bytes =
         (manifest.pipeline.shard_mb.unwrap_or(DEFAULT_SHARD_MB) * 1e6).max(1.0) as u64;
     let shard_episodes = manifest
@@ -493,7 +490,7 @@ pub fn plan_into(
     let mut datasets: Vec<PlannedDataset> = Vec::new();
     for (di, spec) in manifest.datasets.iter().enumerate() {
         let mut emit = |u: WorkUnit| sink.push(shards.assign(u));
-        let planned = plan_dataset(manifest, di, spec, pool.as_ref(), &on_record, &mut emit)?;
+        let planned = plan_dataset(manifest, di, spec, &pool, &on_record, &mut emit)?;
         // Two entries naming the same dataset would write the same episodes twice.
         if let Some(i) = datasets.iter().position(|a| a.name == planned.name) {
             let p = manifest
@@ -609,7 +606,7 @@ fn plan_dataset(
     manifest: &Manifest,
     di: usize,
     spec: &DatasetSpec,
-    pool: Option<&rayon::ThreadPool>,
+    pool: &crate::pipeline::run::Pool,
     on_record: &(impl Fn() + Sync),
     emit: &mut dyn FnMut(WorkUnit) -> Result<()>,
 ) -> Result<PlannedDataset> {
@@ -622,52 +619,8 @@ fn plan_dataset(
         .map(|(r, p)| (r, RateSource::Manifest { line: Some(p.line) }));
     let (rate, rate_source) =
         resolve_rate(&build.name, explicit).map_err(|m| manifest.error_at(spec.pos, m))?;
-    for s in &spec.splits {
-        if build.split(s).is_none() {
-            let have: Vec<&str> = build.splits.iter().map(|x| x.name.as_str()).collect();
-            let p = spec.splits_pos.unwrap_or(spec.pos);
-            return Err(manifest.error_at(
-                p,
-                format!(
-                    "split {s:?} is not in {} (it has: {})",
-                    build.name,
-                    have.join(", ")
-                ),
-            ));
-        }
-    }
-    let views: Vec<String> = build
-        .schema
-        .views()
-        .map(|l| {
-            l.short_key(build.schema.steps_prefix.as_deref().unwrap_or(""))
-                .to_string()
-        })
-        .collect();
-    let camera = match spec.camera.as_ref().or(manifest.camera.as_ref()) {
-        Some((c, p)) => {
-            if !views.contains(c) {
-                return Err(manifest.error_at(
-                    *p,
-                    format!(
-                        "camera {c:?} is not an image feature of {}; its views are: {}",
-                        build.name,
-                        views.join(", ")
-                    ),
-                ));
-            }
-            c.clone()
-        }
-        None => views.first().cloned().ok_or_else(|| {
-            manifest.error_at(
-                spec.pos,
-                format!(
-                    "{} has no image features to generate audio from",
-                    build.name
-                ),
-            )
-        })?,
-    };
+    check_splits(manifest, spec, &build)?;
+    let camera = choose_camera(manifest, spec, &build)?;
     let at_selection = |m: String| manifest.error_at(spec.episodes_pos.unwrap_or(spec.pos), m);
     let mut selector = Selector::new(&spec.episodes).map_err(at_selection)?;
     let mut skipped = Vec::new();
@@ -709,15 +662,6 @@ fn plan_dataset(
             },
         })
     };
-    // Results are taken in file order (rayon's indexed collect), so the plan does not
-    // depend on `jobs`. With at least as many shard files as threads, each thread reads and
-    // decodes whole files, one record in memory at a time (reading, with its CRC checks and
-    // copies, is the serial part of a file), a group of files at a time. With fewer files,
-    // files go one at a time and a file's records are decoded in parallel a bounded chunk at
-    // a time. Never both: a thread waiting on nested work would pick up further files, past
-    // the read-ahead bound. Each group's or chunk's results are selected and handed on before
-    // the next is read, so planning holds a few files' candidates, not the dataset's.
-    let jobs = pool.map_or(1, |p| p.current_num_threads());
     let files = RecordStream::shards(&build, &spec.splits)?;
     let mut take = |results: Vec<std::result::Result<Candidate, String>>| -> Result<()> {
         for r in results {
@@ -733,51 +677,7 @@ fn plan_dataset(
         }
         Ok(())
     };
-    let whole_file = |&(split, shard): &(usize, usize)| -> Vec<_> {
-        RecordStream::shard(&build, split, shard)
-            .inspect(|_| on_record())
-            .map(&to_candidate)
-            .collect()
-    };
-    match pool {
-        Some(p) if jobs > 1 && files.len() >= jobs => {
-            use rayon::prelude::*;
-            // Two files per thread per group: one slow file leaves the others' threads less idle.
-            for group in files.chunks(2 * jobs) {
-                let per_file: Vec<Vec<_>> =
-                    p.install(|| group.par_iter().map(whole_file).collect());
-                for results in per_file {
-                    take(results)?;
-                }
-            }
-        }
-        _ => {
-            for &(split, shard) in &files {
-                let mut stream = RecordStream::shard(&build, split, shard);
-                loop {
-                    let mut chunk = Vec::new();
-                    let mut bytes = 0usize;
-                    while chunk.len() < 16 * jobs && bytes < PLAN_CHUNK_BYTES {
-                        let Some(item) = stream.next() else { break };
-                        on_record();
-                        bytes += item.as_ref().map_or(0, |r| r.data.len());
-                        chunk.push(item);
-                    }
-                    if chunk.is_empty() {
-                        break;
-                    }
-                    let results = match pool {
-                        Some(p) if jobs > 1 => {
-                            use rayon::prelude::*;
-                            p.install(|| chunk.into_par_iter().map(&to_candidate).collect())
-                        }
-                        _ => chunk.into_iter().map(&to_candidate).collect(),
-                    };
-                    take(results)?;
-                }
-            }
-        }
-    }
+    read_records(&build, &files, pool, on_record, &to_candidate, &mut take)?;
     let mut selected = selector.passed;
     for u in selector.finish().map_err(at_selection)? {
         selected += 1;
@@ -800,6 +700,121 @@ fn plan_dataset(
         skipped,
     };
     Ok(planned)
+}
+
+/// Every split the manifest names exists in the build.
+fn check_splits(manifest: &Manifest, spec: &DatasetSpec, build: &Build) -> Result<()> {
+    for s in &spec.splits {
+        if build.split(s).is_none() {
+            let have: Vec<&str> = build.splits.iter().map(|x| x.name.as_str()).collect();
+            let p = spec.splits_pos.unwrap_or(spec.pos);
+            return Err(manifest.error_at(
+                p,
+                format!(
+                    "split {s:?} is not in {} (it has: {})",
+                    build.name,
+                    have.join(", ")
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The view fed to the model: the manifest's (an exact key of this dataset), else the
+/// first image feature.
+fn choose_camera(manifest: &Manifest, spec: &DatasetSpec, build: &Build) -> Result<String> {
+    let views: Vec<String> = build
+        .schema
+        .views()
+        .map(|l| {
+            l.short_key(build.schema.steps_prefix.as_deref().unwrap_or(""))
+                .to_string()
+        })
+        .collect();
+    Ok(match spec.camera.as_ref().or(manifest.camera.as_ref()) {
+        Some((c, p)) => {
+            if !views.contains(c) {
+                return Err(manifest.error_at(
+                    *p,
+                    format!(
+                        "camera {c:?} is not an image feature of {}; its views are: {}",
+                        build.name,
+                        views.join(", ")
+                    ),
+                ));
+            }
+            c.clone()
+        }
+        None => views.first().cloned().ok_or_else(|| {
+            manifest.error_at(
+                spec.pos,
+                format!(
+                    "{} has no image features to generate audio from",
+                    build.name
+                ),
+            )
+        })?,
+    })
+}
+
+/// Every record of `files`, as candidates handed to `take` in file order.
+// Results are taken in file order (the pool's ordered maps), so the plan does not
+// depend on `jobs`. With at least as many shard files as threads, each thread reads and
+// decodes whole files, one record in memory at a time (reading, with its CRC checks and
+// copies, is the serial part of a file), a group of files at a time. With fewer files,
+// files go one at a time and a file's records are decoded in parallel a bounded chunk at
+// a time. Never both: a thread waiting on nested work would pick up further files, past
+// the read-ahead bound. Each group's or chunk's results are selected and handed on before
+// the next is read, so planning holds a few files' candidates, not the dataset's.
+fn read_records<C>(
+    build: &Build,
+    files: &[(usize, usize)],
+    pool: &crate::pipeline::run::Pool,
+    on_record: &(impl Fn() + Sync),
+    to_candidate: &C,
+    take: &mut dyn FnMut(Vec<std::result::Result<Candidate, String>>) -> Result<()>,
+) -> Result<()>
+where
+    C: Fn(std::result::Result<tfds::RawEpisode, Skip>) -> std::result::Result<Candidate, String>
+        + Sync,
+{
+    let jobs = pool.threads();
+    let whole_file = |&(split, shard): &(usize, usize)| -> Vec<_> {
+        RecordStream::shard(build, split, shard)
+            .inspect(|_| on_record())
+            .map(to_candidate)
+            .collect()
+    };
+    if jobs > 1 && files.len() >= jobs {
+        // Two files per thread per group: one slow file leaves the others' threads less idle.
+        for group in files.chunks(2 * jobs) {
+            let per_file: Vec<Vec<_>> = pool.map(group, whole_file);
+            for results in per_file {
+                take(results)?;
+            }
+        }
+    } else {
+        for &(split, shard) in files {
+            let mut stream = RecordStream::shard(build, split, shard);
+            loop {
+                let mut chunk = Vec::new();
+                let mut bytes = 0usize;
+                while chunk.len() < 16 * jobs && bytes < PLAN_CHUNK_BYTES {
+                    let Some(item) = stream.next() else { break };
+                    on_record();
+                    bytes += item.as_ref().map_or(0, |r| r.data.len());
+                    chunk.push(item);
+                }
+                if chunk.is_empty() {
+                    break;
+                }
+                let results = pool.map_owned(chunk, to_candidate);
+                take(results)?;
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Seed of one episode: the first 8 bytes of sha256(base seed, dataset, identity). Independent

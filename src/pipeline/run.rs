@@ -1,112 +1,9 @@
-//! Running work in parallel with bounded memory and ordered results: the ordered executor
-//! the build uses, and the sequential synthesis path of `synth`.
-//!
-//! Episodes are read one record at a time by the offset the plan recorded, decoded, and
-//! handed to the model in groups of the pack's batch size, so memory holds the batches in
-//! flight, whatever the dataset size.
+//! Every thread the tool uses: the bounded, ordered executor of the build, ordered pool
+//! maps (planning, shard checks), parallel start-up and background work. It knows nothing of
+//! what a task does, so results come back in input order and output never depends on the
+//! thread count.
 
 use crate::error::Result;
-use crate::model::AudioTrack;
-use crate::pipeline::plan::{Plan, WorkUnit};
-use crate::source::tfds::{self, Build};
-use crate::transform::synth::{Prepared, Synth};
-
-/// Reads and decodes the record a work unit points at, checking it is still the record
-/// that was planned (same CRC32C, length and step count; with `rehash`, for a plan this
-/// process did not make, the same sha256 too).
-pub fn read_unit(
-    build: &Build,
-    unit: &WorkUnit,
-    rehash: bool,
-) -> std::result::Result<crate::model::Episode, String> {
-    let raw = tfds::read_record(
-        build,
-        &unit.split,
-        unit.shard_index,
-        unit.record_index,
-        unit.offset,
-    )
-    .map_err(|s| s.to_string())?;
-    let planned = <[u8; 32]>::try_from(hex::decode(&unit.source_sha256).unwrap_or_default());
-    let source = raw.source.to_string();
-    let changed =
-        |what: &str| format!("{source}: the source record changed since planning ({what} differs)");
-    // A record that changed has another CRC (or length) but for a 2^-32 chance; a plan made
-    // in this process hashed every record already.
-    let (Ok(sha256), true) = (
-        planned,
-        raw.crc == unit.source_crc32c && raw.data.len() as u64 == unit.record_bytes,
-    ) else {
-        return Err(changed("CRC32C or length"));
-    };
-    let ep = if rehash {
-        let ep = tfds::decode_episode(&build.schema, raw).map_err(|e| e.to_string())?;
-        if ep.sha256 != sha256 {
-            return Err(changed("sha256"));
-        }
-        ep
-    } else {
-        tfds::decode_episode_hashed(&build.schema, raw, sha256).map_err(|e| e.to_string())?
-    };
-    if ep.num_steps as u64 != unit.num_steps {
-        return Err(changed("step count"));
-    }
-    Ok(ep)
-}
-
-/// What became of one work unit.
-pub type Outcome = std::result::Result<AudioTrack, String>;
-
-/// Generates the audio of every unit of `plan` (up to `limit`), calling `done` in plan order.
-pub fn synthesize(
-    plan: &Plan,
-    synth: &mut Synth,
-    limit: Option<usize>,
-    mut done: impl FnMut(&WorkUnit, Outcome) -> Result<()>,
-) -> Result<()> {
-    let builds: Vec<Build> = plan
-        .datasets
-        .iter()
-        .map(|d| Build::open(&d.dir))
-        .collect::<Result<_>>()?;
-    let units: Vec<&WorkUnit> = plan
-        .units
-        .iter()
-        .take(limit.unwrap_or(usize::MAX))
-        .collect();
-    let batch = synth.batch();
-    for group in units.chunks(batch) {
-        let mut prepared: Vec<Prepared> = Vec::new();
-        let mut slots: Vec<std::result::Result<usize, String>> = Vec::new();
-        for unit in group {
-            let d = &plan.datasets[unit.dataset];
-            let build = &builds[unit.dataset];
-            let p = read_unit(build, unit, !plan.records_hashed).and_then(|ep| {
-                Prepared::from_episode(&ep, &d.camera, d.control_hz, unit.seed, &synth.pack)
-                    .map_err(|e| format!("{}: {e}", ep.source))
-            });
-            slots.push(p.map(|p| {
-                prepared.push(p);
-                prepared.len() - 1
-            }));
-        }
-        let mut tracks: Vec<Option<std::result::Result<AudioTrack, String>>> = synth
-            .generate(&prepared)
-            .into_iter()
-            .map(|r| Some(r.map_err(|e| e.to_string())))
-            .collect();
-        for (unit, slot) in group.iter().zip(slots) {
-            let outcome = match slot {
-                Ok(i) => tracks[i]
-                    .take()
-                    .unwrap_or_else(|| Err("missing result".into())),
-                Err(e) => Err(e),
-            };
-            done(unit, outcome)?;
-        }
-    }
-    Ok(())
-}
 
 /// Runs `tasks` on `workers` (one thread each, owning its state, e.g. its own ONNX sessions)
 /// and hands results to `sink` strictly in task order. At most `window` tasks are in flight
@@ -200,6 +97,85 @@ where
         let states: Vec<W> = handles.into_iter().filter_map(|h| h.join().ok()).collect();
         outcome.map(|()| states)
     })
+}
+
+/// A pool of `jobs` threads for maps whose results come back in input order (so nothing
+/// built from them depends on `jobs`); without threads (one job, or the pool could not be
+/// built) the maps run on the calling thread, with the same results.
+pub struct Pool {
+    pool: Option<rayon::ThreadPool>,
+}
+
+impl Pool {
+    pub fn new(jobs: usize) -> Pool {
+        let pool = (jobs > 1)
+            .then(|| {
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(jobs)
+                    .build()
+                    .ok()
+            })
+            .flatten();
+        Pool { pool }
+    }
+
+    /// Threads the maps use (1 without a pool).
+    pub fn threads(&self) -> usize {
+        self.pool.as_ref().map_or(1, |p| p.current_num_threads())
+    }
+
+    /// `f` over `items`, results in input order.
+    pub fn map<T: Sync, R: Send>(&self, items: &[T], f: impl Fn(&T) -> R + Sync) -> Vec<R> {
+        use rayon::prelude::*;
+        match &self.pool {
+            Some(p) if items.len() > 1 => p.install(|| items.par_iter().map(&f).collect()),
+            _ => items.iter().map(f).collect(),
+        }
+    }
+
+    /// [`Pool::map`] over owned items.
+    pub fn map_owned<T: Send, R: Send>(&self, items: Vec<T>, f: impl Fn(T) -> R + Sync) -> Vec<R> {
+        use rayon::prelude::*;
+        match &self.pool {
+            Some(p) if items.len() > 1 => p.install(|| items.into_par_iter().map(&f).collect()),
+            _ => items.into_iter().map(f).collect(),
+        }
+    }
+}
+
+/// `f` over `items` on `jobs` threads, results in input order: checking finished shards
+/// hashes their files, which dominates a resume or a finalize of a large tree.
+pub fn each_ordered<T: Sync, R: Send>(
+    items: &[T],
+    jobs: usize,
+    f: impl Fn(&T) -> R + Sync,
+) -> Vec<R> {
+    // No pool for a single item: building one costs more than the work.
+    Pool::new(if items.len() > 1 { jobs } else { 1 }).map(items, f)
+}
+
+/// `make` on `n` threads at once (e.g. opening model sessions, tens of ms each), results in
+/// order; the first error wins.
+pub fn start_each<W: Send>(n: usize, make: impl Fn() -> Result<W> + Sync) -> Result<Vec<W>> {
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..n).map(|_| scope.spawn(&make)).collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join().unwrap_or_else(|_| {
+                    Err(crate::error::Error::Invalid(
+                        "a worker failed to start".into(),
+                    ))
+                })
+            })
+            .collect()
+    })
+}
+
+/// `f` on a thread of its own, for work that overlaps the caller's (loading the runtime
+/// while planning); join the handle to wait for it.
+pub fn in_background(f: impl FnOnce() + Send + 'static) -> std::thread::JoinHandle<()> {
+    std::thread::spawn(f)
 }
 
 #[cfg(test)]

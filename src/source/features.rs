@@ -138,25 +138,7 @@ impl Walker {
             description: description.clone(),
         };
         if let Some(t) = obj.get("tensor") {
-            let dtype = dtype_of(t, &at)?;
-            let shape = shape_of(t, &at)?;
-            let encoding = match t.get("encoding").and_then(Json::as_str).unwrap_or("none") {
-                "none" | "" => Encoding::None,
-                "bytes" => Encoding::Bytes,
-                "zlib" => Encoding::Zlib,
-                other => return Err(format!("feature {at}: unknown tensor encoding {other:?}")),
-            };
-            let optional = t.get("optional").and_then(Json::as_bool).unwrap_or(false);
-            if encoding == Encoding::None && shape.iter().filter(|d| d.is_none()).count() > 1 {
-                return Err(format!(
-                    "feature {at}: more than one unknown dimension needs encoding bytes or zlib"
-                ));
-            }
-            if per_step && encoding == Encoding::None && shape.iter().any(|d| d.is_none()) {
-                return Err(format!(
-                    "feature {at}: a step tensor with an unknown dimension and encoding none is stored ragged, which is not supported"
-                ));
-            }
+            let (dtype, shape, encoding, optional) = tensor_spec(t, &at, per_step)?;
             self.leaves.push(leaf(
                 LeafKind::Tensor,
                 dtype,
@@ -166,19 +148,7 @@ impl Walker {
                 optional,
             ));
         } else if let Some(img) = obj.get("image") {
-            let dtype = dtype_of(img, &at)?;
-            if !matches!(dtype, DType::Uint8 | DType::Uint16 | DType::Float32) {
-                return Err(format!(
-                    "image {at}: dtype {} is not one TFDS images use",
-                    dtype.name()
-                ));
-            }
-            let shape = shape_of(img, &at)?;
-            let format = img
-                .get("encodingFormat")
-                .and_then(Json::as_str)
-                .filter(|s| !s.is_empty())
-                .map(str::to_string);
+            let (dtype, shape, format) = image_spec(img, &at)?;
             self.leaves.push(leaf(
                 LeafKind::Image,
                 dtype,
@@ -221,6 +191,54 @@ impl Walker {
         }
         Ok(())
     }
+}
+
+/// dtype, shape (`None`: unknown dimension), encoding, optional.
+type TensorSpec = (DType, Vec<Option<usize>>, Encoding, bool);
+/// dtype, shape, declared encoding format.
+type ImageSpec = (DType, Vec<Option<usize>>, Option<String>);
+
+/// A `tensor` feature's dtype, shape, encoding and optionality, refusing what TFDS would
+/// store ragged.
+fn tensor_spec(t: &Json, at: &str, per_step: bool) -> std::result::Result<TensorSpec, String> {
+    let dtype = dtype_of(t, at)?;
+    let shape = shape_of(t, at)?;
+    let encoding = match t.get("encoding").and_then(Json::as_str).unwrap_or("none") {
+        "none" | "" => Encoding::None,
+        "bytes" => Encoding::Bytes,
+        "zlib" => Encoding::Zlib,
+        other => return Err(format!("feature {at}: unknown tensor encoding {other:?}")),
+    };
+    let optional = t.get("optional").and_then(Json::as_bool).unwrap_or(false);
+    if encoding == Encoding::None && shape.iter().filter(|d| d.is_none()).count() > 1 {
+        return Err(format!(
+            "feature {at}: more than one unknown dimension needs encoding bytes or zlib"
+        ));
+    }
+    if per_step && encoding == Encoding::None && shape.iter().any(|d| d.is_none()) {
+        return Err(format!(
+            "feature {at}: a step tensor with an unknown dimension and encoding none is stored ragged, which is not supported"
+        ));
+    }
+    Ok((dtype, shape, encoding, optional))
+}
+
+/// An `image` feature's dtype (one TFDS images use), shape and declared encoding format.
+fn image_spec(img: &Json, at: &str) -> std::result::Result<ImageSpec, String> {
+    let dtype = dtype_of(img, at)?;
+    if !matches!(dtype, DType::Uint8 | DType::Uint16 | DType::Float32) {
+        return Err(format!(
+            "image {at}: dtype {} is not one TFDS images use",
+            dtype.name()
+        ));
+    }
+    let shape = shape_of(img, at)?;
+    let format = img
+        .get("encodingFormat")
+        .and_then(Json::as_str)
+        .filter(|s| !s.is_empty())
+        .map(str::to_string);
+    Ok((dtype, shape, format))
 }
 
 fn dtype_of(node: &Json, at: &str) -> std::result::Result<DType, String> {

@@ -19,6 +19,39 @@ use crate::time::Rate;
 pub const PACK_FORMAT: &str = "openx-sound-pack";
 pub const PACK_FORMAT_VERSION: u32 = 1;
 
+/// Which execution provider sessions use: a pack sizes its batches per provider.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Provider {
+    #[default]
+    Cpu,
+    /// Needs a build with `--features cuda` and the GPU build of ONNX Runtime.
+    Cuda,
+}
+
+impl Provider {
+    /// The name `--provider` takes and reports carry.
+    pub fn name(self) -> &'static str {
+        match self {
+            Provider::Cpu => "cpu",
+            Provider::Cuda => "cuda",
+        }
+    }
+}
+
+impl std::str::FromStr for Provider {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Provider, String> {
+        match s {
+            "cpu" => Ok(Provider::Cpu),
+            "cuda" => Ok(Provider::Cuda),
+            other => Err(format!(
+                "unknown execution provider {other:?} (cpu or cuda)"
+            )),
+        }
+    }
+}
+
 #[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct PackManifest {
@@ -161,8 +194,7 @@ impl Default for BatchSpec {
 impl BatchSpec {
     /// Windows per run on `provider`: a pure function of pack and provider, both of which
     /// the build identity pins, so the batching of a build never changes between runs.
-    pub fn size(&self, provider: crate::transform::runtime::Provider) -> usize {
-        use crate::transform::runtime::Provider;
+    pub fn size(&self, provider: Provider) -> usize {
         match provider {
             Provider::Cpu => self.cpu.unwrap_or(self.max),
             Provider::Cuda => self.max,
@@ -514,7 +546,6 @@ mod tests {
 
     #[test]
     fn batch_size_follows_the_provider_and_is_checked() {
-        use crate::transform::runtime::Provider;
         let mut m = Pack::load(&repo().join("pipelines/reference"))
             .unwrap()
             .manifest;

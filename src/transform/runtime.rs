@@ -14,6 +14,9 @@ use ort::value::{TensorElementType, ValueType};
 
 use crate::error::{Error, Result};
 use crate::transform::pack::{check_graph_io, ActualTensor, GraphSpec};
+// The provider is part of what a pack describes (its batch sizes); re-exported here, where
+// sessions are opened on it.
+pub use crate::transform::pack::Provider;
 
 /// Environment variable naming the ONNX Runtime shared library.
 pub const DYLIB_ENV: &str = "ORT_DYLIB_PATH";
@@ -21,39 +24,6 @@ pub const DYLIB_ENV: &str = "ORT_DYLIB_PATH";
 /// telemetry completely (no device id, no event store under `~/.cache`). The binary sets it;
 /// a program embedding this crate should set it before starting threads.
 pub const TELEMETRY_ENV: &str = "ORT_DISABLE_TELEMETRY";
-
-/// Which execution provider sessions use.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, Default)]
-#[serde(rename_all = "lowercase")]
-pub enum Provider {
-    #[default]
-    Cpu,
-    /// Needs a build with `--features cuda` and the GPU build of ONNX Runtime.
-    Cuda,
-}
-
-impl Provider {
-    /// The name `--provider` takes and reports carry.
-    pub fn name(self) -> &'static str {
-        match self {
-            Provider::Cpu => "cpu",
-            Provider::Cuda => "cuda",
-        }
-    }
-}
-
-impl std::str::FromStr for Provider {
-    type Err = String;
-    fn from_str(s: &str) -> std::result::Result<Provider, String> {
-        match s {
-            "cpu" => Ok(Provider::Cpu),
-            "cuda" => Ok(Provider::Cuda),
-            other => Err(format!(
-                "unknown execution provider {other:?} (cpu or cuda)"
-            )),
-        }
-    }
-}
 
 /// What the runtime is, for build reports.
 #[derive(Debug, Clone, serde::Serialize)]

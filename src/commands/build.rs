@@ -1,0 +1,190 @@
+//! `openx-sound build`: dry run, plan-only, a worker's share, a whole build, or finalize.
+
+use std::io::Write as _;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use openx_sound::manifest::Manifest;
+use openx_sound::pipeline::build::{self, BuildOptions, BuildOutcome};
+use openx_sound::pipeline::plan::Plan;
+use openx_sound::pipeline::progress::{BuildProgress, Progress};
+use openx_sound::pipeline::{cache, run};
+use openx_sound::transform::pack::Pack;
+use openx_sound::transform::runtime::{self, Provider};
+use openx_sound::Error;
+
+use super::{counted, print_unreadable, unreadable_note};
+
+pub struct Args {
+    pub manifest: PathBuf,
+    pub jobs: Option<usize>,
+    pub dry_run: bool,
+    pub json: bool,
+    pub pack: Option<PathBuf>,
+    pub provider: Provider,
+    pub worker: Option<usize>,
+    pub workers: Option<usize>,
+    pub finalize: bool,
+    pub plan_only: bool,
+    pub quiet: bool,
+}
+
+/// Exit 1 when the build (or its finalize) finished with skipped episodes or unreadable
+/// records; `--plan-only` exits 0 so a cluster's next job still runs.
+pub fn run(a: Args) -> anyhow::Result<ExitCode> {
+    let m = Manifest::load(&a.manifest)?;
+    let jobs = a.jobs.unwrap_or_else(super::default_jobs).max(1);
+    // Loading ONNX Runtime (dlopen, hashing the library) overlaps planning; a failure
+    // here is reported again, with context, when the workers open their sessions.
+    let provider = a.provider;
+    let warm = (!a.dry_run && !a.finalize && !a.plan_only).then(|| {
+        run::in_background(move || {
+            let _ = runtime::environment(provider);
+        })
+    });
+    let bar = Progress::new("planning", None, a.quiet);
+    let planning_started = std::time::Instant::now();
+    // A dry run shows what the sources hold now: always planned from the records.
+    let (p, fresh_key) = if a.dry_run {
+        (
+            openx_sound::pipeline::plan::plan(&m, jobs, || bar.inc())?,
+            None,
+        )
+    } else {
+        cache::plan(&m, jobs, || bar.inc())?
+    };
+    bar.finish();
+    let planning = (planning_started.elapsed().as_secs_f64(), !p.records_hashed);
+    if let Some(w) = warm {
+        let _ = w.join();
+    }
+    if a.dry_run {
+        super::print_json_or_text(&mut std::io::stdout().lock(), a.json, &p, || p.to_text())?;
+        // Records no episode can come from: listed in the plan, exit 1 as for skips.
+        return Ok(super::clean_or_skipped(unreadable(&p).is_empty()));
+    }
+    let pack = super::resolve_pack(a.pack.clone(), &m)?;
+    if !a.finalize {
+        build::claim(&p, &pack, a.provider)?;
+        if let Some(key) = &fresh_key {
+            cache::save(&p, key)
+                .map_err(|e| Error::io(e, "cannot write the plan cache", cache::path(&p.output)))?;
+            // The run goes on reading its units from the planning temp file: the same
+            // lines the cache now holds, checked when they were read back.
+        }
+    }
+    if a.plan_only {
+        return plan_only(&p, fresh_key.is_some());
+    }
+    if a.finalize {
+        return finalize(&p, &pack, jobs, a.quiet);
+    }
+    let share = build::worker_share(a.worker, a.workers, &|k| std::env::var(k).ok())?;
+    let progress = BuildProgress::new(a.quiet);
+    let opts = BuildOptions {
+        jobs,
+        worker: share,
+        provider: a.provider,
+        planning,
+    };
+    let outcome = build::build(&p, pack, &opts, &progress)?;
+    progress.finish();
+    report_outcome(&outcome, share)
+}
+
+/// The source records planning could not read, every dataset's.
+fn unreadable(p: &Plan) -> Vec<&String> {
+    p.datasets.iter().flat_map(|d| &d.skipped).collect()
+}
+
+/// `--plan-only`: the plan is saved (or was already); exit 0, since the build that
+/// finalizes reports unreadable records and exits 1 for them.
+fn plan_only(p: &Plan, saved_now: bool) -> anyhow::Result<ExitCode> {
+    let unreadable = unreadable(p);
+    print_unreadable(&unreadable);
+    writeln!(
+        std::io::stdout().lock(),
+        "{}: plan of {} in {} {} {}{}",
+        p.output.display(),
+        counted(p.unit_count() as u64, "episode"),
+        counted(p.shards.len() as u64, "shard"),
+        if saved_now { "saved to" } else { "already in" },
+        cache::CACHE_FILE,
+        unreadable_note(unreadable.len())
+    )?;
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `--finalize`: verify every worker's shards, write dataset.json and the report.
+fn finalize(p: &Plan, pack: &Pack, jobs: usize, quiet: bool) -> anyhow::Result<ExitCode> {
+    let progress = BuildProgress::new(quiet);
+    let d = build::finalize(p, pack, jobs, &progress)?;
+    progress.finish();
+    openx_sound::report::write(&p.output)?;
+    print_unreadable(&d.unreadable);
+    writeln!(
+        std::io::stdout().lock(),
+        "finalized {}: {} shards, {} episodes, {} skipped{}",
+        p.output.display(),
+        d.shards,
+        d.episodes,
+        d.skipped.len(),
+        unreadable_note(d.unreadable.len())
+    )?;
+    Ok(super::clean_or_skipped(
+        d.skipped.is_empty() && d.unreadable.is_empty(),
+    ))
+}
+
+/// Stderr lines for what was skipped, then the one-line summary on stdout.
+fn report_outcome(o: &BuildOutcome, share: Option<(usize, usize)>) -> anyhow::Result<ExitCode> {
+    if let (Some((me, of)), 0) = (share, o.share_shards) {
+        // Not an error (an array may be sized before the plan is known), but an idle
+        // machine the user is paying for.
+        eprintln!(
+            "worker {me} of {of} has no shards to build: the plan has {} for {of} workers (use at most {} workers, or a smaller pipeline.shard_mb)",
+            counted(o.plan_shards as u64, "shard"),
+            o.plan_shards
+        );
+    }
+    for s in &o.skipped {
+        eprintln!(
+            "skipped episode {} ({}): {}",
+            s.episode_index, s.identity, s.reason
+        );
+    }
+    if !o.skipped_earlier.is_empty() {
+        eprintln!(
+            "{} in the kept shards were skipped by an earlier run (listed in {}; a rerun keeps finished shards as they are)",
+            counted(o.skipped_earlier.len() as u64, "episode"),
+            if o.finalized {
+                "dataset.json"
+            } else {
+                "the shard receipts"
+            }
+        );
+    }
+    print_unreadable(&o.unreadable);
+    writeln!(
+        std::io::stdout().lock(),
+        "{}: {} built, {} kept, {} written, {} skipped{}{}{}",
+        o.output.display(),
+        counted(o.shards_built as u64, "shard"),
+        o.shards_kept,
+        counted(o.episodes_written, "episode"),
+        o.skipped.len(),
+        match o.skipped_earlier.len() {
+            0 => String::new(),
+            n => format!(" ({n} more skipped earlier)"),
+        },
+        unreadable_note(o.unreadable.len()),
+        if o.finalized {
+            ", dataset.json written"
+        } else {
+            " (worker share; run --finalize when all workers are done)"
+        }
+    )?;
+    Ok(super::clean_or_skipped(
+        o.skipped.is_empty() && o.skipped_earlier.is_empty() && o.unreadable.is_empty(),
+    ))
+}

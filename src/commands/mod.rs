@@ -1,0 +1,138 @@
+//! One module per subcommand: each resolves its arguments, calls the library and maps the
+//! outcome to an exit code. The exit-code and printing rules shared by all live here.
+
+mod build;
+mod dump;
+mod inspect;
+mod make_sample;
+mod observe;
+mod plan;
+mod synth;
+mod validate;
+
+use std::process::ExitCode;
+
+use crate::cli::{Cli, Command};
+use openx_sound::manifest::Manifest;
+use openx_sound::transform::pack::Pack;
+
+/// Runs the parsed command line.
+pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    let quiet = cli.quiet;
+    match cli.command {
+        Command::Inspect {
+            path,
+            json,
+            control_hz,
+            max_episodes,
+        } => inspect::run(&path, json, control_hz, max_episodes, quiet),
+        Command::Dump { path, split } => dump::run(&path, &split),
+        Command::Plan { manifest, json } => plan::run(&manifest, json, quiet),
+        Command::Synth {
+            manifest,
+            wav_dir,
+            pack,
+            limit,
+            provider,
+        } => synth::run(&synth::Args {
+            manifest,
+            wav_dir,
+            pack,
+            limit,
+            provider,
+            quiet,
+        }),
+        Command::Build {
+            manifest,
+            jobs,
+            dry_run,
+            json,
+            pack,
+            provider,
+            worker,
+            workers,
+            finalize,
+            plan_only,
+        } => build::run(build::Args {
+            manifest,
+            jobs,
+            dry_run,
+            json,
+            pack,
+            provider,
+            worker,
+            workers,
+            finalize,
+            plan_only,
+            quiet,
+        }),
+        Command::Validate { dir } => validate::run(&dir),
+        Command::Observe { dir, queries } => observe::run(&dir, &queries),
+        Command::MakeSample {
+            out,
+            episodes,
+            side,
+        } => make_sample::run(&out, episodes, side),
+    }
+}
+
+/// Exit 0 when the work was clean, 1 when it finished but something was skipped (each
+/// reported), as every command that reads many records does. Errors are exit 2 (main).
+fn clean_or_skipped(clean: bool) -> ExitCode {
+    if clean {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    }
+}
+
+/// Threads when `--jobs` is not given: every core.
+fn default_jobs() -> usize {
+    std::thread::available_parallelism().map_or(1, usize::from)
+}
+
+/// The model pack a command uses: `--pack`, else the manifest's `pipeline.pack`, else the
+/// embedded reference pack.
+fn resolve_pack(flag: Option<std::path::PathBuf>, m: &Manifest) -> anyhow::Result<Pack> {
+    Ok(match flag.or(m.pack.clone()) {
+        Some(dir) => Pack::load(&dir)?,
+        None => Pack::embedded()?,
+    })
+}
+
+/// Writes `value` as pretty JSON (`--json`) or its human-readable text.
+fn print_json_or_text<T: serde::Serialize>(
+    out: &mut impl std::io::Write,
+    json: bool,
+    value: &T,
+    text: impl FnOnce() -> String,
+) -> anyhow::Result<()> {
+    if json {
+        serde_json::to_writer_pretty(&mut *out, value)?;
+        writeln!(out)?;
+    } else {
+        write!(out, "{}", text())?;
+    }
+    Ok(())
+}
+
+/// Source records planning could not read, one line each on stderr.
+fn print_unreadable<S: AsRef<str>>(lines: &[S]) {
+    for l in lines {
+        eprintln!("skipped while planning: {}", l.as_ref());
+    }
+}
+
+/// ", N unreadable while planning" for a summary line, or nothing. N counts the lines:
+/// a record each, or a shard file's problem (missing, truncated, short of records).
+fn unreadable_note(n: usize) -> String {
+    match n {
+        0 => String::new(),
+        n => format!(", {n} unreadable while planning"),
+    }
+}
+
+/// "1 shard", "7 shards".
+fn counted(n: u64, what: &str) -> String {
+    format!("{n} {what}{}", if n == 1 { "" } else { "s" })
+}

@@ -1,0 +1,236 @@
+//! `openx-sound build`, in four phases a reader can follow top to bottom in [`build`]:
+//!
+//! 1. **claim** ([`claim`]): the output records what it is a build of (`build.json`: plan
+//!    hash, manifest and pack hashes, provider and runtime). A rerun with anything different
+//!    is refused, never mixed.
+//! 2. **survey** ([`survey`]): a shard is finished when its receipt exists and both files
+//!    match the receipt's sha256; finished shards are kept, partial files removed, and
+//!    anything else is rebuilt from scratch.
+//! 3. **run** ([`write`]): tasks of one batch each (consecutive episodes of one shard, at most
+//!    the pack's batch size), a pure function of the plan, so output bytes do not depend on
+//!    `--jobs`; one ordered writer seals each shard with its receipt. Files appear under
+//!    their final names only when complete, so a kill at any point leaves a resumable state.
+//! 4. **finalize** ([`finalize`]): every receipt checked, then dataset.json and the report.
+//!
+//! `--worker I --workers N` builds only shards with `ordinal % N == I` ([`share`]) and skips
+//! finalize, so N workers + `--finalize` equal one process.
+
+mod claim;
+mod finalize;
+mod share;
+mod survey;
+mod write;
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use crate::error::{Error, Result};
+use crate::pipeline::plan::{Plan, ShardPlan, WorkUnit};
+use crate::report::RunFigures;
+use crate::sink::dataset::{self, SkippedEntry};
+use crate::transform::pack::{Pack, Provider};
+use crate::transform::synth::StageTimes;
+
+pub use claim::{claim, identity, OUTPUT_REVISION};
+pub use finalize::{finalize, Finalized};
+pub use share::worker_share;
+
+#[derive(Debug, Clone)]
+pub struct BuildOptions {
+    pub jobs: usize,
+    /// `(worker, workers)`: build only this worker's share and do not finalize.
+    pub worker: Option<(usize, usize)>,
+    pub provider: Provider,
+    /// How the plan was made, for the run's figures: wall seconds, and whether it was read
+    /// from the plan cache instead of the records.
+    pub planning: (f64, bool),
+}
+
+/// Per-stage wall time summed over workers, plus counts, for the report.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct BuildTimes {
+    pub read_decode_s: f64,
+    pub frame_prep_s: f64,
+    pub synth: StageTimesSum,
+    pub write_s: f64,
+    pub wall_s: f64,
+}
+
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct StageTimesSum {
+    pub inputs_s: f64,
+    pub model_s: f64,
+    pub assemble_s: f64,
+    pub align_s: f64,
+    pub sync_s: f64,
+}
+
+impl StageTimesSum {
+    fn add(&mut self, t: &StageTimes) {
+        self.inputs_s += t.inputs_s;
+        self.model_s += t.model_s;
+        self.assemble_s += t.assemble_s;
+        self.align_s += t.align_s;
+        self.sync_s += t.sync_s;
+    }
+}
+
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct BuildOutcome {
+    pub output: PathBuf,
+    pub shards_built: usize,
+    pub shards_kept: usize,
+    pub episodes_written: u64,
+    /// Episodes this run skipped.
+    pub skipped: Vec<SkippedEntry>,
+    /// Episodes an earlier run skipped in the shards this run kept: still missing from the
+    /// dataset, so a rerun of a build with skips is not clean either.
+    pub skipped_earlier: Vec<SkippedEntry>,
+    /// Source records planning could not read (when this run finalized; a worker leaves
+    /// them to finalize, which reports them once for the whole build).
+    pub unreadable: Vec<String>,
+    pub finalized: bool,
+    /// Shards in this process's share, and in the whole plan: a worker of more workers than
+    /// shards has none.
+    pub share_shards: usize,
+    pub plan_shards: usize,
+    pub times: BuildTimes,
+}
+
+/// An amount of build work, counted three ways (as planned, so it sums to the plan's figures).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Work {
+    pub episodes: u64,
+    pub steps: u64,
+    /// Audio samples at 16 kHz.
+    pub samples: u64,
+}
+
+impl Work {
+    pub fn of_units<'a>(units: impl IntoIterator<Item = &'a WorkUnit>) -> Work {
+        units.into_iter().fold(Work::default(), |w, u| Work {
+            episodes: w.episodes + 1,
+            steps: w.steps + u.num_steps,
+            samples: w.samples + u.num_samples,
+        })
+    }
+}
+
+/// Progress callbacks.
+pub trait Progress: Sync {
+    /// Once, before any `done`: this process's share of the plan, and the part of it that
+    /// finished shards (kept on resume) already hold.
+    fn begin(&self, _share: Work, _kept: Work) {}
+    /// One episode is done, written or skipped.
+    fn done(&self, _work: Work) {}
+    /// Finished shards are about to be checked against their receipts (hashing every file).
+    fn checking(&self, _shards: usize) {}
+    /// One shard is checked, whatever the outcome.
+    fn checked(&self) {}
+}
+
+impl Progress for () {}
+
+/// Builds this process's share of the plan's shards; finalizes unless it is one of several
+/// workers.
+pub fn build(
+    plan: &Plan,
+    pack: Pack,
+    opts: &BuildOptions,
+    progress: &dyn Progress,
+) -> Result<BuildOutcome> {
+    let started = Instant::now();
+    let out = plan.output.clone();
+    // 1. Claim: the tree holds this build, or is refused.
+    let id = identity(plan, &pack, opts.provider)?;
+    claim::claim_output(&out, &id)?;
+    let (me, of) = opts.worker.unwrap_or((0, 1));
+    share::check_share(Some((me, of)))?;
+    let mine: Vec<&ShardPlan> = plan
+        .shards
+        .iter()
+        .filter(|s| s.ordinal % of == me)
+        .collect();
+    // 2. Survey: what earlier runs finished.
+    let found = survey::survey(plan, &id.plan_hash, &mine, opts.jobs, progress)?;
+    progress.begin(
+        survey::work_of(plan, &mine),
+        survey::work_of(plan, &found.kept),
+    );
+    // 3. Run: the rest, through the ordered writer.
+    let ran = write::run_shards(plan, &pack, opts, &found.todo, &id.plan_hash, me, progress)?;
+    let mut times = ran.times.clone();
+    times.wall_s = started.elapsed().as_secs_f64();
+    if !found.todo.is_empty() {
+        let figures = run_figures(plan, opts, &found.todo, &ran, &times, (me, of));
+        std::fs::create_dir_all(out.join("reports"))
+            .map_err(|e| Error::io(e, "cannot create the reports folder", &out))?;
+        dataset::write_json(&out.join(crate::report::run_figures_path(me)), &figures)?;
+    }
+    // 4. Finalize, unless other workers share the tree.
+    let finalized = opts.worker.is_none_or(|(_, n)| n == 1);
+    let mut unreadable = Vec::new();
+    if finalized {
+        // Every shard was hashed by this process, kept ones on resume and new ones while
+        // written: reading them all again would be a serial pass over the whole output.
+        unreadable = finalize::finalize_verified(plan, &pack, true, opts.jobs, &())?.unreadable;
+        crate::report::write(&out)?;
+    }
+    Ok(BuildOutcome {
+        unreadable,
+        share_shards: mine.len(),
+        plan_shards: plan.shards.len(),
+        output: out,
+        shards_built: found.todo.len(),
+        shards_kept: found.kept.len(),
+        episodes_written: ran.written,
+        skipped: ran.skipped,
+        skipped_earlier: found.skipped_earlier,
+        finalized,
+        times,
+    })
+}
+
+/// This run's figures for `reports/`: work done, stage times, CPU, memory and runtime.
+fn run_figures(
+    plan: &Plan,
+    opts: &BuildOptions,
+    built: &[&ShardPlan],
+    ran: &write::Ran,
+    times: &BuildTimes,
+    (me, of): (usize, usize),
+) -> RunFigures {
+    let (steps, audio_seconds) = write::built_totals(&plan.output, plan, built);
+    let runtime = crate::transform::runtime::environment(opts.provider)
+        .map(|(_, r)| r.clone())
+        .ok();
+    let cpu = crate::measure::process_cpu_s();
+    RunFigures {
+        worker: me,
+        workers: of,
+        jobs: ran.jobs,
+        episodes: ran.written,
+        steps,
+        audio_seconds,
+        wall_s: times.wall_s,
+        read_decode_s: times.read_decode_s,
+        frame_prep_s: times.frame_prep_s,
+        inputs_s: times.synth.inputs_s,
+        model_s: times.synth.model_s,
+        assemble_s: times.synth.assemble_s,
+        align_s: times.synth.align_s,
+        sync_check_s: times.synth.sync_s,
+        write_s: times.write_s,
+        user_s: cpu.0,
+        sys_s: cpu.1,
+        planning_s: opts.planning.0,
+        plan_from_cache: opts.planning.1,
+        peak_rss_mb: crate::measure::peak_rss_mb(),
+        provider: format!("{:?}", opts.provider).to_lowercase(),
+        runtime_library: runtime
+            .as_ref()
+            .map(|r| r.library.display().to_string())
+            .unwrap_or_default(),
+        runtime_sha256: runtime.map(|r| r.library_sha256).unwrap_or_default(),
+    }
+}

@@ -1,0 +1,226 @@
+//! ARCHITECTURE.md stays true: it names every module and only modules that exist, and the
+//! import rules it states (no circles between files, the stage layering) hold in the source.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::Path;
+
+use crate::util;
+
+/// Every `.rs` file under `src/`, relative to the repo (`src/pipeline/plan.rs`).
+fn source_files() -> BTreeSet<String> {
+    fn walk(dir: &Path, root: &Path, out: &mut BTreeSet<String>) {
+        for e in std::fs::read_dir(dir).unwrap().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                walk(&p, root, out);
+            } else if p.extension().is_some_and(|x| x == "rs") {
+                out.insert(p.strip_prefix(root).unwrap().to_string_lossy().into_owned());
+            }
+        }
+    }
+    let mut out = BTreeSet::new();
+    walk(&util::repo().join("src"), &util::repo(), &mut out);
+    out
+}
+
+/// Backticked `src/...` paths in a text.
+fn named_paths(text: &str) -> BTreeSet<String> {
+    text.split('`')
+        .skip(1)
+        .step_by(2)
+        .filter(|s| s.starts_with("src/") && s.ends_with(".rs"))
+        .map(str::to_string)
+        .collect()
+}
+
+#[test]
+fn architecture_names_every_module_and_only_real_ones() {
+    let text = std::fs::read_to_string(util::repo().join("ARCHITECTURE.md")).unwrap();
+    let named = named_paths(&text);
+    let files = source_files();
+    let missing: Vec<_> = named.difference(&files).collect();
+    let unnamed: Vec<_> = files.difference(&named).collect();
+    assert!(
+        missing.is_empty(),
+        "ARCHITECTURE.md names modules that do not exist: {missing:?}"
+    );
+    assert!(
+        unnamed.is_empty(),
+        "modules ARCHITECTURE.md does not name: {unnamed:?}"
+    );
+}
+
+/// The library module a file is (`pipeline::build` for `src/pipeline/build/mod.rs`), or
+/// None for the binary's files.
+fn module_of(file: &str) -> Option<String> {
+    let rel = file.strip_prefix("src/")?.strip_suffix(".rs")?;
+    if rel == "main" || rel == "cli" || rel.starts_with("commands") {
+        return None;
+    }
+    if rel == "lib" {
+        return Some(String::new());
+    }
+    Some(rel.strip_suffix("/mod").unwrap_or(rel).replace('/', "::"))
+}
+
+/// Library files each library file imports (`crate::a::b`, `super::x`), by module path.
+fn import_graph() -> BTreeMap<String, BTreeSet<String>> {
+    let files = source_files();
+    let modules: BTreeSet<String> = files.iter().filter_map(|f| module_of(f)).collect();
+    // The longest module that is a prefix of `path` (a path may end in an item).
+    let resolve = |path: &[String]| -> Option<String> {
+        (1..=path.len())
+            .rev()
+            .map(|k| path[..k].join("::"))
+            .find(|m| modules.contains(m))
+    };
+    let mut graph = BTreeMap::new();
+    for f in &files {
+        let Some(me) = module_of(f) else { continue };
+        let text = std::fs::read_to_string(util::repo().join(f)).unwrap();
+        // Comments name modules too; only code counts.
+        let code: String = text
+            .lines()
+            .map(|l| l.split("//").next().unwrap_or(""))
+            .collect::<Vec<_>>()
+            .join("\n");
+        let is_dir_mod = f.ends_with("/mod.rs") || f == "src/lib.rs";
+        // `super` is the module above this one, whether this file is a mod.rs or not.
+        let mut above: Vec<String> = me.split("::").map(str::to_string).collect();
+        above.pop();
+        let mut deps = BTreeSet::new();
+        for (anchor, base) in [("crate::", Vec::new()), ("super::", above.clone())] {
+            for (i, _) in code.match_indices(anchor) {
+                // Skip `crate::` inside a longer word (e.g. `openx_sound_crate::`).
+                if code[..i].ends_with(|c: char| c.is_alphanumeric() || c == '_') {
+                    continue;
+                }
+                let rest = &code[i + anchor.len()..];
+                let mut path = base.clone();
+                let mut tail = rest;
+                loop {
+                    let ident: String = tail
+                        .chars()
+                        .take_while(|c| c.is_alphanumeric() || *c == '_')
+                        .collect();
+                    if ident.is_empty() {
+                        break;
+                    }
+                    path.push(ident.clone());
+                    tail = &tail[ident.len()..];
+                    match tail.strip_prefix("::") {
+                        Some(t) => tail = t,
+                        None => break,
+                    }
+                }
+                // `a::{b, c::d}`: each first segment of the group.
+                let mut targets = vec![path.clone()];
+                if let Some(group) = tail.strip_prefix('{') {
+                    let group = group.split('}').next().unwrap_or("");
+                    for item in group.split(',') {
+                        let first: String = item
+                            .trim()
+                            .chars()
+                            .take_while(|c| c.is_alphanumeric() || *c == '_')
+                            .collect();
+                        if !first.is_empty() && first != "self" {
+                            let mut p = path.clone();
+                            p.push(first);
+                            targets.push(p);
+                        }
+                    }
+                }
+                for t in targets {
+                    if let Some(m) = resolve(&t) {
+                        if m != me && !m.is_empty() {
+                            deps.insert(m);
+                        }
+                    }
+                }
+            }
+        }
+        // A folder's mod.rs using its own children is composition, not an import.
+        if is_dir_mod {
+            deps.retain(|d| {
+                let child = if me.is_empty() {
+                    !d.contains("::")
+                } else {
+                    d.strip_prefix(&format!("{me}::"))
+                        .is_some_and(|rest| !rest.contains("::"))
+                };
+                !child
+            });
+        }
+        graph.insert(me, deps);
+    }
+    graph
+}
+
+#[test]
+fn no_import_circles_between_files() {
+    let graph = import_graph();
+    // The graph must see the imports it checks, or this test proves nothing.
+    assert!(graph["transform::runtime"].contains("transform::pack"));
+    assert!(graph["pipeline::build::finalize"].contains("pipeline::build::claim"));
+    fn visit(
+        m: &str,
+        graph: &BTreeMap<String, BTreeSet<String>>,
+        stack: &mut Vec<String>,
+        done: &mut BTreeSet<String>,
+    ) -> Option<Vec<String>> {
+        if let Some(i) = stack.iter().position(|s| s == m) {
+            let mut cycle = stack[i..].to_vec();
+            cycle.push(m.to_string());
+            return Some(cycle);
+        }
+        if done.contains(m) {
+            return None;
+        }
+        stack.push(m.to_string());
+        for d in graph.get(m).into_iter().flatten() {
+            if let Some(c) = visit(d, graph, stack, done) {
+                return Some(c);
+            }
+        }
+        stack.pop();
+        done.insert(m.to_string());
+        None
+    }
+    let mut done = BTreeSet::new();
+    for m in graph.keys() {
+        if let Some(cycle) = visit(m, &graph, &mut Vec::new(), &mut done) {
+            panic!("import circle: {}", cycle.join(" -> "));
+        }
+    }
+}
+
+#[test]
+fn stages_import_only_downward() {
+    let graph = import_graph();
+    let rules: [(&str, &[&str]); 4] = [
+        (
+            "source",
+            &["transform", "sink", "pipeline", "loader", "report"],
+        ),
+        ("transform", &["sink", "pipeline", "loader", "report"]),
+        ("loader", &["pipeline", "transform", "source", "report"]),
+        (
+            "time",
+            &["source", "transform", "sink", "pipeline", "loader"],
+        ),
+    ];
+    let mut broken = Vec::new();
+    for (m, deps) in &graph {
+        for (layer, forbidden) in &rules {
+            if m == layer || m.starts_with(&format!("{layer}::")) {
+                for d in deps {
+                    let top = d.split("::").next().unwrap_or("");
+                    if forbidden.contains(&top) {
+                        broken.push(format!("{m} imports {d}"));
+                    }
+                }
+            }
+        }
+    }
+    assert!(broken.is_empty(), "layering broken: {broken:?}");
+}
