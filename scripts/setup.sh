@@ -7,6 +7,13 @@ repo=$(cd "$(dirname "$0")/.." && pwd)
 need_apt=()
 command -v pkg-config >/dev/null || need_apt+=(pkg-config)
 command -v cc >/dev/null || need_apt+=(build-essential)
+# ffmpeg-next (audit previews) links Debian's FFmpeg 5.1 and runs bindgen, which needs libclang.
+pkg-config --exists libavcodec libavformat libavutil libswscale 2>/dev/null ||
+  need_apt+=(libavcodec-dev libavformat-dev libavutil-dev libswscale-dev)
+ls /usr/lib/llvm-*/lib/libclang*.so* >/dev/null 2>&1 || need_apt+=(clang libclang-dev)
+# Tests: ffprobe checks every preview; headless Chromium plays the annotator pages.
+command -v ffprobe >/dev/null || need_apt+=(ffmpeg)
+command -v chromium >/dev/null || need_apt+=(chromium)
 if [ ${#need_apt[@]} -gt 0 ]; then
   export DEBIAN_FRONTEND=noninteractive
   apt-get update -qq

@@ -123,4 +123,82 @@ pub enum Command {
         #[arg(long, default_value_t = 128, requires = "episodes")]
         side: u32,
     },
+    /// The audit (spec §4): a seeded sample of a built dataset with a playable preview and a
+    /// picture per episode, hidden controls, one sheet and page per annotator, a Label Studio
+    /// project and the key. `audit score` scores the filled sheets.
+    Audit(AuditArgs),
+    /// Measure the automatic sync check as a detector: each built track as it is, shifted by
+    /// known offsets, swapped, and against negative controls.
+    SyncCheck {
+        /// A built dataset (the folder with dataset.json).
+        #[arg(long)]
+        dataset: PathBuf,
+        /// Injected offsets in ms, FROM..TO:STEP.
+        #[arg(long, default_value = "-1000..1000:50")]
+        shifts: String,
+        /// Check knocks placed at the impact steps of this events.json instead of the built
+        /// tracks (audio the reference model did not make).
+        #[arg(long)]
+        impulses: Option<PathBuf>,
+        /// With --impulses: move each knock by up to this many ms either way (seeded).
+        #[arg(long, default_value_t = 0.0, requires = "impulses")]
+        jitter_ms: f64,
+        #[arg(long, short)]
+        jobs: Option<usize>,
+        /// The whole report, per episode too, as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Debug, clap::Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+pub struct AuditArgs {
+    #[command(subcommand)]
+    pub command: Option<AuditCommand>,
+    /// A built dataset (the folder with dataset.json).
+    #[arg(long, required = true)]
+    pub dataset: Option<PathBuf>,
+    /// Episodes to audit (all of them when the dataset has fewer).
+    #[arg(long, default_value_t = 500)]
+    pub sample: usize,
+    /// The audit folder: new, empty, or an earlier run of the same audit (kept previews).
+    #[arg(long, required = true)]
+    pub out: Option<PathBuf>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[arg(long, default_value_t = 2)]
+    pub annotators: usize,
+    /// Hidden controls (shifted or swapped tracks) [default: about 5% of the sample].
+    #[arg(long)]
+    pub controls: Option<usize>,
+    /// At most this many episodes from one source dataset.
+    #[arg(long)]
+    pub per_dataset: Option<usize>,
+    /// Also audit every episode the sync check flagged (kept out of the headline figure).
+    #[arg(long)]
+    pub include_flagged: bool,
+    /// Prefix of the video URLs in label-studio/tasks.json.
+    #[arg(long, default_value = "/data/local-files/?d=media/")]
+    pub media_url: String,
+    #[arg(long, short)]
+    pub jobs: Option<usize>,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum AuditCommand {
+    /// Score filled sheets (CSV, or Label Studio JSON exports) against the audit's key.
+    Score {
+        /// The audit's key.json.
+        #[arg(long)]
+        key: PathBuf,
+        /// Filled sheets: annotator CSVs and/or Label Studio JSON exports.
+        #[arg(required = true)]
+        sheets: Vec<PathBuf>,
+        #[arg(long)]
+        json: bool,
+        /// Where to write the HTML page [default: score.html beside the key].
+        #[arg(long)]
+        html: Option<PathBuf>,
+    },
 }

@@ -15,5 +15,8 @@ mod cli;
 mod synth;
 // The build: shards, determinism across --jobs, resume after kills, workers, validate.
 mod build;
+// The audit: sample, previews (ffprobe), sheets, Label Studio, scoring, the page in Chromium.
+mod audit;
+mod audit_page;
 // The house: ARCHITECTURE.md names every module, no import circles, stages import downward.
 mod docs;

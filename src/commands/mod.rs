@@ -1,12 +1,14 @@
 //! One module per subcommand: each resolves its arguments, calls the library and maps the
 //! outcome to an exit code. The exit-code and printing rules shared by all live here.
 
+mod audit;
 mod build;
 mod dump;
 mod inspect;
 mod make_sample;
 mod observe;
 mod plan;
+mod sync_check;
 mod synth;
 mod validate;
 
@@ -73,6 +75,23 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             episodes,
             side,
         } => make_sample::run(&out, episodes, side),
+        Command::Audit(args) => audit::run(args, quiet),
+        Command::SyncCheck {
+            dataset,
+            shifts,
+            impulses,
+            jitter_ms,
+            jobs,
+            json,
+        } => sync_check::run(sync_check::Args {
+            dataset,
+            shifts,
+            impulses,
+            jitter_ms,
+            jobs,
+            json,
+            quiet,
+        }),
     }
 }
 

@@ -56,6 +56,15 @@ impl AtomicFile {
         })
     }
 
+    /// The temp file's path, for a writer that opens files by name (FFmpeg's muxer, whose
+    /// `+faststart` pass reads its own output back): it writes there, then [`commit`]
+    /// fsyncs and renames it as for bytes written through this handle.
+    ///
+    /// [`commit`]: AtomicFile::commit
+    pub fn temp_path(&self) -> &Path {
+        &self.tmp
+    }
+
     pub fn writer(&mut self) -> &mut BufWriter<File> {
         // Only `commit` takes the writer, and it consumes `self`.
         self.writer.as_mut().expect("writer present until commit")

@@ -1,0 +1,471 @@
+//! `sync-check`: the automatic sync check measured as a detector. Each built episode's
+//! track is checked as it is, shifted by known offsets, swapped with another episode's, and
+//! against negative controls (silence, steady noise, a static scene); the report gives per
+//! source dataset and control rate the detection rate per |shift|, the false alarms at 0, the
+//! slope of estimated against true offset, and the inconclusive share.
+//!
+//! `--impulses EVENTS_JSON` replaces each track with one the reference model did not make:
+//! decaying knocks of another timbre at the impact steps `events.json` records, on a noise
+//! bed, optionally jittered; the check is then shown to work on audio it was not co-designed
+//! with.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use rand::{Rng as _, SeedableRng as _};
+use serde::Serialize;
+
+use crate::audit::sample::{control_track, Control};
+use crate::audit::visual;
+use crate::error::{Error, Result};
+use crate::loader::Dataset;
+use crate::time::{Rate, SAMPLE_RATE};
+use crate::transform::pack::Pack;
+use crate::transform::synccheck::{self, SyncCheck, Verdict, TOLERANCE_MS};
+
+/// Where the tracks come from.
+#[derive(Debug, Clone)]
+pub enum Tracks {
+    /// The built tracks.
+    Built,
+    /// Knocks at the impact steps of an events.json, jittered by up to `jitter_ms` either way.
+    Impulses {
+        events: std::path::PathBuf,
+        jitter_ms: f64,
+    },
+}
+
+#[derive(Debug, Clone)]
+pub struct DetectorOptions {
+    pub dataset: std::path::PathBuf,
+    /// Injected offsets, ms (0 is always checked).
+    pub shifts: Vec<i64>,
+    pub tracks: Tracks,
+    pub jobs: usize,
+}
+
+/// Parses `-1000..1000:50` into the offsets it names.
+pub fn parse_shifts(s: &str) -> std::result::Result<Vec<i64>, String> {
+    let err = || format!("{s:?} is not FROM..TO:STEP in ms (e.g. -1000..1000:50)");
+    let (range, step) = s.split_once(':').ok_or_else(err)?;
+    let (a, b) = range.split_once("..").ok_or_else(err)?;
+    let (a, b, step): (i64, i64, i64) = (
+        a.trim().parse().map_err(|_| err())?,
+        b.trim().parse().map_err(|_| err())?,
+        step.trim().parse().map_err(|_| err())?,
+    );
+    if step <= 0 || a > b || (b - a) / step > 10_000 {
+        return Err(err());
+    }
+    Ok((0..=(b - a) / step).map(|i| a + i * step).collect())
+}
+
+/// One episode's checks.
+#[derive(Debug, Clone, Serialize)]
+pub struct EpisodeChecks {
+    pub episode_index: u64,
+    pub dataset: String,
+    pub control_hz: String,
+    /// One control period, ms.
+    pub resolution_ms: f64,
+    /// At this rate a 100 ms tolerance is below one frame: shifts under a frame cannot be
+    /// told apart from alignment, and the episode's verdicts say so instead of guessing.
+    pub resolution_limited: bool,
+    /// (injected ms, check) for 0 and every shift.
+    pub shifted: Vec<(i64, SyncCheck)>,
+    pub swapped: Option<SyncCheck>,
+    pub silence: SyncCheck,
+    pub noise: SyncCheck,
+    pub static_scene: SyncCheck,
+}
+
+/// The figures of one group of episodes (a source dataset and control rate, or all).
+#[derive(Debug, Clone, Serialize)]
+pub struct GroupFigures {
+    pub dataset: String,
+    pub control_hz: String,
+    pub episodes: usize,
+    pub resolution_limited: usize,
+    /// Per |shift| (ms): checks, conclusive, flagged out of sync.
+    pub by_shift: Vec<ShiftFigures>,
+    /// Out-of-sync verdicts at 0 over conclusive checks at 0.
+    pub false_alarm_rate: Option<f64>,
+    /// Least-squares slope and intercept of estimated vs true offset (conclusive, |shift| <= 1 s).
+    pub slope: Option<f64>,
+    pub intercept_ms: Option<f64>,
+    pub inconclusive_share: Option<f64>,
+    /// Negative controls called in sync (each must be 0).
+    pub swapped_in_sync: usize,
+    pub silence_in_sync: usize,
+    pub noise_in_sync: usize,
+    pub static_in_sync: usize,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ShiftFigures {
+    pub abs_shift_ms: i64,
+    pub checks: usize,
+    pub conclusive: usize,
+    pub flagged: usize,
+    pub detection_rate: Option<f64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct DetectorReport {
+    pub tracks: String,
+    pub tolerance_ms: f64,
+    pub groups: Vec<GroupFigures>,
+    pub all: GroupFigures,
+    pub episodes: Vec<EpisodeChecks>,
+}
+
+/// Knock events (`impact`, `bounce_impact`) per episode identity, in steps.
+fn read_events(path: &Path) -> Result<BTreeMap<String, Vec<u64>>> {
+    let v: serde_json::Value = crate::sink::dataset::read_json(path)?;
+    let mut out = BTreeMap::new();
+    for e in v["episodes"].as_array().into_iter().flatten() {
+        let Some(id) = e["identity"].as_str() else {
+            continue;
+        };
+        let steps = e["events"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .filter(|x| matches!(x["type"].as_str(), Some("impact" | "bounce_impact")))
+            .filter_map(|x| x["step"].as_u64())
+            .collect();
+        out.insert(id.to_string(), steps);
+    }
+    if out.is_empty() {
+        return Err(Error::Invalid(format!(
+            "{}: no episodes with events",
+            path.display()
+        )));
+    }
+    Ok(out)
+}
+
+/// A track of knocks: a decaying 1.8 kHz tone with a click, 25 ms decay, at each event
+/// (frame k at k / f_c), on white noise 40 dB down. Seeded by the episode.
+pub fn impulse_track(
+    len: usize,
+    steps: &[u64],
+    control: Rate,
+    jitter_ms: f64,
+    seed: u64,
+) -> Vec<f32> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let fs = f64::from(SAMPLE_RATE);
+    let mut out: Vec<f32> = (0..len)
+        .map(|_| 0.01 * (rng.random::<f32>() * 2.0 - 1.0))
+        .collect();
+    for &k in steps {
+        let jitter = if jitter_ms > 0.0 {
+            rng.random_range(-jitter_ms..=jitter_ms)
+        } else {
+            0.0
+        };
+        let t = k as f64 / control.as_f64() + jitter / 1000.0;
+        let start = (t * fs).round().max(0.0) as usize;
+        for i in 0..(0.2 * fs) as usize {
+            let Some(x) = out.get_mut(start + i) else {
+                break;
+            };
+            let s = i as f64 / fs;
+            let env = (-s / 0.025).exp();
+            let click = if i < 16 { 0.5 } else { 0.0 };
+            *x +=
+                (0.6 * env * (2.0 * std::f64::consts::PI * 1800.0 * s).sin() + click * env) as f32;
+        }
+    }
+    out
+}
+
+/// An episode ready to check: its index, motion, track, control rate and dataset.
+type Loaded = (u64, (Vec<f32>, Vec<f32>, Rate, String));
+
+/// Checks every episode of the dataset.
+pub fn run(o: &DetectorOptions, on_episode: &(dyn Fn() + Sync)) -> Result<DetectorReport> {
+    let ds = Dataset::open(&o.dataset)?;
+    let pack = Pack::embedded()?;
+    let spec = pack
+        .manifest
+        .video
+        .first()
+        .ok_or_else(|| Error::Invalid("the reference pack has no video input".into()))?;
+    let events = match &o.tracks {
+        Tracks::Impulses { events, .. } => Some(read_events(events)?),
+        Tracks::Built => None,
+    };
+    let entries = ds.episodes().to_vec();
+    let results = crate::pipeline::run::Pool::new(o.jobs).map(&entries, |e| {
+        let r = (|| -> std::result::Result<(Vec<f32>, Vec<f32>, Rate, String), String> {
+            let ep = ds.episode(e.episode_index).map_err(|x| x.to_string())?;
+            let camera = ds
+                .manifest
+                .datasets
+                .iter()
+                .find(|d| d.name == e.dataset)
+                .map(|d| d.camera.clone())
+                .ok_or("dataset not in dataset.json")?;
+            let frames = visual::decode_frames(&ep, &camera)?;
+            let motion = visual::motion(&frames, spec)?;
+            let track = match (&o.tracks, &events) {
+                (Tracks::Impulses { jitter_ms, .. }, Some(ev)) => {
+                    let steps = ev
+                        .get(&e.identity)
+                        .ok_or_else(|| format!("{} is not in the events file", e.identity))?;
+                    impulse_track(
+                        ep.audio.len(),
+                        steps,
+                        ep.control,
+                        *jitter_ms,
+                        e.episode_index,
+                    )
+                }
+                _ => ep.audio,
+            };
+            Ok((motion, track, ep.control, e.dataset.clone()))
+        })();
+        on_episode();
+        r.map_err(|m| format!("episode {} ({}): {m}", e.episode_index, e.identity))
+    });
+    let loaded: Vec<Loaded> = entries
+        .iter()
+        .zip(results)
+        .map(|(e, r)| r.map(|x| (e.episode_index, x)))
+        .collect::<std::result::Result<_, String>>()
+        .map_err(Error::Invalid)?;
+    let episodes: Vec<EpisodeChecks> = crate::pipeline::run::Pool::new(o.jobs)
+        .map(&loaded, |(i, _)| checks_of(&loaded, *i, &o.shifts));
+    let mut groups: BTreeMap<(String, String), Vec<&EpisodeChecks>> = BTreeMap::new();
+    for e in &episodes {
+        groups
+            .entry((e.dataset.clone(), e.control_hz.clone()))
+            .or_default()
+            .push(e);
+    }
+    let all: Vec<&EpisodeChecks> = episodes.iter().collect();
+    Ok(DetectorReport {
+        tracks: match &o.tracks {
+            Tracks::Built => "built".into(),
+            Tracks::Impulses { jitter_ms, .. } => format!("impulses (jitter up to {jitter_ms} ms)"),
+        },
+        tolerance_ms: TOLERANCE_MS,
+        groups: groups
+            .iter()
+            .map(|((d, hz), eps)| figures(d, hz, eps))
+            .collect(),
+        all: figures("all", "all", &all),
+        episodes,
+    })
+}
+
+/// The checks of episode `index` of `loaded` (motion, track, rate, dataset).
+fn checks_of(loaded: &[Loaded], index: u64, shifts: &[i64]) -> EpisodeChecks {
+    let pos = loaded.iter().position(|(i, _)| *i == index).unwrap_or(0);
+    let (_, (motion, track, control, dataset)) = &loaded[pos];
+    let mut offsets: Vec<i64> = std::iter::once(0).chain(shifts.iter().copied()).collect();
+    offsets.sort_unstable();
+    offsets.dedup();
+    let shifted = offsets
+        .iter()
+        .map(|&d| {
+            let t = control_track(track, None, &Control::Shift { shift_ms: d });
+            (d, synccheck::check(motion, *control, &t))
+        })
+        .collect();
+    // The next episode's track (the first one's for the last): a different scene's sound.
+    let swapped = (loaded.len() > 1).then(|| {
+        let (_, (_, other, _, _)) = &loaded[(pos + 1) % loaded.len()];
+        let t = control_track(track, Some(other), &Control::Swap { donor_episode: 0 });
+        synccheck::check(motion, *control, &t)
+    });
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(index ^ 0x5eed);
+    let noise: Vec<f32> = (0..track.len())
+        .map(|_| 0.05 * (rng.random::<f32>() * 2.0 - 1.0))
+        .collect();
+    let resolution_ms = 1000.0 / control.as_f64();
+    EpisodeChecks {
+        episode_index: index,
+        dataset: dataset.clone(),
+        control_hz: control.to_string(),
+        resolution_ms,
+        resolution_limited: resolution_ms > 2.0 * TOLERANCE_MS,
+        shifted,
+        swapped,
+        silence: synccheck::check(motion, *control, &vec![0.0; track.len()]),
+        noise: synccheck::check(motion, *control, &noise),
+        static_scene: synccheck::check(&vec![0.0; motion.len()], *control, track),
+    }
+}
+
+fn figures(dataset: &str, hz: &str, eps: &[&EpisodeChecks]) -> GroupFigures {
+    let mut by: BTreeMap<i64, (usize, usize, usize)> = BTreeMap::new();
+    let mut points = Vec::new();
+    let mut inconclusive = 0;
+    let mut total = 0;
+    for e in eps {
+        for (d, c) in &e.shifted {
+            let s = by.entry(d.abs()).or_default();
+            s.0 += 1;
+            total += 1;
+            if c.verdict == Verdict::Inconclusive {
+                inconclusive += 1;
+                continue;
+            }
+            s.1 += 1;
+            s.2 += usize::from(c.verdict == Verdict::OutOfSync);
+            if d.abs() as f64 <= synccheck::MAX_LAG_MS {
+                points.push((*d as f64, f64::from(c.offset_ms)));
+            }
+        }
+    }
+    let rate = |k: usize, n: usize| (n > 0).then(|| k as f64 / n as f64);
+    let (slope, intercept) = fit(&points).map_or((None, None), |(s, i)| (Some(s), Some(i)));
+    let at0 = by.get(&0).copied().unwrap_or_default();
+    let in_sync = |f: fn(&EpisodeChecks) -> Option<SyncCheck>| {
+        eps.iter()
+            .filter(|e| f(e).is_some_and(|c| c.verdict == Verdict::InSync))
+            .count()
+    };
+    GroupFigures {
+        dataset: dataset.into(),
+        control_hz: hz.into(),
+        episodes: eps.len(),
+        resolution_limited: eps.iter().filter(|e| e.resolution_limited).count(),
+        by_shift: by
+            .iter()
+            .map(|(d, (n, c, f))| ShiftFigures {
+                abs_shift_ms: *d,
+                checks: *n,
+                conclusive: *c,
+                flagged: *f,
+                detection_rate: rate(*f, *c),
+            })
+            .collect(),
+        false_alarm_rate: rate(at0.2, at0.1),
+        slope,
+        intercept_ms: intercept,
+        inconclusive_share: rate(inconclusive, total),
+        swapped_in_sync: in_sync(|e| e.swapped),
+        silence_in_sync: in_sync(|e| Some(e.silence)),
+        noise_in_sync: in_sync(|e| Some(e.noise)),
+        static_in_sync: in_sync(|e| Some(e.static_scene)),
+    }
+}
+
+/// Least squares y = a x + b.
+fn fit(p: &[(f64, f64)]) -> Option<(f64, f64)> {
+    let n = p.len() as f64;
+    if p.len() < 2 {
+        return None;
+    }
+    let (mx, my) = (
+        p.iter().map(|q| q.0).sum::<f64>() / n,
+        p.iter().map(|q| q.1).sum::<f64>() / n,
+    );
+    let sxx: f64 = p.iter().map(|q| (q.0 - mx).powi(2)).sum();
+    if sxx <= 0.0 {
+        return None;
+    }
+    let sxy: f64 = p.iter().map(|q| (q.0 - mx) * (q.1 - my)).sum();
+    let a = sxy / sxx;
+    Some((a, my - a * mx))
+}
+
+fn pct(v: Option<f64>) -> String {
+    v.map_or_else(|| "n/a".into(), |x| format!("{:.1}%", 100.0 * x))
+}
+
+impl DetectorReport {
+    /// Per group: detection at |shift| >= 200 ms, false alarms at 0, slope, negatives.
+    pub fn to_text(&self) -> String {
+        use std::fmt::Write as _;
+        let mut s = format!(
+            "sync check as a detector ({} tracks; tolerance {} ms; positive offset = audio later)\n",
+            self.tracks, self.tolerance_ms
+        );
+        let _ = writeln!(
+            s,
+            "{:<22} {:>6} {:>4} {:>9} {:>9} {:>9} {:>8} {:>9} {:>6} {:>22}",
+            "dataset @ Hz",
+            "eps",
+            "lim",
+            "det>=200",
+            "det 100",
+            "false@0",
+            "slope",
+            "intercept",
+            "inconc",
+            "in_sync swap/sil/noi/st"
+        );
+        for g in self.groups.iter().chain(std::iter::once(&self.all)) {
+            let det = |lo: i64, hi: i64| {
+                let (k, n) = g
+                    .by_shift
+                    .iter()
+                    .filter(|f| f.abs_shift_ms >= lo && f.abs_shift_ms <= hi)
+                    .fold((0, 0), |(k, n), f| (k + f.flagged, n + f.conclusive));
+                pct((n > 0).then(|| k as f64 / n as f64))
+            };
+            let _ = writeln!(
+                s,
+                "{:<22} {:>6} {:>4} {:>9} {:>9} {:>9} {:>8} {:>9} {:>6} {:>22}",
+                format!("{} @ {}", g.dataset, g.control_hz),
+                g.episodes,
+                g.resolution_limited,
+                det(200, i64::MAX),
+                det(100, 100),
+                pct(g.false_alarm_rate),
+                g.slope.map_or("n/a".into(), |v| format!("{v:.3}")),
+                g.intercept_ms
+                    .map_or("n/a".into(), |v| format!("{v:+.0} ms")),
+                pct(g.inconclusive_share),
+                format!(
+                    "{}/{}/{}/{}",
+                    g.swapped_in_sync, g.silence_in_sync, g.noise_in_sync, g.static_in_sync
+                )
+            );
+        }
+        let limited: Vec<String> = self
+            .episodes
+            .iter()
+            .filter(|e| e.resolution_limited)
+            .map(|e| e.episode_index.to_string())
+            .collect();
+        if !limited.is_empty() {
+            let _ = writeln!(
+                s,
+                "resolution-limited (one frame is longer than twice the tolerance, so shifts under a frame are not seen): episodes {}",
+                limited.join(", ")
+            );
+        }
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shifts_parse_and_bad_ones_are_refused() {
+        assert_eq!(
+            parse_shifts("-100..100:50").unwrap(),
+            vec![-100, -50, 0, 50, 100]
+        );
+        assert!(parse_shifts("100..-100:50").is_err());
+        assert!(parse_shifts("0..100:0").is_err());
+        assert!(parse_shifts("0..100").is_err());
+    }
+
+    #[test]
+    fn the_fit_recovers_a_line() {
+        let p: Vec<(f64, f64)> = (-5..=5)
+            .map(|x| (x as f64 * 100.0, 0.98 * x as f64 * 100.0 + 20.0))
+            .collect();
+        let (a, b) = fit(&p).unwrap();
+        assert!((a - 0.98).abs() < 1e-9 && (b - 20.0).abs() < 1e-9);
+    }
+}

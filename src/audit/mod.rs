@@ -1,0 +1,472 @@
+//! The audit (spec §4): a built dataset → a reproducible sample, a playable preview and a
+//! picture per item, hidden controls, one sheet and page per annotator, a Label Studio
+//! project, and the key that scoring reads. [`score`] turns the filled sheets into figures,
+//! [`detector`] measures the automatic sync check itself.
+//!
+//! Layout of an audit folder:
+//! ```text
+//! key.json                    the organiser's: items → episodes, controls, verdicts, orders
+//! media/<item>.mp4, .png      what annotators see (controls look like any other item)
+//! review/<item>.png           the picture with the sync check's verdict, for after scoring
+//! annotator-K/sheet.csv       blank sheet; annotator-K/index.html its page
+//! label-studio/               tasks.json and config.xml
+//! .audit/<item>.json          receipts: a rerun keeps previews whose inputs and bytes match
+//! ```
+
+pub mod detector;
+pub mod key;
+pub mod picture;
+pub mod preview;
+pub mod sample;
+pub mod score;
+pub mod sheets;
+pub mod visual;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use sha2::{Digest as _, Sha256};
+
+use crate::error::{Error, Result};
+use crate::loader::Dataset;
+use crate::sink::dataset::{self, DatasetManifest, ShardReceipt};
+use crate::transform::pack::{Pack, VideoSpec};
+use crate::transform::synccheck::{SyncCheck, Verdict};
+use key::{AnnotatorOrder, Key, KeyDataset, KeyItem, KeyOptions, Stratum};
+use sample::{Item, SampleOptions};
+use sheets::ItemView;
+
+/// Everything `audit` needs.
+#[derive(Debug, Clone)]
+pub struct AuditOptions {
+    pub dataset: PathBuf,
+    pub out: PathBuf,
+    /// `controls` of `None`: [`default_controls`] of the episodes actually sampled.
+    pub sample: SampleOptions,
+    pub controls: Option<usize>,
+    pub jobs: usize,
+    /// Prefix of the video URLs in the Label Studio tasks.
+    pub media_url: String,
+}
+
+/// What `audit` did.
+#[derive(Debug, Clone)]
+pub struct AuditOutcome {
+    pub key: Key,
+    /// Items whose preview and pictures were made now, and kept from an earlier run.
+    pub rendered: usize,
+    pub kept: usize,
+    /// Items left out because their episode could not be read back: (item, reason).
+    pub failed: Vec<(String, String)>,
+}
+
+/// The default number of hidden controls: about 5% of the sample, at least one.
+pub fn default_controls(sample: usize) -> usize {
+    sample.div_ceil(20).max(1)
+}
+
+/// The build's sync check of every written episode, from the shard receipts.
+fn sync_checks(root: &Path, m: &DatasetManifest) -> Result<BTreeMap<u64, SyncCheck>> {
+    let mut out = BTreeMap::new();
+    for s in &m.shards {
+        let r: ShardReceipt =
+            dataset::read_json(&root.join(dataset::receipt_path(&s.dataset, s.index)))?;
+        for a in r.audio {
+            if let Some(c) = a.sync {
+                out.insert(a.episode_index, c);
+            }
+        }
+    }
+    Ok(out)
+}
+
+fn audit_id(m: &DatasetManifest, o: &SampleOptions) -> String {
+    let mut h = Sha256::new();
+    h.update(m.build.plan_hash.as_bytes());
+    h.update(m.build.pack_sha256.as_bytes());
+    h.update(
+        format!(
+            "{}|{}|{:?}|{}|{}|{}",
+            o.seed, o.size, o.per_dataset, o.include_flagged, o.controls, o.annotators
+        )
+        .as_bytes(),
+    );
+    hex::encode(&h.finalize()[..8])
+}
+
+/// The audit folder is empty, new, or holds this same audit (a rerun); anything else is
+/// refused before a file is written.
+fn claim(out: &Path, id: &str) -> Result<()> {
+    let key_path = out.join(key::KEY_FILE);
+    if key_path.exists() {
+        let have = Key::read(&key_path)?;
+        if have.audit_id != id {
+            return Err(Error::Invalid(format!(
+                "{} holds another audit ({}; this one is {id}): use a new folder, or delete it to redo the audit",
+                out.display(),
+                have.audit_id
+            )));
+        }
+        return Ok(());
+    }
+    if let Ok(mut entries) = std::fs::read_dir(out) {
+        let others: Vec<String> = entries
+            .by_ref()
+            .filter_map(|e| e.ok())
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| !matches!(n.as_str(), "media" | "review" | ".audit"))
+            .take(5)
+            .collect();
+        if !others.is_empty() {
+            return Err(Error::Invalid(format!(
+                "{} is not empty and holds no audit ({}); give audit a new or empty folder",
+                out.display(),
+                others.join(", ")
+            )));
+        }
+    }
+    for d in ["media", "review", ".audit"] {
+        std::fs::create_dir_all(out.join(d))
+            .map_err(|e| Error::io(e, "cannot create the audit folder", out.join(d)))?;
+    }
+    Ok(())
+}
+
+/// Runs the audit: sample, previews and pictures (on `jobs` threads, `on_item` after each),
+/// sheets, Label Studio project, key.
+pub fn run(o: &AuditOptions, on_item: &(dyn Fn() + Sync)) -> Result<AuditOutcome> {
+    let ds = Dataset::open(&o.dataset)?;
+    let m = &ds.manifest;
+    let checks = sync_checks(&o.dataset, m)?;
+    let candidates: Vec<sample::Candidate> = m
+        .episodes
+        .iter()
+        .map(|e| sample::Candidate {
+            episode_index: e.episode_index,
+            dataset: e.dataset.clone(),
+            identity: e.identity.clone(),
+            flagged: checks
+                .get(&e.episode_index)
+                .is_some_and(|c| c.verdict == Verdict::OutOfSync),
+        })
+        .collect();
+    let mut options = o.sample.clone();
+    options.controls = match o.controls {
+        Some(k) => k,
+        None => {
+            // Controls are a share of what is audited, not of what was asked for.
+            let drawn = sample::draw(
+                &candidates,
+                &SampleOptions {
+                    controls: 0,
+                    ..options.clone()
+                },
+            );
+            default_controls(drawn.items.len())
+        }
+    };
+    let drawn = sample::draw(&candidates, &options);
+    let id = audit_id(m, &options);
+    claim(&o.out, &id)?;
+    let pack = Pack::embedded()?;
+    let spec = pack
+        .manifest
+        .video
+        .first()
+        .ok_or_else(|| Error::Invalid("the reference pack has no video input".into()))?;
+    let ctx = Render {
+        ds: &ds,
+        out: &o.out,
+        spec,
+        audit_id: &id,
+    };
+    let results = crate::pipeline::run::Pool::new(o.jobs).map(&drawn.items, |item| {
+        let r = ctx.item(item);
+        on_item();
+        r
+    });
+    let (mut views, mut kept, mut failed) = (Vec::new(), 0, Vec::new());
+    let mut items = Vec::new();
+    for (item, r) in drawn.items.iter().zip(results) {
+        match r {
+            Ok((view, reused)) => {
+                kept += usize::from(reused);
+                items.push(key_item(m, item, checks.get(&item.episode_index)));
+                views.push(view);
+            }
+            Err(reason) => failed.push((item.item_id.clone(), reason)),
+        }
+    }
+    let key = build_key(o, m, &options, &drawn, id, items);
+    sheets::write_annotator_sheets(&o.out, &key, &views)?;
+    sheets::write_label_studio(&o.out, &key, &views, &o.media_url)?;
+    // The key last: a folder with a key is a finished audit.
+    dataset::write_json(&o.out.join(key::KEY_FILE), &key)?;
+    Ok(AuditOutcome {
+        rendered: views.len() - kept,
+        kept,
+        failed,
+        key,
+    })
+}
+
+/// The key of the drawn audit; `items` are the items that were made (in audit order).
+fn build_key(
+    o: &AuditOptions,
+    m: &DatasetManifest,
+    options: &SampleOptions,
+    drawn: &sample::Drawn,
+    id: String,
+    items: Vec<KeyItem>,
+) -> Key {
+    let sampled = drawn
+        .items
+        .iter()
+        .filter(|i| i.selected == sample::Selected::Stratified)
+        .count();
+    let note = (sampled < o.sample.size).then(|| {
+        format!(
+            "{} asked for, the dataset has {} written episodes: all of them are audited",
+            o.sample.size, sampled
+        )
+    });
+    Key {
+        format: key::FORMAT.into(),
+        audit_id: id.clone(),
+        dataset: KeyDataset {
+            path: o.dataset.display().to_string(),
+            plan_hash: m.build.plan_hash.clone(),
+            pack: format!(
+                "{} {} {}",
+                m.build.pack_id, m.build.pack_version, m.build.pack_sha256
+            ),
+            episodes: m.episodes.len() as u64,
+        },
+        options: KeyOptions {
+            seed: o.sample.seed,
+            sample: o.sample.size,
+            per_dataset: o.sample.per_dataset,
+            include_flagged: o.sample.include_flagged,
+            controls: options.controls,
+            annotators: o.sample.annotators,
+        },
+        note,
+        strata: drawn
+            .strata
+            .iter()
+            .map(|(d, (n, k))| Stratum {
+                dataset: d.clone(),
+                episodes: *n,
+                sampled: *k,
+            })
+            .collect(),
+        annotators: drawn
+            .orders
+            .iter()
+            .enumerate()
+            .map(|(a, order)| AnnotatorOrder {
+                name: format!("annotator-{}", a + 1),
+                items: order
+                    .iter()
+                    .filter(|id| items.iter().any(|i: &KeyItem| &&i.item_id == id))
+                    .cloned()
+                    .collect(),
+            })
+            .collect(),
+        items,
+    }
+}
+
+fn key_item(m: &DatasetManifest, item: &Item, auto: Option<&SyncCheck>) -> KeyItem {
+    let entry = m
+        .episodes
+        .iter()
+        .find(|e| e.episode_index == item.episode_index);
+    let control_hz = m
+        .datasets
+        .iter()
+        .find(|d| d.name == item.dataset)
+        .map(|d| d.control_hz.clone())
+        .unwrap_or_default();
+    KeyItem {
+        item_id: item.item_id.clone(),
+        episode_index: item.episode_index,
+        dataset: item.dataset.clone(),
+        identity: item.identity.clone(),
+        selected: item.selected,
+        control: item.control.clone(),
+        auto: auto.copied(),
+        num_steps: entry.map_or(0, |e| e.num_steps),
+        control_hz,
+    }
+}
+
+/// A finished item's receipt: what it was made from and what it wrote.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+struct ItemReceipt {
+    inputs: String,
+    files: Vec<(String, String)>,
+    view: ItemViewRecord,
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+struct ItemViewRecord {
+    instruction: Option<String>,
+    steps: u64,
+    fps: String,
+}
+
+/// What rendering one item needs, shared by the threads.
+struct Render<'a> {
+    ds: &'a Dataset,
+    out: &'a Path,
+    spec: &'a VideoSpec,
+    audit_id: &'a str,
+}
+
+impl Render<'_> {
+    /// The item's files, made now or kept; `true` when kept.
+    fn item(&self, item: &Item) -> std::result::Result<(ItemView, bool), String> {
+        let id = &item.item_id;
+        let files = [
+            format!("media/{id}.mp4"),
+            format!("media/{id}.png"),
+            format!("review/{id}.png"),
+        ];
+        let entry = self
+            .ds
+            .episodes()
+            .iter()
+            .find(|e| e.episode_index == item.episode_index)
+            .ok_or("not in dataset.json")?;
+        let inputs = hex::encode(Sha256::digest(
+            serde_json::to_vec(&(
+                self.audit_id,
+                item,
+                &entry.source_sha256,
+                env!("CARGO_PKG_VERSION"),
+            ))
+            .unwrap_or_default(),
+        ));
+        let view = |r: &ItemViewRecord| ItemView {
+            id: id.clone(),
+            dataset: item.dataset.clone(),
+            instruction: r.instruction.clone(),
+            steps: r.steps,
+            fps: r.fps.clone(),
+            video: files[0].clone(),
+            picture: files[1].clone(),
+        };
+        let receipt_path = self.out.join(".audit").join(format!("{id}.json"));
+        if let Ok(r) = dataset::read_json::<ItemReceipt>(&receipt_path) {
+            let intact = r.inputs == inputs
+                && r.files.iter().all(|(f, sha)| {
+                    dataset::hash_file(&self.out.join(f)).is_ok_and(|(h, _)| &h == sha)
+                });
+            if intact {
+                return Ok((view(&r.view), true));
+            }
+        }
+        let record = self.make(item, &files)?;
+        let hashes = files
+            .iter()
+            .map(|f| {
+                dataset::hash_file(&self.out.join(f))
+                    .map(|(h, _)| (f.clone(), h))
+                    .map_err(|e| format!("{f}: {e}"))
+            })
+            .collect::<std::result::Result<Vec<_>, String>>()?;
+        let receipt = ItemReceipt {
+            inputs,
+            files: hashes,
+            view: record.clone(),
+        };
+        dataset::write_json(&receipt_path, &receipt).map_err(|e| e.to_string())?;
+        Ok((view(&record), false))
+    }
+
+    /// Reads the episode, writes the preview and both pictures.
+    fn make(
+        &self,
+        item: &Item,
+        files: &[String; 3],
+    ) -> std::result::Result<ItemViewRecord, String> {
+        let at = |e: String| format!("episode {} ({}): {e}", item.episode_index, item.identity);
+        let ep = self
+            .ds
+            .episode(item.episode_index)
+            .map_err(|e| at(e.to_string()))?;
+        let camera = self
+            .ds
+            .manifest
+            .datasets
+            .iter()
+            .find(|d| d.name == item.dataset)
+            .map(|d| d.camera.clone())
+            .ok_or_else(|| at("its dataset is not in dataset.json".into()))?;
+        let frames = visual::decode_frames(&ep, &camera).map_err(at)?;
+        let audio = match &item.control {
+            None => ep.audio.clone(),
+            Some(c) => {
+                let donor = match c {
+                    sample::Control::Swap { donor_episode } => Some(
+                        self.ds
+                            .episode(*donor_episode)
+                            .map_err(|e| at(format!("control donor: {e}")))?
+                            .audio,
+                    ),
+                    sample::Control::Shift { .. } => None,
+                };
+                sample::control_track(&ep.audio, donor.as_deref(), c)
+            }
+        };
+        let mp4 = self.out.join(&files[0]);
+        let f = crate::sink::atomic::AtomicFile::create(&mp4).map_err(|e| at(e.to_string()))?;
+        preview::write_mp4(
+            f.temp_path(),
+            frames.width,
+            frames.height,
+            &frames.rgb,
+            ep.control,
+            &audio,
+        )
+        .map_err(at)?;
+        f.commit().map_err(|e| at(e.to_string()))?;
+        let motion = visual::motion(&frames, self.spec).map_err(at)?;
+        let events = visual::events(&motion);
+        let onsets = crate::transform::onsets::detect(&audio, crate::time::SAMPLE_RATE);
+        let fps = ep.control.to_string();
+        let subtitle = format!(
+            "{} · {} steps at {} Hz · {:.2} s",
+            item.dataset,
+            ep.num_steps(),
+            fps,
+            audio.len() as f64 / f64::from(crate::time::SAMPLE_RATE)
+        );
+        let title = ep
+            .instruction
+            .clone()
+            .unwrap_or_else(|| "(no instruction)".into());
+        let mut scene = picture::Scene {
+            title: &title,
+            subtitle,
+            audio: &audio,
+            motion: &motion,
+            visual_events: &events,
+            onsets: &onsets,
+            control_hz: ep.control.as_f64(),
+            sync: None,
+        };
+        picture::write(&self.out.join(&files[1]), &scene).map_err(at)?;
+        // The reviewer's copy: the check of the track as previewed (for a control, the
+        // shifted or swapped one; otherwise what the build found with the reference pack).
+        let shown = crate::transform::synccheck::check(&motion, ep.control, &audio);
+        scene.sync = Some(&shown);
+        picture::write(&self.out.join(&files[2]), &scene).map_err(at)?;
+        Ok(ItemViewRecord {
+            instruction: ep.instruction.clone(),
+            steps: ep.num_steps(),
+            fps,
+        })
+    }
+}

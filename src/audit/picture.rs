@@ -1,0 +1,294 @@
+//! The picture of one audited episode (PNG, drawn with plotters): the track's waveform and
+//! spectrogram, the visual motion with its detected events, and the audio onsets, all on one
+//! time axis, under the instruction. The reviewer's variant adds the sync check's offset,
+//! confidence and verdict; the annotators' variant leaves them out (the audit is blind).
+
+use std::path::Path;
+use std::sync::Once;
+
+use plotters::prelude::*;
+use realfft::RealFftPlanner;
+
+use crate::time::SAMPLE_RATE;
+use crate::transform::synccheck::SyncCheck;
+
+const W: u32 = 960;
+const H: u32 = 620;
+/// Embedded so pictures are byte-identical on every machine (DejaVu fonts licence beside it).
+static FONT: &[u8] = include_bytes!("../../audit/fonts/DejaVuSansMono.ttf");
+const FAMILY: &str = "oxs-mono";
+
+/// Everything a picture shows.
+pub struct Scene<'a> {
+    pub title: &'a str,
+    pub subtitle: String,
+    pub audio: &'a [f32],
+    /// One value per control interval (see `visual::motion`).
+    pub motion: &'a [f32],
+    /// Step indices of visual events.
+    pub visual_events: &'a [u64],
+    /// Sample indices of audio onsets.
+    pub onsets: &'a [u64],
+    pub control_hz: f64,
+    /// Shown only in the reviewer's variant.
+    pub sync: Option<&'a SyncCheck>,
+}
+
+fn font() -> Result<(), String> {
+    static INIT: Once = Once::new();
+    let mut result = Ok(());
+    INIT.call_once(|| {
+        result = plotters::style::register_font(FAMILY, FontStyle::Normal, FONT)
+            .map_err(|_| "the embedded font does not parse".to_string());
+    });
+    result
+}
+
+/// Renders `scene` and writes it as PNG bytes.
+pub fn render_png(scene: &Scene) -> Result<Vec<u8>, String> {
+    font()?;
+    let mut buf = vec![255u8; (W * H * 3) as usize];
+    draw(scene, &mut buf).map_err(|e| format!("cannot draw the picture: {e}"))?;
+    let mut png = Vec::new();
+    image::codecs::png::PngEncoder::new(&mut png)
+        .write_image(&buf, W, H, image::ExtendedColorType::Rgb8)
+        .map_err(|e| format!("cannot encode the picture: {e}"))?;
+    Ok(png)
+}
+
+use image::ImageEncoder as _;
+
+type DrawResult = Result<(), Box<dyn std::error::Error>>;
+
+fn draw(s: &Scene, buf: &mut [u8]) -> DrawResult {
+    let root = BitMapBackend::with_buffer(buf, (W, H)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let title = (FAMILY, 17).into_font();
+    let small = (FAMILY, 13).into_font();
+    root.draw(&Text::new(ellipsize(s.title, 90), (14, 10), title))?;
+    root.draw(&Text::new(s.subtitle.clone(), (14, 32), small.clone()))?;
+    let footer = if s.sync.is_some() { 40 } else { 0 };
+    let body = root.margin(56, 8 + footer, 6, 14);
+    let panels = body.split_evenly((3, 1));
+    let seconds = s.audio.len() as f64 / f64::from(SAMPLE_RATE);
+    let x_max = seconds.max(1e-3);
+    waveform(&panels[0], s, x_max)?;
+    spectrogram(&panels[1], s, x_max)?;
+    motion(&panels[2], s, x_max)?;
+    if let Some(c) = s.sync {
+        let text = format!(
+            "sync check: offset {:+.0} ms (audio later than video is +), correlation {:.2}, peak-to-sidelobe {:.1}, resolution {:.0} ms: {}",
+            c.offset_ms,
+            c.correlation,
+            c.peak_to_sidelobe,
+            c.resolution_ms,
+            c.verdict.as_str()
+        );
+        root.draw(&Text::new(text, (14, H as i32 - 34), small))?;
+    }
+    root.present()?;
+    Ok(())
+}
+
+fn ellipsize(s: &str, n: usize) -> String {
+    if s.chars().count() <= n {
+        s.to_string()
+    } else {
+        let mut t: String = s.chars().take(n - 1).collect();
+        t.push('…');
+        t
+    }
+}
+
+fn waveform<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    s: &Scene,
+    x_max: f64,
+) -> DrawResult
+where
+    DB::ErrorType: 'static,
+{
+    let peak = s.audio.iter().fold(0f32, |m, &v| m.max(v.abs())).max(1e-3) as f64;
+    let mut chart = ChartBuilder::on(area)
+        .caption("waveform", (FAMILY, 13))
+        .x_label_area_size(18)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0f64..x_max, -peak..peak)?;
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .label_style((FAMILY, 11))
+        .x_labels(10)
+        .y_labels(3)
+        .draw()?;
+    // One vertical stroke per pixel column: the min and max of the samples it covers.
+    let cols = area.dim_in_pixel().0.max(1) as usize;
+    let per = s.audio.len().div_ceil(cols).max(1);
+    let strokes = s.audio.chunks(per).enumerate().map(|(i, c)| {
+        let t = (i * per) as f64 / f64::from(SAMPLE_RATE);
+        let lo = c.iter().fold(f32::MAX, |m, &v| m.min(v)) as f64;
+        let hi = c.iter().fold(f32::MIN, |m, &v| m.max(v)) as f64;
+        PathElement::new(vec![(t, lo), (t, hi)], RGBColor(40, 90, 160))
+    });
+    chart.draw_series(strokes)?;
+    onset_marks(&mut chart, s, -peak, peak)?;
+    Ok(())
+}
+
+/// Log-power spectrogram, 0 to 8 kHz: STFT of 512 samples (32 ms), hop 160 (10 ms).
+fn spectrogram<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    s: &Scene,
+    x_max: f64,
+) -> DrawResult
+where
+    DB::ErrorType: 'static,
+{
+    let mut chart = ChartBuilder::on(area)
+        .caption("spectrogram (dB)", (FAMILY, 13))
+        .x_label_area_size(18)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0f64..x_max, 0f64..8.0)?;
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .label_style((FAMILY, 11))
+        .x_labels(10)
+        .y_labels(3)
+        .y_desc("kHz")
+        .draw()?;
+    let (pw, ph) = chart.plotting_area().dim_in_pixel();
+    let raster = spectrogram_raster(s.audio, pw as usize, ph as usize);
+    if let Some(img) = BitMapElement::with_owned_buffer((0.0, 8.0), (pw, ph), raster) {
+        chart.draw_series(std::iter::once(img))?;
+    }
+    Ok(())
+}
+
+fn spectrogram_raster(audio: &[f32], w: usize, h: usize) -> Vec<u8> {
+    const N: usize = 512;
+    const HOP: usize = 160;
+    let mut planner = RealFftPlanner::<f32>::new();
+    let fft = planner.plan_fft_forward(N);
+    let window: Vec<f32> = (0..N)
+        .map(|i| 0.5 - 0.5 * (2.0 * std::f32::consts::PI * i as f32 / N as f32).cos())
+        .collect();
+    let frames = (audio.len() / HOP).max(1);
+    let mut input = fft.make_input_vec();
+    let mut spectrum = fft.make_output_vec();
+    let bins = N / 2;
+    let mut db = vec![-100f32; frames * bins];
+    for f in 0..frames {
+        let start = (f * HOP) as isize - (N / 2) as isize;
+        for (i, x) in input.iter_mut().enumerate() {
+            let n = start + i as isize;
+            let v = usize::try_from(n)
+                .ok()
+                .and_then(|n| audio.get(n))
+                .copied()
+                .unwrap_or(0.0);
+            *x = v * window[i];
+        }
+        if fft.process(&mut input, &mut spectrum).is_ok() {
+            for b in 0..bins {
+                let p = spectrum[b].norm_sqr().max(1e-12);
+                db[f * bins + b] = 10.0 * p.log10();
+            }
+        }
+    }
+    let top = db.iter().copied().fold(f32::MIN, f32::max);
+    let mut out = vec![0u8; w * h * 3];
+    for x in 0..w {
+        let f = (x * frames / w.max(1)).min(frames - 1);
+        for y in 0..h {
+            // Row 0 is the top of the picture: the highest frequency.
+            let b = ((h - 1 - y) * bins / h.max(1)).min(bins - 1);
+            // An 80 dB range below the loudest cell.
+            let v = ((db[f * bins + b] - top + 80.0) / 80.0).clamp(0.0, 1.0);
+            let (r, g, bl) = heat(v);
+            let i = (y * w + x) * 3;
+            out[i] = r;
+            out[i + 1] = g;
+            out[i + 2] = bl;
+        }
+    }
+    out
+}
+
+/// Dark blue through magenta to yellow.
+fn heat(v: f32) -> (u8, u8, u8) {
+    let c = |a: f32, b: f32, t: f32| (a + (b - a) * t).round() as u8;
+    if v < 0.5 {
+        let t = v * 2.0;
+        (c(10.0, 180.0, t), c(10.0, 30.0, t), c(40.0, 120.0, t))
+    } else {
+        let t = (v - 0.5) * 2.0;
+        (c(180.0, 255.0, t), c(30.0, 230.0, t), c(120.0, 40.0, t))
+    }
+}
+
+fn motion<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    s: &Scene,
+    x_max: f64,
+) -> DrawResult
+where
+    DB::ErrorType: 'static,
+{
+    let top = s.motion.iter().fold(0f32, |m, &v| m.max(v)).max(1e-6) as f64 * 1.1;
+    let mut chart = ChartBuilder::on(area)
+        .caption(
+            "visual motion (line), visual events (red), audio onsets (green); seconds",
+            (FAMILY, 13),
+        )
+        .x_label_area_size(18)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0f64..x_max, 0f64..top)?;
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .label_style((FAMILY, 11))
+        .x_labels(10)
+        .y_labels(3)
+        .draw()?;
+    let fc = s.control_hz.max(1e-9);
+    // motion[k] spans frames k -> k+1: drawn at the middle of that interval.
+    chart.draw_series(LineSeries::new(
+        s.motion
+            .iter()
+            .enumerate()
+            .map(|(k, &m)| ((k as f64 + 0.5) / fc, f64::from(m))),
+        RGBColor(60, 60, 60).stroke_width(2),
+    ))?;
+    chart.draw_series(s.visual_events.iter().map(|&k| {
+        let t = k as f64 / fc;
+        PathElement::new(vec![(t, 0.0), (t, top)], RED.stroke_width(2))
+    }))?;
+    onset_marks(&mut chart, s, 0.0, top)?;
+    Ok(())
+}
+
+fn onset_marks<DB: DrawingBackend>(
+    chart: &mut ChartContext<
+        DB,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+    >,
+    s: &Scene,
+    lo: f64,
+    hi: f64,
+) -> DrawResult
+where
+    DB::ErrorType: 'static,
+{
+    chart.draw_series(s.onsets.iter().map(|&n| {
+        let t = n as f64 / f64::from(SAMPLE_RATE);
+        PathElement::new(vec![(t, lo), (t, hi)], RGBColor(30, 150, 60))
+    }))?;
+    Ok(())
+}
+
+/// Writes the picture atomically.
+pub fn write(path: &Path, scene: &Scene) -> Result<(), String> {
+    let png = render_png(scene)?;
+    crate::sink::atomic::write(path, &png).map_err(|e| format!("{}: {e}", path.display()))
+}

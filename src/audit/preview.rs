@@ -1,0 +1,241 @@
+//! Playable previews: an episode's camera view at its true control-time timing, with a 16 kHz
+//! track muxed in, as H.264 + AAC in MP4 (constant frame rate, `+faststart`) through FFmpeg.
+//!
+//! Time is exact: the video time base is 1/f_c as a fraction (4/15 s at 3.75 Hz, 2/25 s at
+//! 12.5 Hz), one frame per control step, so frame t starts at t/f_c and never drifts; the
+//! audio time base is 1/16000 and sample 0 starts with frame 0. Bookworm's libx264 leaves
+//! packet durations at 0, which would make the last frame vanish from the file's duration,
+//! so every video packet gets its one-frame duration here. AAC's 1024 priming samples are
+//! covered by the MP4 edit list the muxer writes.
+//!
+//! Output bytes are deterministic: x264 runs single-threaded (parallelism is across
+//! episodes), and nothing time- or host-dependent goes into the file.
+
+use std::path::Path;
+use std::sync::Once;
+
+use ffmpeg::{codec, encoder, format, frame, software::scaling, Dictionary, Packet, Rational};
+use ffmpeg_next as ffmpeg;
+
+use crate::time::{Rate, SAMPLE_RATE};
+
+/// Smallest side a preview is shown at: small camera views are scaled up by a whole factor
+/// (nearest neighbour, so no detail is invented).
+const MIN_SIDE: u32 = 256;
+
+/// What a preview holds, for receipts and checks.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PreviewInfo {
+    pub width: u32,
+    pub height: u32,
+    pub frames: u64,
+    pub audio_samples: u64,
+}
+
+fn init() -> Result<(), String> {
+    static INIT: Once = Once::new();
+    let mut result = Ok(());
+    INIT.call_once(|| {
+        result = ffmpeg::init().map_err(|e| format!("cannot initialise FFmpeg: {e}"));
+        // Encoder chatter (x264's statistics) would drown the progress bars.
+        ffmpeg::util::log::set_level(ffmpeg::util::log::Level::Error);
+    });
+    result
+}
+
+/// The whole-factor upscale and even dimensions H.264 4:2:0 needs.
+fn output_size(w: u32, h: u32) -> (u32, u32) {
+    let factor = MIN_SIDE.div_ceil(w.max(h).max(1)).max(1);
+    let even = |v: u32| (v * factor).max(2) & !1;
+    (even(w), even(h))
+}
+
+/// Writes `path` (MP4): `frames` are packed RGB24 images of `width` x `height`, one per
+/// control step at `control`; `audio` is the 16 kHz track to mux with it.
+pub fn write_mp4(
+    path: &Path,
+    width: u32,
+    height: u32,
+    frames: &[Vec<u8>],
+    control: Rate,
+    audio: &[f32],
+) -> Result<PreviewInfo, String> {
+    init()?;
+    if frames.is_empty() {
+        return Err("no frames".into());
+    }
+    let fail = |what: &str, e: ffmpeg::Error| format!("{what}: {e}");
+    let (ow, oh) = output_size(width, height);
+    let mut octx =
+        format::output_as(path, "mp4").map_err(|e| fail("cannot create the MP4 file", e))?;
+    let global = octx.format().flags().contains(format::Flags::GLOBAL_HEADER);
+    // 1/f_c exactly: f_c = num/den, so a frame lasts den/num seconds.
+    let frame_tb = Rational(control.den() as i32, control.num() as i32);
+    let mut video = open_video(&mut octx, ow, oh, frame_tb, global)?;
+    let mut audio_enc = open_audio(&mut octx, global)?;
+    let mut opts = Dictionary::new();
+    // The index up front, so a browser can start playing before the whole file arrives.
+    opts.set("movflags", "+faststart");
+    octx.write_header_with(opts)
+        .map_err(|e| fail("cannot write the MP4 header", e))?;
+    // Stream time bases are the muxer's choice, known only after the header.
+    let video_tb = octx
+        .stream(0)
+        .map(|s| s.time_base())
+        .ok_or("no video stream")?;
+    let audio_tb = octx
+        .stream(1)
+        .map(|s| s.time_base())
+        .ok_or("no audio stream")?;
+
+    let mut scaler = scaling::Context::get(
+        format::Pixel::RGB24,
+        width,
+        height,
+        format::Pixel::YUV420P,
+        ow,
+        oh,
+        scaling::Flags::POINT,
+    )
+    .map_err(|e| fail("cannot set up scaling", e))?;
+    let mut rgb = frame::Video::new(format::Pixel::RGB24, width, height);
+    let mut yuv = frame::Video::new(format::Pixel::YUV420P, ow, oh);
+    let row = width as usize * 3;
+    for (t, px) in frames.iter().enumerate() {
+        if px.len() != row * height as usize {
+            return Err(format!("frame {t} is not {width}x{height} RGB"));
+        }
+        let stride = rgb.stride(0);
+        let data = rgb.data_mut(0);
+        for y in 0..height as usize {
+            data[y * stride..y * stride + row].copy_from_slice(&px[y * row..(y + 1) * row]);
+        }
+        scaler
+            .run(&rgb, &mut yuv)
+            .map_err(|e| fail("cannot convert a frame", e))?;
+        yuv.set_pts(Some(t as i64));
+        video
+            .send_frame(&yuv)
+            .map_err(|e| fail("cannot encode a frame", e))?;
+        drain(&mut video, &mut octx, 0, frame_tb, video_tb, true)?;
+    }
+    video
+        .send_eof()
+        .map_err(|e| fail("cannot flush the video encoder", e))?;
+    drain(&mut video, &mut octx, 0, frame_tb, video_tb, true)?;
+
+    let samples_tb = Rational(1, SAMPLE_RATE as i32);
+    let chunk = audio_enc.frame_size().max(1) as usize;
+    for (i, part) in audio.chunks(chunk).enumerate() {
+        let mut f = frame::Audio::new(
+            format::Sample::F32(format::sample::Type::Planar),
+            part.len(),
+            ffmpeg::ChannelLayout::MONO,
+        );
+        f.set_rate(SAMPLE_RATE);
+        f.plane_mut::<f32>(0)[..part.len()].copy_from_slice(part);
+        f.set_pts(Some((i * chunk) as i64));
+        audio_enc
+            .send_frame(&f)
+            .map_err(|e| fail("cannot encode audio", e))?;
+        drain(&mut audio_enc, &mut octx, 1, samples_tb, audio_tb, false)?;
+    }
+    audio_enc
+        .send_eof()
+        .map_err(|e| fail("cannot flush the audio encoder", e))?;
+    drain(&mut audio_enc, &mut octx, 1, samples_tb, audio_tb, false)?;
+    octx.write_trailer()
+        .map_err(|e| fail("cannot finish the MP4 file", e))?;
+    Ok(PreviewInfo {
+        width: ow,
+        height: oh,
+        frames: frames.len() as u64,
+        audio_samples: audio.len() as u64,
+    })
+}
+
+fn open_video(
+    octx: &mut format::context::Output,
+    w: u32,
+    h: u32,
+    tb: Rational,
+    global: bool,
+) -> Result<encoder::Video, String> {
+    let codec = encoder::find_by_name("libx264")
+        .ok_or("FFmpeg has no libx264 encoder (Debian's libavcodec59 has it)")?;
+    let mut ost = octx
+        .add_stream(codec)
+        .map_err(|e| format!("cannot add the video stream: {e}"))?;
+    let mut enc = codec::context::Context::new_with_codec(codec)
+        .encoder()
+        .video()
+        .map_err(|e| format!("cannot create the video encoder: {e}"))?;
+    enc.set_width(w);
+    enc.set_height(h);
+    enc.set_format(format::Pixel::YUV420P);
+    enc.set_time_base(tb);
+    // Constant frame rate: f_c exactly, as the inverse of the time base.
+    enc.set_frame_rate(Some(Rational(tb.denominator(), tb.numerator())));
+    if global {
+        enc.set_flags(codec::Flags::GLOBAL_HEADER);
+    }
+    let mut opts = Dictionary::new();
+    // One thread: identical bytes whatever the machine; the audit runs episodes in parallel.
+    opts.set("threads", "1");
+    opts.set("preset", "veryfast");
+    opts.set("crf", "23");
+    let enc = enc
+        .open_with(opts)
+        .map_err(|e| format!("cannot open libx264: {e}"))?;
+    ost.set_parameters(&enc);
+    ost.set_time_base(tb);
+    Ok(enc)
+}
+
+fn open_audio(octx: &mut format::context::Output, global: bool) -> Result<encoder::Audio, String> {
+    let codec = encoder::find(codec::Id::AAC).ok_or("FFmpeg has no AAC encoder")?;
+    let mut ost = octx
+        .add_stream(codec)
+        .map_err(|e| format!("cannot add the audio stream: {e}"))?;
+    let mut enc = codec::context::Context::new_with_codec(codec)
+        .encoder()
+        .audio()
+        .map_err(|e| format!("cannot create the audio encoder: {e}"))?;
+    enc.set_rate(SAMPLE_RATE as i32);
+    enc.set_channel_layout(ffmpeg::ChannelLayout::MONO);
+    enc.set_channels(1);
+    enc.set_format(format::Sample::F32(format::sample::Type::Planar));
+    enc.set_bit_rate(64_000);
+    enc.set_time_base(Rational(1, SAMPLE_RATE as i32));
+    if global {
+        enc.set_flags(codec::Flags::GLOBAL_HEADER);
+    }
+    let enc = enc
+        .open_as(codec)
+        .map_err(|e| format!("cannot open the AAC encoder: {e}"))?;
+    ost.set_parameters(&enc);
+    ost.set_time_base(Rational(1, SAMPLE_RATE as i32));
+    Ok(enc)
+}
+
+/// Moves every packet the encoder has ready into the file.
+fn drain(
+    enc: &mut encoder::Encoder,
+    octx: &mut format::context::Output,
+    stream: usize,
+    from: Rational,
+    to: Rational,
+    one_frame_packets: bool,
+) -> Result<(), String> {
+    let mut pkt = Packet::empty();
+    while enc.receive_packet(&mut pkt).is_ok() {
+        if one_frame_packets && pkt.duration() == 0 {
+            pkt.set_duration(1);
+        }
+        pkt.set_stream(stream);
+        pkt.rescale_ts(from, to);
+        pkt.write_interleaved(octx)
+            .map_err(|e| format!("cannot write a packet: {e}"))?;
+    }
+    Ok(())
+}

@@ -1,0 +1,735 @@
+//! `audit score`: filled sheets (our CSV, or a Label Studio JSON export) against the key →
+//! accuracy per annotator and pooled with a Wilson 95% interval, Cohen's kappa and Gwet's AC1
+//! between annotators, agreement with the automatic check, the hidden controls each
+//! annotator caught, and the disagreements.
+//!
+//! Rules, as the report states them: the headline is the share of answers "yes" to
+//! "synchronized within 100 ms" over the stratified items (controls and `--include-flagged`
+//! additions left out), every annotator's answers pooled; "unsure" counts as not confirmed.
+//! Kappa and AC1 treat yes / no / unsure as three categories. A control is caught when the
+//! answer is "no". Agreement with the automatic check counts items whose check was
+//! conclusive and whose answer was yes or no.
+//!
+//! A sheet that is malformed or incomplete is an error naming its file, row and column:
+//! never a figure computed from part of it.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use crate::audit::key::{Key, KeyItem, CHOICES, QUESTIONS};
+use crate::audit::sample::{Control, Selected};
+use crate::audit::sheets::COLUMNS;
+use crate::error::{Error, Result};
+use crate::transform::synccheck::Verdict;
+
+/// One annotator's answers to one item.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct Answer {
+    pub synchronized: String,
+    pub relevant: String,
+    pub notes: String,
+}
+
+/// One annotator's filled sheet.
+#[derive(Debug, Clone)]
+pub struct Sheet {
+    pub annotator: String,
+    pub file: PathBuf,
+    pub answers: BTreeMap<String, Answer>,
+}
+
+fn bad(file: &Path, at: String) -> Error {
+    Error::Invalid(format!("{}: {at}", file.display()))
+}
+
+/// Checks one answer value: one of the choices, lower-case, trimmed.
+fn choice(v: &str) -> Option<String> {
+    let v = v.trim().to_ascii_lowercase();
+    CHOICES.contains(&v.as_str()).then_some(v)
+}
+
+/// Reads the sheets in `paths`: `.json` files as Label Studio exports (one sheet per
+/// annotator in them), anything else as our CSV.
+pub fn read_sheets(key: &Key, paths: &[PathBuf]) -> Result<Vec<Sheet>> {
+    let mut sheets = Vec::new();
+    for p in paths {
+        if p.extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("json"))
+        {
+            sheets.extend(read_label_studio(key, p)?);
+        } else {
+            sheets.push(read_csv(key, p)?);
+        }
+    }
+    let mut seen = BTreeSet::new();
+    for s in &sheets {
+        if !seen.insert(s.annotator.clone()) {
+            return Err(bad(
+                &s.file,
+                format!("annotator {:?} has a second sheet", s.annotator),
+            ));
+        }
+    }
+    if sheets.is_empty() {
+        return Err(Error::Invalid("no sheets to score".into()));
+    }
+    Ok(sheets)
+}
+
+/// Every item must be answered once: names what is missing.
+fn check_complete(key: &Key, file: &Path, answers: &BTreeMap<String, Answer>) -> Result<()> {
+    let missing: Vec<&str> = key
+        .items
+        .iter()
+        .map(|i| i.item_id.as_str())
+        .filter(|id| !answers.contains_key(*id))
+        .collect();
+    if !missing.is_empty() {
+        let shown: Vec<&str> = missing.iter().take(10).copied().collect();
+        return Err(bad(
+            file,
+            format!(
+                "incomplete: {} of {} items have no row ({}{})",
+                missing.len(),
+                key.items.len(),
+                shown.join(", "),
+                if missing.len() > 10 { ", ..." } else { "" }
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Our CSV sheet: exactly [`COLUMNS`], every row this audit's, every answer a choice.
+pub fn read_csv(key: &Key, path: &Path) -> Result<Sheet> {
+    let mut r = csv::ReaderBuilder::new()
+        .has_headers(true)
+        .from_path(path)
+        .map_err(|e| bad(path, format!("cannot read ({e})")))?;
+    let header: Vec<String> = r
+        .headers()
+        .map_err(|e| bad(path, format!("row 1: {e}")))?
+        .iter()
+        .map(|h| h.trim_start_matches('\u{feff}').trim().to_string())
+        .collect();
+    if header != COLUMNS {
+        let first_wrong = COLUMNS
+            .iter()
+            .enumerate()
+            .find(|(i, c)| header.get(*i).map(String::as_str) != Some(**c));
+        return Err(bad(
+            path,
+            match first_wrong {
+                Some((i, c)) => format!(
+                    "row 1, column {}: expected {c:?}, found {:?} (the header must be {})",
+                    i + 1,
+                    header.get(i).map_or("nothing", String::as_str),
+                    COLUMNS.join(",")
+                ),
+                None => format!(
+                    "row 1: {} columns, the sheet has {} (the header must be {})",
+                    COLUMNS.len(),
+                    header.len(),
+                    COLUMNS.join(",")
+                ),
+            },
+        ));
+    }
+    let mut annotator: Option<String> = None;
+    let mut answers = BTreeMap::new();
+    for (i, rec) in r.records().enumerate() {
+        let row = i + 2;
+        let rec = rec.map_err(|e| bad(path, format!("row {row}: {e}")))?;
+        let field = |c: usize| rec.get(c).unwrap_or("").trim().to_string();
+        let at = |c: usize, m: String| bad(path, format!("row {row}, column {}: {m}", COLUMNS[c]));
+        if field(0) != key.audit_id {
+            return Err(at(
+                0,
+                format!(
+                    "audit {:?}, but the key is audit {:?}: this sheet belongs to another audit",
+                    field(0),
+                    key.audit_id
+                ),
+            ));
+        }
+        let name = field(1);
+        if name.is_empty() {
+            return Err(at(1, "empty".into()));
+        }
+        match &annotator {
+            None => annotator = Some(name),
+            Some(a) if *a != name => {
+                return Err(at(1, format!("{name:?}, but the rows above are {a:?}")))
+            }
+            Some(_) => {}
+        }
+        let id = field(2);
+        let Some(item) = key.item(&id) else {
+            return Err(at(2, format!("{id:?} is not an item of this audit")));
+        };
+        if field(3) != item.dataset {
+            return Err(at(
+                3,
+                format!("{:?}, but item {id} is from {:?}", field(3), item.dataset),
+            ));
+        }
+        let pick = |c: usize| -> Result<String> {
+            let v = field(c);
+            if v.is_empty() {
+                return Err(at(
+                    c,
+                    format!("no answer for item {id} (the sheet is incomplete)"),
+                ));
+            }
+            choice(&v).ok_or_else(|| at(c, format!("{v:?} is not one of {}", CHOICES.join(", "))))
+        };
+        let a = Answer {
+            synchronized: pick(4)?,
+            relevant: pick(5)?,
+            notes: field(6),
+        };
+        if answers.insert(id.clone(), a).is_some() {
+            return Err(at(2, format!("item {id} has a second row")));
+        }
+    }
+    let annotator = annotator.ok_or_else(|| bad(path, "no rows".into()))?;
+    check_complete(key, path, &answers)?;
+    Ok(Sheet {
+        annotator,
+        file: path.to_path_buf(),
+        answers,
+    })
+}
+
+/// A Label Studio JSON export of this audit's project: one sheet per annotator in it.
+pub fn read_label_studio(key: &Key, path: &Path) -> Result<Vec<Sheet>> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(e, "cannot read", path))?;
+    let tasks: Vec<serde_json::Value> = serde_json::from_slice(&bytes)
+        .map_err(|e| bad(path, format!("not a Label Studio JSON export ({e})")))?;
+    let mut by: BTreeMap<String, BTreeMap<String, Answer>> = BTreeMap::new();
+    for (t, task) in tasks.iter().enumerate() {
+        let at = |m: String| bad(path, format!("task {} : {m}", t + 1).replace(" :", ":"));
+        let data = &task["data"];
+        if data["audit_id"].as_str() != Some(key.audit_id.as_str()) {
+            return Err(at(format!(
+                "data.audit_id {}, but the key is audit {:?}: this export belongs to another audit",
+                data["audit_id"], key.audit_id
+            )));
+        }
+        let id = data["item_id"].as_str().unwrap_or_default().to_string();
+        if key.item(&id).is_none() {
+            return Err(at(format!(
+                "data.item_id {id:?} is not an item of this audit"
+            )));
+        }
+        for (k, ann) in task["annotations"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .enumerate()
+        {
+            if ann["was_cancelled"].as_bool() == Some(true) {
+                continue;
+            }
+            let who = match &ann["completed_by"] {
+                serde_json::Value::Object(o) => o
+                    .get("email")
+                    .and_then(|v| v.as_str())
+                    .map(str::to_string)
+                    .or_else(|| o.get("id").map(|v| v.to_string())),
+                serde_json::Value::Null => None,
+                v => Some(v.to_string()),
+            }
+            .ok_or_else(|| at(format!("annotation {} has no completed_by", k + 1)))?;
+            let mut values: BTreeMap<String, String> = BTreeMap::new();
+            for r in ann["result"].as_array().into_iter().flatten() {
+                let name = r["from_name"].as_str().unwrap_or_default();
+                let v = &r["value"];
+                let text = v["choices"]
+                    .get(0)
+                    .or_else(|| v["text"].get(0))
+                    .and_then(|x| x.as_str())
+                    .unwrap_or_default();
+                values.insert(name.to_string(), text.to_string());
+            }
+            let pick = |q: &str| -> Result<String> {
+                let v = values.get(q).cloned().unwrap_or_default();
+                if v.is_empty() {
+                    return Err(at(format!(
+                        "item {id}, annotation {} by {who}: no answer to {q:?} (incomplete)",
+                        k + 1
+                    )));
+                }
+                choice(&v).ok_or_else(|| {
+                    at(format!(
+                        "item {id}, {q}: {v:?} is not one of {}",
+                        CHOICES.join(", ")
+                    ))
+                })
+            };
+            let answer = Answer {
+                synchronized: pick(QUESTIONS[0])?,
+                relevant: pick(QUESTIONS[1])?,
+                notes: values.get("notes").cloned().unwrap_or_default(),
+            };
+            if by
+                .entry(format!("label-studio:{who}"))
+                .or_default()
+                .insert(id.clone(), answer)
+                .is_some()
+            {
+                return Err(at(format!("item {id} is annotated twice by {who}")));
+            }
+        }
+    }
+    if by.is_empty() {
+        return Err(bad(path, "no annotations".into()));
+    }
+    by.into_iter()
+        .map(|(annotator, answers)| {
+            check_complete(key, path, &answers)
+                .map_err(|e| Error::Invalid(format!("{e} (annotator {annotator})")))?;
+            Ok(Sheet {
+                annotator,
+                file: path.to_path_buf(),
+                answers,
+            })
+        })
+        .collect()
+}
+
+/// A proportion with its Wilson 95% interval.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Proportion {
+    pub k: u64,
+    pub n: u64,
+    pub p: Option<f64>,
+    pub wilson95: Option<(f64, f64)>,
+}
+
+/// z for a two-sided 95% interval.
+const Z95: f64 = 1.959_963_984_540_054;
+
+impl Proportion {
+    pub fn of(k: u64, n: u64) -> Proportion {
+        if n == 0 {
+            return Proportion {
+                k,
+                n,
+                p: None,
+                wilson95: None,
+            };
+        }
+        let (kf, nf) = (k as f64, n as f64);
+        let p = kf / nf;
+        let z2 = Z95 * Z95;
+        let centre = (p + z2 / (2.0 * nf)) / (1.0 + z2 / nf);
+        let half = Z95 * (p * (1.0 - p) / nf + z2 / (4.0 * nf * nf)).sqrt() / (1.0 + z2 / nf);
+        Proportion {
+            k,
+            n,
+            p: Some(p),
+            wilson95: Some(((centre - half).max(0.0), (centre + half).min(1.0))),
+        }
+    }
+}
+
+/// Agreement between two annotators on one question.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Agreement {
+    pub n: u64,
+    pub observed: Option<f64>,
+    /// None when chance agreement is 1 (both gave one answer throughout).
+    pub cohen_kappa: Option<f64>,
+    pub gwet_ac1: Option<f64>,
+}
+
+/// Cohen's kappa and Gwet's AC1 over the categories [`CHOICES`].
+pub fn agreement(pairs: &[(&str, &str)]) -> Agreement {
+    let q = CHOICES.len();
+    let n = pairs.len();
+    if n == 0 {
+        return Agreement {
+            n: 0,
+            observed: None,
+            cohen_kappa: None,
+            gwet_ac1: None,
+        };
+    }
+    let idx = |v: &str| CHOICES.iter().position(|c| *c == v).unwrap_or(0);
+    let mut table = vec![vec![0f64; q]; q];
+    for (a, b) in pairs {
+        table[idx(a)][idx(b)] += 1.0;
+    }
+    let nf = n as f64;
+    let po = (0..q).map(|k| table[k][k]).sum::<f64>() / nf;
+    let row: Vec<f64> = (0..q).map(|k| table[k].iter().sum::<f64>() / nf).collect();
+    let col: Vec<f64> = (0..q)
+        .map(|k| (0..q).map(|j| table[j][k]).sum::<f64>() / nf)
+        .collect();
+    let pe_k: f64 = (0..q).map(|k| row[k] * col[k]).sum();
+    let pe_g: f64 = (0..q)
+        .map(|k| {
+            let pi = (row[k] + col[k]) / 2.0;
+            pi * (1.0 - pi)
+        })
+        .sum::<f64>()
+        / (q - 1) as f64;
+    let ratio = |pe: f64| ((1.0 - pe).abs() > 1e-12).then(|| (po - pe) / (1.0 - pe));
+    Agreement {
+        n: n as u64,
+        observed: Some(po),
+        cohen_kappa: ratio(pe_k),
+        gwet_ac1: ratio(pe_g),
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct AnnotatorScore {
+    pub annotator: String,
+    pub file: String,
+    /// "yes" to synchronized, over the stratified items.
+    pub synchronized: Proportion,
+    pub relevant: Proportion,
+    pub unsure_synchronized: u64,
+    /// Controls answered "no" (caught), per kind and all.
+    pub controls_caught: Proportion,
+    pub shifts_caught: Proportion,
+    pub swaps_caught: Proportion,
+    /// Agreement with the automatic verdict where both are decided.
+    pub agrees_with_check: Proportion,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct PairScore {
+    pub annotators: (String, String),
+    pub synchronized: Agreement,
+    pub relevant: Agreement,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Disagreement {
+    pub item_id: String,
+    pub episode_index: u64,
+    pub dataset: String,
+    pub identity: String,
+    pub answers: BTreeMap<String, Answer>,
+}
+
+/// Everything `audit score` reports.
+#[derive(Debug, Clone, Serialize)]
+pub struct Score {
+    pub audit_id: String,
+    pub rules: &'static str,
+    /// Stratified items, flagged additions and controls in the key.
+    pub items: (usize, usize, usize),
+    /// The headline: every annotator's "yes" over the stratified items, pooled.
+    pub synchronized: Proportion,
+    pub relevant: Proportion,
+    pub annotators: Vec<AnnotatorScore>,
+    pub pairs: Vec<PairScore>,
+    pub agrees_with_check: Proportion,
+    pub disagreements: Vec<Disagreement>,
+}
+
+pub const RULES: &str = "headline = share of \"yes\" to synchronized-within-100-ms over the stratified items, all annotators pooled, Wilson 95% interval; \"unsure\" counts as not confirmed; controls and flagged additions are left out of it. Kappa and AC1 over yes/no/unsure as three categories. A control is caught by a \"no\". Agreement with the automatic check: items with a conclusive check and a yes/no answer.";
+
+fn count(items: &[&KeyItem], s: &Sheet, q: fn(&Answer) -> &str, want: &str) -> Proportion {
+    let k = items
+        .iter()
+        .filter(|i| s.answers.get(&i.item_id).is_some_and(|a| q(a) == want))
+        .count() as u64;
+    Proportion::of(k, items.len() as u64)
+}
+
+fn sync_q(a: &Answer) -> &str {
+    &a.synchronized
+}
+fn relevant_q(a: &Answer) -> &str {
+    &a.relevant
+}
+
+/// Agreement of one sheet with the automatic verdicts: (agreeing, compared).
+fn with_check(items: &[&KeyItem], s: &Sheet) -> (u64, u64) {
+    let mut agree = 0;
+    let mut n = 0;
+    for i in items {
+        let (Some(c), Some(a)) = (i.auto, s.answers.get(&i.item_id)) else {
+            continue;
+        };
+        let human = match a.synchronized.as_str() {
+            "yes" => true,
+            "no" => false,
+            _ => continue,
+        };
+        let auto = match c.verdict {
+            Verdict::InSync => true,
+            Verdict::OutOfSync => false,
+            Verdict::Inconclusive => continue,
+        };
+        n += 1;
+        agree += u64::from(human == auto);
+    }
+    (agree, n)
+}
+
+/// Scores `sheets` against `key`.
+pub fn score(key: &Key, sheets: &[Sheet]) -> Score {
+    let of = |sel: Selected| {
+        key.items
+            .iter()
+            .filter(|i| i.selected == sel)
+            .collect::<Vec<_>>()
+    };
+    let (real, flagged, controls) = (
+        of(Selected::Stratified),
+        of(Selected::Flagged),
+        of(Selected::Control),
+    );
+    let kind = |shift: bool| -> Vec<&KeyItem> {
+        controls
+            .iter()
+            .copied()
+            .filter(|i| matches!(i.control, Some(Control::Shift { .. })) == shift)
+            .collect()
+    };
+    let (shifts, swaps) = (kind(true), kind(false));
+    let annotators: Vec<AnnotatorScore> = sheets
+        .iter()
+        .map(|s| {
+            let (agree, n) = with_check(&real, s);
+            AnnotatorScore {
+                annotator: s.annotator.clone(),
+                file: s.file.display().to_string(),
+                synchronized: count(&real, s, sync_q, "yes"),
+                relevant: count(&real, s, relevant_q, "yes"),
+                unsure_synchronized: count(&real, s, sync_q, "unsure").k,
+                controls_caught: count(&controls, s, sync_q, "no"),
+                shifts_caught: count(&shifts, s, sync_q, "no"),
+                swaps_caught: count(&swaps, s, sync_q, "no"),
+                agrees_with_check: Proportion::of(agree, n),
+            }
+        })
+        .collect();
+    let pooled = |f: fn(&AnnotatorScore) -> &Proportion| {
+        let (k, n) = annotators
+            .iter()
+            .fold((0, 0), |(k, n), a| (k + f(a).k, n + f(a).n));
+        Proportion::of(k, n)
+    };
+    let mut pairs = Vec::new();
+    for (i, a) in sheets.iter().enumerate() {
+        for b in &sheets[i + 1..] {
+            let answers = |q: fn(&Answer) -> &str| -> Vec<(&str, &str)> {
+                real.iter()
+                    .filter_map(|it| {
+                        Some((
+                            q(a.answers.get(&it.item_id)?),
+                            q(b.answers.get(&it.item_id)?),
+                        ))
+                    })
+                    .collect()
+            };
+            pairs.push(PairScore {
+                annotators: (a.annotator.clone(), b.annotator.clone()),
+                synchronized: agreement(&answers(sync_q)),
+                relevant: agreement(&answers(relevant_q)),
+            });
+        }
+    }
+    let disagreements = real
+        .iter()
+        .chain(&flagged)
+        .filter_map(|it| {
+            let answers: BTreeMap<String, Answer> = sheets
+                .iter()
+                .filter_map(|s| Some((s.annotator.clone(), s.answers.get(&it.item_id)?.clone())))
+                .collect();
+            let differ =
+                |q: fn(&Answer) -> &str| answers.values().map(q).collect::<BTreeSet<_>>().len() > 1;
+            (differ(sync_q) || differ(relevant_q)).then(|| Disagreement {
+                item_id: it.item_id.clone(),
+                episode_index: it.episode_index,
+                dataset: it.dataset.clone(),
+                identity: it.identity.clone(),
+                answers,
+            })
+        })
+        .collect();
+    Score {
+        audit_id: key.audit_id.clone(),
+        rules: RULES,
+        items: (real.len(), flagged.len(), controls.len()),
+        synchronized: pooled(|a| &a.synchronized),
+        relevant: pooled(|a| &a.relevant),
+        agrees_with_check: pooled(|a| &a.agrees_with_check),
+        annotators,
+        pairs,
+        disagreements,
+    }
+}
+
+fn pct(p: &Proportion) -> String {
+    match (p.p, p.wilson95) {
+        (Some(v), Some((lo, hi))) => format!(
+            "{:.1}% ({}/{}; Wilson 95% {:.1}-{:.1}%)",
+            100.0 * v,
+            p.k,
+            p.n,
+            100.0 * lo,
+            100.0 * hi
+        ),
+        _ => format!("n/a ({}/{})", p.k, p.n),
+    }
+}
+
+fn num(v: Option<f64>) -> String {
+    v.map_or_else(|| "n/a".into(), |x| format!("{x:.3}"))
+}
+
+impl Score {
+    /// The human-readable report.
+    pub fn to_text(&self) -> String {
+        use std::fmt::Write as _;
+        let mut s = String::new();
+        let _ = writeln!(
+            s,
+            "audit {}: {} stratified items, {} flagged additions, {} hidden controls",
+            self.audit_id, self.items.0, self.items.1, self.items.2
+        );
+        let _ = writeln!(
+            s,
+            "synchronized within 100 ms (pooled): {}",
+            pct(&self.synchronized)
+        );
+        let _ = writeln!(s, "sound relevant (pooled): {}", pct(&self.relevant));
+        let _ = writeln!(
+            s,
+            "humans agree with the automatic check: {}",
+            pct(&self.agrees_with_check)
+        );
+        for a in &self.annotators {
+            let _ = writeln!(
+                s,
+                "  {}: synchronized {}; relevant {}; unsure {}; controls caught {} (shifts {}, swaps {}); agrees with check {}",
+                a.annotator,
+                pct(&a.synchronized),
+                pct(&a.relevant),
+                a.unsure_synchronized,
+                pct(&a.controls_caught),
+                pct(&a.shifts_caught),
+                pct(&a.swaps_caught),
+                pct(&a.agrees_with_check)
+            );
+        }
+        for p in &self.pairs {
+            let _ = writeln!(
+                s,
+                "  {} vs {}: synchronized agreement {} kappa {} AC1 {}; relevant agreement {} kappa {} AC1 {}",
+                p.annotators.0,
+                p.annotators.1,
+                num(p.synchronized.observed),
+                num(p.synchronized.cohen_kappa),
+                num(p.synchronized.gwet_ac1),
+                num(p.relevant.observed),
+                num(p.relevant.cohen_kappa),
+                num(p.relevant.gwet_ac1)
+            );
+        }
+        let _ = writeln!(s, "disagreements: {}", self.disagreements.len());
+        for d in &self.disagreements {
+            let who: Vec<String> = d
+                .answers
+                .iter()
+                .map(|(a, x)| format!("{a}: {}/{}", x.synchronized, x.relevant))
+                .collect();
+            let _ = writeln!(
+                s,
+                "  {} episode {} ({}, {}): {}",
+                d.item_id,
+                d.episode_index,
+                d.dataset,
+                d.identity,
+                who.join("; ")
+            );
+        }
+        let _ = writeln!(s, "rules: {}", self.rules);
+        s
+    }
+
+    /// The report as a standalone HTML page.
+    pub fn to_html(&self) -> String {
+        let esc = |t: &str| {
+            t.replace('&', "&amp;")
+                .replace('<', "&lt;")
+                .replace('>', "&gt;")
+                .replace('"', "&quot;")
+        };
+        let mut h = String::from("<!doctype html><html><head><meta charset=\"utf-8\"><title>OpenX-Sound audit score</title><style>body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #ccc;padding:3px 8px;text-align:left}th{background:#f3f3f3}.big{font-size:22px}</style></head><body>");
+        h += &format!("<h1>Audit {}</h1><p class=\"big\">Synchronized within 100 ms: <b>{}</b></p><p>Sound relevant: {}<br>Humans agree with the automatic check: {}</p><p>{} stratified items, {} flagged additions, {} hidden controls.</p>", esc(&self.audit_id), esc(&pct(&self.synchronized)), esc(&pct(&self.relevant)), esc(&pct(&self.agrees_with_check)), self.items.0, self.items.1, self.items.2);
+        h += "<h2>Annotators</h2><table><tr><th>annotator</th><th>synchronized</th><th>relevant</th><th>unsure</th><th>controls caught</th><th>shifts</th><th>swaps</th><th>agrees with check</th></tr>";
+        for a in &self.annotators {
+            h += &format!("<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>", esc(&a.annotator), esc(&pct(&a.synchronized)), esc(&pct(&a.relevant)), a.unsure_synchronized, esc(&pct(&a.controls_caught)), esc(&pct(&a.shifts_caught)), esc(&pct(&a.swaps_caught)), esc(&pct(&a.agrees_with_check)));
+        }
+        h += "</table><h2>Between annotators</h2><table><tr><th>pair</th><th>question</th><th>n</th><th>agreement</th><th>Cohen's kappa</th><th>Gwet's AC1</th></tr>";
+        for p in &self.pairs {
+            for (q, a) in [("synchronized", &p.synchronized), ("relevant", &p.relevant)] {
+                h += &format!("<tr><td>{} / {}</td><td>{q}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>", esc(&p.annotators.0), esc(&p.annotators.1), a.n, num(a.observed), num(a.cohen_kappa), num(a.gwet_ac1));
+            }
+        }
+        h += &format!("</table><h2>Disagreements ({})</h2><table><tr><th>item</th><th>episode</th><th>dataset</th><th>identity</th><th>answers (synchronized/relevant)</th></tr>", self.disagreements.len());
+        for d in &self.disagreements {
+            let who: Vec<String> = d
+                .answers
+                .iter()
+                .map(|(a, x)| format!("{a}: {}/{}", x.synchronized, x.relevant))
+                .collect();
+            h += &format!(
+                "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+                esc(&d.item_id),
+                d.episode_index,
+                esc(&d.dataset),
+                esc(&d.identity),
+                esc(&who.join("; "))
+            );
+        }
+        h += &format!(
+            "</table><p><small>{}</small></p></body></html>\n",
+            esc(self.rules)
+        );
+        h
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wilson_matches_the_published_intervals() {
+        // models.md §5: 987/1000 -> [97.8%, 99.2%]; 493/500 -> [97.1%, 99.3%].
+        let p = Proportion::of(987, 1000);
+        let (lo, hi) = p.wilson95.unwrap();
+        assert!(
+            (lo - 0.978).abs() < 0.0006 && (hi - 0.992).abs() < 0.0006,
+            "{lo} {hi}"
+        );
+        let (lo, hi) = Proportion::of(493, 500).wilson95.unwrap();
+        assert!(
+            (lo - 0.971).abs() < 0.0006 && (hi - 0.993).abs() < 0.0006,
+            "{lo} {hi}"
+        );
+        assert_eq!(Proportion::of(0, 0).p, None);
+    }
+
+    #[test]
+    fn kappa_is_undefined_when_both_always_say_the_same_thing() {
+        let a = agreement(&[("yes", "yes"); 5]);
+        assert_eq!(a.observed, Some(1.0));
+        assert_eq!(a.cohen_kappa, None);
+        // AC1 stays defined under the kappa paradox.
+        assert!(a.gwet_ac1.is_some_and(|v| (v - 1.0).abs() < 1e-12));
+    }
+}

@@ -1,0 +1,108 @@
+//! An episode's camera view read back from a built dataset: decoded frames for the preview,
+//! and the visual motion and events the sync check and the pictures use.
+//!
+//! Motion is computed as the build computed it (frames prepared as the reference pack's
+//! first video input, mean absolute difference between consecutive steps), so re-running
+//! the sync check on a dataset built with the reference pack reproduces its `sync_*` columns.
+
+use arrow_array::cast::AsArray;
+use arrow_array::Array as _;
+
+use crate::loader::EpisodeData;
+use crate::transform::frames;
+use crate::transform::pack::VideoSpec;
+use crate::transform::synccheck;
+
+/// The camera frames of one episode, decoded.
+pub struct Frames {
+    pub width: u32,
+    pub height: u32,
+    /// Packed RGB24, one per step.
+    pub rgb: Vec<Vec<u8>>,
+}
+
+/// The steps-table column of a camera key (`observation/image` → `observation.image`).
+pub fn camera_column(camera: &str) -> String {
+    camera.replace('/', ".")
+}
+
+/// Decodes every step's frame of `camera` (a key as dataset.json names it).
+pub fn decode_frames(ep: &EpisodeData, camera: &str) -> Result<Frames, String> {
+    let col = camera_column(camera);
+    let bytes = ep
+        .steps
+        .column_by_name(&col)
+        .and_then(|c| c.as_struct_opt())
+        .and_then(|s| s.column_by_name("bytes"))
+        .and_then(|b| b.as_binary_opt::<i32>())
+        .ok_or_else(|| format!("the steps table has no image column {col:?}"))?;
+    let mut rgb = Vec::with_capacity(bytes.len());
+    let mut size = None;
+    for t in 0..bytes.len() {
+        let mut px = Vec::new();
+        let (w, h) = frames::decode_rgb8_into(bytes.value(t), &mut px)
+            .map_err(|e| format!("step {t} of {col}: {e}"))?;
+        match size {
+            None => size = Some((w, h)),
+            Some(s) if s != (w, h) => {
+                return Err(format!(
+                    "step {t} of {col} is {w}x{h}, step 0 is {}x{}",
+                    s.0, s.1
+                ))
+            }
+            Some(_) => {}
+        }
+        rgb.push(px);
+    }
+    let (width, height) = size.ok_or_else(|| format!("{col} has no frames"))?;
+    Ok(Frames { width, height, rgb })
+}
+
+/// Motion of every control interval, as the build's sync check saw it.
+pub fn motion(frames: &Frames, spec: &VideoSpec) -> Result<Vec<f32>, String> {
+    let n = spec.frame_len();
+    let mut prepared = Vec::with_capacity(n * frames.rgb.len());
+    for px in &frames.rgb {
+        frames::prepare_rgb8(frames.width, frames.height, px, spec, &mut prepared)
+            .map_err(|e| e.to_string())?;
+    }
+    Ok(synccheck::motion(&prepared, n))
+}
+
+/// Visual events: the steps where motion drops sharply (contacts, set-downs, impacts), as
+/// the check models them: local maxima of the drop that stand 1.5 standard deviations above
+/// its mean. Returns step indices (the frame after the drop).
+pub fn events(motion: &[f32]) -> Vec<u64> {
+    let drop: Vec<f64> = motion
+        .windows(2)
+        .map(|w| f64::from((w[0] - w[1]).max(0.0)))
+        .collect();
+    if drop.len() < 3 {
+        return Vec::new();
+    }
+    let mean = drop.iter().sum::<f64>() / drop.len() as f64;
+    let sd = (drop.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / drop.len() as f64).sqrt();
+    let floor = mean + 1.5 * sd;
+    (0..drop.len())
+        .filter(|&j| {
+            let left = j.checked_sub(1).map_or(0.0, |i| drop[i]);
+            let right = drop.get(j + 1).copied().unwrap_or(0.0);
+            drop[j] > floor && drop[j] >= left && drop[j] > right && drop[j] > 1e-6
+        })
+        // motion[j] spans frames j -> j+1: a drop after it means frame j+1 is where it stopped.
+        .map(|j| j as u64 + 1)
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_abrupt_stop_is_one_event_at_the_stopping_frame() {
+        // Moving steadily through interval 4 (frames 4 -> 5), still from frame 5 on.
+        let m = [1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        assert_eq!(events(&m), vec![5]);
+        assert!(events(&[0.0; 10]).is_empty());
+    }
+}

@@ -1,0 +1,40 @@
+//! `openx-sound sync-check`: the automatic sync check measured as a detector.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use openx_sound::audit::detector::{self, DetectorOptions, Tracks};
+use openx_sound::pipeline::progress::Progress;
+
+pub struct Args {
+    pub dataset: PathBuf,
+    pub shifts: String,
+    pub impulses: Option<PathBuf>,
+    pub jitter_ms: f64,
+    pub jobs: Option<usize>,
+    pub json: bool,
+    pub quiet: bool,
+}
+
+pub fn run(a: Args) -> anyhow::Result<ExitCode> {
+    let shifts = detector::parse_shifts(&a.shifts).map_err(anyhow::Error::msg)?;
+    let opts = DetectorOptions {
+        dataset: a.dataset,
+        shifts,
+        tracks: match a.impulses {
+            Some(events) => Tracks::Impulses {
+                events,
+                jitter_ms: a.jitter_ms,
+            },
+            None => Tracks::Built,
+        },
+        jobs: a.jobs.unwrap_or_else(super::default_jobs).max(1),
+    };
+    let bar = Progress::new("episodes", None, a.quiet);
+    let report = detector::run(&opts, &|| bar.inc())?;
+    bar.finish();
+    super::print_json_or_text(&mut std::io::stdout().lock(), a.json, &report, || {
+        report.to_text()
+    })?;
+    Ok(ExitCode::SUCCESS)
+}

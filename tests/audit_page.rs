@@ -1,0 +1,226 @@
+//! The annotator page in a real headless Chromium (Debian's), served from 127.0.0.1: every
+//! preview decodes (picture and sound) with the episode's duration, answers are kept in
+//! localStorage, and Export yields the sheet's CSV. A screenshot is saved for a person.
+
+use std::io::{BufRead as _, BufReader, Read as _, Write as _};
+use std::net::{TcpListener, TcpStream};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use serde_json::Value;
+
+use crate::audit::shared_audit;
+
+/// Plays every video of the page in its iframe, answers the first item, exports, and writes
+/// what it saw into `#result`. The slow image keeps the load event (and so Chromium's
+/// `--dump-dom`) waiting while the media plays in real time.
+const HARNESS: &str = r#"<!doctype html><html><body>
+<iframe id="f" src="/annotator-1/index.html" width="1400" height="900"></iframe>
+<pre id="result">pending</pre>
+<img src="/__slow">
+<script>
+const f = document.getElementById("f");
+f.addEventListener("load", async () => {
+  const d = f.contentDocument, w = f.contentWindow;
+  const videos = [...d.querySelectorAll("video")];
+  for (const v of videos) { v.preload = "auto"; v.play().catch(() => {}); }
+  await new Promise(r => setTimeout(r, 3000));
+  const stats = videos.map(v => ({ src: v.getAttribute("src"), width: v.videoWidth, duration: v.duration,
+    frames: v.webkitDecodedFrameCount, audio: v.webkitAudioDecodedByteCount, error: v.error && v.error.code }));
+  const first = d.querySelector("section.item").id;
+  d.querySelector(`input[name="${first}:synchronized"][value="yes"]`).click();
+  d.querySelector(`input[name="${first}:relevant"][value="no"]`).click();
+  d.getElementById("export").click();
+  const stored = Object.keys(w.localStorage).map(k => [k, w.localStorage.getItem(k)]);
+  document.getElementById("result").textContent = JSON.stringify({ stats, first,
+    csv: d.getElementById("csv-out").value, stored });
+});
+</script></body></html>"#;
+
+/// A tiny file server on loopback: the audit folder, the harness, and a slow image. Ranges
+/// are answered (Chromium's media stack asks for them).
+fn serve(root: PathBuf) -> u16 {
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    std::thread::spawn(move || {
+        for stream in listener.incoming().flatten() {
+            let root = root.clone();
+            std::thread::spawn(move || {
+                let _ = answer(stream, &root);
+            });
+        }
+    });
+    port
+}
+
+fn answer(mut s: TcpStream, root: &Path) -> std::io::Result<()> {
+    s.set_read_timeout(Some(Duration::from_secs(30)))?;
+    let mut r = BufReader::new(s.try_clone()?);
+    loop {
+        let mut line = String::new();
+        if r.read_line(&mut line)? == 0 {
+            return Ok(());
+        }
+        let path = line.split_whitespace().nth(1).unwrap_or("/").to_string();
+        let mut range: Option<(u64, Option<u64>)> = None;
+        loop {
+            let mut h = String::new();
+            r.read_line(&mut h)?;
+            if h.trim().is_empty() {
+                break;
+            }
+            if let Some(v) = h.to_ascii_lowercase().strip_prefix("range: bytes=") {
+                let (a, b) = v.trim().split_once('-').unwrap_or(("0", ""));
+                range = Some((a.parse().unwrap_or(0), b.parse().ok()));
+            }
+        }
+        let path = path.split('?').next().unwrap_or("/");
+        let (body, kind): (Vec<u8>, &str) = match path {
+            "/__harness.html" => (HARNESS.as_bytes().to_vec(), "text/html"),
+            "/__slow" => {
+                std::thread::sleep(Duration::from_secs(7));
+                (b"GIF89a\x01\x00\x01\x00\x00\x00\x00;".to_vec(), "image/gif")
+            }
+            p => {
+                let file = root.join(p.trim_start_matches('/'));
+                let kind = match file.extension().and_then(|e| e.to_str()) {
+                    Some("html") => "text/html",
+                    Some("mp4") => "video/mp4",
+                    Some("png") => "image/png",
+                    _ => "application/octet-stream",
+                };
+                match std::fs::read(&file) {
+                    Ok(b) => (b, kind),
+                    Err(_) => {
+                        s.write_all(b"HTTP/1.1 404 Not Found\r\nContent-Length: 0\r\n\r\n")?;
+                        continue;
+                    }
+                }
+            }
+        };
+        let total = body.len() as u64;
+        let (status, start, end) = match range {
+            Some((a, b)) if a < total => ("206 Partial Content", a, b.unwrap_or(total - 1).min(total - 1)),
+            _ => ("200 OK", 0, total.saturating_sub(1)),
+        };
+        let part = if total == 0 { &body[..] } else { &body[start as usize..=end as usize] };
+        let mut head = format!(
+            "HTTP/1.1 {status}\r\nContent-Type: {kind}\r\nContent-Length: {}\r\nAccept-Ranges: bytes\r\n",
+            part.len()
+        );
+        if status.starts_with("206") {
+            head += &format!("Content-Range: bytes {start}-{end}/{total}\r\n");
+        }
+        head += "\r\n";
+        s.write_all(head.as_bytes())?;
+        s.write_all(part)?;
+    }
+}
+
+fn chromium(args: &[&str]) -> std::process::Output {
+    let profile = tempfile::tempdir().unwrap();
+    let mut cmd = std::process::Command::new("chromium");
+    cmd.args([
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--autoplay-policy=no-user-gesture-required",
+    ])
+    .arg(format!("--user-data-dir={}", profile.path().display()))
+    .args(args);
+    let mut child = cmd
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("chromium (Debian's; scripts/setup.sh installs it)");
+    // Bounded: a hung browser fails the test instead of holding CI.
+    let deadline = std::time::Instant::now() + Duration::from_secs(120);
+    loop {
+        if child.try_wait().unwrap().is_some() {
+            break;
+        }
+        if std::time::Instant::now() > deadline {
+            child.kill().ok();
+            panic!("chromium did not finish in 120 s");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let mut out = Vec::new();
+    child.stdout.take().unwrap().read_to_end(&mut out).unwrap();
+    let mut err = Vec::new();
+    child.stderr.take().unwrap().read_to_end(&mut err).unwrap();
+    std::process::Output {
+        status: child.wait().unwrap(),
+        stdout: out,
+        stderr: err,
+    }
+}
+
+fn unescape(s: &str) -> String {
+    s.replace("&quot;", "\"")
+        .replace("&lt;", "<")
+        .replace("&gt;", ">")
+        .replace("&#39;", "'")
+        .replace("&amp;", "&")
+}
+
+#[test]
+fn the_annotator_page_plays_every_preview_keeps_answers_and_exports_the_csv() {
+    let dir = shared_audit();
+    let key = openx_sound::audit::key::Key::read(&dir.join("key.json")).unwrap();
+    let port = serve(dir.to_path_buf());
+    let out = chromium(&["--dump-dom", &format!("http://127.0.0.1:{port}/__harness.html")]);
+    let dom = String::from_utf8_lossy(&out.stdout);
+    let result = dom
+        .split("<pre id=\"result\">")
+        .nth(1)
+        .and_then(|r| r.split("</pre>").next())
+        .unwrap_or("");
+    let r: Value = serde_json::from_str(&unescape(result)).unwrap_or_else(|e| {
+        panic!("no result from the page ({e}): {result:?}\n{}", String::from_utf8_lossy(&out.stderr))
+    });
+    let stats = r["stats"].as_array().unwrap();
+    assert_eq!(stats.len(), key.items.len());
+    for v in stats {
+        let id = v["src"].as_str().unwrap().trim_start_matches("../media/").trim_end_matches(".mp4");
+        let item = key.item(id).unwrap();
+        let fc: f64 = item.control_hz.parse().unwrap();
+        let want = item.num_steps as f64 / fc;
+        assert!(v["width"].as_u64().unwrap() > 0, "{v}: no picture decoded");
+        assert!((v["duration"].as_f64().unwrap() - want).abs() <= 1.0 / fc, "{v}: episode lasts {want} s");
+        assert!(v["frames"].as_u64().unwrap() > 0, "{v}: no video frames decoded");
+        assert!(v["audio"].as_u64().unwrap() > 0, "{v}: no audio decoded");
+        assert!(v["error"].is_null(), "{v}");
+    }
+    // Answers are kept as given, and the export is the sheet with them filled in.
+    let first = r["first"].as_str().unwrap();
+    let stored = r["stored"].to_string();
+    assert!(stored.contains(&key.audit_id) && stored.contains(first), "{stored}");
+    let csv = r["csv"].as_str().unwrap();
+    let blank = std::fs::read_to_string(dir.join("annotator-1/sheet.csv")).unwrap();
+    let (got, want): (Vec<&str>, Vec<&str>) = (csv.lines().collect(), blank.lines().collect());
+    assert_eq!(got.len(), want.len());
+    assert_eq!(got[0], want[0]);
+    for (g, w) in got.iter().zip(&want).skip(1) {
+        if w.contains(first) {
+            assert_eq!(*g, w.replace(",,,", ",yes,no,"), "the answered row");
+        } else {
+            assert_eq!(g, w);
+        }
+    }
+    // A picture of the page for a person to look at.
+    let shot = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("annotator-page.png");
+    std::fs::remove_file(&shot).ok();
+    let out = chromium(&[
+        &format!("--screenshot={}", shot.display()),
+        "--window-size=1500,1100",
+        "--virtual-time-budget=3000",
+        &format!("http://127.0.0.1:{port}/annotator-1/index.html"),
+    ]);
+    assert!(shot.metadata().is_ok_and(|m| m.len() > 20_000), "no screenshot: {}", String::from_utf8_lossy(&out.stderr));
+}
