@@ -134,7 +134,7 @@ pub enum Command {
         #[arg(long)]
         dataset: PathBuf,
         /// Injected offsets in ms, FROM..TO:STEP.
-        #[arg(long, default_value = "-1000..1000:50")]
+        #[arg(long, default_value = "-1000..1000:50", allow_hyphen_values = true)]
         shifts: String,
         /// Check knocks placed at the impact steps of this events.json instead of the built
         /// tracks (audio the reference model did not make).

@@ -704,3 +704,65 @@ fn a_label_studio_export_scores_like_the_csv_sheets() {
     assert_eq!(s["annotators"][0]["controls_caught"]["k"], 0);
     assert_eq!(s["annotators"][1]["controls_caught"]["k"], 3);
 }
+
+#[test]
+fn sync_check_flags_injected_offsets_and_never_passes_a_negative_control() {
+    let (code, stdout, err) = util::run(&[
+        "sync-check",
+        "-q",
+        "--json",
+        "--dataset",
+        built().to_str().unwrap(),
+        "--shifts=-600..600:100",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let r: Value = serde_json::from_str(&stdout).unwrap();
+    let groups = r["groups"].as_array().unwrap();
+    let mut conclusive_groups = 0;
+    for g in groups {
+        let name = format!("{} @ {}", g["dataset"], g["control_hz"]);
+        for neg in [
+            "swapped_in_sync",
+            "silence_in_sync",
+            "noise_in_sync",
+            "static_in_sync",
+        ] {
+            assert_eq!(g[neg], 0, "{name}: {neg}");
+        }
+        let by = g["by_shift"].as_array().unwrap();
+        let (k, n) = by
+            .iter()
+            .filter(|f| f["abs_shift_ms"].as_i64().unwrap() >= 200)
+            .fold((0, 0), |(k, n), f| {
+                (
+                    k + f["flagged"].as_u64().unwrap(),
+                    n + f["conclusive"].as_u64().unwrap(),
+                )
+            });
+        if n == 0 {
+            // Real Bridge episodes are 2 s: too short for any verdict, which is what it says.
+            assert_eq!(g["inconclusive_share"], 1.0, "{name}");
+            continue;
+        }
+        conclusive_groups += 1;
+        assert!(
+            k as f64 >= 0.95 * n as f64,
+            "{name}: {k} of {n} shifts >= 200 ms flagged"
+        );
+        let fa = g["false_alarm_rate"].as_f64().unwrap();
+        assert!(fa <= 0.05, "{name}: false alarms at 0: {fa}");
+        let slope = g["slope"].as_f64().unwrap();
+        assert!((slope - 1.0).abs() < 0.1, "{name}: slope {slope}");
+    }
+    // The sample and ds_a at 10 Hz, ds_b at 3 Hz.
+    assert_eq!(conclusive_groups, 3);
+    // At 3 Hz a frame is 333 ms: every ds_b episode says its resolution is limited.
+    let limited: Vec<&Value> = r["episodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["resolution_limited"] == true)
+        .collect();
+    assert_eq!(limited.len(), 4);
+    assert!(limited.iter().all(|e| e["dataset"] == "ds_b"));
+}

@@ -100,10 +100,18 @@ fn answer(mut s: TcpStream, root: &Path) -> std::io::Result<()> {
         };
         let total = body.len() as u64;
         let (status, start, end) = match range {
-            Some((a, b)) if a < total => ("206 Partial Content", a, b.unwrap_or(total - 1).min(total - 1)),
+            Some((a, b)) if a < total => (
+                "206 Partial Content",
+                a,
+                b.unwrap_or(total - 1).min(total - 1),
+            ),
             _ => ("200 OK", 0, total.saturating_sub(1)),
         };
-        let part = if total == 0 { &body[..] } else { &body[start as usize..=end as usize] };
+        let part = if total == 0 {
+            &body[..]
+        } else {
+            &body[start as usize..=end as usize]
+        };
         let mut head = format!(
             "HTTP/1.1 {status}\r\nContent-Type: {kind}\r\nContent-Length: {}\r\nAccept-Ranges: bytes\r\n",
             part.len()
@@ -174,7 +182,10 @@ fn the_annotator_page_plays_every_preview_keeps_answers_and_exports_the_csv() {
     let dir = shared_audit();
     let key = openx_sound::audit::key::Key::read(&dir.join("key.json")).unwrap();
     let port = serve(dir.to_path_buf());
-    let out = chromium(&["--dump-dom", &format!("http://127.0.0.1:{port}/__harness.html")]);
+    let out = chromium(&[
+        "--dump-dom",
+        &format!("http://127.0.0.1:{port}/__harness.html"),
+    ]);
     let dom = String::from_utf8_lossy(&out.stdout);
     let result = dom
         .split("<pre id=\"result\">")
@@ -182,25 +193,41 @@ fn the_annotator_page_plays_every_preview_keeps_answers_and_exports_the_csv() {
         .and_then(|r| r.split("</pre>").next())
         .unwrap_or("");
     let r: Value = serde_json::from_str(&unescape(result)).unwrap_or_else(|e| {
-        panic!("no result from the page ({e}): {result:?}\n{}", String::from_utf8_lossy(&out.stderr))
+        panic!(
+            "no result from the page ({e}): {result:?}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        )
     });
     let stats = r["stats"].as_array().unwrap();
     assert_eq!(stats.len(), key.items.len());
     for v in stats {
-        let id = v["src"].as_str().unwrap().trim_start_matches("../media/").trim_end_matches(".mp4");
+        let id = v["src"]
+            .as_str()
+            .unwrap()
+            .trim_start_matches("../media/")
+            .trim_end_matches(".mp4");
         let item = key.item(id).unwrap();
         let fc: f64 = item.control_hz.parse().unwrap();
         let want = item.num_steps as f64 / fc;
         assert!(v["width"].as_u64().unwrap() > 0, "{v}: no picture decoded");
-        assert!((v["duration"].as_f64().unwrap() - want).abs() <= 1.0 / fc, "{v}: episode lasts {want} s");
-        assert!(v["frames"].as_u64().unwrap() > 0, "{v}: no video frames decoded");
+        assert!(
+            (v["duration"].as_f64().unwrap() - want).abs() <= 1.0 / fc,
+            "{v}: episode lasts {want} s"
+        );
+        assert!(
+            v["frames"].as_u64().unwrap() > 0,
+            "{v}: no video frames decoded"
+        );
         assert!(v["audio"].as_u64().unwrap() > 0, "{v}: no audio decoded");
         assert!(v["error"].is_null(), "{v}");
     }
     // Answers are kept as given, and the export is the sheet with them filled in.
     let first = r["first"].as_str().unwrap();
     let stored = r["stored"].to_string();
-    assert!(stored.contains(&key.audit_id) && stored.contains(first), "{stored}");
+    assert!(
+        stored.contains(&key.audit_id) && stored.contains(first),
+        "{stored}"
+    );
     let csv = r["csv"].as_str().unwrap();
     let blank = std::fs::read_to_string(dir.join("annotator-1/sheet.csv")).unwrap();
     let (got, want): (Vec<&str>, Vec<&str>) = (csv.lines().collect(), blank.lines().collect());
@@ -222,5 +249,9 @@ fn the_annotator_page_plays_every_preview_keeps_answers_and_exports_the_csv() {
         "--virtual-time-budget=3000",
         &format!("http://127.0.0.1:{port}/annotator-1/index.html"),
     ]);
-    assert!(shot.metadata().is_ok_and(|m| m.len() > 20_000), "no screenshot: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        shot.metadata().is_ok_and(|m| m.len() > 20_000),
+        "no screenshot: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }

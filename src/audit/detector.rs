@@ -119,9 +119,14 @@ pub struct DetectorReport {
     pub episodes: Vec<EpisodeChecks>,
 }
 
-/// Knock events (`impact`, `bounce_impact`) per episode identity, in steps.
-fn read_events(path: &Path) -> Result<BTreeMap<String, Vec<u64>>> {
+/// The dataset an events.json describes, and its knock events (`impact`, `bounce_impact`)
+/// per episode identity, in steps.
+fn read_events(path: &Path) -> Result<(String, BTreeMap<String, Vec<u64>>)> {
     let v: serde_json::Value = crate::sink::dataset::read_json(path)?;
+    let dataset = v["dataset"]
+        .as_str()
+        .ok_or_else(|| Error::Invalid(format!("{}: no \"dataset\" name", path.display())))?
+        .to_string();
     let mut out = BTreeMap::new();
     for e in v["episodes"].as_array().into_iter().flatten() {
         let Some(id) = e["identity"].as_str() else {
@@ -142,7 +147,7 @@ fn read_events(path: &Path) -> Result<BTreeMap<String, Vec<u64>>> {
             path.display()
         )));
     }
-    Ok(out)
+    Ok((dataset, out))
 }
 
 /// A track of knocks: a decaying 1.8 kHz tone with a click, 25 ms decay, at each event
@@ -181,7 +186,7 @@ pub fn impulse_track(
     out
 }
 
-/// An episode ready to check: its index, motion, track, control rate and dataset.
+/// An episode ready to check: its index, visual drop envelope, track, control rate and dataset.
 type Loaded = (u64, (Vec<f32>, Vec<f32>, Rate, String));
 
 /// Checks every episode of the dataset.
@@ -197,7 +202,19 @@ pub fn run(o: &DetectorOptions, on_episode: &(dyn Fn() + Sync)) -> Result<Detect
         Tracks::Impulses { events, .. } => Some(read_events(events)?),
         Tracks::Built => None,
     };
-    let entries = ds.episodes().to_vec();
+    // With knocks, only the episodes of the dataset the events describe.
+    let entries: Vec<_> = ds
+        .episodes()
+        .iter()
+        .filter(|e| events.as_ref().is_none_or(|(d, _)| *d == e.dataset))
+        .cloned()
+        .collect();
+    if entries.is_empty() {
+        return Err(Error::Invalid(format!(
+            "{} has no episodes of the dataset the events describe",
+            o.dataset.display()
+        )));
+    }
     let results = crate::pipeline::run::Pool::new(o.jobs).map(&entries, |e| {
         let r = (|| -> std::result::Result<(Vec<f32>, Vec<f32>, Rate, String), String> {
             let ep = ds.episode(e.episode_index).map_err(|x| x.to_string())?;
@@ -209,9 +226,10 @@ pub fn run(o: &DetectorOptions, on_episode: &(dyn Fn() + Sync)) -> Result<Detect
                 .map(|d| d.camera.clone())
                 .ok_or("dataset not in dataset.json")?;
             let frames = visual::decode_frames(&ep, &camera)?;
-            let motion = visual::motion(&frames, spec)?;
+            // The check's visual side: the drops of motion (`synccheck::drops`).
+            let drops = synccheck::drops(&visual::motion(&frames, spec)?);
             let track = match (&o.tracks, &events) {
-                (Tracks::Impulses { jitter_ms, .. }, Some(ev)) => {
+                (Tracks::Impulses { jitter_ms, .. }, Some((_, ev))) => {
                     let steps = ev
                         .get(&e.identity)
                         .ok_or_else(|| format!("{} is not in the events file", e.identity))?;
@@ -225,7 +243,7 @@ pub fn run(o: &DetectorOptions, on_episode: &(dyn Fn() + Sync)) -> Result<Detect
                 }
                 _ => ep.audio,
             };
-            Ok((motion, track, ep.control, e.dataset.clone()))
+            Ok((drops, track, ep.control, e.dataset.clone()))
         })();
         on_episode();
         r.map_err(|m| format!("episode {} ({}): {m}", e.episode_index, e.identity))
@@ -261,10 +279,10 @@ pub fn run(o: &DetectorOptions, on_episode: &(dyn Fn() + Sync)) -> Result<Detect
     })
 }
 
-/// The checks of episode `index` of `loaded` (motion, track, rate, dataset).
+/// The checks of episode `index` of `loaded` (drops, track, rate, dataset).
 fn checks_of(loaded: &[Loaded], index: u64, shifts: &[i64]) -> EpisodeChecks {
     let pos = loaded.iter().position(|(i, _)| *i == index).unwrap_or(0);
-    let (_, (motion, track, control, dataset)) = &loaded[pos];
+    let (_, (drops, track, control, dataset)) = &loaded[pos];
     let mut offsets: Vec<i64> = std::iter::once(0).chain(shifts.iter().copied()).collect();
     offsets.sort_unstable();
     offsets.dedup();
@@ -272,14 +290,14 @@ fn checks_of(loaded: &[Loaded], index: u64, shifts: &[i64]) -> EpisodeChecks {
         .iter()
         .map(|&d| {
             let t = control_track(track, None, &Control::Shift { shift_ms: d });
-            (d, synccheck::check(motion, *control, &t))
+            (d, synccheck::check_drops(drops, *control, &t))
         })
         .collect();
     // The next episode's track (the first one's for the last): a different scene's sound.
     let swapped = (loaded.len() > 1).then(|| {
         let (_, (_, other, _, _)) = &loaded[(pos + 1) % loaded.len()];
         let t = control_track(track, Some(other), &Control::Swap { donor_episode: 0 });
-        synccheck::check(motion, *control, &t)
+        synccheck::check_drops(drops, *control, &t)
     });
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(index ^ 0x5eed);
     let noise: Vec<f32> = (0..track.len())
@@ -294,9 +312,9 @@ fn checks_of(loaded: &[Loaded], index: u64, shifts: &[i64]) -> EpisodeChecks {
         resolution_limited: resolution_ms > 2.0 * TOLERANCE_MS,
         shifted,
         swapped,
-        silence: synccheck::check(motion, *control, &vec![0.0; track.len()]),
-        noise: synccheck::check(motion, *control, &noise),
-        static_scene: synccheck::check(&vec![0.0; motion.len()], *control, track),
+        silence: synccheck::check_drops(drops, *control, &vec![0.0; track.len()]),
+        noise: synccheck::check_drops(drops, *control, &noise),
+        static_scene: synccheck::check_drops(&vec![0.0; drops.len()], *control, track),
     }
 }
 

@@ -93,15 +93,18 @@ fn audio_envelope(samples: &[f32]) -> Vec<f64> {
         .collect()
 }
 
-/// Visual events on the grid: how much motion drops, `max(0, motion[k-1] - motion[k])`, at
-/// the frame between the two intervals (time `k / f_c`), linearly interpolated; cells outside
-/// the first and last such frame are None.
-fn visual_on_grid(motion: &[f32], control: Rate, cells: usize) -> Vec<Option<f64>> {
+/// How much motion drops at each frame between two intervals: `max(0, motion[j] -
+/// motion[j+1])` at frame j + 1. One value per frame from frame 1 to T - 2.
+pub fn drops(motion: &[f32]) -> Vec<f32> {
+    motion.windows(2).map(|w| (w[0] - w[1]).max(0.0)).collect()
+}
+
+/// Visual events on the grid: the drop envelope (`drops[j]` at frame j + 1, time
+/// `(j + 1) / f_c`), linearly interpolated; cells outside the first and last such frame are
+/// None.
+fn visual_on_grid(drops: &[f32], control: Rate, cells: usize) -> Vec<Option<f64>> {
     let fc = control.as_f64();
-    let change: Vec<f64> = motion
-        .windows(2)
-        .map(|w| f64::from((w[0] - w[1]).max(0.0)))
-        .collect();
+    let change: Vec<f64> = drops.iter().map(|&d| f64::from(d)).collect();
     (0..cells)
         .map(|i| {
             let t = (i as f64 + 0.5) / f64::from(GRID_HZ);
@@ -201,6 +204,11 @@ fn correlations(m: &[Option<f64>], a: &[f64], max_lag: isize) -> Option<Vec<f64>
 
 /// Checks one episode: `motion` from [`motion`], `samples` its 16 kHz track.
 pub fn check(motion: &[f32], control: Rate, samples: &[f32]) -> SyncCheck {
+    check_drops(&drops(motion), control, samples)
+}
+
+/// [`check`] from a visual drop envelope (see [`drops`]) instead of the motion.
+pub fn check_drops(drops: &[f32], control: Rate, samples: &[f32]) -> SyncCheck {
     let resolution_ms = (1000.0 / control.as_f64()) as f32;
     let inconclusive = SyncCheck {
         offset_ms: 0.0,
@@ -210,7 +218,7 @@ pub fn check(motion: &[f32], control: Rate, samples: &[f32]) -> SyncCheck {
         verdict: Verdict::Inconclusive,
     };
     let a = onsets_on_grid(samples, control);
-    let m = visual_on_grid(motion, control, a.len());
+    let m = visual_on_grid(drops, control, a.len());
     let max_lag = (MAX_LAG_MS * f64::from(GRID_HZ) / 1000.0) as isize;
     // Shorter than the lags searched, an episode cannot show which one is right.
     let Some(r) = correlations(&m, &a, max_lag).filter(|_| a.len() as isize > 2 * max_lag) else {
