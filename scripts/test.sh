@@ -20,6 +20,10 @@ else
 fi
 # Manifests validate against the JSON Schema we publish.
 target/pyenv/bin/python tests/python/check_schemas.py
+# Optional, heavy (~1 GB): the audit's Label Studio project in a real Label Studio on loopback.
+if [ "${OXS_LABEL_STUDIO_LIVE:-0}" = 1 ]; then
+  OXS_BIN="$repo/target/debug/openx-sound" bash tests/label_studio/check_live.sh
+fi
 # Optional, heavy (~1.8 GiB): re-derive the TFDS reference dumps with TensorFlow and diff them.
 if [ "${OXS_TFDS_LIVE:-0}" = 1 ]; then
   bash tests/tfds/check_live.sh

@@ -69,14 +69,18 @@ mod tests {
         let t = CpuTimer::start();
         std::thread::sleep(std::time::Duration::from_millis(60));
         let slept = t.secs();
+        // Work until the timer shows 30 ms (bounded by 10 s of wall time): on a loaded
+        // machine the thread gets less of the wall clock, but its CPU time still grows.
         let t = CpuTimer::start();
         let mut x = 0u64;
         let wall = std::time::Instant::now();
-        while wall.elapsed().as_millis() < 60 {
-            x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+        while t.secs() < 0.03 && wall.elapsed().as_secs() < 10 {
+            for _ in 0..10_000 {
+                x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+            }
         }
         let busy = t.secs();
         assert!(slept < 0.02, "sleeping counted {slept} s of CPU");
-        assert!(busy > 0.03, "a 60 ms busy loop counted only {busy} s");
+        assert!(busy >= 0.03, "10 s of busy work counted only {busy} s");
     }
 }

@@ -138,7 +138,20 @@ fn read_events(path: &Path) -> Result<(String, BTreeMap<String, Vec<u64>>)> {
             .flatten()
             .filter(|x| matches!(x["type"].as_str(), Some("impact" | "bounce_impact")))
             .filter_map(|x| x["step"].as_u64())
-            .collect();
+            .collect::<Vec<u64>>();
+        // Our identity of an episode without an identity feature is split/shard/record.
+        let shard = e["shard_file"]
+            .as_str()
+            .and_then(|f| f.rsplit_once("-of-"))
+            .and_then(|(head, _)| head.rsplit('-').next())
+            .and_then(|n| n.parse::<u64>().ok());
+        if let (Some(split), Some(shard), Some(record)) = (
+            e["split"].as_str(),
+            shard,
+            e["record_index_in_shard"].as_u64(),
+        ) {
+            out.insert(format!("{split}/{shard}/{record}"), steps.clone());
+        }
         out.insert(id.to_string(), steps);
     }
     if out.is_empty() {

@@ -70,28 +70,9 @@ pub fn motion(frames: &Frames, spec: &VideoSpec) -> Result<Vec<f32>, String> {
 }
 
 /// Visual events: the steps where motion drops sharply (contacts, set-downs, impacts), as
-/// the check models them: local maxima of the drop that stand 1.5 standard deviations above
-/// its mean. Returns step indices (the frame after the drop).
+/// the check models them (`synccheck::visual_events` of the drops).
 pub fn events(motion: &[f32]) -> Vec<u64> {
-    let drop: Vec<f64> = motion
-        .windows(2)
-        .map(|w| f64::from((w[0] - w[1]).max(0.0)))
-        .collect();
-    if drop.len() < 3 {
-        return Vec::new();
-    }
-    let mean = drop.iter().sum::<f64>() / drop.len() as f64;
-    let sd = (drop.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / drop.len() as f64).sqrt();
-    let floor = mean + 1.5 * sd;
-    (0..drop.len())
-        .filter(|&j| {
-            let left = j.checked_sub(1).map_or(0.0, |i| drop[i]);
-            let right = drop.get(j + 1).copied().unwrap_or(0.0);
-            drop[j] > floor && drop[j] >= left && drop[j] > right && drop[j] > 1e-6
-        })
-        // motion[j] spans frames j -> j+1: a drop after it means frame j+1 is where it stopped.
-        .map(|j| j as u64 + 1)
-        .collect()
+    synccheck::visual_events(&synccheck::drops(motion))
 }
 
 #[cfg(test)]

@@ -259,7 +259,7 @@ pub fn check_drops(drops: &[f32], control: Rate, samples: &[f32]) -> SyncCheck {
         0.0
     };
     let offset_ms = lag * 1000.0 / f64::from(GRID_HZ);
-    let verdict = if peak < MIN_CORRELATION || psr < MIN_PSR {
+    let verdict = if peak < MIN_CORRELATION || psr < MIN_PSR || !has_events(drops, samples) {
         Verdict::Inconclusive
     } else if offset_ms.abs() <= TOLERANCE_MS {
         Verdict::InSync
@@ -273,6 +273,34 @@ pub fn check_drops(drops: &[f32], control: Rate, samples: &[f32]) -> SyncCheck {
         resolution_ms,
         verdict,
     }
+}
+
+/// Visual events: local maxima of the drop envelope standing 1.5 standard deviations above
+/// its mean. Frame indices (`drops[j]` is at frame j + 1).
+pub fn visual_events(drops: &[f32]) -> Vec<u64> {
+    if drops.len() < 3 {
+        return Vec::new();
+    }
+    let d: Vec<f64> = drops.iter().map(|&v| f64::from(v)).collect();
+    let mean = d.iter().sum::<f64>() / d.len() as f64;
+    let sd = (d.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / d.len() as f64).sqrt();
+    let floor = mean + 1.5 * sd;
+    (0..d.len())
+        .filter(|&j| {
+            let left = j.checked_sub(1).map_or(0.0, |i| d[i]);
+            let right = d.get(j + 1).copied().unwrap_or(0.0);
+            d[j] > floor && d[j] >= left && d[j] > right && d[j] > 1e-6
+        })
+        .map(|j| j as u64 + 1)
+        .collect()
+}
+
+/// Whether there is something to be in sync with: at least one audio onset and one
+/// visual event. Steady noise correlates with motion by chance now and then (2% of 500
+/// synthetic episodes passed as in sync before this gate); it has no onset.
+fn has_events(drops: &[f32], samples: &[f32]) -> bool {
+    !crate::transform::onsets::detect(samples, SAMPLE_RATE).is_empty()
+        && !visual_events(drops).is_empty()
 }
 
 #[cfg(test)]
@@ -361,5 +389,38 @@ mod tests {
             check(&[], control, &bursts(5.0, &[1.0])).verdict,
             Verdict::Inconclusive
         );
+    }
+
+    #[test]
+    fn swells_that_correlate_but_have_no_onset_are_inconclusive() {
+        let control = Rate::hz(10);
+        let jumps = [5, 14, 22, 37, 41, 58, 66, 80];
+        let m = motion(&moving(90, &jumps), 1);
+        // Noise whose loudness swells slowly (raised cosines of 400 ms) around each event:
+        // correlated with the motion, but never the sharp rise of a sound's onset.
+        let track: Vec<f32> = (0..9 * 16000)
+            .map(|i| {
+                let t = i as f64 / 16000.0;
+                let swell: f64 = jumps
+                    .iter()
+                    .map(|&k| {
+                        let d = (t - k as f64 / 10.0) / 0.2;
+                        if d.abs() < 1.0 {
+                            0.5 + 0.5 * (std::f64::consts::PI * d).cos()
+                        } else {
+                            0.0
+                        }
+                    })
+                    .sum();
+                (((i * 7919) % 13) as f64 / 13.0 - 0.5) as f32 * (0.02 + 0.3 * swell) as f32
+            })
+            .collect();
+        let c = check(&m, control, &track);
+        assert!(crate::transform::onsets::detect(&track, 16000).is_empty());
+        assert!(
+            c.correlation >= MIN_CORRELATION as f32 && c.peak_to_sidelobe >= MIN_PSR as f32,
+            "{c:?}"
+        );
+        assert_eq!(c.verdict, Verdict::Inconclusive, "{c:?}");
     }
 }

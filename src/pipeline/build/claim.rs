@@ -17,7 +17,8 @@ use crate::transform::pack::{Pack, Provider};
 /// r4: crossfades adapt to the windows' correlation (equal-gain for alike windows).
 /// r5: build.json and dataset.json name the execution provider and ONNX Runtime library.
 /// r6: dataset.json lists each dataset's source records that could not be read.
-pub const OUTPUT_REVISION: u32 = 6;
+/// r7: the sync check is inconclusive for a track without an audio onset (steady noise).
+pub const OUTPUT_REVISION: u32 = 7;
 
 /// What a build of `plan` with `pack` on `provider` is; fails when the runtime is missing.
 pub fn identity(plan: &Plan, pack: &Pack, provider: Provider) -> Result<BuildIdentity> {

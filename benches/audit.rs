@@ -1,0 +1,144 @@
+//! Audit throughput: `audit --sample 500` over a 500-episode 256x256 synthetic set
+//! (`make-sample --episodes 500 --side 256`, built once with the reference pack), as a
+//! fresh process: wall time, previews/s and peak RSS, and peak RSS at sample 100 (flat in
+//! the sample size means memory holds the items in flight, not the audit). Then the sync
+//! check as a detector over the first 200 episodes' build.
+//! `cargo bench --bench audit` (`OXS_BENCH_AUDIT_EPISODES=N` for another set size).
+
+use std::path::Path;
+use std::time::Instant;
+
+/// Runs the binary with `args`; (wall seconds, peak RSS in MB) of that process alone.
+fn run(bin: &str, args: &[&str], cwd: &Path) -> (f64, f64) {
+    let t = Instant::now();
+    let child = std::process::Command::new(bin)
+        .args(args)
+        .current_dir(cwd)
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .expect("spawn");
+    let pid = child.id() as libc::pid_t;
+    let mut status = 0;
+    // SAFETY: wait4 writes only the status and the rusage we own; the child is ours.
+    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+    let r = unsafe { libc::wait4(pid, &mut status, 0, &mut ru) };
+    assert!(
+        r == pid && libc::WIFEXITED(status) && libc::WEXITSTATUS(status) == 0,
+        "{args:?} failed"
+    );
+    (t.elapsed().as_secs_f64(), ru.ru_maxrss as f64 / 1024.0)
+}
+
+fn main() {
+    let bin = env!("CARGO_BIN_EXE_openx-sound");
+    let episodes: usize = std::env::var("OXS_BENCH_AUDIT_EPISODES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(500);
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("bench-audit-{episodes}"));
+    std::fs::create_dir_all(&dir).expect("bench dir");
+    let data = dir.join("data");
+    if !dir.join("built/dataset.json").exists() {
+        std::fs::remove_dir_all(&data).ok();
+        run(
+            bin,
+            &[
+                "make-sample",
+                "--out",
+                "data",
+                "--episodes",
+                &episodes.to_string(),
+                "--side",
+                "256",
+            ],
+            &dir,
+        );
+        std::fs::write(
+            dir.join("subset.yaml"),
+            "version: 1\noutput: built\ndatasets:\n  - path: data/oxs_tabletop/1.0.0\n    control_hz: 10\n",
+        )
+        .expect("manifest");
+        let (wall, _) = run(
+            bin,
+            &[
+                "build",
+                "--manifest",
+                "subset.yaml",
+                "--quiet",
+                "--jobs",
+                "2",
+            ],
+            &dir,
+        );
+        println!("built {episodes} episodes at 256x256 in {wall:.1} s (--jobs 2)");
+    }
+    println!("openx-sound audit benchmark ({episodes}-episode 256x256 set, --jobs 2, fresh process, 2 annotators, default controls)");
+    for sample in [100, 500] {
+        let out = format!("audit-{sample}");
+        std::fs::remove_dir_all(dir.join(&out)).ok();
+        let (wall, rss) = run(
+            bin,
+            &[
+                "audit",
+                "--quiet",
+                "--dataset",
+                "built",
+                "--out",
+                &out,
+                "--sample",
+                &sample.to_string(),
+                "--jobs",
+                "2",
+            ],
+            &dir,
+        );
+        let key: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.join(&out).join("key.json")).expect("key"))
+                .expect("json");
+        let items = key["items"].as_array().map_or(0, Vec::len);
+        println!(
+            "  --sample {sample:>3}: {items} items in {wall:.1} s = {:.1} previews/s, peak RSS {rss:.0} MB",
+            items as f64 / wall
+        );
+        // A rerun keeps every finished preview: the cost of checking them.
+        let (again, _) = run(
+            bin,
+            &[
+                "audit",
+                "--quiet",
+                "--dataset",
+                "built",
+                "--out",
+                &out,
+                "--sample",
+                &sample.to_string(),
+                "--jobs",
+                "2",
+            ],
+            &dir,
+        );
+        println!("               rerun (all kept) {again:.1} s");
+    }
+    let (wall, rss) = run(
+        bin,
+        &[
+            "sync-check",
+            "--quiet",
+            "--dataset",
+            "built",
+            "--jobs",
+            "2",
+            "--json",
+        ],
+        &dir,
+    );
+    println!(
+        "  sync-check over {episodes} episodes, 41 shifts each: {wall:.1} s, peak RSS {rss:.0} MB"
+    );
+    let out = std::process::Command::new(bin)
+        .args(["sync-check", "--quiet", "--dataset", "built", "--jobs", "2"])
+        .current_dir(&dir)
+        .output()
+        .expect("sync-check");
+    print!("{}", String::from_utf8_lossy(&out.stdout));
+}
