@@ -11,6 +11,8 @@ use std::time::Instant;
 /// Runs the binary with `args`; (wall seconds, peak RSS in MB) of that process alone.
 fn run(bin: &str, args: &[&str], cwd: &Path) -> (f64, f64) {
     let t = Instant::now();
+    // Reaped by wait4 below, which also gives this child's own peak RSS.
+    #[allow(clippy::zombie_processes)]
     let child = std::process::Command::new(bin)
         .args(args)
         .current_dir(cwd)
