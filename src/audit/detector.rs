@@ -20,7 +20,6 @@ use crate::audit::visual;
 use crate::error::{Error, Result};
 use crate::loader::Dataset;
 use crate::time::{Rate, SAMPLE_RATE};
-use crate::transform::pack::Pack;
 use crate::transform::synccheck::{self, SyncCheck, Verdict, TOLERANCE_MS};
 
 /// Where the tracks come from.
@@ -205,12 +204,7 @@ type Loaded = (u64, (Vec<f32>, Vec<f32>, Rate, String));
 /// Checks every episode of the dataset.
 pub fn run(o: &DetectorOptions, on_episode: &(dyn Fn() + Sync)) -> Result<DetectorReport> {
     let ds = Dataset::open(&o.dataset)?;
-    let pack = Pack::embedded()?;
-    let spec = pack
-        .manifest
-        .video
-        .first()
-        .ok_or_else(|| Error::Invalid("the reference pack has no video input".into()))?;
+    let spec = &visual::reference_spec()?;
     let events = match &o.tracks {
         Tracks::Impulses { events, .. } => Some(read_events(events)?),
         Tracks::Built => None,

@@ -30,7 +30,7 @@ use sha2::{Digest as _, Sha256};
 use crate::error::{Error, Result};
 use crate::loader::Dataset;
 use crate::sink::dataset::{self, DatasetManifest, ShardReceipt};
-use crate::transform::pack::{Pack, VideoSpec};
+use crate::transform::pack::VideoSpec;
 use crate::transform::synccheck::{SyncCheck, Verdict};
 use key::{AnnotatorOrder, Key, KeyDataset, KeyItem, KeyOptions, Stratum};
 use sample::{Item, SampleOptions};
@@ -168,12 +168,7 @@ pub fn run(o: &AuditOptions, on_item: &(dyn Fn() + Sync)) -> Result<AuditOutcome
     let drawn = sample::draw(&candidates, &options);
     let id = audit_id(m, &options);
     claim(&o.out, &id)?;
-    let pack = Pack::embedded()?;
-    let spec = pack
-        .manifest
-        .video
-        .first()
-        .ok_or_else(|| Error::Invalid("the reference pack has no video input".into()))?;
+    let spec = &visual::reference_spec()?;
     let ctx = Render {
         ds: &ds,
         out: &o.out,

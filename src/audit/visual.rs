@@ -58,6 +58,16 @@ pub fn decode_frames(ep: &EpisodeData, camera: &str) -> Result<Frames, String> {
     Ok(Frames { width, height, rgb })
 }
 
+/// The frame preparation motion is measured with: the reference pack's first video input.
+pub fn reference_spec() -> crate::Result<VideoSpec> {
+    crate::transform::pack::Pack::embedded()?
+        .manifest
+        .video
+        .into_iter()
+        .next()
+        .ok_or_else(|| crate::Error::Invalid("the reference pack has no video input".into()))
+}
+
 /// Motion of every control interval, as the build's sync check saw it.
 pub fn motion(frames: &Frames, spec: &VideoSpec) -> Result<Vec<f32>, String> {
     let n = spec.frame_len();
