@@ -86,7 +86,7 @@ pub fn resolve_rate(
     registry::lookup(name).ok_or_else(|| {
         format!(
             "the control rate of dataset {name:?} is not recorded in its files and not in the OXE registry; \
-             set `control_hz` for it in the manifest (or --control-hz)"
+             set `control_hz` for it in the manifest (`inspect` takes --control-hz)"
         )
     })
 }

@@ -367,3 +367,256 @@ fn mutated_records_of_every_fixture_never_panic_the_decoders() {
         "{frames_ok} frames decoded, {frames_bad} refused"
     );
 }
+
+/// Runs the CLI with a watchdog: a command that would wait forever (a FIFO) fails the test.
+fn run_bounded(args: &[&str], secs: u64) -> (i32, String, String) {
+    let mut child = util::bin()
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(secs);
+    while child.try_wait().unwrap().is_none() {
+        if std::time::Instant::now() > deadline {
+            child.kill().ok();
+            panic!("{args:?} still running after {secs} s");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let out = child.wait_with_output().unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into(),
+        String::from_utf8_lossy(&out.stderr).into(),
+    )
+}
+
+/// Rewrites `dataset_info.json` of a copied build through `edit`.
+fn edit_info(build: &std::path::Path, edit: impl FnOnce(&mut serde_json::Value)) {
+    let p = build.join("dataset_info.json");
+    let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(&p).unwrap()).unwrap();
+    edit(&mut v);
+    std::fs::write(&p, serde_json::to_vec(&v).unwrap()).unwrap();
+}
+
+#[test]
+fn a_dataset_name_that_is_not_one_folder_is_refused_before_anything_is_written() {
+    let tmp = tempfile::tempdir().unwrap();
+    let long = "n".repeat(101);
+    for name in ["../../escaped", "", "..", "a/b", ".hidden", long.as_str()] {
+        let m = util::one_dataset_manifest(
+            tmp.path(),
+            "out",
+            &util::sample_build(),
+            &format!("    name: {name:?}\n"),
+        );
+        let (code, _, err) = util::run(&["build", "-q", "--manifest", m.to_str().unwrap()]);
+        assert_eq!(code, 2, "{name:?}: {err}");
+        assert!(
+            err.contains("cannot be a folder of the output") && err.contains("subset.yaml:"),
+            "{name:?}: {err}"
+        );
+        assert!(
+            !tmp.path().join("out").exists(),
+            "{name:?}: the output was created"
+        );
+        assert!(!tmp.path().join("escaped").exists());
+    }
+    // The same from dataset_info.json, with no name in the manifest.
+    let (copy, build) = ds_a_copy();
+    // (Its file names keep the real name, so the build opens and the name itself is judged.)
+    edit_info(&build, |v| {
+        v["name"] = "../../../escaped".into();
+        v["splits"][0]["filepathTemplate"] = "ds_a-{SPLIT}.{FILEFORMAT}-{SHARD_X_OF_Y}".into();
+    });
+    let m = util::one_dataset_manifest(copy.path(), "out", &build, "");
+    let (code, _, err) = util::run(&["build", "-q", "--manifest", m.to_str().unwrap()]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("\"../../../escaped\"") && err.contains("path separator"),
+        "{err}"
+    );
+    assert!(!copy.path().join("out").exists());
+}
+
+#[test]
+fn an_output_that_is_not_this_tools_is_refused_and_left_as_it_was() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("mine");
+    std::fs::create_dir_all(&out).unwrap();
+    std::fs::write(out.join("dataset.json"), b"my own file").unwrap();
+    std::fs::write(out.join("notes.txt"), b"keep me").unwrap();
+    let m = util::one_dataset_manifest(tmp.path(), "mine", &util::sample_build(), "");
+    for args in [vec!["build", "-q"], vec!["build", "-q", "--plan-only"]] {
+        let mut a = args.clone();
+        a.extend(["--manifest", m.to_str().unwrap()]);
+        let (code, _, err) = util::run(&a);
+        assert_eq!(code, 2, "{err}");
+        assert!(
+            err.contains("not empty and holds no openx-sound build")
+                && err.contains("dataset.json, notes.txt"),
+            "{err}"
+        );
+    }
+    let left: Vec<String> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into())
+        .collect();
+    assert_eq!(left.len(), 2, "{left:?}");
+    assert_eq!(
+        std::fs::read(out.join("dataset.json")).unwrap(),
+        b"my own file"
+    );
+    // An output inside a source dataset's folder.
+    let (copy, build) = ds_a_copy();
+    let inside = build.join("out");
+    let m = util::one_dataset_manifest(copy.path(), inside.to_str().unwrap(), &build, "");
+    let (code, _, err) = util::run(&["build", "-q", "--manifest", m.to_str().unwrap()]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("inside the source dataset"), "{err}");
+    assert!(!inside.exists());
+}
+
+#[test]
+fn shard_paths_from_metadata_stay_inside_the_dataset_and_only_regular_files_are_read() {
+    let (copy, build) = ds_a_copy();
+    edit_info(&build, |v| {
+        v["splits"][0]["filepathTemplate"] = "../../../../../../etc/passwd{SHARD_INDEX}".into()
+    });
+    let (code, _, err) = run_bounded(&["inspect", build.to_str().unwrap()], 30);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("not a file in the dataset's folder") && err.contains("dataset_info.json"),
+        "{err}"
+    );
+    assert!(!err.contains("root:"), "bytes of the file leaked: {err}");
+    drop(copy);
+    // A FIFO where a shard should be: refused at once, the other shard still read.
+    let (_copy, build) = ds_a_copy();
+    let fifo = build.join(SHARD1);
+    std::fs::remove_file(&fifo).unwrap();
+    let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+    // SAFETY: mkfifo reads the NUL-terminated path we own.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o644) }, 0);
+    let (code, stdout, err) = run_bounded(&["inspect", build.to_str().unwrap()], 30);
+    assert_eq!(code, 1, "{stdout}{err}");
+    assert!(stdout.contains("not a regular file"), "{stdout}");
+    let m = util::one_dataset_manifest(_copy.path(), "out", &build, "");
+    let (code, _, err) = run_bounded(&["build", "-q", "--manifest", m.to_str().unwrap()], 120);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("not a regular file"), "{err}");
+}
+
+#[test]
+fn duplicate_splits_and_empty_shard_lists_are_said_not_silently_read() {
+    let (copy, build) = ds_a_copy();
+    edit_info(&build, |v| {
+        let first = v["splits"][0].clone();
+        v["splits"].as_array_mut().unwrap().push(first);
+    });
+    let (code, _, err) = util::run(&["inspect", build.to_str().unwrap()]);
+    assert_eq!(code, 2);
+    assert!(err.contains("split \"train\" is listed twice"), "{err}");
+    drop(copy);
+    let (copy, build) = ds_a_copy();
+    edit_info(&build, |v| {
+        v["splits"][0]["shardLengths"] = serde_json::json!([])
+    });
+    let (code, _, err) = util::run(&["inspect", build.to_str().unwrap()]);
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("declares no shards") && err.contains("2 files named ds_a-train.*"),
+        "{err}"
+    );
+    drop(copy);
+    let tmp = tempfile::tempdir().unwrap();
+    let m = util::one_dataset_manifest(
+        tmp.path(),
+        "out",
+        &util::sample_build(),
+        "    splits: [train, val, train]\n",
+    );
+    let (code, _, err) = util::run(&["plan", "--manifest", m.to_str().unwrap()]);
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("split \"train\" is listed twice") && err.contains("subset.yaml:"),
+        "{err}"
+    );
+}
+
+#[test]
+fn implausible_control_rates_are_refused_at_planning_with_the_dataset_and_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    for rate in ["1e9", "0.001"] {
+        let p = tmp.path().join("subset.yaml");
+        std::fs::write(
+            &p,
+            format!(
+                "version: 1\noutput: out\ndatasets:\n  - path: {}\n    control_hz: {rate}\n",
+                util::sample_build().display()
+            ),
+        )
+        .unwrap();
+        let (code, _, err) = util::run(&["plan", "--manifest", p.to_str().unwrap()]);
+        assert_eq!(code, 2, "{rate}: {err}");
+        assert!(
+            err.contains("outside the plausible 0.1 to 1000 Hz")
+                && err.contains("oxs_tabletop")
+                && err.contains("subset.yaml:5"),
+            "{rate}: {err}"
+        );
+    }
+}
+
+#[test]
+fn every_failed_plan_exits_2_cleanly_with_the_runtime_loading_beside_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let m = util::one_dataset_manifest(
+        tmp.path(),
+        "out",
+        &util::sample_build(),
+        "    splits: [nope]\n",
+    );
+    for _ in 0..30 {
+        let (code, _, err) = util::run(&["build", "-q", "--manifest", m.to_str().unwrap()]);
+        assert_eq!(
+            code, 2,
+            "a failed plan ended otherwise (signal = -1): {err}"
+        );
+        assert!(err.contains("split \"nope\""), "{err}");
+    }
+}
+
+#[test]
+fn a_rerun_removes_the_temp_files_a_killed_finalize_left() {
+    let tmp = tempfile::tempdir().unwrap();
+    let m = util::one_dataset_manifest(tmp.path(), "out", &util::sample_build(), "");
+    let (code, _, err) = util::run(&["build", "-q", "--manifest", m.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    let out = tmp.path().join("out");
+    let stray = [
+        out.join(".dataset.json.4242-1a2b3c.partial"),
+        out.join(".report.html.4242-1a2b3c.partial"),
+        out.join("reports/.run-worker-000.json.4242-1a2b3c.partial"),
+    ];
+    for s in &stray {
+        std::fs::write(s, b"half").unwrap();
+    }
+    let (code, _, err) = util::run(&["build", "-q", "--manifest", m.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    for s in &stray {
+        assert!(!s.exists(), "{} is still there", s.display());
+    }
+    // --finalize cleans too.
+    std::fs::write(&stray[0], b"half").unwrap();
+    let (code, _, err) = util::run(&[
+        "build",
+        "-q",
+        "--finalize",
+        "--manifest",
+        m.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(!stray[0].exists());
+}

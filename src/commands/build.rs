@@ -34,6 +34,11 @@ pub struct Args {
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let m = Manifest::load(&a.manifest)?;
     let jobs = a.jobs.unwrap_or_else(super::default_jobs).max(1);
+    if !a.dry_run {
+        // Before planning puts its temp file there: the output must be this tool's to write.
+        let sources: Vec<&std::path::Path> = m.datasets.iter().map(|d| d.path.as_path()).collect();
+        build::check_output(&m.output, &sources)?;
+    }
     // Loading ONNX Runtime (dlopen, hashing the library) overlaps planning; a failure
     // here is reported again, with context, when the workers open their sessions.
     let provider = a.provider;
@@ -45,19 +50,20 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let bar = Progress::new("planning", None, a.quiet);
     let planning_started = std::time::Instant::now();
     // A dry run shows what the sources hold now: always planned from the records.
-    let (p, fresh_key) = if a.dry_run {
-        (
-            openx_sound::pipeline::plan::plan(&m, jobs, || bar.inc())?,
-            None,
-        )
+    let planned = if a.dry_run {
+        openx_sound::pipeline::plan::plan(&m, jobs, || bar.inc()).map(|p| (p, None))
     } else {
-        cache::plan(&m, jobs, || bar.inc())?
+        cache::plan(&m, jobs, || bar.inc())
     };
     bar.finish();
-    let planning = (planning_started.elapsed().as_secs_f64(), !p.records_hashed);
+    let planning_s = planning_started.elapsed().as_secs_f64();
+    // Joined before any error returns: exiting while the runtime is still loading on that
+    // thread crashed its teardown (SIGSEGV/SIGABRT in 2-3 of 40 failed plans).
     if let Some(w) = warm {
         let _ = w.join();
     }
+    let (p, fresh_key) = planned?;
+    let planning = (planning_s, !p.records_hashed);
     if a.dry_run {
         super::print_json_or_text(&mut std::io::stdout().lock(), a.json, &p, || p.to_text())?;
         // Records no episode can come from: listed in the plan, exit 1 as for skips.

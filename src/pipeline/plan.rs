@@ -619,6 +619,10 @@ fn plan_dataset(
         .map(|(r, p)| (r, RateSource::Manifest { line: Some(p.line) }));
     let (rate, rate_source) =
         resolve_rate(&build.name, explicit).map_err(|m| manifest.error_at(spec.pos, m))?;
+    // Before anything is claimed or written: the name becomes a folder under the output.
+    safe_name(&name).map_err(|m| manifest.error_at(spec.pos, m))?;
+    plausible_rate(&name, rate)
+        .map_err(|m| manifest.error_at(spec.control_hz.map_or(spec.pos, |(_, p)| p), m))?;
     check_splits(manifest, spec, &build)?;
     let camera = choose_camera(manifest, spec, &build)?;
     let at_selection = |m: String| manifest.error_at(spec.episodes_pos.unwrap_or(spec.pos), m);
@@ -636,6 +640,7 @@ fn plan_dataset(
             .and_then(|raw| tfds::decode_episode(&build.schema, raw).map_err(Skip::Episode))
             .map_err(|skip| skip.to_string())?;
         let t = ep.num_steps as u64;
+        let n = track_bound(t, rate).map_err(|m| format!("{}: {m}", ep.source))?;
         Ok(Candidate {
             instruction: if by_instruction {
                 ep.instruction()
@@ -656,7 +661,7 @@ fn plan_dataset(
                 seed: episode_seed(seed, &name, &ep.identity),
                 identity: ep.identity,
                 num_steps: t,
-                num_samples: rate.track_len(t),
+                num_samples: n,
                 source_sha256: hex::encode(ep.sha256),
                 source_crc32c,
             },
@@ -702,8 +707,77 @@ fn plan_dataset(
     Ok(planned)
 }
 
+/// The longest track a build writes: an hour at 16 kHz. Generating one holds several
+/// full-length copies of it (about 80 bytes per output sample), so this bounds an
+/// episode's memory at about 4.6 GB and refuses an absurd rate or step count at planning,
+/// before anything is allocated.
+pub const MAX_TRACK_SAMPLES: u64 = 3600 * crate::time::SAMPLE_RATE as u64;
+
+/// Control rates a robot dataset can have: OXE's range from 3 to 30 Hz, with room either
+/// way. Outside it, a typo (`1e9`, `0.001`) would plan empty or endless tracks.
+const RATE_RANGE_HZ: (f64, f64) = (0.1, 1000.0);
+
+/// The track length N of `steps` at `rate`, if the build can make it (1 to
+/// [`MAX_TRACK_SAMPLES`] samples).
+pub fn track_bound(steps: u64, rate: crate::time::Rate) -> std::result::Result<u64, String> {
+    let n = rate.track_len(steps);
+    if n == 0 || n > MAX_TRACK_SAMPLES {
+        return Err(format!(
+            "{steps} steps at {rate} Hz make a track of {n} samples, outside 1..={MAX_TRACK_SAMPLES} (an hour at 16 kHz)"
+        ));
+    }
+    Ok(n)
+}
+
+fn plausible_rate(dataset: &str, rate: crate::time::Rate) -> std::result::Result<(), String> {
+    let hz = rate.as_f64();
+    if hz < RATE_RANGE_HZ.0 || hz > RATE_RANGE_HZ.1 {
+        return Err(format!(
+            "dataset {dataset:?}: control rate {rate} Hz is outside the plausible {} to {} Hz",
+            RATE_RANGE_HZ.0, RATE_RANGE_HZ.1
+        ));
+    }
+    Ok(())
+}
+
+/// A dataset name becomes the folder `data/<name>/` of the output: it must be one plain
+/// path component (no separators, no `.` or `..`, no NUL or control characters, at most
+/// 100 bytes), whether it came from the manifest or from `dataset_info.json`.
+pub fn safe_name(name: &str) -> std::result::Result<(), String> {
+    let why = if name.is_empty() {
+        Some("it is empty")
+    } else if name == "." || name == ".." {
+        Some("it names a folder above or at the output")
+    } else if name.contains(['/', '\\']) {
+        Some("it contains a path separator")
+    } else if name.chars().any(char::is_control) {
+        Some("it contains a control character")
+    } else if name.starts_with('.') {
+        Some("it starts with a dot (hidden, and the tool's own temp files do)")
+    } else if name.len() > 100 {
+        Some("it is longer than 100 bytes")
+    } else {
+        None
+    };
+    match why {
+        Some(w) => Err(format!(
+            "dataset name {name:?} cannot be a folder of the output: {w}; give the entry a `name:` of letters, digits, '_', '-' or '.'"
+        )),
+        None => Ok(()),
+    }
+}
+
 /// Every split the manifest names exists in the build.
 fn check_splits(manifest: &Manifest, spec: &DatasetSpec, build: &Build) -> Result<()> {
+    let p = spec.splits_pos.unwrap_or(spec.pos);
+    for (i, s) in spec.splits.iter().enumerate() {
+        if spec.splits[..i].contains(s) {
+            return Err(manifest.error_at(
+                p,
+                format!("split {s:?} is listed twice: its episodes would be written twice"),
+            ));
+        }
+    }
     for s in &spec.splits {
         if build.split(s).is_none() {
             let have: Vec<&str> = build.splits.iter().map(|x| x.name.as_str()).collect();
@@ -959,5 +1033,60 @@ impl<'a> Selector<'a> {
         let mut chosen = self.sampled.into_vec();
         chosen.sort_unstable_by_key(|s| s.seq);
         Ok(chosen.into_iter().map(|s| s.unit).collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::time::Rate;
+
+    #[test]
+    fn tracks_are_bounded_to_an_hour_and_never_empty() {
+        assert_eq!(
+            track_bound(36_000, Rate::hz(10)).unwrap(),
+            MAX_TRACK_SAMPLES
+        );
+        assert!(track_bound(36_001, Rate::hz(10)).is_err());
+        // 0.01 Hz: one step is 1.6 M samples; 688 billion would be 430 000 steps.
+        assert!(track_bound(430_000, Rate::new(1, 100).unwrap()).is_err());
+        assert!(track_bound(0, Rate::hz(10))
+            .unwrap_err()
+            .contains("0 samples"));
+    }
+
+    #[test]
+    fn rates_outside_a_robots_range_are_refused() {
+        assert!(plausible_rate("d", Rate::hz(3)).is_ok());
+        assert!(plausible_rate("d", Rate::new(15, 4).unwrap()).is_ok());
+        let e = plausible_rate("bridge", Rate::hz(1_000_000_000)).unwrap_err();
+        assert!(e.contains("bridge") && e.contains("1000000000 Hz"), "{e}");
+        assert!(plausible_rate("d", Rate::new(1, 1000).unwrap()).is_err());
+    }
+
+    #[test]
+    fn a_name_must_be_one_plain_folder() {
+        for bad in [
+            "",
+            ".",
+            "..",
+            "../x",
+            "a/b",
+            "a\\b",
+            ".hidden",
+            "a\0b",
+            "tab\tname",
+        ] {
+            assert!(safe_name(bad).is_err(), "{bad:?}");
+        }
+        assert!(safe_name(&"x".repeat(101)).is_err());
+        for good in [
+            "bridge",
+            "fractal20220817_data",
+            "ds-a.v2",
+            &"x".repeat(100),
+        ] {
+            assert!(safe_name(good).is_ok(), "{good:?}");
+        }
     }
 }

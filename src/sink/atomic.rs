@@ -137,6 +137,33 @@ fn start_writeback(file: &File) {
 #[cfg(not(target_os = "linux"))]
 fn start_writeback(_: &File) {}
 
+/// Creates `dest` with `bytes` only if nothing is there, atomically even on NFS-like
+/// filesystems: the bytes go to a temp file, which is hard-linked to `dest` (a link never
+/// replaces an existing name). `Ok(false)`: `dest` already existed and is untouched.
+pub fn create_new(dest: &Path, bytes: &[u8]) -> io::Result<bool> {
+    let name = dest.file_name().ok_or_else(|| {
+        io::Error::new(io::ErrorKind::InvalidInput, "destination has no file name")
+    })?;
+    let tmp = dest.with_file_name(partial_name(&name.to_string_lossy()));
+    let result = (|| {
+        let mut f = File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        match std::fs::hard_link(&tmp, dest) {
+            Ok(()) => {
+                if let Some(dir) = dest.parent().filter(|d| !d.as_os_str().is_empty()) {
+                    File::open(dir)?.sync_all()?;
+                }
+                Ok(true)
+            }
+            Err(e) if e.kind() == io::ErrorKind::AlreadyExists => Ok(false),
+            Err(e) => Err(e),
+        }
+    })();
+    std::fs::remove_file(&tmp).ok();
+    result
+}
+
 /// Writes a whole file atomically.
 pub fn write(dest: &Path, bytes: &[u8]) -> io::Result<()> {
     let mut f = AtomicFile::create(dest)?;
@@ -159,6 +186,31 @@ mod tests {
         assert!(is_partial_of(&t, "steps-00001.parquet"));
         assert!(!is_partial_of(&t, "steps-00000.parquet"));
         assert!(!is_partial_of("steps-00001.parquet", "steps-00001.parquet"));
+    }
+
+    #[test]
+    fn create_new_never_replaces() {
+        let dir = tempfile::tempdir().unwrap();
+        let dest = dir.path().join("build.json");
+        assert!(create_new(&dest, b"first").unwrap());
+        assert!(!create_new(&dest, b"second").unwrap());
+        assert_eq!(std::fs::read(&dest).unwrap(), b"first");
+        // No temp file is left either way.
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+
+    #[test]
+    fn of_two_racing_creators_exactly_one_wins() {
+        for _ in 0..50 {
+            let dir = tempfile::tempdir().unwrap();
+            let dest = dir.path().join("build.json");
+            let wins: usize = std::thread::scope(|s| {
+                let a = s.spawn(|| create_new(&dest, b"a").unwrap());
+                let b = s.spawn(|| create_new(&dest, b"b").unwrap());
+                usize::from(a.join().unwrap()) + usize::from(b.join().unwrap())
+            });
+            assert_eq!(wins, 1);
+        }
     }
 
     #[test]

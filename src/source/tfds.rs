@@ -147,10 +147,21 @@ pub fn shard_file_name(
 
 const DEFAULT_TEMPLATE: &str = "{DATASET}-{SPLIT}.{FILEFORMAT}-{SHARD_X_OF_Y}";
 
+/// `dir/name` when `name` (from metadata) is a plain relative path that stays inside `dir`:
+/// no root, no `..`, no empty or `.` component.
+fn inside(dir: &Path, name: &str) -> Option<std::path::PathBuf> {
+    use std::path::Component;
+    let p = Path::new(name);
+    let plain = !name.is_empty()
+        && !name.contains('\0')
+        && p.components().all(|c| matches!(c, Component::Normal(_)));
+    plain.then(|| dir.join(p))
+}
+
 impl Build {
     pub fn open(dir: &Path) -> Result<Build> {
         let info_path = dir.join("dataset_info.json");
-        let text = std::fs::read_to_string(&info_path)
+        let text = crate::source::tfrecord::read_regular(&info_path)
             .map_err(|e| Error::io(e, "cannot read dataset_info.json", &info_path))?;
         let info: Json = serde_json::from_str(&text).map_err(|e| Error::json(&e, &info_path))?;
         let bad = |m: String| Error::schema(m, &info_path);
@@ -184,6 +195,9 @@ impl Build {
                 .get("name")
                 .and_then(Json::as_str)
                 .ok_or_else(|| bad("a split has no name".into()))?;
+            if splits.iter().any(|x: &Split| x.name == split) {
+                return Err(bad(format!("split {split:?} is listed twice")));
+            }
             let shard_lengths = match s.get("shardLengths").and_then(Json::as_array) {
                 Some(l) => l
                     .iter()
@@ -202,8 +216,30 @@ impl Build {
                 .to_string();
             let count = shard_lengths.len();
             let shards = (0..count)
-                .map(|i| dir.join(shard_file_name(&template, &name, split, &format, i, count)))
-                .collect();
+                .map(|i| {
+                    let file = shard_file_name(&template, &name, split, &format, i, count);
+                    inside(dir, &file).ok_or_else(|| {
+                        bad(format!(
+                            "split {split:?}: filepathTemplate {template:?} names {file:?}, which is not a file in the dataset's folder"
+                        ))
+                    })
+                })
+                .collect::<Result<Vec<_>>>()?;
+            if count == 0 {
+                let prefix = format!("{name}-{split}.");
+                let on_disk = std::fs::read_dir(dir)
+                    .map(|d| {
+                        d.filter_map(|e| e.ok())
+                            .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+                            .count()
+                    })
+                    .unwrap_or(0);
+                if on_disk > 0 {
+                    return Err(bad(format!(
+                        "split {split:?} declares no shards (shardLengths is empty), but {on_disk} files named {prefix}* are in the folder: its episodes would be ignored"
+                    )));
+                }
+            }
             splits.push(Split {
                 name: split.to_string(),
                 shard_lengths,

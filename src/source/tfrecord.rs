@@ -101,10 +101,30 @@ pub struct RecordReader<R> {
     done: bool,
 }
 
+/// Opens `path` only if it is a regular file: opening a FIFO would wait for a writer
+/// forever, and a device or folder is no shard. `stat` first, which never blocks.
+pub fn open_regular(path: &Path) -> io::Result<File> {
+    let meta = std::fs::metadata(path)?;
+    if !meta.is_file() {
+        return Err(io::Error::new(
+            io::ErrorKind::InvalidInput,
+            "not a regular file (a FIFO, device or folder)",
+        ));
+    }
+    File::open(path)
+}
+
+/// Reads a whole regular file as text (see [`open_regular`]).
+pub fn read_regular(path: &Path) -> io::Result<String> {
+    let mut s = String::new();
+    std::io::Read::read_to_string(&mut open_regular(path)?, &mut s)?;
+    Ok(s)
+}
+
 impl RecordReader<BufReader<File>> {
     /// Opens a file for reading, with the default record bound.
     pub fn open(path: &Path) -> io::Result<Self> {
-        let file = File::open(path)?;
+        let file = open_regular(path)?;
         let file_len = file.metadata()?.len();
         Ok(Self::new(
             BufReader::with_capacity(1 << 20, file),

@@ -52,15 +52,72 @@ pub(super) fn identity_of_plan(plan: &Plan, pack: &Pack) -> BuildIdentity {
 /// Records in `plan`'s output folder that it holds this build (or checks that it does), as
 /// a build does before any work: then the plan can be cached there.
 pub fn claim(plan: &Plan, pack: &Pack, provider: Provider) -> Result<()> {
-    claim_output(&plan.output, &identity(plan, pack, provider)?)
+    claim_output(plan, &identity(plan, pack, provider)?)
 }
 
-/// Checks or records what `out` is a build of.
-pub(super) fn claim_output(out: &Path, id: &BuildIdentity) -> Result<()> {
+/// The tool's own folder in an output tree (plan cache, planning spill).
+const OWN_DIR: &str = ".openx-sound";
+
+/// Refuses an output folder that is not this tool's to write: one inside a source dataset
+/// (or the source itself), or one that exists and holds anything but an openx-sound build
+/// (its `build.json`) or the tool's own folder. Called before planning writes anything
+/// there, and again when the build claims the folder.
+pub fn check_output(out: &Path, sources: &[&Path]) -> Result<()> {
+    let canon = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
+    let o = canon(out);
+    for src in sources {
+        let s = canon(src);
+        if o == s || o.starts_with(&s) {
+            return Err(Error::Invalid(format!(
+                "the output {} is inside the source dataset {}: a build never writes into its sources; choose another output",
+                out.display(),
+                src.display()
+            )));
+        }
+    }
+    if out.join(dataset::BUILD_FILE).is_file() {
+        return Ok(());
+    }
+    match std::fs::read_dir(out) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(Error::io(e, "cannot read the output folder", out)),
+        Ok(entries) => {
+            let mut others: Vec<String> = entries
+                .filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n != OWN_DIR)
+                .collect();
+            if others.is_empty() {
+                return Ok(());
+            }
+            others.sort();
+            let more = others.len().saturating_sub(5);
+            others.truncate(5);
+            Err(Error::Invalid(format!(
+                "{} is not empty and holds no openx-sound build ({}{}); give build a new or empty folder",
+                out.display(),
+                others.join(", "),
+                if more > 0 { format!(" and {more} more") } else { String::new() }
+            )))
+        }
+    }
+}
+
+/// Checks or records what `plan`'s output is a build of. Recording is exclusive: the first
+/// build to create `build.json` owns the tree, and a different build that raced it reads
+/// the winner's identity and is refused; `build.json` is never replaced.
+pub(super) fn claim_output(plan: &Plan, id: &BuildIdentity) -> Result<()> {
+    let out = &plan.output;
+    let sources: Vec<&Path> = plan.datasets.iter().map(|d| d.dir.as_path()).collect();
+    check_output(out, &sources)?;
     std::fs::create_dir_all(out)
         .map_err(|e| Error::io(e, "cannot create the output directory", out))?;
     let path = out.join(dataset::BUILD_FILE);
-    if path.exists() {
+    let mut bytes = serde_json::to_vec_pretty(id).map_err(|e| Error::Invalid(e.to_string()))?;
+    bytes.push(b'\n');
+    let created = crate::sink::atomic::create_new(&path, &bytes)
+        .map_err(|e| Error::io(e, "cannot write", &path))?;
+    if !created {
         let have: BuildIdentity = dataset::read_json(&path)?;
         if &have != id {
             return Err(Error::Invalid(format!(
@@ -70,9 +127,8 @@ pub(super) fn claim_output(out: &Path, id: &BuildIdentity) -> Result<()> {
                 mismatch(&have, id)
             )));
         }
-        return Ok(());
     }
-    dataset::write_json(&path, id)
+    Ok(())
 }
 
 /// What differs between the build a tree holds and this one, for refusals.

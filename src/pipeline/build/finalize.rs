@@ -24,6 +24,7 @@ pub fn finalize(
     progress: &dyn Progress,
 ) -> Result<Finalized> {
     progress.checking(plan.shards.len());
+    super::survey::remove_top_partials(&plan.output)?;
     finalize_verified(plan, pack, false, jobs, progress)
 }
 

@@ -31,7 +31,7 @@ use crate::sink::dataset::{self, SkippedEntry};
 use crate::transform::pack::{Pack, Provider};
 use crate::transform::synth::StageTimes;
 
-pub use claim::{claim, identity, OUTPUT_REVISION};
+pub use claim::{check_output, claim, identity, OUTPUT_REVISION};
 pub use finalize::{finalize, Finalized};
 pub use share::worker_share;
 
@@ -143,7 +143,7 @@ pub fn build(
     let out = plan.output.clone();
     // 1. Claim: the tree holds this build, or is refused.
     let id = identity(plan, &pack, opts.provider)?;
-    claim::claim_output(&out, &id)?;
+    claim::claim_output(plan, &id)?;
     let (me, of) = opts.worker.unwrap_or((0, 1));
     share::check_share(Some((me, of)))?;
     let mine: Vec<&ShardPlan> = plan
@@ -151,7 +151,10 @@ pub fn build(
         .iter()
         .filter(|s| s.ordinal % of == me)
         .collect();
-    // 2. Survey: what earlier runs finished.
+    // 2. Survey: what earlier runs finished, and what killed ones left half-written.
+    if opts.worker.is_none_or(|(_, n)| n == 1) {
+        survey::remove_top_partials(&out)?;
+    }
     let found = survey::survey(plan, &id.plan_hash, &mine, opts.jobs, progress)?;
     progress.begin(
         survey::work_of(plan, &mine),

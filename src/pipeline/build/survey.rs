@@ -65,6 +65,39 @@ pub(super) fn survey<'p>(
     Ok(survey)
 }
 
+/// Removes the temp files a killed finalizing run could have left beside the tree's own
+/// files (`.dataset.json.<pid>-<hex>.partial`, the report's, `reports/*`'s): only the
+/// process that finalizes calls it, when no worker writes those any more.
+pub(super) fn remove_top_partials(out: &Path) -> Result<()> {
+    let own = [
+        dataset::DATASET_FILE,
+        dataset::BUILD_FILE,
+        "report.json",
+        "report.html",
+    ];
+    let clean = |dir: &Path, any: bool| -> Result<()> {
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            return Ok(());
+        };
+        for e in entries.filter_map(|e| e.ok()) {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let partial = if any {
+                name.starts_with('.') && name.ends_with(".partial")
+            } else {
+                own.iter()
+                    .any(|f| crate::sink::atomic::is_partial_of(&name, f))
+            };
+            if partial {
+                std::fs::remove_file(e.path())
+                    .map_err(|err| Error::io(err, "cannot remove a partial file", e.path()))?;
+            }
+        }
+        Ok(())
+    };
+    clean(out, false)?;
+    clean(&out.join("reports"), true)
+}
+
 /// The work `shards` hold, as planned.
 pub(super) fn work_of(plan: &Plan, shards: &[&ShardPlan]) -> Work {
     shards.iter().fold(Work::default(), |w, s| {
