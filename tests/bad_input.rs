@@ -620,3 +620,34 @@ fn a_rerun_removes_the_temp_files_a_killed_finalize_left() {
     assert_eq!(code, 0, "{err}");
     assert!(!stray[0].exists());
 }
+
+#[test]
+fn a_receipt_whose_counts_disagree_with_itself_is_not_trusted() {
+    let tmp = tempfile::tempdir().unwrap();
+    let m = util::one_dataset_manifest(tmp.path(), "out", &util::sample_build(), "");
+    let (code, _, err) = util::run(&["build", "-q", "--manifest", m.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    let out = tmp.path().join("out");
+    let before = std::fs::read(out.join("dataset.json")).unwrap();
+    let receipt = out.join("data/oxs_tabletop/shard-00000.json");
+    let good = std::fs::read(&receipt).unwrap();
+    // The files still match their hashes; only the counts the receipt claims are wrong.
+    let edits: [fn(&mut serde_json::Value); 3] = [
+        |r| r["episodes"]["rows"] = (r["episodes"]["rows"].as_u64().unwrap() + 5).into(),
+        |r| r["steps"]["rows"] = 1.into(),
+        |r| {
+            let e = r["written"][0].clone();
+            r["written"].as_array_mut().unwrap().push(e);
+        },
+    ];
+    for edit in edits {
+        let mut r: serde_json::Value = serde_json::from_slice(&good).unwrap();
+        edit(&mut r);
+        std::fs::write(&receipt, serde_json::to_vec_pretty(&r).unwrap()).unwrap();
+        let (code, stdout, err) = util::run(&["build", "--manifest", m.to_str().unwrap(), "-q"]);
+        assert_eq!(code, 0, "{err}");
+        assert!(stdout.contains("1 shard built, 0 kept"), "{stdout}");
+        assert_eq!(std::fs::read(out.join("dataset.json")).unwrap(), before);
+        assert_eq!(std::fs::read(&receipt).unwrap(), good);
+    }
+}

@@ -717,11 +717,12 @@ pub const MAX_TRACK_SAMPLES: u64 = 3600 * crate::time::SAMPLE_RATE as u64;
 /// way. Outside it, a typo (`1e9`, `0.001`) would plan empty or endless tracks.
 const RATE_RANGE_HZ: (f64, f64) = (0.1, 1000.0);
 
-/// The track length N of `steps` at `rate`, if the build can make it (1 to
-/// [`MAX_TRACK_SAMPLES`] samples).
+/// The track length N of `steps` at `rate`, if the build can make it (up to
+/// [`MAX_TRACK_SAMPLES`] samples, and not empty while the episode has steps).
 pub fn track_bound(steps: u64, rate: crate::time::Rate) -> std::result::Result<u64, String> {
     let n = rate.track_len(steps);
-    if n == 0 || n > MAX_TRACK_SAMPLES {
+    // An episode without steps is planned and skipped by the build, which says why.
+    if (n == 0 && steps > 0) || n > MAX_TRACK_SAMPLES {
         return Err(format!(
             "{steps} steps at {rate} Hz make a track of {n} samples, outside 1..={MAX_TRACK_SAMPLES} (an hour at 16 kHz)"
         ));
@@ -1050,9 +1051,10 @@ mod tests {
         assert!(track_bound(36_001, Rate::hz(10)).is_err());
         // 0.01 Hz: one step is 1.6 M samples; 688 billion would be 430 000 steps.
         assert!(track_bound(430_000, Rate::new(1, 100).unwrap()).is_err());
-        assert!(track_bound(0, Rate::hz(10))
+        assert!(track_bound(1, Rate::hz(100_000))
             .unwrap_err()
             .contains("0 samples"));
+        assert_eq!(track_bound(0, Rate::hz(10)), Ok(0));
     }
 
     #[test]

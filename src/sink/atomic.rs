@@ -144,7 +144,11 @@ pub fn create_new(dest: &Path, bytes: &[u8]) -> io::Result<bool> {
     let name = dest.file_name().ok_or_else(|| {
         io::Error::new(io::ErrorKind::InvalidInput, "destination has no file name")
     })?;
-    let tmp = dest.with_file_name(partial_name(&name.to_string_lossy()));
+    // Unique per call too: two threads of one process may race for the same `dest`.
+    static CALLS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let call = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let base = partial_name(&name.to_string_lossy());
+    let tmp = dest.with_file_name(base.replace(".partial", &format!("-{call}.partial")));
     let result = (|| {
         let mut f = File::create(&tmp)?;
         f.write_all(bytes)?;

@@ -158,6 +158,64 @@ fn inside(dir: &Path, name: &str) -> Option<std::path::PathBuf> {
     plain.then(|| dir.join(p))
 }
 
+/// One entry of `dataset_info.json`'s `splits`: its shard lengths and the shard files its
+/// `filepathTemplate` names, each checked to stay inside `dir`.
+fn read_split(s: &Json, dir: &Path, name: &str, format: &str, info_path: &Path) -> Result<Split> {
+    let bad = |m: String| Error::schema(m, info_path);
+    let split = s
+        .get("name")
+        .and_then(Json::as_str)
+        .ok_or_else(|| bad("a split has no name".into()))?;
+    let shard_lengths = match s.get("shardLengths").and_then(Json::as_array) {
+        Some(l) => l
+            .iter()
+            .map(|v| {
+                json_u64(v)
+                    .ok_or_else(|| bad(format!("split {split:?}: bad shardLengths entry {v}")))
+            })
+            .collect::<Result<Vec<u64>>>()?,
+        None => return Err(bad(format!("split {split:?} has no shardLengths"))),
+    };
+    let template = s
+        .get("filepathTemplate")
+        .and_then(Json::as_str)
+        .unwrap_or(DEFAULT_TEMPLATE)
+        .to_string();
+    let count = shard_lengths.len();
+    let shards = (0..count)
+            .map(|i| {
+                let file = shard_file_name(&template, name, split, format, i, count);
+                inside(dir, &file).ok_or_else(|| {
+                    bad(format!(
+                        "split {split:?}: filepathTemplate {template:?} names {file:?}, which is not a file in the dataset's folder"
+                    ))
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+    if count == 0 {
+        let prefix = format!("{name}-{split}.");
+        let on_disk = std::fs::read_dir(dir)
+            .map(|d| {
+                d.filter_map(|e| e.ok())
+                    .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+                    .count()
+            })
+            .unwrap_or(0);
+        if on_disk > 0 {
+            return Err(bad(format!(
+                    "split {split:?} declares no shards (shardLengths is empty), but {on_disk} files named {prefix}* are in the folder: its episodes would be ignored"
+                )));
+        }
+    }
+    Ok(Split {
+        name: split.to_string(),
+        shard_lengths,
+        num_bytes: s.get("numBytes").and_then(json_u64),
+        template,
+        shards,
+    })
+}
+
 impl Build {
     pub fn open(dir: &Path) -> Result<Build> {
         let info_path = dir.join("dataset_info.json");
@@ -191,62 +249,11 @@ impl Build {
             .ok_or_else(|| bad("no \"splits\" list".into()))?;
         let mut splits = Vec::new();
         for s in splits_json {
-            let split = s
-                .get("name")
-                .and_then(Json::as_str)
-                .ok_or_else(|| bad("a split has no name".into()))?;
-            if splits.iter().any(|x: &Split| x.name == split) {
-                return Err(bad(format!("split {split:?} is listed twice")));
+            let split = read_split(s, dir, &name, &format, &info_path)?;
+            if splits.iter().any(|x: &Split| x.name == split.name) {
+                return Err(bad(format!("split {:?} is listed twice", split.name)));
             }
-            let shard_lengths = match s.get("shardLengths").and_then(Json::as_array) {
-                Some(l) => l
-                    .iter()
-                    .map(|v| {
-                        json_u64(v).ok_or_else(|| {
-                            bad(format!("split {split:?}: bad shardLengths entry {v}"))
-                        })
-                    })
-                    .collect::<Result<Vec<u64>>>()?,
-                None => return Err(bad(format!("split {split:?} has no shardLengths"))),
-            };
-            let template = s
-                .get("filepathTemplate")
-                .and_then(Json::as_str)
-                .unwrap_or(DEFAULT_TEMPLATE)
-                .to_string();
-            let count = shard_lengths.len();
-            let shards = (0..count)
-                .map(|i| {
-                    let file = shard_file_name(&template, &name, split, &format, i, count);
-                    inside(dir, &file).ok_or_else(|| {
-                        bad(format!(
-                            "split {split:?}: filepathTemplate {template:?} names {file:?}, which is not a file in the dataset's folder"
-                        ))
-                    })
-                })
-                .collect::<Result<Vec<_>>>()?;
-            if count == 0 {
-                let prefix = format!("{name}-{split}.");
-                let on_disk = std::fs::read_dir(dir)
-                    .map(|d| {
-                        d.filter_map(|e| e.ok())
-                            .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
-                            .count()
-                    })
-                    .unwrap_or(0);
-                if on_disk > 0 {
-                    return Err(bad(format!(
-                        "split {split:?} declares no shards (shardLengths is empty), but {on_disk} files named {prefix}* are in the folder: its episodes would be ignored"
-                    )));
-                }
-            }
-            splits.push(Split {
-                name: split.to_string(),
-                shard_lengths,
-                num_bytes: s.get("numBytes").and_then(json_u64),
-                template,
-                shards,
-            });
+            splits.push(split);
         }
         let features_path = dir.join("features.json");
         let schema = if features_path.is_file() {

@@ -367,6 +367,7 @@ impl PackManifest {
                 self.noise.distribution
             ));
         }
+        self.check_ranges()?;
         let sr = self.audio.sample_rate as u128;
         for v in &self.video {
             if v.layout != "NTCHW" {
@@ -438,6 +439,104 @@ impl PackManifest {
                 )?;
                 expect_names("decoder", "outputs", dec.outputs.keys(), &["audio"])?;
             }
+        }
+        Ok(())
+    }
+
+    /// Every size the runtime multiplies or divides by, in range and with products that
+    /// fit, each refusal naming its field: a zero would divide by zero or make empty chunks
+    /// (a panic), a huge value an allocation that aborts the process.
+    fn check_ranges(&self) -> std::result::Result<(), String> {
+        let range = |field: &str, v: u64, lo: u64, hi: u64| {
+            if (lo..=hi).contains(&v) {
+                Ok(())
+            } else {
+                Err(format!("{field} is {v}; it must be between {lo} and {hi}"))
+            }
+        };
+        range(
+            "audio.sample_rate",
+            u64::from(self.audio.sample_rate),
+            1_000,
+            384_000,
+        )?;
+        // A minute of model audio per window is far more than any V2A model's clip.
+        let max_window = 60 * u64::from(self.audio.sample_rate);
+        range(
+            "audio.window_samples",
+            self.audio.window_samples as u64,
+            1,
+            max_window,
+        )?;
+        range(
+            "audio.output_delay_samples",
+            self.audio.output_delay_samples as u64,
+            0,
+            self.audio.window_samples as u64 - 1,
+        )?;
+        range("batch.max", self.batch.max as u64, 1, 1024)?;
+        // One window of one batch's frames for one input, in floats: at most 1 Gi.
+        const MAX_ELEMENTS: u64 = 1 << 30;
+        for (i, v) in self.video.iter().enumerate() {
+            range(
+                &format!("video[{i}].size[0]"),
+                u64::from(v.size[0]),
+                1,
+                4096,
+            )?;
+            range(
+                &format!("video[{i}].size[1]"),
+                u64::from(v.size[1]),
+                1,
+                4096,
+            )?;
+            range(
+                &format!("video[{i}].window_frames"),
+                v.window_frames as u64,
+                1,
+                100_000,
+            )?;
+            let elements = [
+                u64::from(v.size[0]),
+                u64::from(v.size[1]),
+                3,
+                v.window_frames as u64,
+                self.batch.max as u64,
+            ]
+            .iter()
+            .try_fold(1u64, |a, &b| a.checked_mul(b))
+            .filter(|&n| n <= MAX_ELEMENTS);
+            if elements.is_none() {
+                return Err(format!(
+                    "video[{i}]: size {:?} x 3 x window_frames {} x batch.max {} is over {MAX_ELEMENTS} values per run",
+                    v.size, v.window_frames, self.batch.max
+                ));
+            }
+        }
+        if let Some(it) = &self.iterative {
+            let product = it
+                .latent_shape
+                .iter()
+                .try_fold(1u64, |a, &b| a.checked_mul(b as u64));
+            match product {
+                _ if it.latent_shape.is_empty() => {
+                    return Err("iterative.latent_shape is empty".into())
+                }
+                _ if it.latent_shape.contains(&0) => {
+                    return Err(format!(
+                        "iterative.latent_shape {:?} has a zero dimension",
+                        it.latent_shape
+                    ))
+                }
+                Some(n) if n <= MAX_ELEMENTS => {}
+                _ => {
+                    return Err(format!(
+                        "iterative.latent_shape {:?} is over {MAX_ELEMENTS} values",
+                        it.latent_shape
+                    ))
+                }
+            }
+            range("iterative.steps", it.steps as u64, 1, 10_000)?;
         }
         Ok(())
     }
@@ -559,6 +658,65 @@ mod tests {
         assert!(m.check().unwrap_err().contains("batch.cpu is 3"));
         m.batch.cpu = Some(0);
         assert!(m.check().is_err());
+    }
+
+    #[test]
+    fn every_size_is_range_checked_and_named() {
+        let base = Pack::load(&repo().join("pipelines/reference"))
+            .unwrap()
+            .manifest;
+        let cases: Vec<(&str, Box<dyn Fn(&mut PackManifest)>)> = vec![
+            (
+                "audio.sample_rate is 0",
+                Box::new(|m| m.audio.sample_rate = 0),
+            ),
+            (
+                "audio.window_samples is 0",
+                Box::new(|m| m.audio.window_samples = 0),
+            ),
+            (
+                "audio.window_samples is 99999999999",
+                Box::new(|m| m.audio.window_samples = 99_999_999_999),
+            ),
+            (
+                "audio.output_delay_samples is 192000",
+                Box::new(|m| m.audio.output_delay_samples = 192_000),
+            ),
+            (
+                "video[0].size[1] is 100000",
+                Box::new(|m| m.video[0].size[1] = 100_000),
+            ),
+            ("batch.max is 5000", Box::new(|m| m.batch.max = 5000)),
+            (
+                "values per run",
+                Box::new(|m| {
+                    m.video[0].size = [4096, 4096];
+                    m.batch.max = 64;
+                }),
+            ),
+        ];
+        for (want, edit) in cases {
+            let mut m = base.clone();
+            edit(&mut m);
+            let e = m.check().unwrap_err();
+            assert!(e.contains(want), "{want}: {e}");
+        }
+        let mut m = base.clone();
+        m.iterative = Some(IterativeSpec {
+            latent_shape: vec![0],
+            solver: "euler".into(),
+            steps: 4,
+            t_start: 0.0,
+            t_end: 1.0,
+            cfg_scale: 1.0,
+            uncond: "zeros".into(),
+            conditions: vec![],
+        });
+        assert!(m.check().unwrap_err().contains("zero dimension"));
+        if let Some(it) = m.iterative.as_mut() {
+            it.latent_shape = vec![usize::MAX, 4];
+        }
+        assert!(m.check().unwrap_err().contains("over"));
     }
 
     #[test]

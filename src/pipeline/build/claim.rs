@@ -75,17 +75,21 @@ pub fn check_output(out: &Path, sources: &[&Path]) -> Result<()> {
             )));
         }
     }
-    if out.join(dataset::BUILD_FILE).is_file() {
+    // Not there (or not creatable, which creating it says better): nothing to protect.
+    if !out.exists() || out.join(dataset::BUILD_FILE).is_file() {
         return Ok(());
     }
     match std::fs::read_dir(out) {
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
         Err(e) => Err(Error::io(e, "cannot read the output folder", out)),
         Ok(entries) => {
             let mut others: Vec<String> = entries
                 .filter_map(|e| e.ok())
                 .map(|e| e.file_name().to_string_lossy().into_owned())
-                .filter(|n| n != OWN_DIR)
+                // Workers starting together: another one's planning folder, or its build.json
+                // a moment before the link makes it visible.
+                .filter(|n| {
+                    n != OWN_DIR && !crate::sink::atomic::is_partial_of(n, dataset::BUILD_FILE)
+                })
                 .collect();
             if others.is_empty() {
                 return Ok(());

@@ -168,7 +168,36 @@ pub(super) fn finished_with(
         dataset::read_json(&out.join(dataset::receipt_path(name, shard.index))).ok()?;
     (r.plan_hash == plan_hash
         && r.ordinal == shard.ordinal
+        && consistent(&r, name, shard)
         && check(out, &r.steps)
         && check(out, &r.episodes))
     .then_some(r)
+}
+
+/// A receipt agrees with itself and its shard: its files are the shard's, its written and
+/// skipped episodes are exactly the shard's units (each once), and the row counts it
+/// promises are those one row group per episode gives. The file hashes prove the files;
+/// this proves the counts dataset.json copies from the receipt.
+fn consistent(r: &ShardReceipt, name: &str, shard: &ShardPlan) -> bool {
+    let (steps_file, episodes_file) = parquet::shard_paths(name, shard.index);
+    let n = r.written.len() as u64;
+    let mut indices: Vec<u64> = r
+        .written
+        .iter()
+        .map(|e| e.episode_index)
+        .chain(r.skipped.iter().map(|s| s.episode_index))
+        .collect();
+    indices.sort_unstable();
+    let expected: Vec<u64> = (shard.units.start as u64..shard.units.end as u64).collect();
+    r.dataset == name
+        && r.index == shard.index
+        && r.steps.path == steps_file
+        && r.episodes.path == episodes_file
+        && indices == expected
+        && r.audio.len() as u64 == n
+        && (r.episodes.rows, r.episodes.row_groups, r.steps.row_groups) == (n, n, n)
+        && r.steps.rows == r.written.iter().map(|e| e.num_steps).sum::<u64>()
+        && r.written
+            .iter()
+            .all(|e| e.dataset == name && e.shard == shard.ordinal)
 }
