@@ -665,7 +665,8 @@ mod tests {
         let base = Pack::load(&repo().join("pipelines/reference"))
             .unwrap()
             .manifest;
-        let cases: Vec<(&str, Box<dyn Fn(&mut PackManifest)>)> = vec![
+        type Edit = Box<dyn Fn(&mut PackManifest)>;
+        let cases: Vec<(&str, Edit)> = vec![
             (
                 "audio.sample_rate is 0",
                 Box::new(|m| m.audio.sample_rate = 0),
