@@ -2,8 +2,9 @@
 # Every key is documented in schemas/manifest.schema.json.
 version: 1
 output: /data/openx-sound/v1
-# Default camera view fed to the V2A model; datasets can override it.
-camera: image
+# The camera view fed to the V2A model is, by default, each dataset's first 8-bit RGB view
+# that is not blank (depth and placeholder views are passed over; `plan` says which and
+# why). Name one with `camera:` here or per dataset, as the exact feature key.
 pipeline:
   seed: 20260317
   # Shards close at ~256 MB or 128 episodes, whichever comes first (the defaults).

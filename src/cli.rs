@@ -63,8 +63,8 @@ pub enum Command {
         /// Only the first N episodes of the plan.
         #[arg(long)]
         limit: Option<usize>,
-        /// Execution provider: cpu or cuda.
-        #[arg(long, default_value = "cpu")]
+        /// Execution provider (cuda needs a `--features cuda` build and ONNX Runtime's GPU library).
+        #[arg(long, value_enum, default_value_t = openx_sound::transform::runtime::Provider::Cpu)]
         provider: openx_sound::transform::runtime::Provider,
     },
     /// Build the dataset a manifest describes: audio for every episode, Parquet shards, dataset.json.
@@ -85,7 +85,9 @@ pub enum Command {
         /// Model pack folder (default: the manifest's pipeline.pack, else the embedded reference pack).
         #[arg(long)]
         pack: Option<PathBuf>,
-        #[arg(long, default_value = "cpu")]
+        /// Execution provider (cuda needs a `--features cuda` build and ONNX Runtime's GPU
+        /// library); a plan job, its workers and reruns must all use the same one.
+        #[arg(long, value_enum, default_value_t = openx_sound::transform::runtime::Provider::Cpu)]
         provider: openx_sound::transform::runtime::Provider,
         /// This worker's index (0-based) when several machines share the build.
         #[arg(long)]

@@ -26,7 +26,7 @@ struct RawManifest {
     #[serde(default)]
     camera: Option<Spanned<String>>,
     #[serde(default)]
-    pipeline: PipelineSpec,
+    pipeline: Option<Spanned<PipelineSpec>>,
     datasets: Vec<Spanned<RawDataset>>,
 }
 
@@ -178,6 +178,30 @@ impl Manifest {
                 format!("manifest version {} is not supported (this build reads version {MANIFEST_VERSION})", raw.version.value),
             ));
         }
+        let pipeline = raw
+            .pipeline
+            .as_ref()
+            .map(|p| p.value.clone())
+            .unwrap_or_default();
+        if let Some(p) = &raw.pipeline {
+            // Zero or absurd sizes would plan one shard per record, or none at all.
+            if let Some(mb) = p
+                .value
+                .shard_mb
+                .filter(|mb| !(mb.is_finite() && (1.0..=100_000.0).contains(mb)))
+            {
+                return Err(err(
+                    pos(p),
+                    format!("pipeline.shard_mb is {mb}; it must be between 1 and 100000 (MB)"),
+                ));
+            }
+            if let Some(n) = p.value.shard_episodes.filter(|n| n.get() > 1_000_000) {
+                return Err(err(
+                    pos(p),
+                    format!("pipeline.shard_episodes is {n}; it must be between 1 and 1000000"),
+                ));
+            }
+        }
         let base = path.parent().unwrap_or(Path::new("."));
         let resolve = |p: &str| {
             if Path::new(p).is_absolute() {
@@ -241,8 +265,8 @@ impl Manifest {
             path: path.to_path_buf(),
             output: resolve(&raw.output.value),
             camera: raw.camera.as_ref().map(|c| (c.value.clone(), pos(c))),
-            pack: raw.pipeline.pack.as_deref().map(resolve),
-            pipeline: raw.pipeline,
+            pack: pipeline.pack.as_deref().map(resolve),
+            pipeline,
             datasets,
             sha256: hex::encode(sha2::Sha256::digest(text.as_bytes())),
         })

@@ -346,3 +346,239 @@ fn walk(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
     }
     v
 }
+
+/// A copy of fixture build `src` that calls itself `name` `version` (its dataset_info name
+/// and shard file names), in `root/name/version`: a stand-in of that OXE dataset's shape.
+fn fixture_as(
+    root: &std::path::Path,
+    src: &std::path::Path,
+    name: &str,
+    version: &str,
+) -> std::path::PathBuf {
+    let dst = root.join(name).join(version);
+    std::fs::create_dir_all(&dst).unwrap();
+    let info: Value =
+        serde_json::from_slice(&std::fs::read(src.join("dataset_info.json")).unwrap()).unwrap();
+    let old = info["name"].as_str().unwrap().to_string();
+    for e in std::fs::read_dir(src).unwrap() {
+        let e = e.unwrap();
+        let f =
+            e.file_name()
+                .to_string_lossy()
+                .replacen(&format!("{old}-"), &format!("{name}-"), 1);
+        std::fs::copy(e.path(), dst.join(f)).unwrap();
+    }
+    let mut info = info;
+    info["name"] = name.into();
+    info["version"] = version.into();
+    std::fs::write(
+        dst.join("dataset_info.json"),
+        serde_json::to_vec(&info).unwrap(),
+    )
+    .unwrap();
+    dst
+}
+
+#[test]
+fn the_example_manifest_plans_against_fixtures_of_its_datasets_shapes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let f = util::fixtures();
+    // RT-1/fractal layout (ds_b), real Bridge debug episodes, and a 12.5 Hz stand-in.
+    fixture_as(
+        tmp.path(),
+        &f.join("ds_b/1.0.0"),
+        "fractal20220817_data",
+        "0.1.0",
+    );
+    fixture_as(
+        tmp.path(),
+        &f.join("octo_bridge_debug/bridge_dataset/1.0.0"),
+        "bridge_dataset",
+        "1.0.0",
+    );
+    fixture_as(
+        tmp.path(),
+        &f.join("ds_a/1.0.0"),
+        "asu_table_top_converted_externally_to_rlds",
+        "0.1.0",
+    );
+    let text = std::fs::read_to_string(util::repo().join("manifests/oxe_subset.example.yaml"))
+        .unwrap()
+        .replace("/data/oxe/", &format!("{}/", tmp.path().display()))
+        .replace(
+            "/data/openx-sound/v1",
+            &tmp.path().join("out").display().to_string(),
+        )
+        // The stand-in holds 6 episodes, the real dataset hundreds.
+        .replace(r#""250..=299""#, r#""2..=4""#);
+    let m = tmp.path().join("subset.yaml");
+    std::fs::write(&m, text).unwrap();
+    let (code, out, err) = util::run(&["plan", "--manifest", m.to_str().unwrap(), "--json", "-q"]);
+    assert_eq!(code, 0, "{err}");
+    let p: Value = serde_json::from_str(&out).unwrap();
+    let cameras: Vec<&str> = p["datasets"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| d["camera"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        cameras,
+        [
+            "observation/image",
+            "observation/image_0",
+            "observation/image"
+        ]
+    );
+    assert!(!p["units"].as_array().unwrap().is_empty());
+}
+
+#[test]
+fn the_default_camera_is_the_first_rgb_view_that_is_not_blank_and_a_depth_view_is_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    // ds_a with its first view declared as depth (uint16): passed over for the next.
+    let (copy, build) = util::copy_build(&util::fixtures().join("ds_a/1.0.0"));
+    let features = build.join("features.json");
+    let mut v: Value = serde_json::from_slice(&std::fs::read(&features).unwrap()).unwrap();
+    v["featuresDict"]["features"]["steps"]["sequence"]["feature"]["featuresDict"]["features"]
+        ["observation"]["featuresDict"]["features"]["image"]["image"]["dtype"] = "uint16".into();
+    std::fs::write(&features, serde_json::to_vec(&v).unwrap()).unwrap();
+    let m = util::one_dataset_manifest(tmp.path(), "out", &build, "");
+    let (code, out, err) = util::run(&["plan", "--manifest", m.to_str().unwrap(), "-q"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        out.contains("camera observation/wrist_image (default: the first 8-bit RGB view that is not blank (passed over observation/image depth))"),
+        "{out}"
+    );
+    drop(copy);
+    // TFDS's own Bridge test shard: its one view is blank throughout; said, not hidden.
+    let m = util::one_dataset_manifest(
+        tmp.path(),
+        "out",
+        &util::fixtures().join("tfds_bridge_dummy/bridge/1.0.0"),
+        "",
+    );
+    let (code, out, err) = util::run(&["plan", "--manifest", m.to_str().unwrap(), "-q"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        out.contains("every RGB view is blank in the first episode: name a `camera`"),
+        "{out}"
+    );
+    // A manifest that names a depth view: refused at plan time, with the RGB views.
+    let (_copy, build) = util::copy_build(&util::fixtures().join("ds_a/1.0.0"));
+    let features = build.join("features.json");
+    let text = std::fs::read_to_string(&features).unwrap();
+    let mut v: Value = serde_json::from_str(&text).unwrap();
+    let wrist = &mut v["featuresDict"]["features"]["steps"]["sequence"]["feature"]["featuresDict"]
+        ["features"]["observation"]["featuresDict"]["features"]["wrist_image"]["image"];
+    wrist["dtype"] = "uint16".into();
+    std::fs::write(&features, serde_json::to_vec(&v).unwrap()).unwrap();
+    let m = util::one_dataset_manifest(
+        tmp.path(),
+        "out",
+        &build,
+        "    camera: observation/wrist_image\n",
+    );
+    let (code, _, err) = util::run(&["plan", "--manifest", m.to_str().unwrap(), "-q"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains(
+            "is a uint16 view (depth), not 8-bit RGB; its RGB views are: observation/image"
+        ),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_selection_that_keeps_nothing_or_ranges_past_the_end_are_errors() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (extra, want) in [
+        ("    episodes:\n      ranges: [\"100\"]\n", "episode range 100..101 starts past the end of oxs_tabletop (its splits hold at most 5 episodes)"),
+        ("    episodes:\n      instruction: { contains: [\"juggle\"] }\n", "the selection keeps none of the 6 episodes of oxs_tabletop"),
+    ] {
+        let m = util::one_dataset_manifest(tmp.path(), "out", &util::sample_build(), extra);
+        let (code, _, err) = util::run(&["plan", "--manifest", m.to_str().unwrap(), "-q"]);
+        assert_eq!(code, 2, "{err}");
+        assert!(err.contains(want) && err.contains("subset.yaml:"), "{err}");
+    }
+}
+
+#[test]
+fn validate_and_inspect_say_what_a_folder_is() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (code, out, _) = util::run(&["validate", tmp.path().to_str().unwrap()]);
+    assert_eq!(code, 2);
+    assert!(
+        out.contains("no dataset.json: not an openx-sound dataset")
+            && out.contains(": 1 problem\n"),
+        "{out}"
+    );
+    let m = util::one_dataset_manifest(tmp.path(), "out", &util::sample_build(), "");
+    let (code, _, err) = util::run(&["build", "-q", "--manifest", m.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    let (code, _, err) = util::run(&["inspect", tmp.path().join("out").to_str().unwrap()]);
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("an openx-sound dataset, not a TFDS build: `openx-sound validate`"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_failed_start_leaves_no_output_folder_behind() {
+    let tmp = tempfile::tempdir().unwrap();
+    let m = util::one_dataset_manifest(tmp.path(), "out", &util::sample_build(), "");
+    let missing = tmp.path().join("no-such-pack");
+    let (code, _, err) = util::run(&[
+        "build",
+        "-q",
+        "--manifest",
+        m.to_str().unwrap(),
+        "--pack",
+        missing.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("no-such-pack"), "{err}");
+    assert!(
+        !tmp.path().join("out").exists(),
+        "the failed start created the output folder"
+    );
+}
+
+#[test]
+fn zero_or_absurd_pipeline_sizes_are_refused_with_their_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (pipeline, want) in [
+        (
+            "  shard_mb: 0\n",
+            "pipeline.shard_mb is 0; it must be between 1 and 100000",
+        ),
+        ("  shard_mb: .nan\n", "pipeline.shard_mb is NaN"),
+        (
+            "  shard_episodes: 5000000\n",
+            "pipeline.shard_episodes is 5000000",
+        ),
+    ] {
+        let m = tmp.path().join("subset.yaml");
+        std::fs::write(
+            &m,
+            format!("version: 1\noutput: out\npipeline:\n{pipeline}datasets:\n  - path: {}\n    control_hz: 10\n", util::sample_build().display()),
+        )
+        .unwrap();
+        let (code, _, err) = util::run(&["plan", "--manifest", m.to_str().unwrap(), "-q"]);
+        assert_eq!(code, 2, "{err}");
+        assert!(err.contains(want) && err.contains("subset.yaml:4"), "{err}");
+    }
+}
+
+#[test]
+fn help_lists_the_values_of_enum_flags() {
+    for cmd in ["build", "synth"] {
+        let (code, out, _) = util::run(&[cmd, "--help"]);
+        assert_eq!(code, 0);
+        assert!(
+            out.contains("Possible values:") && out.contains("- cpu:") && out.contains("- cuda:"),
+            "{cmd}: {out}"
+        );
+    }
+}

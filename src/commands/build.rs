@@ -34,11 +34,15 @@ pub struct Args {
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let m = Manifest::load(&a.manifest)?;
     let jobs = a.jobs.unwrap_or_else(super::default_jobs).max(1);
-    if !a.dry_run {
-        // Before planning puts its temp file there: the output must be this tool's to write.
+    // Before planning creates the output folder and puts its temp file there: the output
+    // must be this tool's to write, and the pack must load (a failed start leaves nothing).
+    let pack = if a.dry_run {
+        None
+    } else {
         let sources: Vec<&std::path::Path> = m.datasets.iter().map(|d| d.path.as_path()).collect();
         build::check_output(&m.output, &sources)?;
-    }
+        Some(super::resolve_pack(a.pack.clone(), &m)?)
+    };
     // Loading ONNX Runtime (dlopen, hashing the library) overlaps planning; a failure
     // here is reported again, with context, when the workers open their sessions.
     let provider = a.provider;
@@ -69,7 +73,10 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         // Records no episode can come from: listed in the plan, exit 1 as for skips.
         return Ok(super::clean_or_skipped(unreadable(&p).is_empty()));
     }
-    let pack = super::resolve_pack(a.pack.clone(), &m)?;
+    let pack = match pack {
+        Some(p) => p,
+        None => super::resolve_pack(a.pack.clone(), &m)?,
+    };
     if !a.finalize {
         build::claim(&p, &pack, a.provider)?;
         if let Some(key) = &fresh_key {

@@ -15,6 +15,12 @@ pub fn run(
     max_episodes: Option<u64>,
     quiet: bool,
 ) -> anyhow::Result<ExitCode> {
+    if path.join("dataset.json").is_file() && path.join("build.json").is_file() {
+        anyhow::bail!(
+            "{} is an openx-sound dataset, not a TFDS build: `openx-sound validate` checks it",
+            path.display()
+        );
+    }
     let bar = Progress::new("episodes", None, quiet);
     let report = inspect::inspect(path, control_hz, max_episodes, || bar.inc())?;
     bar.finish();

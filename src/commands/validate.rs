@@ -15,7 +15,8 @@ pub fn run(dir: &Path) -> anyhow::Result<ExitCode> {
         writeln!(out, "{}: valid", dir.display())?;
         Ok(ExitCode::SUCCESS)
     } else {
-        writeln!(out, "{}: {} problems", dir.display(), problems.len())?;
+        let n = super::counted(problems.len() as u64, "problem");
+        writeln!(out, "{}: {n}", dir.display())?;
         Ok(ExitCode::from(2))
     }
 }

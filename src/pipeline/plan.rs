@@ -15,6 +15,7 @@ use sha2::{Digest, Sha256};
 use crate::error::{Error, Result};
 use crate::inspect::resolve_rate;
 use crate::manifest::{parse_range, DatasetSpec, Manifest, Selection};
+use crate::model::DType;
 use crate::source::registry::RateSource;
 use crate::source::tfds::{self, Build, RecordStream, Skip};
 use crate::time::Rate;
@@ -30,6 +31,9 @@ pub struct PlannedDataset {
     pub control_hz_source: RateSource,
     /// Step feature key of the camera view that feeds the model.
     pub camera: String,
+    /// Why that view: named in the manifest, or the default rule and what it passed over.
+    #[serde(default)]
+    pub camera_source: String,
     pub splits: Vec<String>,
     /// Episodes the selected splits hold (read, not skipped).
     pub available: u64,
@@ -249,7 +253,7 @@ impl Plan {
             let samples: u64 = units.iter().map(|u| u.num_samples).sum();
             let _ = writeln!(
                 s,
-                "  {} {}: {} of {} episodes, {} steps, {:.1} s of audio at {} Hz control ({}), camera {}",
+                "  {} {}: {} of {} episodes, {} steps, {:.1} s of audio at {} Hz control ({}), camera {} ({})",
                 d.name,
                 d.version,
                 d.selected,
@@ -258,7 +262,8 @@ impl Plan {
                 samples as f64 / crate::time::SAMPLE_RATE as f64,
                 d.control_hz,
                 d.control_hz_source,
-                d.camera
+                d.camera,
+                d.camera_source
             );
             for sk in &d.skipped {
                 let _ = writeln!(s, "    skipped: {}", sk.replace('\n', "\n      "));
@@ -624,7 +629,7 @@ fn plan_dataset(
     plausible_rate(&name, rate)
         .map_err(|m| manifest.error_at(spec.control_hz.map_or(spec.pos, |(_, p)| p), m))?;
     check_splits(manifest, spec, &build)?;
-    let camera = choose_camera(manifest, spec, &build)?;
+    let (camera, camera_source) = choose_camera(manifest, spec, &build)?;
     let at_selection = |m: String| manifest.error_at(spec.episodes_pos.unwrap_or(spec.pos), m);
     let mut selector = Selector::new(&spec.episodes).map_err(at_selection)?;
     let mut skipped = Vec::new();
@@ -668,11 +673,14 @@ fn plan_dataset(
         })
     };
     let files = RecordStream::shards(&build, &spec.splits)?;
+    // Episodes per split (the largest index seen + 1), to say when a range is past the end.
+    let mut longest_split = 0u64;
     let mut take = |results: Vec<std::result::Result<Candidate, String>>| -> Result<()> {
         for r in results {
             match r {
                 Ok(c) => {
                     available += 1;
+                    longest_split = longest_split.max(c.unit.index_in_split + 1);
                     if let Some(u) = selector.offer(c) {
                         emit(u)?;
                     }
@@ -683,10 +691,35 @@ fn plan_dataset(
         Ok(())
     };
     read_records(&build, &files, pool, on_record, &to_candidate, &mut take)?;
+    let past_end: Vec<String> = selector
+        .ranges
+        .iter()
+        .filter(|(lo, _)| *lo >= longest_split && available > 0)
+        .map(|(lo, hi)| {
+            if *hi == u64::MAX {
+                format!("{lo}..")
+            } else {
+                format!("{lo}..{hi}")
+            }
+        })
+        .collect();
     let mut selected = selector.passed;
     for u in selector.finish().map_err(at_selection)? {
         selected += 1;
         emit(u)?;
+    }
+    if !past_end.is_empty() {
+        return Err(at_selection(format!(
+            "episode range {} starts past the end of {} (its splits hold at most {longest_split} episodes)",
+            past_end.join(", "),
+            name
+        )));
+    }
+    // A selection that keeps nothing would build an empty dataset and call it done.
+    if selected == 0 && available > 0 {
+        return Err(at_selection(format!(
+            "the selection keeps none of the {available} episodes of {name}; widen it or leave the dataset out"
+        )));
     }
     let planned = PlannedDataset {
         dir,
@@ -695,6 +728,7 @@ fn plan_dataset(
         control_hz: rate,
         control_hz_source: rate_source,
         camera,
+        camera_source,
         splits: if spec.splits.is_empty() {
             build.splits.iter().map(|s| s.name.clone()).collect()
         } else {
@@ -796,41 +830,142 @@ fn check_splits(manifest: &Manifest, spec: &DatasetSpec, build: &Build) -> Resul
     Ok(())
 }
 
-/// The view fed to the model: the manifest's (an exact key of this dataset), else the
-/// first image feature.
-fn choose_camera(manifest: &Manifest, spec: &DatasetSpec, build: &Build) -> Result<String> {
-    let views: Vec<String> = build
+/// The view fed to the model, and why. A view the manifest names must be an 8-bit RGB
+/// image feature of this dataset; without one, the default is the first 8-bit RGB view
+/// whose first frame (in the first readable episode) is not blank: OXE datasets list depth
+/// views (uint16, float32) and black placeholder cameras among their images, and neither
+/// is something to make sound from.
+fn choose_camera(
+    manifest: &Manifest,
+    spec: &DatasetSpec,
+    build: &Build,
+) -> Result<(String, String)> {
+    let prefix = build.schema.steps_prefix.as_deref().unwrap_or("");
+    let views: Vec<(String, DType)> = build
         .schema
         .views()
-        .map(|l| {
-            l.short_key(build.schema.steps_prefix.as_deref().unwrap_or(""))
-                .to_string()
+        .map(|l| (l.short_key(prefix).to_string(), l.dtype))
+        .collect();
+    let rgb: Vec<&str> = views
+        .iter()
+        .filter(|(_, d)| *d == DType::Uint8)
+        .map(|(k, _)| k.as_str())
+        .collect();
+    let list = |v: &[(String, DType)]| {
+        v.iter()
+            .map(|(k, d)| format!("{k} ({})", d.name()))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    if let Some((c, p)) = spec.camera.as_ref().or(manifest.camera.as_ref()) {
+        let Some((_, dtype)) = views.iter().find(|(k, _)| k == c) else {
+            return Err(manifest.error_at(
+                *p,
+                format!(
+                    "camera {c:?} is not an image feature of {}; its views are: {}",
+                    build.name,
+                    list(&views)
+                ),
+            ));
+        };
+        if *dtype != DType::Uint8 {
+            return Err(manifest.error_at(
+                *p,
+                format!(
+                    "camera {c:?} of {} is a {} view (depth), not 8-bit RGB; its RGB views are: {}",
+                    build.name,
+                    dtype.name(),
+                    if rgb.is_empty() {
+                        "none".to_string()
+                    } else {
+                        rgb.join(", ")
+                    }
+                ),
+            ));
+        }
+        return Ok((
+            c.clone(),
+            format!("named in the manifest (line {})", p.line),
+        ));
+    }
+    if rgb.is_empty() {
+        return Err(manifest.error_at(
+            spec.pos,
+            format!(
+                "{} has no 8-bit RGB image feature to generate audio from (its views: {})",
+                build.name,
+                if views.is_empty() {
+                    "none".to_string()
+                } else {
+                    list(&views)
+                }
+            ),
+        ));
+    }
+    let blank = blank_views(build, &spec.splits, &rgb);
+    let passed: Vec<String> = views
+        .iter()
+        .take_while(|(k, d)| *d != DType::Uint8 || blank.contains(k))
+        .map(|(k, d)| {
+            if *d == DType::Uint8 {
+                format!("{k} blank")
+            } else {
+                format!("{k} depth")
+            }
         })
         .collect();
-    Ok(match spec.camera.as_ref().or(manifest.camera.as_ref()) {
-        Some((c, p)) => {
-            if !views.contains(c) {
-                return Err(manifest.error_at(
-                    *p,
-                    format!(
-                        "camera {c:?} is not an image feature of {}; its views are: {}",
-                        build.name,
-                        views.join(", ")
-                    ),
-                ));
-            }
-            c.clone()
-        }
-        None => views.first().cloned().ok_or_else(|| {
-            manifest.error_at(
-                spec.pos,
+    let chosen = rgb.iter().find(|k| !blank.iter().any(|b| b == *k));
+    Ok(match chosen {
+        Some(k) => (
+            k.to_string(),
+            if passed.is_empty() {
+                "default: the first 8-bit RGB view".to_string()
+            } else {
                 format!(
-                    "{} has no image features to generate audio from",
-                    build.name
-                ),
-            )
-        })?,
+                    "default: the first 8-bit RGB view that is not blank (passed over {})",
+                    passed.join(", ")
+                )
+            },
+        ),
+        None => (
+            rgb[0].to_string(),
+            "default: the first 8-bit RGB view (every RGB view is blank in the first episode: name a `camera`)".to_string(),
+        ),
     })
+}
+
+/// Which of `views` show a blank frame (every value at most 2) at step 0 of the first
+/// readable episode; a view that does not decode counts as blank.
+fn blank_views(build: &Build, splits: &[String], views: &[&str]) -> Vec<String> {
+    let Ok(files) = RecordStream::shards(build, splits) else {
+        return Vec::new();
+    };
+    let prefix = build.schema.steps_prefix.as_deref().unwrap_or("");
+    for &(split, shard) in &files {
+        for item in RecordStream::shard(build, split, shard) {
+            let Ok(ep) = item
+                .and_then(|raw| tfds::decode_episode(&build.schema, raw).map_err(Skip::Episode))
+            else {
+                continue;
+            };
+            return ep
+                .views()
+                .filter(|c| views.contains(&c.leaf.short_key(prefix)))
+                .filter(|c| {
+                    !c.bytes_step(0)
+                        .and_then(|b| crate::transform::frames::decode(b, c.leaf.dtype).ok())
+                        .is_some_and(|f| match f {
+                            crate::transform::frames::Frame::Rgb8 { data, .. } => {
+                                data.iter().any(|&p| p > 2)
+                            }
+                            _ => false,
+                        })
+                })
+                .map(|c| c.leaf.short_key(prefix).to_string())
+                .collect();
+        }
+    }
+    Vec::new()
 }
 
 /// Every record of `files`, as candidates handed to `take` in file order.

@@ -17,6 +17,11 @@ use crate::time::SAMPLE_RATE;
 /// Every problem `validate` finds in a dataset directory (empty = valid).
 pub fn validate(root: &Path) -> Vec<String> {
     let mut problems = Vec::new();
+    if !root.join(dataset::DATASET_FILE).exists() {
+        return vec![format!(
+            "no dataset.json: not an openx-sound dataset (a build writes it last; an unfinished build has none)"
+        )];
+    }
     let m = match DatasetManifest::read(root) {
         Ok(m) => m,
         Err(e) => return vec![format!("dataset.json: {e}")],

@@ -20,9 +20,10 @@ pub const PACK_FORMAT: &str = "openx-sound-pack";
 pub const PACK_FORMAT_VERSION: u32 = 1;
 
 /// Which execution provider sessions use: a pack sizes its batches per provider.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, Default, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Provider {
+    /// ONNX Runtime's CPU provider (every build has it).
     #[default]
     Cpu,
     /// Needs a build with `--features cuda` and the GPU build of ONNX Runtime.
