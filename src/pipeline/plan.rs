@@ -691,36 +691,18 @@ fn plan_dataset(
         Ok(())
     };
     read_records(&build, &files, pool, on_record, &to_candidate, &mut take)?;
-    let past_end: Vec<String> = selector
+    let past_end: Vec<(u64, u64)> = selector
         .ranges
         .iter()
         .filter(|(lo, _)| *lo >= longest_split && available > 0)
-        .map(|(lo, hi)| {
-            if *hi == u64::MAX {
-                format!("{lo}..")
-            } else {
-                format!("{lo}..{hi}")
-            }
-        })
+        .copied()
         .collect();
     let mut selected = selector.passed;
     for u in selector.finish().map_err(at_selection)? {
         selected += 1;
         emit(u)?;
     }
-    if !past_end.is_empty() {
-        return Err(at_selection(format!(
-            "episode range {} starts past the end of {} (its splits hold at most {longest_split} episodes)",
-            past_end.join(", "),
-            name
-        )));
-    }
-    // A selection that keeps nothing would build an empty dataset and call it done.
-    if selected == 0 && available > 0 {
-        return Err(at_selection(format!(
-            "the selection keeps none of the {available} episodes of {name}; widen it or leave the dataset out"
-        )));
-    }
+    check_selection(&past_end, longest_split, selected, available, &name).map_err(at_selection)?;
     let planned = PlannedDataset {
         dir,
         name,
@@ -739,6 +721,33 @@ fn plan_dataset(
         skipped,
     };
     Ok(planned)
+}
+
+/// A selection must keep something, and no range may start past the end of every split.
+fn check_selection(
+    past_end: &[(u64, u64)],
+    longest_split: u64,
+    selected: u64,
+    available: u64,
+    name: &str,
+) -> std::result::Result<(), String> {
+    if !past_end.is_empty() {
+        let ranges: Vec<String> = past_end
+            .iter()
+            .map(|(lo, hi)| format!("{lo}..{hi}"))
+            .collect();
+        return Err(format!(
+            "episode range {} starts past the end of {name} (its splits hold at most {longest_split} episodes)",
+            ranges.join(", ")
+        ));
+    }
+    // A selection that keeps nothing would build an empty dataset and call it done.
+    if selected == 0 && available > 0 {
+        return Err(format!(
+            "the selection keeps none of the {available} episodes of {name}; widen it or leave the dataset out"
+        ));
+    }
+    Ok(())
 }
 
 /// The longest track a build writes: an hour at 16 kHz. Generating one holds several
