@@ -160,7 +160,7 @@ impl Manifest {
         let raw: RawManifest = serde_saphyr::from_str_with_options(text, options).map_err(|e| {
             let (line, column) = e.location().map_or((0, 0), |l| (l.line(), l.column()));
             Error::Manifest {
-                message: e.to_string(),
+                message: yaml_message(&e.to_string(), path),
                 line,
                 column,
                 path: path.to_path_buf(),
@@ -306,6 +306,39 @@ fn normalize(p: &Path) -> PathBuf {
 }
 
 /// `"a..b"` (half open), `"a..=b"` (inclusive) or `"a"` → `[start, end)`.
+/// The YAML library's message in the manifest's terms: the position is printed once (by
+/// the error itself), the snippet names the file, and its wording of duplicate keys and
+/// bad numbers says what to do.
+fn yaml_message(raw: &str, path: &Path) -> String {
+    let mut m = raw.to_string();
+    // "error: line 3 column 1: " repeats the position the error already leads with.
+    if let Some(rest) = m.strip_prefix("error: ") {
+        m = match rest.split_once(": ") {
+            Some((head, tail)) if head.starts_with("line ") => tail.to_string(),
+            _ => rest.to_string(),
+        };
+    }
+    let name = path.file_name().map_or_else(
+        || path.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    );
+    m = m.replace("<input>", &name);
+    if let Some(start) = m.find("duplicate mapping key: ") {
+        let rest = &m[start + "duplicate mapping key: ".len()..];
+        let key = rest.split(',').next().unwrap_or(rest).trim().to_string();
+        m = m.replace(
+            &format!(
+                "duplicate mapping key: {key}, set DuplicateKeyPolicy in Options if acceptable"
+            ),
+            &format!("duplicate key `{key}` (each key once)"),
+        );
+    }
+    m.replace(
+        "invalid u64",
+        "expected a whole number from 0 to 18446744073709551615",
+    )
+}
+
 pub fn parse_range(s: &str) -> std::result::Result<(u64, u64), String> {
     let bad = || format!("episode range {s:?} is not of the form \"3\", \"0..10\" or \"0..=9\"");
     let num = |x: &str| x.trim().parse::<u64>().map_err(|_| bad());

@@ -582,3 +582,32 @@ fn help_lists_the_values_of_enum_flags() {
         );
     }
 }
+
+#[test]
+fn manifest_errors_say_the_position_once_name_the_file_and_say_what_to_do() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (body, want) in [
+        (
+            "version: 1\nversion: 1\noutput: out\ndatasets:\n  - path: x\n",
+            "subset.yaml:2:1: duplicate key `version` (each key once)",
+        ),
+        (
+            "version: 1\noutput: out\npipeline:\n  seed: -1\ndatasets:\n  - path: x\n",
+            "subset.yaml:4:9: expected a whole number from 0 to",
+        ),
+        (
+            "version: 1\noutput: out\ndatasets:\n  - path: /no/such/dataset\n    control_hz: 10\n",
+            "No such file or directory",
+        ),
+    ] {
+        let m = write_manifest(tmp.path(), body);
+        let (code, _, err) = util::run(&["plan", "--manifest", m.to_str().unwrap(), "-q"]);
+        assert_eq!(code, 2, "{err}");
+        assert!(err.contains(want), "{err}");
+        assert_eq!(err.matches("error:").count(), 1, "{err}");
+        assert!(
+            !err.contains("<input>") && !err.contains("DuplicateKeyPolicy"),
+            "{err}"
+        );
+    }
+}

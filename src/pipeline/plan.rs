@@ -615,7 +615,16 @@ fn plan_dataset(
     on_record: &(impl Fn() + Sync),
     emit: &mut dyn FnMut(WorkUnit) -> Result<()>,
 ) -> Result<PlannedDataset> {
-    let at_path = |e: Error| manifest.error_at(spec.path_pos, e.to_string());
+    // With the OS's reason (no such file, permission denied), not only "cannot open".
+    let at_path = |e: Error| {
+        let mut m = e.to_string();
+        let mut cause = std::error::Error::source(&e);
+        while let Some(c) = cause {
+            m = format!("{m}: {c}");
+            cause = c.source();
+        }
+        manifest.error_at(spec.path_pos, m)
+    };
     let dir = tfds::resolve_one(&spec.path).map_err(at_path)?;
     let build = Build::open(&dir).map_err(at_path)?;
     let name = spec.name.clone().unwrap_or_else(|| build.name.clone());
