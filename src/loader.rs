@@ -53,6 +53,28 @@ fn arrow_select_concat(
     }
 }
 
+/// Where episodes keep proprioception, by dataset family: the first group whose first
+/// column a steps table has is the state, its columns concatenated in this order (those
+/// present). A query's `state_column` overrides it, as one column or a comma-separated list.
+pub const STATE_GROUPS: &[&[&str]] = &[
+    &["observation.state"],
+    &["observation.robot_state"],
+    &["observation.joint_states"],
+    &["observation.robot_obs"],
+    // DROID: joint angles, then the gripper.
+    &["observation.joint_position", "observation.gripper_position"],
+    // RT-1 / Fractal and MT-Opt style: the tool pose, then the gripper.
+    &[
+        "observation.base_pose_tool_reached",
+        "observation.gripper_closed",
+    ],
+    &[
+        "observation.gripper_pose",
+        "observation.gripper_closed",
+        "observation.gripper_distance",
+    ],
+];
+
 /// An opened dataset.
 pub struct Dataset {
     pub root: PathBuf,
@@ -321,16 +343,31 @@ impl EpisodeData {
         out
     }
 
-    fn default_state_column(&self) -> Option<String> {
-        [
-            "observation.state",
-            "observation.robot_state",
-            "observation.joint_states",
-            "observation.robot_obs",
-        ]
-        .into_iter()
-        .find(|c| self.steps.column_by_name(c).is_some())
-        .map(str::to_string)
+    /// The proprioception columns of this episode: the first of [`STATE_GROUPS`] whose
+    /// first column the steps table has, with its other columns that exist, in order.
+    fn default_state_columns(&self) -> Vec<String> {
+        STATE_GROUPS
+            .iter()
+            .find(|g| self.steps.column_by_name(g[0]).is_some())
+            .map(|g| {
+                g.iter()
+                    .filter(|c| self.steps.column_by_name(c).is_some())
+                    .map(|c| c.to_string())
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+
+    /// Step `t` of `columns` concatenated in order; None if one is missing.
+    fn state_of(&self, columns: &[String], t: usize) -> Option<Vec<f32>> {
+        if columns.is_empty() {
+            return None;
+        }
+        let mut out = Vec::new();
+        for c in columns {
+            out.extend(step_floats(&self.steps, c, t)?);
+        }
+        Some(out)
     }
 
     /// Actions of step `t`: the `action` column, or all `action.*` columns concatenated in name order.
@@ -426,15 +463,15 @@ impl EpisodeData {
                 }
             }
         }
-        let state_col = q
-            .state_column
-            .clone()
-            .or_else(|| self.default_state_column());
+        let state_cols: Vec<String> = match &q.state_column {
+            Some(c) => c.split(',').map(|s| s.trim().to_string()).collect(),
+            None => self.default_state_columns(),
+        };
         Observation {
             t_k,
             tbar,
             frames: self.frames(tbar as usize),
-            state: state_col.and_then(|c| step_floats(&self.steps, &c, tbar as usize)),
+            state: self.state_of(&state_cols, tbar as usize),
             instruction: self.instruction.clone(),
             audio_window,
             packets,
@@ -443,5 +480,87 @@ impl EpisodeData {
             actions,
             action_valid,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use arrow_array::{ArrayRef, FixedSizeListArray, Float32Array};
+    use std::sync::Arc;
+
+    fn list(rows: &[&[f32]]) -> ArrayRef {
+        let width = rows[0].len() as i32;
+        let values = Float32Array::from(
+            rows.iter()
+                .flat_map(|r| r.iter().copied())
+                .collect::<Vec<_>>(),
+        );
+        let field = Arc::new(arrow_schema::Field::new("item", DataType::Float32, false));
+        Arc::new(FixedSizeListArray::new(
+            field,
+            width,
+            Arc::new(values),
+            None,
+        ))
+    }
+
+    fn episode(columns: Vec<(&str, ArrayRef)>) -> EpisodeData {
+        EpisodeData {
+            entry: EpisodeEntry {
+                episode_index: 0,
+                dataset: "d".into(),
+                split: "train".into(),
+                identity: "e".into(),
+                shard: 0,
+                row_group: 0,
+                num_steps: 2,
+                num_samples: 3200,
+                source_sha256: String::new(),
+            },
+            control: Rate::hz(10),
+            audio: vec![0.0; 3200],
+            boundaries: vec![0, 1600, 3200],
+            instruction: None,
+            steps: RecordBatch::try_from_iter(columns).unwrap(),
+            row: RecordBatch::try_from_iter(vec![(
+                "x",
+                Arc::new(Float32Array::from(vec![0.0])) as ArrayRef,
+            )])
+            .unwrap(),
+        }
+    }
+
+    #[test]
+    fn droid_and_fractal_style_proprioception_is_found_and_concatenated_in_order() {
+        let droid = episode(vec![
+            (
+                "observation.joint_position",
+                list(&[&[0.0, 1.0, 2.0], &[3.0, 4.0, 5.0]]),
+            ),
+            (
+                "observation.cartesian_position",
+                list(&[&[9.0; 6], &[9.0; 6]]),
+            ),
+            ("observation.gripper_position", list(&[&[0.5], &[0.25]])),
+        ]);
+        let o = droid.observation(&Query::paper(1, 0));
+        assert_eq!(o.state, Some(vec![3.0, 4.0, 5.0, 0.25]));
+        // Named columns win, comma-separated, in the order given.
+        let q = Query {
+            state_column: Some("observation.gripper_position, observation.joint_position".into()),
+            ..Query::paper(1, 0)
+        };
+        assert_eq!(droid.observation(&q).state, Some(vec![0.25, 3.0, 4.0, 5.0]));
+        let fractal = episode(vec![
+            (
+                "observation.base_pose_tool_reached",
+                list(&[&[1.0; 7], &[2.0; 7]]),
+            ),
+            ("observation.gripper_closed", list(&[&[0.0], &[1.0]])),
+        ]);
+        let mut want = vec![2.0; 7];
+        want.push(1.0);
+        assert_eq!(fractal.observation(&Query::paper(1, 0)).state, Some(want));
     }
 }

@@ -56,7 +56,19 @@ class Observation:
     action_valid: np.ndarray  # [H] bool
 
 
-_STATE_COLUMNS = ["observation.state", "observation.robot_state", "observation.joint_states", "observation.robot_obs"]
+# Where episodes keep proprioception, by dataset family (the Rust loader's STATE_GROUPS):
+# the first group whose first column the steps table has is the state, its columns that
+# exist concatenated in this order. `state_column` overrides it: one name, a
+# comma-separated string or a list.
+STATE_GROUPS = [
+    ["observation.state"],
+    ["observation.robot_state"],
+    ["observation.joint_states"],
+    ["observation.robot_obs"],
+    ["observation.joint_position", "observation.gripper_position"],
+    ["observation.base_pose_tool_reached", "observation.gripper_closed"],
+    ["observation.gripper_pose", "observation.gripper_closed", "observation.gripper_distance"],
+]
 
 
 @dataclass
@@ -144,9 +156,16 @@ class Episode:
             if acts is not None and t <= last:
                 actions[h] = acts[t]
                 valid[h] = True
+        names = self.steps.column_names
         if state_column is None:
-            state_column = next((c for c in _STATE_COLUMNS if c in self.steps.column_names), None)
-        state = None if state_column is None else self._column(state_column)[tbar]
+            group = next((g for g in STATE_GROUPS if g[0] in names), [])
+            columns = [c for c in group if c in names]
+        elif isinstance(state_column, str):
+            columns = [c.strip() for c in state_column.split(",")]
+        else:
+            columns = list(state_column)
+        parts = [self._column(c) for c in columns]
+        state = None if not parts or any(p is None for p in parts) else np.concatenate([p[tbar] for p in parts])
         return Observation(t_k, tbar, self.frames(tbar), state, self.instruction, window, packets, len(fresh), future, actions, valid)
 
 

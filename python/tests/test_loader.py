@@ -173,3 +173,30 @@ def test_dataset_json_follows_its_schema(built):
         doc["episodes"][0]["extra"] = 1
         with pytest.raises(jsonschema.ValidationError):
             jsonschema.validate(doc, schema)
+
+
+def test_droid_and_fractal_style_proprioception_is_found_and_concatenated_in_order():
+    import pyarrow as pa
+    from openx_sound.loader import Episode
+
+    def episode(columns):
+        steps = pa.table(columns)
+        return Episode(entry={"num_steps": 2, "episode_index": 0}, num=10, den=1,
+                       audio=np.zeros(3200, dtype=np.float32), boundaries=np.array([0, 1600, 3200]),
+                       instruction=None, steps=steps, row=pa.table({"x": [0]}))
+
+    droid = episode({
+        "observation.joint_position": pa.array([[0.0, 1.0, 2.0], [3.0, 4.0, 5.0]], type=pa.list_(pa.float32())),
+        "observation.cartesian_position": pa.array([[9.0] * 6, [9.0] * 6], type=pa.list_(pa.float32())),
+        "observation.gripper_position": pa.array([[0.5], [0.25]], type=pa.list_(pa.float32())),
+    })
+    o = droid.observation(t_k=1)
+    assert o.state.tolist() == [3.0, 4.0, 5.0, 0.25]
+    # Named columns win, as a list or a comma-separated string, in the order given.
+    assert droid.observation(t_k=1, state_column=["observation.gripper_position", "observation.joint_position"]).state.tolist() == [0.25, 3.0, 4.0, 5.0]
+    assert droid.observation(t_k=0, state_column="observation.cartesian_position").state.tolist() == [9.0] * 6
+    fractal = episode({
+        "observation.base_pose_tool_reached": pa.array([[1.0] * 7, [2.0] * 7], type=pa.list_(pa.float32())),
+        "observation.gripper_closed": pa.array([[0.0], [1.0]], type=pa.list_(pa.float32())),
+    })
+    assert fractal.observation(t_k=1).state.tolist() == [2.0] * 7 + [1.0]
