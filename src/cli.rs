@@ -38,6 +38,7 @@ pub enum Command {
     },
     /// Dump every episode's decoded values (hashes and heads) as JSON lines, for cross-checks with TFDS.
     Dump {
+        /// A TFDS version directory, or a folder holding several.
         path: PathBuf,
         /// Only these splits (default: all).
         #[arg(long)]
@@ -45,13 +46,16 @@ pub enum Command {
     },
     /// Resolve a manifest into the ordered list of episodes a build would run.
     Plan {
+        /// The subset manifest (YAML; see schemas/manifest.schema.json).
         #[arg(long, short)]
         manifest: PathBuf,
+        /// The plan as JSON (every unit) instead of text.
         #[arg(long)]
         json: bool,
     },
     /// Generate the audio of a manifest's episodes and write one 16 kHz WAV per episode (plus synth.jsonl).
     Synth {
+        /// The subset manifest (YAML; see schemas/manifest.schema.json).
         #[arg(long, short)]
         manifest: PathBuf,
         /// Folder for the WAV files and synth.jsonl.
@@ -71,6 +75,7 @@ pub enum Command {
     ///
     /// Resumable: rerun the same command after a crash; finished shards are verified and kept.
     Build {
+        /// The subset manifest (YAML; see schemas/manifest.schema.json).
         #[arg(long, short)]
         manifest: PathBuf,
         /// Worker threads, each with its own model session [default: every core].
@@ -104,9 +109,13 @@ pub enum Command {
         plan_only: bool,
     },
     /// Check a built dataset: checksums, schema, and the time invariants of every episode.
-    Validate { dir: PathBuf },
+    Validate {
+        /// A built dataset (the folder with dataset.json).
+        dir: PathBuf,
+    },
     /// Print loader observations (spec §3) for queries in a JSON file, one JSON line each.
     Observe {
+        /// A built dataset (the folder with dataset.json).
         dir: PathBuf,
         /// JSON list of {"episode", "t_k", "tau_sys", "t_win", "prev_t_k", "next_t_k", "packet", "horizon"}.
         #[arg(long)]
@@ -145,6 +154,7 @@ pub enum Command {
         /// With --impulses: move each knock by up to this many ms either way (seeded).
         #[arg(long, default_value_t = 0.0, requires = "impulses")]
         jitter_ms: f64,
+        /// Worker threads [default: every core].
         #[arg(long, short)]
         jobs: Option<usize>,
         /// The whole report, per episode too, as JSON.
@@ -167,8 +177,10 @@ pub struct AuditArgs {
     /// The audit folder: new, empty, or an earlier run of the same audit (kept previews).
     #[arg(long, required = true)]
     pub out: Option<PathBuf>,
+    /// Seed of the sample, the controls and the annotators' orders.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// One sheet and page each.
     #[arg(long, default_value_t = 2)]
     pub annotators: usize,
     /// Hidden controls (shifted or swapped tracks) [default: about 5% of the sample].
@@ -183,6 +195,7 @@ pub struct AuditArgs {
     /// Prefix of the video URLs in label-studio/tasks.json.
     #[arg(long, default_value = "/data/local-files/?d=media/")]
     pub media_url: String,
+    /// Items made at once, each on its own thread [default: every core].
     #[arg(long, short)]
     pub jobs: Option<usize>,
 }
@@ -197,6 +210,7 @@ pub enum AuditCommand {
         /// Filled sheets: annotator CSVs and/or Label Studio JSON exports.
         #[arg(required = true)]
         sheets: Vec<PathBuf>,
+        /// The scores as JSON instead of text.
         #[arg(long)]
         json: bool,
         /// Where to write the HTML page [default: score.html beside the key].
