@@ -1733,7 +1733,7 @@ fn shards_hold_at_most_shard_episodes_episodes() {
     assert!(forged.check().unwrap_err().contains("more than 6"));
     // Zero is refused where it is written.
     let e = write("  shard_episodes: 0\n").unwrap_err().to_string();
-    assert!(e.contains("subset.yaml") && e.contains("line 4"), "{e}");
+    assert!(e.contains("subset.yaml:4:3"), "{e}");
     // A capped build writes and validates those shards.
     write("  shard_episodes: 20\n").unwrap();
     let outcome = build_with(&p, 2, None).unwrap();
