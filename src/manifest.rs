@@ -159,8 +159,13 @@ impl Manifest {
         let options = serde_saphyr::options! { strict_booleans: true };
         let raw: RawManifest = serde_saphyr::from_str_with_options(text, options).map_err(|e| {
             let (line, column) = e.location().map_or((0, 0), |l| (l.line(), l.column()));
+            let mut message = yaml_message(&e.to_string(), path);
+            let more = other_unknown_keys(text, line);
+            if !more.is_empty() {
+                message = format!("{message}\nalso unknown: {}", more.join(", "));
+            }
             Error::Manifest {
-                message: yaml_message(&e.to_string(), path),
+                message,
                 line,
                 column,
                 path: path.to_path_buf(),
@@ -306,6 +311,57 @@ fn normalize(p: &Path) -> PathBuf {
 }
 
 /// `"a..b"` (half open), `"a..=b"` (inclusive) or `"a"` → `[start, end)`.
+/// The unknown keys after the first (at `first_line`), so one run names them all: the
+/// parser stops at the first, so each one found is blanked out (with the block under it)
+/// and the text parsed again, up to 20 times. Blanking keeps every line number.
+fn other_unknown_keys(text: &str, first_line: u64) -> Vec<String> {
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    let blank = |lines: &mut Vec<String>, line: u64| -> bool {
+        let Some(i) = (line as usize).checked_sub(1).filter(|i| *i < lines.len()) else {
+            return false;
+        };
+        let indent = lines[i].len() - lines[i].trim_start().len();
+        // A key that opens a list item carries the item with it: stop there.
+        if lines[i].trim_start().starts_with('-') {
+            return false;
+        }
+        lines[i].clear();
+        let mut j = i + 1;
+        while j < lines.len() {
+            let l = &lines[j];
+            let deeper = l.len() - l.trim_start().len() > indent;
+            if !(l.trim().is_empty() || deeper) {
+                break;
+            }
+            lines[j].clear();
+            j += 1;
+        }
+        true
+    };
+    let mut found = Vec::new();
+    if !blank(&mut lines, first_line) {
+        return found;
+    }
+    for _ in 0..20 {
+        let t = lines.join("\n");
+        let options = serde_saphyr::options! { strict_booleans: true };
+        let Err(e) = serde_saphyr::from_str_with_options::<RawManifest>(&t, options) else {
+            break;
+        };
+        let msg = e.to_string();
+        let Some(at) = msg.find("unknown field `") else {
+            break;
+        };
+        let key = msg[at + 15..].split('`').next().unwrap_or("").to_string();
+        let line = e.location().map_or(0, |l| l.line());
+        found.push(format!("`{key}` (line {line})"));
+        if !blank(&mut lines, line) {
+            break;
+        }
+    }
+    found
+}
+
 /// The YAML library's message in the manifest's terms: the position is printed once (by
 /// the error itself), the snippet names the file, and its wording of duplicate keys and
 /// bad numbers says what to do.

@@ -611,3 +611,22 @@ fn manifest_errors_say_the_position_once_name_the_file_and_say_what_to_do() {
         );
     }
 }
+
+#[test]
+fn every_unknown_manifest_key_is_named_in_one_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let m = write_manifest(
+        tmp.path(),
+        "version: 1\noutput: out\ndatasets:\n  - path: x\n    splitz: [train]\n    cam: a\n    episodes:\n      range: [\"1\"]\nbogus: 2\n",
+    );
+    let (code, _, err) = util::run(&["plan", "--manifest", m.to_str().unwrap(), "-q"]);
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("subset.yaml:5:5: unknown field `splitz`"),
+        "{err}"
+    );
+    assert!(
+        err.contains("also unknown: `cam` (line 6), `range` (line 8), `bogus` (line 9)"),
+        "{err}"
+    );
+}
