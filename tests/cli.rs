@@ -630,3 +630,27 @@ fn every_unknown_manifest_key_is_named_in_one_run() {
         "{err}"
     );
 }
+
+#[test]
+fn the_missing_rate_hint_names_only_what_works() {
+    let tmp = tempfile::tempdir().unwrap();
+    let m = write_manifest(
+        tmp.path(),
+        &format!(
+            "version: 1\noutput: out\ndatasets:\n  - path: {}\n",
+            util::fixtures().join("ds_a/1.0.0").display()
+        ),
+    );
+    for cmd in ["plan", "build"] {
+        let (code, _, err) = util::run(&[cmd, "--manifest", m.to_str().unwrap(), "-q"]);
+        assert_eq!(code, 2);
+        assert!(
+            err.contains("set `control_hz` for it in the manifest")
+                && !err.contains("(or --control-hz)"),
+            "{cmd}: {err}"
+        );
+        // And the flag it does name is one `inspect` has.
+        let (_, help, _) = util::run(&["inspect", "--help"]);
+        assert!(help.contains("--control-hz"));
+    }
+}
