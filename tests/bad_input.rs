@@ -651,3 +651,38 @@ fn a_receipt_whose_counts_disagree_with_itself_is_not_trusted() {
         assert_eq!(std::fs::read(&receipt).unwrap(), good);
     }
 }
+
+#[test]
+fn ids_with_a_corrupt_record_cost_that_episode_not_the_build() {
+    let (tmp, sample, _) = util::sample_with_a_corrupt_first_record();
+    let m = util::one_dataset_manifest(
+        tmp.path(),
+        "out",
+        &sample,
+        "    episodes:\n      ids: [\"sample/train/episode_000\", \"sample/train/episode_001\"]\n",
+    );
+    let (code, stdout, err) =
+        util::run(&["plan", "--manifest", m.to_str().unwrap(), "--json", "-q"]);
+    assert_eq!(code, 1, "{err}");
+    let p: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let ids: Vec<&str> = p["units"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|u| u["identity"].as_str().unwrap())
+        .collect();
+    assert_eq!(ids, ["sample/train/episode_001"]);
+    let skipped = p["datasets"][0]["skipped"].to_string();
+    assert!(
+        skipped.contains("data CRC") || skipped.contains("CRC"),
+        "{skipped}"
+    );
+    assert!(
+        skipped.contains("not found among the readable records") && skipped.contains("episode_000"),
+        "{skipped}"
+    );
+    // The build goes on with the readable one and exits 1, the CRC failure reported.
+    let (code, _, err) = util::run(&["build", "--manifest", m.to_str().unwrap(), "-q"]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("CRC"), "{err}");
+}

@@ -707,7 +707,29 @@ fn plan_dataset(
         .copied()
         .collect();
     let mut selected = selector.passed;
-    for u in selector.finish().map_err(at_selection)? {
+    let (sampled, missing) = selector.finish();
+    if !missing.is_empty() {
+        let shown: Vec<&str> = missing.iter().take(5).map(String::as_str).collect();
+        let more = missing.len().saturating_sub(5);
+        let list = format!(
+            "{}{}",
+            shown.join(", "),
+            if more > 0 {
+                format!(" and {more} more")
+            } else {
+                String::new()
+            }
+        );
+        if skipped.is_empty() {
+            return Err(at_selection(format!("episode ids not found: {list}")));
+        }
+        // An id may be an unreadable record's: that record costs its episode (reported
+        // above), not the build.
+        skipped.push(format!(
+            "episode ids not found among the readable records (an unreadable one may hold them): {list}"
+        ));
+    }
+    for u in sampled {
         selected += 1;
         emit(u)?;
     }
@@ -1172,21 +1194,20 @@ impl<'a> Selector<'a> {
 
     /// After the last candidate: the sampled units in file order, or the ids that were not
     /// found.
-    fn finish(self) -> std::result::Result<Vec<WorkUnit>, String> {
-        let mut missing: Vec<&str> = self
+    /// The sampled units, in file order, and the ids the selection named that no readable
+    /// record had (sorted).
+    fn finish(self) -> (Vec<WorkUnit>, Vec<String>) {
+        let mut missing: Vec<String> = self
             .sel
             .ids
             .iter()
-            .map(String::as_str)
-            .filter(|id| !self.found.contains(id))
+            .filter(|id| !self.found.contains(id.as_str()))
+            .cloned()
             .collect();
-        if !missing.is_empty() {
-            missing.truncate(5);
-            return Err(format!("episode ids not found: {}", missing.join(", ")));
-        }
+        missing.sort();
         let mut chosen = self.sampled.into_vec();
         chosen.sort_unstable_by_key(|s| s.seq);
-        Ok(chosen.into_iter().map(|s| s.unit).collect())
+        (chosen.into_iter().map(|s| s.unit).collect(), missing)
     }
 }
 
