@@ -189,23 +189,7 @@ impl Manifest {
             .map(|p| p.value.clone())
             .unwrap_or_default();
         if let Some(p) = &raw.pipeline {
-            // Zero or absurd sizes would plan one shard per record, or none at all.
-            if let Some(mb) = p
-                .value
-                .shard_mb
-                .filter(|mb| !(mb.is_finite() && (1.0..=100_000.0).contains(mb)))
-            {
-                return Err(err(
-                    pos(p),
-                    format!("pipeline.shard_mb is {mb}; it must be between 1 and 100000 (MB)"),
-                ));
-            }
-            if let Some(n) = p.value.shard_episodes.filter(|n| n.get() > 1_000_000) {
-                return Err(err(
-                    pos(p),
-                    format!("pipeline.shard_episodes is {n}; it must be between 1 and 1000000"),
-                ));
-            }
+            check_pipeline(&p.value).map_err(|m| err(pos(p), m))?;
         }
         let base = path.parent().unwrap_or(Path::new("."));
         let resolve = |p: &str| {
@@ -311,6 +295,24 @@ fn normalize(p: &Path) -> PathBuf {
 }
 
 /// `"a..b"` (half open), `"a..=b"` (inclusive) or `"a"` → `[start, end)`.
+/// Zero or absurd sizes would plan one shard per record, or none at all.
+fn check_pipeline(p: &PipelineSpec) -> std::result::Result<(), String> {
+    if let Some(mb) = p
+        .shard_mb
+        .filter(|mb| !(mb.is_finite() && (1.0..=100_000.0).contains(mb)))
+    {
+        return Err(format!(
+            "pipeline.shard_mb is {mb}; it must be between 1 and 100000 (MB)"
+        ));
+    }
+    if let Some(n) = p.shard_episodes.filter(|n| n.get() > 1_000_000) {
+        return Err(format!(
+            "pipeline.shard_episodes is {n}; it must be between 1 and 1000000"
+        ));
+    }
+    Ok(())
+}
+
 /// The unknown keys after the first (at `first_line`), so one run names them all: the
 /// parser stops at the first, so each one found is blanked out (with the block under it)
 /// and the text parsed again, up to 20 times. Blanking keeps every line number.

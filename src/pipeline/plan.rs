@@ -615,16 +615,7 @@ fn plan_dataset(
     on_record: &(impl Fn() + Sync),
     emit: &mut dyn FnMut(WorkUnit) -> Result<()>,
 ) -> Result<PlannedDataset> {
-    // With the OS's reason (no such file, permission denied), not only "cannot open".
-    let at_path = |e: Error| {
-        let mut m = e.to_string();
-        let mut cause = std::error::Error::source(&e);
-        while let Some(c) = cause {
-            m = format!("{m}: {c}");
-            cause = c.source();
-        }
-        manifest.error_at(spec.path_pos, m)
-    };
+    let at_path = |e: Error| manifest.error_at(spec.path_pos, with_causes(&e));
     let dir = tfds::resolve_one(&spec.path).map_err(at_path)?;
     let build = Build::open(&dir).map_err(at_path)?;
     let name = spec.name.clone().unwrap_or_else(|| build.name.clone());
@@ -708,27 +699,7 @@ fn plan_dataset(
         .collect();
     let mut selected = selector.passed;
     let (sampled, missing) = selector.finish();
-    if !missing.is_empty() {
-        let shown: Vec<&str> = missing.iter().take(5).map(String::as_str).collect();
-        let more = missing.len().saturating_sub(5);
-        let list = format!(
-            "{}{}",
-            shown.join(", "),
-            if more > 0 {
-                format!(" and {more} more")
-            } else {
-                String::new()
-            }
-        );
-        if skipped.is_empty() {
-            return Err(at_selection(format!("episode ids not found: {list}")));
-        }
-        // An id may be an unreadable record's: that record costs its episode (reported
-        // above), not the build.
-        skipped.push(format!(
-            "episode ids not found among the readable records (an unreadable one may hold them): {list}"
-        ));
-    }
+    missing_ids(&missing, &mut skipped).map_err(at_selection)?;
     for u in sampled {
         selected += 1;
         emit(u)?;
@@ -752,6 +723,48 @@ fn plan_dataset(
         skipped,
     };
     Ok(planned)
+}
+
+/// An error with its causes (the OS's reason: no such file, permission denied), not only
+/// its own "cannot open".
+fn with_causes(e: &Error) -> String {
+    let mut m = e.to_string();
+    let mut cause = std::error::Error::source(e);
+    while let Some(c) = cause {
+        m = format!("{m}: {c}");
+        cause = c.source();
+    }
+    m
+}
+
+/// Ids the selection named that no readable record had: an error, unless records were
+/// unreadable (an id may be one of theirs), when they are reported beside them and the
+/// build goes on: a corrupt record costs its episode, not the build.
+fn missing_ids(
+    missing: &[String],
+    unreadable: &mut Vec<String>,
+) -> std::result::Result<(), String> {
+    if missing.is_empty() {
+        return Ok(());
+    }
+    let shown: Vec<&str> = missing.iter().take(5).map(String::as_str).collect();
+    let more = missing.len().saturating_sub(5);
+    let list = format!(
+        "{}{}",
+        shown.join(", "),
+        if more > 0 {
+            format!(" and {more} more")
+        } else {
+            String::new()
+        }
+    );
+    if unreadable.is_empty() {
+        return Err(format!("episode ids not found: {list}"));
+    }
+    unreadable.push(format!(
+        "episode ids not found among the readable records (an unreadable one may hold them): {list}"
+    ));
+    Ok(())
 }
 
 /// A selection must keep something, and no range may start past the end of every split.
