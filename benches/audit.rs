@@ -78,22 +78,20 @@ fn main() {
     for sample in [100, 500] {
         let out = format!("audit-{sample}");
         std::fs::remove_dir_all(dir.join(&out)).ok();
-        let (wall, rss) = run(
-            bin,
-            &[
-                "audit",
-                "--quiet",
-                "--dataset",
-                "built",
-                "--out",
-                &out,
-                "--sample",
-                &sample.to_string(),
-                "--jobs",
-                "2",
-            ],
-            &dir,
-        );
+        let n = sample.to_string();
+        let args = [
+            "audit",
+            "--quiet",
+            "--dataset",
+            "built",
+            "--out",
+            &out,
+            "--sample",
+            &n,
+            "--jobs",
+            "2",
+        ];
+        let (wall, rss) = run(bin, &args, &dir);
         let key: serde_json::Value =
             serde_json::from_slice(&std::fs::read(dir.join(&out).join("key.json")).expect("key"))
                 .expect("json");
@@ -103,22 +101,7 @@ fn main() {
             items as f64 / wall
         );
         // A rerun keeps every finished preview: the cost of checking them.
-        let (again, _) = run(
-            bin,
-            &[
-                "audit",
-                "--quiet",
-                "--dataset",
-                "built",
-                "--out",
-                &out,
-                "--sample",
-                &sample.to_string(),
-                "--jobs",
-                "2",
-            ],
-            &dir,
-        );
+        let (again, _) = run(bin, &args, &dir);
         println!("               rerun (all kept) {again:.1} s");
     }
     let (wall, rss) = run(

@@ -261,8 +261,9 @@ pub fn run(o: &DetectorOptions, on_episode: &(dyn Fn() + Sync)) -> Result<Detect
         .map(|(e, r)| r.map(|x| (e.episode_index, x)))
         .collect::<std::result::Result<_, String>>()
         .map_err(Error::Invalid)?;
+    let positions: Vec<usize> = (0..loaded.len()).collect();
     let episodes: Vec<EpisodeChecks> = crate::pipeline::run::Pool::new(o.jobs)
-        .map(&loaded, |(i, _)| checks_of(&loaded, *i, &o.shifts));
+        .map(&positions, |&pos| checks_of(&loaded, pos, &o.shifts));
     let mut groups: BTreeMap<(String, String), Vec<&EpisodeChecks>> = BTreeMap::new();
     for e in &episodes {
         groups
@@ -286,10 +287,10 @@ pub fn run(o: &DetectorOptions, on_episode: &(dyn Fn() + Sync)) -> Result<Detect
     })
 }
 
-/// The checks of episode `index` of `loaded` (drops, track, rate, dataset).
-fn checks_of(loaded: &[Loaded], index: u64, shifts: &[i64]) -> EpisodeChecks {
-    let pos = loaded.iter().position(|(i, _)| *i == index).unwrap_or(0);
-    let (_, (drops, track, control, dataset)) = &loaded[pos];
+/// The checks of the episode at `pos` of `loaded` (drops, track, rate, dataset).
+fn checks_of(loaded: &[Loaded], pos: usize, shifts: &[i64]) -> EpisodeChecks {
+    let (index, (drops, track, control, dataset)) = &loaded[pos];
+    let index = *index;
     let mut offsets: Vec<i64> = std::iter::once(0).chain(shifts.iter().copied()).collect();
     offsets.sort_unstable();
     offsets.dedup();
