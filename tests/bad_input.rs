@@ -686,3 +686,54 @@ fn ids_with_a_corrupt_record_cost_that_episode_not_the_build() {
     assert_eq!(code, 1, "{err}");
     assert!(err.contains("CRC"), "{err}");
 }
+
+#[test]
+fn a_record_cut_short_costs_only_itself() {
+    let (_tmp, dir) = ds_a_copy();
+    let shard = dir.join(SHARD0);
+    let offs = offsets(&shard);
+    let mut bytes = std::fs::read(&shard).unwrap();
+    // Cut 1000 bytes out of record 1's data: its length now reaches into record 2.
+    let cut = (offs[1].0 + 12) as usize + offs[1].1 / 2;
+    bytes.drain(cut..cut + 1000);
+    std::fs::write(&shard, bytes).unwrap();
+    let build = Build::open(&dir).unwrap();
+    let (episodes, skipped) = tfds::read_all(&build, &[]).unwrap();
+    assert_eq!(episodes.len(), 5, "{skipped:?}");
+    let errs = episode_errors(&skipped);
+    assert_eq!(errs.len(), 1, "{skipped:?}");
+    assert!(matches!(
+        errs[0].kind,
+        EpisodeErrorKind::Record(RecordError::DataCrc { .. })
+    ));
+    // Record 2 is found at its (now earlier) offset, with its index.
+    let third = episodes
+        .iter()
+        .find(|x| x.source.shard == SHARD0 && x.source.offset == offs[2].0 - 1000)
+        .expect("the record after the torn one is kept");
+    assert_eq!(third.source.record_index, 2);
+}
+
+#[test]
+fn stray_bytes_do_not_change_the_identity_of_intact_records() {
+    // ds_b has no identity feature, so its episodes are named by content.
+    let (_tmp, dir) = util::copy_build(&util::fixtures().join("ds_b/1.0.0"));
+    let shard = dir.join("ds_b-train.tfrecord-00000-of-00001");
+    let before = tfds::read_all(&Build::open(&dir).unwrap(), &[]).unwrap().0;
+    let offs = offsets(&shard);
+    let mut bytes = std::fs::read(&shard).unwrap();
+    let at = offs[1].0 as usize;
+    bytes.splice(at..at, std::iter::repeat_n(0x5a, 37));
+    std::fs::write(&shard, bytes).unwrap();
+    let (after, skipped) = tfds::read_all(&Build::open(&dir).unwrap(), &[]).unwrap();
+    assert!(!skipped.is_empty(), "the stray bytes are reported");
+    let ids = |eps: &[openx_sound::model::Episode]| {
+        eps.iter()
+            .map(|e| (e.identity.clone(), e.sha256))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(ids(&after), ids(&before));
+    // Positions did shift: the identity is what stays.
+    assert_ne!(after[1].source.record_index, before[1].source.record_index);
+    assert!(before[0].identity.starts_with("train/") && before[0].identity.len() == 6 + 16);
+}

@@ -145,8 +145,9 @@ fn ds_b_float64_and_dicts() {
     assert!(matches!(te.values, Values::I64(_)));
     assert_eq!(ep.views().next().unwrap().leaf.kind, LeafKind::Image);
     assert!(ep.meta("attributes/env_name").is_some());
-    // No episode_metadata: identity falls back to split/shard/record.
-    assert_eq!(ep.identity, "train/0/0");
+    // No identity feature: the split and the first 64 bits of the record's sha256.
+    let hex: String = ep.sha256[..8].iter().map(|b| format!("{b:02x}")).collect();
+    assert_eq!(ep.identity, format!("train/{hex}"));
 }
 
 #[test]

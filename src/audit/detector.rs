@@ -138,18 +138,14 @@ fn read_events(path: &Path) -> Result<(String, BTreeMap<String, Vec<u64>>)> {
             .filter(|x| matches!(x["type"].as_str(), Some("impact" | "bounce_impact")))
             .filter_map(|x| x["step"].as_u64())
             .collect::<Vec<u64>>();
-        // Our identity of an episode without an identity feature is split/shard/record.
-        let shard = e["shard_file"]
-            .as_str()
-            .and_then(|f| f.rsplit_once("-of-"))
-            .and_then(|(head, _)| head.rsplit('-').next())
-            .and_then(|n| n.parse::<u64>().ok());
-        if let (Some(split), Some(shard), Some(record)) = (
+        // An episode without an identity feature is named by its bytes (content identity),
+        // which events.json cannot know: it is matched by its source position instead.
+        if let (Some(split), Some(file), Some(record)) = (
             e["split"].as_str(),
-            shard,
+            e["shard_file"].as_str(),
             e["record_index_in_shard"].as_u64(),
         ) {
-            out.insert(format!("{split}/{shard}/{record}"), steps.clone());
+            out.insert(position_key(split, file, record), steps.clone());
         }
         out.insert(id.to_string(), steps);
     }
@@ -160,6 +156,35 @@ fn read_events(path: &Path) -> Result<(String, BTreeMap<String, Vec<u64>>)> {
         )));
     }
     Ok((dataset, out))
+}
+
+/// The key of an episode by where its record is: split, shard file name, record index.
+fn position_key(split: &str, shard_file: &str, record: u64) -> String {
+    format!("@{split}/{shard_file}/{record}")
+}
+
+/// [`position_key`] of a read-back episode, from its row's provenance columns.
+fn position_of(ep: &crate::loader::EpisodeData) -> Option<String> {
+    use arrow_array::cast::AsArray;
+    use arrow_array::types::Int64Type;
+    use arrow_array::Array;
+    let row = &ep.row;
+    let file = row
+        .column_by_name("source_shard")?
+        .as_string_opt::<i32>()
+        .filter(|a| !a.is_empty())?
+        .value(0)
+        .to_string();
+    let record = row
+        .column_by_name("source_record_index")?
+        .as_primitive_opt::<Int64Type>()
+        .filter(|a| !a.is_empty())?
+        .value(0);
+    Some(position_key(
+        &ep.entry.split,
+        &file,
+        u64::try_from(record).ok()?,
+    ))
 }
 
 /// A track of knocks: a decaying 1.8 kHz tone with a click, 25 ms decay, at each event
@@ -239,6 +264,7 @@ pub fn run(o: &DetectorOptions, on_episode: &(dyn Fn() + Sync)) -> Result<Detect
                 (Tracks::Impulses { jitter_ms, .. }, Some((_, ev))) => {
                     let steps = ev
                         .get(&e.identity)
+                        .or_else(|| position_of(&ep).and_then(|k| ev.get(&k)))
                         .ok_or_else(|| format!("{} is not in the events file", e.identity))?;
                     impulse_track(
                         ep.audio.len(),

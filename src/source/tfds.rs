@@ -713,12 +713,7 @@ pub fn decode_episode_hashed(
             col.offsets = vec![0; num_steps + 1];
         }
     }
-    let identity = identity.unwrap_or_else(|| {
-        format!(
-            "{}/{}/{}",
-            source.split, source.shard_index, source.record_index
-        )
-    });
+    let identity = identity.unwrap_or_else(|| content_identity(&source.split, &sha256));
     Ok(Episode {
         source,
         identity,
@@ -729,6 +724,15 @@ pub fn decode_episode_hashed(
         undeclared_keys: map.into_keys().collect(),
         steps_prefix,
     })
+}
+
+/// The identity of an episode without an identity feature: its split and the first 64 bits
+/// of its record's sha256. A position (shard, record index) would shift after stray bytes
+/// earlier in the shard, handing an intact record another episode's identity, seed and
+/// audio; its own bytes name it whatever damage precedes it, and whatever the sharding.
+pub fn content_identity(split: &str, sha256: &[u8; 32]) -> String {
+    let hex: String = sha256[..8].iter().map(|b| format!("{b:02x}")).collect();
+    format!("{split}/{hex}")
 }
 
 fn identity_of(map: &std::collections::BTreeMap<String, example::Feature>) -> Option<String> {

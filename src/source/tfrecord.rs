@@ -195,28 +195,28 @@ impl<R: Read + Seek> RecordReader<R> {
             stored,
             computed,
         }) {
-            return self.resync_after(offset, index, error).map(Some);
+            return self.resync_from(offset + 1, index, error).map(Some);
         }
+        // From here the header verified, so the next record can start no earlier than just
+        // past it. Every failure below scans from there, whatever the length said: a record
+        // cut short or a length the file cannot hold must not cost the records after it.
+        let past_header = offset + HEADER_LEN;
         if len > self.max_len {
             let error = RecordError::TooLong {
                 offset,
                 len,
                 max: self.max_len,
             };
-            return self.resync_after(offset, index, error).map(Some);
+            return self.resync_from(past_header, index, error).map(Some);
         }
         let body_left = left - HEADER_LEN;
         if len.saturating_add(FOOTER_LEN) > body_left {
-            self.done = true;
-            return Ok(Some(Item::Bad {
-                index,
-                error: RecordError::PastEnd {
-                    offset,
-                    len,
-                    left: body_left,
-                },
-                resync_to: None,
-            }));
+            let error = RecordError::PastEnd {
+                offset,
+                len,
+                left: body_left,
+            };
+            return self.resync_from(past_header, index, error).map(Some);
         }
         // Safe to allocate: the length passed its CRC, the bound, and fits in the file. Read
         // into spare capacity: zeroing it first was 3% of planning.
@@ -231,17 +231,16 @@ impl<R: Read + Seek> RecordReader<R> {
         let stored = u32::from_le_bytes(footer);
         let computed = masked_crc32c(&data);
         if stored != computed {
-            // The framing is intact, so the next record starts right after this one.
-            return Ok(Some(Item::Bad {
-                index,
-                error: RecordError::DataCrc {
-                    offset,
-                    len,
-                    stored,
-                    computed,
-                },
-                resync_to: None,
-            }));
+            // Either a flipped byte (the next record starts right after this one, and the
+            // scan finds it there) or a record cut short (the next one starts inside the
+            // claimed length): scanning from past the header recovers both.
+            let error = RecordError::DataCrc {
+                offset,
+                len,
+                stored,
+                computed,
+            };
+            return self.resync_from(past_header, index, error).map(Some);
         }
         Ok(Some(Item::Record(Record {
             index,
@@ -251,12 +250,13 @@ impl<R: Read + Seek> RecordReader<R> {
         })))
     }
 
-    /// After a bad header the framing is lost: scan forward byte by byte for the next
-    /// position holding a header whose length CRC verifies and whose length fits. A false
-    /// match needs a 32-bit CRC collision, and the record it frames must then also pass its
-    /// data CRC to be used.
-    fn resync_after(&mut self, offset: u64, index: u64, error: RecordError) -> io::Result<Item> {
-        let mut candidate = offset + 1;
+    /// After a bad record the framing is lost: scan forward byte by byte from `start` for the
+    /// next position holding a header whose length CRC verifies and whose length fits. A
+    /// false match needs a 32-bit CRC collision, and the record it frames must then also pass
+    /// its data CRC to be used; if it does not, the scan resumes just past *its* header, so
+    /// a false match never hides an intact record either.
+    fn resync_from(&mut self, start: u64, index: u64, error: RecordError) -> io::Result<Item> {
+        let mut candidate = start;
         self.inner.seek(SeekFrom::Start(candidate))?;
         let mut window: Vec<u8> = Vec::with_capacity(HEADER_LEN as usize);
         let mut buf = [0u8; 64 * 1024];
@@ -381,6 +381,7 @@ mod tests {
             Item::Bad {
                 index: 1,
                 error: RecordError::DataCrc { offset: 20, .. },
+                resync_to: Some(40),
                 ..
             }
         ));
@@ -427,6 +428,54 @@ mod tests {
                 ..
             }
         ));
+    }
+
+    #[test]
+    fn record_cut_short_keeps_the_next_intact_record() {
+        let intact = file_of(&[b"aaaaaaaa", b"bbbbbbbbbbbbbbbb", b"cccc", b"dddd"]);
+        // Cut 6 bytes out of the second record's data (it starts at 24 + 12): its header
+        // still claims 16 bytes, so trusting it would swallow the start of "cccc" (now at 50).
+        let mut bytes = intact[..24 + 12 + 5].to_vec();
+        bytes.extend_from_slice(&intact[24 + 12 + 11..]);
+        let items = read_all(bytes, 1 << 20);
+        assert_eq!(
+            payloads(&items),
+            vec![b"aaaaaaaa".to_vec(), b"cccc".to_vec(), b"dddd".to_vec()]
+        );
+        assert!(matches!(
+            items[1],
+            Item::Bad {
+                error: RecordError::DataCrc { offset: 24, .. },
+                resync_to: Some(50),
+                ..
+            }
+        ));
+    }
+
+    #[test]
+    fn lengths_at_and_past_the_bound_recover_the_same_way() {
+        // A valid-CRC header claiming exactly the bound, and one byte more, each followed by
+        // two intact records: both must be skipped alone.
+        for claimed in [DEFAULT_MAX_RECORD_LEN, DEFAULT_MAX_RECORD_LEN + 1] {
+            let len = claimed.to_le_bytes();
+            let mut bytes = Vec::new();
+            bytes.extend_from_slice(&len);
+            bytes.extend_from_slice(&masked_crc32c(&len).to_le_bytes());
+            bytes.extend_from_slice(&file_of(&[b"next", b"last"]));
+            let items = read_all(bytes, DEFAULT_MAX_RECORD_LEN);
+            assert_eq!(
+                payloads(&items),
+                vec![b"next".to_vec(), b"last".to_vec()],
+                "claimed {claimed}"
+            );
+            assert!(matches!(
+                items[0],
+                Item::Bad {
+                    resync_to: Some(12),
+                    ..
+                }
+            ));
+        }
     }
 
     #[test]

@@ -18,7 +18,9 @@ use crate::transform::pack::{Pack, Provider};
 /// r5: build.json and dataset.json name the execution provider and ONNX Runtime library.
 /// r6: dataset.json lists each dataset's source records that could not be read.
 /// r7: the sync check is inconclusive for a track without an audio onset (steady noise).
-pub const OUTPUT_REVISION: u32 = 7;
+/// r8: episodes without an identity feature are named by content (split + sha256 prefix),
+///     and published files name source files relative to their dataset's root.
+pub const OUTPUT_REVISION: u32 = 8;
 
 /// What a build of `plan` with `pack` on `provider` is; fails when the runtime is missing.
 pub fn identity(plan: &Plan, pack: &Pack, provider: Provider) -> Result<BuildIdentity> {
