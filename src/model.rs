@@ -114,6 +114,27 @@ impl ImageFormat {
         }
     }
 
+    /// Whether an encoded frame ends as its format requires: a JPEG's last scan (`FF DA`)
+    /// followed by its end-of-image marker (`FF D9`), a PNG's `IEND` chunk. A frame cut
+    /// short still decodes (the JPEG decoder is lenient: the missing part comes out gray),
+    /// so this is how such frames are counted. Entropy-coded JPEG data cannot hold `FF D9`
+    /// (an `FF` there is stuffed or a restart marker), and an EXIF thumbnail's markers come
+    /// before the main scan. Usually O(1): the marker is at the end.
+    pub fn is_complete(&self, bytes: &[u8]) -> bool {
+        const IEND: [u8; 8] = [b'I', b'E', b'N', b'D', 0xAE, 0x42, 0x60, 0x82];
+        match self {
+            ImageFormat::Jpeg => {
+                let last = |m: [u8; 2]| bytes.windows(2).rposition(|w| w == m);
+                match last([0xFF, 0xD9]) {
+                    None => false,
+                    Some(eoi) => !bytes[eoi..].windows(2).any(|w| w == [0xFF, 0xDA]),
+                }
+            }
+            ImageFormat::Png => bytes.ends_with(&IEND),
+            ImageFormat::Unknown => true,
+        }
+    }
+
     pub fn name(&self) -> &'static str {
         match self {
             ImageFormat::Jpeg => "jpeg",
@@ -441,5 +462,33 @@ mod tests {
         );
         assert_eq!(ImageFormat::sniff(b"GIF89a"), ImageFormat::Unknown);
         assert_eq!(ImageFormat::sniff(b""), ImageFormat::Unknown);
+    }
+
+    #[test]
+    fn frames_cut_short_are_told_from_whole_ones() {
+        let mut jpg = Vec::new();
+        image::DynamicImage::ImageRgb8(image::RgbImage::from_fn(32, 32, |x, y| {
+            image::Rgb([x as u8 * 8, y as u8 * 8, 99])
+        }))
+        .write_to(
+            &mut std::io::Cursor::new(&mut jpg),
+            image::ImageFormat::Jpeg,
+        )
+        .unwrap();
+        let f = ImageFormat::Jpeg;
+        assert!(f.is_complete(&jpg));
+        // Trailing padding after the end marker is still a whole frame.
+        let mut padded = jpg.clone();
+        padded.extend_from_slice(&[0, 0, 0]);
+        assert!(f.is_complete(&padded));
+        for cut in [jpg.len() - 1, jpg.len() / 2, 200] {
+            assert!(!f.is_complete(&jpg[..cut]), "cut at {cut}");
+        }
+        let mut png = Vec::new();
+        image::DynamicImage::ImageRgb8(image::RgbImage::new(4, 4))
+            .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+            .unwrap();
+        assert!(ImageFormat::Png.is_complete(&png));
+        assert!(!ImageFormat::Png.is_complete(&png[..png.len() - 4]));
     }
 }

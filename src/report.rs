@@ -484,6 +484,20 @@ fn render_html(report: &Report, audio: &[(String, EpisodeAudio)]) -> String {
         }
         h.push_str("</table>");
     }
+    if d.datasets.iter().any(|x| !x.warnings.is_empty()) {
+        h.push_str("<h2>Warnings</h2><p>Episodes that were written, but not as the source holds them.</p><table><tr><th>dataset</th><th>warning</th></tr>");
+        for x in &d.datasets {
+            for w in &x.warnings {
+                let _ = write!(
+                    h,
+                    "<tr><td>{}</td><td style=\"text-align:left;white-space:pre-wrap\">{}</td></tr>",
+                    esc(&x.name),
+                    esc(w)
+                );
+            }
+        }
+        h.push_str("</table>");
+    }
     if !d.skipped.is_empty() {
         h.push_str("<h2>Skipped episodes</h2><table><tr><th>episode</th><th>dataset</th><th>identity</th><th>reason</th></tr>");
         for s in &d.skipped {

@@ -737,3 +737,61 @@ fn stray_bytes_do_not_change_the_identity_of_intact_records() {
     assert_ne!(after[1].source.record_index, before[1].source.record_index);
     assert!(before[0].identity.starts_with("train/") && before[0].identity.len() == 6 + 16);
 }
+
+#[test]
+fn undeclared_features_and_frames_cut_short_are_reported_by_plan_and_build() {
+    let (tmp, dir) = ds_a_copy();
+    let shard = dir.join(SHARD0);
+    let mut r = RecordReader::open(&shard).unwrap();
+    let mut records = Vec::new();
+    while let Some(Item::Record(rec)) = r.next_item().unwrap() {
+        records.push(rec.data);
+    }
+    // Record 0: an undeclared feature, and its 3rd main-camera frame cut to half.
+    let mut map = example::parse(bytes::Bytes::from(records[0].clone())).unwrap();
+    map.insert(
+        "steps/observation/extra_sensor".into(),
+        example::Feature::floats(vec![1.0; 4]),
+    );
+    let Some(example::Kind::BytesList(frames)) =
+        &mut map.get_mut("steps/observation/image").unwrap().kind
+    else {
+        panic!("no image bytes")
+    };
+    let cut = frames.value[2].slice(..frames.value[2].len() / 2);
+    frames.value[2] = cut;
+    records[0] = example::serialize(map);
+    let mut out = Vec::new();
+    for rec in &records {
+        write_record(&mut out, rec).unwrap();
+    }
+    std::fs::write(&shard, out).unwrap();
+    let m = util::one_dataset_manifest(tmp.path(), "out", &dir, "");
+    let (code, stdout, err) =
+        util::run(&["plan", "--manifest", m.to_str().unwrap(), "--json", "-q"]);
+    assert_eq!(code, 1, "{err}");
+    let p: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let warnings = p["datasets"][0]["warnings"].to_string();
+    assert!(
+        warnings.contains("steps/observation/extra_sensor (in 1 of 6 episodes)"),
+        "{warnings}"
+    );
+    assert!(
+        warnings.contains("1 frame of 1 episode cut short"),
+        "{warnings}"
+    );
+    let (code, _, err) = util::run(&["build", "--manifest", m.to_str().unwrap(), "-q"]);
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("warning: ds_a: features in the records"),
+        "{err}"
+    );
+    let out = tmp.path().join("out");
+    let d: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("dataset.json")).unwrap()).unwrap();
+    assert_eq!(d["datasets"][0]["warnings"].as_array().unwrap().len(), 2);
+    // All six episodes are written, the damaged one too.
+    assert_eq!(d["datasets"][0]["written"], 6);
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(html.contains("<h2>Warnings</h2>") && html.contains("extra_sensor"));
+}

@@ -1490,7 +1490,7 @@ fn model_output_that_is_not_finite_skips_the_episode_and_the_rest_lands() {
     );
     assert!(
         err.contains("skipped episode 49")
-            && err.contains("model output is not finite at sample 0"),
+            && err.contains("model output of window 0 is not finite at its sample 0"),
         "{err}"
     );
     let d = openx_sound::sink::dataset::DatasetManifest::read(&out).unwrap();

@@ -498,7 +498,7 @@ fn an_episode_whose_model_output_is_nan_does_not_touch_its_batch_partner() {
             (&got[1], &got[0])
         };
         let e = b.as_ref().err().map(|e| e.to_string()).unwrap_or_default();
-        assert!(e.contains("not finite at sample 0"), "{e}");
+        assert!(e.contains("window 0 is not finite at its sample 0"), "{e}");
         assert!(
             g.as_ref().unwrap().samples == alone.samples,
             "the finite episode changed beside a NaN one"

@@ -29,8 +29,8 @@ pub struct Args {
     pub quiet: bool,
 }
 
-/// Exit 1 when the build (or its finalize) finished with skipped episodes or unreadable
-/// records; `--plan-only` exits 0 so a cluster's next job still runs.
+/// Exit 1 when the build (or its finalize) finished with skipped episodes, unreadable
+/// records or warnings; `--plan-only` exits 0 so a cluster's next job still runs.
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let m = Manifest::load(&a.manifest)?;
     let jobs = a.jobs.unwrap_or_else(super::default_jobs).max(1);
@@ -71,7 +71,8 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     if a.dry_run {
         super::print_json_or_text(&mut std::io::stdout().lock(), a.json, &p, || p.to_text())?;
         // Records no episode can come from: listed in the plan, exit 1 as for skips.
-        return Ok(super::clean_or_skipped(unreadable(&p).is_empty()));
+        let clean = super::print_warnings(&p);
+        return Ok(super::clean_or_skipped(unreadable(&p).is_empty() && clean));
     }
     let pack = match pack {
         Some(p) => p,
@@ -102,7 +103,10 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     };
     let outcome = build::build(&p, pack, &opts, &progress)?;
     progress.finish();
-    report_outcome(&outcome, share)
+    let clean = super::print_warnings(&p);
+    Ok(super::clean_or_skipped(
+        report_outcome(&outcome, share)? && clean,
+    ))
 }
 
 /// The source records planning could not read, every dataset's.
@@ -115,6 +119,7 @@ fn unreadable(p: &Plan) -> Vec<&String> {
 fn plan_only(p: &Plan, saved_now: bool) -> anyhow::Result<ExitCode> {
     let unreadable = unreadable(p);
     print_unreadable(&unreadable);
+    super::print_warnings(p);
     writeln!(
         std::io::stdout().lock(),
         "{}: plan of {} in {} {} {}{}",
@@ -144,13 +149,15 @@ fn finalize(p: &Plan, pack: &Pack, jobs: usize, quiet: bool) -> anyhow::Result<E
         d.skipped.len(),
         unreadable_note(d.unreadable.len())
     )?;
+    let clean = super::print_warnings(p);
     Ok(super::clean_or_skipped(
-        d.skipped.is_empty() && d.unreadable.is_empty(),
+        d.skipped.is_empty() && d.unreadable.is_empty() && clean,
     ))
 }
 
-/// Stderr lines for what was skipped, then the one-line summary on stdout.
-fn report_outcome(o: &BuildOutcome, share: Option<(usize, usize)>) -> anyhow::Result<ExitCode> {
+/// Stderr lines for what was skipped, then the one-line summary on stdout; true when
+/// nothing was skipped.
+fn report_outcome(o: &BuildOutcome, share: Option<(usize, usize)>) -> anyhow::Result<bool> {
     if let (Some((me, of)), 0) = (share, o.share_shards) {
         // Not an error (an array may be sized before the plan is known), but an idle
         // machine the user is paying for.
@@ -197,7 +204,5 @@ fn report_outcome(o: &BuildOutcome, share: Option<(usize, usize)>) -> anyhow::Re
             " (worker share; run --finalize when all workers are done)"
         }
     )?;
-    Ok(super::clean_or_skipped(
-        o.skipped.is_empty() && o.skipped_earlier.is_empty() && o.unreadable.is_empty(),
-    ))
+    Ok(o.skipped.is_empty() && o.skipped_earlier.is_empty() && o.unreadable.is_empty())
 }

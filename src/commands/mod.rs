@@ -142,6 +142,16 @@ fn print_unreadable<S: AsRef<str>>(lines: &[S]) {
     }
 }
 
+/// Stderr lines for the plan's warnings (written, but not as the source holds it); true
+/// when there are none.
+fn print_warnings(p: &openx_sound::pipeline::plan::Plan) -> bool {
+    let w = p.warnings();
+    for l in &w {
+        eprintln!("warning: {l}");
+    }
+    w.is_empty()
+}
+
 /// ", N unreadable while planning" for a summary line, or nothing. N counts the lines:
 /// a record each, or a shard file's problem (missing, truncated, short of records).
 fn unreadable_note(n: usize) -> String {

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use openx_sound::manifest::Manifest;
 use openx_sound::pipeline::{plan, progress::Progress};
 
-/// Exit 1 when planning could not read some records (listed in the plan).
+/// Exit 1 when planning could not read some records, or warned (both listed in the plan).
 pub fn run(manifest: &Path, json: bool, quiet: bool) -> anyhow::Result<ExitCode> {
     let m = Manifest::load(manifest)?;
     let bar = Progress::new("records", None, quiet);
@@ -14,5 +14,6 @@ pub fn run(manifest: &Path, json: bool, quiet: bool) -> anyhow::Result<ExitCode>
     bar.finish();
     super::print_json_or_text(&mut std::io::stdout().lock(), json, &p, || p.to_text())?;
     let skipped = p.datasets.iter().any(|d| !d.skipped.is_empty());
-    Ok(super::clean_or_skipped(!skipped))
+    let warned = !super::print_warnings(&p);
+    Ok(super::clean_or_skipped(!skipped && !warned))
 }

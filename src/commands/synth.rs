@@ -20,7 +20,8 @@ pub struct Args {
     pub quiet: bool,
 }
 
-/// Exit 1 when an episode was skipped or a record was unreadable while planning.
+/// Exit 1 when an episode was skipped, a record was unreadable while planning, or the plan
+/// warned.
 pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let m = Manifest::load(&a.manifest)?;
     let mut synth = Synth::load(super::resolve_pack(a.pack.clone(), &m)?, a.provider)?;
@@ -29,6 +30,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     bar.finish();
     let unreadable: Vec<&String> = p.datasets.iter().flat_map(|d| &d.skipped).collect();
     super::print_unreadable(&unreadable);
+    let clean = super::print_warnings(&p);
     std::fs::create_dir_all(&a.wav_dir)
         .map_err(|e| Error::io(e, "cannot create the WAV folder", &a.wav_dir))?;
     let total = a.limit.map_or(p.units.len(), |l| l.min(p.units.len()));
@@ -80,7 +82,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         synth.pack.label()
     )?;
     Ok(super::clean_or_skipped(
-        skipped == 0 && unreadable.is_empty(),
+        skipped == 0 && unreadable.is_empty() && clean,
     ))
 }
 

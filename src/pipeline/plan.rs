@@ -40,6 +40,11 @@ pub struct PlannedDataset {
     pub selected: u64,
     /// Records or shards that could not be read while planning, one line each.
     pub skipped: Vec<String>,
+    /// What is written but not as the source holds it, one line each: features the
+    /// records carry that `features.json` does not declare (not in the output), frames cut
+    /// short (decoded leniently). A build with any exits 1.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub warnings: Vec<String>,
 }
 
 /// One episode to build.
@@ -71,6 +76,14 @@ pub struct WorkUnit {
     pub source_crc32c: u32,
     /// Seed of this episode's generation, derived from the base seed and the identity.
     pub seed: u64,
+    /// Frames of the episode (any camera) whose encoding is cut short
+    /// ([`ImageFormat::is_complete`](crate::model::ImageFormat::is_complete)).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub damaged_frames: u64,
+}
+
+fn is_zero(n: &u64) -> bool {
+    *n == 0
 }
 
 /// One output shard: a steps file and an episodes file holding a run of consecutive units.
@@ -237,6 +250,14 @@ impl Plan {
         h.finish()
     }
 
+    /// Every dataset's warnings, each line led by its dataset's name.
+    pub fn warnings(&self) -> Vec<String> {
+        self.datasets
+            .iter()
+            .flat_map(|d| d.warnings.iter().map(move |w| format!("{}: {w}", d.name)))
+            .collect()
+    }
+
     pub fn to_text(&self) -> String {
         use std::fmt::Write as _;
         let mut s = String::new();
@@ -267,6 +288,9 @@ impl Plan {
             );
             for sk in &d.skipped {
                 let _ = writeln!(s, "    skipped: {}", sk.replace('\n', "\n      "));
+            }
+            for w in &d.warnings {
+                let _ = writeln!(s, "    warning: {w}");
             }
             for u in units.iter().take(20) {
                 let _ = writeln!(
@@ -449,6 +473,8 @@ impl<'a> UnitCheck<'a> {
 struct Candidate {
     unit: WorkUnit,
     instruction: Option<String>,
+    /// Features in the record that `features.json` does not declare.
+    undeclared: Vec<String>,
 }
 
 /// Where planning hands each unit, numbered and assigned to its shard, in plan order.
@@ -635,51 +661,33 @@ fn plan_dataset(
     let mut skipped = Vec::new();
     let mut available = 0u64;
     let seed = manifest.pipeline.seed;
-    // Instructions are kept only for a selection by instruction: they can be longer than
-    // everything else a unit holds.
     let by_instruction = spec.episodes.instruction.is_some();
-    let to_candidate = |item: std::result::Result<tfds::RawEpisode, Skip>| {
-        let record_bytes = item.as_ref().map_or(0, |r| r.data.len() as u64);
-        let source_crc32c = item.as_ref().map_or(0, |r| r.crc);
-        let ep = item
-            .and_then(|raw| tfds::decode_episode(&build.schema, raw).map_err(Skip::Episode))
-            .map_err(|skip| skip.to_string())?;
-        let t = ep.num_steps as u64;
-        let n = track_bound(t, rate).map_err(|m| format!("{}: {m}", ep.source))?;
-        Ok(Candidate {
-            instruction: if by_instruction {
-                ep.instruction()
-            } else {
-                None
-            },
-            unit: WorkUnit {
-                episode_index: 0,
-                first_step_index: 0,
-                shard: 0,
-                record_bytes,
-                dataset: di,
-                split: ep.source.split.clone(),
-                shard_index: ep.source.shard_index,
-                record_index: ep.source.record_index,
-                offset: ep.source.offset,
-                index_in_split: ep.source.index_in_split,
-                seed: episode_seed(seed, &name, &ep.identity),
-                identity: ep.identity,
-                num_steps: t,
-                num_samples: n,
-                source_sha256: hex::encode(ep.sha256),
-                source_crc32c,
-            },
-        })
+    let facts = Facts {
+        build: &build,
+        rate,
+        by_instruction,
+        seed,
+        name: &name,
+        dataset: di,
     };
+    let to_candidate = |item| facts.candidate(item);
     let files = RecordStream::shards(&build, &spec.splits)?;
     // Episodes per split (the largest index seen + 1), to say when a range is past the end.
     let mut longest_split = 0u64;
+    let mut notes = Notes::default();
+    let mut undeclared = std::collections::BTreeMap::<String, u64>::new();
+    let mut emit = |u: WorkUnit| {
+        notes.unit(&u);
+        emit(u)
+    };
     let mut take = |results: Vec<std::result::Result<Candidate, String>>| -> Result<()> {
         for r in results {
             match r {
                 Ok(c) => {
                     available += 1;
+                    for key in &c.undeclared {
+                        *undeclared.entry(key.clone()).or_default() += 1;
+                    }
                     longest_split = longest_split.max(c.unit.index_in_split + 1);
                     if let Some(u) = selector.offer(c) {
                         emit(u)?;
@@ -721,8 +729,132 @@ fn plan_dataset(
         available,
         selected,
         skipped,
+        warnings: notes.lines(&undeclared, available),
     };
     Ok(planned)
+}
+
+/// What planning needs to turn one record into a candidate unit.
+struct Facts<'a> {
+    build: &'a Build,
+    rate: Rate,
+    /// Instructions are kept only for a selection by instruction: they can be longer than
+    /// everything else a unit holds.
+    by_instruction: bool,
+    seed: u64,
+    name: &'a str,
+    dataset: usize,
+}
+
+impl Facts<'_> {
+    fn candidate(
+        &self,
+        item: std::result::Result<tfds::RawEpisode, Skip>,
+    ) -> std::result::Result<Candidate, String> {
+        let record_bytes = item.as_ref().map_or(0, |r| r.data.len() as u64);
+        let source_crc32c = item.as_ref().map_or(0, |r| r.crc);
+        let ep = item
+            .and_then(|raw| tfds::decode_episode(&self.build.schema, raw).map_err(Skip::Episode))
+            .map_err(|skip| skip.to_string())?;
+        let t = ep.num_steps as u64;
+        let n = track_bound(t, self.rate).map_err(|m| format!("{}: {m}", ep.source))?;
+        let damaged_frames = damaged_frames(&ep);
+        Ok(Candidate {
+            undeclared: ep.undeclared_keys.clone(),
+            instruction: if self.by_instruction {
+                ep.instruction()
+            } else {
+                None
+            },
+            unit: WorkUnit {
+                episode_index: 0,
+                first_step_index: 0,
+                shard: 0,
+                record_bytes,
+                dataset: self.dataset,
+                split: ep.source.split.clone(),
+                shard_index: ep.source.shard_index,
+                record_index: ep.source.record_index,
+                offset: ep.source.offset,
+                index_in_split: ep.source.index_in_split,
+                seed: episode_seed(self.seed, self.name, &ep.identity),
+                identity: ep.identity,
+                num_steps: t,
+                num_samples: n,
+                source_sha256: hex::encode(ep.sha256),
+                source_crc32c,
+                damaged_frames,
+            },
+        })
+    }
+}
+
+/// Frames of an episode, any camera, whose encoding is cut short.
+fn damaged_frames(ep: &crate::model::Episode) -> u64 {
+    let mut n = 0;
+    for col in ep.views() {
+        for t in 0..ep.num_steps {
+            if let Some(b) = col.bytes_step(t) {
+                if !crate::model::ImageFormat::sniff(b).is_complete(b) {
+                    n += 1;
+                }
+            }
+        }
+    }
+    n
+}
+
+/// What a dataset's episodes carry that is not written as the source holds it.
+#[derive(Default)]
+struct Notes {
+    damaged_frames: u64,
+    damaged_episodes: u64,
+    first_damaged: Option<(String, u64)>,
+}
+
+impl Notes {
+    fn unit(&mut self, u: &WorkUnit) {
+        if u.damaged_frames > 0 {
+            self.damaged_frames += u.damaged_frames;
+            self.damaged_episodes += 1;
+            self.first_damaged
+                .get_or_insert_with(|| (u.identity.clone(), u.damaged_frames));
+        }
+    }
+
+    /// The warnings, given the undeclared feature keys with the readable episodes holding
+    /// each.
+    fn lines(
+        self,
+        undeclared: &std::collections::BTreeMap<String, u64>,
+        available: u64,
+    ) -> Vec<String> {
+        let mut out = Vec::new();
+        if !undeclared.is_empty() {
+            let keys: Vec<String> = undeclared
+                .iter()
+                .map(|(k, n)| format!("{k} (in {n} of {available} episodes)"))
+                .collect();
+            out.push(format!(
+                "features in the records that features.json does not declare, so not in the output: {}",
+                keys.join(", ")
+            ));
+        }
+        if let Some((id, n)) = self.first_damaged {
+            out.push(format!(
+                "{} of {} cut short (a JPEG without its end-of-image marker, a PNG without IEND), written as the decoder fills them (the missing part gray); first: episode {id} ({})",
+                count(self.damaged_frames, "frame"),
+                count(self.damaged_episodes, "episode"),
+                count(n, "frame"),
+            ));
+        }
+        out
+    }
+}
+
+/// "1 frame", "3 frames".
+fn count(n: u64, what: &str) -> String {
+    format!("{n} {what}{}", if n == 1 { "" } else { "s" })
 }
 
 /// An error with its causes (the OS's reason: no such file, permission denied), not only

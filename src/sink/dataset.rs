@@ -114,6 +114,10 @@ pub struct DatasetEntry {
     /// `episode_index`.
     #[serde(default)]
     pub unreadable: Vec<String>,
+    /// What was written but not as the source holds it (undeclared features left out,
+    /// frames cut short), one line each; a build with any exits 1.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub warnings: Vec<String>,
     pub steps: u64,
     pub audio_seconds: f64,
 }

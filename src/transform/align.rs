@@ -18,6 +18,16 @@ use crate::time::{Rate, SAMPLE_RATE};
 pub enum AudioError {
     #[error("model output is not finite at sample {index} (NaN or Inf)")]
     NonFinite { index: usize },
+    #[error("model output of window {window} is not finite at its sample {index} (NaN or Inf)")]
+    NonFiniteWindow { window: usize, index: usize },
+    #[error("the overlap-add of finite windows overflowed at sample {index}: the model output peaks at {peak:.3e}, far outside audio's [-1, 1]")]
+    Overflow { index: usize, peak: f32 },
+    #[error("the pack's output_delay_samples ({delay}) is not shorter than the model output ({len} samples): no audio is left after removing it")]
+    DelayPastEnd { delay: usize, len: usize },
+    #[error(
+        "the episode's track has 0 samples (N = floor(T * 16000 / f_c) = 0): nothing to generate"
+    )]
+    Empty,
     #[error("model output is silent (peak {peak:.2e})")]
     Silent { peak: f32 },
     #[error("model output has {got} samples at 16 kHz where the episode needs {want}")]
@@ -91,13 +101,34 @@ impl Aligner {
         control: Rate,
         windows: Vec<WindowRecord>,
     ) -> Result<AudioTrack, AudioError> {
+        let n = control.track_len(steps);
+        if n == 0 {
+            return Err(AudioError::Empty);
+        }
         if let Some(index) = model_audio.iter().position(|x| !x.is_finite()) {
-            return Err(AudioError::NonFinite { index });
+            // Windows were checked finite before they were summed (`Layout::assemble`
+            // callers), so here it is the sum that overflowed.
+            let peak = model_audio
+                .iter()
+                .filter(|x| x.is_finite())
+                .fold(0f32, |m, x| m.max(x.abs()));
+            // Overflow needs |x| past ~1.8e19: its square passes f32's 3.4e38 in the
+            // fade's correlation, and the gains turn NaN.
+            return Err(if peak > 1e18 {
+                AudioError::Overflow { index, peak }
+            } else {
+                AudioError::NonFinite { index }
+            });
+        }
+        if delay >= model_audio.len() {
+            return Err(AudioError::DelayPastEnd {
+                delay,
+                len: model_audio.len(),
+            });
         }
         // The model emits events `delay` samples late: drop them from the front.
-        let shifted = model_audio.get(delay..).unwrap_or(&[]);
+        let shifted = &model_audio[delay..];
         let mut samples = self.resample(shifted, sr)?;
-        let n = control.track_len(steps);
         let got = samples.len();
         // Resampling rounds up and the delay shortens the input: a few samples either way
         // are expected; more is a length defect of the model output.
@@ -303,6 +334,32 @@ mod tests {
                 got: 8000,
                 want: 16000
             })
+        ));
+    }
+
+    #[test]
+    fn each_failure_is_named_for_what_happened() {
+        let mut a = Aligner::new();
+        let ok = vec![0.1f32; 16_000];
+        // No steps: an empty track, not "silent".
+        assert_eq!(
+            a.align(&ok, 16_000, 0, 0, Rate::hz(10), vec![]),
+            Err(AudioError::Empty)
+        );
+        // A delay that eats the whole output: said, not "silent".
+        assert_eq!(
+            a.align(&ok, 16_000, 16_000, 10, Rate::hz(10), vec![]),
+            Err(AudioError::DelayPastEnd {
+                delay: 16_000,
+                len: 16_000
+            })
+        );
+        // Huge finite samples beside an infinite sum: the overlap-add overflowed.
+        let mut x = vec![3e38f32; 16_000];
+        x[5] = f32::INFINITY;
+        assert!(matches!(
+            a.align(&x, 16_000, 0, 10, Rate::hz(10), vec![]),
+            Err(AudioError::Overflow { index: 5, .. })
         ));
     }
 }

@@ -539,6 +539,13 @@ impl Synth {
                 }
                 let windows: Vec<Vec<f32>> =
                     windows.into_iter().map(|w| w.unwrap_or_default()).collect();
+                // Checked before the sum, so a window's own NaN is told from an overflow of
+                // the overlap-add (finite but huge windows), which `align` reports.
+                for (window, w) in windows.iter().enumerate() {
+                    if let Some(index) = w.iter().position(|x| !x.is_finite()) {
+                        return Err(AudioError::NonFiniteWindow { window, index }.into());
+                    }
+                }
                 let records = (0..windows.len())
                     .map(|w| {
                         let start_sample = (w * self.layout.hop_samples) as u64;
@@ -796,6 +803,22 @@ mod tests {
             hop_samples: 600,
             hop_frames: vec![6],
         }
+    }
+
+    #[test]
+    fn an_overflowing_overlap_add_is_not_called_a_non_finite_model() {
+        // Finite windows whose fade correlation overflows f32: the sum turns NaN.
+        let out = layout().assemble(&[vec![1e20f32; 800], vec![1e20f32; 800]], 1400);
+        assert!(out.iter().any(|x| !x.is_finite()));
+        let r = crate::transform::align::Aligner::new().align(
+            &out,
+            16_000,
+            0,
+            7,
+            crate::time::Rate::hz(80),
+            vec![],
+        );
+        assert!(matches!(r, Err(AudioError::Overflow { .. })), "{r:?}");
     }
 
     #[test]

@@ -172,6 +172,7 @@ fn dataset_entries(
                 written,
                 skipped: skipped.iter().filter(|s| s.dataset == d.name).count() as u64,
                 unreadable: d.skipped.clone(),
+                warnings: d.warnings.clone(),
                 steps,
                 audio_seconds: samples as f64 / crate::time::SAMPLE_RATE as f64,
             }
