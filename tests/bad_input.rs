@@ -795,3 +795,25 @@ fn undeclared_features_and_frames_cut_short_are_reported_by_plan_and_build() {
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert!(html.contains("<h2>Warnings</h2>") && html.contains("extra_sensor"));
 }
+
+#[test]
+fn published_files_name_no_local_paths() {
+    let (tmp, sample, _) = util::sample_with_a_corrupt_first_record();
+    let m = util::one_dataset_manifest(tmp.path(), "out", &sample, "");
+    let (code, _, err) = util::run(&["build", "--manifest", m.to_str().unwrap(), "-q"]);
+    assert_eq!(code, 1, "{err}");
+    let out = tmp.path().join("out");
+    let lib = std::fs::canonicalize(util::repo().join("target/onnxruntime")).unwrap();
+    let mut checked = 0;
+    for rel in ["dataset.json", "report.json", "report.html", "reports/run-worker-000.json"] {
+        let text = std::fs::read_to_string(out.join(rel)).unwrap();
+        for local in [tmp.path().to_str().unwrap(), lib.to_str().unwrap()] {
+            assert!(!text.contains(local), "{rel} names {local}");
+        }
+        checked += 1;
+    }
+    assert_eq!(checked, 4);
+    // The unreadable record is still named, by its file within the dataset.
+    let d = std::fs::read_to_string(out.join("dataset.json")).unwrap();
+    assert!(d.contains("file: oxs_tabletop-train.tfrecord-00000-of-00002"), "{d}");
+}

@@ -34,8 +34,36 @@ pub struct Key {
     pub annotators: Vec<AnnotatorOrder>,
 }
 
+/// `to` as a path from the folder `from` (`../out`), so the key names no local path; `to`
+/// as given when the two share no root.
+pub fn path_from(from: &Path, to: &Path) -> String {
+    use std::path::Component;
+    let (Ok(a), Ok(b)) = (from.canonicalize(), to.canonicalize()) else {
+        return to.display().to_string();
+    };
+    let (a, b): (Vec<Component>, Vec<Component>) =
+        (a.components().collect(), b.components().collect());
+    let common = a.iter().zip(&b).take_while(|(x, y)| x == y).count();
+    if common == 0 {
+        return to.display().to_string();
+    }
+    let mut rel = std::path::PathBuf::new();
+    for _ in common..a.len() {
+        rel.push("..");
+    }
+    for c in &b[common..] {
+        rel.push(c.as_os_str());
+    }
+    if rel.as_os_str().is_empty() {
+        ".".into()
+    } else {
+        rel.display().to_string()
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct KeyDataset {
+    /// The dataset's folder, from the audit's folder.
     pub path: String,
     pub plan_hash: String,
     pub pack: String,
@@ -95,5 +123,23 @@ impl Key {
 
     pub fn item(&self, id: &str) -> Option<&KeyItem> {
         self.items.iter().find(|i| i.item_id == id)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_dataset_is_named_from_the_audit_folder() {
+        let tmp = tempfile::tempdir().unwrap();
+        let (audit, data) = (tmp.path().join("a/audit"), tmp.path().join("b/out"));
+        std::fs::create_dir_all(&audit).unwrap();
+        std::fs::create_dir_all(&data).unwrap();
+        assert_eq!(path_from(&audit, &data), "../../b/out");
+        assert_eq!(path_from(&audit, &audit.join("..")), "..");
+        assert_eq!(path_from(&data, &data), ".");
+        // A folder that does not exist cannot be resolved: named as given.
+        assert_eq!(path_from(&audit, Path::new("/no/such")), "/no/such");
     }
 }

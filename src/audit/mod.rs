@@ -229,7 +229,7 @@ fn build_key(
         format: key::FORMAT.into(),
         audit_id: id.clone(),
         dataset: KeyDataset {
-            path: o.dataset.display().to_string(),
+            path: key::path_from(&o.out, &o.dataset),
             plan_hash: m.build.plan_hash.clone(),
             pack: format!(
                 "{} {} {}",

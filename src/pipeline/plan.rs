@@ -755,7 +755,7 @@ impl Facts<'_> {
         let source_crc32c = item.as_ref().map_or(0, |r| r.crc);
         let ep = item
             .and_then(|raw| tfds::decode_episode(&self.build.schema, raw).map_err(Skip::Episode))
-            .map_err(|skip| skip.to_string())?;
+            .map_err(|skip| skip.relative_to(&self.build.dir).to_string())?;
         let t = ep.num_steps as u64;
         let n = track_bound(t, self.rate).map_err(|m| format!("{}: {m}", ep.source))?;
         let damaged_frames = damaged_frames(&ep);

@@ -368,6 +368,21 @@ pub enum Skip {
     Shard(ShardError),
 }
 
+impl Skip {
+    /// The same skip with its file named relative to `root` (a dataset's folder): what
+    /// published files say, so they name no local paths.
+    pub fn relative_to(mut self, root: &Path) -> Skip {
+        let file = match &mut self {
+            Skip::Episode(e) => &mut e.file,
+            Skip::Shard(e) => &mut e.file,
+        };
+        if let Ok(rel) = file.strip_prefix(root) {
+            *file = rel.to_path_buf();
+        }
+        self
+    }
+}
+
 impl std::fmt::Display for Skip {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {

@@ -232,7 +232,12 @@ fn run_figures(
         provider: format!("{:?}", opts.provider).to_lowercase(),
         runtime_library: runtime
             .as_ref()
-            .map(|r| r.library.display().to_string())
+            // By file name (it carries the version) and sha256: no local path published.
+            .map(|r| {
+                r.library
+                    .file_name()
+                    .map_or_else(String::new, |n| n.to_string_lossy().into_owned())
+            })
             .unwrap_or_default(),
         runtime_sha256: runtime.map(|r| r.library_sha256).unwrap_or_default(),
     }
