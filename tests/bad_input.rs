@@ -805,7 +805,12 @@ fn published_files_name_no_local_paths() {
     let out = tmp.path().join("out");
     let lib = std::fs::canonicalize(util::repo().join("target/onnxruntime")).unwrap();
     let mut checked = 0;
-    for rel in ["dataset.json", "report.json", "report.html", "reports/run-worker-000.json"] {
+    for rel in [
+        "dataset.json",
+        "report.json",
+        "report.html",
+        "reports/run-worker-000.json",
+    ] {
         let text = std::fs::read_to_string(out.join(rel)).unwrap();
         for local in [tmp.path().to_str().unwrap(), lib.to_str().unwrap()] {
             assert!(!text.contains(local), "{rel} names {local}");
@@ -815,5 +820,8 @@ fn published_files_name_no_local_paths() {
     assert_eq!(checked, 4);
     // The unreadable record is still named, by its file within the dataset.
     let d = std::fs::read_to_string(out.join("dataset.json")).unwrap();
-    assert!(d.contains("file: oxs_tabletop-train.tfrecord-00000-of-00002"), "{d}");
+    assert!(
+        d.contains("file: oxs_tabletop-train.tfrecord-00000-of-00002"),
+        "{d}"
+    );
 }

@@ -1797,3 +1797,71 @@ fn a_build_whose_plan_fails_leaves_no_output_and_a_spilled_sample_is_the_planned
         plan_json(&fresh)
     );
 }
+
+#[test]
+fn two_builds_of_one_plan_at_once_do_the_work_once() {
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let (ma, mb) = (
+        manifest_in(a.path(), &util::sample_build(), SMALL_SHARDS),
+        manifest_in(b.path(), &util::sample_build(), SMALL_SHARDS),
+    );
+    build_with(&ma, 1, None).unwrap();
+    let children: Vec<_> = (0..2)
+        .map(|_| {
+            util::bin()
+                .args([
+                    "build",
+                    "--manifest",
+                    mb.to_str().unwrap(),
+                    "-q",
+                    "--jobs",
+                    "1",
+                ])
+                .stdout(std::process::Stdio::piped())
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    let outputs: Vec<_> = children
+        .into_iter()
+        .map(|c| c.wait_with_output().unwrap())
+        .collect();
+    let mut built = 0;
+    for o in &outputs {
+        let (out, err) = (
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr),
+        );
+        assert!(o.status.success(), "{out}{err}");
+        // "out: N shards built, M kept, ..."
+        let n: usize = out
+            .split(": ")
+            .nth(1)
+            .and_then(|s| s.split(' ').next())
+            .and_then(|s| s.parse().ok())
+            .unwrap_or_else(|| panic!("{out}"));
+        built += n;
+    }
+    let plan_shards = std::fs::read_dir(a.path().join("out/data/oxs_tabletop"))
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .path()
+                .extension()
+                .is_some_and(|x| x == "json")
+        })
+        .count();
+    assert!(plan_shards > 1);
+    assert_eq!(
+        built, plan_shards,
+        "every shard built once, by one of the two"
+    );
+    let waited = outputs
+        .iter()
+        .filter(|o| String::from_utf8_lossy(&o.stderr).contains("waiting for it"))
+        .count();
+    assert_eq!(waited, 1, "the second build waited for the first");
+    assert_same_tree(&a.path().join("out"), &b.path().join("out"));
+}

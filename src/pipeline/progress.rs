@@ -168,6 +168,14 @@ impl crate::pipeline::build::Progress for BuildProgress {
         }
     }
 
+    fn waiting(&self, lock: &std::path::Path) {
+        // Even when quiet: it says why nothing moves.
+        eprintln!(
+            "build: another build of this plan is running in this tree (it holds {}); waiting for it, then keeping what it finished",
+            lock.display()
+        );
+    }
+
     fn checking(&self, shards: usize) {
         if shards == 0 {
             return;

@@ -137,6 +137,44 @@ pub(super) fn claim_output(plan: &Plan, id: &BuildIdentity) -> Result<()> {
     Ok(())
 }
 
+/// An exclusive lock on one share of a tree's build (`flock`; over NFS, Linux maps it to
+/// a byte-range lock the server holds), released when the process ends however it ends,
+/// so a killed build never leaves it stuck. Two builds of the same plan and share do the
+/// work once: the second waits here for the first, and then keeps every shard it sealed.
+pub(super) struct ShareLock {
+    _file: std::fs::File,
+}
+
+/// Takes the lock of `share` in `out` (after the claim, so a different build was already
+/// refused); `on_wait` is told once if another build holds it.
+pub(super) fn lock_share(
+    out: &Path,
+    (me, of): (usize, usize),
+    on_wait: &dyn Fn(&Path),
+) -> Result<ShareLock> {
+    let dir = out.join(OWN_DIR);
+    std::fs::create_dir_all(&dir).map_err(|e| Error::io(e, "cannot create", &dir))?;
+    let path = dir.join(format!("build-{me}-of-{of}.lock"));
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .map_err(|e| Error::io(e, "cannot open the build lock", &path))?;
+    match file.try_lock() {
+        Ok(()) => {}
+        Err(std::fs::TryLockError::WouldBlock) => {
+            on_wait(&path);
+            file.lock()
+                .map_err(|e| Error::io(e, "cannot take the build lock", &path))?;
+        }
+        Err(std::fs::TryLockError::Error(e)) => {
+            return Err(Error::io(e, "cannot take the build lock", &path))
+        }
+    }
+    Ok(ShareLock { _file: file })
+}
+
 /// What differs between the build a tree holds and this one, for refusals.
 pub(super) fn mismatch(have: &BuildIdentity, id: &BuildIdentity) -> String {
     let what = if have.plan_hash != id.plan_hash {

@@ -21,7 +21,7 @@ mod share;
 mod survey;
 mod write;
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use crate::error::{Error, Result};
@@ -127,6 +127,8 @@ pub trait Progress: Sync {
     fn checking(&self, _shards: usize) {}
     /// One shard is checked, whatever the outcome.
     fn checked(&self) {}
+    /// Another build of this plan holds the tree's lock (`lock`): this one waits for it.
+    fn waiting(&self, _lock: &Path) {}
 }
 
 impl Progress for () {}
@@ -146,6 +148,8 @@ pub fn build(
     claim::claim_output(plan, &id)?;
     let (me, of) = opts.worker.unwrap_or((0, 1));
     share::check_share(Some((me, of)))?;
+    // Held to the end: a second build of this plan and share waits, then keeps it all.
+    let _lock = claim::lock_share(&out, (me, of), &|p| progress.waiting(p))?;
     let mine: Vec<&ShardPlan> = plan
         .shards
         .iter()
