@@ -440,7 +440,7 @@ pub fn write_synthetic(out: &Path, episodes: usize) -> std::io::Result<()> {
 /// the same scenes, resized before JPEG encoding.
 pub fn write_synthetic_sized(out: &Path, episodes: usize, side: u32) -> std::io::Result<()> {
     let mut shards: Vec<usize> = vec![50; episodes / 50];
-    if episodes % 50 > 0 {
+    if !episodes.is_multiple_of(50) {
         shards.push(episodes % 50);
     }
     write_layout(out, &[("train", shards)], side.clamp(16, 4096))

@@ -234,7 +234,7 @@ fn decode_encoded(leaf: &Leaf, list: Vec<bytes::Bytes>) -> Result<Column, Episod
         } else {
             entry.as_ref().into()
         };
-        if raw.len() % size != 0 {
+        if !raw.len().is_multiple_of(size) {
             return Err(EpisodeErrorKind::BadEncoded {
                 key: key.clone(),
                 step,
