@@ -539,7 +539,12 @@ fn a_record_unreadable_at_planning_is_reported_and_exits_1_in_one_process_and_on
     };
     assert!(
         unreadable.contains("data CRC mismatch")
-            && unreadable.contains(&shard.display().to_string())
+            && unreadable.contains(&format!(
+                "file: {}",
+                shard.file_name().unwrap().to_string_lossy()
+            ))
+            && !unreadable.contains(&shard.display().to_string()),
+        "named within its dataset, not by a local path: {unreadable}"
     );
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert!(html.contains("Unreadable while planning") && html.contains("data CRC mismatch"));

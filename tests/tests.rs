@@ -1,5 +1,45 @@
 //! One integration-test binary; each module covers one area.
 
+/// An allocator cap for the tests run in this process: a single allocation over 1 GiB, or
+/// over 3 GiB live in all, aborts the test binary. Readers fed hostile lengths must refuse
+/// them before allocating; on a machine with the memory to spare, they would pass unseen.
+mod cap {
+    use std::alloc::{GlobalAlloc, Layout, System};
+    use std::sync::atomic::{AtomicUsize, Ordering};
+
+    const ONE: usize = 1 << 30;
+    const TOTAL: usize = 3 << 30;
+
+    pub struct Capped;
+    static LIVE: AtomicUsize = AtomicUsize::new(0);
+
+    unsafe impl GlobalAlloc for Capped {
+        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+            let n = layout.size();
+            // Null makes the caller's allocation fail (handle_alloc_error aborts).
+            if n > ONE {
+                return std::ptr::null_mut();
+            }
+            if LIVE.fetch_add(n, Ordering::Relaxed) + n > TOTAL {
+                LIVE.fetch_sub(n, Ordering::Relaxed);
+                return std::ptr::null_mut();
+            }
+            let p = unsafe { System.alloc(layout) };
+            if p.is_null() {
+                LIVE.fetch_sub(n, Ordering::Relaxed);
+            }
+            p
+        }
+        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+            LIVE.fetch_sub(layout.size(), Ordering::Relaxed);
+            unsafe { System.dealloc(ptr, layout) }
+        }
+    }
+
+    #[global_allocator]
+    static GLOBAL: Capped = Capped;
+}
+
 // Shared helpers: fixture paths, temp copies, running the CLI.
 mod util;
 

@@ -69,8 +69,20 @@ pub fn copy_build(src: &Path) -> (tempfile::TempDir, PathBuf) {
     (tmp, dst)
 }
 
+/// Heap a CLI run may use (`ulimit -d`, which covers brk and private mmaps): an unbounded
+/// allocation then fails the test here instead of passing on a machine with room for it.
+/// The largest test build peaks near 250 MB.
+pub const CLI_DATA_LIMIT_KB: u64 = 2 << 20;
+
+/// The CLI, run under [`CLI_DATA_LIMIT_KB`] (`exec` keeps its pid, for the kill tests).
 pub fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_openx-sound"))
+    let mut c = Command::new("bash");
+    c.args([
+        "-c",
+        &format!("ulimit -d {CLI_DATA_LIMIT_KB} && exec \"$0\" \"$@\""),
+        env!("CARGO_BIN_EXE_openx-sound"),
+    ]);
+    c
 }
 
 /// Runs the CLI; returns (exit code, stdout, stderr).

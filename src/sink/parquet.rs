@@ -670,15 +670,17 @@ impl Encoder {
 
     /// Encodes one episode (both tables) into column chunks, ready for `ShardWriter::append`.
     /// Runs on worker threads; everything that can fail for this episode fails here, before
-    /// the writer sees it, so a bad episode never leaves a partial row group.
+    /// the writer sees it, so a bad episode never leaves a partial row group. Takes the
+    /// track: its samples become the audio column's buffer as they are, not a copy (4 bytes
+    /// a sample of an episode's peak memory).
     pub fn encode(
         &self,
         ep: &Episode,
-        track: &AudioTrack,
+        track: AudioTrack,
         row: &EpisodeRow,
         steps_file: &str,
     ) -> Result<Encoded, SinkError> {
-        let steps_batch = self.steps_batch(ep, track, row)?;
+        let steps_batch = self.steps_batch(ep, &track, row)?;
         let episodes_batch = self.episodes_batch(ep, track, row, steps_file)?;
         if steps_batch.num_rows() != ep.num_steps || episodes_batch.num_rows() != 1 {
             return Err(SinkError::Episode {
@@ -743,7 +745,7 @@ impl Encoder {
     fn episodes_batch(
         &self,
         ep: &Episode,
-        track: &AudioTrack,
+        mut track: AudioTrack,
         row: &EpisodeRow,
         steps_file: &str,
     ) -> Result<RecordBatch, SinkError> {
@@ -760,8 +762,9 @@ impl Encoder {
                 None,
             )?))
         };
-        let st = &track.stats;
+        let st = track.stats.clone();
         let sync = track.sync;
+        let samples = track.samples.len();
         let mut cols: Vec<ArrayRef> = vec![
             i64_1(row.episode_index),
             str1(row.dataset),
@@ -779,10 +782,10 @@ impl Encoder {
             str1(row.camera),
             Arc::new(StringArray::from(vec![ep.instruction()])),
             Arc::new(Int32Array::from(vec![track.sample_rate as i32])),
-            i64_1(track.samples.len() as i64),
+            i64_1(samples as i64),
             list(
                 DataType::Float32,
-                Arc::new(Float32Array::from(track.samples.clone())),
+                Arc::new(Float32Array::from(std::mem::take(&mut track.samples))),
             )?,
             list(
                 DataType::Int64,

@@ -253,8 +253,9 @@ fn encode(
     };
     let t0 = CpuTimer::start();
     let (steps_file, _) = parquet::shard_paths(&d.name, unit.shard);
+    let (samples, stats, sync) = (track.samples.len() as u64, track.stats.clone(), track.sync);
     let encoded = w.encoders[unit.dataset]
-        .encode(ep, &track, &row, &steps_file)
+        .encode(ep, track, &row, &steps_file)
         .map_err(|e| match e {
             SinkError::Episode { message, .. } => message,
             other => other.to_string(),
@@ -262,9 +263,9 @@ fn encode(
     w.encode_s += t0.secs();
     Ok(Done {
         encoded: encoded?,
-        samples: track.samples.len() as u64,
-        stats: track.stats,
-        sync: track.sync,
+        samples,
+        stats,
+        sync,
     })
 }
 
