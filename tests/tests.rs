@@ -58,5 +58,7 @@ mod build;
 // The audit: sample, previews (ffprobe), sheets, Label Studio, scoring, the page in Chromium.
 mod audit;
 mod audit_page;
+// Property tests over every parser of untrusted input, seeded from the fixtures.
+mod fuzz;
 // The house: ARCHITECTURE.md names every module, no import circles, stages import downward.
 mod docs;

@@ -1,0 +1,487 @@
+// Property tests ("fuzz targets" on stable Rust) over every parser of untrusted input,
+// seeded from the real fixtures: TFRecord framing, Example decoding and frames,
+// features.json, dataset_info.json, manifests and pack.json. Each must return an error,
+// never panic, and the framing must never lose an intact record.
+//
+// Bounded for CI (`OXS_FUZZ_CASES`, default 64 per target, about a minute in all in a
+// debug build); a long run: `OXS_FUZZ_CASES=20000 cargo test --release --test integration fuzz::`.
+
+use std::path::{Path, PathBuf};
+
+use proptest::prelude::*;
+use proptest::test_runner::{Config, TestRunner};
+use serde_json::Value;
+
+use openx_sound::manifest::Manifest;
+use openx_sound::model::SourceRef;
+use openx_sound::source::features::Schema;
+use openx_sound::source::tfds::{self, Build, RawEpisode, RecordStream};
+use openx_sound::source::tfrecord::{masked_crc32c, write_record, Item, RecordReader};
+use openx_sound::transform::pack::Pack;
+
+use crate::util;
+
+fn runner(scale: u32) -> TestRunner {
+    let cases = std::env::var("OXS_FUZZ_CASES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(64u32);
+    TestRunner::new(Config {
+        cases: (cases * scale).max(1),
+        // Seeded: CI runs the same cases every time; a long run passes its own seed.
+        rng_algorithm: proptest::test_runner::RngAlgorithm::ChaCha,
+        failure_persistence: None,
+        ..Config::default()
+    })
+}
+
+/// A byte-level edit: flip, set, insert or delete at a position (taken modulo the length).
+#[derive(Debug, Clone)]
+enum Edit {
+    Flip(usize, u8),
+    Set(usize, u8),
+    Insert(usize, Vec<u8>),
+    Delete(usize, usize),
+    Truncate(usize),
+}
+
+fn edit() -> impl Strategy<Value = Edit> {
+    prop_oneof![
+        (any::<usize>(), 1u8..=255).prop_map(|(p, b)| Edit::Flip(p, b)),
+        (any::<usize>(), any::<u8>()).prop_map(|(p, b)| Edit::Set(p, b)),
+        (
+            any::<usize>(),
+            proptest::collection::vec(any::<u8>(), 1..40)
+        )
+            .prop_map(|(p, v)| Edit::Insert(p, v)),
+        (any::<usize>(), 1usize..2000).prop_map(|(p, n)| Edit::Delete(p, n)),
+        any::<usize>().prop_map(Edit::Truncate),
+    ]
+}
+
+fn apply(bytes: &mut Vec<u8>, edits: &[Edit]) {
+    for e in edits {
+        let len = bytes.len().max(1);
+        match e {
+            Edit::Flip(p, b) if !bytes.is_empty() => bytes[p % len] ^= b,
+            Edit::Set(p, b) if !bytes.is_empty() => bytes[p % len] = *b,
+            Edit::Insert(p, v) => {
+                let at = p % (bytes.len() + 1);
+                bytes.splice(at..at, v.iter().copied());
+            }
+            Edit::Delete(p, n) if !bytes.is_empty() => {
+                let at = p % len;
+                let end = (at + n).min(bytes.len());
+                bytes.drain(at..end);
+            }
+            Edit::Truncate(p) => bytes.truncate(p % (bytes.len() + 1)),
+            _ => {}
+        }
+    }
+}
+
+/// A value-level edit of a JSON document: at the k-th node (pre-order), one of a few
+/// hostile replacements.
+fn json_edit() -> impl Strategy<Value = (usize, u8)> {
+    (any::<usize>(), 0u8..14)
+}
+
+fn hostile(kind: u8) -> Option<Value> {
+    Some(match kind {
+        0 => Value::Null,
+        1 => serde_json::json!(0),
+        2 => serde_json::json!(-1),
+        3 => serde_json::json!(u64::MAX),
+        4 => serde_json::json!(i64::MIN),
+        5 => serde_json::json!(1e308),
+        6 => serde_json::json!(""),
+        7 => serde_json::json!("../../../../etc/passwd"),
+        8 => serde_json::json!([]),
+        9 => serde_json::json!({}),
+        10 => serde_json::json!("18446744073709551616"),
+        11 => serde_json::json!([2147483648u64, 0, -5]),
+        12 => serde_json::json!(true),
+        _ => return None, // delete the node
+    })
+}
+
+fn apply_json(doc: &mut Value, edits: &[(usize, u8)]) {
+    fn count(v: &Value) -> usize {
+        1 + match v {
+            Value::Array(a) => a.iter().map(count).sum(),
+            Value::Object(o) => o.values().map(count).sum(),
+            _ => 0,
+        }
+    }
+    // Replaces (or deletes, in its parent) node number `k` in pre-order.
+    fn edit(v: &mut Value, k: &mut usize, kind: u8) -> bool {
+        let children: Vec<&mut Value> = match v {
+            Value::Array(a) => a.iter_mut().collect(),
+            Value::Object(o) => o.values_mut().collect(),
+            _ => return false,
+        };
+        let mut delete = None;
+        for (i, c) in children.into_iter().enumerate() {
+            if *k == 0 {
+                match hostile(kind) {
+                    Some(h) => *c = h,
+                    None => delete = Some(i),
+                }
+                *k = usize::MAX;
+                break;
+            }
+            *k -= 1;
+            if edit(c, k, kind) {
+                return true;
+            }
+        }
+        if let Some(i) = delete {
+            match v {
+                Value::Array(a) => {
+                    a.remove(i);
+                }
+                Value::Object(o) => {
+                    let key = o.keys().nth(i).cloned();
+                    if let Some(key) = key {
+                        o.remove(&key);
+                    }
+                }
+                _ => {}
+            }
+        }
+        *k == usize::MAX
+    }
+    for &(at, kind) in edits {
+        let n = count(doc).saturating_sub(1).max(1);
+        let mut k = at % n;
+        edit(doc, &mut k, kind);
+    }
+}
+
+fn fixture_records(dir: &Path, max: usize) -> Vec<Vec<u8>> {
+    let build = Build::open(dir).unwrap();
+    let shard = &build.splits[0].shards[0];
+    let mut r = RecordReader::open(shard).unwrap();
+    let mut out = Vec::new();
+    while let (true, Some(Item::Record(rec))) = (out.len() < max, r.next_item().unwrap()) {
+        out.push(rec.data);
+    }
+    out
+}
+
+#[test]
+fn framing_never_loses_an_intact_record() {
+    let records = proptest::collection::vec(proptest::collection::vec(any::<u8>(), 0..300), 1..8);
+    // Damage one record (or the gap before it), then every other record must come back,
+    // in order, and nothing that was not written.
+    let damage = prop_oneof![
+        (any::<usize>(), 1u8..=255).prop_map(|(p, b)| (0u8, p, b as u64)),
+        (any::<usize>(), 1usize..64).prop_map(|(p, n)| (1u8, p, n as u64)),
+        (any::<usize>(), 1usize..64).prop_map(|(p, n)| (2u8, p, n as u64)),
+        any::<u64>().prop_map(|l| (3u8, 0, l)),
+        Just((3u8, 0, 2u64 << 30)),
+        Just((3u8, 0, (2u64 << 30) + 1)),
+    ];
+    runner(4)
+        .run(
+            &(records, any::<usize>(), damage),
+            |(records, pick, (kind, at, v))| {
+                let r = pick % records.len();
+                let mut file = Vec::new();
+                let mut spans = Vec::new();
+                for rec in &records {
+                    let start = file.len();
+                    write_record(&mut file, rec).unwrap();
+                    spans.push(start..file.len());
+                }
+                let span = spans[r].clone();
+                let mut lost_r = true;
+                match kind {
+                    // A flipped byte inside the record (header, data or footer).
+                    0 => file[span.start + at % span.len()] ^= v as u8,
+                    // Bytes cut out of it.
+                    1 => {
+                        let a = span.start + at % span.len();
+                        let b = (a + v as usize).min(span.end);
+                        file.drain(a..b);
+                    }
+                    // Stray bytes before it: the record itself stays intact.
+                    2 => {
+                        let junk: Vec<u8> =
+                            (0..v).map(|i| (i as u8).wrapping_mul(37) ^ 0xA5).collect();
+                        file.splice(span.start..span.start, junk);
+                        lost_r = false;
+                    }
+                    // Its length replaced by another, with a valid CRC.
+                    _ => {
+                        let len = v.to_le_bytes();
+                        file[span.start..span.start + 8].copy_from_slice(&len);
+                        file[span.start + 8..span.start + 12]
+                            .copy_from_slice(&masked_crc32c(&len).to_le_bytes());
+                        lost_r = v != records[r].len() as u64;
+                    }
+                }
+                let len = file.len() as u64;
+                let mut reader = RecordReader::new(std::io::Cursor::new(file), len, "fuzz".into());
+                let mut got = Vec::new();
+                while let Some(item) = reader.next_item().unwrap() {
+                    if let Item::Record(rec) = item {
+                        got.push(rec.data);
+                    }
+                }
+                let want: Vec<Vec<u8>> = records
+                    .iter()
+                    .enumerate()
+                    .filter(|(i, _)| *i != r || !lost_r)
+                    .map(|(_, x)| x.clone())
+                    .collect();
+                // The damaged record may survive (a flip in a way that cancels, a cut of
+                // nothing): everything wanted must be there, and only written records.
+                let mut it = got.iter();
+                for w in &want {
+                    prop_assert!(it.any(|g| g == w), "lost an intact record");
+                }
+                for g in &got {
+                    prop_assert!(records.contains(g), "a record that was never written");
+                }
+                Ok(())
+            },
+        )
+        .unwrap();
+}
+
+#[test]
+fn mutated_fixture_records_decode_or_fail_cleanly() {
+    let inputs: Vec<(Schema, Vec<u8>)> = util::fixture_builds()
+        .iter()
+        .chain([("sample", util::sample_build())].iter())
+        .map(|(_, dir)| {
+            let build = Build::open(dir).unwrap();
+            let rec = fixture_records(dir, 1).remove(0);
+            (build.schema.clone(), rec)
+        })
+        .collect();
+    let source = SourceRef {
+        dataset: "fuzz".into(),
+        version: "1".into(),
+        split: "train".into(),
+        shard: "fuzz-train.tfrecord-00000-of-00001".into(),
+        shard_index: 0,
+        record_index: 0,
+        offset: 0,
+        index_in_split: 0,
+    };
+    runner(2)
+        .run(
+            &(0..inputs.len(), proptest::collection::vec(edit(), 1..6)),
+            |(which, edits)| {
+                let (schema, rec) = &inputs[which];
+                let mut data = rec.clone();
+                apply(&mut data, &edits);
+                let raw = RawEpisode {
+                    source: source.clone(),
+                    file: PathBuf::from("fuzz"),
+                    crc: masked_crc32c(&data),
+                    data,
+                };
+                if let Ok(ep) = tfds::decode_episode(schema, raw) {
+                    // Whatever decoded: its frames go through the decoders too.
+                    let mut px = Vec::new();
+                    for col in ep.views() {
+                        for t in 0..ep.num_steps.min(3) {
+                            if let Some(b) = col.bytes_step(t) {
+                                let _ =
+                                    openx_sound::transform::frames::decode_rgb8_into(b, &mut px);
+                                let _ = openx_sound::model::ImageFormat::sniff(b).is_complete(b);
+                            }
+                        }
+                    }
+                    let _ = ep.instruction();
+                }
+                Ok(())
+            },
+        )
+        .unwrap();
+}
+
+#[test]
+fn mutated_frames_decode_or_fail_cleanly() {
+    let frames: Vec<Vec<u8>> = util::fixture_builds()
+        .iter()
+        .map(|(_, dir)| {
+            let build = Build::open(dir).unwrap();
+            let (eps, _) = tfds::read_all(&build, &[]).unwrap();
+            let ep = &eps[0];
+            let col = ep.views().next().unwrap();
+            col.bytes_step(0).unwrap().to_vec()
+        })
+        .collect();
+    runner(2)
+        .run(
+            &(0..frames.len(), proptest::collection::vec(edit(), 1..5)),
+            |(which, edits)| {
+                let mut b = frames[which].clone();
+                apply(&mut b, &edits);
+                let mut px = Vec::new();
+                if let Ok((w, h)) = openx_sound::transform::frames::decode_rgb8_into(&b, &mut px) {
+                    prop_assert_eq!(px.len(), w as usize * h as usize * 3);
+                }
+                let _ =
+                    openx_sound::transform::frames::decode(&b, openx_sound::model::DType::Uint8);
+                Ok(())
+            },
+        )
+        .unwrap();
+}
+
+#[test]
+fn mutated_features_json_parses_or_fails_cleanly() {
+    let docs: Vec<Value> = util::fixture_builds()
+        .iter()
+        .map(|(_, dir)| {
+            serde_json::from_slice(&std::fs::read(dir.join("features.json")).unwrap()).unwrap()
+        })
+        .collect();
+    runner(4)
+        .run(
+            &(0..docs.len(), proptest::collection::vec(json_edit(), 1..4)),
+            |(which, edits)| {
+                let mut doc = docs[which].clone();
+                apply_json(&mut doc, &edits);
+                let _ = Schema::from_json(&doc);
+                Ok(())
+            },
+        )
+        .unwrap();
+}
+
+/// A build folder whose metadata file `name` is `doc`, the rest linked to the fixture's.
+fn build_with(src: &Path, name: &str, doc: &[u8]) -> tempfile::TempDir {
+    let tmp = tempfile::tempdir().unwrap();
+    for e in std::fs::read_dir(src).unwrap() {
+        let e = e.unwrap();
+        if e.file_name() != name {
+            std::os::unix::fs::symlink(e.path(), tmp.path().join(e.file_name())).unwrap();
+        }
+    }
+    std::fs::write(tmp.path().join(name), doc).unwrap();
+    tmp
+}
+
+#[test]
+fn mutated_dataset_info_opens_and_reads_or_fails_cleanly() {
+    let builds = util::fixture_builds();
+    let docs: Vec<Value> = builds
+        .iter()
+        .map(|(_, dir)| {
+            serde_json::from_slice(&std::fs::read(dir.join("dataset_info.json")).unwrap()).unwrap()
+        })
+        .collect();
+    runner(1)
+        .run(
+            &(0..docs.len(), proptest::collection::vec(json_edit(), 1..4)),
+            |(which, edits)| {
+                let mut doc = docs[which].clone();
+                apply_json(&mut doc, &edits);
+                let tmp = build_with(
+                    &builds[which].1,
+                    "dataset_info.json",
+                    &serde_json::to_vec(&doc).unwrap(),
+                );
+                if let Ok(build) = Build::open(tmp.path()) {
+                    // Whatever opened is read, a few records, with its (mutated) shard list.
+                    if let Ok(stream) = RecordStream::new(&build, &[]) {
+                        for item in stream.take(3) {
+                            if let Ok(raw) = item {
+                                let _ = tfds::decode_episode(&build.schema, raw);
+                            }
+                        }
+                    }
+                }
+                Ok(())
+            },
+        )
+        .unwrap();
+}
+
+#[test]
+fn mutated_manifests_parse_or_fail_cleanly() {
+    let texts: Vec<String> = ["manifests/demo.yaml", "manifests/oxe_subset.example.yaml"]
+        .iter()
+        .map(|p| std::fs::read_to_string(util::repo().join(p)).unwrap())
+        .collect();
+    let path = util::repo().join("manifests/fuzz.yaml");
+    runner(4)
+        .run(
+            &(0..texts.len(), proptest::collection::vec(edit(), 1..5)),
+            |(which, edits)| {
+                let mut b = texts[which].clone().into_bytes();
+                apply(&mut b, &edits);
+                let text = String::from_utf8_lossy(&b);
+                let _ = Manifest::parse(&text, &path);
+                Ok(())
+            },
+        )
+        .unwrap();
+}
+
+#[test]
+fn mutated_pack_json_loads_or_fails_cleanly() {
+    let packs: Vec<PathBuf> = [
+        "pipelines/reference",
+        "tests/data/packs/iterative-linear",
+        "tests/data/packs/nan-above-4hz",
+    ]
+    .iter()
+    .map(|p| util::repo().join(p))
+    .collect();
+    let docs: Vec<Value> = packs
+        .iter()
+        .map(|d| serde_json::from_slice(&std::fs::read(d.join("pack.json")).unwrap()).unwrap())
+        .collect();
+    runner(1)
+        .run(
+            &(0..docs.len(), proptest::collection::vec(json_edit(), 1..3)),
+            |(which, edits)| {
+                let mut doc = docs[which].clone();
+                apply_json(&mut doc, &edits);
+                let tmp = build_with(
+                    &packs[which],
+                    "pack.json",
+                    &serde_json::to_vec(&doc).unwrap(),
+                );
+                if let Ok(pack) = Pack::load(tmp.path()) {
+                    // A pack that loads must give its window layout and sizes without
+                    // overflow or a division by zero.
+                    let _ = pack.manifest.check();
+                    let _ = pack
+                        .manifest
+                        .batch
+                        .size(openx_sound::transform::pack::Provider::Cpu);
+                    if let Ok(layout) = openx_sound::transform::synth::WindowLayout::for_pack(&pack)
+                    {
+                        for samples in [0, 1, layout.window_samples, usize::MAX / 2] {
+                            let _ = layout.windows_for(samples);
+                        }
+                    }
+                }
+                Ok(())
+            },
+        )
+        .unwrap();
+}
+
+#[test]
+fn json_edits_reach_every_node() {
+    // The mutator itself: each node index edits a distinct node, so the runs above explore
+    // the whole document rather than its first key.
+    let doc = serde_json::json!({"a": [1, 2, {"b": 3}], "c": "x"});
+    let mut seen = std::collections::BTreeSet::new();
+    for k in 0..6 {
+        let mut d = doc.clone();
+        apply_json(&mut d, &[(k, 1)]);
+        assert_ne!(d, doc, "node {k}");
+        seen.insert(d.to_string());
+    }
+    assert_eq!(seen.len(), 6);
+}
