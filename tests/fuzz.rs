@@ -3,13 +3,13 @@
 // features.json, dataset_info.json, manifests and pack.json. Each must return an error,
 // never panic, and the framing must never lose an intact record.
 //
-// Bounded for CI (`OXS_FUZZ_CASES`, default 64 per target, about a minute in all in a
-// debug build); a long run: `OXS_FUZZ_CASES=20000 cargo test --release --test integration fuzz::`.
+// Bounded for CI (`OXS_FUZZ_CASES`, default 400 cases per target and scale, seconds in a
+// debug build); a long run: `OXS_FUZZ_CASES=10000 OXS_FUZZ_SEED=7 cargo test --test integration fuzz::`.
 
 use std::path::{Path, PathBuf};
 
 use proptest::prelude::*;
-use proptest::test_runner::{Config, TestRunner};
+use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
 use serde_json::Value;
 
 use openx_sound::manifest::Manifest;
@@ -25,14 +25,25 @@ fn runner(scale: u32) -> TestRunner {
     let cases = std::env::var("OXS_FUZZ_CASES")
         .ok()
         .and_then(|v| v.parse().ok())
-        .unwrap_or(64u32);
-    TestRunner::new(Config {
+        .unwrap_or(400u32);
+    let config = Config {
         cases: (cases * scale).max(1),
-        // Seeded: CI runs the same cases every time; a long run passes its own seed.
-        rng_algorithm: proptest::test_runner::RngAlgorithm::ChaCha,
         failure_persistence: None,
         ..Config::default()
-    })
+    };
+    // The same cases on every CI run; `OXS_FUZZ_SEED=N` explores others (a long run).
+    let rng = match std::env::var("OXS_FUZZ_SEED")
+        .ok()
+        .and_then(|v| v.parse::<u64>().ok())
+    {
+        None => TestRng::deterministic_rng(RngAlgorithm::ChaCha),
+        Some(seed) => {
+            let mut bytes = [0u8; 32];
+            bytes[..8].copy_from_slice(&seed.to_le_bytes());
+            TestRng::from_seed(RngAlgorithm::ChaCha, &bytes)
+        }
+    };
+    TestRunner::new_with_rng(config, rng)
 }
 
 /// A byte-level edit: flip, set, insert or delete at a position (taken modulo the length).
@@ -196,6 +207,7 @@ fn framing_never_loses_an_intact_record() {
                 }
                 let span = spans[r].clone();
                 let mut lost_r = true;
+                let mut also_lost = None;
                 match kind {
                     // A flipped byte inside the record (header, data or footer).
                     0 => file[span.start + at % span.len()] ^= v as u8,
@@ -203,6 +215,17 @@ fn framing_never_loses_an_intact_record() {
                     1 => {
                         let a = span.start + at % span.len();
                         let b = (a + v as usize).min(span.end);
+                        // Cutting [a, b) gives the same file as cutting it k bytes later
+                        // while f[a..a+k] == f[b..b+k]: when that slides into the next
+                        // record, the file is as much "the next record lost its first
+                        // bytes" as "this one lost its last", and neither can be told.
+                        let mut k = 0;
+                        while b + k < file.len() && file[a + k] == file[b + k] {
+                            k += 1;
+                        }
+                        if b + k > span.end {
+                            also_lost = Some(r + 1);
+                        }
                         file.drain(a..b);
                     }
                     // Stray bytes before it: the record itself stays intact.
@@ -232,7 +255,7 @@ fn framing_never_loses_an_intact_record() {
                 let want: Vec<Vec<u8>> = records
                     .iter()
                     .enumerate()
-                    .filter(|(i, _)| *i != r || !lost_r)
+                    .filter(|(i, _)| (*i != r || !lost_r) && Some(*i) != also_lost)
                     .map(|(_, x)| x.clone())
                     .collect();
                 // The damaged record may survive (a flip in a way that cancels, a cut of
@@ -391,10 +414,8 @@ fn mutated_dataset_info_opens_and_reads_or_fails_cleanly() {
                 if let Ok(build) = Build::open(tmp.path()) {
                     // Whatever opened is read, a few records, with its (mutated) shard list.
                     if let Ok(stream) = RecordStream::new(&build, &[]) {
-                        for item in stream.take(3) {
-                            if let Ok(raw) = item {
-                                let _ = tfds::decode_episode(&build.schema, raw);
-                            }
+                        for raw in stream.take(3).flatten() {
+                            let _ = tfds::decode_episode(&build.schema, raw);
                         }
                     }
                 }
