@@ -161,6 +161,26 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Write a built dataset in another tool's format: one MCAP file per episode for Foxglove.
+    /// Streamed, resumable, atomic per file.
+    Export {
+        /// A built dataset (the folder with dataset.json).
+        #[arg(long)]
+        dataset: PathBuf,
+        #[arg(long, value_enum)]
+        format: ExportFormat,
+        /// The export folder: new, empty, or an earlier run of the same export (resumed).
+        #[arg(long)]
+        out: PathBuf,
+        /// Worker threads [default: every core].
+        #[arg(long, short)]
+        jobs: Option<usize>,
+    },
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum ExportFormat {
+    Mcap,
 }
 
 #[derive(Debug, clap::Args)]

@@ -6,6 +6,7 @@
 
 pub mod audit;
 pub mod error;
+pub mod export;
 pub mod inspect;
 pub mod loader;
 pub mod manifest;

@@ -108,12 +108,14 @@ impl Dataset {
 
     /// Reads the episode with this `episode_index`.
     pub fn episode(&self, episode_index: u64) -> Result<EpisodeData> {
-        let entry = self
-            .manifest
-            .episodes
-            .iter()
-            .find(|e| e.episode_index == episode_index)
-            .cloned()
+        // dataset.json lists episodes by episode_index (finalize writes them in plan order):
+        // a search, not a scan, so reading every episode is not quadratic.
+        let eps = &self.manifest.episodes;
+        let entry = eps
+            .binary_search_by_key(&episode_index, |e| e.episode_index)
+            .ok()
+            .or_else(|| eps.iter().position(|e| e.episode_index == episode_index))
+            .map(|i| eps[i].clone())
             .ok_or_else(|| {
                 Error::Invalid(format!(
                     "no episode {episode_index} in {}",

@@ -4,6 +4,7 @@
 mod audit;
 mod build;
 mod dump;
+mod export;
 mod inspect;
 mod make_sample;
 mod observe;
@@ -90,6 +91,18 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             jitter_ms,
             jobs,
             json,
+            quiet,
+        }),
+        Command::Export {
+            dataset,
+            format,
+            out,
+            jobs,
+        } => export::run(export::Args {
+            dataset,
+            format,
+            out,
+            jobs,
             quiet,
         }),
     }
