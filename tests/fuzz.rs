@@ -206,6 +206,11 @@ fn framing_never_loses_an_intact_record() {
                     spans.push(start..file.len());
                 }
                 let span = spans[r].clone();
+                // A header claiming 8 bytes whose body is cut away, leaving the next
+                // record's header right after it, frames as a valid record: that length
+                // field and its CRC are 8 bytes and their masked CRC32C. The file is then
+                // a different valid file, not a damaged one.
+                prop_assume!(!(kind == 1 && records[r].len() == 8));
                 let mut lost_r = true;
                 let mut also_lost = None;
                 match kind {
