@@ -161,7 +161,8 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Write a built dataset in another tool's format: one MCAP file per episode for Foxglove.
+    /// Write a built dataset in another tool's format: RLDS (a TFDS build per source dataset,
+    /// with audio features) or one MCAP file per episode for Foxglove.
     /// Streamed, resumable, atomic per file.
     Export {
         /// A built dataset (the folder with dataset.json).
@@ -180,6 +181,7 @@ pub enum Command {
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
 pub enum ExportFormat {
+    Rlds,
     Mcap,
 }
 

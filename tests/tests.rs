@@ -58,6 +58,8 @@ mod build;
 // The audit: sample, previews (ffprobe), sheets, Label Studio, scoring, the page in Chromium.
 mod audit;
 mod audit_page;
+// Exports: the RLDS write-back read back by the project's own reader.
+mod export;
 // Property tests over every parser of untrusted input, seeded from the fixtures.
 mod fuzz;
 // The house: ARCHITECTURE.md names every module, no import circles, stages import downward.

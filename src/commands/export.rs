@@ -1,4 +1,4 @@
-//! `openx-sound export`: a built dataset in another tool's format (MCAP).
+//! `openx-sound export`: a built dataset in another tool's format (RLDS, MCAP).
 
 use std::io::Write as _;
 use std::path::PathBuf;
@@ -20,6 +20,7 @@ pub struct Args {
 /// Exit 1 when an episode could not be exported (each reported, and listed in export.json).
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let format = match a.format {
+        ExportFormat::Rlds => Format::Rlds,
         ExportFormat::Mcap => Format::Mcap,
     };
     let episodes = openx_sound::sink::dataset::DatasetManifest::read(&a.dataset)?

@@ -1,4 +1,4 @@
-//! Exports of a built dataset to the formats people train and look with (MCAP for Foxglove): the claim of the export folder, the per-episode loop, resume and the summary.
+//! Exports of a built dataset to the formats people train and look with (RLDS write-back, MCAP for Foxglove): the claim of the export folder, the per-episode loop, resume and the summary.
 //!
 //! Every export streams the built shards one episode per worker (memory bounded by
 //! `--jobs` and the largest episode), writes each file through a temp name that is
@@ -6,6 +6,7 @@
 //! (`export.json`'s claim says which dataset and options made them).
 
 pub mod mcap;
+pub mod rlds;
 mod steps;
 
 use std::path::{Path, PathBuf};
@@ -20,12 +21,14 @@ use crate::sink::dataset::EpisodeEntry;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Format {
+    Rlds,
     Mcap,
 }
 
 impl Format {
     pub fn name(self) -> &'static str {
         match self {
+            Format::Rlds => "rlds",
             Format::Mcap => "mcap",
         }
     }
@@ -95,6 +98,7 @@ pub fn export(o: &ExportOptions, on_episode: &(dyn Fn() + Sync)) -> Result<Summa
     claim_folder(&o.out, &o.dataset, &claim)?;
     let done = match o.format {
         Format::Mcap => mcap::export(&ds, o, on_episode)?,
+        Format::Rlds => rlds::export(&ds, o, on_episode)?,
     };
     let summary = Summary {
         format: o.format,

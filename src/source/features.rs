@@ -147,6 +147,18 @@ impl Walker {
                 None,
                 optional,
             ));
+        } else if let Some(a) = obj.get("audio") {
+            // TFDS `Audio` with `encoding: none` is a plain tensor of samples (FloatList
+            // for float32); its `sampleRate` is metadata only (audio_feature.py).
+            let (dtype, shape, encoding, optional) = tensor_spec(a, &at, per_step)?;
+            self.leaves.push(leaf(
+                LeafKind::Tensor,
+                dtype,
+                shape,
+                encoding,
+                None,
+                optional,
+            ));
         } else if let Some(img) = obj.get("image") {
             let (dtype, shape, format) = image_spec(img, &at)?;
             self.leaves.push(leaf(

@@ -1,0 +1,156 @@
+// Exports checked without their consumers' heavy stacks: the RLDS write-back parsed by
+// the project's own TFDS reader (the TensorFlow check is opt-in, tests/tfds), against the
+// source records and the built tracks.
+
+use std::path::{Path, PathBuf};
+
+use openx_sound::loader::Dataset;
+use openx_sound::model::Values;
+use openx_sound::source::tfds::{self, Build};
+
+use crate::util;
+
+fn build(dir: &Path, source: &Path, hz: &str) -> PathBuf {
+    let m = dir.join("subset.yaml");
+    std::fs::write(
+        &m,
+        format!(
+            "version: 1\noutput: out\npipeline:\n  shard_mb: 1.5\ndatasets:\n  - path: {}\n    control_hz: {hz}\n",
+            source.display()
+        ),
+    )
+    .unwrap();
+    let (code, _, err) = util::run(&["build", "--manifest", m.to_str().unwrap(), "-q"]);
+    assert_eq!(code, 0, "{err}");
+    dir.join("out")
+}
+
+fn export(root: &Path, format: &str, out: &Path, jobs: &str) -> String {
+    let (code, stdout, err) = util::run(&[
+        "export",
+        "--dataset",
+        root.to_str().unwrap(),
+        "--format",
+        format,
+        "--out",
+        out.to_str().unwrap(),
+        "-q",
+        "-j",
+        jobs,
+    ]);
+    assert_eq!(code, 0, "{stdout}{err}");
+    stdout
+}
+
+/// Every original feature of every episode, and the audio, against the source and the build.
+fn check_write_back(source: &Path, root: &Path, out: &Path) {
+    let ds = Dataset::open(root).unwrap();
+    let name = &ds.manifest.datasets[0].name;
+    let src = Build::open(source).unwrap();
+    let dir = out.join(name).join(&src.version);
+    let back = Build::open(&dir).unwrap();
+    assert_eq!(back.name, *name);
+    let (originals, _) = tfds::read_all(&src, &[]).unwrap();
+    let (written, skipped) = tfds::read_all(&back, &[]).unwrap();
+    assert!(skipped.is_empty(), "{skipped:?}");
+    assert_eq!(written.len(), ds.episodes().len());
+    // Exact shard lengths: each split's shards hold what dataset_info.json says.
+    for s in &back.splits {
+        let n = ds.episodes().iter().filter(|e| e.split == s.name).count() as u64;
+        assert_eq!(s.num_episodes(), n, "split {}", s.name);
+    }
+    for (w, e) in written.iter().zip(ds.episodes()) {
+        assert_eq!(w.identity, e.identity);
+        // By the record's hash: Bridge's file_path identities repeat across splits.
+        let orig = originals
+            .iter()
+            .find(|o| hex::encode(o.sha256) == e.source_sha256)
+            .expect("the source episode");
+        assert_eq!(w.num_steps, orig.num_steps);
+        for col in orig.steps.iter().chain(&orig.meta) {
+            let got = w
+                .steps
+                .iter()
+                .chain(&w.meta)
+                .find(|c| c.leaf.key == col.leaf.key)
+                .unwrap_or_else(|| panic!("{} lost", col.leaf.key));
+            assert_eq!(got, col, "{} of {}", col.leaf.key, e.identity);
+        }
+        let ep = ds.episode(e.episode_index).unwrap();
+        let track = w.meta("audio").expect("the episode's track");
+        assert_eq!(track.values, Values::F32(ep.audio.clone()));
+        let per_step = w.step("steps/audio").expect("per-step audio");
+        assert_eq!(per_step.steps(), w.num_steps);
+        for t in 0..w.num_steps {
+            let (a, b) = (ep.boundaries[t] as usize, ep.boundaries[t + 1] as usize);
+            let Values::F32(v) = &per_step.values else {
+                panic!("per-step audio is {:?}", per_step.values)
+            };
+            assert_eq!(&v[per_step.range(t).unwrap()], &ep.audio[a..b], "step {t}");
+        }
+    }
+}
+
+#[test]
+fn rlds_write_back_holds_every_original_feature_and_the_audio() {
+    for (source, hz) in [
+        (util::sample_build(), "10"),
+        (util::fixtures().join("ds_a/1.0.0"), "10"),
+        (
+            util::fixtures().join("octo_bridge_debug/bridge_dataset/1.0.0"),
+            "5",
+        ),
+    ] {
+        let tmp = tempfile::tempdir().unwrap();
+        let root = build(tmp.path(), &source, hz);
+        let out = tmp.path().join("rlds");
+        export(&root, "rlds", &out, "2");
+        check_write_back(&source, &root, &out);
+    }
+}
+
+#[test]
+fn rlds_write_back_is_the_same_bytes_across_jobs_and_resumes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = build(tmp.path(), &util::sample_build(), "10");
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    export(&root, "rlds", &a, "1");
+    export(&root, "rlds", &b, "2");
+    let files = |d: &Path| {
+        let mut v: Vec<(String, Vec<u8>)> = walk(d)
+            .into_iter()
+            .map(|p| {
+                (
+                    p.strip_prefix(d).unwrap().display().to_string(),
+                    std::fs::read(&p).unwrap(),
+                )
+            })
+            .collect();
+        v.sort();
+        v
+    };
+    let fa = files(&a);
+    assert_eq!(fa, files(&b));
+    // A shard removed is written again, the same; the others are kept.
+    let shard = fa
+        .iter()
+        .find(|(n, _)| n.contains("-train.tfrecord-"))
+        .unwrap();
+    std::fs::remove_file(a.join(&shard.0)).unwrap();
+    let out = export(&root, "rlds", &a, "2");
+    assert!(out.contains("kept from an earlier run"), "{out}");
+    assert_eq!(files(&a), fa);
+}
+
+fn walk(d: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(d).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_dir() {
+            out.extend(walk(&p));
+        } else {
+            out.push(p);
+        }
+    }
+    out
+}
