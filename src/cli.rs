@@ -161,8 +161,9 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Write a built dataset in another tool's format: RLDS (a TFDS build per source dataset,
-    /// with audio features) or one MCAP file per episode for Foxglove.
+    /// Write a built dataset in another tool's format: LeRobot v3.0 (with a per-frame audio
+    /// window), RLDS (a TFDS build per source dataset, with audio features) or one MCAP file
+    /// per episode for Foxglove.
     /// Streamed, resumable, atomic per file.
     Export {
         /// A built dataset (the folder with dataset.json).
@@ -176,11 +177,20 @@ pub enum Command {
         /// Worker threads [default: every core].
         #[arg(long, short)]
         jobs: Option<usize>,
+        /// LeRobot: seconds of audio in each frame's `observation.audio` (the causal window:
+        /// the last W samples up to the frame's boundary, zero-padded at the start).
+        #[arg(long, default_value_t = 1.0)]
+        audio_window_s: f64,
+        /// LeRobot needs an integer fps: skip (and report) datasets at a fractional rate
+        /// instead of refusing the export.
+        #[arg(long)]
+        skip_fractional_fps: bool,
     },
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
 pub enum ExportFormat {
+    Lerobot,
     Rlds,
     Mcap,
 }

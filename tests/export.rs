@@ -110,12 +110,9 @@ fn rlds_write_back_holds_every_original_feature_and_the_audio() {
 }
 
 #[test]
-fn rlds_write_back_is_the_same_bytes_across_jobs_and_resumes() {
+fn exports_are_the_same_bytes_across_jobs_and_resumes() {
     let tmp = tempfile::tempdir().unwrap();
     let root = build(tmp.path(), &util::sample_build(), "10");
-    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
-    export(&root, "rlds", &a, "1");
-    export(&root, "rlds", &b, "2");
     let files = |d: &Path| {
         let mut v: Vec<(String, Vec<u8>)> = walk(d)
             .into_iter()
@@ -129,17 +126,22 @@ fn rlds_write_back_is_the_same_bytes_across_jobs_and_resumes() {
         v.sort();
         v
     };
-    let fa = files(&a);
-    assert_eq!(fa, files(&b));
-    // A shard removed is written again, the same; the others are kept.
-    let shard = fa
-        .iter()
-        .find(|(n, _)| n.contains("-train.tfrecord-"))
-        .unwrap();
-    std::fs::remove_file(a.join(&shard.0)).unwrap();
-    let out = export(&root, "rlds", &a, "2");
-    assert!(out.contains("kept from an earlier run"), "{out}");
-    assert_eq!(files(&a), fa);
+    for (format, victim) in [("rlds", "-train.tfrecord-"), ("lerobot", "videos/")] {
+        let (a, b) = (
+            tmp.path().join(format!("{format}-a")),
+            tmp.path().join(format!("{format}-b")),
+        );
+        export(&root, format, &a, "1");
+        export(&root, format, &b, "2");
+        let fa = files(&a);
+        assert_eq!(fa, files(&b), "{format}: --jobs 1 and 2 differ");
+        // A file removed is written again, the same; the others are kept.
+        let gone = fa.iter().find(|(n, _)| n.contains(victim)).unwrap();
+        std::fs::remove_file(a.join(&gone.0)).unwrap();
+        let out = export(&root, format, &a, "2");
+        assert!(out.contains("kept from an earlier run"), "{out}");
+        assert_eq!(files(&a), fa, "{format}: the resumed export differs");
+    }
 }
 
 fn walk(d: &Path) -> Vec<PathBuf> {

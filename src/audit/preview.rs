@@ -32,7 +32,7 @@ pub struct PreviewInfo {
     pub audio_samples: u64,
 }
 
-fn init() -> Result<(), String> {
+pub(crate) fn init() -> Result<(), String> {
     static INIT: Once = Once::new();
     let mut result = Ok(());
     INIT.call_once(|| {
@@ -154,7 +154,7 @@ pub fn write_mp4(
     })
 }
 
-fn open_video(
+pub(crate) fn open_video(
     octx: &mut format::context::Output,
     w: u32,
     h: u32,
@@ -219,7 +219,7 @@ fn open_audio(octx: &mut format::context::Output, global: bool) -> Result<encode
 }
 
 /// Moves every packet the encoder has ready into the file.
-fn drain(
+pub(crate) fn drain(
     enc: &mut encoder::Encoder,
     octx: &mut format::context::Output,
     stream: usize,

@@ -1,4 +1,4 @@
-//! `openx-sound export`: a built dataset in another tool's format (RLDS, MCAP).
+//! `openx-sound export`: a built dataset in another tool's format (LeRobot v3, RLDS, MCAP).
 
 use std::io::Write as _;
 use std::path::PathBuf;
@@ -14,12 +14,15 @@ pub struct Args {
     pub format: ExportFormat,
     pub out: PathBuf,
     pub jobs: Option<usize>,
+    pub audio_window_s: f64,
+    pub skip_fractional_fps: bool,
     pub quiet: bool,
 }
 
 /// Exit 1 when an episode could not be exported (each reported, and listed in export.json).
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let format = match a.format {
+        ExportFormat::Lerobot => Format::Lerobot,
         ExportFormat::Rlds => Format::Rlds,
         ExportFormat::Mcap => Format::Mcap,
     };
@@ -33,6 +36,8 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             out: a.out.clone(),
             format,
             jobs: a.jobs.unwrap_or_else(super::default_jobs).max(1),
+            audio_window_s: a.audio_window_s,
+            skip_fractional_fps: a.skip_fractional_fps,
         },
         &|| bar.inc(),
     )?;

@@ -98,11 +98,15 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             format,
             out,
             jobs,
+            audio_window_s,
+            skip_fractional_fps,
         } => export::run(export::Args {
             dataset,
             format,
             out,
             jobs,
+            audio_window_s,
+            skip_fractional_fps,
             quiet,
         }),
     }

@@ -1,13 +1,15 @@
-//! Exports of a built dataset to the formats people train and look with (RLDS write-back, MCAP for Foxglove): the claim of the export folder, the per-episode loop, resume and the summary.
+//! Exports of a built dataset to the formats people train and look with (LeRobot v3, RLDS write-back, MCAP for Foxglove): the claim of the export folder, the per-episode loop, resume and the summary.
 //!
 //! Every export streams the built shards one episode per worker (memory bounded by
 //! `--jobs` and the largest episode), writes each file through a temp name that is
 //! renamed when complete, and keeps the files of an earlier run of the same export
 //! (`export.json`'s claim says which dataset and options made them).
 
+pub mod lerobot;
 pub mod mcap;
 pub mod rlds;
 mod steps;
+mod video;
 
 use std::path::{Path, PathBuf};
 
@@ -21,6 +23,7 @@ use crate::sink::dataset::EpisodeEntry;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Format {
+    Lerobot,
     Rlds,
     Mcap,
 }
@@ -28,6 +31,7 @@ pub enum Format {
 impl Format {
     pub fn name(self) -> &'static str {
         match self {
+            Format::Lerobot => "lerobot",
             Format::Rlds => "rlds",
             Format::Mcap => "mcap",
         }
@@ -40,6 +44,10 @@ pub struct ExportOptions {
     pub out: PathBuf,
     pub format: Format,
     pub jobs: usize,
+    /// LeRobot: seconds of audio in each frame's causal window.
+    pub audio_window_s: f64,
+    /// LeRobot: skip (and report) datasets at a fractional rate instead of refusing.
+    pub skip_fractional_fps: bool,
 }
 
 /// What an export is: written first (`.export-claim.json`), so a rerun with other inputs
@@ -52,6 +60,9 @@ pub struct Claim {
     pub plan_hash: String,
     pub pack_sha256: String,
     pub episodes: u64,
+    /// LeRobot's audio window W in samples (0 for the other formats).
+    #[serde(default)]
+    pub audio_window_samples: u64,
 }
 
 pub const CLAIM_FILE: &str = ".export-claim.json";
@@ -94,11 +105,16 @@ pub fn export(o: &ExportOptions, on_episode: &(dyn Fn() + Sync)) -> Result<Summa
         plan_hash: ds.manifest.build.plan_hash.clone(),
         pack_sha256: ds.manifest.build.pack_sha256.clone(),
         episodes: ds.episodes().len() as u64,
+        audio_window_samples: match o.format {
+            Format::Lerobot => window_samples(o.audio_window_s)?,
+            _ => 0,
+        },
     };
     claim_folder(&o.out, &o.dataset, &claim)?;
     let done = match o.format {
         Format::Mcap => mcap::export(&ds, o, on_episode)?,
         Format::Rlds => rlds::export(&ds, o, on_episode)?,
+        Format::Lerobot => lerobot::export(&ds, o, &claim, on_episode)?,
     };
     let summary = Summary {
         format: o.format,
@@ -113,6 +129,17 @@ pub fn export(o: &ExportOptions, on_episode: &(dyn Fn() + Sync)) -> Result<Summa
     };
     crate::sink::dataset::write_json(&o.out.join(SUMMARY_FILE), &summary)?;
     Ok(summary)
+}
+
+/// W = round(seconds * 16000): at least one sample, at most an hour.
+fn window_samples(seconds: f64) -> Result<u64> {
+    let w = (seconds * f64::from(crate::time::SAMPLE_RATE)).round();
+    if !(1.0..=3600.0 * 16_000.0).contains(&w) {
+        return Err(Error::Invalid(format!(
+            "--audio-window-s {seconds} must give between 1 sample and an hour of audio"
+        )));
+    }
+    Ok(w as u64)
 }
 
 /// What a format's loop did.
@@ -161,12 +188,14 @@ fn claim_folder(out: &Path, dataset: &Path, claim: &Claim) -> Result<()> {
         let have: Claim = crate::sink::dataset::read_json(&path)?;
         if &have != claim {
             return Err(Error::Invalid(format!(
-                "{} holds another export ({} of plan {}…; this one is {} of plan {}…): use a new --out",
+                "{} holds another export ({} of plan {}…, audio window {}; this one is {} of plan {}…, window {}): use a new --out",
                 out.display(),
                 have.format.name(),
                 have.plan_hash.get(..12).unwrap_or(&have.plan_hash),
+                have.audio_window_samples,
                 claim.format.name(),
                 claim.plan_hash.get(..12).unwrap_or(&claim.plan_hash),
+                claim.audio_window_samples,
             )));
         }
     }

@@ -1,0 +1,127 @@
+//! A streaming H.264 MP4 writer: frames appended one at a time (episode after episode), constant frame rate, one encoder thread.
+//!
+//! H.264 (libx264, yuv420p, CRF 23) because every reader LeRobot uses (torchcodec,
+//! pyav, decord) and every browser decodes it; LeRobot's own default, AV1, would cost
+//! several times the encode time on CPU for smaller files. Frame k has pts k in a time
+//! base of 1/fps, so an episode starting at frame s starts at exactly s / fps seconds.
+
+use std::path::Path;
+
+use ffmpeg::{format, frame, software::scaling, Dictionary, Rational};
+use ffmpeg_next as ffmpeg;
+
+use crate::audit::preview;
+
+pub struct VideoWriter {
+    octx: format::context::Output,
+    enc: ffmpeg::encoder::Video,
+    scaler: scaling::Context,
+    rgb: frame::Video,
+    yuv: frame::Video,
+    tb: Rational,
+    stream_tb: Rational,
+    /// Source frame size, and the encoded (even) size.
+    pub width: u32,
+    pub height: u32,
+    pub out_width: u32,
+    pub out_height: u32,
+    pub frames: u64,
+}
+
+impl VideoWriter {
+    /// An MP4 at `path` for `width` x `height` RGB frames at `fps` frames per second. Odd
+    /// sides are cut to even (4:2:0 needs them), by one row or column.
+    pub fn create(path: &Path, width: u32, height: u32, fps: u32) -> Result<VideoWriter, String> {
+        preview::init()?;
+        let (ow, oh) = ((width & !1).max(2), (height & !1).max(2));
+        let mut octx =
+            format::output_as(path, "mp4").map_err(|e| format!("cannot create the MP4: {e}"))?;
+        let global = octx.format().flags().contains(format::Flags::GLOBAL_HEADER);
+        let tb = Rational(1, fps as i32);
+        let enc = preview::open_video(&mut octx, ow, oh, tb, global)?;
+        octx.write_header_with(Dictionary::new())
+            .map_err(|e| format!("cannot write the MP4 header: {e}"))?;
+        let stream_tb = octx
+            .stream(0)
+            .map(|s| s.time_base())
+            .ok_or("no video stream")?;
+        let scaler = scaling::Context::get(
+            format::Pixel::RGB24,
+            ow,
+            oh,
+            format::Pixel::YUV420P,
+            ow,
+            oh,
+            scaling::Flags::POINT,
+        )
+        .map_err(|e| format!("cannot set up the conversion: {e}"))?;
+        Ok(VideoWriter {
+            octx,
+            enc,
+            scaler,
+            rgb: frame::Video::new(format::Pixel::RGB24, ow, oh),
+            yuv: frame::Video::new(format::Pixel::YUV420P, ow, oh),
+            tb,
+            stream_tb,
+            width,
+            height,
+            out_width: ow,
+            out_height: oh,
+            frames: 0,
+        })
+    }
+
+    /// Appends one packed RGB frame of the writer's source size.
+    pub fn push(&mut self, px: &[u8]) -> Result<(), String> {
+        let row = self.width as usize * 3;
+        if px.len() != row * self.height as usize {
+            return Err(format!(
+                "a frame of {} bytes in a {}x{} video",
+                px.len(),
+                self.width,
+                self.height
+            ));
+        }
+        let out_row = self.out_width as usize * 3;
+        let stride = self.rgb.stride(0);
+        let data = self.rgb.data_mut(0);
+        for y in 0..self.out_height as usize {
+            data[y * stride..y * stride + out_row].copy_from_slice(&px[y * row..y * row + out_row]);
+        }
+        self.scaler
+            .run(&self.rgb, &mut self.yuv)
+            .map_err(|e| format!("cannot convert a frame: {e}"))?;
+        self.yuv.set_pts(Some(self.frames as i64));
+        self.enc
+            .send_frame(&self.yuv)
+            .map_err(|e| format!("cannot encode a frame: {e}"))?;
+        self.frames += 1;
+        preview::drain(
+            &mut self.enc,
+            &mut self.octx,
+            0,
+            self.tb,
+            self.stream_tb,
+            true,
+        )
+    }
+
+    /// Flushes the encoder and writes the index.
+    pub fn finish(mut self) -> Result<u64, String> {
+        self.enc
+            .send_eof()
+            .map_err(|e| format!("cannot flush the encoder: {e}"))?;
+        preview::drain(
+            &mut self.enc,
+            &mut self.octx,
+            0,
+            self.tb,
+            self.stream_tb,
+            true,
+        )?;
+        self.octx
+            .write_trailer()
+            .map_err(|e| format!("cannot finish the MP4: {e}"))?;
+        Ok(self.frames)
+    }
+}
