@@ -24,7 +24,8 @@ target/pyenv/bin/python tests/python/check_schemas.py
 if [ "${OXS_LABEL_STUDIO_LIVE:-0}" = 1 ]; then
   OXS_BIN="$repo/target/debug/openx-sound" bash tests/label_studio/check_live.sh
 fi
-# Optional, heavy (~1.8 GiB): re-derive the TFDS reference dumps with TensorFlow and diff them.
+# Optional, heavy (~1.8 GiB): re-derive the TFDS reference dumps with TensorFlow and diff them,
+# and load RLDS write-backs (export --format rlds) with TensorFlow Datasets.
 if [ "${OXS_TFDS_LIVE:-0}" = 1 ]; then
-  bash tests/tfds/check_live.sh
+  OXS_BIN="$repo/target/debug/openx-sound" bash tests/tfds/check_live.sh
 fi

@@ -10,7 +10,7 @@ fixtures=${OXS_FIXTURES:-$repo/../shared/fixtures/rlds}
 venv=${OXS_TF_VENV:-$repo/target/tfvenv}
 if [ ! -x "$venv/bin/python" ]; then
   python3 -m venv "$venv"
-  "$venv/bin/pip" install -q tensorflow-cpu tensorflow-datasets
+  "$venv/bin/pip" install -q tensorflow-cpu tensorflow-datasets pyarrow
 fi
 out="$repo/tests/data/tfds"
 mkdir -p "$out"
