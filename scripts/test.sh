@@ -29,3 +29,7 @@ fi
 if [ "${OXS_TFDS_LIVE:-0}" = 1 ]; then
   OXS_BIN="$repo/target/debug/openx-sound" bash tests/tfds/check_live.sh
 fi
+# Optional, heavy (~6 GB, lerobot pulls torch): load the LeRobot export with LeRobotDataset.
+if [ "${OXS_LEROBOT_LIVE:-0}" = 1 ]; then
+  OXS_BIN="$repo/target/debug/openx-sound" bash tests/lerobot/check_live.sh
+fi
