@@ -573,6 +573,9 @@ fn write_file(
             meta.videos.insert(c.name.clone(), (from, to));
         }
         data.write(&batch).map_err(|x| err(e, x.to_string()))?;
+        // One row group per episode, written now: the file's episodes are not held until
+        // it closes (a second of audio per frame is 64 KB a frame).
+        data.flush().map_err(|x| err(e, x.to_string()))?;
         let wav = format!(
             "audio/chunk-{:03}/episode-{episode:06}.wav",
             episode as usize / CHUNKS_SIZE
