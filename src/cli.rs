@@ -108,6 +108,21 @@ pub enum Command {
         #[arg(long, conflicts_with_all = ["dry_run", "finalize"])]
         plan_only: bool,
     },
+    /// The OXE registry: every dataset's versions, control rate (and its source), main
+    /// camera, state and action keys, and known quirks.
+    Datasets {
+        #[arg(long)]
+        json: bool,
+    },
+    /// What a manifest needs from the OXE bucket (gs://gresearch/robotics): per dataset the
+    /// URLs, the files a build reads (only the selected splits) with sizes when known, and
+    /// ready gcloud / gsutil / rclone commands.
+    Sources {
+        #[arg(long)]
+        manifest: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
     /// Check a built dataset: checksums, schema, and the time invariants of every episode.
     Validate {
         /// A built dataset (the folder with dataset.json).

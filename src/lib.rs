@@ -7,6 +7,7 @@
 pub mod audit;
 pub mod error;
 pub mod export;
+pub mod fetch;
 pub mod inspect;
 pub mod loader;
 pub mod manifest;

@@ -654,3 +654,115 @@ fn the_missing_rate_hint_names_only_what_works() {
         assert!(help.contains("--control-hz"));
     }
 }
+
+#[test]
+fn datasets_prints_the_oxe_registry_with_exact_rates() {
+    let (code, stdout, err) = util::run(&["datasets", "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let list = v.as_array().unwrap();
+    assert!(list.len() >= 58, "{}", list.len());
+    for e in list {
+        assert!(e["hz_fraction"].is_array(), "{e}");
+    }
+    let find = |n: &str| list.iter().find(|e| e["name"] == n).unwrap();
+    assert_eq!(
+        find("asu_table_top_converted_externally_to_rlds")["hz_fraction"],
+        serde_json::json!([25, 2])
+    );
+    assert_eq!(
+        find("droid")["cameras"][0],
+        "observation/exterior_image_1_left"
+    );
+    assert_eq!(
+        find("droid")["bucket"][0],
+        "gs://gresearch/robotics/droid/1.0.1"
+    );
+    let (code, text, _) = util::run(&["datasets"]);
+    assert_eq!(code, 0);
+    assert!(text.contains("fractal20220817_data") && text.contains("datasets; rates from"));
+}
+
+#[test]
+fn sources_and_plan_say_what_a_manifest_still_needs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let m = tmp.path().join("m.yaml");
+    std::fs::write(
+        &m,
+        format!(
+            "version: 1\noutput: out\ndatasets:\n  - path: {}\n    splits: [val]\n    control_hz: 10\n  - path: oxe/fractal20220817_data/0.1.0\n  - path: oxe/droid/1.0.1\n    splits: [train]\n",
+            util::sample_build().display()
+        ),
+    )
+    .unwrap();
+    let (code, stdout, err) = util::run(&["sources", "--manifest", m.to_str().unwrap(), "--json"]);
+    assert_eq!(code, 1, "two are missing: {err}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    // On disk: exactly the files of the selected split, with sizes.
+    let sample = &v[0];
+    assert_eq!(sample["present"], true);
+    let files: Vec<&str> = sample["files"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["name"].as_str().unwrap())
+        .collect();
+    assert!(
+        files.iter().any(|f| f.contains("-val.tfrecord-")),
+        "{files:?}"
+    );
+    assert!(
+        !files.iter().any(|f| f.contains("-train.tfrecord-")),
+        "{files:?}"
+    );
+    assert!(sample["bytes"].as_u64().unwrap() > 0);
+    // Missing: named from the path, the bucket and its HTTPS form, commands for the split.
+    let droid = &v[2];
+    assert_eq!(droid["present"], false);
+    assert_eq!(droid["bucket"], "gs://gresearch/robotics/droid/1.0.1");
+    assert_eq!(
+        droid["https"],
+        "https://storage.googleapis.com/gresearch/robotics/droid/1.0.1"
+    );
+    let cmds = droid["commands"].to_string();
+    assert!(
+        cmds.contains("gsutil -m cp")
+            && cmds.contains("droid-train.tfrecord-*")
+            && cmds.contains("rclone copy"),
+        "{cmds}"
+    );
+    assert!(v[1]["commands"]
+        .to_string()
+        .contains("gcloud storage cp -r 'gs://gresearch/robotics/fractal20220817_data/0.1.0'"));
+    // plan names every missing dataset at once, with its line and where OXE has it.
+    let (code, _, err) = util::run(&["plan", "--manifest", m.to_str().unwrap(), "-q"]);
+    assert_eq!(code, 2);
+    assert!(err.contains("2 of 3 datasets are not on disk"), "{err}");
+    assert!(
+        err.contains("line 7:")
+            && err.contains("line 8:")
+            && err.contains("gs://gresearch/robotics/droid/1.0.1"),
+        "{err}"
+    );
+    assert!(err.contains("openx-sound sources --manifest"), "{err}");
+}
+
+#[test]
+fn the_shipped_openx_sound_manifest_parses_and_explains_what_is_missing() {
+    let m = util::repo().join("manifests/openx-sound.yaml");
+    let (code, _, err) = util::run(&["plan", "--manifest", m.to_str().unwrap(), "-q"]);
+    assert_eq!(code, 2);
+    assert!(err.contains("of 19 datasets are not on disk"), "{err}");
+    let (code, stdout, _) = util::run(&["sources", "--manifest", m.to_str().unwrap(), "--json"]);
+    assert_eq!(code, 1);
+    let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    // Every entry is an OXE dataset the registry knows, at a published version.
+    for d in v.as_array().unwrap() {
+        let name = d["name"].as_str().unwrap();
+        let e = openx_sound::source::registry::entry(name).unwrap_or_else(|| panic!("{name}"));
+        assert!(
+            e.versions.contains(&d["version"].as_str().unwrap()),
+            "{name}"
+        );
+    }
+}

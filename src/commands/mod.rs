@@ -3,12 +3,14 @@
 
 mod audit;
 mod build;
+mod datasets;
 mod dump;
 mod export;
 mod inspect;
 mod make_sample;
 mod observe;
 mod plan;
+mod sources;
 mod sync_check;
 mod synth;
 mod validate;
@@ -70,6 +72,8 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             quiet,
         }),
         Command::Validate { dir } => validate::run(&dir),
+        Command::Datasets { json } => datasets::run(json),
+        Command::Sources { manifest, json } => sources::run(&manifest, json),
         Command::Observe { dir, queries } => observe::run(&dir, &queries),
         Command::MakeSample {
             out,

@@ -517,6 +517,7 @@ pub fn plan_into(
         .pipeline
         .shard_episodes
         .map_or(DEFAULT_SHARD_EPISODES, |n| n.get());
+    missing_sources(manifest)?;
     let mut shards = ShardAssigner::new(shard_bytes, shard_episodes);
     let mut datasets: Vec<PlannedDataset> = Vec::new();
     for (di, spec) in manifest.datasets.iter().enumerate() {
@@ -554,6 +555,46 @@ pub fn plan_into(
         records_hashed: true,
         store: None,
     })
+}
+
+/// Every dataset of the manifest that is not on disk, in one error: its line, path and
+/// where OXE publishes it, so a first run on real data says all that is missing at once.
+fn missing_sources(manifest: &Manifest) -> Result<()> {
+    let missing: Vec<(&DatasetSpec, String)> = manifest
+        .datasets
+        .iter()
+        .filter_map(|d| {
+            let e = std::fs::metadata(&d.path).err()?;
+            let s = crate::fetch::sources(&Manifest {
+                datasets: vec![d.clone()],
+                ..manifest.clone()
+            });
+            let bucket = s
+                .first()
+                .filter(|s| !s.version.is_empty())
+                .map_or(String::new(), |s| {
+                    format!("; OXE publishes it at {}", s.bucket)
+                });
+            Some((
+                d,
+                format!("  line {}: {}: {e}{bucket}", d.pos.line, d.path.display()),
+            ))
+        })
+        .collect();
+    let Some((first, _)) = missing.first() else {
+        return Ok(());
+    };
+    let lines: Vec<&str> = missing.iter().map(|(_, l)| l.as_str()).collect();
+    Err(manifest.error_at(
+        first.path_pos,
+        format!(
+            "{} of {} datasets are not on disk:\n{}\n`openx-sound sources --manifest {}` lists the files each needs and the commands that fetch them",
+            missing.len(),
+            manifest.datasets.len(),
+            lines.join("\n"),
+            manifest.path.display()
+        ),
+    ))
 }
 
 /// Raw record bytes read ahead while planning (memory bound of the planner).
@@ -1100,6 +1141,22 @@ fn choose_camera(
         })
         .collect();
     let chosen = rgb.iter().find(|k| !blank.iter().any(|b| b == *k));
+    // The registry knows which view is the main third-person one where the first RGB view
+    // is not (a wrist camera listed first): that view, when this build has it, not blank.
+    let main = crate::source::registry::entry(&build.name).and_then(|e| {
+        e.cameras
+            .iter()
+            .find(|c| rgb.contains(c) && !blank.iter().any(|b| b == *c))
+    });
+    if let Some(main) = main.filter(|m| chosen.is_none_or(|c| c != *m)) {
+        return Ok((
+            main.to_string(),
+            format!(
+                "default: the OXE registry's main third-person view of {}",
+                build.name
+            ),
+        ));
+    }
     Ok(match chosen {
         Some(k) => (
             k.to_string(),

@@ -1,0 +1,131 @@
+# OpenX-Sound: the project's proposed subset of Open X-Embodiment.
+#
+# OXE datasets whose episodes are contact-rich manipulation that makes sound (grasping,
+# placing, dropping, pushing, pouring, opening and closing, inserting, wiping), with a
+# third-person RGB camera to generate from and a language instruction. Each dataset
+# contributes a seeded sample of at most `k` episodes, after an instruction filter where
+# its instructions vary; the caps add up to about 124 000 episodes, the paper's scale
+# (~120 000). A dataset with fewer matching episodes than its cap contributes all of them.
+#
+# Paths are relative to this file: put each download under data/oxe/NAME/VERSION at the
+# repository's root. `openx-sound sources --manifest manifests/openx-sound.yaml` prints,
+# per dataset, the bucket URL and ready gcloud / gsutil / rclone commands;
+# `openx-sound plan` lists every dataset that is still missing. Camera keys are the OXE
+# registry's main third-person views (`openx-sound datasets`); rates come from the
+# registry.
+version: 1
+output: ../out/openx-sound
+pipeline:
+  seed: 20261216
+datasets:
+  # RT-1 (Google robot, kitchen counters): picking, placing, knocking over, opening and
+  # closing drawers. The largest source of everyday contact sounds here.
+  - path: ../data/oxe/fractal20220817_data/0.1.0
+    camera: observation/image
+    episodes:
+      instruction:
+        contains: ["pick", "place", "put", "move", "knock", "open", "close", "drop", "push"]
+        ignore_case: true
+      sample: { k: 35000, seed: 1 }
+  # BridgeData V2 (WidowX in toy kitchens): put, flip, stack, open, sweep, wipe. The widest
+  # variety of objects and surfaces (metal pots, plastic, wood, cloth).
+  - path: ../data/oxe/bridge_dataset/1.0.0
+    splits: [train]
+    camera: observation/image_0
+    episodes:
+      instruction:
+        contains: ["put", "place", "move", "flip", "stack", "open", "close", "push", "wipe", "sweep", "pour", "drop"]
+        ignore_case: true
+      sample: { k: 30000, seed: 2 }
+  # QT-Opt bin grasping (KUKA): grasps into cluttered bins, every one a contact. One fixed
+  # instruction, so no filter.
+  - path: ../data/oxe/kuka/0.1.0
+    camera: observation/image
+    episodes:
+      sample: { k: 10000, seed: 3 }
+  # DROID (Franka, many scenes): the most diverse scenes; filtered to contact verbs.
+  - path: ../data/oxe/droid/1.0.1
+    camera: observation/exterior_image_1_left
+    episodes:
+      instruction:
+        contains: ["put", "place", "pick", "open", "close", "push", "pour", "insert", "wipe", "drop", "stack"]
+        ignore_case: true
+      sample: { k: 15000, seed: 4 }
+  # FMB (functional manipulation benchmark): grasping and inserting pegs and parts,
+  # insertion clicks and scrapes.
+  - path: ../data/oxe/fmb/0.0.1
+    camera: observation/image_side_1
+    episodes:
+      sample: { k: 8000, seed: 5 }
+  # FurnitureBench: assembling furniture (insert, screw, place).
+  - path: ../data/oxe/furniture_bench_dataset_converted_externally_to_rlds/0.1.0
+    camera: observation/image
+    episodes:
+      sample: { k: 5000, seed: 6 }
+  # RoboSet (kitchen): wiping, opening, closing, placing in a real kitchen.
+  - path: ../data/oxe/robo_set/0.0.1
+    camera: observation/image_left
+    episodes:
+      sample: { k: 5000, seed: 7 }
+  # BC-Z: table-top pick and place, pushing and drawer tasks.
+  - path: ../data/oxe/bc_z/0.1.0
+    camera: observation/image
+    episodes:
+      instruction:
+        contains: ["place", "put", "push", "pick", "open", "close", "knock", "drop"]
+        ignore_case: true
+      sample: { k: 5000, seed: 8 }
+  # TACO Play (play kitchen): opening and closing drawers and sliders, pushing buttons,
+  # stacking blocks.
+  - path: ../data/oxe/taco_play/0.1.0
+    camera: observation/rgb_static
+    episodes:
+      sample: { k: 3000, seed: 9 }
+  # Cable routing: a cable dragged through clips (scrapes, clicks).
+  - path: ../data/oxe/berkeley_cable_routing/0.1.0
+    camera: observation/image
+    episodes:
+      sample: { k: 1500, seed: 10 }
+  # Jaco Play: pick and place of kitchen objects.
+  - path: ../data/oxe/jaco_play/0.1.0
+    camera: observation/image
+    episodes:
+      sample: { k: 1000, seed: 11 }
+  # TOTO: pouring and scooping, the only pouring-centred source.
+  - path: ../data/oxe/toto/0.1.0
+    camera: observation/image
+    episodes:
+      sample: { k: 1000, seed: 12 }
+  # Berkeley UR5: picking cups, sweeping, stacking.
+  - path: ../data/oxe/berkeley_autolab_ur5/0.1.0
+    camera: observation/image
+    episodes:
+      sample: { k: 1000, seed: 13 }
+  # CMU pick-up-and-insert: inserting objects into holders.
+  - path: ../data/oxe/iamlab_cmu_pickup_insert_converted_externally_to_rlds/0.1.0
+    camera: observation/image
+    episodes:
+      sample: { k: 600, seed: 14 }
+  # Stanford Hydra: long kitchen tasks (coffee, dishes): placing, opening, pressing.
+  - path: ../data/oxe/stanford_hydra_dataset_converted_externally_to_rlds/0.1.0
+    camera: observation/image
+    episodes:
+      sample: { k: 600, seed: 15 }
+  # UT Austin table-top sets: placing, stacking, opening, with tools.
+  - path: ../data/oxe/austin_sirius_dataset_converted_externally_to_rlds/0.1.0
+    camera: observation/image
+    episodes:
+      sample: { k: 600, seed: 16 }
+  - path: ../data/oxe/austin_sailor_dataset_converted_externally_to_rlds/0.1.0
+    camera: observation/image
+    episodes:
+      sample: { k: 300, seed: 17 }
+  - path: ../data/oxe/utaustin_mutex/0.1.0
+    camera: observation/image
+    episodes:
+      sample: { k: 1500, seed: 18 }
+  # VIOLA: table-top tasks with tools (placing, opening drawers).
+  - path: ../data/oxe/viola/0.1.0
+    camera: observation/agentview_rgb
+    episodes:
+      sample: { k: 200, seed: 19 }

@@ -1,0 +1,35 @@
+//! `openx-sound sources`: what a manifest needs fetched from the OXE bucket, with the commands.
+
+use std::io::Write as _;
+use std::path::Path;
+use std::process::ExitCode;
+
+use openx_sound::manifest::Manifest;
+
+/// Exit 0 when every dataset is on disk, 1 when some must still be fetched.
+pub fn run(manifest: &Path, json: bool) -> anyhow::Result<ExitCode> {
+    let m = Manifest::load(manifest)?;
+    let all = openx_sound::fetch::sources(&m);
+    let mut out = std::io::stdout().lock();
+    if json {
+        serde_json::to_writer_pretty(&mut out, &all)?;
+        writeln!(out)?;
+    } else {
+        for d in &all {
+            write!(out, "{}", d.to_text())?;
+        }
+        let missing = all.iter().filter(|d| !d.present).count();
+        writeln!(
+            out,
+            "{} of {} on disk{}",
+            all.len() - missing,
+            super::counted(all.len() as u64, "dataset"),
+            if missing > 0 {
+                "; run one command per missing dataset, then `openx-sound plan`"
+            } else {
+                ""
+            }
+        )?;
+    }
+    Ok(super::clean_or_skipped(all.iter().all(|d| d.present)))
+}

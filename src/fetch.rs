@@ -1,0 +1,241 @@
+//! What a manifest needs from the OXE bucket: per dataset its bucket URL, the files a build reads (only the selected splits) with their sizes when known, and ready download commands.
+//!
+//! OXE is published as TFDS version directories under `gs://gresearch/robotics/NAME/VERSION`
+//! (anonymously readable, also as `https://storage.googleapis.com/gresearch/robotics/...`).
+//! A dataset already on disk is read (its `dataset_info.json` names every shard file); one
+//! that is not is named from its manifest path (`.../NAME/VERSION`) or the registry, and
+//! its shard files by pattern until its `dataset_info.json` is fetched.
+
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use crate::manifest::{DatasetSpec, Manifest};
+use crate::source::{registry, tfds};
+
+pub const BUCKET: &str = "gs://gresearch/robotics";
+pub const HTTPS: &str = "https://storage.googleapis.com/gresearch/robotics";
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Need {
+    pub name: String,
+    /// Bytes on disk when present, else as published (a split's `numBytes`) when known.
+    pub bytes: Option<u64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct DatasetSources {
+    pub line: u64,
+    pub name: String,
+    pub version: String,
+    /// Where the manifest reads it.
+    pub path: PathBuf,
+    pub present: bool,
+    pub bucket: String,
+    pub https: String,
+    /// The splits the selection reads (all when the manifest names none).
+    pub splits: Vec<String>,
+    pub files: Vec<Need>,
+    pub bytes: Option<u64>,
+    pub commands: Vec<String>,
+    pub note: String,
+}
+
+fn looks_like_version(s: &str) -> bool {
+    let parts: Vec<&str> = s.split('.').collect();
+    parts.len() == 3
+        && parts
+            .iter()
+            .all(|p| !p.is_empty() && p.bytes().all(|b| b.is_ascii_digit()))
+}
+
+/// The OXE name and version a manifest entry means, without the data.
+fn name_version(spec: &DatasetSpec) -> (String, String) {
+    let last = spec
+        .path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let (name, version) = if looks_like_version(&last) {
+        let parent = spec
+            .path
+            .parent()
+            .and_then(|p| p.file_name())
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        (parent, last)
+    } else {
+        (last, String::new())
+    };
+    let name = spec
+        .name
+        .clone()
+        .filter(|n| registry::entry(n).is_some())
+        .unwrap_or(name);
+    let version = if version.is_empty() {
+        registry::entry(&name)
+            .and_then(|e| e.versions.last())
+            .map(|v| v.to_string())
+            .unwrap_or_default()
+    } else {
+        version
+    };
+    (name, version)
+}
+
+pub fn sources(m: &Manifest) -> Vec<DatasetSources> {
+    m.datasets.iter().map(dataset_sources).collect()
+}
+
+fn dataset_sources(spec: &DatasetSpec) -> DatasetSources {
+    let built = tfds::resolve_one(&spec.path)
+        .ok()
+        .and_then(|d| tfds::Build::open(&d).ok());
+    let (name, version) = match &built {
+        Some(b) => (b.name.clone(), b.version.clone()),
+        None => name_version(spec),
+    };
+    let splits: Vec<String> = match (&built, spec.splits.is_empty()) {
+        (Some(b), true) => b.splits.iter().map(|s| s.name.clone()).collect(),
+        _ => spec.splits.clone(),
+    };
+    let mut files = vec![
+        Need {
+            name: "dataset_info.json".into(),
+            bytes: None,
+        },
+        Need {
+            name: "features.json".into(),
+            bytes: None,
+        },
+    ];
+    let mut note = String::new();
+    match &built {
+        Some(b) => {
+            for f in &mut files {
+                f.bytes = std::fs::metadata(b.dir.join(&f.name)).ok().map(|m| m.len());
+            }
+            for s in b.splits.iter().filter(|s| splits.contains(&s.name)) {
+                for p in &s.shards {
+                    files.push(Need {
+                        name: p
+                            .file_name()
+                            .map(|n| n.to_string_lossy().into_owned())
+                            .unwrap_or_default(),
+                        bytes: std::fs::metadata(p).ok().map(|m| m.len()),
+                    });
+                }
+            }
+        }
+        None => {
+            if splits.is_empty() {
+                files.push(Need {
+                    name: format!("{name}-*.tfrecord-*"),
+                    bytes: None,
+                });
+            } else {
+                for s in &splits {
+                    files.push(Need {
+                        name: format!("{name}-{s}.tfrecord-*"),
+                        bytes: None,
+                    });
+                }
+            }
+            note = if registry::entry(&name).is_some() {
+                "not on disk: the shard files are named by pattern; fetch dataset_info.json first and rerun for the exact files and sizes".into()
+            } else {
+                format!("not on disk, and {name:?} is not an OXE dataset the registry knows: check the path's NAME/VERSION")
+            };
+        }
+    }
+    let bytes = files.iter().map(|f| f.bytes).sum::<Option<u64>>();
+    let bucket = format!("{BUCKET}/{name}/{version}");
+    let dest = spec.path.display().to_string();
+    let all = spec.splits.is_empty();
+    let objects: Vec<String> = files
+        .iter()
+        .map(|f| format!("'{bucket}/{}'", f.name))
+        .collect();
+    let commands = if all {
+        let parent = spec
+            .path
+            .parent()
+            .map(Path::display)
+            .map(|d| d.to_string())
+            .unwrap_or_default();
+        vec![
+            format!("mkdir -p '{parent}' && gcloud storage cp -r '{bucket}' '{parent}/'"),
+            format!("mkdir -p '{parent}' && gsutil -m cp -r '{bucket}' '{parent}/'"),
+            format!(
+                "rclone copy ':gcs:gresearch/robotics/{name}/{version}' '{dest}' --gcs-anonymous"
+            ),
+        ]
+    } else {
+        let includes: Vec<String> = files
+            .iter()
+            .map(|f| format!("--include '{}'", f.name))
+            .collect();
+        vec![
+            format!("mkdir -p '{dest}' && gcloud storage cp {} '{dest}/'", objects.join(" ")),
+            format!("mkdir -p '{dest}' && gsutil -m cp {} '{dest}/'", objects.join(" ")),
+            format!("rclone copy ':gcs:gresearch/robotics/{name}/{version}' '{dest}' --gcs-anonymous {}", includes.join(" ")),
+        ]
+    };
+    DatasetSources {
+        line: spec.pos.line,
+        https: format!("{HTTPS}/{name}/{version}"),
+        name,
+        version,
+        path: spec.path.clone(),
+        present: built.is_some(),
+        bucket,
+        splits,
+        files,
+        bytes,
+        commands,
+        note,
+    }
+}
+
+impl DatasetSources {
+    pub fn to_text(&self) -> String {
+        use std::fmt::Write as _;
+        let mut s = String::new();
+        let size = |b: Option<u64>| {
+            b.map_or("size unknown".to_string(), |b| {
+                format!("{:.1} MB", b as f64 / 1e6)
+            })
+        };
+        let _ = writeln!(
+            s,
+            "{} {} (manifest line {}): {} at {}",
+            self.name,
+            self.version,
+            self.line,
+            if self.present { "on disk" } else { "missing" },
+            self.path.display()
+        );
+        let _ = writeln!(s, "  bucket: {}\n  https:  {}", self.bucket, self.https);
+        let _ = writeln!(
+            s,
+            "  splits: {}; {} files, {}",
+            if self.splits.is_empty() {
+                "all".to_string()
+            } else {
+                self.splits.join(", ")
+            },
+            self.files.len(),
+            size(self.bytes)
+        );
+        for f in &self.files {
+            let _ = writeln!(s, "    {}  {}", f.name, size(f.bytes));
+        }
+        if !self.note.is_empty() {
+            let _ = writeln!(s, "  note: {}", self.note);
+        }
+        for c in &self.commands {
+            let _ = writeln!(s, "  $ {c}");
+        }
+        s
+    }
+}
