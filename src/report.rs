@@ -14,6 +14,17 @@ use serde::{Deserialize, Serialize};
 use crate::error::Result;
 use crate::sink::dataset::{self, EpisodeAudio, ShardReceipt};
 
+/// The model work of one dataset in one run: windows generated, the model-seconds they
+/// cover, and the audio-seconds kept (the rest is padding cropped away).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ModelWork {
+    pub dataset: String,
+    pub episodes: u64,
+    pub windows: u64,
+    pub model_seconds: f64,
+    pub audio_seconds: f64,
+}
+
 /// What one process measured while building its share.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct RunFigures {
@@ -34,6 +45,14 @@ pub struct RunFigures {
     #[serde(default)]
     pub sync_check_s: f64,
     pub write_s: f64,
+    /// Per dataset: model-seconds computed against audio-seconds kept.
+    #[serde(default)]
+    pub model_work: Vec<ModelWork>,
+    /// Model runs, and the share of their batch slots that held a window.
+    #[serde(default)]
+    pub batches: u64,
+    #[serde(default)]
+    pub batch_fill: f64,
     /// CPU of the whole process (user, system) by the end of its run.
     #[serde(default)]
     pub user_s: f64,
@@ -561,6 +580,43 @@ fn runs_section(h: &mut String, runs: &[RunFigures]) {
         &stages,
     ));
     h.push_str("</div>");
+    model_work_section(h, runs);
+}
+
+/// Model-seconds computed against audio-seconds kept, per dataset over every run: the
+/// padding the fixed windows cost, and how full the model's batches were.
+fn model_work_section(h: &mut String, runs: &[RunFigures]) {
+    let mut by: std::collections::BTreeMap<&str, ModelWork> = std::collections::BTreeMap::new();
+    for w in runs.iter().flat_map(|r| &r.model_work) {
+        let t = by.entry(&w.dataset).or_default();
+        t.episodes += w.episodes;
+        t.windows += w.windows;
+        t.model_seconds += w.model_seconds;
+        t.audio_seconds += w.audio_seconds;
+    }
+    if by.is_empty() {
+        return;
+    }
+    h.push_str("<h2>Model work</h2><p>Model-seconds are the windows the model generated; audio-seconds are what the tracks keep. Their ratio is the padding the windows cost (1.0 = none).</p><table><tr><th>dataset</th><th>episodes</th><th>windows</th><th>model s</th><th>audio s kept</th><th>model s / audio s</th></tr>");
+    for (name, w) in &by {
+        let _ = write!(
+            h,
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{:.1}</td><td>{:.1}</td><td>{:.2}</td></tr>",
+            esc(name),
+            w.episodes,
+            w.windows,
+            w.model_seconds,
+            w.audio_seconds,
+            w.model_seconds / w.audio_seconds.max(1e-9)
+        );
+    }
+    let batches: u64 = runs.iter().map(|r| r.batches).sum();
+    let fill = runs
+        .iter()
+        .map(|r| r.batch_fill * r.batches as f64)
+        .sum::<f64>()
+        / (batches.max(1) as f64);
+    let _ = write!(h, "</table><p>{batches} model runs; batch fill {:.0}% (windows per run over the batch size).</p>", 100.0 * fill);
 }
 
 #[cfg(test)]

@@ -1870,3 +1870,43 @@ fn two_builds_of_one_plan_at_once_do_the_work_once() {
     assert_eq!(waited, 1, "the second build waited for the first");
     assert_same_tree(&a.path().join("out"), &b.path().join("out"));
 }
+
+#[test]
+fn the_report_accounts_model_seconds_against_audio_seconds_kept() {
+    // Bridge's 10-step episodes at 5 Hz are 2 s; the reference pack's window is 8 s.
+    let tmp = tempfile::tempdir().unwrap();
+    let m = tmp.path().join("m.yaml");
+    std::fs::write(
+        &m,
+        format!(
+            "version: 1\noutput: out\ndatasets:\n  - path: {}\n    control_hz: 5\n",
+            util::fixtures()
+                .join("octo_bridge_debug/bridge_dataset/1.0.0")
+                .display()
+        ),
+    )
+    .unwrap();
+    let (code, _, err) = util::run(&["build", "--manifest", m.to_str().unwrap(), "-q"]);
+    assert_eq!(code, 0, "{err}");
+    let out = tmp.path().join("out");
+    let r: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("reports/run-worker-000.json")).unwrap())
+            .unwrap();
+    let w = &r["model_work"][0];
+    assert_eq!(
+        (
+            w["dataset"].as_str(),
+            w["episodes"].as_u64(),
+            w["windows"].as_u64()
+        ),
+        (Some("bridge_dataset"), Some(50), Some(50))
+    );
+    assert_eq!(w["model_seconds"].as_f64(), Some(400.0));
+    assert_eq!(w["audio_seconds"].as_f64(), Some(100.0));
+    assert!(r["batches"].as_u64().unwrap() >= 50 / 2);
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(
+        html.contains("<h2>Model work</h2>") && html.contains("<td>4.00</td>"),
+        "padding ratio shown"
+    );
+}

@@ -367,6 +367,11 @@ pub struct StageTimes {
     pub align_s: f64,
     /// The automatic sync check (onsets, correlation; motion is taken in frame prep).
     pub sync_s: f64,
+    /// Model runs, the windows they held, and the windows they could have held (the batch
+    /// size each time): batch fill is `batch_windows / batch_slots`.
+    pub batches: u64,
+    pub batch_windows: u64,
+    pub batch_slots: u64,
 }
 
 /// A loaded pack with its sessions, ready to generate.
@@ -509,6 +514,9 @@ impl Synth {
             .collect();
         let mut failed: Vec<Option<SynthError>> = vec![None; episodes.len()];
         for chunk in jobs.chunks(self.batch) {
+            self.times.batches += 1;
+            self.times.batch_windows += chunk.len() as u64;
+            self.times.batch_slots += self.batch as u64;
             let (started, model_before) = (CpuTimer::start(), self.times.model_s);
             let result = self.run_batch(episodes, chunk);
             // Everything in a batch that is not inside ONNX Runtime: tensors, noise, the ODE arithmetic.

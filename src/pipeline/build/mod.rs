@@ -63,6 +63,9 @@ pub struct StageTimesSum {
     pub assemble_s: f64,
     pub align_s: f64,
     pub sync_s: f64,
+    pub batches: u64,
+    pub batch_windows: u64,
+    pub batch_slots: u64,
 }
 
 impl StageTimesSum {
@@ -72,6 +75,9 @@ impl StageTimesSum {
         self.assemble_s += t.assemble_s;
         self.align_s += t.align_s;
         self.sync_s += t.sync_s;
+        self.batches += t.batches;
+        self.batch_windows += t.batch_windows;
+        self.batch_slots += t.batch_slots;
     }
 }
 
@@ -228,6 +234,13 @@ fn run_figures(
         align_s: times.synth.align_s,
         sync_check_s: times.synth.sync_s,
         write_s: times.write_s,
+        model_work: ran.model.clone(),
+        batches: times.synth.batches,
+        batch_fill: if times.synth.batch_slots == 0 {
+            0.0
+        } else {
+            times.synth.batch_windows as f64 / times.synth.batch_slots as f64
+        },
         user_s: cpu.0,
         sys_s: cpu.1,
         planning_s: opts.planning.0,

@@ -30,6 +30,8 @@ pub(super) struct Ran {
     pub times: BuildTimes,
     /// Workers used: at most one per task.
     pub jobs: usize,
+    /// Model work per dataset, for the report's padding ratio.
+    pub model: Vec<crate::report::ModelWork>,
 }
 
 /// One task: one batch of consecutive units of one shard.
@@ -41,6 +43,8 @@ struct Task {
 struct Done {
     encoded: Encoded,
     samples: u64,
+    /// Model windows generated for the episode.
+    windows: u64,
     stats: AudioStats,
     sync: Option<SyncCheck>,
 }
@@ -99,6 +103,9 @@ pub(super) fn run_shards(
         abort_after: test_abort_after(me),
         progress,
         write_s: 0.0,
+        model: BTreeMap::new(),
+        window_s: pack.manifest.audio.window_samples as f64
+            / f64::from(pack.manifest.audio.sample_rate.max(1)),
     };
     // Two tasks per worker and two more: a worker that finished while the head of the line
     // (an episode of two windows, say) is still running keeps working instead of waiting for
@@ -125,6 +132,7 @@ pub(super) fn run_shards(
     Ok(Ran {
         written: writer.written,
         skipped: writer.skipped,
+        model: writer.model.into_values().collect(),
         times,
         jobs,
     })
@@ -254,6 +262,7 @@ fn encode(
     let t0 = CpuTimer::start();
     let (steps_file, _) = parquet::shard_paths(&d.name, unit.shard);
     let (samples, stats, sync) = (track.samples.len() as u64, track.stats.clone(), track.sync);
+    let windows = track.windows.len() as u64;
     let encoded = w.encoders[unit.dataset]
         .encode(ep, track, &row, &steps_file)
         .map_err(|e| match e {
@@ -264,6 +273,7 @@ fn encode(
     Ok(Done {
         encoded: encoded?,
         samples,
+        windows,
         stats,
         sync,
     })
@@ -295,6 +305,10 @@ struct OrderedWriter<'a> {
     abort_after: Option<u64>,
     progress: &'a dyn Progress,
     write_s: f64,
+    /// Model work per dataset name.
+    model: BTreeMap<String, crate::report::ModelWork>,
+    /// Seconds of model audio in one window.
+    window_s: f64,
 }
 
 impl OrderedWriter<'_> {
@@ -363,6 +377,17 @@ impl OrderedWriter<'_> {
         };
         let row_group = open.writer.rows().1;
         let seconds = done.samples as f64 / crate::time::SAMPLE_RATE as f64;
+        let work = self
+            .model
+            .entry(d.name.clone())
+            .or_insert_with(|| crate::report::ModelWork {
+                dataset: d.name.clone(),
+                ..Default::default()
+            });
+        work.episodes += 1;
+        work.windows += done.windows;
+        work.model_seconds += done.windows as f64 * self.window_s;
+        work.audio_seconds += seconds;
         match open.writer.append(done.encoded) {
             Ok(()) => {
                 open.audio.push(EpisodeAudio {
