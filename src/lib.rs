@@ -17,6 +17,7 @@ pub mod pipeline;
 pub mod report;
 pub mod sample;
 pub mod sink;
+pub mod skills;
 pub mod source;
 pub mod time;
 pub mod transform;

@@ -519,6 +519,7 @@ mod tests {
                 num_steps: 2,
                 num_samples: 3200,
                 source_sha256: String::new(),
+                skill: String::new(),
             },
             control: Rate::hz(10),
             audio: vec![0.0; 3200],

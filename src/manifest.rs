@@ -78,6 +78,10 @@ pub struct Selection {
     /// Keep episodes whose instruction contains any of these strings.
     #[serde(default)]
     pub instruction: Option<InstructionFilter>,
+    /// Keep episodes whose skill (`manifests/skills.yaml`, from the instruction) is one of
+    /// these; `other` is the skill of instructions no entry matches.
+    #[serde(default)]
+    pub skills: Vec<String>,
     /// Seeded random sample of K episodes from what the other rules keep.
     #[serde(default)]
     pub sample: Option<Sample>,

@@ -109,6 +109,8 @@ pub struct Report {
     pub clip_fraction: Summary,
     pub silent_fraction: Summary,
     pub sync_check: SyncSummary,
+    /// Written episodes per skill (`manifests/skills.yaml`; `other` = no skill matched).
+    pub skills: std::collections::BTreeMap<String, u64>,
     pub runs: Vec<RunFigures>,
 }
 
@@ -411,9 +413,18 @@ fn table(h: &mut String, headers: &[&str], rows: impl Iterator<Item = Vec<String
 pub fn write(out: &Path) -> Result<Report> {
     let dataset = dataset::DatasetDoc::read_summary(out)?;
     let mut audio: Vec<(String, EpisodeAudio)> = Vec::new();
+    let mut skills = std::collections::BTreeMap::new();
     for s in &dataset.shards {
         let r: ShardReceipt =
             dataset::read_json(&out.join(dataset::receipt_path(&s.dataset, s.index)))?;
+        for e in &r.written {
+            let k = if e.skill.is_empty() {
+                crate::skills::OTHER
+            } else {
+                &e.skill
+            };
+            *skills.entry(k.to_string()).or_insert(0u64) += 1;
+        }
         audio.extend(r.audio.into_iter().map(|a| (r.dataset.clone(), a)));
     }
     let mut runs = Vec::new();
@@ -438,6 +449,7 @@ pub fn write(out: &Path) -> Result<Report> {
         clip_fraction: summary(&clip),
         silent_fraction: summary(&silent),
         sync_check: sync_summary(&audio),
+        skills,
         runs,
         dataset,
     };
@@ -473,6 +485,7 @@ fn render_html(report: &Report, audio: &[(String, EpisodeAudio)]) -> String {
         esc(&d.schema_version),
         d.sample_rate
     );
+    statistics_section(&mut h, report);
     // Everything here is read back from dataset.json, so it is escaped like any other text.
     let _ = write!(h, "<h2>Inputs</h2><table><tr><td>manifest sha256</td><td><code>{}</code></td></tr><tr><td>plan hash</td><td><code>{}</code></td></tr><tr><td>model pack</td><td>{} {} <code>{}</code></td></tr><tr><td>generator</td><td>{}</td></tr>", esc(&d.build.manifest_sha256), esc(&d.build.plan_hash), esc(&d.build.pack_id), esc(&d.build.pack_version), esc(&d.build.pack_sha256), esc(&d.build.generator));
     if let Some(r) = report.runs.first() {
@@ -581,6 +594,34 @@ fn runs_section(h: &mut String, runs: &[RunFigures]) {
     ));
     h.push_str("</div>");
     model_work_section(h, runs);
+}
+
+/// The paper's statistics table, computed from this build, and the episodes per skill.
+fn statistics_section(h: &mut String, report: &Report) {
+    let d = &report.dataset;
+    let episodes: u64 = d.datasets.iter().map(|x| x.written).sum();
+    let hours: f64 = d.datasets.iter().map(|x| x.audio_seconds).sum::<f64>() / 3600.0;
+    let other = report
+        .skills
+        .get(crate::skills::OTHER)
+        .copied()
+        .unwrap_or(0);
+    let named = report
+        .skills
+        .keys()
+        .filter(|k| *k != crate::skills::OTHER)
+        .count();
+    let _ = write!(h, "<h2>Statistics</h2><table><tr><td>episodes</td><td>{episodes}</td></tr><tr><td>skills</td><td>{named} (of {} in manifests/skills.yaml; {other} episodes matched none: <code>other</code>)</td></tr><tr><td>source datasets</td><td>{}</td></tr><tr><td>hours of audio (16 kHz)</td><td>{hours:.2}</td></tr><tr><td>modalities</td><td>RGB video, 16 kHz audio, proprioception, actions, language (every source feature is kept)</td></tr><tr><td>robots, robot mass</td><td>not recorded: the OXE registry does not carry robots and masses yet</td></tr></table>", crate::skills::taxonomy().len(), d.datasets.len());
+    if report.skills.is_empty() {
+        return;
+    }
+    let mut by: Vec<(&String, &u64)> = report.skills.iter().collect();
+    by.sort_by(|a, b| b.1.cmp(a.1).then(a.0.cmp(b.0)));
+    h.push_str("<h2>Episodes per skill</h2><table><tr><th>skill</th><th>episodes</th></tr>");
+    for (k, n) in by {
+        let _ = write!(h, "<tr><td>{}</td><td>{n}</td></tr>", esc(k));
+    }
+    h.push_str("</table>");
 }
 
 /// Model-seconds computed against audio-seconds kept, per dataset over every run: the

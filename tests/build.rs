@@ -1909,4 +1909,15 @@ fn the_report_accounts_model_seconds_against_audio_seconds_kept() {
         html.contains("<h2>Model work</h2>") && html.contains("<td>4.00</td>"),
         "padding ratio shown"
     );
+    // The statistics table and the episodes per skill, counted from the receipts.
+    assert!(html.contains("<h2>Statistics</h2>") && html.contains("<td>episodes</td><td>50</td>"));
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    let total: u64 = report["skills"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
+    assert_eq!(total, 50);
 }

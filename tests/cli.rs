@@ -766,3 +766,49 @@ fn the_shipped_openx_sound_manifest_parses_and_explains_what_is_missing() {
         );
     }
 }
+
+#[test]
+fn skills_label_every_episode_and_select_in_the_manifest() {
+    let tmp = tempfile::tempdir().unwrap();
+    let bridge = util::fixtures().join("octo_bridge_debug/bridge_dataset/1.0.0");
+    let m = util::one_dataset_manifest(tmp.path(), "out", &bridge, "");
+    let (code, stdout, err) =
+        util::run(&["plan", "--manifest", m.to_str().unwrap(), "--json", "-q"]);
+    assert_eq!(code, 0, "{err}");
+    let p: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let skills: Vec<&str> = p["units"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|u| u["skill"].as_str().unwrap())
+        .collect();
+    assert_eq!(skills.len(), 50);
+    assert!(skills.iter().all(|s| !s.is_empty()));
+    let pick = skills[0];
+    let want = skills.iter().filter(|s| **s == pick).count();
+    let m = util::one_dataset_manifest(
+        tmp.path(),
+        "out2",
+        &bridge,
+        &format!("    episodes:\n      skills: [{pick}]\n"),
+    );
+    let (code, stdout, err) =
+        util::run(&["plan", "--manifest", m.to_str().unwrap(), "--json", "-q"]);
+    assert_eq!(code, 0, "{err}");
+    let p: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let units = p["units"].as_array().unwrap();
+    assert_eq!(units.len(), want);
+    assert!(units.iter().all(|u| u["skill"] == pick));
+    let m = util::one_dataset_manifest(
+        tmp.path(),
+        "out3",
+        &bridge,
+        "    episodes:\n      skills: [juggle]\n",
+    );
+    let (code, _, err) = util::run(&["plan", "--manifest", m.to_str().unwrap(), "-q"]);
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("skill \"juggle\" is not in manifests/skills.yaml") && err.contains(":7:"),
+        "{err}"
+    );
+}

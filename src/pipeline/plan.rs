@@ -80,6 +80,9 @@ pub struct WorkUnit {
     /// ([`ImageFormat::is_complete`](crate::model::ImageFormat::is_complete)).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub damaged_frames: u64,
+    /// Its skill, from its instruction by the shipped taxonomy ([`crate::skills`]).
+    #[serde(default)]
+    pub skill: String,
 }
 
 fn is_zero(n: &u64) -> bool {
@@ -800,10 +803,12 @@ impl Facts<'_> {
         let t = ep.num_steps as u64;
         let n = track_bound(t, self.rate).map_err(|m| format!("{}: {m}", ep.source))?;
         let damaged_frames = damaged_frames(&ep);
+        let instruction = ep.instruction();
+        let skill = crate::skills::classify(instruction.as_deref()).to_string();
         Ok(Candidate {
             undeclared: ep.undeclared_keys.clone(),
             instruction: if self.by_instruction {
-                ep.instruction()
+                instruction
             } else {
                 None
             },
@@ -825,6 +830,7 @@ impl Facts<'_> {
                 source_sha256: hex::encode(ep.sha256),
                 source_crc32c,
                 damaged_frames,
+                skill,
             },
         })
     }
@@ -1326,6 +1332,13 @@ impl Ord for Sampled {
 
 impl<'a> Selector<'a> {
     fn new(sel: &'a Selection) -> std::result::Result<Selector<'a>, String> {
+        if let Some(bad) = sel.skills.iter().find(|s| {
+            *s != crate::skills::OTHER && !crate::skills::taxonomy().iter().any(|k| &k.name == *s)
+        }) {
+            return Err(format!(
+                "skill {bad:?} is not in manifests/skills.yaml (its skills are listed there, and `other`)"
+            ));
+        }
         let ranges = sel
             .ranges
             .iter()
@@ -1355,6 +1368,9 @@ impl<'a> Selector<'a> {
             .iter()
             .any(|&(a, b)| (a..b).contains(&c.unit.index_in_split));
         if by_index_or_id && !in_ranges && id.is_none() {
+            return None;
+        }
+        if !sel.skills.is_empty() && !sel.skills.contains(&c.unit.skill) {
             return None;
         }
         if let Some(f) = &sel.instruction {

@@ -27,6 +27,20 @@ pub fn is_partial_of(file_name: &str, name: &str) -> bool {
     file_name.starts_with(&format!(".{name}.")) && file_name.ends_with(".partial")
 }
 
+/// Whether the process that named temp file `file_name` (`.{name}.{pid}-{time}.partial`)
+/// is still running here: its temp file may be in use, not left by a killed run. A
+/// process on another machine sharing the folder cannot be seen, so this says no for it.
+pub fn writer_alive(file_name: &str) -> bool {
+    let Some(stem) = file_name.strip_suffix(".partial") else {
+        return false;
+    };
+    let Some(unique) = stem.rsplit('.').next() else {
+        return false;
+    };
+    let pid = unique.split('-').next().and_then(|p| p.parse::<u32>().ok());
+    pid.is_some_and(|p| p != std::process::id() && Path::new(&format!("/proc/{p}")).exists())
+}
+
 /// A file being written; becomes visible under its final name only on [`AtomicFile::commit`].
 pub struct AtomicFile {
     tmp: PathBuf,

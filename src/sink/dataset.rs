@@ -48,6 +48,9 @@ pub struct EpisodeEntry {
     pub num_steps: u64,
     pub num_samples: u64,
     pub source_sha256: String,
+    /// The episode's skill (`manifests/skills.yaml`, from its instruction).
+    #[serde(default)]
+    pub skill: String,
 }
 
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]

@@ -183,6 +183,7 @@ fn episode_fixed_fields() -> Vec<(Field, serde_json::Value)> {
     let (f, hf) = fixed("instruction", DataType::Utf8);
     v.push((f.with_nullable(true), hf));
     v.extend([
+        fixed("skill", DataType::Utf8),
         fixed("sample_rate", DataType::Int32),
         fixed("num_samples", DataType::Int64),
         fixed("audio", list_of(DataType::Float32)),
@@ -388,6 +389,8 @@ pub struct EpisodeRow<'a> {
     pub pack_version: &'a str,
     pub pack_sha256: &'a str,
     pub seed: u64,
+    /// The episode's skill (`manifests/skills.yaml`).
+    pub skill: &'a str,
 }
 
 /// Counts and checksum of one finished file.
@@ -781,6 +784,7 @@ impl Encoder {
             i64_1(row.control.den() as i64),
             str1(row.camera),
             Arc::new(StringArray::from(vec![ep.instruction()])),
+            str1(row.skill),
             Arc::new(Int32Array::from(vec![track.sample_rate as i32])),
             i64_1(samples as i64),
             list(

@@ -126,6 +126,19 @@ impl Walker {
         if key.is_empty() {
             return Err("the root feature is not a FeaturesDict".to_string());
         }
+        self.leaf_node(obj, key, per_step, &at, class, description)
+    }
+
+    /// A leaf feature (tensor, audio, image, text, class label) at `key`.
+    fn leaf_node(
+        &mut self,
+        obj: &serde_json::Map<String, Json>,
+        key: &str,
+        per_step: bool,
+        at: &str,
+        class: &str,
+        description: Option<String>,
+    ) -> std::result::Result<(), String> {
         let leaf = |kind, dtype, shape, encoding, image_format, optional| Leaf {
             key: key.to_string(),
             per_step,
@@ -138,7 +151,7 @@ impl Walker {
             description: description.clone(),
         };
         if let Some(t) = obj.get("tensor") {
-            let (dtype, shape, encoding, optional) = tensor_spec(t, &at, per_step)?;
+            let (dtype, shape, encoding, optional) = tensor_spec(t, at, per_step)?;
             self.leaves.push(leaf(
                 LeafKind::Tensor,
                 dtype,
@@ -150,7 +163,7 @@ impl Walker {
         } else if let Some(a) = obj.get("audio") {
             // TFDS `Audio` with `encoding: none` is a plain tensor of samples (FloatList
             // for float32); its `sampleRate` is metadata only (audio_feature.py).
-            let (dtype, shape, encoding, optional) = tensor_spec(a, &at, per_step)?;
+            let (dtype, shape, encoding, optional) = tensor_spec(a, at, per_step)?;
             self.leaves.push(leaf(
                 LeafKind::Tensor,
                 dtype,
@@ -160,7 +173,7 @@ impl Walker {
                 optional,
             ));
         } else if let Some(img) = obj.get("image") {
-            let (dtype, shape, format) = image_spec(img, &at)?;
+            let (dtype, shape, format) = image_spec(img, at)?;
             self.leaves.push(leaf(
                 LeafKind::Image,
                 dtype,

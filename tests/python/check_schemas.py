@@ -1,4 +1,5 @@
-"""Every manifest we ship validates against schemas/manifest.schema.json, and typos are rejected by it too."""
+"""Every manifest we ship validates against schemas/manifest.schema.json, and typos are rejected by it too;
+the skill taxonomy (manifests/skills.yaml) against schemas/skills.schema.json."""
 import json
 import pathlib
 import sys
@@ -11,7 +12,15 @@ schema = json.loads((repo / "schemas/manifest.schema.json").read_text())
 jsonschema.Draft202012Validator.check_schema(schema)
 validator = jsonschema.Draft202012Validator(schema)
 checked = 0
+skills = json.loads((repo / "schemas/skills.schema.json").read_text())
+jsonschema.Draft202012Validator.check_schema(skills)
+taxonomy = yaml.safe_load((repo / "manifests/skills.yaml").read_text())
+errors = list(jsonschema.Draft202012Validator(skills).iter_errors(taxonomy))
+if errors:
+    sys.exit(f"manifests/skills.yaml: {errors[0].message}")
 for path in sorted((repo / "manifests").glob("*.yaml")):
+    if path.name == "skills.yaml":
+        continue
     doc = yaml.safe_load(path.read_text())
     errors = list(validator.iter_errors(doc))
     if errors:
@@ -23,4 +32,4 @@ for path in sorted((repo / "manifests").glob("*.yaml")):
     checked += 1
 if checked < 2:
     sys.exit("expected at least two manifests")
-print(f"{checked} passed, 0 failed")
+print(f"{checked + 1} passed, 0 failed")

@@ -20,7 +20,8 @@ use crate::transform::pack::{Pack, Provider};
 /// r7: the sync check is inconclusive for a track without an audio onset (steady noise).
 /// r8: episodes without an identity feature are named by content (split + sha256 prefix),
 ///     and published files name source files relative to their dataset's root.
-pub const OUTPUT_REVISION: u32 = 8;
+/// r9: every episode has a `skill` (episodes table, dataset.json, receipts).
+pub const OUTPUT_REVISION: u32 = 9;
 
 /// What a build of `plan` with `pack` on `provider` is; fails when the runtime is missing.
 pub fn identity(plan: &Plan, pack: &Pack, provider: Provider) -> Result<BuildIdentity> {

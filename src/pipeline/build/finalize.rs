@@ -300,6 +300,7 @@ mod tests {
             num_steps: 3,
             num_samples: 4800,
             source_sha256: "cd".repeat(32),
+            skill: "other".into(),
         };
         let receipt = ShardReceipt {
             plan_hash: "p1".into(),

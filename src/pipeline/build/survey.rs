@@ -87,7 +87,9 @@ pub(super) fn remove_top_partials(out: &Path) -> Result<()> {
                 own.iter()
                     .any(|f| crate::sink::atomic::is_partial_of(&name, f))
             };
-            if partial {
+            // A build of this plan still starting (claiming build.json, or another share's
+            // worker) may be writing that temp file now: only dead processes' are removed.
+            if partial && !crate::sink::atomic::writer_alive(&name) {
                 std::fs::remove_file(e.path())
                     .map_err(|err| Error::io(err, "cannot remove a partial file", e.path()))?;
             }

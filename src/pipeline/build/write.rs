@@ -258,6 +258,7 @@ fn encode(
         pack_version: &pack.manifest.version,
         pack_sha256: &pack.sha256,
         seed: unit.seed,
+        skill: &unit.skill,
     };
     let t0 = CpuTimer::start();
     let (steps_file, _) = parquet::shard_paths(&d.name, unit.shard);
@@ -409,6 +410,7 @@ impl OrderedWriter<'_> {
                     num_steps: unit.num_steps,
                     num_samples: unit.num_samples,
                     source_sha256: unit.source_sha256.clone(),
+                    skill: unit.skill.clone(),
                 });
             }
             Err(SinkError::Episode { message, .. }) => open.skipped.push(skip(message)),

@@ -1,0 +1,110 @@
+# The skill taxonomy of OpenX-Sound: an episode's skill, from its instruction.
+#
+# Rule (deterministic, the same in every build): the instruction is lowercased and cut
+# into words (letters and digits); the skill is the first entry below, in this order,
+# with a verb that matches a word and, when `objects` is given, an object that matches a
+# word. A pattern matches a whole word, or any word it begins when it ends in `*`.
+# Verb-object pairs come first, then each verb alone; an instruction no entry matches
+# (or an episode without one) is `other`, and the build report counts them.
+version: 1
+skills:
+  - { name: open_drawer, verbs: ["open*"], objects: ["drawer*"] }
+  - { name: open_door, verbs: ["open*"], objects: ["door*"] }
+  - { name: open_cabinet, verbs: ["open*"], objects: ["cabinet*", "cupboard*"] }
+  - { name: open_fridge, verbs: ["open*"], objects: ["fridge*", "refrigerator*"] }
+  - { name: open_microwave, verbs: ["open*"], objects: ["microwave*"] }
+  - { name: open_oven, verbs: ["open*"], objects: ["oven*"] }
+  - { name: open_lid, verbs: ["open*"], objects: ["lid*", "cap*"] }
+  - { name: open_bottle, verbs: ["open*"], objects: ["bottle*", "can", "cans", "jar*"] }
+  - { name: open_box, verbs: ["open*"], objects: ["box*", "container*", "basket*", "bin", "bins"] }
+  - { name: open_laptop, verbs: ["open*"], objects: ["laptop*"] }
+  - { name: close_drawer, verbs: ["close*", "closing", "shut*"], objects: ["drawer*"] }
+  - { name: close_door, verbs: ["close*", "closing", "shut*"], objects: ["door*"] }
+  - { name: close_cabinet, verbs: ["close*", "closing", "shut*"], objects: ["cabinet*", "cupboard*"] }
+  - { name: close_fridge, verbs: ["close*", "closing", "shut*"], objects: ["fridge*", "refrigerator*"] }
+  - { name: close_microwave, verbs: ["close*", "closing", "shut*"], objects: ["microwave*"] }
+  - { name: close_oven, verbs: ["close*", "closing", "shut*"], objects: ["oven*"] }
+  - { name: close_lid, verbs: ["close*", "closing", "shut*"], objects: ["lid*", "cap*"] }
+  - { name: close_box, verbs: ["close*", "closing", "shut*"], objects: ["box*", "container*", "basket*", "bin", "bins"] }
+  - { name: close_laptop, verbs: ["close*", "closing", "shut*"], objects: ["laptop*"] }
+  - { name: pour_cup, verbs: ["pour*"], objects: ["cup*", "mug*", "glass*"] }
+  - { name: pour_bowl, verbs: ["pour*"], objects: ["bowl*"] }
+  - { name: pour_pot, verbs: ["pour*"], objects: ["pot", "pots", "pan", "pans", "kettle*"] }
+  - { name: pour_bottle, verbs: ["pour*"], objects: ["bottle*", "can", "cans", "jar*"] }
+  - { name: insert_peg, verbs: ["insert*"], objects: ["peg*", "rod*", "plug*"] }
+  - { name: insert_block, verbs: ["insert*"], objects: ["block*", "cube*", "brick*", "lego*"] }
+  - { name: insert_box, verbs: ["insert*"], objects: ["box*", "container*", "basket*", "bin", "bins"] }
+  - { name: turn_faucet, verbs: ["turn*", "rotate*", "twist*"], objects: ["faucet*", "tap"] }
+  - { name: turn_knob, verbs: ["turn*", "rotate*", "twist*"], objects: ["knob*", "dial*"] }
+  - { name: turn_switch, verbs: ["turn*", "rotate*", "twist*"], objects: ["switch*", "lever*"] }
+  - { name: turn_pot, verbs: ["turn*", "rotate*", "twist*"], objects: ["pot", "pots", "pan", "pans", "kettle*"] }
+  - { name: press_button, verbs: ["press*", "tap", "taps", "tapping"], objects: ["button*"] }
+  - { name: press_switch, verbs: ["press*", "tap", "taps", "tapping"], objects: ["switch*", "lever*"] }
+  - { name: wipe_plate, verbs: ["wipe*", "clean*", "scrub*", "wiping"], objects: ["plate*", "dish*", "tray*"] }
+  - { name: wipe_sink, verbs: ["wipe*", "clean*", "scrub*", "wiping"], objects: ["sink*"] }
+  - { name: wipe_cloth, verbs: ["wipe*", "clean*", "scrub*", "wiping"], objects: ["cloth*", "towel*", "napkin*", "rag*"] }
+  - { name: fold_cloth, verbs: ["fold", "folds", "folding"], objects: ["cloth*", "towel*", "napkin*", "rag*"] }
+  - { name: unfold_cloth, verbs: ["unfold*", "spread*"], objects: ["cloth*", "towel*", "napkin*", "rag*"] }
+  - { name: flip_pot, verbs: ["flip*"], objects: ["pot", "pots", "pan", "pans", "kettle*"] }
+  - { name: flip_cup, verbs: ["flip*"], objects: ["cup*", "mug*", "glass*"] }
+  - { name: flip_plate, verbs: ["flip*"], objects: ["plate*", "dish*", "tray*"] }
+  - { name: flip_block, verbs: ["flip*"], objects: ["block*", "cube*", "brick*", "lego*"] }
+  - { name: stack_block, verbs: ["stack*"], objects: ["block*", "cube*", "brick*", "lego*"] }
+  - { name: stack_cup, verbs: ["stack*"], objects: ["cup*", "mug*", "glass*"] }
+  - { name: stack_bowl, verbs: ["stack*"], objects: ["bowl*"] }
+  - { name: stack_plate, verbs: ["stack*"], objects: ["plate*", "dish*", "tray*"] }
+  - { name: pick_fruit, verbs: ["pick*", "grab*", "grasp*", "lift*", "take", "takes", "taking", "raise*"], objects: ["apple*", "banana*", "orange*", "lemon*", "grape*", "peach*", "pear*", "strawberr*"] }
+  - { name: pick_vegetable, verbs: ["pick*", "grab*", "grasp*", "lift*", "take", "takes", "taking", "raise*"], objects: ["carrot*", "corn", "eggplant*", "potato*", "pepper*", "tomato*", "mushroom*", "broccoli", "cucumber*"] }
+  - { name: pick_utensil, verbs: ["pick*", "grab*", "grasp*", "lift*", "take", "takes", "taking", "raise*"], objects: ["spoon*", "fork*", "knife*", "spatula*", "ladle*"] }
+  - { name: pick_block, verbs: ["pick*", "grab*", "grasp*", "lift*", "take", "takes", "taking", "raise*"], objects: ["block*", "cube*", "brick*", "lego*"] }
+  - { name: pick_cup, verbs: ["pick*", "grab*", "grasp*", "lift*", "take", "takes", "taking", "raise*"], objects: ["cup*", "mug*", "glass*"] }
+  - { name: pick_bottle, verbs: ["pick*", "grab*", "grasp*", "lift*", "take", "takes", "taking", "raise*"], objects: ["bottle*", "can", "cans", "jar*"] }
+  - { name: pick_toy, verbs: ["pick*", "grab*", "grasp*", "lift*", "take", "takes", "taking", "raise*"], objects: ["toy*", "doll*", "stuffed", "plush*"] }
+  - { name: pick_cloth, verbs: ["pick*", "grab*", "grasp*", "lift*", "take", "takes", "taking", "raise*"], objects: ["cloth*", "towel*", "napkin*", "rag*"] }
+  - { name: pick_marker, verbs: ["pick*", "grab*", "grasp*", "lift*", "take", "takes", "taking", "raise*"], objects: ["marker*", "pen", "pens", "pencil*"] }
+  - { name: place_sink, verbs: ["put", "puts", "putting", "place*", "set", "sets", "setting", "deposit*"], objects: ["sink*"] }
+  - { name: place_box, verbs: ["put", "puts", "putting", "place*", "set", "sets", "setting", "deposit*"], objects: ["box*", "container*", "basket*", "bin", "bins"] }
+  - { name: place_pot, verbs: ["put", "puts", "putting", "place*", "set", "sets", "setting", "deposit*"], objects: ["pot", "pots", "pan", "pans", "kettle*"] }
+  - { name: place_bowl, verbs: ["put", "puts", "putting", "place*", "set", "sets", "setting", "deposit*"], objects: ["bowl*"] }
+  - { name: place_plate, verbs: ["put", "puts", "putting", "place*", "set", "sets", "setting", "deposit*"], objects: ["plate*", "dish*", "tray*"] }
+  - { name: place_drawer, verbs: ["put", "puts", "putting", "place*", "set", "sets", "setting", "deposit*"], objects: ["drawer*"] }
+  - { name: place_cabinet, verbs: ["put", "puts", "putting", "place*", "set", "sets", "setting", "deposit*"], objects: ["cabinet*", "cupboard*"] }
+  - { name: drop_block, verbs: ["drop*", "throw*", "toss*", "release*"], objects: ["block*", "cube*", "brick*", "lego*"] }
+  - { name: drop_fruit, verbs: ["drop*", "throw*", "toss*", "release*"], objects: ["apple*", "banana*", "orange*", "lemon*", "grape*", "peach*", "pear*", "strawberr*"] }
+  - { name: drop_toy, verbs: ["drop*", "throw*", "toss*", "release*"], objects: ["toy*", "doll*", "stuffed", "plush*"] }
+  - { name: push_block, verbs: ["push*", "shove*", "nudge*"], objects: ["block*", "cube*", "brick*", "lego*"] }
+  - { name: push_chair, verbs: ["push*", "shove*", "nudge*"], objects: ["chair*"] }
+  - { name: push_drawer, verbs: ["push*", "shove*", "nudge*"], objects: ["drawer*"] }
+  - { name: push_button, verbs: ["push*", "shove*", "nudge*"], objects: ["button*"] }
+  - { name: knock_cup, verbs: ["knock*", "topple*", "tip", "tips", "tipping"], objects: ["cup*", "mug*", "glass*"] }
+  - { name: knock_bottle, verbs: ["knock*", "topple*", "tip", "tips", "tipping"], objects: ["bottle*", "can", "cans", "jar*"] }
+  - { name: knock_block, verbs: ["knock*", "topple*", "tip", "tips", "tipping"], objects: ["block*", "cube*", "brick*", "lego*"] }
+  - { name: hang_cloth, verbs: ["hang*"], objects: ["cloth*", "towel*", "napkin*", "rag*"] }
+  - { name: hang_utensil, verbs: ["hang*"], objects: ["spoon*", "fork*", "knife*", "spatula*", "ladle*"] }
+  - { name: pick, verbs: ["pick*", "grab*", "grasp*", "lift*", "take", "takes", "taking", "raise*"] }
+  - { name: place, verbs: ["put", "puts", "putting", "place*", "set", "sets", "setting", "deposit*"] }
+  - { name: drop, verbs: ["drop*", "throw*", "toss*", "release*"] }
+  - { name: push, verbs: ["push*", "shove*", "nudge*"] }
+  - { name: slide, verbs: ["slide*", "sliding"] }
+  - { name: pull, verbs: ["pull*", "drag*", "yank*"] }
+  - { name: open, verbs: ["open*"] }
+  - { name: close, verbs: ["close*", "closing", "shut*"] }
+  - { name: pour, verbs: ["pour*"] }
+  - { name: insert, verbs: ["insert*"] }
+  - { name: stack, verbs: ["stack*"] }
+  - { name: unstack, verbs: ["unstack*"] }
+  - { name: wipe, verbs: ["wipe*", "clean*", "scrub*", "wiping"] }
+  - { name: sweep, verbs: ["sweep*", "brush*"] }
+  - { name: flip, verbs: ["flip*"] }
+  - { name: turn, verbs: ["turn*", "rotate*", "twist*"] }
+  - { name: press, verbs: ["press*", "tap", "taps", "tapping"] }
+  - { name: knock, verbs: ["knock*", "topple*", "tip", "tips", "tipping"] }
+  - { name: fold, verbs: ["fold", "folds", "folding"] }
+  - { name: unfold, verbs: ["unfold*", "spread*"] }
+  - { name: hang, verbs: ["hang*"] }
+  - { name: scoop, verbs: ["scoop*"] }
+  - { name: stir, verbs: ["stir*", "mix*"] }
+  - { name: cut, verbs: ["cut", "cuts", "cutting", "slice*", "chop*"] }
+  - { name: move, verbs: ["move*", "moving", "bring*", "relocate*", "transfer*"] }
+  - { name: route, verbs: ["route*", "routing"] }
+  - { name: assemble, verbs: ["assembl*", "screw*", "attach*"] }
