@@ -5,8 +5,6 @@
 //! check as a detector over the first 200 episodes' build.
 //! `cargo bench --bench audit` (`OXS_BENCH_AUDIT_EPISODES=N` for another set size).
 
-use std::path::Path;
-
 #[path = "common/mod.rs"]
 mod common;
 use common::run;
@@ -17,43 +15,7 @@ fn main() {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(500);
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("bench-audit-{episodes}"));
-    std::fs::create_dir_all(&dir).expect("bench dir");
-    let data = dir.join("data");
-    if !dir.join("built/dataset.json").exists() {
-        std::fs::remove_dir_all(&data).ok();
-        run(
-            bin,
-            &[
-                "make-sample",
-                "--out",
-                "data",
-                "--episodes",
-                &episodes.to_string(),
-                "--side",
-                "256",
-            ],
-            &dir,
-        );
-        std::fs::write(
-            dir.join("subset.yaml"),
-            "version: 1\noutput: built\ndatasets:\n  - path: data/oxs_tabletop/1.0.0\n    control_hz: 10\n",
-        )
-        .expect("manifest");
-        let (wall, _) = run(
-            bin,
-            &[
-                "build",
-                "--manifest",
-                "subset.yaml",
-                "--quiet",
-                "--jobs",
-                "2",
-            ],
-            &dir,
-        );
-        println!("built {episodes} episodes at 256x256 in {wall:.1} s (--jobs 2)");
-    }
+    let dir = common::built_set(bin, &format!("bench-audit-{episodes}"), episodes, 256);
     println!("openx-sound audit benchmark ({episodes}-episode 256x256 set, --jobs 2, fresh process, 2 annotators, default controls)");
     for sample in [100, 500] {
         let out = format!("audit-{sample}");

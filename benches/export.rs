@@ -33,45 +33,7 @@ fn main() {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(200);
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("bench-export-{episodes}"));
-    std::fs::create_dir_all(&dir).expect("bench dir");
-    if !dir.join("built/dataset.json").exists() {
-        std::fs::remove_dir_all(dir.join("data")).ok();
-        let n = episodes.to_string();
-        run(
-            bin,
-            &[
-                "make-sample",
-                "--out",
-                "data",
-                "--episodes",
-                &n,
-                "--side",
-                "256",
-            ],
-            &dir,
-        );
-        std::fs::write(
-            dir.join("subset.yaml"),
-            "version: 1\noutput: built\ndatasets:\n  - path: data/oxs_tabletop/1.0.0\n    control_hz: 10\n",
-        )
-        .expect("manifest");
-        let (wall, rss) = run(
-            bin,
-            &[
-                "build",
-                "--manifest",
-                "subset.yaml",
-                "--quiet",
-                "--jobs",
-                "2",
-            ],
-            &dir,
-        );
-        println!(
-            "built {episodes} episodes at 256x256 in {wall:.1} s (--jobs 2), peak RSS {rss:.0} MB"
-        );
-    }
+    let dir = common::built_set(bin, &format!("bench-export-{episodes}"), episodes, 256);
     let built = dir.join("built");
     let report: serde_json::Value = serde_json::from_slice(
         &std::fs::read(built.join("reports/run-worker-000.json")).expect("run report"),

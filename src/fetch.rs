@@ -87,7 +87,8 @@ pub fn sources(m: &Manifest) -> Vec<DatasetSources> {
     m.datasets.iter().map(dataset_sources).collect()
 }
 
-fn dataset_sources(spec: &DatasetSpec) -> DatasetSources {
+/// What one manifest entry needs.
+pub fn dataset_sources(spec: &DatasetSpec) -> DatasetSources {
     let built = tfds::resolve_one(&spec.path)
         .ok()
         .and_then(|d| tfds::Build::open(&d).ok());

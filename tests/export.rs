@@ -156,3 +156,66 @@ fn walk(d: &Path) -> Vec<PathBuf> {
     }
     out
 }
+
+#[test]
+fn mcap_and_lerobot_exports_of_real_bridge_episodes_hold_every_step() {
+    // Real BridgeData V2: 50 episodes of 10 steps at 5 Hz, four 64x64 JPEG views.
+    let tmp = tempfile::tempdir().unwrap();
+    let source = util::fixtures().join("octo_bridge_debug/bridge_dataset/1.0.0");
+    let root = build(tmp.path(), &source, "5");
+    let ds = Dataset::open(&root).unwrap();
+    let out = tmp.path().join("mcap");
+    export(&root, "mcap", &out, "2");
+    for e in ds.episodes() {
+        let ep = ds.episode(e.episode_index).unwrap();
+        let path = out.join(openx_sound::export::mcap::episode_path(
+            &e.dataset,
+            e.episode_index,
+        ));
+        let bytes = std::fs::read(&path).unwrap();
+        let mut per_topic = std::collections::BTreeMap::<String, u64>::new();
+        let mut audio_bytes = 0usize;
+        for m in mcap::MessageStream::new(&bytes).unwrap() {
+            let m = m.unwrap();
+            *per_topic.entry(m.channel.topic.clone()).or_default() += 1;
+            if m.channel.topic == "/audio" {
+                audio_bytes += m.data.len();
+            }
+        }
+        assert_eq!(per_topic.len(), 6, "{per_topic:?}");
+        assert!(
+            per_topic.values().all(|&n| n == e.num_steps),
+            "{per_topic:?}"
+        );
+        // pcm-s16: two bytes a sample, plus each message's protobuf framing.
+        assert!(audio_bytes > 2 * ep.audio.len(), "{audio_bytes}");
+    }
+    let out = tmp.path().join("lerobot");
+    export(&root, "lerobot", &out, "2");
+    let info: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("bridge_dataset/meta/info.json")).unwrap())
+            .unwrap();
+    assert_eq!(info["fps"], 5);
+    assert_eq!(info["total_episodes"], 50);
+    assert_eq!(info["total_frames"], 500);
+    let videos = info["features"]
+        .as_object()
+        .unwrap()
+        .values()
+        .filter(|f| f["dtype"] == "video")
+        .count();
+    assert_eq!(videos, 4);
+    // One data file per built shard (shard_mb 1.5 here): their rows are every frame.
+    let rows: i64 = walk(&out.join("bridge_dataset/data"))
+        .iter()
+        .map(|p| {
+            let f = std::fs::File::open(p).unwrap();
+            parquet::file::reader::FileReader::metadata(
+                &parquet::file::reader::SerializedFileReader::new(f).unwrap(),
+            )
+            .file_metadata()
+            .num_rows()
+        })
+        .sum();
+    assert_eq!(rows, 500);
+}

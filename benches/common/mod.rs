@@ -25,3 +25,47 @@ pub fn run(bin: &str, args: &[&str], cwd: &Path) -> (f64, f64) {
     );
     (t.elapsed().as_secs_f64(), ru.ru_maxrss as f64 / 1024.0)
 }
+
+/// A synthetic set of `episodes` at `side`x`side` (`make-sample`), built once at `--jobs 2`
+/// into `DIR/built` under the bench's temp folder `name`; returns DIR. Later runs reuse it.
+pub fn built_set(bin: &str, name: &str, episodes: usize, side: u32) -> std::path::PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
+    std::fs::create_dir_all(&dir).expect("bench dir");
+    if dir.join("built/dataset.json").exists() {
+        return dir;
+    }
+    std::fs::remove_dir_all(dir.join("data")).ok();
+    let (n, s) = (episodes.to_string(), side.to_string());
+    run(
+        bin,
+        &[
+            "make-sample",
+            "--out",
+            "data",
+            "--episodes",
+            &n,
+            "--side",
+            &s,
+        ],
+        &dir,
+    );
+    std::fs::write(
+        dir.join("subset.yaml"),
+        "version: 1\noutput: built\ndatasets:\n  - path: data/oxs_tabletop/1.0.0\n    control_hz: 10\n",
+    )
+    .expect("manifest");
+    let (wall, rss) = run(
+        bin,
+        &[
+            "build",
+            "--manifest",
+            "subset.yaml",
+            "--quiet",
+            "--jobs",
+            "2",
+        ],
+        &dir,
+    );
+    println!("built {episodes} episodes at {side}x{side} in {wall:.1} s (--jobs 2), peak RSS {rss:.0} MB");
+    dir
+}

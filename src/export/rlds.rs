@@ -43,6 +43,8 @@ struct Shard {
 /// One source dataset's write-back.
 struct Target {
     name: String,
+    /// The source's step-sequence key (`steps`), where the per-step audio goes.
+    steps_prefix: String,
     version: String,
     source: Build,
     dir: PathBuf,
@@ -96,6 +98,11 @@ pub(super) fn export(
         let source = Build::open(dir)?;
         let version = source.version.clone();
         targets.push(Target {
+            steps_prefix: source
+                .schema
+                .steps_prefix
+                .clone()
+                .unwrap_or_else(|| "steps".into()),
             dir: o.out.join(&d.name).join(&version),
             name: d.name.clone(),
             version,
@@ -286,12 +293,7 @@ fn episode_record(
         ));
     }
     let mut map = example::parse(bytes::Bytes::from(raw.data)).map_err(|k| k.to_string())?;
-    let prefix = t
-        .source
-        .schema
-        .steps_prefix
-        .clone()
-        .unwrap_or_else(|| "steps".into());
+    let prefix = &t.steps_prefix;
     let (step_key, track_key) = (format!("{prefix}/audio"), "audio".to_string());
     if map.contains_key(&step_key) || map.contains_key(&track_key) {
         return Err(format!(
@@ -317,12 +319,7 @@ fn episode_record(
 fn write_metadata(t: &Target, splits: Vec<Json>) -> Result<()> {
     let path = t.source.dir.join("features.json");
     let mut features: Json = crate::sink::dataset::read_json(&path)?;
-    let prefix = t
-        .source
-        .schema
-        .steps_prefix
-        .clone()
-        .unwrap_or_else(|| "steps".into());
+    let prefix = &t.steps_prefix;
     let bad = || Error::schema("no step sequence to add the audio to".to_string(), &path);
     let root = features["featuresDict"]["features"]
         .as_object_mut()
@@ -334,7 +331,7 @@ fn write_metadata(t: &Target, splits: Vec<Json>) -> Result<()> {
                "description": "OpenX-Sound: the episode's 16 kHz track, N = floor(T * 16000 / f_c) samples"}),
     );
     let steps = root
-        .get_mut(&prefix)
+        .get_mut(prefix)
         .and_then(|s| s["sequence"]["feature"]["featuresDict"]["features"].as_object_mut())
         .ok_or_else(bad)?;
     steps.insert(

@@ -568,12 +568,8 @@ fn missing_sources(manifest: &Manifest) -> Result<()> {
         .iter()
         .filter_map(|d| {
             let e = std::fs::metadata(&d.path).err()?;
-            let s = crate::fetch::sources(&Manifest {
-                datasets: vec![d.clone()],
-                ..manifest.clone()
-            });
-            let bucket = s
-                .first()
+            let s = crate::fetch::dataset_sources(d);
+            let bucket = Some(&s)
                 .filter(|s| !s.version.is_empty())
                 .map_or(String::new(), |s| {
                     format!("; OXE publishes it at {}", s.bucket)

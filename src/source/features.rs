@@ -150,20 +150,10 @@ impl Walker {
             optional,
             description: description.clone(),
         };
-        if let Some(t) = obj.get("tensor") {
+        // TFDS `Audio` with `encoding: none` is a plain tensor of samples (FloatList for
+        // float32); its `sampleRate` is metadata only (audio_feature.py).
+        if let Some(t) = obj.get("tensor").or_else(|| obj.get("audio")) {
             let (dtype, shape, encoding, optional) = tensor_spec(t, at, per_step)?;
-            self.leaves.push(leaf(
-                LeafKind::Tensor,
-                dtype,
-                shape,
-                encoding,
-                None,
-                optional,
-            ));
-        } else if let Some(a) = obj.get("audio") {
-            // TFDS `Audio` with `encoding: none` is a plain tensor of samples (FloatList
-            // for float32); its `sampleRate` is metadata only (audio_feature.py).
-            let (dtype, shape, encoding, optional) = tensor_spec(a, at, per_step)?;
             self.leaves.push(leaf(
                 LeafKind::Tensor,
                 dtype,
