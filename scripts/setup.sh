@@ -48,4 +48,4 @@ if [ ! -x "$venv/bin/python" ]; then
 fi
 "$venv/bin/pip" install -q jsonschema pyyaml onnx==1.23.2 numpy==2.4.6 protobuf==7.37.0 \
     pyarrow==26.0.1 polars==2.2.0 duckdb==2.0.1 datasets==5.2.0 pillow pytest \
-    mcap==1.6.0 mcap-protobuf-support==0.6.0
+    mcap==1.6.0 mcap-protobuf-support==0.6.0 "moto[server]==5.2.7"

@@ -197,7 +197,9 @@ impl Manifest {
         }
         let base = path.parent().unwrap_or(Path::new("."));
         let resolve = |p: &str| {
-            if Path::new(p).is_absolute() {
+            if let Some(url) = crate::source::remote::normalize(p) {
+                url
+            } else if Path::new(p).is_absolute() {
                 PathBuf::from(p)
             } else {
                 normalize(&base.join(p))

@@ -60,6 +60,8 @@ mod audit;
 mod audit_page;
 // Exports: the RLDS write-back read back by the project's own reader.
 mod export;
+// Remote sources: HTTP with injected faults and S3 (moto), equal to the local build.
+mod remote;
 // Property tests over every parser of untrusted input, seeded from the fixtures.
 mod fuzz;
 // The house: ARCHITECTURE.md names every module, no import circles, stages import downward.

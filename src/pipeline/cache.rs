@@ -17,7 +17,7 @@ use sha2::{Digest, Sha256};
 
 use crate::manifest::Manifest;
 use crate::pipeline::plan::Plan;
-use crate::source::tfds;
+use crate::source::{remote, tfds};
 
 /// Where the cache lives, relative to the output folder: the plan without its units, and
 /// beside it the units, one JSON line each, so a build reads a task's units when it runs
@@ -87,11 +87,16 @@ pub fn key(manifest: &Manifest) -> Option<String> {
     let mut datasets = Vec::new();
     for spec in &manifest.datasets {
         let dir = tfds::resolve_one(&spec.path).ok()?;
+        let (canonical, files) = if remote::is_remote(&dir) {
+            (dir.clone(), remote_files(&dir)?)
+        } else {
+            (std::fs::canonicalize(&dir).ok()?, files(&dir)?)
+        };
         datasets.push(serde_json::json!({
             "path": spec.path,
             "dir": dir,
-            "canonical": std::fs::canonicalize(&dir).ok()?,
-            "files": files(&dir)?,
+            "canonical": canonical,
+            "files": files,
         }));
     }
     let key = serde_json::json!({
@@ -119,6 +124,28 @@ fn files(dir: &Path) -> Option<Vec<serde_json::Value>> {
             [m.ctime(), m.ctime_nsec()],
             [m.dev(), m.ino()],
         ]));
+    }
+    out.sort_by_key(|v| v[0].as_str().unwrap_or_default().to_string());
+    Some(out)
+}
+
+/// Name, size and ETag of every object a remote build is read from: the metadata and each
+/// shard `dataset_info.json` names (a store is not listed). An object without an ETag
+/// gives no sound fingerprint: no cache.
+fn remote_files(dir: &Path) -> Option<Vec<serde_json::Value>> {
+    let build = tfds::Build::open(dir).ok()?;
+    let mut names = vec![dir.join("dataset_info.json"), dir.join("features.json")];
+    names.extend(build.splits.iter().flat_map(|s| s.shards.iter().cloned()));
+    let mut out = Vec::new();
+    for p in names {
+        let name = p.file_name()?.to_string_lossy().into_owned();
+        match remote::head(&p) {
+            Ok(m) => out.push(serde_json::json!([name, m.size, m.etag?])),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                out.push(serde_json::json!([name, null]))
+            }
+            Err(_) => return None,
+        }
     }
     out.sort_by_key(|v| v[0].as_str().unwrap_or_default().to_string());
     Some(out)

@@ -567,7 +567,18 @@ fn missing_sources(manifest: &Manifest) -> Result<()> {
         .datasets
         .iter()
         .filter_map(|d| {
-            let e = std::fs::metadata(&d.path).err()?;
+            let e = if crate::source::remote::is_remote(&d.path) {
+                match crate::source::remote::exists(&d.path.join("dataset_info.json")) {
+                    Ok(true) => return None,
+                    Ok(false) => std::io::Error::new(
+                        std::io::ErrorKind::NotFound,
+                        "no dataset_info.json at this URL",
+                    ),
+                    Err(e) => e,
+                }
+            } else {
+                std::fs::metadata(&d.path).err()?
+            };
             let s = crate::fetch::dataset_sources(d);
             let bucket = Some(&s)
                 .filter(|s| !s.version.is_empty())

@@ -23,7 +23,7 @@ pub struct Schema {
 
 impl Schema {
     pub fn read(path: &Path) -> Result<Schema> {
-        let text = crate::source::tfrecord::read_regular(path)
+        let text = crate::source::remote::read_regular(path)
             .map_err(|e| Error::io(e, "cannot read features.json", path))?;
         let json: Json = serde_json::from_str(&text).map_err(|e| Error::json(&e, path))?;
         Schema::from_json(&json).map_err(|m| Error::schema(m, path))

@@ -3,5 +3,6 @@
 pub mod example;
 pub mod features;
 pub mod registry;
+pub mod remote;
 pub mod tfds;
 pub mod tfrecord;

@@ -13,6 +13,7 @@ use crate::error::{EpisodeError, EpisodeErrorKind, Error, Result};
 use crate::model::{Column, Episode, SourceRef};
 use crate::source::example;
 use crate::source::features::Schema;
+use crate::source::remote;
 use crate::source::tfrecord::{Item, RecordReader};
 
 /// One split of a build and the shard files that hold it.
@@ -50,6 +51,19 @@ pub struct Build {
 
 /// Finds TFDS version directories at or below `path` (at most three levels down), sorted.
 pub fn discover(path: &Path) -> Result<Vec<PathBuf>> {
+    if remote::is_remote(path) {
+        // A store cannot be walked without listing (plain HTTP has none): a remote path
+        // names the version folder itself.
+        let info = path.join("dataset_info.json");
+        return match remote::exists(&info) {
+            Ok(true) => Ok(vec![path.to_path_buf()]),
+            Ok(false) => Err(Error::Discovery {
+                message: "no dataset_info.json at this URL: a remote path must name the TFDS version folder itself (e.g. gs://gresearch/robotics/bridge/0.1.0)".into(),
+                path: path.to_path_buf(),
+            }),
+            Err(e) => Err(Error::io(e, "cannot open dataset path", path)),
+        };
+    }
     let meta =
         std::fs::metadata(path).map_err(|e| Error::io(e, "cannot open dataset path", path))?;
     if !meta.is_dir() {
@@ -192,7 +206,7 @@ fn read_split(s: &Json, dir: &Path, name: &str, format: &str, info_path: &Path) 
                 })
             })
             .collect::<Result<Vec<_>>>()?;
-    if count == 0 {
+    if count == 0 && !remote::is_remote(dir) {
         let prefix = format!("{name}-{split}.");
         let on_disk = std::fs::read_dir(dir)
             .map(|d| {
@@ -219,7 +233,7 @@ fn read_split(s: &Json, dir: &Path, name: &str, format: &str, info_path: &Path) 
 impl Build {
     pub fn open(dir: &Path) -> Result<Build> {
         let info_path = dir.join("dataset_info.json");
-        let text = crate::source::tfrecord::read_regular(&info_path)
+        let text = crate::source::remote::read_regular(&info_path)
             .map_err(|e| Error::io(e, "cannot read dataset_info.json", &info_path))?;
         let info: Json = serde_json::from_str(&text).map_err(|e| Error::json(&e, &info_path))?;
         let bad = |m: String| Error::schema(m, &info_path);
@@ -256,7 +270,13 @@ impl Build {
             splits.push(split);
         }
         let features_path = dir.join("features.json");
-        let schema = if features_path.is_file() {
+        let has_features = if remote::is_remote(&features_path) {
+            remote::exists(&features_path)
+                .map_err(|e| Error::io(e, "cannot read features.json", &features_path))?
+        } else {
+            features_path.is_file()
+        };
+        let schema = if has_features {
             Schema::read(&features_path)?
         } else if let Some(f) = info.get("features") {
             // Very old TFDS kept the schema inside dataset_info.json.
@@ -404,7 +424,7 @@ pub struct RecordStream<'a> {
 struct Current {
     split: usize,
     shard: usize,
-    reader: RecordReader<std::io::BufReader<std::fs::File>>,
+    reader: RecordReader<remote::Input>,
     seen: u64,
 }
 

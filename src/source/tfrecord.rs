@@ -8,9 +8,10 @@
 //! byte-reproducible. This reader checks the length CRC, the configured bound and the bytes
 //! left in the file *before* allocating, and holds exactly one record in memory.
 
-use std::fs::File;
-use std::io::{self, BufReader, Read, Seek, SeekFrom, Write};
+use std::io::{self, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
+
+use crate::source::remote::Input;
 
 /// Size of the header (length + its CRC) in bytes.
 pub const HEADER_LEN: u64 = 12;
@@ -101,40 +102,13 @@ pub struct RecordReader<R> {
     done: bool,
 }
 
-/// Opens `path` only if it is a regular file: opening a FIFO would wait for a writer
-/// forever, and a device or folder is no shard. `stat` first, which never blocks.
-pub fn open_regular(path: &Path) -> io::Result<File> {
-    let meta = std::fs::metadata(path)?;
-    if !meta.is_file() {
-        return Err(io::Error::new(
-            io::ErrorKind::InvalidInput,
-            "not a regular file (a FIFO, device or folder)",
-        ));
-    }
-    File::open(path)
-}
-
-/// Reads a whole regular file as text (see [`open_regular`]).
-pub fn read_regular(path: &Path) -> io::Result<String> {
-    let mut s = String::new();
-    std::io::Read::read_to_string(&mut open_regular(path)?, &mut s)?;
-    Ok(s)
-}
-
-impl RecordReader<BufReader<File>> {
-    /// Opens a file for reading, with the default record bound.
+impl RecordReader<Input> {
+    /// Opens a shard (a local file or a remote object) for reading, with the default bound.
     pub fn open(path: &Path) -> io::Result<Self> {
-        let file = open_regular(path)?;
-        let file_len = file.metadata()?.len();
-        Ok(Self::new(
-            BufReader::with_capacity(1 << 20, file),
-            file_len,
-            path.to_path_buf(),
-        ))
+        let (input, len) = Input::open(path)?;
+        Ok(Self::new(input, len, path.to_path_buf()))
     }
-}
 
-impl RecordReader<BufReader<File>> {
     /// Opens a file positioned at a known record (from a plan), so one record is read
     /// without scanning the ones before it.
     pub fn open_at(path: &Path, offset: u64, index: u64) -> io::Result<Self> {

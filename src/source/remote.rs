@@ -1,0 +1,625 @@
+//! Where source bytes come from: regular local files, or objects in storage (`gs://`, `s3://`,
+//! `http(s)://`) through ranged reads with retries, an ETag-keyed local cache, and the
+//! `Read + Seek` shard input with bounded read-ahead.
+//!
+//! A remote dataset keeps its URL as its path (`Path::new("s3://bucket/bridge/0.1.0")`), so
+//! the plan, receipts and error messages name it as the user wrote it; only the functions
+//! here, called where a file would be opened, know it is not a file. `object_store` is async:
+//! one small tokio runtime runs on its own threads and the pipeline's threads block on it, so
+//! the stages stay threads (../shared/docs/remote.md).
+//!
+//! - `gs://B/K` reads `https://storage.googleapis.com/B/K` anonymously: OXE's bucket is
+//!   public, and the HTTP store needs no credentials or listing (TFDS names every shard in
+//!   `dataset_info.json`). `OPENX_SOUND_GCS_ENDPOINT` points it elsewhere (tests).
+//! - `s3://B/K` uses the usual `AWS_*` environment (keys, region, `AWS_ENDPOINT_URL`).
+//! - `http(s)://H/K` does plain ranged GETs.
+//!
+//! Every read after the first names the ETag the object had when opened (`If-Match`): an
+//! object replaced mid-build fails the read instead of mixing two versions in one episode.
+
+use std::collections::{HashMap, VecDeque};
+use std::fs::File;
+use std::io::{self, BufReader, Read, Seek, SeekFrom, Write};
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, OnceLock};
+use std::time::Duration;
+
+use bytes::Bytes;
+use object_store::{GetOptions, GetRange, ObjectStore, ObjectStoreExt as _};
+use sha2::{Digest, Sha256};
+
+/// Environment variable naming the local cache folder for remote objects (off when unset).
+pub const CACHE_ENV: &str = "OPENX_SOUND_CACHE";
+/// Environment variable overriding the endpoint `gs://` is read through.
+pub const GCS_ENDPOINT_ENV: &str = "OPENX_SOUND_GCS_ENDPOINT";
+/// Environment variable setting the ranged-read size in bytes (tests make it small).
+pub const CHUNK_ENV: &str = "OPENX_SOUND_REMOTE_CHUNK";
+
+const DEFAULT_CHUNK: u64 = 8 << 20;
+/// Chunks fetched ahead of the reader: memory per open shard is `(AHEAD + 1) × chunk`.
+const AHEAD: usize = 2;
+/// Attempts per ranged read on top of the store's own retries, for what those do not cover
+/// (a body that ends short, a connection dropped mid-body).
+const ATTEMPTS: u32 = 5;
+
+/// Whether `path` names an object in a store rather than a local file.
+pub fn is_remote(path: &Path) -> bool {
+    url_of(path).is_some()
+}
+
+fn url_of(path: &Path) -> Option<&str> {
+    let s = path.to_str()?;
+    ["gs://", "s3://", "http://", "https://"]
+        .iter()
+        .any(|p| s.starts_with(p))
+        .then_some(s)
+}
+
+/// A manifest path as a remote location: its URL without trailing slashes.
+pub fn normalize(s: &str) -> Option<PathBuf> {
+    is_remote(Path::new(s)).then(|| PathBuf::from(s.trim_end_matches('/')))
+}
+
+/// Opens `path` only if it is a regular file: opening a FIFO would wait for a writer
+/// forever, and a device or folder is no shard. `stat` first, which never blocks.
+pub fn open_regular(path: &Path) -> io::Result<File> {
+    let meta = std::fs::metadata(path)?;
+    if !meta.is_file() {
+        return Err(io::Error::new(
+            io::ErrorKind::InvalidInput,
+            "not a regular file (a FIFO, device or folder)",
+        ));
+    }
+    File::open(path)
+}
+
+/// Reads a whole regular file (or remote object) as text (see [`open_regular`]).
+pub fn read_regular(path: &Path) -> io::Result<String> {
+    if is_remote(path) {
+        return read_to_string(path);
+    }
+    let mut s = String::new();
+    std::io::Read::read_to_string(&mut open_regular(path)?, &mut s)?;
+    Ok(s)
+}
+
+/// Size and ETag of one object.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Meta {
+    pub size: u64,
+    pub etag: Option<String>,
+}
+
+/// One store and the key of an object in it.
+struct Target {
+    store: Arc<dyn ObjectStore>,
+    key: object_store::path::Path,
+}
+
+fn runtime() -> io::Result<&'static tokio::runtime::Runtime> {
+    static RT: OnceLock<Result<tokio::runtime::Runtime, String>> = OnceLock::new();
+    RT.get_or_init(|| {
+        tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .thread_name("openx-sound-remote")
+            .enable_all()
+            .build()
+            .map_err(|e| e.to_string())
+    })
+    .as_ref()
+    .map_err(|e| io::Error::other(format!("cannot start the object-store runtime: {e}")))
+}
+
+fn retry_config() -> object_store::RetryConfig {
+    object_store::RetryConfig {
+        backoff: object_store::BackoffConfig {
+            init_backoff: Duration::from_millis(50),
+            max_backoff: Duration::from_secs(5),
+            base: 2.0,
+        },
+        max_retries: 6,
+        retry_timeout: Duration::from_secs(120),
+    }
+}
+
+fn client_options(allow_http: bool) -> object_store::ClientOptions {
+    object_store::ClientOptions::new()
+        .with_allow_http(allow_http)
+        .with_connect_timeout(Duration::from_secs(10))
+        .with_timeout(Duration::from_secs(120))
+}
+
+/// The store for `url` (one per bucket or host, built once) and the object's key.
+fn target(url: &str) -> io::Result<Target> {
+    static STORES: OnceLock<Mutex<HashMap<String, Arc<dyn ObjectStore>>>> = OnceLock::new();
+    let bad = |m: &str| io::Error::new(io::ErrorKind::InvalidInput, format!("{url}: {m}"));
+    let (scheme, rest) = url.split_once("://").ok_or_else(|| bad("not a URL"))?;
+    let (authority, key) = rest.split_once('/').unwrap_or((rest, ""));
+    if authority.is_empty() {
+        return Err(bad("no bucket or host"));
+    }
+    let store_id = format!("{scheme}://{authority}");
+    let mut stores = STORES
+        .get_or_init(Default::default)
+        .lock()
+        .unwrap_or_else(|e| e.into_inner());
+    let store = match stores.get(&store_id) {
+        Some(s) => s.clone(),
+        None => {
+            let s = build_store(scheme, authority).map_err(|e| bad(&e.to_string()))?;
+            stores.insert(store_id, s.clone());
+            s
+        }
+    };
+    Ok(Target {
+        store,
+        key: object_store::path::Path::from(key),
+    })
+}
+
+fn build_store(scheme: &str, authority: &str) -> object_store::Result<Arc<dyn ObjectStore>> {
+    let http = |base: String| -> object_store::Result<Arc<dyn ObjectStore>> {
+        let allow_http = base.starts_with("http://");
+        Ok(Arc::new(
+            object_store::http::HttpBuilder::new()
+                .with_url(base)
+                .with_retry(retry_config())
+                .with_client_options(client_options(allow_http))
+                .build()?,
+        ))
+    };
+    match scheme {
+        "gs" => {
+            let endpoint = std::env::var(GCS_ENDPOINT_ENV)
+                .unwrap_or_else(|_| "https://storage.googleapis.com".into());
+            http(format!("{}/{authority}", endpoint.trim_end_matches('/')))
+        }
+        "s3" => {
+            let mut b = object_store::aws::AmazonS3Builder::from_env()
+                .with_bucket_name(authority)
+                .with_retry(retry_config());
+            let endpoint = std::env::var("AWS_ENDPOINT_URL_S3")
+                .or_else(|_| std::env::var("AWS_ENDPOINT_URL"))
+                .or_else(|_| std::env::var("AWS_ENDPOINT"))
+                .ok();
+            let allow_http = endpoint
+                .as_deref()
+                .is_some_and(|e| e.starts_with("http://"));
+            if let Some(e) = endpoint {
+                // A custom endpoint (MinIO, moto, a mirror) addresses buckets by path.
+                b = b.with_endpoint(e).with_virtual_hosted_style_request(false);
+            }
+            Ok(Arc::new(
+                b.with_client_options(client_options(allow_http)).build()?,
+            ))
+        }
+        _ => http(format!("{scheme}://{authority}")),
+    }
+}
+
+fn io_error(url: &str, what: &str, e: object_store::Error) -> io::Error {
+    let kind = match e {
+        object_store::Error::NotFound { .. } => io::ErrorKind::NotFound,
+        object_store::Error::Precondition { .. } => io::ErrorKind::InvalidData,
+        _ => io::ErrorKind::Other,
+    };
+    io::Error::new(kind, format!("{what} {url}: {e}"))
+}
+
+/// Size and ETag of the object at `path`.
+pub fn head(path: &Path) -> io::Result<Meta> {
+    let url = url_of(path).ok_or_else(|| io::Error::other("not a remote path"))?;
+    let t = target(url)?;
+    let meta = runtime()?
+        .block_on(t.store.head(&t.key))
+        .map_err(|e| io_error(url, "cannot stat", e))?;
+    Ok(Meta {
+        size: meta.size,
+        etag: meta.e_tag,
+    })
+}
+
+/// Whether an object exists at `path` (any other failure is reported as an error).
+pub fn exists(path: &Path) -> io::Result<bool> {
+    match head(path) {
+        Ok(_) => Ok(true),
+        Err(e) if e.kind() == io::ErrorKind::NotFound => Ok(false),
+        Err(e) => Err(e),
+    }
+}
+
+/// Reads `range` of the object, checking the ETag and that every byte came: a short body or
+/// a dropped connection is retried with backoff, then reported with the range.
+pub fn read_range(path: &Path, meta: &Meta, range: Range<u64>) -> io::Result<Bytes> {
+    let url = url_of(path).ok_or_else(|| io::Error::other("not a remote path"))?;
+    let t = target(url)?;
+    fetch(url, &t, meta.etag.clone(), range)
+}
+
+fn fetch(url: &str, t: &Target, etag: Option<String>, range: Range<u64>) -> io::Result<Bytes> {
+    let rt = runtime()?;
+    rt.block_on(fetch_async(
+        url.to_string(),
+        t.store.clone(),
+        t.key.clone(),
+        etag,
+        range,
+    ))
+}
+
+async fn fetch_async(
+    url: String,
+    store: Arc<dyn ObjectStore>,
+    key: object_store::path::Path,
+    etag: Option<String>,
+    range: Range<u64>,
+) -> io::Result<Bytes> {
+    let want = range.end - range.start;
+    let mut last = String::new();
+    for attempt in 0..ATTEMPTS {
+        if attempt > 0 {
+            tokio::time::sleep(Duration::from_millis(100 << attempt)).await;
+        }
+        let opts = GetOptions {
+            if_match: etag.clone(),
+            range: Some(GetRange::Bounded(range.clone())),
+            ..Default::default()
+        };
+        let got = match store.get_opts(&key, opts).await {
+            Ok(r) => r.bytes().await,
+            Err(e) => Err(e),
+        };
+        match got {
+            Ok(b) if b.len() as u64 == want => return Ok(b),
+            Ok(b) => last = format!("{} of {want} bytes arrived", b.len()),
+            Err(e @ object_store::Error::NotFound { .. })
+            | Err(e @ object_store::Error::Precondition { .. }) => {
+                return Err(io_error(
+                    &url,
+                    &format!("cannot read bytes {}..{} of", range.start, range.end),
+                    e,
+                ))
+            }
+            Err(e) => last = e.to_string(),
+        }
+    }
+    Err(io::Error::other(format!(
+        "cannot read bytes {}..{} of {url} after {ATTEMPTS} attempts: {last}",
+        range.start, range.end
+    )))
+}
+
+/// A whole small object (`dataset_info.json`, `features.json`) as text.
+pub fn read_to_string(path: &Path) -> io::Result<String> {
+    let meta = head(path)?;
+    if meta.size > 64 << 20 {
+        return Err(io::Error::new(
+            io::ErrorKind::InvalidData,
+            format!(
+                "{} is {} bytes: too large for metadata",
+                path.display(),
+                meta.size
+            ),
+        ));
+    }
+    let bytes = if meta.size == 0 {
+        Bytes::new()
+    } else {
+        read_range(path, &meta, 0..meta.size)?
+    };
+    String::from_utf8(bytes.to_vec()).map_err(|e| {
+        io::Error::new(
+            io::ErrorKind::InvalidData,
+            format!("{} is not UTF-8: {e}", path.display()),
+        )
+    })
+}
+
+fn chunk_size() -> u64 {
+    std::env::var(CHUNK_ENV)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .filter(|&n: &u64| n >= 1024)
+        .unwrap_or(DEFAULT_CHUNK)
+}
+
+/// Where a finished copy of the object would sit in the cache: one file per URL and ETag.
+fn cache_file(url: &str, meta: &Meta) -> Option<PathBuf> {
+    let dir = std::env::var_os(CACHE_ENV).filter(|d| !d.is_empty())?;
+    cache_file_in(Path::new(&dir), url, meta)
+}
+
+fn cache_file_in(dir: &Path, url: &str, meta: &Meta) -> Option<PathBuf> {
+    let etag = meta.etag.as_deref()?;
+    let h = |s: &str| hex::encode(&Sha256::digest(s.as_bytes())[..8]);
+    let name = url.rsplit('/').next().unwrap_or("object");
+    let name: String = name
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || ".-_".contains(c) {
+                c
+            } else {
+                '_'
+            }
+        })
+        .take(80)
+        .collect();
+    Some(dir.join(format!("{}-{}-{name}", h(url), h(etag))))
+}
+
+/// A shard's bytes: a local file, a cached copy of an object, or the object itself.
+pub enum Input {
+    Local(BufReader<File>),
+    Remote(Box<Reader>),
+}
+
+impl Input {
+    /// Opens the shard at `path` and gives its length: a local file (regular files only), a
+    /// finished copy in the cache, or a streaming reader over the object.
+    pub fn open(path: &Path) -> io::Result<(Input, u64)> {
+        let Some(url) = url_of(path) else {
+            let file = open_regular(path)?;
+            let len = file.metadata()?.len();
+            return Ok((Input::Local(BufReader::with_capacity(1 << 20, file)), len));
+        };
+        let meta = head(path)?;
+        let cached = cache_file(url, &meta);
+        if let Some(c) = &cached {
+            if let Ok(f) = File::open(c) {
+                if f.metadata().is_ok_and(|m| m.len() == meta.size) {
+                    return Ok((
+                        Input::Local(BufReader::with_capacity(1 << 20, f)),
+                        meta.size,
+                    ));
+                }
+            }
+        }
+        let size = meta.size;
+        let reader = Reader::new(url, meta, cached)?;
+        Ok((Input::Remote(Box::new(reader)), size))
+    }
+}
+
+impl Read for Input {
+    fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        match self {
+            Input::Local(r) => r.read(buf),
+            Input::Remote(r) => r.read(buf),
+        }
+    }
+}
+
+impl Seek for Input {
+    fn seek(&mut self, to: SeekFrom) -> io::Result<u64> {
+        match self {
+            Input::Local(r) => r.seek(to),
+            Input::Remote(r) => r.seek(to),
+        }
+    }
+}
+
+type Pending = tokio::task::JoinHandle<io::Result<Bytes>>;
+
+/// Sequential reader over one object: chunks are fetched `AHEAD` in advance on the runtime,
+/// so the decode of one record overlaps the download of the next. Reading it start to end
+/// with a cache configured leaves a verified copy there.
+pub struct Reader {
+    url: String,
+    target: Target,
+    meta: Meta,
+    chunk: u64,
+    pos: u64,
+    /// The chunk being read from: its start offset and bytes.
+    current: Option<(u64, Bytes)>,
+    ahead: VecDeque<(u64, Pending)>,
+    /// Chunks read in order since the last jump: read-ahead starts with the second, so
+    /// reading one record at an offset (a plan's pointer) fetches only what it needs.
+    streak: usize,
+    tee: Option<Tee>,
+}
+
+/// A copy of the object being written to the cache while it is read in order.
+struct Tee {
+    file: File,
+    tmp: PathBuf,
+    dest: PathBuf,
+    written: u64,
+}
+
+impl Reader {
+    fn new(url: &str, meta: Meta, cached: Option<PathBuf>) -> io::Result<Reader> {
+        let tee = cached.and_then(|dest| {
+            static SEQ: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+            let n = SEQ.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            let dir = dest.parent()?;
+            std::fs::create_dir_all(dir).ok()?;
+            let tmp = dir.join(format!(".tmp-{}-{n}", std::process::id()));
+            let file = File::create(&tmp).ok()?;
+            Some(Tee {
+                file,
+                tmp,
+                dest,
+                written: 0,
+            })
+        });
+        Ok(Reader {
+            url: url.to_string(),
+            target: target(url)?,
+            meta,
+            chunk: chunk_size(),
+            pos: 0,
+            current: None,
+            ahead: VecDeque::new(),
+            streak: 0,
+            tee,
+        })
+    }
+
+    fn spawn(&self, start: u64) -> io::Result<Pending> {
+        let end = (start + self.chunk).min(self.meta.size);
+        Ok(runtime()?.spawn(fetch_async(
+            self.url.clone(),
+            self.target.store.clone(),
+            self.target.key.clone(),
+            self.meta.etag.clone(),
+            start..end,
+        )))
+    }
+
+    /// Makes `current` the chunk holding `pos`, keeping `AHEAD` chunks in flight after it.
+    fn fill(&mut self) -> io::Result<()> {
+        let start = self.pos - self.pos % self.chunk;
+        let follows = self
+            .current
+            .as_ref()
+            .is_some_and(|(s, b)| s + b.len() as u64 == start);
+        self.streak = if follows { self.streak + 1 } else { 0 };
+        if self.ahead.front().is_some_and(|(s, _)| *s != start) {
+            // A seek away from the stream: what was fetched ahead is for elsewhere.
+            for (_, h) in self.ahead.drain(..) {
+                h.abort();
+            }
+        }
+        if self.ahead.is_empty() {
+            self.ahead.push_back((start, self.spawn(start)?));
+        }
+        while self.ahead.len() <= self.streak.min(AHEAD) {
+            let next = self.ahead.back().map_or(start, |(s, _)| s + self.chunk);
+            if next >= self.meta.size {
+                break;
+            }
+            let h = self.spawn(next)?;
+            self.ahead.push_back((next, h));
+        }
+        let Some((s, h)) = self.ahead.pop_front() else {
+            return Err(io::Error::other("read-ahead queue is empty"));
+        };
+        let bytes = runtime()?
+            .block_on(h)
+            .map_err(|e| io::Error::other(format!("read of {} was cancelled: {e}", self.url)))??;
+        self.tee_chunk(s, &bytes);
+        self.current = Some((s, bytes));
+        Ok(())
+    }
+
+    /// Appends a chunk to the cache copy when it continues it; a gap (a seek) drops the copy.
+    fn tee_chunk(&mut self, start: u64, bytes: &Bytes) {
+        let Some(t) = self.tee.as_mut() else {
+            return;
+        };
+        if start != t.written || t.file.write_all(bytes).is_err() {
+            self.drop_tee();
+            return;
+        }
+        t.written += bytes.len() as u64;
+        if t.written == self.meta.size {
+            if let Some(t) = self.tee.take() {
+                let ok = t.file.sync_all().is_ok() && std::fs::rename(&t.tmp, &t.dest).is_ok();
+                if !ok {
+                    let _ = std::fs::remove_file(&t.tmp);
+                }
+            }
+        }
+    }
+
+    fn drop_tee(&mut self) {
+        if let Some(t) = self.tee.take() {
+            let _ = std::fs::remove_file(&t.tmp);
+        }
+    }
+}
+
+impl Drop for Reader {
+    fn drop(&mut self) {
+        for (_, h) in self.ahead.drain(..) {
+            h.abort();
+        }
+        self.drop_tee();
+    }
+}
+
+impl Read for Reader {
+    fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        if buf.is_empty() || self.pos >= self.meta.size {
+            return Ok(0);
+        }
+        let inside = |c: &(u64, Bytes)| self.pos >= c.0 && self.pos < c.0 + c.1.len() as u64;
+        if !self.current.as_ref().is_some_and(inside) {
+            self.fill()?;
+        }
+        let Some((s, bytes)) = &self.current else {
+            return Ok(0);
+        };
+        let at = (self.pos - s) as usize;
+        let n = buf.len().min(bytes.len() - at);
+        buf[..n].copy_from_slice(&bytes[at..at + n]);
+        self.pos += n as u64;
+        Ok(n)
+    }
+}
+
+impl Seek for Reader {
+    fn seek(&mut self, to: SeekFrom) -> io::Result<u64> {
+        let pos = match to {
+            SeekFrom::Start(p) => Some(p),
+            SeekFrom::End(d) => self.meta.size.checked_add_signed(d),
+            SeekFrom::Current(d) => self.pos.checked_add_signed(d),
+        };
+        self.pos = pos.ok_or_else(|| {
+            io::Error::new(
+                io::ErrorKind::InvalidInput,
+                "seek before the start of the object",
+            )
+        })?;
+        Ok(self.pos)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn remote_paths_keep_their_url() {
+        let p = normalize("s3://oxe-test/bridge/0.1.0/").unwrap();
+        assert!(is_remote(&p));
+        assert_eq!(
+            p.join("dataset_info.json").to_str(),
+            Some("s3://oxe-test/bridge/0.1.0/dataset_info.json")
+        );
+        assert_eq!(
+            p.join("x.tfrecord-00000-of-00001").file_name().unwrap(),
+            "x.tfrecord-00000-of-00001"
+        );
+        assert!(normalize("data/bridge").is_none());
+        assert!(!is_remote(Path::new("/data/gs://x")));
+    }
+
+    #[test]
+    fn cache_names_depend_on_url_and_etag() {
+        let m = |e: &str| Meta {
+            size: 1,
+            etag: Some(e.into()),
+        };
+        let a = cache_file_in(Path::new("/c"), "s3://b/x/f", &m("1")).unwrap();
+        assert_ne!(
+            a,
+            cache_file_in(Path::new("/c"), "s3://b/x/f", &m("2")).unwrap()
+        );
+        assert_ne!(
+            a,
+            cache_file_in(Path::new("/c"), "s3://b/y/f", &m("1")).unwrap()
+        );
+        assert!(a.to_string_lossy().ends_with("-f"));
+        assert!(cache_file_in(
+            Path::new("/c"),
+            "s3://b/x/f",
+            &Meta {
+                size: 1,
+                etag: None
+            }
+        )
+        .is_none());
+    }
+}

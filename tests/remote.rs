@@ -1,0 +1,268 @@
+//! Remote sources against real servers on 127.0.0.1: an HTTP range server that injects
+//! faults (tests/remote/serve.py) and moto's S3 server. A remote build must equal the local
+//! build of the same fixture byte for byte; every fault ends in a retry or a clear error.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use crate::util;
+
+fn python() -> PathBuf {
+    util::repo().join("target/pyenv/bin/python")
+}
+
+/// A server process, killed when the test ends however it ends.
+struct Server {
+    child: Child,
+    port: u16,
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Serves `root` with `args` (e.g. `--fault truncate --every 3`), logging requests to `log`.
+fn serve(root: &Path, log: &Path, args: &[&str]) -> Server {
+    let mut child = Command::new("python3")
+        .arg(util::repo().join("tests/remote/serve.py"))
+        .arg(root)
+        .arg("--log")
+        .arg(log)
+        .args(args)
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("python3 runs the test server");
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let port = line.trim().parse().expect("the server prints its port");
+    Server { child, port }
+}
+
+/// The fixture the remote tests read: a real TFDS build (ds_a, two shards).
+fn fixture() -> PathBuf {
+    util::fixtures().join("ds_a/1.0.0")
+}
+
+/// Builds `path` into `dir/name` with `env`; returns (exit code, stderr, output folder).
+fn build(dir: &Path, name: &str, path: &str, env: &[(&str, &str)]) -> (i32, String, PathBuf) {
+    let manifest = dir.join(format!("{name}.yaml"));
+    std::fs::write(
+        &manifest,
+        format!("version: 1\noutput: {name}\ndatasets:\n  - path: {path}\n    control_hz: 10\n"),
+    )
+    .unwrap();
+    let mut cmd = util::bin();
+    cmd.args(["build", "--manifest"]).arg(&manifest);
+    // Small reads: a fixture shard takes many requests, so faults land mid-record.
+    cmd.env("OPENX_SOUND_REMOTE_CHUNK", "65536");
+    cmd.env_remove("OPENX_SOUND_CACHE");
+    for (k, v) in env {
+        cmd.env(k, v);
+    }
+    let out = cmd.output().unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stderr).into(),
+        dir.join(name),
+    )
+}
+
+/// Every file of a build's `data/` folder and its dataset.json minus the manifest's hash:
+/// what must not depend on where the source was read from.
+fn contents(out: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut files = Vec::new();
+    let mut stack = vec![out.join("data")];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let rel = p.strip_prefix(out).unwrap().display().to_string();
+                files.push((rel, std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    files.sort();
+    let mut ds: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("dataset.json")).unwrap()).unwrap();
+    ds["build"]["manifest_sha256"] = serde_json::Value::Null;
+    files.push(("dataset.json".into(), ds.to_string().into_bytes()));
+    assert!(files.len() > 2, "a build with shards: {files:?}");
+    files
+}
+
+fn faults_logged(log: &Path, fault: &str) -> usize {
+    std::fs::read_to_string(log)
+        .unwrap_or_default()
+        .lines()
+        .filter(|l| l.ends_with(&format!(" {fault}")))
+        .count()
+}
+
+#[test]
+fn http_build_equals_local_build_through_every_fault() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = fixture();
+    let (code, err, local) = build(tmp.path(), "local", &root.display().to_string(), &[]);
+    assert_eq!(code, 0, "{err}");
+    let want = contents(&local);
+    let served = root.parent().unwrap().parent().unwrap();
+    for fault in ["none", "truncate", "drop", "error", "delay"] {
+        let log = tmp.path().join(format!("{fault}.log"));
+        let s = serve(
+            served,
+            &log,
+            &["--fault", fault, "--every", "3", "--delay-ms", "200"],
+        );
+        let url = format!("http://127.0.0.1:{}/ds_a/1.0.0", s.port);
+        let (code, err, out) = build(tmp.path(), fault, &url, &[]);
+        assert_eq!(code, 0, "{fault}: {err}");
+        if fault != "none" {
+            assert!(
+                faults_logged(&log, fault) >= 3,
+                "{fault}: faults were injected"
+            );
+        }
+        assert!(
+            contents(&out) == want,
+            "{fault}: the remote build differs from the local one"
+        );
+    }
+}
+
+#[test]
+fn a_server_that_always_cuts_bodies_short_is_a_clear_error_not_a_short_episode() {
+    let tmp = tempfile::tempdir().unwrap();
+    let log = tmp.path().join("log");
+    let s = serve(&fixture(), &log, &["--fault", "truncate", "--every", "1"]);
+    let url = format!("http://127.0.0.1:{}", s.port);
+    let (code, err, out) = build(tmp.path(), "cut", &url, &[]);
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("after 5 attempts") && err.contains(&format!("{url}/ds_a-train.tfrecord")),
+        "the error names the object, the range and the retries: {err}"
+    );
+    // Nothing was written from the partial bodies.
+    let ds: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("dataset.json")).unwrap()).unwrap();
+    assert_eq!(ds["episodes"].as_array().map(Vec::len), Some(0), "{ds}");
+    assert!(faults_logged(&log, "truncate") >= 10);
+}
+
+#[test]
+fn a_second_build_with_a_cache_downloads_no_shard_again() {
+    let tmp = tempfile::tempdir().unwrap();
+    let log = tmp.path().join("log");
+    let s = serve(&fixture(), &log, &[]);
+    let url = format!("http://127.0.0.1:{}", s.port);
+    let cache = tmp.path().join("cache");
+    let cache_env = [("OPENX_SOUND_CACHE", cache.to_str().unwrap())];
+    let (code, err, first) = build(tmp.path(), "first", &url, &cache_env);
+    assert_eq!(code, 0, "{err}");
+    let shard_gets = |log: &Path| {
+        std::fs::read_to_string(log)
+            .unwrap()
+            .lines()
+            .filter(|l| l.starts_with("GET") && l.contains(".tfrecord"))
+            .count()
+    };
+    assert!(shard_gets(&log) >= 2);
+    assert_eq!(
+        std::fs::read_dir(&cache).unwrap().count(),
+        2,
+        "one copy per shard"
+    );
+    std::fs::write(&log, "").unwrap();
+    let (code, err, second) = build(tmp.path(), "second", &url, &cache_env);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(shard_gets(&log), 0, "every shard came from the cache");
+    assert!(contents(&first) == contents(&second));
+}
+
+#[test]
+fn a_remote_path_without_a_build_says_what_is_missing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let s = serve(&fixture(), &tmp.path().join("log"), &[]);
+    let url = format!("http://127.0.0.1:{}/no/such/1.0.0", s.port);
+    let (code, err, _) = build(tmp.path(), "missing", &url, &[]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains(&url) && err.contains("no dataset_info.json at this URL"),
+        "{err}"
+    );
+}
+
+/// moto's S3 server on a free port, ready to answer.
+fn moto() -> Server {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let child = Command::new(util::repo().join("target/pyenv/bin/moto_server"))
+        .args(["-H", "127.0.0.1", "-p", &port.to_string()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("moto_server (scripts/setup.sh installs it)");
+    let server = Server { child, port };
+    let start = Instant::now();
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "moto did not start"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    server
+}
+
+const AWS: [(&str, &str); 3] = [
+    ("AWS_ACCESS_KEY_ID", "test"),
+    ("AWS_SECRET_ACCESS_KEY", "test"),
+    ("AWS_DEFAULT_REGION", "us-east-1"),
+];
+
+#[test]
+fn s3_build_equals_local_build() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = fixture();
+    let (code, err, local) = build(tmp.path(), "local", &root.display().to_string(), &[]);
+    assert_eq!(code, 0, "{err}");
+    let s = moto();
+    let endpoint = format!("http://127.0.0.1:{}", s.port);
+    let put = Command::new(python())
+        .arg(util::repo().join("tests/remote/s3_put.py"))
+        .args([&endpoint, "oxe-test", "robotics/ds_a/1.0.0"])
+        .arg(&root)
+        .envs(AWS)
+        .output()
+        .unwrap();
+    assert!(
+        put.status.success(),
+        "{}",
+        String::from_utf8_lossy(&put.stderr)
+    );
+    let mut env = AWS.to_vec();
+    env.push(("AWS_ENDPOINT_URL", &endpoint));
+    let (code, err, remote) = build(tmp.path(), "s3", "s3://oxe-test/robotics/ds_a/1.0.0/", &env);
+    assert_eq!(code, 0, "{err}");
+    assert!(contents(&remote) == contents(&local));
+    // Without credentials S3 refuses, and the error says where.
+    let (code, err, _) = build(
+        tmp.path(),
+        "s3_anonymous",
+        "s3://oxe-test/robotics/ds_a/1.0.0",
+        &[("AWS_ENDPOINT_URL", &endpoint), ("AWS_ACCESS_KEY_ID", "")],
+    );
+    assert_ne!(code, 0);
+    assert!(err.contains("s3://oxe-test/robotics/ds_a/1.0.0"), "{err}");
+}

@@ -1,0 +1,135 @@
+"""HTTP server with range requests, ETags and injected faults, for the remote-source tests.
+
+Serves ROOT on 127.0.0.1 (port 0: the chosen port is printed on the first line of stdout).
+Faults hit every Nth ranged GET of a `.tfrecord` object (`--every N`), or every one of them
+(`--every 1`):
+  drop      close the connection without answering
+  truncate  send a Content-Length for the whole range, then half of it, then close
+  delay     wait `--delay-ms` before answering
+  error     answer 503
+Every request is logged to `--log` as `METHOD PATH RANGE FAULT`, so a test can check that
+its faults really happened.
+"""
+
+import argparse
+import hashlib
+import http.server
+import os
+import re
+import sys
+import threading
+import time
+
+parser = argparse.ArgumentParser()
+parser.add_argument("root")
+parser.add_argument("--fault", choices=["none", "drop", "truncate", "delay", "error"], default="none")
+parser.add_argument("--every", type=int, default=0)
+parser.add_argument("--delay-ms", type=int, default=300)
+parser.add_argument("--log", default=os.devnull)
+args = parser.parse_args()
+
+lock = threading.Lock()
+count = {"ranged": 0}
+log = open(args.log, "a", buffering=1)
+
+
+def etag(path):
+    st = os.stat(path)
+    return '"%s"' % hashlib.sha256(f"{st.st_size}:{st.st_mtime_ns}".encode()).hexdigest()[:16]
+
+
+class Handler(http.server.BaseHTTPRequestHandler):
+    protocol_version = "HTTP/1.1"
+
+    def log_message(self, *a):
+        pass
+
+    def target(self):
+        rel = self.path.split("?", 1)[0].lstrip("/")
+        path = os.path.normpath(os.path.join(args.root, rel))
+        if not path.startswith(os.path.abspath(args.root)) or not os.path.isfile(path):
+            return None
+        return path
+
+    def do_HEAD(self):
+        self.answer(head=True)
+
+    def do_GET(self):
+        self.answer(head=False)
+
+    def answer(self, head):
+        path = self.target()
+        if path is None:
+            log.write(f"{self.command} {self.path} - 404\n")
+            self.send_response(404)
+            self.send_header("Content-Length", "0")
+            self.end_headers()
+            return
+        size = os.path.getsize(path)
+        tag = etag(path)
+        want = self.headers.get("If-Match")
+        if want is not None and want != tag and want != "*":
+            log.write(f"{self.command} {self.path} - 412\n")
+            self.send_response(412)
+            self.send_header("Content-Length", "0")
+            self.end_headers()
+            return
+        start, end = 0, size
+        rng = self.headers.get("Range")
+        m = re.fullmatch(r"bytes=(\d+)-(\d*)", rng or "")
+        if m:
+            start = int(m.group(1))
+            end = min(size, int(m.group(2)) + 1) if m.group(2) else size
+        fault = "none"
+        if m and not head and ".tfrecord" in path and args.every > 0:
+            with lock:
+                count["ranged"] += 1
+                n = count["ranged"]
+            if n % args.every == 0:
+                fault = args.fault
+        log.write(f"{self.command} {self.path} {rng or '-'} {fault}\n")
+        if fault == "drop":
+            self.close_connection = True
+            self.connection.shutdown(2)
+            return
+        if fault == "error":
+            self.send_response(503)
+            self.send_header("Content-Length", "0")
+            self.end_headers()
+            return
+        if fault == "delay":
+            time.sleep(args.delay_ms / 1000)
+        self.send_response(206 if m else 200)
+        self.send_header("Content-Length", str(end - start))
+        self.send_header("ETag", tag)
+        self.send_header("Accept-Ranges", "bytes")
+        self.send_header("Last-Modified", self.date_time_string(os.path.getmtime(path)))
+        if m:
+            self.send_header("Content-Range", f"bytes {start}-{end - 1}/{size}")
+        if fault == "truncate":
+            self.send_header("Connection", "close")
+        self.end_headers()
+        if head:
+            return
+        with open(path, "rb") as f:
+            f.seek(start)
+            body = f.read(end - start)
+        if fault == "truncate":
+            self.wfile.write(body[: len(body) // 2])
+            self.wfile.flush()
+            self.close_connection = True
+            return
+        self.wfile.write(body)
+
+
+class Server(http.server.ThreadingHTTPServer):
+    def handle_error(self, request, client_address):
+        # A client that hangs up early (a read-ahead cancelled by a seek) is not news.
+        pass
+
+
+server = Server(("127.0.0.1", 0), Handler)
+server.daemon_threads = True
+print(server.server_address[1], flush=True)
+sys.stdout.close()
+server.serve_forever()
