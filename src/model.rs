@@ -394,6 +394,9 @@ pub struct WindowRecord {
     pub start_sample: u64,
     /// Seed of this window's noise.
     pub seed: u64,
+    /// Length of the window in model samples (shorter than the pack's window when its
+    /// graphs take dynamic lengths).
+    pub samples: u64,
 }
 
 /// Loudness and health figures of a track.

@@ -1873,7 +1873,8 @@ fn two_builds_of_one_plan_at_once_do_the_work_once() {
 
 #[test]
 fn the_report_accounts_model_seconds_against_audio_seconds_kept() {
-    // Bridge's 10-step episodes at 5 Hz are 2 s; the reference pack's window is 8 s.
+    // Bridge's 10-step episodes at 5 Hz are 2 s; the reference pack's window is 8 s, and
+    // its graph takes any whole number of 0.2 s granules, so each episode runs on 2 s.
     let tmp = tempfile::tempdir().unwrap();
     let m = tmp.path().join("m.yaml");
     std::fs::write(
@@ -1901,14 +1902,45 @@ fn the_report_accounts_model_seconds_against_audio_seconds_kept() {
         ),
         (Some("bridge_dataset"), Some(50), Some(50))
     );
-    assert_eq!(w["model_seconds"].as_f64(), Some(400.0));
+    assert_eq!(w["model_seconds"].as_f64(), Some(100.0));
     assert_eq!(w["audio_seconds"].as_f64(), Some(100.0));
     assert!(r["batches"].as_u64().unwrap() >= 50 / 2);
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert!(
-        html.contains("<h2>Model work</h2>") && html.contains("<td>4.00</td>"),
+        html.contains("<h2>Model work</h2>") && html.contains("<td>1.00</td>"),
         "padding ratio shown"
     );
+    // The same graph declared fixed pads every episode to 8 s: four times the model work,
+    // and (the reference model being local in time) the very same audio.
+    let fixed = util::fixed_reference_pack(tmp.path());
+    let m2 = tmp.path().join("m2.yaml");
+    let text = std::fs::read_to_string(&m).unwrap();
+    std::fs::write(&m2, text.replace("output: out", "output: out_fixed")).unwrap();
+    let (code, _, err) = util::run(&[
+        "build",
+        "--manifest",
+        m2.to_str().unwrap(),
+        "--pack",
+        fixed.to_str().unwrap(),
+        "-q",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let out_fixed = tmp.path().join("out_fixed");
+    let r2: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(out_fixed.join("reports/run-worker-000.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(r2["model_work"][0]["model_seconds"].as_f64(), Some(400.0));
+    let steps = |o: &std::path::Path| {
+        std::fs::read(o.join("data/bridge_dataset/steps-00000.parquet")).unwrap()
+    };
+    assert!(
+        steps(&out) == steps(&out_fixed),
+        "padding changed the audio"
+    );
+    assert!(std::fs::read_to_string(out_fixed.join("report.html"))
+        .unwrap()
+        .contains("<td>4.00</td>"));
     // The statistics table and the episodes per skill, counted from the receipts.
     assert!(html.contains("<h2>Statistics</h2>") && html.contains("<td>episodes</td><td>50</td>"));
     let report: serde_json::Value =
@@ -1920,4 +1952,28 @@ fn the_report_accounts_model_seconds_against_audio_seconds_kept() {
         .map(|v| v.as_u64().unwrap())
         .sum();
     assert_eq!(total, 50);
+}
+
+#[test]
+fn a_fixed_pack_writes_the_bytes_it_wrote_before_dynamic_windows() {
+    // The sample's steps file (audio included) as r9 built it with the fixed 8 s reference
+    // pack (1.2.0): the same graph declared fixed must give it byte for byte.
+    const R9_STEPS_SHA256: &str =
+        "138276e79ef833361135edcb76e8221cc4b1a3fe43d6f3146ff0b8e98afdc4ca";
+    let tmp = tempfile::tempdir().unwrap();
+    let fixed = util::fixed_reference_pack(tmp.path());
+    let m = util::one_dataset_manifest(tmp.path(), "out", &util::sample_build(), "");
+    let (code, _, err) = util::run(&[
+        "build",
+        "--manifest",
+        m.to_str().unwrap(),
+        "--pack",
+        fixed.to_str().unwrap(),
+        "-q",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let steps =
+        std::fs::read(tmp.path().join("out/data/oxs_tabletop/steps-00000.parquet")).unwrap();
+    use sha2::Digest as _;
+    assert_eq!(hex::encode(sha2::Sha256::digest(&steps)), R9_STEPS_SHA256);
 }

@@ -235,7 +235,7 @@ fn synth_writes_exact_length_wavs_for_the_demo() {
         "-q",
     ]);
     assert_eq!(code, 0, "{err}");
-    assert!(out.contains("oxs-reference@1.2.0"), "{out}");
+    assert!(out.contains("oxs-reference@1.3.0"), "{out}");
     let lines: Vec<Value> = std::fs::read_to_string(tmp.path().join("synth.jsonl"))
         .unwrap()
         .lines()

@@ -293,6 +293,31 @@ fn iterative_pack_matches_the_closed_form() {
         worst = worst.max((*got as f64 - want).abs() / want.abs().max(1.0));
     }
     assert!(worst < 1e-5, "relative error {worst}");
+    // The pack takes half-second granules: 3 steps (0.75 s) run on a 1 s window, whose
+    // noise is the first 16 000 values of the window's stream, and keep 12 000 samples.
+    let short =
+        Prepared::from_frames(vec![vec![vec![pixel; 3 * 4 * 4]; 3]], Rate::hz(4), 9).unwrap();
+    let alone = synth
+        .generate(std::slice::from_ref(&short))
+        .pop()
+        .unwrap()
+        .unwrap();
+    assert_eq!(alone.samples.len(), 12_000);
+    assert_eq!(alone.windows[0].samples, 16_000);
+    let x0 = window_noise(window_seed(9, 0), 16_000);
+    for (got, x) in alone.samples.iter().zip(&x0) {
+        let want = *x as f64 * growth;
+        assert!((*got as f64 - want).abs() / want.abs().max(1.0) < 1e-5);
+    }
+    // Windows of two lengths in one call run in two batches, each as it runs alone.
+    let long = Prepared::from_frames(frames_again(pixel), Rate::hz(4), seed).unwrap();
+    let both = synth.generate(&[short, long]);
+    assert!(both[0].as_ref().unwrap().samples == alone.samples);
+    assert!(both[1].as_ref().unwrap().samples == t.samples);
+}
+
+fn frames_again(pixel: f32) -> Vec<Vec<Vec<f32>>> {
+    vec![vec![vec![pixel; 3 * 4 * 4]; 8]]
 }
 
 #[test]

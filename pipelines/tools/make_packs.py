@@ -137,7 +137,7 @@ def reference_graph():
     prev = n("Concat", [first, head], ["prev"], axis=1)
     diff = n("Abs", [n("Sub", [gray, prev], ["delta"])], ["diff"])
     cells = n("AveragePool", [diff], ["cells"], kernel_shape=[CELL, CELL], strides=[CELL, CELL])  # [B,T,8,8]
-    ct = n("Reshape", [cells, c("shp_btc", i64([0, T, CELLS]))], ["ct"])
+    ct = n("Reshape", [cells, c("shp_btc", i64([0, -1, CELLS]))], ["ct"])
     cm = n("Transpose", [ct], ["cm"], perm=[0, 2, 1])  # [B,CELLS,T]
     # Motion of the next control step: the maximum over the next ceil(frames_per_step) model
     # frames (held frames repeat a step, so their difference is zero and says nothing).
@@ -147,13 +147,15 @@ def reference_graph():
     lim = n("Reshape", [n("Add", ["frames_per_step", c("one_f", f32(1.0))], ["lim0"]), c("shp_lim", i64([-1, 1, 1]))], ["lim"])
     terms = []
     for m in range(1, MAX_LOOKAHEAD + 1):
-        sh = n("Slice", [padded, c(f"sh{m}a", i64([m])), c(f"sh{m}b", i64([m + T])), c(f"ax2_{m}", i64([2]))], [f"shift{m}"])
+        # Ends counted from the end of the padded axis (T + M), so any window length T works.
+        end = m - MAX_LOOKAHEAD if m < MAX_LOOKAHEAD else np.iinfo(np.int64).max
+        sh = n("Slice", [padded, c(f"sh{m}a", i64([m])), c(f"sh{m}b", i64([end])), c(f"ax2_{m}", i64([2]))], [f"shift{m}"])
         mk = n("Cast", [n("Less", [c(f"off{m}", f32(m)), lim], [f"in_step{m}"])], [f"mask{m}"], to=TensorProto.FLOAT)  # [B,1,1]
         terms.append(n("Mul", [sh, mk], [f"masked{m}"]))
     fnext = n("Max", terms, ["fnext"])  # [B,CELLS,T]
     # Dilate the next step's motion over neighbouring cells: motion that moves on into a
     # neighbouring cell is not a stop.
-    fgrid = n("Transpose", [n("Reshape", [fnext, c("shp_grid", i64([0, H // CELL, W // CELL, T]))], ["fgrid0"])], ["fgrid"], perm=[0, 3, 1, 2])
+    fgrid = n("Transpose", [n("Reshape", [fnext, c("shp_grid", i64([0, H // CELL, W // CELL, -1]))], ["fgrid0"])], ["fgrid"], perm=[0, 3, 1, 2])
     fdil = n("MaxPool", [fgrid], ["fdil"], kernel_shape=[DILATE, DILATE], strides=[1, 1], pads=[DILATE // 2] * 4)  # [B,T,16,16]
     fmax = n("Transpose", [n("Reshape", [fdil, "shp_btc"], ["fdil_c"])], ["fmax"], perm=[0, 2, 1])  # [B,CELLS,T]
     # A stop: this step's motion clearly above the next step's, by a factor and a threshold
@@ -164,7 +166,7 @@ def reference_graph():
     # shape around the reduced axis, and over a middle axis a batch of 1 and of 2 took
     # different loops (different rounding), so an episode's audio depended on its batch.
     stop2 = n("Transpose", [n("Mul", [stop_b, stop_b], ["stop2_ct"])], ["stop2"], perm=[0, 2, 1])  # [B,T,CELLS]
-    energy = n("Reshape", [n("ReduceSum", [stop2, c("ax2r", i64([2]))], ["energy_t"], keepdims=1), c("shp_b1t", i64([0, 1, T]))], ["energy"])  # [B,1,T]
+    energy = n("Reshape", [n("ReduceSum", [stop2, c("ax2r", i64([2]))], ["energy_t"], keepdims=1), c("shp_b1t", i64([0, 1, -1]))], ["energy"])  # [B,1,T]
     amp = n("Tanh", [n("Mul", [n("Sqrt", [energy], ["mag"]), c("g_imp", f32(IMPACT_GAIN))], ["amp_lin"])], ["amp"])
     c("ax2", i64([2]))
     # Knock at every frame start: sample SPF*f + j is sum_d amp[f - d] * knock[SPF*d + j]
@@ -172,7 +174,7 @@ def reference_graph():
     dk = KNOCK // SPF
     amp_rows = n("Transpose", [n("Conv", [amp, c("w_shift_k", shift_rows(dk))], ["amp_sh"], pads=[dk - 1, 0])], ["amp_rows"], perm=[0, 2, 1])  # [B,T,dk]
     knock_mat = c("knock_mat", knock_kernel().reshape(dk, SPF))
-    impact = n("Reshape", [n("MatMul", [amp_rows, knock_mat], ["impact_f"]), c("shp_b1s", i64([-1, 1, S]))], ["impact"])  # [B,1,S]
+    impact = n("Reshape", [n("MatMul", [amp_rows, knock_mat], ["impact_f"]), c("shp_b1s", i64([0, 1, -1]))], ["impact"])  # [B,1,S]
 
     motion = n("Reshape", [n("ReduceMean", [ct], ["motion_t"], axes=[2], keepdims=1), "shp_b1t"], ["motion"])  # [B,1,T]
     smooth = n("AveragePool", [motion], ["smooth"], kernel_shape=[5], strides=[1], pads=[2, 2], count_include_pad=1)
@@ -183,34 +185,34 @@ def reference_graph():
     hann_mat = c("hann_mat", hann_overlap_kernel().reshape(2, SPF))
     env_full = n("Reshape", [n("MatMul", [env_rows, hann_mat], ["env_f"]), c("shp_b1x", i64([0, 1, -1]))], ["env_full"])
     # Centre each frame's Hann on the middle of the interval its motion happened in.
-    env = n("Slice", [env_full, c("e0", i64([SPF + SPF // 2])), c("e1", i64([SPF + SPF // 2 + S])), "ax2"], ["env"])
+    env = n("Slice", [env_full, c("e0", i64([SPF + SPF // 2])), c("e1", i64([-(SPF // 2)])), "ax2"], ["env"])
 
-    nz = n("Reshape", ["noise", c("shp_noise", i64([-1, 1, S]))], ["nz"])
+    nz = n("Reshape", ["noise", c("shp_noise", i64([0, 1, -1]))], ["nz"])
     # Both band-passes (31 and 63 taps) as one polyphase Conv over PHASES interleaved phases.
     w_poly, pad_poly = polyphase_bandpass([bandpass(31, 300.0, 3500.0, SR).ravel(), bandpass(63, 80.0, 600.0, SR).ravel()], PHASES)
-    phases = n("Transpose", [n("Reshape", ["noise", c("shp_ph", i64([-1, S // PHASES, PHASES]))], ["nz_q"])], ["nz_ph"], perm=[0, 2, 1])  # [B,P,S/P]
+    phases = n("Transpose", [n("Reshape", ["noise", c("shp_ph", i64([0, -1, PHASES]))], ["nz_q"])], ["nz_ph"], perm=[0, 2, 1])  # [B,P,S/P]
     banded = n("Conv", [phases, c("w_poly", w_poly)], ["banded_ph"], pads=[pad_poly, w_poly.shape[2] - 1 - pad_poly])  # [B,2P,S/P]
-    banded_4 = n("Reshape", [banded, c("shp_2pq", i64([0, 2, PHASES, S // PHASES]))], ["banded_4"])
+    banded_4 = n("Reshape", [banded, c("shp_2pq", i64([0, 2, PHASES, -1]))], ["banded_4"])
     banded_t = n("Transpose", [banded_4], ["banded_t"], perm=[0, 1, 3, 2])
-    bands = n("Reshape", [banded_t, c("shp_2s", i64([0, 2, S]))], ["bands"])  # [B,2,S]
+    bands = n("Reshape", [banded_t, c("shp_2s", i64([0, 2, -1]))], ["bands"])  # [B,2,S]
     scrape = n("Slice", [bands, c("b0", i64([0])), c("b1", i64([1])), c("ax1c", i64([1]))], ["scrape"])
     bed = n("Slice", [bands, "b1", c("b2", i64([2])), "ax1c"], ["bed"])
     textured = n("Mul", [impact, n("Add", [c("one", f32(1.0)), n("Mul", [nz, c("g_tex", f32(0.25))], ["tex"])], ["tex1"])], ["impact_tex"])
     moving = n("Mul", [n("Mul", [env, scrape], ["moving_raw"]), c("g_move", f32(0.08))], ["moving"])
     ambient = n("Mul", [bed, c("g_bed", f32(0.02))], ["ambient"])
     mix = n("Add", [n("Add", [textured, moving], ["mix0"]), ambient], ["mix"])
-    out = n("Reshape", [n("Tanh", [mix], ["mix_t"]), c("shp_out", i64([-1, S]))], ["audio"])
+    out = n("Reshape", [n("Tanh", [mix], ["mix_t"]), c("shp_out", i64([0, -1]))], ["audio"])
     assert out == "audio"
 
     g = helper.make_graph(
         nodes,
         "oxs_reference",
         [
-            helper.make_tensor_value_info("frames", TensorProto.FLOAT, ["B", T, 3, H, W]),
-            helper.make_tensor_value_info("noise", TensorProto.FLOAT, ["B", S]),
+            helper.make_tensor_value_info("frames", TensorProto.FLOAT, ["B", "T", 3, H, W]),
+            helper.make_tensor_value_info("noise", TensorProto.FLOAT, ["B", "S"]),
             helper.make_tensor_value_info("frames_per_step", TensorProto.FLOAT, ["B", 1]),
         ],
-        [helper.make_tensor_value_info("audio", TensorProto.FLOAT, ["B", S])],
+        [helper.make_tensor_value_info("audio", TensorProto.FLOAT, ["B", "S"])],
         initializer=inits,
     )
     return model_of(g)
@@ -250,12 +252,25 @@ def write_json(obj, path):
         f.write("\n")
 
 
-def oneshot_pack_json(out, file, sha, ident, version, description, weights, sr, window, video, batch):
+def window_block(granule_frames, min_frames, max_frames, samples_per_frame):
+    """The `window` section of a pack whose graphs take any window length (dynamic T and S)."""
+    return {"granule_frames": granule_frames, "granule_samples": granule_frames * samples_per_frame,
+            "min_frames": min_frames, "max_frames": max_frames}
+
+
+def oneshot_pack_json(out, file, sha, ident, version, description, weights, sr, window, video, batch, dynamic=None):
     """pack.json of a one-shot pack over frames, noise and frames_per_step (both one-shot
-    packs take those three inputs and give `audio`)."""
+    packs take those three inputs and give `audio`). With `dynamic` (a `window` section),
+    the time dims are symbolic."""
     t, (h, w) = video["window_frames"], video["size"]
+    if dynamic:
+        t, window_dim = "T", "S"
+    else:
+        window_dim = window
+    extra = {"window": dynamic} if dynamic else {}
     write_json(
         {
+            **extra,
             "format": "openx-sound-pack",
             "format_version": 1,
             "id": ident,
@@ -272,8 +287,8 @@ def oneshot_pack_json(out, file, sha, ident, version, description, weights, sr, 
                 "model": {
                     "file": file,
                     "sha256": sha,
-                    "inputs": {"frames": io(["B", t, 3, h, w]), "noise": io(["B", window]), "frames_per_step": io(["B", 1])},
-                    "outputs": {"audio": io(["B", window])},
+                    "inputs": {"frames": io(["B", t, 3, h, w]), "noise": io(["B", window_dim]), "frames_per_step": io(["B", 1])},
+                    "outputs": {"audio": io(["B", window_dim])},
                 }
             },
         },
@@ -289,7 +304,7 @@ def reference_pack(out):
         "reference.onnx",
         sha,
         "oxs-reference",
-        "1.2.0",
+        "1.3.0",
         "Embedded reference V2A model: motion stops -> impact knocks, motion energy -> band-passed noise, plus a quiet bed. Synchronized with the video by construction.",
         "Apache-2.0 (no learned weights; all kernels are generated by pipelines/tools/make_packs.py)",
         SR,
@@ -301,6 +316,9 @@ def reference_pack(out):
         # model 1.3-1.4 s against 1.6-1.7 s in pairs, the pairs' 20 MB tensors falling out of
         # cache) and holds a smaller arena.
         {"max": 2, "cpu": 1},
+        # Any whole number of 0.2 s granules from 1 s to the 8 s window: a 2 s episode runs
+        # on 2 s of model work, not 8 (the graph's ops are all local in time).
+        dynamic=window_block(5, 25, T, SPF),
     )
 
 
@@ -322,7 +340,7 @@ def iterative_pack(out):
             helper.make_node("Reshape", ["m", "shp"], ["cond"]),
         ],
         "encoder",
-        [helper.make_tensor_value_info("frames", TensorProto.FLOAT, ["B", IT_T, 3, IT_HW, IT_HW])],
+        [helper.make_tensor_value_info("frames", TensorProto.FLOAT, ["B", "T", 3, IT_HW, IT_HW])],
         [helper.make_tensor_value_info("cond", TensorProto.FLOAT, ["B", 1])],
         initializer=[const("shp", np.array([-1, 1], dtype=np.int64))],
     )
@@ -336,18 +354,18 @@ def iterative_pack(out):
         ],
         "velocity",
         [
-            helper.make_tensor_value_info("x", TensorProto.FLOAT, ["B", IT_S]),
+            helper.make_tensor_value_info("x", TensorProto.FLOAT, ["B", "S"]),
             helper.make_tensor_value_info("t", TensorProto.FLOAT, ["B"]),
             helper.make_tensor_value_info("cond", TensorProto.FLOAT, ["B", 1]),
         ],
-        [helper.make_tensor_value_info("v", TensorProto.FLOAT, ["B", IT_S])],
+        [helper.make_tensor_value_info("v", TensorProto.FLOAT, ["B", "S"])],
         initializer=[const("b0", np.array(B0, dtype=np.float32)), const("one", np.array(1.0, dtype=np.float32)), const("ax1", np.array([1], dtype=np.int64))],
     )
     dec = helper.make_graph(
         [helper.make_node("Identity", ["x"], ["audio"])],
         "decoder",
-        [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["B", IT_S])],
-        [helper.make_tensor_value_info("audio", TensorProto.FLOAT, ["B", IT_S])],
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["B", "S"])],
+        [helper.make_tensor_value_info("audio", TensorProto.FLOAT, ["B", "S"])],
     )
     shas = {name: save(model_of(g), os.path.join(out, f"{name}.onnx")) for name, g in [("encoder", enc), ("velocity", vel), ("decoder", dec)]}
     write_json(
@@ -359,6 +377,8 @@ def iterative_pack(out):
             "description": f"Test pack: velocity v = (cond + {B0}) * (1 + t) * x, cond = mean(frames); Euler's result has a closed form.",
             "license": {"code": "Apache-2.0", "weights": "Apache-2.0"},
             "kind": "iterative",
+            # Half-second granules (2 frames at 4 fps) from one granule to the 2 s window.
+            "window": window_block(2, 2, IT_T, IT_SR // IT_FPS),
             "audio": {"sample_rate": IT_SR, "window_samples": IT_S, "output_delay_samples": 0},
             "video": [video_input(IT_FPS, IT_T, IT_HW, IT_HW)],
             "noise": {"input": "x", "distribution": "standard_normal"},
@@ -374,14 +394,14 @@ def iterative_pack(out):
                 "uncond": "zeros",
             },
             "graphs": {
-                "encoder": {"file": "encoder.onnx", "sha256": shas["encoder"], "inputs": {"frames": io(["B", IT_T, 3, IT_HW, IT_HW])}, "outputs": {"cond": io(["B", 1])}},
+                "encoder": {"file": "encoder.onnx", "sha256": shas["encoder"], "inputs": {"frames": io(["B", "T", 3, IT_HW, IT_HW])}, "outputs": {"cond": io(["B", 1])}},
                 "velocity": {
                     "file": "velocity.onnx",
                     "sha256": shas["velocity"],
-                    "inputs": {"x": io(["B", IT_S]), "t": io(["B"]), "cond": io(["B", 1])},
-                    "outputs": {"v": io(["B", IT_S])},
+                    "inputs": {"x": io(["B", "S"]), "t": io(["B"]), "cond": io(["B", 1])},
+                    "outputs": {"v": io(["B", "S"])},
                 },
-                "decoder": {"file": "decoder.onnx", "sha256": shas["decoder"], "inputs": {"x": io(["B", IT_S])}, "outputs": {"audio": io(["B", IT_S])}},
+                "decoder": {"file": "decoder.onnx", "sha256": shas["decoder"], "inputs": {"x": io(["B", "S"])}, "outputs": {"audio": io(["B", "S"])}},
             },
         },
         os.path.join(out, "pack.json"),

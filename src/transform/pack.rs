@@ -75,7 +75,24 @@ pub struct PackManifest {
     pub batch: BatchSpec,
     #[serde(default)]
     pub iterative: Option<IterativeSpec>,
+    /// Variable window lengths: present when the graphs' time dims are dynamic, so an
+    /// episode shorter than the longest window runs on the shortest granule-aligned window
+    /// that covers it instead of being padded to the longest.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub window: Option<WindowSpec>,
     pub graphs: BTreeMap<String, GraphSpec>,
+}
+
+/// The window lengths a pack with dynamic time dims accepts, in frames of its first video
+/// input and in samples at its output rate: multiples of the granule from `min` to `max`
+/// (`max` is `window_frames` / `window_samples`, the length fixed packs always use).
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct WindowSpec {
+    pub granule_frames: usize,
+    pub granule_samples: usize,
+    pub min_frames: usize,
+    pub max_frames: usize,
 }
 
 #[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
@@ -393,6 +410,9 @@ impl PackManifest {
                 ));
             }
         }
+        if let Some(w) = &self.window {
+            self.check_window(w)?;
+        }
         let mut frame_inputs: Vec<&str> = self.video.iter().map(|v| v.input.as_str()).collect();
         frame_inputs.extend(self.conditioning.iter().map(|c| c.input.as_str()));
         match self.kind {
@@ -542,11 +562,79 @@ impl PackManifest {
         Ok(())
     }
 
+    /// The `window` block against the video inputs and the audio: granules of whole frames
+    /// of every input, bounds that are granules, the longest window the fixed one.
+    fn check_window(&self, w: &WindowSpec) -> std::result::Result<(), String> {
+        let v0 = &self.video[0];
+        let sr = u128::from(self.audio.sample_rate);
+        if w.granule_frames == 0 || w.min_frames == 0 {
+            return Err("window: granule_frames and min_frames must be at least 1".into());
+        }
+        if w.max_frames != v0.window_frames {
+            return Err(format!(
+                "window.max_frames is {}, but video input {:?} has window_frames {}",
+                w.max_frames, v0.input, v0.window_frames
+            ));
+        }
+        if !w.min_frames.is_multiple_of(w.granule_frames)
+            || !w.max_frames.is_multiple_of(w.granule_frames)
+            || w.min_frames > w.max_frames
+        {
+            return Err(format!(
+                "window: min_frames {} and max_frames {} must be multiples of granule_frames {} with min <= max",
+                w.min_frames, w.max_frames, w.granule_frames
+            ));
+        }
+        // granule_frames / fps must be exactly granule_samples / sample_rate, and a whole
+        // number of frames of every other input.
+        for v in &self.video {
+            let frames = w.granule_samples as u128 * v.fps.num() as u128;
+            let per = sr * v.fps.den() as u128;
+            let expect = if std::ptr::eq(v, v0) {
+                Some(w.granule_frames as u128)
+            } else {
+                None
+            };
+            if !frames.is_multiple_of(per) || expect.is_some_and(|e| e != frames / per) {
+                return Err(format!(
+                    "window: a granule of {} samples at {} Hz is not {} whole frames of video input {:?} at {} fps",
+                    w.granule_samples,
+                    sr,
+                    expect.map_or("a number of".to_string(), |e| e.to_string()),
+                    v.input,
+                    v.fps
+                ));
+            }
+        }
+        if let Some(it) = &self.iterative {
+            let latent: usize = it.latent_shape.iter().product();
+            let per_granule = latent as u128 * w.granule_samples as u128;
+            if !per_granule.is_multiple_of(self.audio.window_samples as u128) {
+                return Err(format!(
+                    "window: the latent of {latent} values per {} samples has no whole number of values per granule",
+                    self.audio.window_samples
+                ));
+            }
+        }
+        Ok(())
+    }
+
     /// Number of noise values per window.
     pub fn noise_len(&self) -> usize {
         match (&self.kind, &self.iterative) {
             (PackKind::Iterative, Some(it)) => it.latent_shape.iter().product(),
             _ => self.audio.window_samples,
+        }
+    }
+
+    /// Noise values for a window of `samples` model samples: the latent scales with the
+    /// window (the pack's `window` check makes it whole for every granule).
+    pub fn noise_len_for(&self, samples: usize) -> usize {
+        let full = self.noise_len();
+        if samples == self.audio.window_samples {
+            full
+        } else {
+            (full as u128 * samples as u128 / self.audio.window_samples as u128) as usize
         }
     }
 }
@@ -602,7 +690,8 @@ pub fn check_graph_io(
             }
             let dims_ok = a.dims.len() == t.shape.len()
                 && a.dims.iter().zip(&t.shape).all(|(&d, s)| match s {
-                    Dim::Fixed(v) => d == *v,
+                    // A fixed declaration over a dynamic graph dim promises to feed that size.
+                    Dim::Fixed(v) => d == *v || d < 0,
                     Dim::Symbolic(_) => d < 0,
                 });
             if !dims_ok {
@@ -731,6 +820,23 @@ mod tests {
     }
 
     #[test]
+    fn window_granules_are_checked() {
+        let m = Pack::load(&repo().join("pipelines/reference"))
+            .unwrap()
+            .manifest;
+        m.check().unwrap();
+        let with = |f: &dyn Fn(&mut WindowSpec)| {
+            let mut m = m.clone();
+            f(m.window.as_mut().unwrap());
+            m.check().unwrap_err()
+        };
+        assert!(with(&|w| w.max_frames = 100).contains("window_frames 200"));
+        assert!(with(&|w| w.min_frames = 7).contains("multiples of granule_frames"));
+        assert!(with(&|w| w.granule_samples = 4000).contains("not 5 whole frames"));
+        assert!(with(&|w| w.granule_frames = 0).contains("at least 1"));
+    }
+
+    #[test]
     fn io_mismatch_names_the_tensor() {
         let m = Pack::load(&repo().join("pipelines/reference"))
             .unwrap()
@@ -740,12 +846,12 @@ mod tests {
             ActualTensor {
                 name: "frames".into(),
                 dtype: "float32".into(),
-                dims: vec![-1, 200, 3, 64, 64],
+                dims: vec![-1, -1, 3, 64, 64],
             },
             ActualTensor {
                 name: "noise".into(),
                 dtype: "float32".into(),
-                dims: vec![-1, 192000],
+                dims: vec![-1, -1],
             },
             ActualTensor {
                 name: "frames_per_step".into(),
@@ -756,13 +862,21 @@ mod tests {
         let out = vec![ActualTensor {
             name: "audio".into(),
             dtype: "float32".into(),
-            dims: vec![-1, 192000],
+            dims: vec![-1, -1],
         }];
         check_graph_io("model", spec, &ok_in, &out).unwrap();
         let mut bad = ok_in.clone();
-        bad[0].dims[1] = 100;
+        bad[0].dims[3] = 100;
         let e = check_graph_io("model", spec, &bad, &out).unwrap_err();
         assert!(e.contains("\"frames\"") && e.contains("100"), "{e}");
+        // A window length the pack declares variable must be variable in the graph.
+        let mut bad = ok_in.clone();
+        bad[0].dims[1] = 200;
+        assert!(check_graph_io("model", spec, &bad, &out).is_err());
+        // A fixed declaration over a dynamic graph dim is a promise to feed that size.
+        let mut fixed = spec.clone();
+        fixed.inputs.get_mut("frames").unwrap().shape[1] = Dim::Fixed(200);
+        check_graph_io("model", &fixed, &ok_in, &out).unwrap();
         let mut bad = ok_in.clone();
         bad[1].name = "z".into();
         assert!(check_graph_io("model", spec, &bad, &out)

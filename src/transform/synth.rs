@@ -6,9 +6,13 @@
 //! alike the two are (equal-power when uncorrelated, equal-gain when identical) and spans the
 //! middle half of their overlap, so neither window's edges (where a model lacks context) are
 //! heard.
-//! Shorter episodes are padded by repeating the last frame and cropped back. Windows of
-//! several episodes share a batch when the pack allows it; the batch composition is a pure
-//! function of the input order, so results do not depend on threads.
+//! Shorter episodes are padded by repeating the last frame and cropped back. A pack whose
+//! graphs take dynamic lengths (`window` in pack.json) instead gives an episode shorter than
+//! the window the shortest granule-aligned window that covers it, and a long episode's last
+//! window only what it must cover: model work then follows the audio kept, not the padding.
+//! Windows of several episodes share a batch when the pack allows it, windows of one length
+//! together; the batch composition is a pure function of the input order, so results do not
+//! depend on threads.
 //!
 //! Noise for window `w` of an episode with seed `s` comes from ChaCha8 seeded with
 //! `sha256(s, w)[..8]` and rand_distr's StandardNormal, so it is reproducible and
@@ -194,6 +198,8 @@ pub struct WindowLayout {
     pub hop_samples: usize,
     /// Hop in frames, per video input.
     pub hop_frames: Vec<usize>,
+    /// Dynamic packs: (granule, shortest window) in model samples; `None` for fixed packs.
+    pub granule: Option<(usize, usize)>,
 }
 
 impl WindowLayout {
@@ -221,12 +227,34 @@ impl WindowLayout {
             .iter()
             .map(|v| (hop * v.fps.num() / (sr * v.fps.den())) as usize)
             .collect();
+        let granule = m.window.as_ref().map(|w| {
+            let per_frame = w.granule_samples / w.granule_frames.max(1);
+            (w.granule_samples, w.min_frames * per_frame)
+        });
         Ok(WindowLayout {
             window_samples: ws as usize,
             overlap_samples: overlap as usize,
             hop_samples: hop as usize,
             hop_frames,
+            granule,
         })
+    }
+
+    /// Length of each window of an episode of `samples` model samples. Windows start at
+    /// `w * hop_samples` whatever their length, so only the last can be shorter: it covers
+    /// what is left (more than the overlap, or one window fewer would have done) rounded up
+    /// to a granule.
+    pub fn lengths(&self, samples: usize) -> Vec<usize> {
+        let n = self.windows_for(samples);
+        let mut out = vec![self.window_samples; n];
+        if let (Some((granule, min)), Some(last)) = (self.granule, out.last_mut()) {
+            let left = samples.saturating_sub((n - 1) * self.hop_samples);
+            *last = left
+                .div_ceil(granule.max(1))
+                .saturating_mul(granule)
+                .clamp(min, self.window_samples);
+        }
+        out
     }
 
     /// Windows needed for `samples` model samples.
@@ -399,11 +427,12 @@ struct Scratch {
 /// An episode's audio at the model's rate, before alignment, and the windows it came from.
 pub type ModelAudio = (Vec<f32>, Vec<WindowRecord>);
 
-/// One window to run: episode index in the call, window index.
+/// One window to run: episode index in the call, window index, length in model samples.
 #[derive(Clone, Copy)]
 struct Job {
     episode: usize,
     window: usize,
+    len: usize,
 }
 
 impl Synth {
@@ -501,19 +530,27 @@ impl Synth {
         for (e, ep) in episodes.iter().enumerate() {
             let total = self.model_samples(ep.steps, ep.control);
             totals.push(total);
-            for w in 0..self.layout.windows_for(total) {
+            for (w, len) in self.layout.lengths(total).into_iter().enumerate() {
                 jobs.push(Job {
                     episode: e,
                     window: w,
+                    len,
                 });
             }
         }
+        // One run takes windows of one length: longest first, input order within a length
+        // (a stable sort, so a fixed pack's batches are exactly the input order).
+        jobs.sort_by_key(|j| std::cmp::Reverse(j.len));
         let mut outputs: Vec<Vec<Option<Vec<f32>>>> = totals
             .iter()
             .map(|&t| vec![None; self.layout.windows_for(t)])
             .collect();
         let mut failed: Vec<Option<SynthError>> = vec![None; episodes.len()];
-        for chunk in jobs.chunks(self.batch) {
+        let size = self.batch;
+        let batches = jobs
+            .chunk_by(|a, b| a.len == b.len)
+            .flat_map(|same| same.chunks(size));
+        for chunk in batches {
             self.times.batches += 1;
             self.times.batch_windows += chunk.len() as u64;
             self.times.batch_slots += self.batch as u64;
@@ -562,6 +599,7 @@ impl Synth {
                             start_frame: start_sample * fps0.num() / (sr * fps0.den()),
                             start_sample,
                             seed: window_seed(episodes[e].seed, w),
+                            samples: windows[w].len() as u64,
                         }
                     })
                     .collect();
@@ -573,7 +611,7 @@ impl Synth {
             .collect()
     }
 
-    /// Runs one batch of windows; returns each window's `window_samples` of audio.
+    /// Runs one batch of windows of one length; returns each window's audio.
     fn run_batch(
         &mut self,
         episodes: &[Prepared],
@@ -589,7 +627,12 @@ impl Synth {
         } = self;
         let m = &pack.manifest;
         let b = jobs.len();
-        let ws = m.audio.window_samples;
+        let ws = jobs.first().map_or(m.audio.window_samples, |j| j.len);
+        let sr = u64::from(m.audio.sample_rate);
+        // Frames of video input `v` in this batch's windows (whole: the pack checks granules).
+        let frames_of = |v: &crate::transform::pack::VideoSpec| {
+            (ws as u64 * v.fps.num() / (sr * v.fps.den())) as usize
+        };
         let model_err = |e: ort::Error| SynthError::Model(e.to_string());
         // Frames, one buffer per video input: [b, frames, 3, H, W].
         scratch.video.resize_with(m.video.len(), Vec::new);
@@ -600,7 +643,7 @@ impl Synth {
             for job in jobs {
                 let ep = &episodes[job.episode];
                 let start = (job.window * layout.hop_frames[v]) as u64;
-                for f in 0..spec.window_frames as u64 {
+                for f in 0..frames_of(spec) as u64 {
                     // Past the end of the episode the last frame repeats.
                     let k =
                         source_index(start + f, spec.fps, ep.control).min(ep.steps - 1) as usize;
@@ -611,7 +654,7 @@ impl Synth {
                 }
             }
         }
-        let noise_len = m.noise_len();
+        let noise_len = m.noise_len_for(ws);
         scratch.noise.resize(b * noise_len, 0.0);
         for (job, out) in jobs.iter().zip(scratch.noise.chunks_exact_mut(noise_len)) {
             fill_noise(window_seed(episodes[job.episode].seed, job.window), out);
@@ -619,7 +662,7 @@ impl Synth {
         let mut video: Vec<(std::borrow::Cow<str>, ort::session::SessionInputValue)> = Vec::new();
         for (spec, buf) in m.video.iter().zip(&scratch.video) {
             let [h, w] = spec.size;
-            let shape = vec![b as i64, spec.window_frames as i64, 3, h as i64, w as i64];
+            let shape = vec![b as i64, frames_of(spec) as i64, 3, h as i64, w as i64];
             video.push((
                 spec.input.as_str().into(),
                 TensorRef::from_array_view((shape, buf.as_slice()))
@@ -666,7 +709,7 @@ impl Synth {
                 decoder,
             } => {
                 let graphs = (encoder, velocity, decoder);
-                run_iterative(m, graphs, video, &scratch.noise, b, times)?
+                run_iterative(m, graphs, video, (&scratch.noise, ws), b, times)?
             }
         };
         Ok(audio)
@@ -680,13 +723,12 @@ fn run_iterative(
     m: &crate::transform::pack::PackManifest,
     (encoder, velocity, decoder): (&mut Session, &mut Session, &mut Session),
     video: Vec<(std::borrow::Cow<str>, ort::session::SessionInputValue)>,
-    noise: &[f32],
+    (noise, ws): (&[f32], usize),
     b: usize,
     times: &mut StageTimes,
 ) -> std::result::Result<Vec<Vec<f32>>, SynthError> {
     let model_err = |e: ort::Error| SynthError::Model(e.to_string());
-    let ws = m.audio.window_samples;
-    let noise_len = m.noise_len();
+    let noise_len = m.noise_len_for(ws);
     let Some(it) = &m.iterative else {
         return Err(SynthError::Model("iterative section missing".into()));
     };
@@ -810,6 +852,7 @@ mod tests {
             overlap_samples: 200,
             hop_samples: 600,
             hop_frames: vec![6],
+            granule: None,
         }
     }
 
@@ -865,6 +908,32 @@ mod tests {
         let (oa, ob) = (l.assemble(&a, 1400), l.assemble(&b, 1400));
         for n in 650..750 {
             assert!((oa[n] * oa[n] + ob[n] * ob[n] - 1.0).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn dynamic_windows_cover_the_episode_with_granules_and_only_the_last_is_short() {
+        let fixed = layout();
+        assert_eq!(fixed.lengths(10), vec![800]);
+        assert_eq!(fixed.lengths(2000), vec![800; 3]);
+        let l = WindowLayout {
+            granule: Some((50, 100)),
+            ..layout()
+        };
+        // Shorter than the window: the shortest granule multiple that covers it, at least min.
+        assert_eq!(l.lengths(10), vec![100]);
+        assert_eq!(l.lengths(101), vec![150]);
+        assert_eq!(l.lengths(800), vec![800]);
+        // Longer: full windows at the hop; the last covers what is left, rounded up.
+        for total in [801, 1000, 1399, 2000, 2345] {
+            let lens = l.lengths(total);
+            assert_eq!(lens.len(), fixed.windows_for(total));
+            let n = lens.len();
+            assert!(lens[..n - 1].iter().all(|&x| x == 800));
+            let end = (n - 1) * l.hop_samples + lens[n - 1];
+            assert!(end >= total && end < total + 50, "{total}: {lens:?}");
+            // The last window still spans the whole overlap with the one before it.
+            assert!(lens[n - 1] > l.overlap_samples, "{total}: {lens:?}");
         }
     }
 

@@ -45,6 +45,8 @@ struct Done {
     samples: u64,
     /// Model windows generated for the episode.
     windows: u64,
+    /// Their model samples in all (the model's own rate).
+    model_samples: u64,
     stats: AudioStats,
     sync: Option<SyncCheck>,
 }
@@ -104,8 +106,7 @@ pub(super) fn run_shards(
         progress,
         write_s: 0.0,
         model: BTreeMap::new(),
-        window_s: pack.manifest.audio.window_samples as f64
-            / f64::from(pack.manifest.audio.sample_rate.max(1)),
+        model_rate: f64::from(pack.manifest.audio.sample_rate.max(1)),
     };
     // Two tasks per worker and two more: a worker that finished while the head of the line
     // (an episode of two windows, say) is still running keeps working instead of waiting for
@@ -264,6 +265,7 @@ fn encode(
     let (steps_file, _) = parquet::shard_paths(&d.name, unit.shard);
     let (samples, stats, sync) = (track.samples.len() as u64, track.stats.clone(), track.sync);
     let windows = track.windows.len() as u64;
+    let model_samples: u64 = track.windows.iter().map(|w| w.samples).sum();
     let encoded = w.encoders[unit.dataset]
         .encode(ep, track, &row, &steps_file)
         .map_err(|e| match e {
@@ -275,6 +277,7 @@ fn encode(
         encoded: encoded?,
         samples,
         windows,
+        model_samples,
         stats,
         sync,
     })
@@ -309,7 +312,8 @@ struct OrderedWriter<'a> {
     /// Model work per dataset name.
     model: BTreeMap<String, crate::report::ModelWork>,
     /// Seconds of model audio in one window.
-    window_s: f64,
+    /// The pack's output rate, turning model samples into model-seconds.
+    model_rate: f64,
 }
 
 impl OrderedWriter<'_> {
@@ -387,7 +391,7 @@ impl OrderedWriter<'_> {
             });
         work.episodes += 1;
         work.windows += done.windows;
-        work.model_seconds += done.windows as f64 * self.window_s;
+        work.model_seconds += done.model_samples as f64 / self.model_rate;
         work.audio_seconds += seconds;
         match open.writer.append(done.encoded) {
             Ok(()) => {
