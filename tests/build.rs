@@ -1874,7 +1874,8 @@ fn two_builds_of_one_plan_at_once_do_the_work_once() {
 #[test]
 fn the_report_accounts_model_seconds_against_audio_seconds_kept() {
     // Bridge's 10-step episodes at 5 Hz are 2 s; the reference pack's window is 8 s, and
-    // its graph takes any whole number of 0.2 s granules, so each episode runs on 2 s.
+    // its graph takes any whole number of 0.2 s granules, so each episode runs on 2.2 s
+    // (2 s and the 2 frames of context the pack declares past the end).
     let tmp = tempfile::tempdir().unwrap();
     let m = tmp.path().join("m.yaml");
     std::fs::write(
@@ -1902,16 +1903,16 @@ fn the_report_accounts_model_seconds_against_audio_seconds_kept() {
         ),
         (Some("bridge_dataset"), Some(50), Some(50))
     );
-    assert_eq!(w["model_seconds"].as_f64(), Some(100.0));
+    assert_eq!(w["model_seconds"].as_f64(), Some(110.0));
     assert_eq!(w["audio_seconds"].as_f64(), Some(100.0));
     assert!(r["batches"].as_u64().unwrap() >= 50 / 2);
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert!(
-        html.contains("<h2>Model work</h2>") && html.contains("<td>1.00</td>"),
+        html.contains("<h2>Model work</h2>") && html.contains("<td>1.10</td>"),
         "padding ratio shown"
     );
     // The same graph declared fixed pads every episode to 8 s: four times the model work,
-    // and (the reference model being local in time) the very same audio.
+    // and the very same audio (the windows cover all the model looks at).
     let fixed = util::fixed_reference_pack(tmp.path());
     let m2 = tmp.path().join("m2.yaml");
     let text = std::fs::read_to_string(&m).unwrap();
@@ -1931,13 +1932,7 @@ fn the_report_accounts_model_seconds_against_audio_seconds_kept() {
     )
     .unwrap();
     assert_eq!(r2["model_work"][0]["model_seconds"].as_f64(), Some(400.0));
-    let steps = |o: &std::path::Path| {
-        std::fs::read(o.join("data/bridge_dataset/steps-00000.parquet")).unwrap()
-    };
-    assert!(
-        steps(&out) == steps(&out_fixed),
-        "padding changed the audio"
-    );
+    assert_eq!(util::audio_digest(&out), util::audio_digest(&out_fixed));
     assert!(std::fs::read_to_string(out_fixed.join("report.html"))
         .unwrap()
         .contains("<td>4.00</td>"));
@@ -1956,8 +1951,11 @@ fn the_report_accounts_model_seconds_against_audio_seconds_kept() {
 
 #[test]
 fn a_fixed_pack_writes_the_bytes_it_wrote_before_dynamic_windows() {
-    // The sample's steps file (audio included) as r9 built it with the fixed 8 s reference
-    // pack (1.2.0): the same graph declared fixed must give it byte for byte.
+    // The sample's audio and steps file as r9 built them with the fixed 8 s reference pack
+    // (1.2.0): the regenerated graph declared fixed must give them byte for byte, and its
+    // dynamic declaration (the default) the same audio.
+    const R9_AUDIO_SHA256: &str =
+        "1b815ec5146c78ff3631a63cb96f35566b51c7452fb9a736f00f5e86095e4e0a";
     const R9_STEPS_SHA256: &str =
         "138276e79ef833361135edcb76e8221cc4b1a3fe43d6f3146ff0b8e98afdc4ca";
     let tmp = tempfile::tempdir().unwrap();
@@ -1972,8 +1970,16 @@ fn a_fixed_pack_writes_the_bytes_it_wrote_before_dynamic_windows() {
         "-q",
     ]);
     assert_eq!(code, 0, "{err}");
-    let steps =
-        std::fs::read(tmp.path().join("out/data/oxs_tabletop/steps-00000.parquet")).unwrap();
+    let out = tmp.path().join("out");
+    let steps = std::fs::read(out.join("data/oxs_tabletop/steps-00000.parquet")).unwrap();
     use sha2::Digest as _;
     assert_eq!(hex::encode(sha2::Sha256::digest(&steps)), R9_STEPS_SHA256);
+    assert_eq!(util::audio_digest(&out), R9_AUDIO_SHA256);
+    let m = util::one_dataset_manifest(tmp.path(), "dynamic", &util::sample_build(), "");
+    let (code, _, err) = util::run(&["build", "--manifest", m.to_str().unwrap(), "-q"]);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(
+        util::audio_digest(&tmp.path().join("dynamic")),
+        R9_AUDIO_SHA256
+    );
 }

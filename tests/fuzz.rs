@@ -489,6 +489,11 @@ fn mutated_pack_json_loads_or_fails_cleanly() {
                         for samples in [0, 1, layout.window_samples, usize::MAX / 2] {
                             let _ = layout.windows_for(samples);
                         }
+                        // Window lengths for episode sizes a record can hold.
+                        for samples in [0, 1, layout.window_samples, 10 * layout.window_samples] {
+                            let lens = layout.lengths(samples);
+                            assert!(lens.iter().all(|&l| l <= layout.window_samples));
+                        }
                     }
                 }
                 Ok(())

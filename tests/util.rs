@@ -138,3 +138,17 @@ pub fn fixed_reference_pack(dir: &Path) -> PathBuf {
     .unwrap();
     out
 }
+
+/// sha256 of every episode's audio track (f32, little-endian) in episode order: what a
+/// build's audio is, whatever else its tables carry (pack identity, timings).
+pub fn audio_digest(out: &Path) -> String {
+    use sha2::Digest as _;
+    let ds = openx_sound::loader::Dataset::open(out).unwrap();
+    let mut h = sha2::Sha256::new();
+    for e in ds.episodes() {
+        for x in ds.episode(e.episode_index).unwrap().audio {
+            h.update(x.to_le_bytes());
+        }
+    }
+    hex::encode(h.finalize())
+}

@@ -252,10 +252,10 @@ def write_json(obj, path):
         f.write("\n")
 
 
-def window_block(granule_frames, min_frames, max_frames, samples_per_frame):
+def window_block(granule_frames, min_frames, max_frames, samples_per_frame, context_frames=0):
     """The `window` section of a pack whose graphs take any window length (dynamic T and S)."""
     return {"granule_frames": granule_frames, "granule_samples": granule_frames * samples_per_frame,
-            "min_frames": min_frames, "max_frames": max_frames}
+            "min_frames": min_frames, "max_frames": max_frames, "context_frames": context_frames}
 
 
 def oneshot_pack_json(out, file, sha, ident, version, description, weights, sr, window, video, batch, dynamic=None):
@@ -317,8 +317,9 @@ def reference_pack(out):
         # cache) and holds a smaller arena.
         {"max": 2, "cpu": 1},
         # Any whole number of 0.2 s granules from 1 s to the 8 s window: a 2 s episode runs
-        # on 2 s of model work, not 8 (the graph's ops are all local in time).
-        dynamic=window_block(5, 25, T, SPF),
+        # on 2.2 s of model work, not 8. The graph's ops are local in time; the motion
+        # smoothing (5 frames) reaches 2 frames past the end, so windows cover 2 more.
+        dynamic=window_block(5, 25, T, SPF, context_frames=2),
     )
 
 

@@ -93,6 +93,11 @@ pub struct WindowSpec {
     pub granule_samples: usize,
     pub min_frames: usize,
     pub max_frames: usize,
+    /// Frames past the end of an episode that still shape the model's output before it (its
+    /// look-ahead: a smoothing kernel's half width, say). A window covers them too, so its
+    /// audio is what a window padded to the longest would give.
+    #[serde(default)]
+    pub context_frames: usize,
 }
 
 #[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
@@ -576,6 +581,12 @@ impl PackManifest {
                 w.max_frames, v0.input, v0.window_frames
             ));
         }
+        if w.context_frames >= w.max_frames {
+            return Err(format!(
+                "window.context_frames {} must be fewer than max_frames {}",
+                w.context_frames, w.max_frames
+            ));
+        }
         if !w.min_frames.is_multiple_of(w.granule_frames)
             || !w.max_frames.is_multiple_of(w.granule_frames)
             || w.min_frames > w.max_frames
@@ -834,6 +845,7 @@ mod tests {
         assert!(with(&|w| w.min_frames = 7).contains("multiples of granule_frames"));
         assert!(with(&|w| w.granule_samples = 4000).contains("not 5 whole frames"));
         assert!(with(&|w| w.granule_frames = 0).contains("at least 1"));
+        assert!(with(&|w| w.context_frames = usize::MAX).contains("fewer than max_frames"));
     }
 
     #[test]

@@ -198,8 +198,9 @@ pub struct WindowLayout {
     pub hop_samples: usize,
     /// Hop in frames, per video input.
     pub hop_frames: Vec<usize>,
-    /// Dynamic packs: (granule, shortest window) in model samples; `None` for fixed packs.
-    pub granule: Option<(usize, usize)>,
+    /// Dynamic packs: (granule, shortest window, context past the end) in model samples;
+    /// `None` for fixed packs.
+    pub granule: Option<(usize, usize, usize)>,
 }
 
 impl WindowLayout {
@@ -229,7 +230,11 @@ impl WindowLayout {
             .collect();
         let granule = m.window.as_ref().map(|w| {
             let per_frame = w.granule_samples / w.granule_frames.max(1);
-            (w.granule_samples, w.min_frames * per_frame)
+            (
+                w.granule_samples,
+                w.min_frames * per_frame,
+                w.context_frames * per_frame,
+            )
         });
         Ok(WindowLayout {
             window_samples: ws as usize,
@@ -242,13 +247,13 @@ impl WindowLayout {
 
     /// Length of each window of an episode of `samples` model samples. Windows start at
     /// `w * hop_samples` whatever their length, so only the last can be shorter: it covers
-    /// what is left (more than the overlap, or one window fewer would have done) rounded up
-    /// to a granule.
+    /// what is left (more than the overlap, or one window fewer would have done) and the
+    /// pack's context past the end, rounded up to a granule.
     pub fn lengths(&self, samples: usize) -> Vec<usize> {
         let n = self.windows_for(samples);
         let mut out = vec![self.window_samples; n];
-        if let (Some((granule, min)), Some(last)) = (self.granule, out.last_mut()) {
-            let left = samples.saturating_sub((n - 1) * self.hop_samples);
+        if let (Some((granule, min, context)), Some(last)) = (self.granule, out.last_mut()) {
+            let left = (samples + context).saturating_sub((n - 1) * self.hop_samples);
             *last = left
                 .div_ceil(granule.max(1))
                 .saturating_mul(granule)
@@ -917,7 +922,7 @@ mod tests {
         assert_eq!(fixed.lengths(10), vec![800]);
         assert_eq!(fixed.lengths(2000), vec![800; 3]);
         let l = WindowLayout {
-            granule: Some((50, 100)),
+            granule: Some((50, 100, 0)),
             ..layout()
         };
         // Shorter than the window: the shortest granule multiple that covers it, at least min.
@@ -935,6 +940,14 @@ mod tests {
             // The last window still spans the whole overlap with the one before it.
             assert!(lens[n - 1] > l.overlap_samples, "{total}: {lens:?}");
         }
+        // Context past the end is covered too, up to the longest window.
+        let c = WindowLayout {
+            granule: Some((50, 100, 30)),
+            ..layout()
+        };
+        assert_eq!(c.lengths(100), vec![150]);
+        assert_eq!(c.lengths(790), vec![800]);
+        assert_eq!(c.lengths(1000), vec![800, 450]);
     }
 
     #[test]

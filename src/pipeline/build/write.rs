@@ -66,6 +66,11 @@ struct Worker {
     encode_s: f64,
 }
 
+/// Batches' worth of episodes per task when the pack batches: windows are grouped by length
+/// within a task, so more batches per task fill more runs, at the cost of that many more
+/// prepared episodes in flight per worker.
+const LENGTH_BUCKET_BATCHES: usize = 4;
+
 /// Builds every shard of `todo` from scratch: the tasks are a pure function of the plan and
 /// pack, so output bytes do not depend on `--jobs`.
 pub(super) fn run_shards(
@@ -77,13 +82,22 @@ pub(super) fn run_shards(
     me: usize,
     progress: &dyn Progress,
 ) -> Result<Ran> {
+    // A task holds the episodes whose windows may share model runs. With batches, it holds
+    // several batches' worth, so windows of one length from different episodes can fill a
+    // run (synth sorts a task's windows by length): the wait for a full batch is bounded by
+    // the task, and the task list stays a pure function of plan and pack.
     let batch = pack.manifest.batch.size(opts.provider);
+    let per_task = if batch > 1 {
+        batch * LENGTH_BUCKET_BATCHES
+    } else {
+        1
+    };
     let tasks: Vec<Task> = todo
         .iter()
         .flat_map(|s| {
             let (a, b) = (s.units.start, s.units.end);
-            (a..b).step_by(batch).map(move |i| Task {
-                units: i..(i + batch).min(b),
+            (a..b).step_by(per_task).map(move |i| Task {
+                units: i..(i + per_task).min(b),
             })
         })
         .collect();
@@ -133,7 +147,7 @@ pub(super) fn run_shards(
     Ok(Ran {
         written: writer.written,
         skipped: writer.skipped,
-        model: writer.model.into_values().collect(),
+        model: writer.model.into_values().map(|(w, _)| w).collect(),
         times,
         jobs,
     })
@@ -310,7 +324,9 @@ struct OrderedWriter<'a> {
     progress: &'a dyn Progress,
     write_s: f64,
     /// Model work per dataset name.
-    model: BTreeMap<String, crate::report::ModelWork>,
+    /// Model work per dataset, and its model samples (summed exactly, then turned into
+    /// seconds, so the figures do not drift with the episode count).
+    model: BTreeMap<String, (crate::report::ModelWork, u64)>,
     /// Seconds of model audio in one window.
     /// The pack's output rate, turning model samples into model-seconds.
     model_rate: f64,
@@ -382,16 +398,18 @@ impl OrderedWriter<'_> {
         };
         let row_group = open.writer.rows().1;
         let seconds = done.samples as f64 / crate::time::SAMPLE_RATE as f64;
-        let work = self
-            .model
-            .entry(d.name.clone())
-            .or_insert_with(|| crate::report::ModelWork {
+        let rate = self.model_rate;
+        let (work, model_samples) = self.model.entry(d.name.clone()).or_insert_with(|| {
+            let w = crate::report::ModelWork {
                 dataset: d.name.clone(),
                 ..Default::default()
-            });
+            };
+            (w, 0)
+        });
+        *model_samples += done.model_samples;
         work.episodes += 1;
         work.windows += done.windows;
-        work.model_seconds += done.model_samples as f64 / self.model_rate;
+        work.model_seconds = *model_samples as f64 / rate;
         work.audio_seconds += seconds;
         match open.writer.append(done.encoded) {
             Ok(()) => {
