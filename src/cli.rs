@@ -94,6 +94,10 @@ pub enum Command {
         /// library); a plan job, its workers and reruns must all use the same one.
         #[arg(long, value_enum, default_value_t = openx_sound::transform::runtime::Provider::Cpu)]
         provider: openx_sound::transform::runtime::Provider,
+        /// With --provider cuda: the GPUs to use, e.g. `0,1` (worker threads take them in
+        /// turn, one session each); default: the first CUDA_VISIBLE_DEVICES device.
+        #[arg(long, value_delimiter = ',')]
+        devices: Vec<u32>,
         /// This worker's index (0-based) when several machines share the build.
         #[arg(long)]
         worker: Option<usize>,

@@ -53,6 +53,7 @@ fn build_plan(
             jobs,
             worker,
             provider: Provider::Cpu,
+            devices: Vec::new(),
             planning: (0.0, false),
         },
         &(),
@@ -1378,6 +1379,7 @@ fn progress_counts_this_workers_share_and_starts_resumed_builds_at_what_was_kept
             jobs: 2,
             worker,
             provider: Provider::Cpu,
+            devices: Vec::new(),
             planning: (0.0, false),
         };
         build::build(&p, Pack::embedded().unwrap(), &opts, &rec).unwrap();
@@ -1981,5 +1983,46 @@ fn a_fixed_pack_writes_the_bytes_it_wrote_before_dynamic_windows() {
     assert_eq!(
         util::audio_digest(&tmp.path().join("dynamic")),
         R9_AUDIO_SHA256
+    );
+}
+
+#[test]
+fn the_cuda_path_without_a_gpu_build_fails_at_once_with_what_to_do() {
+    // This machine has no GPU and CI builds without `--features cuda`: asking for CUDA must
+    // fail before planning writes anything, saying how to get it; `--devices` needs CUDA.
+    let tmp = tempfile::tempdir().unwrap();
+    let m = util::one_dataset_manifest(tmp.path(), "out", &util::sample_build(), "");
+    let (code, _, err) = util::run(&[
+        "build",
+        "--manifest",
+        m.to_str().unwrap(),
+        "--provider",
+        "cuda",
+        "--devices",
+        "0,1",
+        "-q",
+    ]);
+    assert_eq!(code, 2, "{err}");
+    if cfg!(feature = "cuda") {
+        assert!(err.contains("CUDA"), "{err}");
+    } else {
+        assert!(
+            err.contains("built without CUDA support; rebuild with `--features cuda`"),
+            "{err}"
+        );
+    }
+    assert!(!tmp.path().join("out/data").exists());
+    let (code, _, err) = util::run(&[
+        "build",
+        "--manifest",
+        m.to_str().unwrap(),
+        "--devices",
+        "0",
+        "-q",
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("--devices names GPUs: it needs --provider cuda"),
+        "{err}"
     );
 }

@@ -22,6 +22,7 @@ pub struct Args {
     pub json: bool,
     pub pack: Option<PathBuf>,
     pub provider: Provider,
+    pub devices: Vec<u32>,
     pub worker: Option<usize>,
     pub workers: Option<usize>,
     pub finalize: bool,
@@ -32,6 +33,9 @@ pub struct Args {
 /// Exit 1 when the build (or its finalize) finished with skipped episodes, unreadable
 /// records or warnings; `--plan-only` exits 0 so a cluster's next job still runs.
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
+    if !a.devices.is_empty() && a.provider != Provider::Cuda {
+        anyhow::bail!("--devices names GPUs: it needs --provider cuda");
+    }
     let m = Manifest::load(&a.manifest)?;
     let jobs = a.jobs.unwrap_or_else(super::default_jobs).max(1);
     // Before planning creates the output folder and puts its temp file there: the output
@@ -99,6 +103,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         jobs,
         worker: share,
         provider: a.provider,
+        devices: a.devices.clone(),
         planning,
     };
     let outcome = build::build(&p, pack, &opts, &progress)?;

@@ -183,7 +183,7 @@ fn actual(outlets: &[ort::value::Outlet]) -> Vec<ActualTensor> {
 /// thread: parallelism is across episodes, and single-threaded kernels keep results
 /// independent of how many threads a machine has.
 pub fn open_session(
-    provider: Provider,
+    (provider, device): (Provider, Option<u32>),
     bytes: &[u8],
     path: &Path,
     graph: &str,
@@ -207,6 +207,20 @@ pub fn open_session(
     builder = builder
         .with_memory_pattern(false)
         .map_err(|e| fail(e.to_string()))?;
+    // One session per device: a worker given a device puts its session there (the
+    // environment's provider covers the default device, CUDA_VISIBLE_DEVICES' first).
+    #[cfg(feature = "cuda")]
+    if let (Provider::Cuda, Some(d)) = (provider, device) {
+        let ep = ort::ep::CUDA::default()
+            .with_device_id(d as i32)
+            .build()
+            .error_on_failure();
+        builder = builder
+            .with_execution_providers([ep])
+            .map_err(|e| fail(format!("CUDA device {d}: {e}")))?;
+    }
+    #[cfg(not(feature = "cuda"))]
+    let _ = device;
 
     let session = builder
         .commit_from_memory(bytes)

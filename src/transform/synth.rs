@@ -443,13 +443,19 @@ struct Job {
 impl Synth {
     /// Opens every graph of the pack and checks its IO against pack.json.
     pub fn load(pack: Pack, provider: Provider) -> Result<Synth> {
+        Synth::load_on(pack, provider, None)
+    }
+
+    /// [`Synth::load`] with the sessions on GPU `device` (`None`: the provider's default).
+    pub fn load_on(pack: Pack, provider: Provider, device: Option<u32>) -> Result<Synth> {
         let layout = WindowLayout::for_pack(&pack)?;
         let open = |name: &str| {
             let spec = &pack.manifest.graphs[name];
             let bytes = pack.graph(name).ok_or_else(|| {
                 Error::Invalid(format!("pack {} has no graph {name:?}", pack.manifest.id))
             })?;
-            runtime::open_session(provider, bytes, &pack.dir.join(&spec.file), name, spec)
+            let file = pack.dir.join(&spec.file);
+            runtime::open_session((provider, device), bytes, &file, name, spec)
         };
         let graphs = match pack.manifest.kind {
             PackKind::Oneshot => Graphs::Oneshot {

@@ -41,6 +41,9 @@ pub struct BuildOptions {
     /// `(worker, workers)`: build only this worker's share and do not finalize.
     pub worker: Option<(usize, usize)>,
     pub provider: Provider,
+    /// GPUs for `--provider cuda`: worker k opens its sessions on `devices[k % len]`
+    /// (empty: every worker on the provider's default device).
+    pub devices: Vec<u32>,
     /// How the plan was made, for the run's figures: wall seconds, and whether it was read
     /// from the plan cache instead of the records.
     pub planning: (f64, bool),

@@ -105,7 +105,13 @@ pub(super) fn run_shards(
     let schemas = table_schemas(plan)?;
     // All workers are created before any work starts, so a missing runtime or a bad pack
     // fails here, cleanly.
-    let workers = run::start_each(jobs, || new_worker(plan, pack, opts, &schemas))?;
+    // Workers take devices round-robin; which worker gets which does not change any bytes.
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let workers = run::start_each(jobs, || {
+        let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let device = (!opts.devices.is_empty()).then(|| opts.devices[k % opts.devices.len()]);
+        new_worker(plan, pack, opts, device, &schemas)
+    })?;
     let mut writer = OrderedWriter {
         plan,
         out: &plan.output,
@@ -169,10 +175,11 @@ fn new_worker(
     plan: &Plan,
     pack: &Pack,
     opts: &BuildOptions,
+    device: Option<u32>,
     schemas: &[TableSchemas],
 ) -> Result<Worker> {
     Ok(Worker {
-        synth: Synth::load(pack.clone(), opts.provider)?,
+        synth: Synth::load_on(pack.clone(), opts.provider, device)?,
         builds: plan
             .datasets
             .iter()
