@@ -429,6 +429,9 @@ struct Scratch {
     noise: Vec<f32>,
 }
 
+/// One model input by name: its shape and values (borrowed batch buffers, or computed).
+type RawInput<'a> = (&'a str, Vec<i64>, std::borrow::Cow<'a, [f32]>);
+
 /// An episode's audio at the model's rate, before alignment, and the windows it came from.
 pub type ModelAudio = (Vec<f32>, Vec<WindowRecord>);
 
@@ -634,8 +637,11 @@ impl Synth {
             times,
             graphs,
             scratch,
+            provider,
             ..
         } = self;
+        #[cfg(not(feature = "cuda"))]
+        let _ = provider;
         let m = &pack.manifest;
         let b = jobs.len();
         let ws = jobs.first().map_or(m.audio.window_samples, |j| j.len);
@@ -670,16 +676,13 @@ impl Synth {
         for (job, out) in jobs.iter().zip(scratch.noise.chunks_exact_mut(noise_len)) {
             fill_noise(window_seed(episodes[job.episode].seed, job.window), out);
         }
-        let mut video: Vec<(std::borrow::Cow<str>, ort::session::SessionInputValue)> = Vec::new();
+        // Every input but the noise, as (name, shape, values): the frames borrowed from the
+        // batch buffers, the conditioning computed here.
+        let mut raw: Vec<RawInput> = Vec::new();
         for (spec, buf) in m.video.iter().zip(&scratch.video) {
             let [h, w] = spec.size;
             let shape = vec![b as i64, frames_of(spec) as i64, 3, h as i64, w as i64];
-            video.push((
-                spec.input.as_str().into(),
-                TensorRef::from_array_view((shape, buf.as_slice()))
-                    .map_err(model_err)?
-                    .into(),
-            ));
+            raw.push((spec.input.as_str(), shape, buf.as_slice().into()));
         }
         for cond in &m.conditioning {
             let values: Vec<f32> = jobs
@@ -690,9 +693,26 @@ impl Synth {
                     }
                 })
                 .collect();
+            raw.push((cond.input.as_str(), vec![b as i64, 1], values.into()));
+        }
+        #[cfg(feature = "cuda")]
+        if let (Provider::Cuda, Graphs::Oneshot { model }) = (*provider, &mut *graphs) {
+            let shape = vec![b as i64, noise_len as i64];
+            raw.push((
+                m.noise.input.as_str(),
+                shape,
+                scratch.noise.as_slice().into(),
+            ));
+            let started = CpuTimer::start();
+            let audio = cuda::run_pinned(model, &raw, "audio", b * ws)?;
+            times.model_s += started.secs();
+            return Ok(audio.chunks_exact(ws).map(<[f32]>::to_vec).collect());
+        }
+        let mut video: Vec<(std::borrow::Cow<str>, ort::session::SessionInputValue)> = Vec::new();
+        for (name, shape, data) in &raw {
             video.push((
-                cond.input.as_str().into(),
-                Tensor::from_array((vec![b as i64, 1], values))
+                (*name).into(),
+                TensorRef::from_array_view((shape.clone(), data.as_ref()))
                     .map_err(model_err)?
                     .into(),
             ));
@@ -724,6 +744,54 @@ impl Synth {
             }
         };
         Ok(audio)
+    }
+}
+
+/// The CUDA path's model run: inputs written into pinned host memory and bound to the
+/// session, so ONNX Runtime copies each to the device once per batch by DMA, and the output
+/// bound to host memory. Built with `--features cuda` only; not yet run on a GPU.
+#[cfg(feature = "cuda")]
+mod cuda {
+    use ort::memory::{AllocationDevice, Allocator, AllocatorType, MemoryInfo, MemoryType};
+    use ort::session::Session;
+    use ort::value::Tensor;
+
+    use super::{extract_slice, SynthError};
+
+    pub(super) fn run_pinned(
+        model: &mut Session,
+        inputs: &[super::RawInput],
+        output: &str,
+        want: usize,
+    ) -> Result<Vec<f32>, SynthError> {
+        let err = |e: ort::Error| SynthError::Model(format!("CUDA: {e}"));
+        let pinned = MemoryInfo::new(
+            AllocationDevice::CUDA_PINNED,
+            0,
+            AllocatorType::Device,
+            MemoryType::CPUInput,
+        )
+        .map_err(err)?;
+        // The session's pinned allocator is an arena: batches reuse its blocks instead of
+        // paying cudaHostAlloc each time.
+        let allocator = Allocator::new(model, pinned).map_err(err)?;
+        let mut binding = model.create_binding().map_err(err)?;
+        for (name, shape, data) in inputs {
+            let dims: Vec<usize> = shape.iter().map(|&d| d as usize).collect();
+            let mut t = Tensor::<f32>::new(&allocator, dims).map_err(err)?;
+            t.extract_tensor_mut().1.copy_from_slice(data);
+            binding.bind_input(*name, &t).map_err(err)?;
+        }
+        let host = MemoryInfo::new(
+            AllocationDevice::CPU,
+            0,
+            AllocatorType::Device,
+            MemoryType::Default,
+        )
+        .map_err(err)?;
+        binding.bind_output_to_device(output, &host).map_err(err)?;
+        let out = model.run_binding(&binding).map_err(err)?;
+        Ok(extract_slice(&out, output, want)?.to_vec())
     }
 }
 
