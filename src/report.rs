@@ -658,6 +658,16 @@ fn model_work_section(h: &mut String, runs: &[RunFigures]) {
         .sum::<f64>()
         / (batches.max(1) as f64);
     let _ = write!(h, "</table><p>{batches} model runs; batch fill {:.0}% (windows per run over the batch size).</p>", 100.0 * fill);
+    // Each worker runs its stages in turn, so the model waits while its inputs are read,
+    // decoded, resized and turned into tensors: that share is what a GPU would idle.
+    let sum = |f: fn(&RunFigures) -> f64| runs.iter().map(f).sum::<f64>();
+    let model = sum(|r| r.model_s);
+    let feed = sum(|r| r.read_decode_s + r.frame_prep_s + r.inputs_s);
+    let _ = write!(
+        h,
+        "<p>The model ran {model:.1} s and waited {feed:.1} s for its inputs (read and decode, resize, noise and tensors: {:.0}% of the two), summed over workers.</p>",
+        100.0 * feed / (model + feed).max(1e-9)
+    );
 }
 
 #[cfg(test)]

@@ -1938,6 +1938,7 @@ fn the_report_accounts_model_seconds_against_audio_seconds_kept() {
     assert!(std::fs::read_to_string(out_fixed.join("report.html"))
         .unwrap()
         .contains("<td>4.00</td>"));
+    assert!(html.contains("and waited") && html.contains("for its inputs"));
     // The statistics table and the episodes per skill, counted from the receipts.
     assert!(html.contains("<h2>Statistics</h2>") && html.contains("<td>episodes</td><td>50</td>"));
     let report: serde_json::Value =
