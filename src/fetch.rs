@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 
 use crate::manifest::{DatasetSpec, Manifest};
-use crate::source::{registry, tfds};
+use crate::source::{registry, remote, tfds};
 
 pub const BUCKET: &str = "gs://gresearch/robotics";
 pub const HTTPS: &str = "https://storage.googleapis.com/gresearch/robotics";
@@ -111,10 +111,19 @@ pub fn dataset_sources(spec: &DatasetSpec) -> DatasetSources {
         },
     ];
     let mut note = String::new();
+    let remote = remote::is_remote(&spec.path);
+    // A remote source's sizes come from the store (one HEAD each).
+    let size_of = |p: &Path| {
+        if remote {
+            remote::head(p).ok().map(|m| m.size)
+        } else {
+            std::fs::metadata(p).ok().map(|m| m.len())
+        }
+    };
     match &built {
         Some(b) => {
             for f in &mut files {
-                f.bytes = std::fs::metadata(b.dir.join(&f.name)).ok().map(|m| m.len());
+                f.bytes = size_of(&b.dir.join(&f.name));
             }
             for s in b.splits.iter().filter(|s| splits.contains(&s.name)) {
                 for p in &s.shards {
@@ -123,7 +132,7 @@ pub fn dataset_sources(spec: &DatasetSpec) -> DatasetSources {
                             .file_name()
                             .map(|n| n.to_string_lossy().into_owned())
                             .unwrap_or_default(),
-                        bytes: std::fs::metadata(p).ok().map(|m| m.len()),
+                        bytes: size_of(p),
                     });
                 }
             }
@@ -151,13 +160,51 @@ pub fn dataset_sources(spec: &DatasetSpec) -> DatasetSources {
     }
     let bytes = files.iter().map(|f| f.bytes).sum::<Option<u64>>();
     let bucket = format!("{BUCKET}/{name}/{version}");
+    if remote {
+        note = if built.is_some() {
+            format!("read straight from object storage: nothing to fetch (`{}=DIR` keeps a local copy of each shard read)", remote::CACHE_ENV)
+        } else {
+            "not readable at this URL: check it names the TFDS version folder, and the credentials"
+                .into()
+        };
+    }
+    let commands = if remote {
+        Vec::new()
+    } else {
+        fetch_commands(spec, &files, &bucket, &name, &version)
+    };
+    DatasetSources {
+        line: spec.pos.line,
+        https: format!("{HTTPS}/{name}/{version}"),
+        name,
+        version,
+        path: spec.path.clone(),
+        present: built.is_some(),
+        bucket,
+        splits,
+        files,
+        bytes,
+        commands,
+        note,
+    }
+}
+
+/// Ready `gcloud` / `gsutil` / `rclone` commands that copy what `files` names into the
+/// manifest's path: the whole version folder when every split is read.
+fn fetch_commands(
+    spec: &DatasetSpec,
+    files: &[Need],
+    bucket: &str,
+    name: &str,
+    version: &str,
+) -> Vec<String> {
     let dest = spec.path.display().to_string();
     let all = spec.splits.is_empty();
     let objects: Vec<String> = files
         .iter()
         .map(|f| format!("'{bucket}/{}'", f.name))
         .collect();
-    let commands = if all {
+    if all {
         let parent = spec
             .path
             .parent()
@@ -181,20 +228,6 @@ pub fn dataset_sources(spec: &DatasetSpec) -> DatasetSources {
             format!("mkdir -p '{dest}' && gsutil -m cp {} '{dest}/'", objects.join(" ")),
             format!("rclone copy ':gcs:gresearch/robotics/{name}/{version}' '{dest}' --gcs-anonymous {}", includes.join(" ")),
         ]
-    };
-    DatasetSources {
-        line: spec.pos.line,
-        https: format!("{HTTPS}/{name}/{version}"),
-        name,
-        version,
-        path: spec.path.clone(),
-        present: built.is_some(),
-        bucket,
-        splits,
-        files,
-        bytes,
-        commands,
-        note,
     }
 }
 
@@ -209,11 +242,15 @@ impl DatasetSources {
         };
         let _ = writeln!(
             s,
-            "{} {} (manifest line {}): {} at {}",
+            "{} {} (manifest line {}): {} {}",
             self.name,
             self.version,
             self.line,
-            if self.present { "on disk" } else { "missing" },
+            match (self.present, remote::is_remote(&self.path)) {
+                (true, true) => "read from",
+                (true, false) => "on disk at",
+                (false, _) => "missing at",
+            },
             self.path.display()
         );
         let _ = writeln!(s, "  bucket: {}\n  https:  {}", self.bucket, self.https);

@@ -266,3 +266,69 @@ fn s3_build_equals_local_build() {
     assert_ne!(code, 0);
     assert!(err.contains("s3://oxe-test/robotics/ds_a/1.0.0"), "{err}");
 }
+
+/// Every file under `dir` but those in `skip`, by relative path.
+fn tree(dir: &Path, skip: &[&str]) -> Vec<(String, Vec<u8>)> {
+    let mut files = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            let rel = p.strip_prefix(dir).unwrap().display().to_string();
+            if p.is_dir() {
+                stack.push(p);
+            } else if !skip.contains(&rel.as_str()) {
+                files.push((rel, std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    files.sort();
+    files
+}
+
+#[test]
+fn an_rlds_export_reads_a_remote_source_again_and_sources_says_nothing_to_fetch() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = fixture();
+    let (code, err, local) = build(tmp.path(), "local", &root.display().to_string(), &[]);
+    assert_eq!(code, 0, "{err}");
+    let s = serve(&root, &tmp.path().join("log"), &[]);
+    let url = format!("http://127.0.0.1:{}", s.port);
+    let (code, err, remote) = build(tmp.path(), "remote", &url, &[]);
+    assert_eq!(code, 0, "{err}");
+    let export = |from: &Path, to: &str| {
+        let out = tmp.path().join(to);
+        let (code, _, err) = util::run(&[
+            "export",
+            "--dataset",
+            from.to_str().unwrap(),
+            "--format",
+            "rlds",
+            "--out",
+            out.to_str().unwrap(),
+            "-q",
+        ]);
+        assert_eq!(code, 0, "{err}");
+        // The claim and summary name the dataset they came from; the files must not.
+        tree(&out, &["export.json", ".export-claim.json"])
+    };
+    // The write-back re-reads every source record (from the store, for the remote build).
+    assert!(export(&local, "ex_local") == export(&remote, "ex_remote"));
+    let (code, out, err) = util::run(&[
+        "sources",
+        "--manifest",
+        tmp.path().join("remote.yaml").to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        out.contains(&format!("read from {url}"))
+            && out.contains("nothing to fetch")
+            && !out.contains("gsutil")
+            && out.contains("ds_a-train.tfrecord-00000-of-00002  "),
+        "{out}"
+    );
+    assert!(
+        !out.contains("size unknown"),
+        "sizes come from the store: {out}"
+    );
+}

@@ -318,7 +318,10 @@ fn episode_record(
 /// features.json (the source's, with the audio nodes) and dataset_info.json.
 fn write_metadata(t: &Target, splits: Vec<Json>) -> Result<()> {
     let path = t.source.dir.join("features.json");
-    let mut features: Json = crate::sink::dataset::read_json(&path)?;
+    // The source may be in object storage: read it as the build did.
+    let text = crate::source::remote::read_regular(&path)
+        .map_err(|e| Error::io(e, "cannot read", &path))?;
+    let mut features: Json = serde_json::from_str(&text).map_err(|e| Error::json(&e, &path))?;
     let prefix = &t.steps_prefix;
     let bad = || Error::schema("no step sequence to add the audio to".to_string(), &path);
     let root = features["featuresDict"]["features"]
