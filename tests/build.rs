@@ -2012,7 +2012,11 @@ fn the_cuda_path_without_a_gpu_build_fails_at_once_with_what_to_do() {
             "{err}"
         );
     }
+    // Nothing is claimed: the same folder then builds on the CPU.
+    assert!(!tmp.path().join("out/build.json").exists());
     assert!(!tmp.path().join("out/data").exists());
+    let (code, _, err) = util::run(&["build", "--manifest", m.to_str().unwrap(), "-q"]);
+    assert_eq!(code, 0, "{err}");
     let (code, _, err) = util::run(&[
         "build",
         "--manifest",

@@ -82,6 +82,18 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         Some(p) => p,
         None => super::resolve_pack(a.pack.clone(), &m)?,
     };
+    // A GPU that cannot take the pack must fail before the claim pins the provider: a
+    // user who then falls back to the CPU would otherwise be refused the folder.
+    if a.provider == Provider::Cuda && !a.finalize && !a.plan_only {
+        let devices: Vec<Option<u32>> = if a.devices.is_empty() {
+            vec![None]
+        } else {
+            a.devices.iter().copied().map(Some).collect()
+        };
+        for d in devices {
+            openx_sound::transform::synth::Synth::load_on(pack.clone(), a.provider, d)?;
+        }
+    }
     if !a.finalize {
         build::claim(&p, &pack, a.provider)?;
         if let Some(key) = &fresh_key {
