@@ -2031,3 +2031,38 @@ fn the_cuda_path_without_a_gpu_build_fails_at_once_with_what_to_do() {
         "{err}"
     );
 }
+
+#[test]
+fn a_batching_pack_with_windows_of_many_lengths_gives_the_same_bytes_whatever_the_jobs() {
+    // The iterative test pack batches 4 windows per run and takes half-second granules: the
+    // sample's episodes give windows of several lengths, grouped by length within a task.
+    let pack = util::repo().join("tests/data/packs/iterative-linear");
+    let run = |jobs: &str| {
+        let tmp = tempfile::tempdir().unwrap();
+        let m = util::one_dataset_manifest(tmp.path(), "out", &util::sample_build(), "");
+        let (code, _, err) = util::run(&[
+            "build",
+            "--manifest",
+            m.to_str().unwrap(),
+            "--pack",
+            pack.to_str().unwrap(),
+            "--jobs",
+            jobs,
+            "-q",
+        ]);
+        assert_eq!(code, 0, "{err}");
+        tmp
+    };
+    let (a, b) = (run("1"), run("2"));
+    assert_same_tree(&a.path().join("out"), &b.path().join("out"));
+    let r: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(a.path().join("out/reports/run-worker-000.json")).unwrap(),
+    )
+    .unwrap();
+    let windows = r["model_work"][0]["windows"].as_u64().unwrap();
+    let batches = r["batches"].as_u64().unwrap();
+    assert!(
+        batches < windows,
+        "windows shared runs: {batches} runs for {windows} windows"
+    );
+}
