@@ -332,3 +332,22 @@ fn an_rlds_export_reads_a_remote_source_again_and_sources_says_nothing_to_fetch(
         "sizes come from the store: {out}"
     );
 }
+
+#[test]
+fn gs_paths_read_the_public_bucket_over_https_ranges() {
+    // gs://B/K is read as <endpoint>/B/K, anonymously: here the endpoint is the test server
+    // serving the fixtures' folder, so gs://ds_a/1.0.0 names the ds_a build.
+    let tmp = tempfile::tempdir().unwrap();
+    let root = fixture();
+    let (code, err, local) = build(tmp.path(), "local", &root.display().to_string(), &[]);
+    assert_eq!(code, 0, "{err}");
+    let log = tmp.path().join("log");
+    let s = serve(root.parent().unwrap().parent().unwrap(), &log, &[]);
+    let endpoint = format!("http://127.0.0.1:{}", s.port);
+    let env = [("OPENX_SOUND_GCS_ENDPOINT", endpoint.as_str())];
+    let (code, err, gs) = build(tmp.path(), "gs", "gs://ds_a/1.0.0", &env);
+    assert_eq!(code, 0, "{err}");
+    assert!(contents(&gs) == contents(&local));
+    let requests = std::fs::read_to_string(&log).unwrap();
+    assert!(requests.contains("GET /ds_a/1.0.0/ds_a-train.tfrecord-00000-of-00002"));
+}
