@@ -348,6 +348,27 @@ fn cache_file_in(dir: &Path, url: &str, meta: &Meta) -> Option<PathBuf> {
     Some(dir.join(format!("{}-{}-{name}", h(url), h(etag))))
 }
 
+/// Removes, once per process, the partial copies that killed processes left in the cache
+/// (`.tmp-<pid>-<n>` whose pid is gone); a live writer's are its own to finish.
+fn sweep_once(dir: &Path) {
+    static SWEPT: OnceLock<()> = OnceLock::new();
+    SWEPT.get_or_init(|| {
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            return;
+        };
+        for e in entries.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let pid = name
+                .strip_prefix(".tmp-")
+                .and_then(|r| r.split('-').next())
+                .and_then(|p| p.parse::<u32>().ok());
+            if pid.is_some_and(|p| !Path::new(&format!("/proc/{p}")).exists()) {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    });
+}
+
 /// A shard's bytes: a local file, a cached copy of an object, or the object itself.
 pub enum Input {
     Local(BufReader<File>),
@@ -365,6 +386,9 @@ impl Input {
         };
         let meta = head(path)?;
         let cached = cache_file(url, &meta);
+        if let Some(dir) = cached.as_deref().and_then(Path::parent) {
+            sweep_once(dir);
+        }
         if let Some(c) = &cached {
             if let Ok(f) = File::open(c) {
                 if f.metadata().is_ok_and(|m| m.len() == meta.size) {
