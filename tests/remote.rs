@@ -167,6 +167,13 @@ fn a_second_build_with_a_cache_downloads_no_shard_again() {
     let cache_env = [("OPENX_SOUND_CACHE", cache.to_str().unwrap())];
     let (code, err, first) = build(tmp.path(), "first", &url, &cache_env);
     assert_eq!(code, 0, "{err}");
+    // Planning says what it is about to read from the store, and that the build reuses it.
+    assert!(
+        err.contains(&format!(
+            "planning reads every selected record of ds_a from {url} (about 3.7 MB)"
+        )) && err.contains("the build then reads the copies in OPENX_SOUND_CACHE"),
+        "{err}"
+    );
     let shard_gets = |log: &Path| {
         std::fs::read_to_string(log)
             .unwrap()

@@ -61,7 +61,11 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let planned = if a.dry_run {
         openx_sound::pipeline::plan::plan(&m, jobs, || bar.inc()).map(|p| (p, None))
     } else {
-        cache::plan(&m, jobs, || bar.inc())
+        let first = std::sync::Once::new();
+        cache::plan(&m, jobs, || {
+            first.call_once(|| super::remote_planning_notes(&m, &bar));
+            bar.inc()
+        })
     };
     bar.finish();
     let planning_s = planning_started.elapsed().as_secs_f64();

@@ -188,3 +188,42 @@ fn unreadable_note(n: usize) -> String {
 fn counted(n: u64, what: &str) -> String {
     format!("{n} {what}{}", if n == 1 { "" } else { "s" })
 }
+
+/// Said when planning starts reading records: for each remote dataset, that planning reads
+/// every selected record from the store and about how much that is (`numBytes` of the
+/// selected splits), so a first run on a bucket does not start a download unannounced.
+pub(crate) fn remote_planning_notes(
+    m: &openx_sound::manifest::Manifest,
+    bar: &openx_sound::pipeline::progress::Progress,
+) {
+    use openx_sound::source::{remote, tfds};
+    for spec in m.datasets.iter().filter(|d| remote::is_remote(&d.path)) {
+        let Ok(build) = tfds::Build::open(&spec.path) else {
+            continue;
+        };
+        let bytes: Option<u64> = build
+            .splits
+            .iter()
+            .filter(|s| spec.splits.is_empty() || spec.splits.contains(&s.name))
+            .map(|s| s.num_bytes)
+            .sum();
+        let size = match bytes {
+            None => "size not published".to_string(),
+            Some(b) if b >= 1_000_000_000 => format!("about {:.1} GB", b as f64 / 1e9),
+            Some(b) => format!("about {:.1} MB", b as f64 / 1e6),
+        };
+        let reuse = if std::env::var_os(remote::CACHE_ENV).is_some() {
+            format!("the build then reads the copies in {}", remote::CACHE_ENV)
+        } else {
+            format!(
+                "set {}=DIR so the build reads that copy instead of downloading again",
+                remote::CACHE_ENV
+            )
+        };
+        bar.note(&format!(
+            "planning reads every selected record of {} from {} ({size}): step counts, identities and hashes are in the records; {reuse}",
+            build.name,
+            spec.path.display()
+        ));
+    }
+}

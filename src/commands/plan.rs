@@ -10,7 +10,11 @@ use openx_sound::pipeline::{plan, progress::Progress};
 pub fn run(manifest: &Path, json: bool, quiet: bool) -> anyhow::Result<ExitCode> {
     let m = Manifest::load(manifest)?;
     let bar = Progress::new("records", None, quiet);
-    let p = plan::plan(&m, super::default_jobs(), || bar.inc())?;
+    let first = std::sync::Once::new();
+    let p = plan::plan(&m, super::default_jobs(), || {
+        first.call_once(|| super::remote_planning_notes(&m, &bar));
+        bar.inc()
+    })?;
     bar.finish();
     super::print_json_or_text(&mut std::io::stdout().lock(), json, &p, || p.to_text())?;
     let skipped = p.datasets.iter().any(|d| !d.skipped.is_empty());

@@ -7,6 +7,7 @@ use crate::pipeline::build::Work;
 /// A counter shown as a bar with rate and ETA when stderr is a terminal.
 pub struct Progress {
     bar: ProgressBar,
+    quiet: bool,
 }
 
 impl Progress {
@@ -28,11 +29,23 @@ impl Progress {
             bar.set_style(style.progress_chars("=> "));
         }
         bar.set_prefix(label.to_string());
-        Progress { bar }
+        Progress { bar, quiet }
     }
 
     pub fn inc(&self) {
         self.bar.inc(1);
+    }
+
+    /// A line for the user above the bar (on stderr when no bar is drawn); nothing when quiet.
+    pub fn note(&self, line: &str) {
+        if self.quiet {
+            return;
+        }
+        if self.bar.is_hidden() {
+            eprintln!("{line}");
+        } else {
+            self.bar.println(line);
+        }
     }
 
     pub fn finish(&self) {
