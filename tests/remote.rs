@@ -346,18 +346,25 @@ fn an_rlds_export_reads_a_remote_source_again_and_sources_says_nothing_to_fetch(
 #[test]
 fn gs_paths_read_the_public_bucket_over_https_ranges() {
     // gs://B/K is read as <endpoint>/B/K, anonymously: here the endpoint is the test server
-    // serving the fixtures' folder, so gs://ds_a/1.0.0 names the ds_a build.
+    // serving the fixtures' folder, so gs://octo_bridge_debug/bridge_dataset/1.0.0 names the
+    // real Bridge V2 build.
     let tmp = tempfile::tempdir().unwrap();
-    let root = fixture();
-    let (code, err, local) = build(tmp.path(), "local", &root.display().to_string(), &[]);
+    let root = util::fixtures();
+    let bridge = root.join("octo_bridge_debug/bridge_dataset/1.0.0");
+    let (code, err, local) = build(tmp.path(), "local", &bridge.display().to_string(), &[]);
     assert_eq!(code, 0, "{err}");
     let log = tmp.path().join("log");
-    let s = serve(root.parent().unwrap().parent().unwrap(), &log, &[]);
+    let s = serve(&root, &log, &[]);
     let endpoint = format!("http://127.0.0.1:{}", s.port);
     let env = [("OPENX_SOUND_GCS_ENDPOINT", endpoint.as_str())];
-    let (code, err, gs) = build(tmp.path(), "gs", "gs://ds_a/1.0.0", &env);
+    let url = "gs://octo_bridge_debug/bridge_dataset/1.0.0";
+    let (code, err, gs) = build(tmp.path(), "gs", url, &env);
     assert_eq!(code, 0, "{err}");
     assert!(contents(&gs) == contents(&local));
     let requests = std::fs::read_to_string(&log).unwrap();
-    assert!(requests.contains("GET /ds_a/1.0.0/ds_a-train.tfrecord-00000-of-00002"));
+    assert!(
+        requests
+            .contains("GET /octo_bridge_debug/bridge_dataset/1.0.0/bridge_dataset-train.tfrecord"),
+        "{requests}"
+    );
 }

@@ -234,16 +234,11 @@ pub fn exists(path: &Path) -> io::Result<bool> {
 pub fn read_range(path: &Path, meta: &Meta, range: Range<u64>) -> io::Result<Bytes> {
     let url = url_of(path).ok_or_else(|| io::Error::other("not a remote path"))?;
     let t = target(url)?;
-    fetch(url, &t, meta.etag.clone(), range)
-}
-
-fn fetch(url: &str, t: &Target, etag: Option<String>, range: Range<u64>) -> io::Result<Bytes> {
-    let rt = runtime()?;
-    rt.block_on(fetch_async(
+    runtime()?.block_on(fetch_async(
         url.to_string(),
-        t.store.clone(),
-        t.key.clone(),
-        etag,
+        t.store,
+        t.key,
+        meta.etag.clone(),
         range,
     ))
 }
