@@ -164,6 +164,9 @@ fn write_large(dir: &Path, episodes: usize) {
     .expect("meta");
 }
 
+#[path = "../tests/shared/test_data.rs"]
+mod test_data;
+
 fn main() {
     // Child mode: measure one build in a fresh process, so its peak RSS is its own.
     let args: Vec<String> = std::env::args().collect();
@@ -186,9 +189,7 @@ fn main() {
         assert!(status.success());
     };
     let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let fixtures = std::env::var_os("OXS_FIXTURES")
-        .map(std::path::PathBuf::from)
-        .unwrap_or_else(|| repo.join("../shared/fixtures/rlds"));
+    let fixtures = test_data::rlds_fixtures(repo, openx_sound::sample::write_fixture);
     println!("openx-sound read benchmark (1 thread; each line measured in a fresh process)");
     for (name, rel) in [
         (

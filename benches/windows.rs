@@ -21,6 +21,8 @@ fn repo() -> PathBuf {
 
 #[path = "../tests/shared/fixed_pack.rs"]
 mod fixed_pack;
+#[path = "../tests/shared/test_data.rs"]
+mod test_data;
 
 /// The reference pack with its `window` section removed and the time dims pinned: windows
 /// of 8 s whatever the episode, which is how every pack ran before dynamic windows.
@@ -69,9 +71,7 @@ fn main() {
             &dir,
         );
     }
-    let bridge = std::env::var_os("OXS_FIXTURES")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| repo().join("../shared/fixtures/rlds"))
+    let bridge = test_data::rlds_fixtures(&repo(), openx_sound::sample::write_fixture)
         .join("octo_bridge_debug/bridge_dataset/1.0.0");
     let sample = repo().join("sample/oxs_tabletop/1.0.0");
     let mix = dir.join("mix/oxs_tabletop/1.0.0");

@@ -1,30 +1,53 @@
 #!/usr/bin/env bash
 # Installs what openx-sound needs on a fresh Debian 12 machine (idempotent; safe to rerun).
-# Rust comes from the machine's toolchain; system packages from apt; Python tools into a venv
-# under target/ so nothing leaks into the system interpreter.
+#   bash scripts/setup.sh            what the build and the demo need
+#   bash scripts/setup.sh --tests    that, plus what the tests need (scripts/test.sh passes it)
+#   bash scripts/setup.sh --check    installs nothing: names what is missing (exit 2) or exits 0
+# Rust comes from the machine's toolchain; system packages from apt (scripts/packages.sh
+# names each with its reason); Python tools into venvs under target/, never the system's.
 set -euo pipefail
 repo=$(cd "$(dirname "$0")/.." && pwd)
-need_apt=()
-command -v pkg-config >/dev/null || need_apt+=(pkg-config)
-command -v cc >/dev/null || need_apt+=(build-essential)
-# ffmpeg-next (audit previews) links Debian's FFmpeg 5.1 and runs bindgen, which needs libclang.
-pkg-config --exists libavcodec libavformat libavutil libswscale 2>/dev/null ||
-  need_apt+=(libavcodec-dev libavformat-dev libavutil-dev libswscale-dev)
-ls /usr/lib/llvm-*/lib/libclang*.so* >/dev/null 2>&1 || need_apt+=(clang libclang-dev)
-# Tests: ffprobe checks every preview; headless Chromium plays the annotator pages.
-command -v ffprobe >/dev/null || need_apt+=(ffmpeg)
-command -v chromium >/dev/null || need_apt+=(chromium)
-if [ ${#need_apt[@]} -gt 0 ]; then
+# shellcheck source=scripts/packages.sh
+. "$repo/scripts/packages.sh"
+tests=0
+check=0
+for a in "$@"; do
+  case $a in
+    --tests) tests=1 ;;
+    --check) check=1 ;;
+    *) echo "usage: scripts/setup.sh [--tests] [--check]" >&2; exit 2 ;;
+  esac
+done
+
+lists=("${OXS_BUILD_PACKAGES[@]}")
+[ $tests = 1 ] && lists+=("${OXS_TEST_PACKAGES[@]}")
+mapfile -t need < <(oxs_missing "${lists[@]}")
+if [ ${#need[@]} -gt 0 ]; then
+  if [ $check = 1 ] || [ "$(id -u)" != 0 ]; then
+    # One line a user can act on, before any build log: which packages, and the command.
+    echo "openx-sound needs Debian packages that are not installed: ${need[*]} (as root: apt-get install --no-install-recommends ${need[*]}, or run bash scripts/setup.sh)" >&2
+    exit 2
+  fi
+  echo "setup: installing ${need[*]}"
   export DEBIAN_FRONTEND=noninteractive
   apt-get update -qq
-  apt-get install -y -qq --no-install-recommends "${need_apt[@]}"
+  apt-get install -y -qq --no-install-recommends "${need[@]}" >/dev/null
+  # Checked again by package: an install that left one out fails here, not in a build log.
+  mapfile -t still < <(oxs_missing "${lists[@]}")
+  if [ ${#still[@]} -gt 0 ]; then
+    echo "openx-sound setup: apt-get did not install: ${still[*]}" >&2
+    exit 2
+  fi
 fi
+
+[ $check = 1 ] && exit 0
+
 # ONNX Runtime: ort loads libonnxruntime.so at run time (no build-time download is possible).
 # The PyPI wheel ships it; unpack just the shared libraries into target/onnxruntime/, where
-# openx-sound looks for them (or set ORT_DYLIB_PATH).
+# openx-sound looks for them (or set ORT_DYLIB_PATH). The stamp names the version unpacked.
 ort_version=1.31.1
 ort_dir="$repo/target/onnxruntime"
-if ! ls "$ort_dir"/libonnxruntime.so.$ort_version >/dev/null 2>&1; then
+if [ "$(cat "$ort_dir/.version" 2>/dev/null)" != "$ort_version" ]; then
   tmp=$(mktemp -d)
   python3 -m pip download -q --no-deps "onnxruntime==$ort_version" -d "$tmp"
   mkdir -p "$ort_dir"
@@ -39,13 +62,11 @@ with zipfile.ZipFile(wheel) as z:
                 f.write(z.read(name))
 PY
   rm -rf "$tmp"
+  echo "$ort_version" >"$ort_dir/.version"
 fi
-# Python venv for the generators and for checks that read our output with other tools.
-# Versions are pinned: the model-pack generator must reproduce the shipped graphs byte for byte.
-venv="$repo/target/pyenv"
-if [ ! -x "$venv/bin/python" ]; then
-  python3 -m venv "$venv"
-fi
-"$venv/bin/pip" install -q jsonschema pyyaml onnx==1.23.2 numpy==2.4.6 protobuf==7.37.0 \
-    pyarrow==26.0.1 polars==2.2.0 duckdb==2.0.1 datasets==5.2.0 pillow pytest \
-    mcap==1.6.0 mcap-protobuf-support==0.6.0 "moto[server]==5.2.7"
+
+[ $tests = 1 ] || exit 0
+# The tests' Python venv: the pack generator and the checks that read our output with other
+# tools. Every version is pinned (the generator must reproduce the shipped graphs byte for
+# byte); the venv is remade when the requirements change, decided by their hash.
+bash "$repo/scripts/venv.sh" "$repo/target/pyenv" "$repo/scripts/requirements/test.txt"

@@ -1,35 +1,47 @@
 #!/usr/bin/env bash
-# The test command (README): sets up a fresh machine, then runs every test.
+# The test command (README): sets up a fresh machine, then runs every test, the real
+# consumers included (TensorFlow Datasets, Label Studio; LeRobot with OXS_LEROBOT_LIVE=1).
+# Each suite's counts are printed; the summary at the end gives its wall time.
 set -euo pipefail
 repo=$(cd "$(dirname "$0")/.." && pwd)
 cd "$repo"
-bash scripts/setup.sh
+start=$(date +%s)
+summary=()
+timed() { # NAME COMMAND...: runs it, records its wall time
+  local t0=$(date +%s) name=$1
+  shift
+  "$@"
+  summary+=("$(printf '%-34s %5d s' "$name" $(( $(date +%s) - t0 )))")
+}
+timed setup bash scripts/setup.sh --tests
+bin="$repo/target/debug/openx-sound"
 # In-process tests and Python's onnxruntime load the runtime directly, without the binary's
 # opt-out: keep its telemetry store out of ~/.cache.
 export ORT_DISABLE_TELEMETRY=1
-cargo test --locked
+timed "cargo test" cargo test --locked
 # The Python loader: equations, agreement with the Rust loader, and third-party readers
 # (pyarrow, polars, duckdb, HF datasets) on real shards built by the binary.
-OXS_BIN="$repo/target/debug/openx-sound" target/pyenv/bin/python -m pytest python/tests -q
-# The shipped Slurm template as a real job array on a single-node Slurm (installs slurm-wlm +
-# munge with apt, so it needs root; CI runs as root).
-if [ "$(id -u)" = 0 ] || command -v sbatch >/dev/null; then
-  OXS_BIN="$repo/target/debug/openx-sound" bash tests/slurm/run.sh
+timed "python loader" env OXS_BIN="$bin" target/pyenv/bin/python -m pytest python/tests -q
+# The shipped Slurm template as a real job array on a single-node Slurm (slurm-wlm and munge
+# come from setup; the daemons need root, as CI runs).
+if [ "$(id -u)" = 0 ]; then
+  timed "slurm job array" env OXS_BIN="$bin" bash tests/slurm/run.sh
 else
-  echo "skipping the Slurm test: it needs root to install slurm-wlm and munge"
+  echo "skipping the Slurm test: its daemons need root"
 fi
 # Manifests validate against the JSON Schema we publish.
-target/pyenv/bin/python tests/python/check_schemas.py
-# Optional, heavy (~1 GB): the audit's Label Studio project in a real Label Studio on loopback.
-if [ "${OXS_LABEL_STUDIO_LIVE:-0}" = 1 ]; then
-  OXS_BIN="$repo/target/debug/openx-sound" bash tests/label_studio/check_live.sh
-fi
-# Optional, heavy (~1.8 GiB): re-derive the TFDS reference dumps with TensorFlow and diff them,
-# and load RLDS write-backs (export --format rlds) with TensorFlow Datasets.
-if [ "${OXS_TFDS_LIVE:-0}" = 1 ]; then
-  OXS_BIN="$repo/target/debug/openx-sound" bash tests/tfds/check_live.sh
-fi
-# Optional, heavy (~6 GB, lerobot pulls torch): load the LeRobot export with LeRobotDataset.
+timed "schemas" target/pyenv/bin/python tests/python/check_schemas.py
+# The real consumers, each in its own pinned venv under target/.
+# TensorFlow Datasets (~1.8 GiB): re-derives the reference dumps and loads RLDS write-backs.
+timed "TFDS (tensorflow-datasets)" env OXS_BIN="$bin" bash tests/tfds/check_live.sh
+# Label Studio (~1 GB): imports the audit's project and serves its media on loopback.
+timed "Label Studio" env OXS_BIN="$bin" bash tests/label_studio/check_live.sh
+# LeRobot pulls torch (~6 GB, about 11 min to install on a fresh 2-core machine): opt-in, see
+# the README's figure.
 if [ "${OXS_LEROBOT_LIVE:-0}" = 1 ]; then
-  OXS_BIN="$repo/target/debug/openx-sound" bash tests/lerobot/check_live.sh
+  timed "LeRobot" env OXS_BIN="$bin" bash tests/lerobot/check_live.sh
+else
+  echo "skipping the LeRobot check (OXS_LEROBOT_LIVE=1 runs it)"
 fi
+echo "== test.sh: every suite passed in $(( $(date +%s) - start )) s"
+printf '   %s\n' "${summary[@]}"

@@ -152,6 +152,10 @@ pub enum Command {
         /// With --episodes: main camera size in pixels (the scenes are rendered at 128 and resized).
         #[arg(long, default_value_t = 128, requires = "episodes")]
         side: u32,
+        /// Write one of the generated test sets instead: ds_a (Bridge-like, two JPEG views,
+        /// 10 Hz) or ds_b (RT-1-like, PNG, float64 state, 3 Hz); the tests build them this way.
+        #[arg(long, value_name = "NAME", conflicts_with = "episodes")]
+        test_set: Option<String>,
     },
     /// The audit (spec §4): a seeded sample of a built dataset with a playable preview and a
     /// picture per episode, hidden controls, one sheet and page per annotator, a Label Studio

@@ -193,7 +193,7 @@ fn declared_but_absent_feature_names_the_key() {
     assert!(
         errs[0]
             .to_string()
-            .contains("/data/raw/ds_a/train/episode_005.npy"),
+            .contains("/data/raw/ds_a/train/episode_000.npy"),
         "{}",
         errs[0]
     );
@@ -233,8 +233,9 @@ fn inconsistent_step_lengths_name_both_keys() {
     else {
         panic!("{}", errs[0])
     };
-    assert_eq!((key_a.as_str(), *steps_a), ("steps/action", 59));
-    assert_eq!(*steps_b, 60);
+    // ds_a's first episode has 44 steps.
+    assert_eq!((key_a.as_str(), *steps_a), ("steps/action", 43));
+    assert_eq!(*steps_b, 44);
     assert!(key_b.starts_with("steps/"));
 }
 

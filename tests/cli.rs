@@ -108,11 +108,11 @@ fn plan_selects_ranges_ids_instructions_and_samples() {
         .map(|u| u["index_in_split"].as_u64().unwrap())
         .collect();
     assert_eq!(a, vec![0, 1, 4]);
-    // N = floor(T * 16000 / 10) for ds_a's first episode of 60 steps.
-    assert_eq!(of(0)[0]["num_samples"], 96000);
+    // N = floor(T * 16000 / 10) for ds_a's first episode of 44 steps.
+    assert_eq!(of(0)[0]["num_samples"], 70400);
     assert!(!of(1).is_empty());
     assert_eq!(of(2).len(), 2);
-    // ds_b at 3 Hz: T=22 steps -> floor(22 * 16000 / 3) = 117333.
+    // ds_b at 3 Hz: N = floor(T * 16000 / 3), e.g. T=46 steps -> 245333.
     for u in of(2) {
         let t = u["num_steps"].as_u64().unwrap();
         assert_eq!(u["num_samples"].as_u64().unwrap(), t * 16000 / 3);

@@ -434,7 +434,10 @@ fn sync_check_passes_reference_tracks_and_catches_shifted_ones_on_the_event_fixt
                 assert_ne!(aligned.verdict, OutOfSync, "{name}: {aligned:?}");
                 assert_ne!(shifted.verdict, InSync, "{name} {shift}: {shifted:?}");
                 if aligned.verdict == InSync {
-                    assert!(aligned.offset_ms.abs() < 50.0, "{name}: {aligned:?}");
+                    // 50 ms, or a quarter frame where a frame is longer (333 ms at 3 Hz):
+                    // video at that rate cannot place an event closer.
+                    let bound = 50f32.max(aligned.resolution_ms / 4.0);
+                    assert!(aligned.offset_ms.abs() < bound, "{name}: {aligned:?}");
                 }
                 if shifted.verdict == OutOfSync {
                     let err = f64::from(shifted.offset_ms) - shift as f64;

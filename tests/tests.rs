@@ -66,5 +66,7 @@ mod remote;
 mod skim;
 // Property tests over every parser of untrusted input, seeded from the fixtures.
 mod fuzz;
+// The fresh-machine rules of scripts/: packages by dpkg status, one list, one-line messages.
+mod setup;
 // The house: ARCHITECTURE.md names every module, no import circles, stages import downward.
 mod docs;

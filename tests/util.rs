@@ -5,11 +5,15 @@ pub fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
-/// `../shared/fixtures/rlds` beside the repo (as in CI), or `OXS_FIXTURES`.
+#[path = "shared/test_data.rs"]
+mod test_data;
+
+/// Every RLDS test build in one folder: the vendored real ones and the generated ds_a and
+/// ds_b (tests/shared/test_data.rs), prepared once per process.
 pub fn fixtures() -> PathBuf {
-    std::env::var_os("OXS_FIXTURES")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| repo().join("../shared/fixtures/rlds"))
+    static DIR: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    DIR.get_or_init(|| test_data::rlds_fixtures(&repo(), openx_sound::sample::write_fixture))
+        .clone()
 }
 
 /// The four fixture builds with the name of their TFDS dump.
@@ -57,7 +61,7 @@ pub fn sample_with_a_corrupt_first_record() -> (tempfile::TempDir, PathBuf, Path
     (tmp, sample, shard)
 }
 
-/// Copies a build directory into a fresh temp dir (tests never modify ../shared).
+/// Copies a build directory into a fresh temp dir (tests never modify the shared test data).
 pub fn copy_build(src: &Path) -> (tempfile::TempDir, PathBuf) {
     let tmp = tempfile::tempdir().unwrap();
     let dst = tmp.path().join(src.file_name().unwrap());

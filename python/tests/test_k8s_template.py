@@ -22,7 +22,7 @@ import yaml
 from conftest import REPO, binary
 
 TEMPLATE = REPO / "pipelines" / "k8s" / "build-indexed-job.yaml"
-FIXTURES = REPO.parent / "shared" / "fixtures" / "rlds"
+
 
 
 def jobs():
@@ -96,11 +96,14 @@ def test_indexed_job_pods_then_finalize_equal_one_process_build(tmp_path):
     b = bytearray(shard.read_bytes())
     b[12 + struct.unpack("<Q", b[:8])[0] // 2] ^= 0x55
     shard.write_bytes(b)
+    # The RT-1-like generated test set, written by the binary as the Rust tests write it.
+    subprocess.run([binary(), "make-sample", "--test-set", "ds_b", "--out", str(tmp_path / "fx")],
+                   check=True, stdout=subprocess.DEVNULL)
     body = (
         f"version: 1\noutput: out\npipeline:\n  seed: 5\n  shard_mb: 3\n"
         f"  pack: {REPO / 'tests' / 'data' / 'packs' / 'nan-above-4hz'}\n"
         f"datasets:\n  - path: {source}\n    control_hz: 10\n"
-        f"  - path: {FIXTURES / 'ds_b' / '1.0.0'}\n    control_hz: 3\n"
+        f"  - path: {tmp_path / 'fx' / 'ds_b' / '1.0.0'}\n    control_hz: 3\n"
     )
     volume, single = tmp_path / "volume", tmp_path / "single"
     for d in (volume, single):

@@ -81,7 +81,8 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             out,
             episodes,
             side,
-        } => make_sample::run(&out, episodes, side),
+            test_set,
+        } => make_sample::run(&out, episodes, side, test_set.as_deref()),
         Command::Audit(args) => audit::run(args, quiet),
         Command::SyncCheck {
             dataset,

@@ -463,6 +463,11 @@ fn resize_convolution(
     Ok(())
 }
 
+// The tests find their RLDS data where the integration tests do.
+#[cfg(test)]
+#[path = "../../tests/shared/test_data.rs"]
+mod test_data;
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -550,8 +555,10 @@ mod tests {
     #[test]
     fn whole_factor_box_matches_the_general_resize_on_real_frames() {
         use crate::source::tfds::{self, Build, RecordStream};
-        let fixtures =
-            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/fixtures/rlds");
+        let fixtures = super::test_data::rlds_fixtures(
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")),
+            crate::sample::write_fixture,
+        );
         // (build, view, target [h, w], resize, whether the sizes are whole multiples)
         let cases = [
             ("ds_a/1.0.0", "image", [64, 64], Resize::Stretch, true), // 256 -> 64

@@ -2,7 +2,7 @@
 # Runs the shipped Slurm template as a real job array on a single-node Slurm started here,
 # with one task made to fail; checks that finalize refuses, reruns just that task, finalizes,
 # and compares the result byte for byte with a one-process build of the same manifest.
-# Needs root (installs slurm-wlm + munge with apt). About 30-60 s.
+# Needs root (the daemons run as root) and slurm-wlm + munge (setup --tests). About 30-60 s.
 set -euo pipefail
 repo=$(cd "$(dirname "$0")/../.." && pwd)
 bin=${OXS_BIN:-$repo/target/debug/openx-sound}
@@ -18,10 +18,12 @@ trap cleanup EXIT
 # Most steps are quiet; on failure say where, and show the job logs.
 trap 'echo "slurm test FAILED at line $LINENO (exit $?)"; tail -n 20 "$work"/log/*.log "$work"/finalize.err 2>/dev/null' ERR
 
-if ! command -v sbatch >/dev/null || ! command -v munged >/dev/null; then
-  export DEBIAN_FRONTEND=noninteractive
-  apt-get update -qq >/dev/null
-  apt-get install -y -qq --no-install-recommends slurm-wlm munge >/dev/null
+# slurm-wlm and munge come from `scripts/setup.sh --tests`; decided by package, as setup does.
+. "$repo/scripts/packages.sh"
+missing=$(oxs_missing "slurm-wlm" "munge")
+if [ -n "$missing" ]; then
+  echo "slurm test: missing Debian packages: $(echo $missing); run bash scripts/setup.sh --tests" >&2
+  exit 2
 fi
 
 # munge with its own key, socket and files under $work.

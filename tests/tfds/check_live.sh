@@ -6,7 +6,7 @@
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
 repo=$(cd "$here/../.." && pwd)
-fixtures=${OXS_FIXTURES:-$repo/../shared/fixtures/rlds}
+fixtures="$repo/tests/fixtures/rlds"
 bin=${OXS_BIN:-$repo/target/debug/openx-sound}
 venv=${OXS_TF_VENV:-$repo/target/tfvenv}
 tmp=$(mktemp -d)
@@ -14,7 +14,7 @@ trap 'rm -rf "$tmp"' EXIT
 cp -r "$repo/tests/data/tfds" "$tmp/committed"
 bash "$here/regenerate.sh" >/dev/null
 diff -r "$tmp/committed" "$repo/tests/data/tfds"
-echo "TFDS dumps unchanged: 1 passed, 0 failed"
+echo "TFDS: the dumps TensorFlow Datasets decodes equal the committed ones ($(ls "$tmp/committed" | wc -l) builds)"
 write_back() { # NAME SOURCE_VERSION_DIR CONTROL_HZ
   local d="$tmp/$1"
   mkdir -p "$d"
