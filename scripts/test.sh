@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The test command (README): sets up a fresh machine, then runs every test, the real
-# consumers included (TensorFlow Datasets, Label Studio; LeRobot with OXS_LEROBOT_LIVE=1).
+# consumers included (TensorFlow Datasets, Label Studio, LeRobot).
 # Each suite's counts are printed; the summary at the end gives its wall time.
 set -euo pipefail
 repo=$(cd "$(dirname "$0")/.." && pwd)
@@ -36,12 +36,12 @@ timed "schemas" target/pyenv/bin/python tests/python/check_schemas.py
 timed "TFDS (tensorflow-datasets)" env OXS_BIN="$bin" bash tests/tfds/check_live.sh
 # Label Studio (~1 GB): imports the audit's project and serves its media on loopback.
 timed "Label Studio" env OXS_BIN="$bin" bash tests/label_studio/check_live.sh
-# LeRobot pulls torch (~6 GB, about 11 min to install on a fresh 2-core machine): opt-in, see
-# the README's figure.
-if [ "${OXS_LEROBOT_LIVE:-0}" = 1 ]; then
+# LeRobot (~8.3 GB: it pulls torch; 307 s to install with no pip cache on this 2-core
+# machine kind) loads the LeRobot export. OXS_LEROBOT_LIVE=0 skips it where disk is short.
+if [ "${OXS_LEROBOT_LIVE:-1}" = 1 ]; then
   timed "LeRobot" env OXS_BIN="$bin" bash tests/lerobot/check_live.sh
 else
-  echo "skipping the LeRobot check (OXS_LEROBOT_LIVE=1 runs it)"
+  echo "skipping the LeRobot check (OXS_LEROBOT_LIVE=0)"
 fi
 echo "== test.sh: every suite passed in $(( $(date +%s) - start )) s"
 printf '   %s\n' "${summary[@]}"

@@ -9,6 +9,7 @@ pub mod audit;
 pub mod error;
 pub mod export;
 pub mod fetch;
+pub mod fonts;
 pub mod inspect;
 pub mod loader;
 pub mod manifest;

@@ -1,7 +1,7 @@
 use std::path::{Path, PathBuf};
 
 use openx_sound::manifest::Manifest;
-use openx_sound::pipeline::build::{self, BuildOptions};
+use openx_sound::pipeline::phases::{self, BuildOptions};
 use openx_sound::pipeline::plan;
 use openx_sound::transform::pack::Pack;
 use openx_sound::transform::runtime::Provider;
@@ -35,7 +35,7 @@ fn build_with(
     manifest: &Path,
     jobs: usize,
     worker: Option<(usize, usize)>,
-) -> openx_sound::Result<build::BuildOutcome> {
+) -> openx_sound::Result<phases::BuildOutcome> {
     let m = Manifest::load(manifest).unwrap();
     build_plan(&plan::plan(&m, 2, || {}).unwrap(), jobs, worker)
 }
@@ -45,8 +45,8 @@ fn build_plan(
     p: &plan::Plan,
     jobs: usize,
     worker: Option<(usize, usize)>,
-) -> openx_sound::Result<build::BuildOutcome> {
-    build::build(
+) -> openx_sound::Result<phases::BuildOutcome> {
+    phases::build(
         p,
         Pack::embedded().unwrap(),
         &BuildOptions {
@@ -130,7 +130,7 @@ fn workers_plus_finalize_equal_one_process() {
     // Finalizing before every worker is done names what is missing.
     let m = Manifest::load(&mb).unwrap();
     let p = plan::plan(&m, 2, || {}).unwrap();
-    let e = build::finalize(&p, &Pack::embedded().unwrap(), 2, &())
+    let e = phases::finalize(&p, &Pack::embedded().unwrap(), 2, &())
         .unwrap_err()
         .to_string();
     assert!(e.contains("not finished"), "{e}");
@@ -146,7 +146,7 @@ fn workers_plus_finalize_equal_one_process() {
     let reports = b.path().join("out/reports");
     let aside = b.path().join("reports-aside");
     std::fs::rename(&reports, &aside).unwrap();
-    let e = build::finalize(&p, &Pack::embedded().unwrap(), 2, &())
+    let e = phases::finalize(&p, &Pack::embedded().unwrap(), 2, &())
         .unwrap_err()
         .to_string();
     assert!(
@@ -156,7 +156,7 @@ fn workers_plus_finalize_equal_one_process() {
     std::fs::rename(&aside, &reports).unwrap();
     build_with(&mb, 1, Some((2, 3))).unwrap();
     build_with(&mb, 1, Some((1, 3))).unwrap();
-    build::finalize(&p, &Pack::embedded().unwrap(), 2, &()).unwrap();
+    phases::finalize(&p, &Pack::embedded().unwrap(), 2, &()).unwrap();
     assert_same_tree(&a.path().join("out"), &b.path().join("out"));
 }
 
@@ -328,7 +328,7 @@ fn a_tree_from_an_older_generator_is_refused_not_resumed() {
     );
     // Finalizing it is refused as well, for the same reason.
     let p = plan::plan(&Manifest::load(&m).unwrap(), 1, || {}).unwrap();
-    let e = build::finalize(&p, &Pack::embedded().unwrap(), 1, &())
+    let e = phases::finalize(&p, &Pack::embedded().unwrap(), 1, &())
         .unwrap_err()
         .to_string();
     assert!(e.contains("written by openx-sound 0.0.9 r1"), "{e}");
@@ -1368,15 +1368,15 @@ fn the_plan_is_the_same_whatever_the_jobs() {
 /// Records what a build reports through its progress callbacks.
 #[derive(Default)]
 struct Recorder {
-    begun: std::sync::Mutex<Vec<(build::Work, build::Work)>>,
-    done: std::sync::Mutex<build::Work>,
+    begun: std::sync::Mutex<Vec<(phases::Work, phases::Work)>>,
+    done: std::sync::Mutex<phases::Work>,
 }
 
-impl build::Progress for Recorder {
-    fn begin(&self, share: build::Work, kept: build::Work) {
+impl phases::Progress for Recorder {
+    fn begin(&self, share: phases::Work, kept: phases::Work) {
         self.begun.lock().unwrap().push((share, kept));
     }
-    fn done(&self, w: build::Work) {
+    fn done(&self, w: phases::Work) {
         let mut d = self.done.lock().unwrap();
         d.episodes += w.episodes;
         d.steps += w.steps;
@@ -1398,20 +1398,20 @@ fn progress_counts_this_workers_share_and_starts_resumed_builds_at_what_was_kept
             devices: Vec::new(),
             planning: (0.0, false),
         };
-        build::build(&p, Pack::embedded().unwrap(), &opts, &rec).unwrap();
+        phases::build(&p, Pack::embedded().unwrap(), &opts, &rec).unwrap();
         let begun = rec.begun.into_inner().unwrap();
         assert_eq!(begun.len(), 1, "begin is called once");
         (begun[0], rec.done.into_inner().unwrap())
     };
     let units_of = |pick: &dyn Fn(usize) -> bool| {
-        build::Work::of_units(
+        phases::Work::of_units(
             p.shards
                 .iter()
                 .filter(|s| pick(s.ordinal))
                 .flat_map(|s| &p.units[s.units.clone()]),
         )
     };
-    let none = build::Work::default();
+    let none = phases::Work::default();
     // Worker 0 of 2: its own shards only, all of them to do.
     let share0 = units_of(&|o| o % 2 == 0);
     assert!(share0.episodes > 0 && share0.episodes < p.units.len() as u64);
@@ -1703,7 +1703,7 @@ fn a_tree_built_on_another_runtime_is_refused_not_resumed() {
     assert!(e.contains("provider \"cuda\""), "{e}");
     // Finalizing runs no model: it takes the runtime the tree was claimed with.
     let p = plan::plan(&Manifest::load(&m).unwrap(), 1, || {}).unwrap();
-    let d = build::finalize(&p, &Pack::embedded().unwrap(), 2, &()).unwrap();
+    let d = phases::finalize(&p, &Pack::embedded().unwrap(), 2, &()).unwrap();
     assert_eq!(d.build.provider, "cuda");
     // A plan job that named another provider than its workers: the workers are refused, and
     // told what must agree.

@@ -6,7 +6,7 @@ use std::path::Path;
 
 use crate::util;
 
-/// Every `.rs` file under `src/`, relative to the repo (`src/pipeline/plan.rs`).
+/// Every `.rs` file under `src/`, relative to the repo (`src/pipeline/run.rs`).
 fn source_files() -> BTreeSet<String> {
     fn walk(dir: &Path, root: &Path, out: &mut BTreeSet<String>) {
         for e in std::fs::read_dir(dir).unwrap().flatten() {
@@ -50,7 +50,7 @@ fn architecture_names_every_module_and_only_real_ones() {
     );
 }
 
-/// The library module a file is (`pipeline::build` for `src/pipeline/build/mod.rs`), or
+/// The library module a file is (`pipeline::phases` for `src/pipeline/phases/mod.rs`), or
 /// None for the binary's files.
 fn module_of(file: &str) -> Option<String> {
     let rel = file.strip_prefix("src/")?.strip_suffix(".rs")?;
@@ -78,7 +78,9 @@ fn import_graph() -> BTreeMap<String, BTreeSet<String>> {
     for f in &files {
         let Some(me) = module_of(f) else { continue };
         let text = std::fs::read_to_string(util::repo().join(f)).unwrap();
-        // Comments name modules too; only code counts.
+        // Comments name modules too; only code counts, and only the module's own: an inline
+        // `mod tests` (whose `super` is this file) may use anything.
+        let text = text.split("#[cfg(test)]\nmod tests").next().unwrap_or("");
         let code: String = text
             .lines()
             .map(|l| l.split("//").next().unwrap_or(""))
@@ -161,7 +163,7 @@ fn no_import_circles_between_files() {
     let graph = import_graph();
     // The graph must see the imports it checks, or this test proves nothing.
     assert!(graph["transform::runtime"].contains("transform::pack"));
-    assert!(graph["pipeline::build::finalize"].contains("pipeline::build::claim"));
+    assert!(graph["pipeline::phases::finalize"].contains("pipeline::phases::claim"));
     fn visit(
         m: &str,
         graph: &BTreeMap<String, BTreeSet<String>>,
@@ -223,4 +225,101 @@ fn stages_import_only_downward() {
         }
     }
     assert!(broken.is_empty(), "layering broken: {broken:?}");
+}
+
+#[test]
+fn the_plans_rooms_import_only_downward() {
+    let graph = import_graph();
+    // Bottom up: each room may import only rooms before it in this list.
+    let order = [
+        "data", "limits", "names", "seed", "notes", "shards", "select", "camera", "read",
+    ];
+    let rooms: BTreeSet<String> = graph
+        .keys()
+        .filter_map(|m| m.strip_prefix("pipeline::plan::"))
+        .map(str::to_string)
+        .collect();
+    assert_eq!(
+        rooms,
+        order.iter().map(|r| r.to_string()).collect(),
+        "a room of src/pipeline/plan/ is missing from this test's order"
+    );
+    assert!(graph["pipeline::plan::read"].contains("pipeline::plan::select"));
+    let mut broken = Vec::new();
+    for (i, room) in order.iter().enumerate() {
+        for d in &graph[&format!("pipeline::plan::{room}")] {
+            let Some(other) = d.strip_prefix("pipeline::plan") else {
+                continue;
+            };
+            let other = other.trim_start_matches("::");
+            let below = order[..i].contains(&other);
+            if !below {
+                broken.push(format!("plan::{room} imports plan::{other}"));
+            }
+        }
+    }
+    assert!(
+        broken.is_empty(),
+        "upward imports in src/pipeline/plan/: {broken:?}"
+    );
+}
+
+/// Backticked paths under `dir/` ending in `ext` in a text.
+fn named_under(text: &str, dir: &str, ext: &str) -> BTreeSet<String> {
+    text.split('`')
+        .skip(1)
+        .step_by(2)
+        .filter(|s| s.starts_with(dir) && s.ends_with(ext))
+        .map(str::to_string)
+        .collect()
+}
+
+/// Files in one folder of the repo (one level, or `dir/x/mod.rs` for a bench's helpers).
+fn files_under(dir: &str, ext: &str) -> BTreeSet<String> {
+    let mut out = BTreeSet::new();
+    for e in std::fs::read_dir(util::repo().join(dir)).unwrap().flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if e.path().is_dir() {
+            if e.path().join("mod.rs").is_file() {
+                out.insert(format!("{dir}{name}/mod.rs"));
+            }
+        } else if name.ends_with(ext) {
+            out.insert(format!("{dir}{name}"));
+        }
+    }
+    out
+}
+
+#[test]
+fn architecture_names_every_bench_and_manifest_and_only_real_ones() {
+    let text = std::fs::read_to_string(util::repo().join("ARCHITECTURE.md")).unwrap();
+    for (dir, ext) in [("benches/", ".rs"), ("manifests/", ".yaml")] {
+        let named = named_under(&text, dir, ext);
+        let files = files_under(dir, ext);
+        let missing: Vec<_> = named.difference(&files).collect();
+        let unnamed: Vec<_> = files.difference(&named).collect();
+        assert!(
+            missing.is_empty(),
+            "ARCHITECTURE.md names {dir} files that do not exist: {missing:?}"
+        );
+        assert!(
+            unnamed.is_empty(),
+            "{dir} files ARCHITECTURE.md does not name: {unnamed:?}"
+        );
+    }
+    // Every bench is one Cargo.toml declares, so `cargo bench --bench NAME` works as named.
+    let cargo = std::fs::read_to_string(util::repo().join("Cargo.toml")).unwrap();
+    for bench in files_under("benches/", ".rs") {
+        let Some(name) = bench
+            .strip_prefix("benches/")
+            .and_then(|b| b.strip_suffix(".rs"))
+            .filter(|b| !b.contains('/'))
+        else {
+            continue;
+        };
+        assert!(
+            cargo.contains(&format!("name = \"{name}\"")),
+            "benches/{name}.rs has no [[bench]] in Cargo.toml"
+        );
+    }
 }

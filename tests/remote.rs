@@ -156,7 +156,10 @@ fn a_second_build_with_a_cache_downloads_no_shard_again() {
         .filter(|e| e.file_name().to_string_lossy().contains(".tfrecord"))
         .map(|e| e.metadata().unwrap().len())
         .sum();
-    let whole = format!("the build reads the whole records (about {:.1} MB) once", records as f64 / 1e6);
+    let whole = format!(
+        "the build reads the whole records (about {:.1} MB) once",
+        records as f64 / 1e6
+    );
     // Planning says what it is about to read from the store, and then what it read.
     assert!(
         err.contains(&format!(

@@ -20,7 +20,11 @@ fn fake_dpkg(dir: &Path, missing: &[&str]) {
 fn setup_check(missing: &[&str], extra: &[&str]) -> (i32, String) {
     let tmp = tempfile::tempdir().unwrap();
     fake_dpkg(tmp.path(), missing);
-    let path = format!("{}:{}", tmp.path().display(), std::env::var("PATH").unwrap());
+    let path = format!(
+        "{}:{}",
+        tmp.path().display(),
+        std::env::var("PATH").unwrap()
+    );
     let out = std::process::Command::new("bash")
         .arg(util::repo().join("scripts/setup.sh"))
         .arg("--check")
@@ -41,7 +45,10 @@ fn a_missing_build_package_is_named_in_one_line_before_any_build() {
     let (code, err) = setup_check(&["libclang-dev"], &[]);
     assert_eq!(code, 2, "{err}");
     assert_eq!(err.lines().count(), 1, "one line: {err}");
-    assert!(err.contains("libclang-dev") && err.contains("apt-get install"), "{err}");
+    assert!(
+        err.contains("libclang-dev") && err.contains("apt-get install"),
+        "{err}"
+    );
     // Test packages are asked for only with --tests.
     let (code, err) = setup_check(&["chromium"], &[]);
     assert_eq!(code, 0, "{err}");
@@ -55,7 +62,11 @@ fn a_missing_build_package_is_named_in_one_line_before_any_build() {
 /// Every shell script of the repo.
 fn scripts() -> Vec<(String, String)> {
     let mut out = Vec::new();
-    let mut stack = vec![util::repo().join("scripts"), util::repo().join("tests"), util::repo().join("pipelines")];
+    let mut stack = vec![
+        util::repo().join("scripts"),
+        util::repo().join("tests"),
+        util::repo().join("pipelines"),
+    ];
     while let Some(d) = stack.pop() {
         for e in std::fs::read_dir(&d).unwrap() {
             let p = e.unwrap().path();
@@ -92,7 +103,15 @@ fn apt_packages_are_installed_in_one_place_from_the_one_list() {
             }
             // Probes for files a package provides decide wrongly when another package
             // provides a file of that name (libclang-cpp14 and libclang*.so).
-            for probe in ["ls /usr/lib", "ls /usr/include", "pkg-config --exists", "command -v sbatch", "command -v chromium", "command -v ffprobe", "command -v munged"] {
+            for probe in [
+                "ls /usr/lib",
+                "ls /usr/include",
+                "pkg-config --exists",
+                "command -v sbatch",
+                "command -v chromium",
+                "command -v ffprobe",
+                "command -v munged",
+            ] {
                 assert!(
                     !code.contains(probe),
                     "{file}:{}: probes a file instead of a package's dpkg status: {line}",
@@ -110,9 +129,24 @@ fn apt_packages_are_installed_in_one_place_from_the_one_list() {
     let mut unique = names.clone();
     unique.sort();
     unique.dedup();
-    assert_eq!(unique.len(), names.len(), "a package is named twice: {names:?}");
-    for needed in ["libclang-dev", "libavcodec-dev", "pkg-config", "ffmpeg", "chromium", "slurm-wlm", "munge"] {
-        assert!(names.contains(&needed), "{needed} is not in scripts/packages.sh");
+    assert_eq!(
+        unique.len(),
+        names.len(),
+        "a package is named twice: {names:?}"
+    );
+    for needed in [
+        "libclang-dev",
+        "libavcodec-dev",
+        "pkg-config",
+        "ffmpeg",
+        "chromium",
+        "slurm-wlm",
+        "munge",
+    ] {
+        assert!(
+            names.contains(&needed),
+            "{needed} is not in scripts/packages.sh"
+        );
     }
 }
 
@@ -120,11 +154,18 @@ fn apt_packages_are_installed_in_one_place_from_the_one_list() {
 fn the_image_package_list_lacks_what_setup_must_install() {
     // scripts/fresh-check.sh stands in for the image with this list: it must not already hold
     // what the build needs, or the check would prove nothing.
-    let image = std::fs::read_to_string(util::repo().join("scripts/fresh/image-packages.txt")).unwrap();
+    let image =
+        std::fs::read_to_string(util::repo().join("scripts/fresh/image-packages.txt")).unwrap();
     let names: Vec<&str> = image.lines().filter(|l| !l.starts_with('#')).collect();
     assert!(names.len() > 500, "{} packages", names.len());
     assert!(names.contains(&"libclang-cpp14") && names.contains(&"llvm-14"));
-    for absent in ["libclang-dev", "libclang1-14", "libavcodec-dev", "chromium", "slurm-wlm"] {
+    for absent in [
+        "libclang-dev",
+        "libclang1-14",
+        "libavcodec-dev",
+        "chromium",
+        "slurm-wlm",
+    ] {
         assert!(!names.contains(&absent), "the image list holds {absent}");
     }
 }

@@ -4,7 +4,6 @@
 //! confidence and verdict; the annotators' variant leaves them out (the audit is blind).
 
 use std::path::Path;
-use std::sync::Once;
 
 use plotters::prelude::*;
 use realfft::RealFftPlanner;
@@ -14,9 +13,7 @@ use crate::transform::synccheck::SyncCheck;
 
 const W: u32 = 960;
 const H: u32 = 620;
-/// Embedded so pictures are byte-identical on every machine (DejaVu fonts licence beside it).
-static FONT: &[u8] = include_bytes!("../../audit/fonts/DejaVuSansMono.ttf");
-const FAMILY: &str = "oxs-mono";
+const FAMILY: &str = crate::fonts::PICTURE;
 
 /// Everything a picture shows.
 pub struct Scene<'a> {
@@ -34,19 +31,9 @@ pub struct Scene<'a> {
     pub sync: Option<&'a SyncCheck>,
 }
 
-fn font() -> Result<(), String> {
-    static INIT: Once = Once::new();
-    let mut result = Ok(());
-    INIT.call_once(|| {
-        result = plotters::style::register_font(FAMILY, FontStyle::Normal, FONT)
-            .map_err(|_| "the embedded font does not parse".to_string());
-    });
-    result
-}
-
 /// Renders `scene` and writes it as PNG bytes.
 pub fn render_png(scene: &Scene) -> Result<Vec<u8>, String> {
-    font()?;
+    crate::fonts::register()?;
     let mut buf = vec![255u8; (W * H * 3) as usize];
     draw(scene, &mut buf).map_err(|e| format!("cannot draw the picture: {e}"))?;
     let mut png = Vec::new();

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use openx_sound::manifest::Manifest;
-use openx_sound::pipeline::build::{self, BuildOptions, BuildOutcome};
+use openx_sound::pipeline::phases::{self, BuildOptions, BuildOutcome};
 use openx_sound::pipeline::plan::Plan;
 use openx_sound::pipeline::progress::{BuildProgress, Progress};
 use openx_sound::pipeline::{cache, run};
@@ -44,7 +44,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         None
     } else {
         let sources: Vec<&std::path::Path> = m.datasets.iter().map(|d| d.path.as_path()).collect();
-        build::check_output(&m.output, &sources)?;
+        phases::check_output(&m.output, &sources)?;
         Some(super::resolve_pack(a.pack.clone(), &m)?)
     };
     // Loading ONNX Runtime (dlopen, hashing the library) overlaps planning; a failure
@@ -100,7 +100,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         }
     }
     if !a.finalize {
-        build::claim(&p, &pack, a.provider)?;
+        phases::claim(&p, &pack, a.provider)?;
         if let Some(key) = &fresh_key {
             cache::save(&p, key)
                 .map_err(|e| Error::io(e, "cannot write the plan cache", cache::path(&p.output)))?;
@@ -114,7 +114,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     if a.finalize {
         return finalize(&p, &pack, jobs, a.quiet);
     }
-    let share = build::worker_share(a.worker, a.workers, &|k| std::env::var(k).ok())?;
+    let share = phases::worker_share(a.worker, a.workers, &|k| std::env::var(k).ok())?;
     let progress = BuildProgress::new(a.quiet);
     let opts = BuildOptions {
         jobs,
@@ -123,7 +123,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         devices: a.devices.clone(),
         planning,
     };
-    let outcome = build::build(&p, pack, &opts, &progress)?;
+    let outcome = phases::build(&p, pack, &opts, &progress)?;
     progress.finish();
     let clean = super::print_warning_lines(&outcome.warnings);
     Ok(super::clean_or_skipped(
@@ -158,7 +158,7 @@ fn plan_only(p: &Plan, saved_now: bool) -> anyhow::Result<ExitCode> {
 /// `--finalize`: verify every worker's shards, write dataset.json and the report.
 fn finalize(p: &Plan, pack: &Pack, jobs: usize, quiet: bool) -> anyhow::Result<ExitCode> {
     let progress = BuildProgress::new(quiet);
-    let d = build::finalize(p, pack, jobs, &progress)?;
+    let d = phases::finalize(p, pack, jobs, &progress)?;
     progress.finish();
     openx_sound::report::write(&p.output)?;
     print_unreadable(&d.unreadable);

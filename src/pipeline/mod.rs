@@ -1,7 +1,7 @@
 //! Planning and running builds: manifest → plan → bounded, ordered execution, with progress.
 
-pub mod build;
 pub mod cache;
+pub mod phases;
 pub mod plan;
 pub mod progress;
 pub mod records;

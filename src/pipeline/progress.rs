@@ -2,7 +2,7 @@
 
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
 
-use crate::pipeline::build::Work;
+use crate::pipeline::phases::Work;
 
 /// A counter shown as a bar with rate and ETA when stderr is a terminal.
 pub struct Progress {
@@ -165,7 +165,7 @@ impl BuildProgress {
     }
 }
 
-impl crate::pipeline::build::Progress for BuildProgress {
+impl crate::pipeline::phases::Progress for BuildProgress {
     fn begin(&self, share: Work, kept: Work) {
         for (b, of) in self.bars() {
             b.set_length(of(&share));

@@ -108,7 +108,10 @@ fn ds_a_features(i: usize, split: &str, sc: &Script) -> BTreeMap<String, Feature
         .map(|(k, v)| (k.to_string(), v))
         .collect();
     m.insert("steps/observation/image".into(), Feature::bytes(image));
-    m.insert("steps/observation/wrist_image".into(), Feature::bytes(wrist));
+    m.insert(
+        "steps/observation/wrist_image".into(),
+        Feature::bytes(wrist),
+    );
     m.insert("steps/observation/state".into(), Feature::floats(state));
     m.insert("steps/action".into(), Feature::floats(action));
     m.insert(
@@ -138,17 +141,53 @@ fn ds_a_identity(i: usize, split: &str) -> String {
 fn ds_a_leaves() -> (Vec<Leaf>, Vec<Leaf>) {
     let t = LeafKind::Tensor;
     let steps = vec![
-        leaf("observation/image", LeafKind::Image, DType::Uint8, &[256, 256, 3], "Main camera RGB observation."),
-        leaf("observation/wrist_image", LeafKind::Image, DType::Uint8, &[128, 128, 3], "Wrist camera RGB observation."),
-        leaf("observation/state", t, DType::Float32, &[8], "EEF xyz (3), EEF quaternion xyzw (4), gripper opening (1)."),
-        leaf("action", t, DType::Float32, &[7], "EEF delta xyz (3), delta rpy (3), gripper close command (1)."),
+        leaf(
+            "observation/image",
+            LeafKind::Image,
+            DType::Uint8,
+            &[256, 256, 3],
+            "Main camera RGB observation.",
+        ),
+        leaf(
+            "observation/wrist_image",
+            LeafKind::Image,
+            DType::Uint8,
+            &[128, 128, 3],
+            "Wrist camera RGB observation.",
+        ),
+        leaf(
+            "observation/state",
+            t,
+            DType::Float32,
+            &[8],
+            "EEF xyz (3), EEF quaternion xyzw (4), gripper opening (1).",
+        ),
+        leaf(
+            "action",
+            t,
+            DType::Float32,
+            &[7],
+            "EEF delta xyz (3), delta rpy (3), gripper close command (1).",
+        ),
         leaf("reward", t, DType::Float32, &[], "1 on final step."),
         leaf("discount", t, DType::Float32, &[], "Discount, 1.0."),
         leaf("is_first", t, DType::Bool, &[], ""),
         leaf("is_last", t, DType::Bool, &[], ""),
         leaf("is_terminal", t, DType::Bool, &[], ""),
-        leaf("language_instruction", LeafKind::Text, DType::String, &[], "Language instruction."),
-        leaf("language_embedding", t, DType::Float32, &[512], "Stand-in for a sentence embedding."),
+        leaf(
+            "language_instruction",
+            LeafKind::Text,
+            DType::String,
+            &[],
+            "Language instruction.",
+        ),
+        leaf(
+            "language_embedding",
+            t,
+            DType::Float32,
+            &[512],
+            "Stand-in for a sentence embedding.",
+        ),
     ];
     let episode = vec![leaf(
         "episode_metadata/file_path",
@@ -188,7 +227,10 @@ fn ds_b_features(i: usize, _split: &str, sc: &Script) -> BTreeMap<String, Featur
         .collect();
     m.insert("steps/observation/image".into(), Feature::bytes(image));
     m.insert("steps/observation/state".into(), Feature::floats(state));
-    m.insert("steps/observation/gripper_closed".into(), Feature::floats(closed));
+    m.insert(
+        "steps/observation/gripper_closed".into(),
+        Feature::floats(closed),
+    );
     m.insert(
         "steps/observation/natural_language_instruction".into(),
         Feature::bytes(vec![text; t]),
@@ -203,12 +245,18 @@ fn ds_b_features(i: usize, _split: &str, sc: &Script) -> BTreeMap<String, Featur
         Feature::floats(bounds.repeat(t)),
     );
     m.insert("steps/action/world_vector".into(), Feature::floats(world));
-    m.insert("steps/action/rotation_delta".into(), Feature::floats(rotation));
+    m.insert(
+        "steps/action/rotation_delta".into(),
+        Feature::floats(rotation),
+    );
     m.insert(
         "steps/action/gripper_closedness_action".into(),
         Feature::floats(gripper),
     );
-    m.insert("steps/action/terminate_episode".into(), Feature::ints(terminate));
+    m.insert(
+        "steps/action/terminate_episode".into(),
+        Feature::ints(terminate),
+    );
     m.insert(
         "steps/reward".into(),
         Feature::floats((0..t).map(|k| (k + 1 == t) as i32 as f32).collect()),
@@ -239,18 +287,66 @@ fn ds_b_features(i: usize, _split: &str, sc: &Script) -> BTreeMap<String, Featur
 
 fn ds_b_leaves() -> (Vec<Leaf>, Vec<Leaf>) {
     let t = LeafKind::Tensor;
-    let mut image = leaf("observation/image", LeafKind::Image, DType::Uint8, &[240, 320, 3], "");
+    let mut image = leaf(
+        "observation/image",
+        LeafKind::Image,
+        DType::Uint8,
+        &[240, 320, 3],
+        "",
+    );
     image.image_format = Some("png".into());
     let steps = vec![
         image,
-        leaf("observation/state", t, DType::Float64, &[7], "EEF position (3) + quaternion xyzw (4), float64"),
+        leaf(
+            "observation/state",
+            t,
+            DType::Float64,
+            &[7],
+            "EEF position (3) + quaternion xyzw (4), float64",
+        ),
         leaf("observation/gripper_closed", t, DType::Float32, &[1], ""),
-        leaf("observation/natural_language_instruction", t, DType::String, &[], ""),
-        leaf("observation/natural_language_embedding", t, DType::Float32, &[512], ""),
-        leaf("observation/workspace_bounds", t, DType::Float32, &[3, 3], ""),
-        leaf("action/world_vector", t, DType::Float32, &[3], "commanded end-effector displacement"),
-        leaf("action/rotation_delta", t, DType::Float32, &[3], "rpy commanded orientation displacement"),
-        leaf("action/gripper_closedness_action", t, DType::Float32, &[1], "1 close, -1 open, 0 no change"),
+        leaf(
+            "observation/natural_language_instruction",
+            t,
+            DType::String,
+            &[],
+            "",
+        ),
+        leaf(
+            "observation/natural_language_embedding",
+            t,
+            DType::Float32,
+            &[512],
+            "",
+        ),
+        leaf(
+            "observation/workspace_bounds",
+            t,
+            DType::Float32,
+            &[3, 3],
+            "",
+        ),
+        leaf(
+            "action/world_vector",
+            t,
+            DType::Float32,
+            &[3],
+            "commanded end-effector displacement",
+        ),
+        leaf(
+            "action/rotation_delta",
+            t,
+            DType::Float32,
+            &[3],
+            "rpy commanded orientation displacement",
+        ),
+        leaf(
+            "action/gripper_closedness_action",
+            t,
+            DType::Float32,
+            &[1],
+            "1 close, -1 open, 0 no change",
+        ),
         leaf("action/terminate_episode", t, DType::Int32, &[3], ""),
         leaf("reward", t, DType::Float32, &[], ""),
         leaf("is_first", t, DType::Bool, &[], ""),
@@ -258,12 +354,24 @@ fn ds_b_leaves() -> (Vec<Leaf>, Vec<Leaf>) {
         leaf("is_terminal", t, DType::Bool, &[], ""),
     ];
     let mut episode = Vec::new();
-    for k in ["already_success", "feasible", "has_aspects", "success", "undesirable"] {
+    for k in [
+        "already_success",
+        "feasible",
+        "has_aspects",
+        "success",
+        "undesirable",
+    ] {
         episode.push(leaf(&format!("aspects/{k}"), t, DType::Bool, &[], ""));
     }
     for k in ["collection_mode", "data_type", "env", "task_family"] {
         episode.push(leaf(&format!("attributes/{k}"), t, DType::Int64, &[], ""));
-        episode.push(leaf(&format!("attributes/{k}_name"), t, DType::String, &[], ""));
+        episode.push(leaf(
+            &format!("attributes/{k}_name"),
+            t,
+            DType::String,
+            &[],
+            "",
+        ));
     }
     (steps, episode)
 }

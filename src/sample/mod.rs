@@ -23,8 +23,8 @@ pub const CONTROL_HZ: u32 = 10;
 mod fixtures;
 mod scene;
 
-use scene::{jpeg, render, render_wrist, script, Script, BLOCK, W, WRIST};
 pub use scene::Event;
+use scene::{jpeg, render, render_wrist, script, Script, BLOCK, W, WRIST};
 
 fn episode_features(i: usize, split: &str, sc: &Script, side: u32) -> BTreeMap<String, Feature> {
     let t = sc.states.len();
@@ -188,8 +188,11 @@ pub(crate) struct Build<'a> {
     /// (step leaves, episode leaves) for features.json.
     leaves: (Vec<crate::model::Leaf>, Vec<crate::model::Leaf>),
     /// The identity feature's value of episode `i`, when the layout has one.
-    identity: Option<&'a dyn Fn(usize, &str) -> String>,
+    identity: Option<&'a IdentityFn>,
 }
+
+/// The identity of episode `i` of a split.
+type IdentityFn = dyn Fn(usize, &str) -> String;
 
 fn sample_identity(i: usize, split: &str) -> String {
     format!("sample/{split}/episode_{i:03}")
@@ -204,7 +207,8 @@ fn sample_build<'a>(
         name: NAME,
         version: VERSION,
         control_hz: CONTROL_HZ,
-        description: "openx-sound embedded sample: rendered pick-and-drop scenes with exact contact events.",
+        description:
+            "openx-sound embedded sample: rendered pick-and-drop scenes with exact contact events.",
         layout,
         first_scene: 0,
         scene_stride: 1,
@@ -251,7 +255,10 @@ pub fn write_fixture(out: &Path, name: &str) -> std::io::Result<()> {
         other => {
             return Err(std::io::Error::new(
                 std::io::ErrorKind::InvalidInput,
-                format!("no generated test set {other:?} (there are: {})", FIXTURES.join(", ")),
+                format!(
+                    "no generated test set {other:?} (there are: {})",
+                    FIXTURES.join(", ")
+                ),
             ))
         }
     };

@@ -265,4 +265,3 @@ pub fn jpeg(img: &image::RgbImage) -> Vec<u8> {
     img.write_with_encoder(enc).ok();
     out
 }
-

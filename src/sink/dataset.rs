@@ -29,7 +29,7 @@ pub struct BuildIdentity {
     pub runtime_sha256: String,
     pub shards: usize,
     /// The code that turned plan and pack into bytes: `openx-sound <version> r<revision>`
-    /// (see `pipeline::build::OUTPUT_REVISION`). Empty in trees written before it was recorded.
+    /// (see `pipeline::phases::OUTPUT_REVISION`). Empty in trees written before it was recorded.
     #[serde(default)]
     pub generator: String,
 }

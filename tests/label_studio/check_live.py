@@ -4,7 +4,7 @@ Builds the embedded sample, makes an audit of it, starts Label Studio (from the 
 as LS_VENV) on loopback with a fresh data dir, creates a project with the audit's
 config.xml, imports tasks.json through the API and reads the tasks back; then annotates every
 task through the API, exports the project as Label Studio writes it and scores that export
-with `openx-sound audit score`. Opt-in (OXS_LABEL_STUDIO_LIVE=1): the install is about 1 GB.
+with `openx-sound audit score`. Run by scripts/test.sh from a pinned venv (about 1 GB).
 """
 
 import json

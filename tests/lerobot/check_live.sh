@@ -1,16 +1,14 @@
 #!/usr/bin/env bash
-# Opt-in (OXS_LEROBOT_LIVE=1; ~6 GB: lerobot pulls torch): installs lerobot from PyPI into
-# a venv, exports the embedded sample (built in 5 shards, so 5 data and video files) to
-# LeRobot v3.0 and loads it with LeRobotDataset, frame by frame (check_live.py).
+# Run by scripts/test.sh (OXS_LEROBOT_LIVE=0 skips it; ~8.3 GB: lerobot pulls torch): installs
+# the pinned lerobot (scripts/requirements/lerobot.txt) into its venv, exports the embedded
+# sample (built in 5 shards, so 5 data and video files) to LeRobot v3.0 and loads it with
+# LeRobotDataset, frame by frame (check_live.py).
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
 repo=$(cd "$here/../.." && pwd)
 bin=${OXS_BIN:-$repo/target/debug/openx-sound}
 venv=${OXS_LEROBOT_VENV:-$repo/target/lrvenv}
-if [ ! -x "$venv/bin/python" ]; then
-  python3 -m venv "$venv"
-fi
-"$venv/bin/pip" install -q lerobot pillow pyarrow
+bash "$repo/scripts/venv.sh" "$venv" "$repo/scripts/requirements/lerobot.txt"
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 printf 'version: 1\noutput: out\npipeline:\n  shard_mb: 1.5\ndatasets:\n  - path: %s\n    control_hz: 10\n' \

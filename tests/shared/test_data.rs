@@ -79,7 +79,11 @@ pub fn rlds_fixtures(repo: &Path, generate: fn(&Path, &str) -> std::io::Result<(
     }
     // Built aside and renamed into place, so a killed or concurrent run never leaves a
     // half-written folder that a later one would trust.
-    let tmp = root.join(format!(".tmp-{}-{:?}", std::process::id(), std::thread::current().id()));
+    let tmp = root.join(format!(
+        ".tmp-{}-{:?}",
+        std::process::id(),
+        std::thread::current().id()
+    ));
     let _ = std::fs::remove_dir_all(&tmp);
     let made = (|| -> std::io::Result<()> {
         for name in VENDORED {

@@ -1,0 +1,289 @@
+//! The manifest's structural checks, needing no runtime: graph roles, window arithmetic, ranges.
+
+use super::manifest::{PackKind, PackManifest, WindowSpec};
+
+impl PackManifest {
+    /// Structural checks that need no runtime: graph roles, window arithmetic, supported options.
+    pub fn check(&self) -> std::result::Result<(), String> {
+        let need = |name: &str| {
+            self.graphs
+                .get(name)
+                .ok_or_else(|| format!("a {:?} pack needs a graph named {name:?}", self.kind))
+        };
+        if self.video.is_empty() {
+            return Err("the pack declares no video input".into());
+        }
+        if self.batch.max == 0 {
+            return Err("batch.max must be at least 1".into());
+        }
+        if let Some(cpu) = self.batch.cpu.filter(|&c| c == 0 || c > self.batch.max) {
+            return Err(format!(
+                "batch.cpu is {cpu}; it must be between 1 and batch.max ({})",
+                self.batch.max
+            ));
+        }
+        if self.noise.distribution != "standard_normal" {
+            return Err(format!(
+                "noise distribution {:?} is not supported (standard_normal is)",
+                self.noise.distribution
+            ));
+        }
+        self.check_ranges()?;
+        let sr = self.audio.sample_rate as u128;
+        for v in &self.video {
+            if v.layout != "NTCHW" {
+                return Err(format!(
+                    "video input {:?}: layout {:?} is not supported (NTCHW is)",
+                    v.input, v.layout
+                ));
+            }
+            if v.std.contains(&0.0) || v.size.contains(&0) || v.window_frames == 0 {
+                return Err(format!(
+                    "video input {:?}: zero std, size or window",
+                    v.input
+                ));
+            }
+            // window_frames / fps must be exactly window_samples / sample_rate.
+            let lhs = v.window_frames as u128 * sr * v.fps.den() as u128;
+            let rhs = self.audio.window_samples as u128 * v.fps.num() as u128;
+            if lhs != rhs {
+                return Err(format!(
+                    "video input {:?}: {} frames at {} fps is not the audio window of {} samples at {} Hz",
+                    v.input, v.window_frames, v.fps, self.audio.window_samples, sr
+                ));
+            }
+        }
+        if let Some(w) = &self.window {
+            self.check_window(w)?;
+        }
+        let mut frame_inputs: Vec<&str> = self.video.iter().map(|v| v.input.as_str()).collect();
+        frame_inputs.extend(self.conditioning.iter().map(|c| c.input.as_str()));
+        match self.kind {
+            PackKind::Oneshot => {
+                let g = need("model")?;
+                frame_inputs.push(&self.noise.input);
+                expect_names("model", "inputs", g.inputs.keys(), &frame_inputs)?;
+                expect_names("model", "outputs", g.outputs.keys(), &["audio"])?;
+            }
+            PackKind::Iterative => {
+                let it = self
+                    .iterative
+                    .as_ref()
+                    .ok_or("an iterative pack needs an `iterative` section")?;
+                if it.solver != "euler" {
+                    return Err(format!(
+                        "solver {:?} is not supported (euler is)",
+                        it.solver
+                    ));
+                }
+                if it.steps == 0 {
+                    return Err("iterative.steps must be at least 1".into());
+                }
+                if it.uncond != "zeros" {
+                    return Err(format!(
+                        "uncond {:?} is not supported (zeros is)",
+                        it.uncond
+                    ));
+                }
+                let enc = need("encoder")?;
+                let vel = need("velocity")?;
+                let dec = need("decoder")?;
+                expect_names("encoder", "inputs", enc.inputs.keys(), &frame_inputs)?;
+                let conds: Vec<&str> = it.conditions.iter().map(String::as_str).collect();
+                expect_names("encoder", "outputs", enc.outputs.keys(), &conds)?;
+                let mut vel_in = vec![self.noise.input.as_str(), "t"];
+                vel_in.extend(&conds);
+                expect_names("velocity", "inputs", vel.inputs.keys(), &vel_in)?;
+                expect_names("velocity", "outputs", vel.outputs.keys(), &["v"])?;
+                expect_names(
+                    "decoder",
+                    "inputs",
+                    dec.inputs.keys(),
+                    &[self.noise.input.as_str()],
+                )?;
+                expect_names("decoder", "outputs", dec.outputs.keys(), &["audio"])?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Every size the runtime multiplies or divides by, in range and with products that
+    /// fit, each refusal naming its field: a zero would divide by zero or make empty chunks
+    /// (a panic), a huge value an allocation that aborts the process.
+    fn check_ranges(&self) -> std::result::Result<(), String> {
+        let range = |field: &str, v: u64, lo: u64, hi: u64| {
+            if (lo..=hi).contains(&v) {
+                Ok(())
+            } else {
+                Err(format!("{field} is {v}; it must be between {lo} and {hi}"))
+            }
+        };
+        range(
+            "audio.sample_rate",
+            u64::from(self.audio.sample_rate),
+            1_000,
+            384_000,
+        )?;
+        // A minute of model audio per window is far more than any V2A model's clip.
+        let max_window = 60 * u64::from(self.audio.sample_rate);
+        range(
+            "audio.window_samples",
+            self.audio.window_samples as u64,
+            1,
+            max_window,
+        )?;
+        range(
+            "audio.output_delay_samples",
+            self.audio.output_delay_samples as u64,
+            0,
+            self.audio.window_samples as u64 - 1,
+        )?;
+        range("batch.max", self.batch.max as u64, 1, 1024)?;
+        // One window of one batch's frames for one input, in floats: at most 1 Gi.
+        const MAX_ELEMENTS: u64 = 1 << 30;
+        for (i, v) in self.video.iter().enumerate() {
+            range(
+                &format!("video[{i}].size[0]"),
+                u64::from(v.size[0]),
+                1,
+                4096,
+            )?;
+            range(
+                &format!("video[{i}].size[1]"),
+                u64::from(v.size[1]),
+                1,
+                4096,
+            )?;
+            range(
+                &format!("video[{i}].window_frames"),
+                v.window_frames as u64,
+                1,
+                100_000,
+            )?;
+            let elements = [
+                u64::from(v.size[0]),
+                u64::from(v.size[1]),
+                3,
+                v.window_frames as u64,
+                self.batch.max as u64,
+            ]
+            .iter()
+            .try_fold(1u64, |a, &b| a.checked_mul(b))
+            .filter(|&n| n <= MAX_ELEMENTS);
+            if elements.is_none() {
+                return Err(format!(
+                    "video[{i}]: size {:?} x 3 x window_frames {} x batch.max {} is over {MAX_ELEMENTS} values per run",
+                    v.size, v.window_frames, self.batch.max
+                ));
+            }
+        }
+        if let Some(it) = &self.iterative {
+            let product = it
+                .latent_shape
+                .iter()
+                .try_fold(1u64, |a, &b| a.checked_mul(b as u64));
+            match product {
+                _ if it.latent_shape.is_empty() => {
+                    return Err("iterative.latent_shape is empty".into())
+                }
+                _ if it.latent_shape.contains(&0) => {
+                    return Err(format!(
+                        "iterative.latent_shape {:?} has a zero dimension",
+                        it.latent_shape
+                    ))
+                }
+                Some(n) if n <= MAX_ELEMENTS => {}
+                _ => {
+                    return Err(format!(
+                        "iterative.latent_shape {:?} is over {MAX_ELEMENTS} values",
+                        it.latent_shape
+                    ))
+                }
+            }
+            range("iterative.steps", it.steps as u64, 1, 10_000)?;
+        }
+        Ok(())
+    }
+
+    /// The `window` block against the video inputs and the audio: granules of whole frames
+    /// of every input, bounds that are granules, the longest window the fixed one.
+    fn check_window(&self, w: &WindowSpec) -> std::result::Result<(), String> {
+        let v0 = &self.video[0];
+        let sr = u128::from(self.audio.sample_rate);
+        if w.granule_frames == 0 || w.min_frames == 0 {
+            return Err("window: granule_frames and min_frames must be at least 1".into());
+        }
+        if w.max_frames != v0.window_frames {
+            return Err(format!(
+                "window.max_frames is {}, but video input {:?} has window_frames {}",
+                w.max_frames, v0.input, v0.window_frames
+            ));
+        }
+        if w.context_frames >= w.max_frames {
+            return Err(format!(
+                "window.context_frames {} must be fewer than max_frames {}",
+                w.context_frames, w.max_frames
+            ));
+        }
+        if !w.min_frames.is_multiple_of(w.granule_frames)
+            || !w.max_frames.is_multiple_of(w.granule_frames)
+            || w.min_frames > w.max_frames
+        {
+            return Err(format!(
+                "window: min_frames {} and max_frames {} must be multiples of granule_frames {} with min <= max",
+                w.min_frames, w.max_frames, w.granule_frames
+            ));
+        }
+        // granule_frames / fps must be exactly granule_samples / sample_rate, and a whole
+        // number of frames of every other input.
+        for v in &self.video {
+            let frames = w.granule_samples as u128 * v.fps.num() as u128;
+            let per = sr * v.fps.den() as u128;
+            let expect = if std::ptr::eq(v, v0) {
+                Some(w.granule_frames as u128)
+            } else {
+                None
+            };
+            if !frames.is_multiple_of(per) || expect.is_some_and(|e| e != frames / per) {
+                return Err(format!(
+                    "window: a granule of {} samples at {} Hz is not {} whole frames of video input {:?} at {} fps",
+                    w.granule_samples,
+                    sr,
+                    expect.map_or("a number of".to_string(), |e| e.to_string()),
+                    v.input,
+                    v.fps
+                ));
+            }
+        }
+        if let Some(it) = &self.iterative {
+            let latent: usize = it.latent_shape.iter().product();
+            let per_granule = latent as u128 * w.granule_samples as u128;
+            if !per_granule.is_multiple_of(self.audio.window_samples as u128) {
+                return Err(format!(
+                    "window: the latent of {latent} values per {} samples has no whole number of values per granule",
+                    self.audio.window_samples
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+fn expect_names<'a>(
+    graph: &str,
+    what: &str,
+    have: impl Iterator<Item = &'a String>,
+    want: &[&str],
+) -> std::result::Result<(), String> {
+    let mut have: Vec<&str> = have.map(String::as_str).collect();
+    let mut want: Vec<&str> = want.to_vec();
+    have.sort_unstable();
+    want.sort_unstable();
+    want.dedup();
+    if have != want {
+        return Err(format!(
+            "graph {graph:?} declares {what} {have:?}, but this pack kind needs {want:?}"
+        ));
+    }
+    Ok(())
+}
