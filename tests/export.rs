@@ -109,6 +109,19 @@ fn rlds_write_back_holds_every_original_feature_and_the_audio() {
     }
 }
 
+/// Asserts two folders' files are the same, naming those that are not (not megabytes of bytes).
+fn same_files(a: &[(String, Vec<u8>)], b: &[(String, Vec<u8>)], what: &str) {
+    let names = |v: &[(String, Vec<u8>)]| v.iter().map(|(n, _)| n.clone()).collect::<Vec<_>>();
+    assert_eq!(names(a), names(b), "{what}: the file lists differ");
+    let differ: Vec<String> = a
+        .iter()
+        .zip(b)
+        .filter(|((_, x), (_, y))| x != y)
+        .map(|((name, x), (_, y))| format!("{name} ({} and {} bytes)", x.len(), y.len()))
+        .collect();
+    assert!(differ.is_empty(), "{what}: files differ: {}", differ.join(", "));
+}
+
 #[test]
 fn exports_are_the_same_bytes_across_jobs_and_resumes() {
     let tmp = tempfile::tempdir().unwrap();
@@ -134,13 +147,13 @@ fn exports_are_the_same_bytes_across_jobs_and_resumes() {
         export(&root, format, &a, "1");
         export(&root, format, &b, "2");
         let fa = files(&a);
-        assert_eq!(fa, files(&b), "{format}: --jobs 1 and 2 differ");
+        same_files(&fa, &files(&b), &format!("{format}: --jobs 1 and 2"));
         // A file removed is written again, the same; the others are kept.
         let gone = fa.iter().find(|(n, _)| n.contains(victim)).unwrap();
         std::fs::remove_file(a.join(&gone.0)).unwrap();
         let out = export(&root, format, &a, "2");
         assert!(out.contains("kept from an earlier run"), "{out}");
-        assert_eq!(files(&a), fa, "{format}: the resumed export differs");
+        same_files(&files(&a), &fa, &format!("{format}: the resumed export"));
     }
 }
 

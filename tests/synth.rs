@@ -316,6 +316,97 @@ fn iterative_pack_matches_the_closed_form() {
     assert!(both[1].as_ref().unwrap().samples == t.samples);
 }
 
+/// The twin's empty features (little-endian f32 files of the pack).
+fn twin_tensor(name: &str) -> Vec<f64> {
+    let b = std::fs::read(util::repo().join("tests/data/packs/mmaudio-twin").join(name)).unwrap();
+    b.chunks_exact(4)
+        .map(|c| f32::from_le_bytes(c.try_into().unwrap()) as f64)
+        .collect()
+}
+
+#[test]
+fn the_mmaudio_shaped_pack_matches_its_closed_form_through_text_conditions_and_guidance() {
+    use openx_sound::transform::synth::{window_noise, window_seed};
+    // The twin has MMAudio's structure: CLIP frames at 8 fps, sync frames at 25 fps, tokens,
+    // a conditioner, learned empty features for CFG 4.5, 25 Euler steps, an external-data
+    // decoder. Its graphs are linear enough to integrate here in f64.
+    let pack = Pack::load(&util::repo().join("tests/data/packs/mmaudio-twin")).unwrap();
+    let mut synth = Synth::load(pack, Provider::Cpu).unwrap();
+    let p = 0.3f64;
+    let q = (p - 0.5) / 0.5; // the sync input's mean/std 0.5
+    let steps = 16; // 4 s at 4 Hz: one whole window
+    let clip = vec![vec![p as f32; 3 * 8 * 8]; steps];
+    let sync = vec![vec![q as f32; 3 * 8 * 8]; steps];
+    let seed = 11;
+    let mut prepared = Prepared::from_frames(vec![clip, sync], Rate::hz(4), seed).unwrap();
+    prepared.text = Some("Pick up the red block".into());
+    let track = synth.generate(&[prepared]).pop().unwrap().unwrap();
+    assert_eq!(track.samples.len(), 64_000);
+
+    // Conditional: clip_f = p [1, 1, 1, 0.25]; sync_c = q [1, 1, 1, 0.5]; text ids
+    // <sot> pick up the red block <eot> = 2 4 5 6 7 10 3, then 70 pads of 0.
+    let text_w = [0.05f32 as f64, -0.02f32 as f64, 0.03f32 as f64, 0.04f32 as f64];
+    let mean_id = (2 + 4 + 5 + 6 + 7 + 10 + 3) as f64 / 77.0;
+    let clip_g = [p, p, p, 0.25 * p];
+    let sync_c = [q, q, q, 0.5 * q];
+    // v = sync_c + clip_g + text_g + mean(clip_c) + mean(text_c) - (1 + t) x.
+    let c: Vec<f64> = (0..4)
+        .map(|d| sync_c[d] + 2.0 * clip_g[d] + 2.0 * mean_id * text_w[d])
+        .collect();
+    // Unconditional: the empty features through the same conditioner.
+    let (ec, es, et) = (
+        twin_tensor("empty_clip.f32"),
+        twin_tensor("empty_sync.f32"),
+        twin_tensor("empty_text.f32"),
+    );
+    let proj = [[1.0, 0.0, 0.0, 1.0], [0.0, 1.0, 0.0, -1.0], [0.0, 0.0, 1.0, 0.5]];
+    let u: Vec<f64> = (0..4)
+        .map(|d| {
+            let sync_u: f64 = (0..3).map(|k| es[k] * proj[k][d]).sum();
+            let text_u: f64 = (0..77).map(|j| et[j * 4 + d]).sum::<f64>() / 77.0;
+            sync_u + 2.0 * ec[d] + 2.0 * text_u
+        })
+        .collect();
+    let s = 4.5;
+    let k: Vec<f64> = (0..4).map(|d| s * c[d] + (1.0 - s) * u[d]).collect();
+    let mut x: Vec<f64> = window_noise(window_seed(seed, 0), 125 * 4)
+        .iter()
+        .map(|&v| v as f64)
+        .collect();
+    let h = 1.0 / 25.0;
+    for i in 0..25 {
+        let t = i as f64 * h;
+        for (j, xj) in x.iter_mut().enumerate() {
+            *xj += h * (k[j % 4] - (1.0 + t) * *xj);
+        }
+    }
+    let mut worst = 0f64;
+    let mut peak = 0f64;
+    for l in 0..125 {
+        let m = (0..4).map(|d| x[l * 4 + d]).sum::<f64>() / 4.0;
+        for j in 0..512 {
+            let tap = 0.5 - 0.5 * (2.0 * std::f64::consts::PI * (j as f64 + 0.5) / 512.0).cos();
+            let want = 0.1 * tap * m;
+            peak = peak.max(want.abs());
+            worst = worst.max((track.samples[l * 512 + j] as f64 - want).abs());
+        }
+    }
+    assert!(peak > 0.01, "the expected track is silent ({peak})");
+    assert!(worst < 1e-5 * peak.max(1.0), "error {worst} against a peak of {peak}");
+
+    // Without an instruction the text is the empty string (<sot> <eot>), as MMAudio's own
+    // demo encodes prompt ''; the track must move by exactly that.
+    let mut silent = Prepared::from_frames(
+        vec![vec![vec![p as f32; 192]; steps], vec![vec![q as f32; 192]; steps]],
+        Rate::hz(4),
+        seed,
+    )
+    .unwrap();
+    silent.text = None;
+    let other = synth.generate(&[silent]).pop().unwrap().unwrap();
+    assert_ne!(other.samples, track.samples);
+}
+
 fn frames_again(pixel: f32) -> Vec<Vec<Vec<f32>>> {
     vec![vec![vec![pixel; 3 * 4 * 4]; 8]]
 }
@@ -363,6 +454,7 @@ fn regenerating_the_packs_gives_the_same_graphs() {
         "pipelines/reference",
         "tests/data/packs/iterative-linear",
         "tests/data/packs/nan-above-4hz",
+        "tests/data/packs/mmaudio-twin",
     ] {
         for e in std::fs::read_dir(util::repo().join(rel)).unwrap() {
             let name = e.unwrap().file_name();

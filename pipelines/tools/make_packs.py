@@ -7,6 +7,8 @@ writes
     OUT_ROOT/pipelines/reference/{pack.json, reference.onnx}
     OUT_ROOT/tests/data/packs/iterative-linear/{pack.json, encoder.onnx, velocity.onnx, decoder.onnx}
     OUT_ROOT/tests/data/packs/nan-above-4hz/{pack.json, model.onnx}
+    OUT_ROOT/tests/data/packs/mmaudio-twin/{pack.json, six graphs, decoder.onnx.data,
+                                            three .f32 tensors, tokenizer.json}
 
 Needs the `onnx` and `numpy` packages (scripts/setup.sh installs pinned versions). Output is
 byte-reproducible for those versions; a test regenerates into a temp dir and compares.
@@ -458,8 +460,237 @@ def nan_pack(out):
     )
 
 
+# MMAudio twin: a pack of the shape pipelines/mmaudio/export.py writes (format 2: the same six
+# graph names, input and output names, dtypes and ranks, two video inputs at 8 and 25 fps with
+# their resize rules, CLIP-style text tokens, learned empty features for the unconditional
+# pass, a conditioner, a graph with external data), with tiny dims and closed-form graphs, so
+# CI runs every path a real MMAudio pack takes through the pipeline in seconds.
+TW_SR = 16000
+TW_WINDOW_S = 4
+TW_SAMPLES = TW_SR * TW_WINDOW_S
+TW_HOP = 512  # samples per latent (MMAudio 16k: 8 s -> 250 latents)
+TW_L = TW_SAMPLES // TW_HOP  # 125
+TW_D = 4  # latent and condition width
+TW_CLIP_T, TW_SYNC_T = 8 * TW_WINDOW_S, 25 * TW_WINDOW_S
+TW_SYNC_N = TW_SYNC_T - TW_SYNC_T // 25  # feature tokens: fewer than frames, as in MMAudio
+TW_PX = 8
+TW_TEXT = 77
+TW_WORDS = ["pick", "up", "the", "red", "green", "blue", "block", "and", "drop", "it", "put",
+            "pot", "on", "stove", "open", "drawer", "move", "cup", "them", "one", "by"]
+
+
+def f32(a):
+    return np.asarray(a, dtype=np.float32)
+
+
+def twin_tokenizer(path):
+    """A tokenizers JSON like CLIP's in what the pipeline sees: lower-cased words, start and
+    end tokens around them, truncated and padded to 77 ids."""
+    vocab = {"[PAD]": 0, "[UNK]": 1, "<sot>": 2, "<eot>": 3}
+    for w in TW_WORDS:
+        vocab[w] = len(vocab)
+    special = lambda t: {"SpecialToken": {"id": t, "type_id": 0}}
+    write_json(
+        {
+            "version": "1.0",
+            "truncation": {"direction": "Right", "max_length": TW_TEXT, "strategy": "LongestFirst", "stride": 0},
+            "padding": {"strategy": {"Fixed": TW_TEXT}, "direction": "Right", "pad_to_multiple_of": None,
+                        "pad_id": 0, "pad_type_id": 0, "pad_token": "[PAD]"},
+            "added_tokens": [],
+            "normalizer": {"type": "Lowercase"},
+            "pre_tokenizer": {"type": "Whitespace"},
+            "post_processor": {
+                "type": "TemplateProcessing",
+                "single": [special("<sot>"), {"Sequence": {"id": "A", "type_id": 0}}, special("<eot>")],
+                "pair": [special("<sot>"), {"Sequence": {"id": "A", "type_id": 0}},
+                         {"Sequence": {"id": "B", "type_id": 0}}, special("<eot>")],
+                "special_tokens": {t: {"id": t, "ids": [vocab[t]], "tokens": [t]} for t in ("<sot>", "<eot>")},
+            },
+            "decoder": None,
+            "model": {"type": "WordLevel", "vocab": vocab, "unk_token": "[UNK]"},
+        },
+        path,
+    )
+
+
+def nearest_exact(n_in, n_out):
+    """The [n_in, n_out] one-hot matrix of torch's nearest-exact resize along time."""
+    m = np.zeros((n_in, n_out), dtype=np.float32)
+    for j in range(n_out):
+        m[min(int((j + 0.5) * n_in / n_out), n_in - 1), j] = 1.0
+    return m
+
+
+def twin_graphs():
+    vi = helper.make_tensor_value_info
+    F, I64 = TensorProto.FLOAT, TensorProto.INT64
+    clip = helper.make_graph(
+        [helper.make_node("ReduceMean", ["clip_frames"], ["m"], axes=[3, 4], keepdims=0),
+         helper.make_node("MatMul", ["m", "w"], ["clip_f"])],
+        "clip_image",
+        [vi("clip_frames", F, ["B", TW_CLIP_T, 3, TW_PX, TW_PX])],
+        [vi("clip_f", F, ["B", TW_CLIP_T, TW_D])],
+        initializer=[const("w", f32([[1, 0, 0, 0.5], [0, 1, 0, -0.5], [0, 0, 1, 0.25]]))],
+    )
+    sync = helper.make_graph(
+        [helper.make_node("ReduceMean", ["sync_frames"], ["m"], axes=[3, 4], keepdims=0),
+         helper.make_node("Slice", ["m", "s0", "s1", "ax"], ["sync_f"])],
+        "sync_video",
+        [vi("sync_frames", F, ["B", TW_SYNC_T, 3, TW_PX, TW_PX])],
+        [vi("sync_f", F, ["B", TW_SYNC_N, 3])],
+        initializer=[const("s0", np.array([0], np.int64)), const("s1", np.array([TW_SYNC_N], np.int64)),
+                     const("ax", np.array([1], np.int64))],
+    )
+    text = helper.make_graph(
+        [helper.make_node("Cast", ["text_tokens"], ["f"], to=F),
+         helper.make_node("Unsqueeze", ["f", "ax"], ["f3"]),
+         helper.make_node("Mul", ["f3", "w"], ["text_f"])],
+        "clip_text",
+        [vi("text_tokens", I64, ["B", TW_TEXT])],
+        [vi("text_f", F, ["B", TW_TEXT, TW_D])],
+        initializer=[const("ax", np.array([2], np.int64)), const("w", f32([0.05, -0.02, 0.03, 0.04]))],
+    )
+    cond = helper.make_graph(
+        [helper.make_node("Identity", ["clip_f"], ["clip_c"]),
+         helper.make_node("Transpose", ["sync_f"], ["st"], perm=[0, 2, 1]),
+         helper.make_node("MatMul", ["st", "up"], ["su"]),
+         helper.make_node("Transpose", ["su"], ["sl"], perm=[0, 2, 1]),
+         helper.make_node("MatMul", ["sl", "proj"], ["sync_c"]),
+         helper.make_node("Identity", ["text_f"], ["text_c"]),
+         helper.make_node("ReduceMean", ["clip_f"], ["clip_c_global"], axes=[1], keepdims=0),
+         helper.make_node("ReduceMean", ["text_f"], ["text_c_global"], axes=[1], keepdims=0)],
+        "conditions",
+        [vi("clip_f", F, ["B", TW_CLIP_T, TW_D]), vi("sync_f", F, ["B", TW_SYNC_N, 3]),
+         vi("text_f", F, ["B", TW_TEXT, TW_D])],
+        [vi("clip_c", F, ["B", TW_CLIP_T, TW_D]), vi("sync_c", F, ["B", TW_L, TW_D]),
+         vi("text_c", F, ["B", TW_TEXT, TW_D]), vi("clip_c_global", F, ["B", TW_D]),
+         vi("text_c_global", F, ["B", TW_D])],
+        initializer=[const("up", nearest_exact(TW_SYNC_N, TW_L)),
+                     const("proj", f32([[1, 0, 0, 1], [0, 1, 0, -1], [0, 0, 1, 0.5]]))],
+    )
+    # v = sync_c + global + mean(clip_c) + mean(text_c) - (1 + t) * latent: every condition
+    # moves the result, so a wrong or missing one shows.
+    vel = helper.make_graph(
+        [helper.make_node("Add", ["clip_c_global", "text_c_global"], ["g"]),
+         helper.make_node("Unsqueeze", ["g", "ax1"], ["g3"]),
+         helper.make_node("ReduceMean", ["clip_c"], ["cm"], axes=[1], keepdims=1),
+         helper.make_node("ReduceMean", ["text_c"], ["tm"], axes=[1], keepdims=1),
+         helper.make_node("Add", ["sync_c", "g3"], ["a"]),
+         helper.make_node("Add", ["a", "cm"], ["b"]),
+         helper.make_node("Add", ["b", "tm"], ["c"]),
+         helper.make_node("Unsqueeze", ["t", "ax12"], ["t3"]),
+         helper.make_node("Add", ["t3", "one"], ["tp1"]),
+         helper.make_node("Mul", ["latent", "tp1"], ["d"]),
+         helper.make_node("Sub", ["c", "d"], ["v"])],
+        "velocity",
+        [vi("latent", F, ["B", TW_L, TW_D]), vi("t", F, ["B"]), vi("clip_c", F, ["B", TW_CLIP_T, TW_D]),
+         vi("sync_c", F, ["B", TW_L, TW_D]), vi("text_c", F, ["B", TW_TEXT, TW_D]),
+         vi("clip_c_global", F, ["B", TW_D]), vi("text_c_global", F, ["B", TW_D])],
+        [vi("v", F, ["B", TW_L, TW_D])],
+        initializer=[const("ax1", np.array([1], np.int64)), const("ax12", np.array([1, 2], np.int64)),
+                     const("one", f32(1.0))],
+    )
+    # Each latent becomes TW_HOP samples: its mean times a raised-cosine tap (the tap is the
+    # graph's external data, as a real decoder's weights are).
+    tap = f32(0.5 - 0.5 * np.cos(2 * np.pi * (np.arange(TW_HOP) + 0.5) / TW_HOP))
+    dec = helper.make_graph(
+        [helper.make_node("ReduceMean", ["latent"], ["m"], axes=[2], keepdims=1),
+         helper.make_node("Mul", ["m", "tap"], ["frames"]),
+         helper.make_node("Mul", ["frames", "gain"], ["g"]),
+         helper.make_node("Reshape", ["g", "shp"], ["audio"])],
+        "decoder",
+        [vi("latent", F, ["B", TW_L, TW_D])],
+        [vi("audio", F, ["B", TW_SAMPLES])],
+        initializer=[const("tap", tap), const("gain", f32(0.1)),
+                     const("shp", np.array([0, -1], np.int64))],
+    )
+    return {"clip_image": clip, "sync_video": sync, "clip_text": text, "conditions": cond,
+            "velocity": vel, "decoder": dec}
+
+
+def sha256_of(path):
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
+def twin_io(g):
+    kinds = {TensorProto.FLOAT: "float32", TensorProto.INT64: "int64"}
+
+    def spec(v):
+        dims = [d.dim_param if d.dim_param else d.dim_value for d in v.type.tensor_type.shape.dim]
+        return {"dtype": kinds[v.type.tensor_type.elem_type], "shape": dims}
+
+    return {v.name: spec(v) for v in g.input}, {v.name: spec(v) for v in g.output}
+
+
+def mmaudio_twin_pack(out):
+    os.makedirs(out, exist_ok=True)
+    graphs = {}
+    for name, g in twin_graphs().items():
+        m = model_of(g)
+        path = os.path.join(out, f"{name}.onnx")
+        ins, outs = twin_io(g)
+        entry = {"file": f"{name}.onnx", "inputs": ins, "outputs": outs}
+        if name == "decoder":
+            data = f"{name}.onnx.data"
+            # The tap (2 KB) goes out, the small shape constants stay inline (ONNX Runtime's
+            # shape inference reads them), as export.py's 1 KB threshold does for MMAudio.
+            onnx.external_data_helper.convert_model_to_external_data(
+                m, all_tensors_to_one_file=True, location=data, size_threshold=1024)
+            onnx.save_model(m, path)
+            entry["external_data"] = {"file": data, "sha256": sha256_of(os.path.join(out, data))}
+        else:
+            save(m, path)
+        entry["sha256"] = sha256_of(path)
+        graphs[name] = entry
+    rng = np.random.default_rng(7)
+    tensors = {}
+    for name, shape in [("empty_clip", [1, TW_D]), ("empty_sync", [1, 3]), ("empty_text", [TW_TEXT, TW_D])]:
+        file = f"{name}.f32"
+        rng.normal(0, 0.2, shape).astype("<f4").tofile(os.path.join(out, file))
+        tensors[name] = {"file": file, "sha256": sha256_of(os.path.join(out, file)), "shape": shape}
+    twin_tokenizer(os.path.join(out, "tokenizer.json"))
+    write_json(
+        {
+            "format": "openx-sound-pack",
+            "format_version": 2,
+            "id": "test-mmaudio-twin",
+            "version": "1.0.0",
+            "kind": "iterative",
+            "description": "Test pack of the shape pipelines/mmaudio/export.py writes (graph names, inputs, conditioning, text, external data), with tiny closed-form graphs.",
+            "model": {"name": "MMAudio twin", "variant": "test", "code": "pipelines/tools/make_packs.py",
+                      "checkpoints": {}},
+            "license": {"code": "Apache-2.0", "weights": "Apache-2.0 (no learned weights)"},
+            "audio": {"sample_rate": TW_SR, "window_samples": TW_SAMPLES, "output_delay_samples": 0},
+            "batch": {"max": 2, "cpu": 1},
+            "video": [
+                {"input": "clip_frames", "fps": 8, "window_frames": TW_CLIP_T, "size": [TW_PX, TW_PX],
+                 "resize": "stretch", "filter": "bicubic", "range": [0.0, 1.0], "mean": [0.0, 0.0, 0.0],
+                 "std": [1.0, 1.0, 1.0], "layout": "NTCHW"},
+                {"input": "sync_frames", "fps": 25, "window_frames": TW_SYNC_T, "size": [TW_PX, TW_PX],
+                 "resize": "short_side_center_crop", "filter": "bicubic", "range": [0.0, 1.0],
+                 "mean": [0.5, 0.5, 0.5], "std": [0.5, 0.5, 0.5], "layout": "NTCHW"},
+            ],
+            "text": {"input": "text_tokens", "tokenizer": "tokenizer.json",
+                     "sha256": sha256_of(os.path.join(out, "tokenizer.json")), "length": TW_TEXT},
+            "noise": {"input": "latent", "distribution": "standard_normal"},
+            "tensors": tensors,
+            "iterative": {
+                "latent_shape": [TW_L, TW_D], "solver": "euler", "steps": 25, "t_start": 0.0, "t_end": 1.0,
+                "cfg_scale": 4.5, "encoders": ["clip_image", "sync_video", "clip_text"],
+                "conditioner": "conditions",
+                "conditions": ["clip_c", "sync_c", "text_c", "clip_c_global", "text_c_global"],
+                "uncond": {"features": {"clip_f": "empty_clip", "sync_f": "empty_sync", "text_f": "empty_text"}},
+            },
+            "graphs": graphs,
+        },
+        os.path.join(out, "pack.json"),
+    )
+
+
 if __name__ == "__main__":
     root = sys.argv[1]
     reference_pack(os.path.join(root, "pipelines", "reference"))
     iterative_pack(os.path.join(root, "tests", "data", "packs", "iterative-linear"))
     nan_pack(os.path.join(root, "tests", "data", "packs", "nan-above-4hz"))
+    mmaudio_twin_pack(os.path.join(root, "tests", "data", "packs", "mmaudio-twin"))

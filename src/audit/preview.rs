@@ -184,6 +184,10 @@ pub(crate) fn open_video(
     opts.set("threads", "1");
     opts.set("preset", "veryfast");
     opts.set("crf", "23");
+    // MB-tree off: with it, the second and later encoders in one process gave small frames
+    // (64x64 views) different bytes from run to run, by heap layout alone (the input planes
+    // hashed the same); off, every environment and --jobs tried gives the same file.
+    opts.set("mbtree", "0");
     let enc = enc
         .open_with(opts)
         .map_err(|e| format!("cannot open libx264: {e}"))?;

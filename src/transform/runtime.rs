@@ -222,9 +222,14 @@ pub fn open_session(
     #[cfg(not(feature = "cuda"))]
     let _ = device;
 
-    let session = builder
-        .commit_from_memory(bytes)
-        .map_err(|e| fail(e.to_string()))?;
+    // A graph with external data is opened from its path so ONNX Runtime finds the weights
+    // beside it (the pack has checked both files' sha256).
+    let session = if spec.external_data.is_some() {
+        builder.commit_from_file(path)
+    } else {
+        builder.commit_from_memory(bytes)
+    }
+    .map_err(|e| fail(e.to_string()))?;
     check_graph_io(
         graph,
         spec,

@@ -1,6 +1,6 @@
 //! The manifest's structural checks, needing no runtime: graph roles, window arithmetic, ranges.
 
-use super::manifest::{PackKind, PackManifest, WindowSpec};
+use super::manifest::{IterativeSpec, PackKind, PackManifest, Uncond, WindowSpec};
 
 impl PackManifest {
     /// Structural checks that need no runtime: graph roles, window arithmetic, supported options.
@@ -10,8 +10,20 @@ impl PackManifest {
                 .get(name)
                 .ok_or_else(|| format!("a {:?} pack needs a graph named {name:?}", self.kind))
         };
+        self.check_version()?;
         if self.video.is_empty() {
             return Err("the pack declares no video input".into());
+        }
+        if let Some(t) = &self.text {
+            if !(1..=4096).contains(&t.length) {
+                return Err(format!("text.length is {}; it must be between 1 and 4096", t.length));
+            }
+        }
+        for (name, t) in &self.tensors {
+            let n = t.shape.iter().try_fold(1usize, |a, &b| a.checked_mul(b));
+            if t.shape.is_empty() || !n.is_some_and(|n| (1..=1 << 28).contains(&n)) {
+                return Err(format!("tensor {name:?}: shape {:?} is empty or over 2^28 values", t.shape));
+            }
         }
         if self.batch.max == 0 {
             return Err("batch.max must be at least 1".into());
@@ -79,18 +91,26 @@ impl PackManifest {
                 if it.steps == 0 {
                     return Err("iterative.steps must be at least 1".into());
                 }
-                if it.uncond != "zeros" {
-                    return Err(format!(
-                        "uncond {:?} is not supported (zeros is)",
-                        it.uncond
-                    ));
+                let conds: Vec<&str> = it.conditions.iter().map(String::as_str).collect();
+                let features = self.check_encoders(it, &frame_inputs)?;
+                if let Some(c) = &it.conditioner {
+                    let g = need(c)?;
+                    expect_names(c, "inputs", g.inputs.keys(), &features)?;
+                    expect_names(c, "outputs", g.outputs.keys(), &conds)?;
+                } else if it.encoders.is_empty() {
+                    expect_names("encoder", "outputs", need("encoder")?.outputs.keys(), &conds)?;
+                } else {
+                    let mut have = features.clone();
+                    have.sort_unstable();
+                    let mut want = conds.clone();
+                    want.sort_unstable();
+                    if have != want {
+                        return Err(format!("the encoders' outputs {have:?} are not the conditions {want:?} (a conditioner graph maps one to the other)"));
+                    }
                 }
-                let enc = need("encoder")?;
+                self.check_uncond(it, &features)?;
                 let vel = need("velocity")?;
                 let dec = need("decoder")?;
-                expect_names("encoder", "inputs", enc.inputs.keys(), &frame_inputs)?;
-                let conds: Vec<&str> = it.conditions.iter().map(String::as_str).collect();
-                expect_names("encoder", "outputs", enc.outputs.keys(), &conds)?;
                 let mut vel_in = vec![self.noise.input.as_str(), "t"];
                 vel_in.extend(&conds);
                 expect_names("velocity", "inputs", vel.inputs.keys(), &vel_in)?;
@@ -105,6 +125,115 @@ impl PackManifest {
             }
         }
         Ok(())
+    }
+
+    /// The encoder graphs against the inputs: version 1's one `encoder` takes every frame
+    /// input; version 2's take each a part of the video and text inputs, all of them used
+    /// once. Returns the features they output, in order.
+    fn check_encoders<'a>(
+        &'a self,
+        it: &'a IterativeSpec,
+        frame_inputs: &[&'a str],
+    ) -> std::result::Result<Vec<&'a str>, String> {
+        let graph = |name: &str| {
+            self.graphs
+                .get(name)
+                .ok_or_else(|| format!("iterative.encoders names {name:?}, which is no graph of the pack"))
+        };
+        if it.encoders.is_empty() {
+            if self.text.is_some() {
+                return Err("text conditioning needs iterative.encoders (a graph that reads the tokens)".into());
+            }
+            let g = graph("encoder")?;
+            expect_names("encoder", "inputs", g.inputs.keys(), frame_inputs)?;
+            return Ok(g.outputs.keys().map(String::as_str).collect());
+        }
+        let mut available: Vec<&str> = frame_inputs.to_vec();
+        if let Some(t) = &self.text {
+            available.push(&t.input);
+        }
+        let mut used: Vec<&str> = Vec::new();
+        let mut features: Vec<&str> = Vec::new();
+        for name in &it.encoders {
+            let g = graph(name)?;
+            for input in g.inputs.keys() {
+                if !available.contains(&input.as_str()) {
+                    return Err(format!("encoder {name:?} reads {input:?}, which is no video or text input of the pack (those are {available:?})"));
+                }
+                if used.contains(&input.as_str()) {
+                    return Err(format!("input {input:?} is read by two encoders"));
+                }
+                used.push(input);
+            }
+            for out in g.outputs.keys() {
+                if features.contains(&out.as_str()) {
+                    return Err(format!("two encoders output {out:?}"));
+                }
+                features.push(out);
+            }
+        }
+        if let Some(unused) = available.iter().find(|a| !used.contains(a)) {
+            return Err(format!("no encoder reads input {unused:?}"));
+        }
+        Ok(features)
+    }
+
+    /// The unconditional pass: version 1's zeros, or pack tensors standing in for features.
+    fn check_uncond(
+        &self,
+        it: &IterativeSpec,
+        features: &[&str],
+    ) -> std::result::Result<(), String> {
+        match &it.uncond {
+            Uncond::Named(n) if n == "zeros" => Ok(()),
+            Uncond::Named(n) => Err(format!(
+                "uncond {n:?} is not supported (zeros, or {{\"features\": ...}} naming pack tensors)"
+            )),
+            Uncond::Features { features: map } => {
+                if it.conditioner.is_none() {
+                    return Err("uncond features need a conditioner graph to turn them into conditions".into());
+                }
+                for f in features {
+                    let Some(t) = map.get(*f) else {
+                        return Err(format!("uncond.features has no tensor for feature {f:?}"));
+                    };
+                    if !self.tensors.contains_key(t) {
+                        return Err(format!("uncond.features names tensor {t:?}, which the pack does not ship"));
+                    }
+                }
+                if let Some(extra) = map.keys().find(|k| !features.contains(&k.as_str())) {
+                    return Err(format!("uncond.features names {extra:?}, which no encoder outputs"));
+                }
+                Ok(())
+            }
+        }
+    }
+
+    /// What only a version-2 pack may declare.
+    pub(super) fn check_version(&self) -> std::result::Result<(), String> {
+        if self.format_version >= 2 {
+            return Ok(());
+        }
+        let it = self.iterative.as_ref();
+        let v2 = [
+            ("model", self.model.is_some()),
+            ("text", self.text.is_some()),
+            ("tensors", !self.tensors.is_empty()),
+            ("iterative.encoders", it.is_some_and(|i| !i.encoders.is_empty())),
+            ("iterative.conditioner", it.is_some_and(|i| i.conditioner.is_some())),
+            (
+                "iterative.uncond features",
+                it.is_some_and(|i| matches!(i.uncond, Uncond::Features { .. })),
+            ),
+            (
+                "graphs' external_data",
+                self.graphs.values().any(|g| g.external_data.is_some()),
+            ),
+        ];
+        match v2.iter().find(|(_, present)| *present) {
+            Some((what, _)) => Err(format!("{what} needs format_version 2 (this pack says 1)")),
+            None => Ok(()),
+        }
     }
 
     /// Every size the runtime multiplies or divides by, in range and with products that

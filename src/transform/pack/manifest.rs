@@ -7,7 +7,10 @@ use serde::{Deserialize, Serialize};
 use crate::time::Rate;
 
 pub const PACK_FORMAT: &str = "openx-sound-pack";
-pub const PACK_FORMAT_VERSION: u32 = 1;
+/// The newest pack format this build reads. Version 1 packs load unchanged; version 2 adds
+/// text conditioning, shipped tensors, several encoders, a conditioner, graphs with
+/// external data and the model's provenance.
+pub const PACK_FORMAT_VERSION: u32 = 2;
 
 /// Which execution provider sessions use: a pack sizes its batches per provider.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, Default, clap::ValueEnum)]
@@ -71,6 +74,69 @@ pub struct PackManifest {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub window: Option<WindowSpec>,
     pub graphs: BTreeMap<String, GraphSpec>,
+    /// Version 2: where the weights came from (carried into every dataset built with it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<ModelInfo>,
+    /// Version 2: the episode's instruction, tokenized, as one more model input.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub text: Option<TextSpec>,
+    /// Version 2: float32 tensors shipped in the pack (little-endian, row-major), by name.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub tensors: BTreeMap<String, TensorFile>,
+}
+
+/// The model a pack was exported from, and the checkpoints its weights are.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ModelInfo {
+    pub name: String,
+    pub variant: String,
+    /// Where its code is.
+    pub code: String,
+    /// Checkpoint role (`flow`, `vae`, ...) → file name and sha256.
+    pub checkpoints: BTreeMap<String, FileRef>,
+}
+
+/// A file of the pack or beside it, pinned by its sha256.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct FileRef {
+    pub file: String,
+    pub sha256: String,
+}
+
+/// Text conditioning: the instruction tokenized by `tokenizer` (a tokenizers JSON) into
+/// `length` int64 ids, padded and truncated as that file says.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TextSpec {
+    /// Graph input name; an int64 `[B, length]` tensor.
+    pub input: String,
+    pub tokenizer: String,
+    pub sha256: String,
+    pub length: usize,
+}
+
+/// A float32 tensor file of the pack.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TensorFile {
+    pub file: String,
+    pub sha256: String,
+    pub shape: Vec<usize>,
+}
+
+/// What the unconditional pass of classifier-free guidance is conditioned on.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(untagged)]
+pub enum Uncond {
+    /// Version 1: `zeros`, every condition zero.
+    Named(String),
+    /// Version 2: encoder features replaced by pack tensors (broadcast to the features'
+    /// shapes), then through the conditioner like the conditional features.
+    Features {
+        features: BTreeMap<String, String>,
+    },
 }
 
 /// The window lengths a pack with dynamic time dims accepts, in frames of its first video
@@ -228,10 +294,29 @@ pub struct IterativeSpec {
     pub t_end: f32,
     /// Classifier-free guidance: `v = s * v_cond + (1 - s) * v_uncond`; 1 disables the unconditional pass.
     pub cfg_scale: f32,
-    /// Encoder outputs passed to the velocity graph as conditions.
+    /// Encoder outputs passed to the velocity graph as conditions (the conditioner's
+    /// outputs when there is one).
     pub conditions: Vec<String>,
-    /// Unconditional conditions: only `zeros`.
-    pub uncond: String,
+    pub uncond: Uncond,
+    /// Version 2: the graphs run once per window on the video and text inputs, in order;
+    /// their outputs are the features. Empty: the one graph named `encoder`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub encoders: Vec<String>,
+    /// Version 2: a graph from the features to the conditions, run once per window for the
+    /// conditional pass and once per window length for the unconditional one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub conditioner: Option<String>,
+}
+
+impl IterativeSpec {
+    /// The graphs that read the video and text, in run order.
+    pub fn encoder_graphs(&self) -> Vec<&str> {
+        if self.encoders.is_empty() {
+            vec!["encoder"]
+        } else {
+            self.encoders.iter().map(String::as_str).collect()
+        }
+    }
 }
 
 #[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
@@ -239,6 +324,10 @@ pub struct IterativeSpec {
 pub struct GraphSpec {
     pub file: String,
     pub sha256: String,
+    /// Version 2: the weights of a graph over protobuf's 2 GB limit, in one file beside it
+    /// (the graph is then opened from its path, so ONNX Runtime finds them).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub external_data: Option<FileRef>,
     pub inputs: BTreeMap<String, TensorSpec>,
     pub outputs: BTreeMap<String, TensorSpec>,
 }

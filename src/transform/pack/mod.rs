@@ -30,6 +30,10 @@ pub struct Pack {
     /// sha256 of pack.json, which pins every graph by its own sha256.
     pub sha256: String,
     graphs: BTreeMap<String, Vec<u8>>,
+    /// Version 2: the shipped float32 tensors, checked, by name.
+    tensors: BTreeMap<String, Vec<f32>>,
+    /// Version 2: the checked tokenizer JSON.
+    tokenizer: Option<Vec<u8>>,
 }
 
 /// The reference pack, compiled into the binary so the tool runs without the repository.
@@ -71,34 +75,79 @@ impl Pack {
         let manifest: PackManifest =
             serde_json::from_slice(bytes).map_err(|e| Error::json(&e, &path))?;
         let bad = |m: String| Error::schema(m, &path);
-        if manifest.format != PACK_FORMAT || manifest.format_version != PACK_FORMAT_VERSION {
+        if manifest.format != PACK_FORMAT
+            || !(1..=PACK_FORMAT_VERSION).contains(&manifest.format_version)
+        {
             return Err(bad(format!(
-                "not an openx-sound pack of format version {PACK_FORMAT_VERSION} (format {:?} version {})",
+                "not an openx-sound pack of format version 1 to {PACK_FORMAT_VERSION} (format {:?} version {})",
                 manifest.format, manifest.format_version
             )));
         }
         manifest.check().map_err(bad)?;
-        let mut graphs = BTreeMap::new();
-        for (name, g) in &manifest.graphs {
-            let data = read(&g.file)?;
+        let checked = |what: &str, file: &str, want: &str| -> Result<Vec<u8>> {
+            let data = read(file)?;
             let sha = hex::encode(Sha256::digest(&data));
-            if sha != g.sha256 {
+            if sha != want {
                 return Err(Error::schema(
-                    format!(
-                        "graph {name:?}: sha256 is {sha}, pack.json says {}",
-                        g.sha256
-                    ),
-                    dir.join(&g.file),
+                    format!("{what}: sha256 is {sha}, pack.json says {want}"),
+                    dir.join(file),
                 ));
             }
-            graphs.insert(name.clone(), data);
+            Ok(data)
+        };
+        let mut graphs = BTreeMap::new();
+        for (name, g) in &manifest.graphs {
+            graphs.insert(name.clone(), checked(&format!("graph {name:?}"), &g.file, &g.sha256)?);
+            if let Some(x) = &g.external_data {
+                // Gigabytes: hashed as a stream, opened by ONNX Runtime from the graph's path.
+                let p = dir.join(&x.file);
+                let sha = hash_file(&p)?;
+                if sha != x.sha256 {
+                    return Err(Error::schema(
+                        format!("graph {name:?}'s external data: sha256 is {sha}, pack.json says {}", x.sha256),
+                        p,
+                    ));
+                }
+            }
         }
+        let mut tensors = BTreeMap::new();
+        for (name, t) in &manifest.tensors {
+            let data = checked(&format!("tensor {name:?}"), &t.file, &t.sha256)?;
+            let want: usize = t.shape.iter().product();
+            if data.len() != want * 4 {
+                return Err(Error::schema(
+                    format!("tensor {name:?}: {} bytes, its shape {:?} needs {}", data.len(), t.shape, want * 4),
+                    dir.join(&t.file),
+                ));
+            }
+            let values = data
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect();
+            tensors.insert(name.clone(), values);
+        }
+        let tokenizer = match &manifest.text {
+            Some(t) => Some(checked("the tokenizer", &t.tokenizer, &t.sha256)?),
+            None => None,
+        };
         Ok(Pack {
             dir,
             manifest,
             sha256: hex::encode(Sha256::digest(bytes)),
             graphs,
+            tensors,
+            tokenizer,
         })
+    }
+
+    /// A shipped tensor's values (row-major, the shape pack.json gives).
+    pub fn tensor(&self, name: &str) -> Option<&[f32]> {
+        self.tensors.get(name).map(Vec::as_slice)
+    }
+
+    /// The tokenizer JSON of a text-conditioned pack.
+    pub fn tokenizer_json(&self) -> Option<&[u8]> {
+        self.tokenizer.as_deref()
     }
 
     /// The checked bytes of one graph.
@@ -115,6 +164,23 @@ impl Pack {
             &self.sha256[..12]
         )
     }
+}
+
+/// sha256 of a file read in blocks: external data runs to gigabytes.
+fn hash_file(path: &Path) -> Result<String> {
+    use std::io::Read;
+    let fail = |e| Error::io(e, "cannot read a file of the model pack", path);
+    let mut f = std::fs::File::open(path).map_err(fail)?;
+    let mut h = Sha256::new();
+    let mut buf = vec![0u8; 1 << 20];
+    loop {
+        let n = f.read(&mut buf).map_err(fail)?;
+        if n == 0 {
+            break;
+        }
+        h.update(&buf[..n]);
+    }
+    Ok(hex::encode(h.finalize()))
 }
 
 #[cfg(test)]
@@ -210,8 +276,10 @@ mod tests {
             t_start: 0.0,
             t_end: 1.0,
             cfg_scale: 1.0,
-            uncond: "zeros".into(),
+            uncond: Uncond::Named("zeros".into()),
             conditions: vec![],
+            encoders: vec![],
+            conditioner: None,
         });
         assert!(m.check().unwrap_err().contains("zero dimension"));
         if let Some(it) = m.iterative.as_mut() {

@@ -21,7 +21,7 @@
 use crate::measure::CpuTimer;
 
 use ort::session::Session;
-use ort::value::TensorRef;
+use ort::value::{Tensor, TensorRef};
 
 use crate::error::{Error, Result};
 use crate::model::{AudioTrack, WindowRecord};
@@ -64,11 +64,7 @@ enum Graphs {
     Oneshot {
         model: Session,
     },
-    Iterative {
-        encoder: Session,
-        velocity: Session,
-        decoder: Session,
-    },
+    Iterative(Box<ode::Iterative>),
 }
 
 /// Time spent per stage since the synthesizer was loaded.
@@ -101,6 +97,8 @@ pub struct Synth {
     pub times: StageTimes,
     graphs: Graphs,
     aligner: Aligner,
+    /// A text-conditioned pack's tokenizer, from its tokenizer.json.
+    tokenizer: Option<tokenizers::Tokenizer>,
     /// Input buffers kept between batches: a window's frames are ~10 MB, and fresh
     /// allocations of that size cost page faults that were a third of the input time.
     scratch: Scratch,
@@ -148,11 +146,31 @@ impl Synth {
             PackKind::Oneshot => Graphs::Oneshot {
                 model: open("model")?,
             },
-            PackKind::Iterative => Graphs::Iterative {
-                encoder: open("encoder")?,
-                velocity: open("velocity")?,
-                decoder: open("decoder")?,
-            },
+            PackKind::Iterative => {
+                let it = pack.manifest.iterative.as_ref().ok_or_else(|| {
+                    Error::Invalid("an iterative pack needs an `iterative` section".into())
+                })?;
+                let mut encoders = Vec::new();
+                for name in it.encoder_graphs() {
+                    encoders.push((name.to_string(), open(name)?));
+                }
+                Graphs::Iterative(Box::new(ode::Iterative {
+                    encoders,
+                    conditioner: it.conditioner.as_deref().map(&open).transpose()?,
+                    velocity: open("velocity")?,
+                    decoder: open("decoder")?,
+                    uncond: Default::default(),
+                }))
+            }
+        };
+        let tokenizer = match pack.tokenizer_json() {
+            Some(json) => Some(tokenizers::Tokenizer::from_bytes(json).map_err(|e| {
+                Error::schema(
+                    format!("the pack's tokenizer does not load: {e}"),
+                    pack.dir.join("tokenizer.json"),
+                )
+            })?),
+            None => None,
         };
         Ok(Synth {
             batch: pack.manifest.batch.size(provider),
@@ -162,6 +180,7 @@ impl Synth {
             times: StageTimes::default(),
             graphs,
             aligner: Aligner::new(),
+            tokenizer,
             scratch: Scratch::default(),
         })
     }
@@ -322,6 +341,7 @@ impl Synth {
             graphs,
             scratch,
             provider,
+            tokenizer,
             ..
         } = self;
         #[cfg(not(feature = "cuda"))]
@@ -418,13 +438,21 @@ impl Synth {
                 times.model_s += started.secs();
                 extract_windows(&out, "audio", b, ws)?
             }
-            Graphs::Iterative {
-                encoder,
-                velocity,
-                decoder,
-            } => {
-                let graphs = (encoder, velocity, decoder);
-                run_iterative(m, graphs, video, (&scratch.noise, ws), b, times)?
+            Graphs::Iterative(it) => {
+                if let (Some(spec), Some(tok)) = (&m.text, tokenizer.as_ref()) {
+                    let mut ids = Vec::with_capacity(b * spec.length);
+                    for job in jobs {
+                        let text = episodes[job.episode].text.as_deref().unwrap_or("");
+                        ids.extend(tokens(tok, text, spec.length)?);
+                    }
+                    video.push((
+                        spec.input.as_str().into(),
+                        Tensor::from_array((vec![b as i64, spec.length as i64], ids))
+                            .map_err(model_err)?
+                            .into(),
+                    ));
+                }
+                run_iterative(pack, it, video, (&scratch.noise, ws), b, times)?
             }
         };
         Ok(audio)
@@ -477,6 +505,25 @@ mod cuda {
         let out = model.run_binding(&binding).map_err(err)?;
         Ok(extract_slice(&out, output, want)?.to_vec())
     }
+}
+
+/// An instruction as exactly `length` token ids, as the pack's tokenizer pads and truncates.
+fn tokens(
+    tok: &tokenizers::Tokenizer,
+    text: &str,
+    length: usize,
+) -> std::result::Result<Vec<i64>, SynthError> {
+    let enc = tok
+        .encode(text, true)
+        .map_err(|e| SynthError::Model(format!("tokenizing {text:?}: {e}")))?;
+    let ids = enc.get_ids();
+    if ids.len() != length {
+        return Err(SynthError::Model(format!(
+            "the tokenizer gave {} ids for {text:?}; the pack's text input takes {length} (its tokenizer.json must pad and truncate to that)",
+            ids.len()
+        )));
+    }
+    Ok(ids.iter().map(|&i| i64::from(i)).collect())
 }
 
 /// Output `name` split into `b` windows of `ws` samples.

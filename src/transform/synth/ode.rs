@@ -1,41 +1,238 @@
 //! The ODE loop of an iterative (flow-matching) pack: encode once, Euler steps with guidance, decode.
 
+use std::borrow::Cow;
+use std::collections::BTreeMap;
+
 use super::*;
 use crate::measure::CpuTimer;
-use ort::session::Session;
+use crate::transform::pack::{PackManifest, Uncond};
+use ort::session::{Session, SessionInputValue};
 use ort::value::Tensor;
 
-/// The ODE loop of an iterative (flow-matching) pack: encode the video once, integrate the
-/// velocity field with Euler steps from the noise (with classifier-free guidance when
-/// `cfg_scale != 1`), then decode; returns each window's audio.
+/// The sessions of an iterative pack, in the order a window runs them.
+pub(super) struct Iterative {
+    /// Run once per window on the video and text inputs (version 1: the one `encoder`).
+    pub(super) encoders: Vec<(String, Session)>,
+    /// Features → conditions, once per window (version 2).
+    pub(super) conditioner: Option<Session>,
+    pub(super) velocity: Session,
+    pub(super) decoder: Session,
+    /// The unconditional conditions of one row, by window length: they depend on the pack
+    /// alone, so they are computed once and reused by every window, step and episode.
+    pub(super) uncond: BTreeMap<usize, Vec<Named>>,
+}
+
+/// A named float tensor: name, shape, values.
+pub(super) type Named = (String, Vec<i64>, Vec<f32>);
+
+type Inputs<'a> = Vec<(Cow<'a, str>, SessionInputValue<'a>)>;
+
+fn model_err(e: ort::Error) -> SynthError {
+    SynthError::Model(e.to_string())
+}
+
+/// Every output of a run, by name, as owned tensors.
+fn outputs(out: &ort::session::SessionOutputs, names: &[String]) -> Result<Vec<Named>, SynthError> {
+    names
+        .iter()
+        .map(|name| {
+            let (shape, data) = out[name.as_str()]
+                .try_extract_tensor::<f32>()
+                .map_err(model_err)?;
+            Ok((name.clone(), shape.iter().copied().collect(), data.to_vec()))
+        })
+        .collect()
+}
+
+fn tensor_inputs(named: &[Named]) -> Result<Inputs<'static>, SynthError> {
+    named
+        .iter()
+        .map(|(name, shape, data)| {
+            Ok((
+                Cow::from(name.clone()),
+                Tensor::from_array((shape.clone(), data.clone()))
+                    .map_err(model_err)?
+                    .into(),
+            ))
+        })
+        .collect()
+}
+
+fn output_names(s: &Session) -> Vec<String> {
+    s.outputs().iter().map(|o| o.name().to_string()).collect()
+}
+
+impl Iterative {
+    /// The features of this batch: each encoder run on the inputs it declares.
+    fn encode(
+        &mut self,
+        mut inputs: Inputs<'_>,
+        times: &mut StageTimes,
+    ) -> Result<Vec<Named>, SynthError> {
+        let mut features = Vec::new();
+        for (name, session) in &mut self.encoders {
+            let wanted: Vec<String> = session.inputs().iter().map(|i| i.name().to_string()).collect();
+            let (mine, rest): (Inputs, Inputs) = inputs
+                .into_iter()
+                .partition(|(n, _)| wanted.iter().any(|w| w == n.as_ref()));
+            inputs = rest;
+            if mine.len() != wanted.len() {
+                return Err(SynthError::Model(format!(
+                    "encoder {name:?} reads {wanted:?}; the batch has only {} of them",
+                    mine.len()
+                )));
+            }
+            let names = output_names(session);
+            let started = CpuTimer::start();
+            let out = session.run(mine).map_err(model_err)?;
+            times.model_s += started.secs();
+            features.extend(outputs(&out, &names)?);
+        }
+        Ok(features)
+    }
+
+    /// Features → conditions (in the order pack.json lists them).
+    fn condition(
+        &mut self,
+        m: &PackManifest,
+        features: Vec<Named>,
+        times: &mut StageTimes,
+    ) -> Result<Vec<Named>, SynthError> {
+        let it = iterative(m)?;
+        let conds = match &mut self.conditioner {
+            Some(c) => {
+                let started = CpuTimer::start();
+                let out = c.run(tensor_inputs(&features)?).map_err(model_err)?;
+                times.model_s += started.secs();
+                outputs(&out, &it.conditions)?
+            }
+            None => {
+                let mut by_name: BTreeMap<String, Named> =
+                    features.into_iter().map(|f| (f.0.clone(), f)).collect();
+                it.conditions
+                    .iter()
+                    .map(|c| {
+                        by_name.remove(c).ok_or_else(|| {
+                            SynthError::Model(format!("no encoder output {c:?}"))
+                        })
+                    })
+                    .collect::<Result<_, _>>()?
+            }
+        };
+        Ok(conds)
+    }
+
+    /// One row of unconditional conditions for windows shaped like `features`: zeros, or
+    /// the pack's tensors broadcast to each feature's shape (batch 1) and conditioned.
+    fn uncond_row(
+        &mut self,
+        pack: &Pack,
+        ws: usize,
+        features: &[Named],
+        conds: &[Named],
+        times: &mut StageTimes,
+    ) -> Result<Vec<Named>, SynthError> {
+        if let Some(row) = self.uncond.get(&ws) {
+            return Ok(row.clone());
+        }
+        let m = &pack.manifest;
+        let row: Vec<Named> = match &iterative(m)?.uncond {
+            Uncond::Features { features: map } => {
+                let mut empty = Vec::new();
+                for (name, shape, _) in features {
+                    let tensor = &map[name];
+                    let values = pack.tensor(tensor).ok_or_else(|| {
+                        SynthError::Model(format!("pack tensor {tensor:?} missing"))
+                    })?;
+                    let mut one = shape.clone();
+                    one[0] = 1;
+                    empty.push((name.clone(), one.clone(), broadcast(values, &one)?));
+                }
+                self.condition(m, empty, times)?
+            }
+            Uncond::Named(_) => conds
+                .iter()
+                .map(|(n, shape, data)| {
+                    let mut one = shape.clone();
+                    let rows = one[0].max(1) as usize;
+                    one[0] = 1;
+                    (n.clone(), one, vec![0.0; data.len() / rows])
+                })
+                .collect(),
+        };
+        self.uncond.insert(ws, row.clone());
+        Ok(row)
+    }
+}
+
+fn iterative(m: &PackManifest) -> Result<&crate::transform::pack::IterativeSpec, SynthError> {
+    m.iterative
+        .as_ref()
+        .ok_or_else(|| SynthError::Model("iterative section missing".into()))
+}
+
+/// `values` repeated to fill `shape`: the tensor is the trailing dims of the shape, or one
+/// row of it broadcast along the dims before (numpy's rule, leading dims only).
+fn broadcast(values: &[f32], shape: &[i64]) -> Result<Vec<f32>, SynthError> {
+    let total: usize = shape.iter().map(|&d| d.max(0) as usize).product();
+    if values.is_empty() || total % values.len() != 0 {
+        return Err(SynthError::Model(format!(
+            "an unconditional tensor of {} values does not broadcast to {shape:?}",
+            values.len()
+        )));
+    }
+    // A row [1, D] over [1, L, D]: D must be the last dim.
+    let last = *shape.last().unwrap_or(&1) as usize;
+    if !values.len().is_multiple_of(last) {
+        return Err(SynthError::Model(format!(
+            "an unconditional tensor of {} values is not whole rows of {shape:?}",
+            values.len()
+        )));
+    }
+    Ok(values.iter().copied().cycle().take(total).collect())
+}
+
+/// The ODE loop of an iterative (flow-matching) pack: encode the video (and text) once,
+/// integrate the velocity field with Euler steps from the noise (with classifier-free
+/// guidance when `cfg_scale != 1`), then decode; returns each window's audio.
 pub(super) fn run_iterative(
-    m: &crate::transform::pack::PackManifest,
-    (encoder, velocity, decoder): (&mut Session, &mut Session, &mut Session),
-    video: Vec<(std::borrow::Cow<str>, ort::session::SessionInputValue)>,
+    pack: &Pack,
+    graphs: &mut Iterative,
+    inputs: Inputs<'_>,
     (noise, ws): (&[f32], usize),
     b: usize,
     times: &mut StageTimes,
 ) -> std::result::Result<Vec<Vec<f32>>, SynthError> {
-    let model_err = |e: ort::Error| SynthError::Model(e.to_string());
+    let m = &pack.manifest;
+    let it = iterative(m)?;
     let noise_len = m.noise_len_for(ws);
-    let Some(it) = &m.iterative else {
-        return Err(SynthError::Model("iterative section missing".into()));
-    };
-    let started = CpuTimer::start();
-    let enc = encoder.run(video).map_err(model_err)?;
-    times.model_s += started.secs();
-    let mut conds: Vec<(String, Vec<i64>, Vec<f32>)> = Vec::new();
-    for name in &it.conditions {
-        let (shape, data) = enc[name.as_str()]
-            .try_extract_tensor::<f32>()
-            .map_err(model_err)?;
-        conds.push((name.clone(), shape.iter().copied().collect(), data.to_vec()));
+    let features = graphs.encode(inputs, times)?;
+    let shapes: Vec<Named> = features
+        .iter()
+        .map(|(n, s, _)| (n.clone(), s.clone(), Vec::new()))
+        .collect();
+    let conds = graphs.condition(m, features, times)?;
+    let guided = it.cfg_scale != 1.0;
+    // Conditional rows first, then the unconditional ones: built once, fed every step.
+    let mut fed = conds.clone();
+    if guided {
+        let row = graphs.uncond_row(pack, ws, &shapes, &conds, times)?;
+        for ((_, shape, data), (_, _, u)) in fed.iter_mut().zip(&row) {
+            for _ in 0..b {
+                data.extend_from_slice(u);
+            }
+            shape[0] *= 2;
+        }
     }
-    drop(enc);
+    let latent_shape = |rows: usize| {
+        let tail: usize = it.latent_shape[1..].iter().product();
+        let mut shape = vec![rows as i64, (noise_len / tail.max(1)) as i64];
+        shape.extend(it.latent_shape[1..].iter().map(|&d| d as i64));
+        shape
+    };
     let mut x = noise.to_vec();
     let n = it.steps;
     let h = (it.t_end - it.t_start) / n as f32;
-    let guided = it.cfg_scale != 1.0;
     let rows = if guided { 2 * b } else { b };
     for i in 0..n {
         let t = it.t_start + i as f32 * h;
@@ -43,34 +240,23 @@ pub(super) fn run_iterative(
         if guided {
             xin.extend_from_slice(&x);
         }
-        let mut inputs: Vec<(std::borrow::Cow<str>, ort::session::SessionInputValue)> = Vec::new();
-        inputs.push((
-            m.noise.input.clone().into(),
-            Tensor::from_array((vec![rows as i64, noise_len as i64], xin))
-                .map_err(model_err)?
-                .into(),
-        ));
-        inputs.push((
-            "t".into(),
-            Tensor::from_array((vec![rows as i64], vec![t; rows]))
-                .map_err(model_err)?
-                .into(),
-        ));
-        for (name, shape, data) in &conds {
-            let mut shape = shape.clone();
-            let mut d = data.clone();
-            if guided {
-                // Conditional rows first, then the unconditional (zero) conditions.
-                d.extend(std::iter::repeat_n(0.0, data.len()));
-                shape[0] *= 2;
-            }
-            inputs.push((
-                name.clone().into(),
-                Tensor::from_array((shape, d)).map_err(model_err)?.into(),
-            ));
-        }
+        let mut step: Inputs = vec![
+            (
+                m.noise.input.clone().into(),
+                Tensor::from_array((latent_shape(rows), xin))
+                    .map_err(model_err)?
+                    .into(),
+            ),
+            (
+                "t".into(),
+                Tensor::from_array((vec![rows as i64], vec![t; rows]))
+                    .map_err(model_err)?
+                    .into(),
+            ),
+        ];
+        step.extend(tensor_inputs(&fed)?);
         let started = CpuTimer::start();
-        let out = velocity.run(inputs).map_err(model_err)?;
+        let out = graphs.velocity.run(step).map_err(model_err)?;
         times.model_s += started.secs();
         let v = extract(&out, "v", rows * noise_len)?;
         let s = it.cfg_scale;
@@ -83,12 +269,13 @@ pub(super) fn run_iterative(
             *xj += h * vj;
         }
     }
-    let xt = Tensor::from_array((vec![b as i64, noise_len as i64], x)).map_err(model_err)?;
+    let xt = Tensor::from_array((latent_shape(b), x)).map_err(model_err)?;
     let started = CpuTimer::start();
-    let out = decoder
+    let out = graphs
+        .decoder
         .run(vec![(
-            std::borrow::Cow::from(m.noise.input.clone()),
-            ort::session::SessionInputValue::from(xt),
+            Cow::from(m.noise.input.clone()),
+            SessionInputValue::from(xt),
         )])
         .map_err(model_err)?;
     times.model_s += started.secs();

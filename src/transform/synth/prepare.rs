@@ -17,6 +17,8 @@ pub struct Prepared {
     pub(super) frames: Vec<Vec<f32>>,
     /// Motion of every control interval in the first video input, for the sync check.
     pub motion: Vec<f32>,
+    /// The instruction a text-conditioned pack reads (`None`: the empty text).
+    pub text: Option<String>,
 }
 
 impl Prepared {
@@ -89,6 +91,7 @@ impl Prepared {
             seed,
             frames: per_input,
             motion,
+            text: pack.manifest.text.as_ref().and(ep.instruction()),
         })
     }
 
@@ -112,6 +115,7 @@ impl Prepared {
                 .first()
                 .map_or_else(Vec::new, |f| synccheck::motion(f, frame_len)),
             frames,
+            text: None,
         })
     }
 }
