@@ -15,10 +15,16 @@
 # registry. Its robots span 2.13 kg (WidowX 250) to 30.61 kg (LBR iiwa 14) by the
 # registry's masses; the Google robot (RT-1, BC-Z) has none with a source, so the
 # report counts those episodes apart.
+#
+# The audio comes from MMAudio small_16k (video-to-audio, 16 kHz): the pack below is made by
+# pipelines/mmaudio/export.py from MMAudio's code and its five checkpoints (MMAudio's own
+# links; see pipelines/mmaudio/README.md). Without it the build stops and says so; with
+# `--pack pipelines/reference` it runs on the embedded placeholder graph, and says that too.
 version: 1
 output: ../out/openx-sound
 pipeline:
   seed: 20261216
+  pack: ../packs/mmaudio-small-16k
 datasets:
   # RT-1 (Google robot, kitchen counters): picking, placing, knocking over, opening and
   # closing drawers. The largest source of everyday contact sounds here.

@@ -70,6 +70,10 @@ pub enum Command {
         /// Execution provider (cuda needs a `--features cuda` build and ONNX Runtime's GPU library).
         #[arg(long, value_enum, default_value_t = openx_sound::transform::runtime::Provider::Cpu)]
         provider: openx_sound::transform::runtime::Provider,
+        /// Also write the first model run's inputs and audio here as raw tensors with
+        /// tensors.json, for a parity check against the model's own code (pipelines/mmaudio).
+        #[arg(long)]
+        model_inputs: Option<PathBuf>,
     },
     /// Build the dataset a manifest describes: audio for every episode, Parquet shards, dataset.json.
     ///

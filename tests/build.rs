@@ -2078,3 +2078,92 @@ fn build_with_pack(m: &Path, pack: &Path, extra: &[&str]) {
     let (code, _, err) = util::run(&args);
     assert_eq!(code, 0, "{err}");
 }
+
+#[test]
+fn the_mmaudio_shaped_pack_builds_audits_and_exports_with_its_provenance() {
+    // The twin has the graph names, inputs and conditioning pipelines/mmaudio/export.py
+    // writes, so this is the path a real MMAudio pack takes, at test size.
+    let pack = util::repo().join("tests/data/packs/mmaudio-twin");
+    let run = |jobs: &str| {
+        let tmp = tempfile::tempdir().unwrap();
+        let m = util::one_dataset_manifest(tmp.path(), "out", &util::sample_build(), "");
+        let (code, _, err) = util::run(&[
+            "build",
+            "-q",
+            "--manifest",
+            m.to_str().unwrap(),
+            "--pack",
+            pack.to_str().unwrap(),
+            "--jobs",
+            jobs,
+        ]);
+        assert_eq!(code, 0, "{err}");
+        assert!(!err.contains("placeholder"), "{err}");
+        tmp
+    };
+    let (a, b) = (run("1"), run("2"));
+    let out = a.path().join("out");
+    assert_same_tree(&out, &b.path().join("out"));
+    let d: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("dataset.json")).unwrap()).unwrap();
+    assert_eq!(d["model"]["model"], "MMAudio twin test");
+    assert_eq!(d["model"]["pack"], "test-mmaudio-twin 1.0.0");
+    assert_eq!(d["model"]["placeholder"], false);
+    assert_eq!(
+        d["model"]["license"]["weights"],
+        "Apache-2.0 (no learned weights)"
+    );
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(html.contains("MMAudio twin test") && !html.contains("Placeholder audio"));
+    // The tracks are the model's: not silent, and not the reference pack's.
+    let ds = openx_sound::loader::Dataset::open(&out).unwrap();
+    let ep = ds.episode(0).unwrap();
+    assert!(ep.audio.iter().any(|s| s.abs() > 1e-3), "a silent track");
+    let audit = a.path().join("audit");
+    let (code, _, err) = util::run(&[
+        "audit",
+        "-q",
+        "--dataset",
+        out.to_str().unwrap(),
+        "--out",
+        audit.to_str().unwrap(),
+        "--sample",
+        "4",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    for format in ["lerobot", "mcap", "rlds"] {
+        let dir = a.path().join(format);
+        let (code, _, err) = util::run(&[
+            "export",
+            "-q",
+            "--dataset",
+            out.to_str().unwrap(),
+            "--format",
+            format,
+            "--out",
+            dir.to_str().unwrap(),
+        ]);
+        assert_eq!(code, 0, "{format}: {err}");
+    }
+}
+
+#[test]
+fn a_build_with_the_reference_pack_says_its_audio_is_a_placeholder() {
+    let tmp = tempfile::tempdir().unwrap();
+    let m = util::one_dataset_manifest(tmp.path(), "out", &util::sample_build(), "");
+    let (code, _, err) = util::run(&["build", "-q", "--manifest", m.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        err.contains("the audio is the reference placeholder (oxs-reference"),
+        "{err}"
+    );
+    let out = tmp.path().join("out");
+    let d: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("dataset.json")).unwrap()).unwrap();
+    assert_eq!(d["model"]["placeholder"], true);
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(
+        html.contains("Placeholder audio"),
+        "no notice in the report"
+    );
+}

@@ -119,7 +119,11 @@ fn same_files(a: &[(String, Vec<u8>)], b: &[(String, Vec<u8>)], what: &str) {
         .filter(|((_, x), (_, y))| x != y)
         .map(|((name, x), (_, y))| format!("{name} ({} and {} bytes)", x.len(), y.len()))
         .collect();
-    assert!(differ.is_empty(), "{what}: files differ: {}", differ.join(", "));
+    assert!(
+        differ.is_empty(),
+        "{what}: files differ: {}",
+        differ.join(", ")
+    );
 }
 
 #[test]

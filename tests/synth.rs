@@ -316,9 +316,37 @@ fn iterative_pack_matches_the_closed_form() {
     assert!(both[1].as_ref().unwrap().samples == t.samples);
 }
 
+#[test]
+fn mmaudio_parity_when_its_source_is_given() {
+    // Opt-in: MMAudio's code and torch (a 7 GB venv), and minutes of CPU per 8 s window.
+    let Some(src) = std::env::var_os("OXS_MMAUDIO_SRC") else {
+        eprintln!("mmaudio parity not run: set OXS_MMAUDIO_SRC to MMAudio's source folder");
+        return;
+    };
+    let _ = std::fs::remove_file(util::repo().join("target/mmaudio/parity.json"));
+    let status = std::process::Command::new("bash")
+        .arg(util::repo().join("pipelines/mmaudio/parity.sh"))
+        .env("OXS_MMAUDIO_SRC", src)
+        .env("OXS_BIN", env!("CARGO_BIN_EXE_openx-sound"))
+        .status()
+        .unwrap();
+    let r: Value = serde_json::from_slice(
+        &std::fs::read(util::repo().join("target/mmaudio/parity.json")).unwrap(),
+    )
+    .unwrap();
+    assert!(status.success(), "parity failed: {r}");
+    assert_eq!(r["passed"], true, "{r}");
+    assert!(r["relative"].as_f64().unwrap() <= 1e-4, "{r}");
+}
+
 /// The twin's empty features (little-endian f32 files of the pack).
 fn twin_tensor(name: &str) -> Vec<f64> {
-    let b = std::fs::read(util::repo().join("tests/data/packs/mmaudio-twin").join(name)).unwrap();
+    let b = std::fs::read(
+        util::repo()
+            .join("tests/data/packs/mmaudio-twin")
+            .join(name),
+    )
+    .unwrap();
     b.chunks_exact(4)
         .map(|c| f32::from_le_bytes(c.try_into().unwrap()) as f64)
         .collect()
@@ -345,7 +373,12 @@ fn the_mmaudio_shaped_pack_matches_its_closed_form_through_text_conditions_and_g
 
     // Conditional: clip_f = p [1, 1, 1, 0.25]; sync_c = q [1, 1, 1, 0.5]; text ids
     // <sot> pick up the red block <eot> = 2 4 5 6 7 10 3, then 70 pads of 0.
-    let text_w = [0.05f32 as f64, -0.02f32 as f64, 0.03f32 as f64, 0.04f32 as f64];
+    let text_w = [
+        0.05f32 as f64,
+        -0.02f32 as f64,
+        0.03f32 as f64,
+        0.04f32 as f64,
+    ];
     let mean_id = (2 + 4 + 5 + 6 + 7 + 10 + 3) as f64 / 77.0;
     let clip_g = [p, p, p, 0.25 * p];
     let sync_c = [q, q, q, 0.5 * q];
@@ -359,7 +392,11 @@ fn the_mmaudio_shaped_pack_matches_its_closed_form_through_text_conditions_and_g
         twin_tensor("empty_sync.f32"),
         twin_tensor("empty_text.f32"),
     );
-    let proj = [[1.0, 0.0, 0.0, 1.0], [0.0, 1.0, 0.0, -1.0], [0.0, 0.0, 1.0, 0.5]];
+    let proj = [
+        [1.0, 0.0, 0.0, 1.0],
+        [0.0, 1.0, 0.0, -1.0],
+        [0.0, 0.0, 1.0, 0.5],
+    ];
     let u: Vec<f64> = (0..4)
         .map(|d| {
             let sync_u: f64 = (0..3).map(|k| es[k] * proj[k][d]).sum();
@@ -392,12 +429,18 @@ fn the_mmaudio_shaped_pack_matches_its_closed_form_through_text_conditions_and_g
         }
     }
     assert!(peak > 0.01, "the expected track is silent ({peak})");
-    assert!(worst < 1e-5 * peak.max(1.0), "error {worst} against a peak of {peak}");
+    assert!(
+        worst < 1e-5 * peak.max(1.0),
+        "error {worst} against a peak of {peak}"
+    );
 
     // Without an instruction the text is the empty string (<sot> <eot>), as MMAudio's own
     // demo encodes prompt ''; the track must move by exactly that.
     let mut silent = Prepared::from_frames(
-        vec![vec![vec![p as f32; 192]; steps], vec![vec![q as f32; 192]; steps]],
+        vec![
+            vec![vec![p as f32; 192]; steps],
+            vec![vec![q as f32; 192]; steps],
+        ],
         Rate::hz(4),
         seed,
     )

@@ -115,6 +115,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         return finalize(&p, &pack, jobs, a.quiet);
     }
     let share = phases::worker_share(a.worker, a.workers, &|k| std::env::var(k).ok())?;
+    let notice = phases::provenance(&pack).notice();
     let progress = BuildProgress::new(a.quiet);
     let opts = BuildOptions {
         jobs,
@@ -126,9 +127,11 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let outcome = phases::build(&p, pack, &opts, &progress)?;
     progress.finish();
     let clean = super::print_warning_lines(&outcome.warnings);
-    Ok(super::clean_or_skipped(
-        report_outcome(&outcome, share)? && clean,
-    ))
+    let done = report_outcome(&outcome, share)?;
+    if let Some(n) = notice {
+        eprintln!("note: {n}");
+    }
+    Ok(super::clean_or_skipped(done && clean))
 }
 
 /// The source records planning could not read, every dataset's.
@@ -172,6 +175,9 @@ fn finalize(p: &Plan, pack: &Pack, jobs: usize, quiet: bool) -> anyhow::Result<E
         unreadable_note(d.unreadable.len())
     )?;
     let clean = super::print_warning_lines(&d.warnings);
+    if let Some(n) = d.model.notice() {
+        eprintln!("note: {n}");
+    }
     Ok(super::clean_or_skipped(
         d.skipped.is_empty() && d.unreadable.is_empty() && clean,
     ))

@@ -39,12 +39,14 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             pack,
             limit,
             provider,
+            model_inputs,
         } => synth::run(&synth::Args {
             manifest,
             wav_dir,
             pack,
             limit,
             provider,
+            model_inputs,
             quiet,
         }),
         Command::Build {

@@ -18,6 +18,7 @@ pub struct Args {
     pub pack: Option<PathBuf>,
     pub limit: Option<usize>,
     pub provider: Provider,
+    pub model_inputs: Option<PathBuf>,
     pub quiet: bool,
 }
 
@@ -26,6 +27,9 @@ pub struct Args {
 pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let m = Manifest::load(&a.manifest)?;
     let mut synth = Synth::load(super::resolve_pack(a.pack.clone(), &m)?, a.provider)?;
+    if let Some(dir) = &a.model_inputs {
+        synth.dump_next_batch(dir.clone());
+    }
     let bar = Progress::new("records", None, a.quiet);
     let p = plan::plan(&m, super::default_jobs(), || bar.inc())?;
     bar.finish();

@@ -8,6 +8,36 @@ use crate::sink::dataset::EpisodeAudio;
 use super::plots;
 use super::{audio_columns, conclusive_offsets, ModelWork, Report, RunFigures, SyncSummary};
 
+/// The Inputs table's rows on the model: which one, its code, licences and checkpoints.
+fn model_rows(h: &mut String, m: &crate::sink::dataset::ModelProvenance) {
+    let model = if m.model.is_empty() {
+        "(the pack names none)".to_string()
+    } else {
+        m.model.clone()
+    };
+    let _ = write!(h, "<tr><td>model</td><td>{}", esc(&model));
+    if !m.code.is_empty() {
+        let _ = write!(h, " &middot; code {}", esc(&m.code));
+    }
+    h.push_str("</td></tr>");
+    for (what, licence) in &m.license {
+        let _ = write!(
+            h,
+            "<tr><td>licence ({})</td><td>{}</td></tr>",
+            esc(what),
+            esc(licence)
+        );
+    }
+    for (role, sha) in &m.checkpoints {
+        let _ = write!(
+            h,
+            "<tr><td>checkpoint {}</td><td><code>{}</code></td></tr>",
+            esc(role),
+            esc(sha)
+        );
+    }
+}
+
 /// report.html: inputs, per-dataset counts, skips, audio histograms, the sync check, runs.
 pub(super) fn render_html(report: &Report, audio: &[(String, EpisodeAudio)]) -> String {
     let [dur, rms, peak, clip, silent] = audio_columns(audio);
@@ -21,9 +51,17 @@ pub(super) fn render_html(report: &Report, audio: &[(String, EpisodeAudio)]) -> 
         esc(&d.schema_version),
         d.sample_rate
     );
+    if let Some(n) = d.model.notice() {
+        let _ = write!(
+            h,
+            "<p class=\"notice\" style=\"background:#fff3cd;border:1px solid #e0c060;padding:.6em\"><b>Placeholder audio.</b> {}</p>",
+            esc(&n)
+        );
+    }
     statistics_section(&mut h, report);
     // Everything here is read back from dataset.json, so it is escaped like any other text.
     let _ = write!(h, "<h2>Inputs</h2><table><tr><td>manifest sha256</td><td><code>{}</code></td></tr><tr><td>plan hash</td><td><code>{}</code></td></tr><tr><td>model pack</td><td>{} {} <code>{}</code></td></tr><tr><td>generator</td><td>{}</td></tr>", esc(&d.build.manifest_sha256), esc(&d.build.plan_hash), esc(&d.build.pack_id), esc(&d.build.pack_version), esc(&d.build.pack_sha256), esc(&d.build.generator));
+    model_rows(&mut h, &d.model);
     if let Some(r) = report.runs.first() {
         let _ = write!(
             h,

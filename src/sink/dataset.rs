@@ -3,6 +3,7 @@
 //! Everything here is deterministic (no timestamps, hostnames or hash-map orders), so two
 //! builds of the same plan produce the same bytes. Timings live in the report instead.
 
+use std::collections::BTreeMap;
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
@@ -150,6 +151,50 @@ pub struct DatasetDoc<E> {
     #[serde(skip_serializing_if = "EpisodeIndex::omitted")]
     pub episodes: E,
     pub skipped: Vec<SkippedEntry>,
+    /// Which model made the audio, under which licences (empty in trees written before it
+    /// was recorded).
+    #[serde(default)]
+    pub model: ModelProvenance,
+}
+
+/// The model behind a build's audio, as its pack names it: what dataset.json and the report
+/// carry so nobody mistakes the placeholder for V2A audio, or uses weights against their
+/// licence.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ModelProvenance {
+    /// `id version` of the pack.
+    pub pack: String,
+    /// `name variant` of the model the pack was exported from; empty when it names none.
+    pub model: String,
+    /// Where the model's code is.
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub code: String,
+    /// `code` and `weights` licences.
+    pub license: BTreeMap<String, String>,
+    /// Checkpoint role → sha256 of the file the weights came from.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub checkpoints: BTreeMap<String, String>,
+    /// The audio is the embedded reference graph's, a stand-in for a V2A model.
+    pub placeholder: bool,
+}
+
+impl ModelProvenance {
+    /// The line a report and a build summary print when the audio is not a V2A model's.
+    pub fn notice(&self) -> Option<String> {
+        if self.placeholder {
+            Some(format!(
+                "the audio is the reference placeholder ({}), not a video-to-audio model: build with a V2A pack (pipelines/mmaudio) for OpenX-Sound",
+                self.pack
+            ))
+        } else if self.model.is_empty() {
+            Some(format!(
+                "pack {} names no model its weights came from",
+                self.pack
+            ))
+        } else {
+            None
+        }
+    }
 }
 
 /// dataset.json with every episode in memory, as loaders and validation read it.

@@ -149,6 +149,7 @@ pub(super) fn finalize_verified(
             shards,
         },
         skipped,
+        model: provenance(pack),
     };
     dataset::write_json(&out.join(dataset::DATASET_FILE), &m)?;
     Ok(Finalized {
@@ -158,7 +159,29 @@ pub(super) fn finalize_verified(
         unreadable: m.datasets.into_iter().flat_map(|d| d.unreadable).collect(),
         warnings,
         build: m.build,
+        model: m.model,
     })
+}
+
+/// The model behind the audio, from the pack's `model` section (version 2 packs).
+pub fn provenance(pack: &Pack) -> dataset::ModelProvenance {
+    let m = &pack.manifest;
+    let model = m.model.as_ref();
+    dataset::ModelProvenance {
+        pack: format!("{} {}", m.id, m.version),
+        model: model.map_or_else(String::new, |x| format!("{} {}", x.name, x.variant)),
+        code: model.map_or_else(String::new, |x| x.code.clone()),
+        license: m.license.clone(),
+        checkpoints: model
+            .map(|x| {
+                x.checkpoints
+                    .iter()
+                    .map(|(role, f)| (role.clone(), f.sha256.clone()))
+                    .collect()
+            })
+            .unwrap_or_default(),
+        placeholder: m.id == crate::transform::pack::REFERENCE_ID,
+    }
 }
 
 /// dataset.json's per-dataset lines: planned, written and skipped counts, and the records
@@ -258,6 +281,7 @@ pub struct Finalized {
     pub unreadable: Vec<String>,
     /// Every dataset's warnings, each led by its name (as in dataset.json).
     pub warnings: Vec<String>,
+    pub model: dataset::ModelProvenance,
 }
 
 /// dataset.json's episode index as finalize writes it: each shard's written episodes, read

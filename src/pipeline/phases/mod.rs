@@ -32,7 +32,7 @@ use crate::transform::pack::{Pack, Provider};
 use crate::transform::synth::StageTimes;
 
 pub use claim::{check_output, claim, identity, OUTPUT_REVISION};
-pub use finalize::{finalize, Finalized};
+pub use finalize::{finalize, provenance, Finalized};
 pub use share::worker_share;
 
 #[derive(Debug, Clone)]

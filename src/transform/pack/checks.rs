@@ -16,13 +16,19 @@ impl PackManifest {
         }
         if let Some(t) = &self.text {
             if !(1..=4096).contains(&t.length) {
-                return Err(format!("text.length is {}; it must be between 1 and 4096", t.length));
+                return Err(format!(
+                    "text.length is {}; it must be between 1 and 4096",
+                    t.length
+                ));
             }
         }
         for (name, t) in &self.tensors {
             let n = t.shape.iter().try_fold(1usize, |a, &b| a.checked_mul(b));
             if t.shape.is_empty() || !n.is_some_and(|n| (1..=1 << 28).contains(&n)) {
-                return Err(format!("tensor {name:?}: shape {:?} is empty or over 2^28 values", t.shape));
+                return Err(format!(
+                    "tensor {name:?}: shape {:?} is empty or over 2^28 values",
+                    t.shape
+                ));
             }
         }
         if self.batch.max == 0 {
@@ -98,7 +104,12 @@ impl PackManifest {
                     expect_names(c, "inputs", g.inputs.keys(), &features)?;
                     expect_names(c, "outputs", g.outputs.keys(), &conds)?;
                 } else if it.encoders.is_empty() {
-                    expect_names("encoder", "outputs", need("encoder")?.outputs.keys(), &conds)?;
+                    expect_names(
+                        "encoder",
+                        "outputs",
+                        need("encoder")?.outputs.keys(),
+                        &conds,
+                    )?;
                 } else {
                     let mut have = features.clone();
                     have.sort_unstable();
@@ -136,13 +147,16 @@ impl PackManifest {
         frame_inputs: &[&'a str],
     ) -> std::result::Result<Vec<&'a str>, String> {
         let graph = |name: &str| {
-            self.graphs
-                .get(name)
-                .ok_or_else(|| format!("iterative.encoders names {name:?}, which is no graph of the pack"))
+            self.graphs.get(name).ok_or_else(|| {
+                format!("iterative.encoders names {name:?}, which is no graph of the pack")
+            })
         };
         if it.encoders.is_empty() {
             if self.text.is_some() {
-                return Err("text conditioning needs iterative.encoders (a graph that reads the tokens)".into());
+                return Err(
+                    "text conditioning needs iterative.encoders (a graph that reads the tokens)"
+                        .into(),
+                );
             }
             let g = graph("encoder")?;
             expect_names("encoder", "inputs", g.inputs.keys(), frame_inputs)?;
@@ -219,8 +233,14 @@ impl PackManifest {
             ("model", self.model.is_some()),
             ("text", self.text.is_some()),
             ("tensors", !self.tensors.is_empty()),
-            ("iterative.encoders", it.is_some_and(|i| !i.encoders.is_empty())),
-            ("iterative.conditioner", it.is_some_and(|i| i.conditioner.is_some())),
+            (
+                "iterative.encoders",
+                it.is_some_and(|i| !i.encoders.is_empty()),
+            ),
+            (
+                "iterative.conditioner",
+                it.is_some_and(|i| i.conditioner.is_some()),
+            ),
             (
                 "iterative.uncond features",
                 it.is_some_and(|i| matches!(i.uncond, Uncond::Features { .. })),

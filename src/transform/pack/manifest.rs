@@ -134,9 +134,7 @@ pub enum Uncond {
     Named(String),
     /// Version 2: encoder features replaced by pack tensors (broadcast to the features'
     /// shapes), then through the conditioner like the conditional features.
-    Features {
-        features: BTreeMap<String, String>,
-    },
+    Features { features: BTreeMap<String, String> },
 }
 
 /// The window lengths a pack with dynamic time dims accepts, in frames of its first video
@@ -316,6 +314,15 @@ impl IterativeSpec {
         } else {
             self.encoders.iter().map(String::as_str).collect()
         }
+    }
+
+    /// One window's latent dims for `noise_len` values: the first (time) dim scaled to the
+    /// window, the others as declared.
+    pub fn latent_dims(&self, noise_len: usize) -> Vec<i64> {
+        let tail: usize = self.latent_shape[1..].iter().product();
+        let mut dims = vec![(noise_len / tail.max(1)) as i64];
+        dims.extend(self.latent_shape[1..].iter().map(|&d| d as i64));
+        dims
     }
 }
 

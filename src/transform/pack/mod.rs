@@ -37,6 +37,10 @@ pub struct Pack {
 }
 
 /// The reference pack, compiled into the binary so the tool runs without the repository.
+/// The id of the embedded reference pack: a hand-built graph whose audio stands in for a V2A
+/// model's (reports and summaries say so).
+pub const REFERENCE_ID: &str = "oxs-reference";
+
 const EMBEDDED_MANIFEST: &[u8] = include_bytes!("../../../pipelines/reference/pack.json");
 const EMBEDDED_GRAPH: &[u8] = include_bytes!("../../../pipelines/reference/reference.onnx");
 
@@ -58,6 +62,12 @@ impl Pack {
     /// Reads pack.json, checks its structure and every graph file's sha256.
     pub fn load(dir: &Path) -> Result<Pack> {
         let path = dir.join("pack.json");
+        if !dir.exists() {
+            return Err(Error::Invalid(format!(
+                "model pack folder {} does not exist (an MMAudio pack is made by pipelines/mmaudio/export.py: see pipelines/mmaudio/README.md)",
+                dir.display()
+            )));
+        }
         let bytes = std::fs::read(&path)
             .map_err(|e| Error::io(e, "cannot read model pack manifest", &path))?;
         Pack::from_parts(dir.to_path_buf(), &bytes, |file| {
@@ -97,14 +107,20 @@ impl Pack {
         };
         let mut graphs = BTreeMap::new();
         for (name, g) in &manifest.graphs {
-            graphs.insert(name.clone(), checked(&format!("graph {name:?}"), &g.file, &g.sha256)?);
+            graphs.insert(
+                name.clone(),
+                checked(&format!("graph {name:?}"), &g.file, &g.sha256)?,
+            );
             if let Some(x) = &g.external_data {
                 // Gigabytes: hashed as a stream, opened by ONNX Runtime from the graph's path.
                 let p = dir.join(&x.file);
                 let sha = hash_file(&p)?;
                 if sha != x.sha256 {
                     return Err(Error::schema(
-                        format!("graph {name:?}'s external data: sha256 is {sha}, pack.json says {}", x.sha256),
+                        format!(
+                            "graph {name:?}'s external data: sha256 is {sha}, pack.json says {}",
+                            x.sha256
+                        ),
                         p,
                     ));
                 }
@@ -116,7 +132,12 @@ impl Pack {
             let want: usize = t.shape.iter().product();
             if data.len() != want * 4 {
                 return Err(Error::schema(
-                    format!("tensor {name:?}: {} bytes, its shape {:?} needs {}", data.len(), t.shape, want * 4),
+                    format!(
+                        "tensor {name:?}: {} bytes, its shape {:?} needs {}",
+                        data.len(),
+                        t.shape,
+                        want * 4
+                    ),
                     dir.join(&t.file),
                 ));
             }
@@ -204,6 +225,7 @@ mod tests {
     #[test]
     fn embedded_pack_is_the_shipped_one() {
         let e = Pack::embedded().unwrap();
+        assert_eq!(e.manifest.id, REFERENCE_ID);
         let d = Pack::load(&repo().join("pipelines/reference")).unwrap();
         assert_eq!(e.sha256, d.sha256);
         assert_eq!(e.graph("model"), d.graph("model"));

@@ -32,6 +32,7 @@ use crate::transform::pack::{ConditioningValue, Pack, PackKind};
 use crate::transform::runtime::{self, Provider};
 use crate::transform::synccheck;
 
+mod dump;
 mod layout;
 mod noise;
 mod ode;
@@ -61,9 +62,7 @@ pub enum SynthError {
 }
 
 enum Graphs {
-    Oneshot {
-        model: Session,
-    },
+    Oneshot { model: Session },
     Iterative(Box<ode::Iterative>),
 }
 
@@ -102,6 +101,8 @@ pub struct Synth {
     /// Input buffers kept between batches: a window's frames are ~10 MB, and fresh
     /// allocations of that size cost page faults that were a third of the input time.
     scratch: Scratch,
+    /// Where the next batch's tensors go (`synth --model-inputs`); taken by that batch.
+    dump: Option<std::path::PathBuf>,
 }
 
 #[derive(Default)]
@@ -127,6 +128,11 @@ struct Job {
 
 impl Synth {
     /// Opens every graph of the pack and checks its IO against pack.json.
+    /// The next batch's model inputs and audio go to `dir` as tensors (see `dump`).
+    pub fn dump_next_batch(&mut self, dir: std::path::PathBuf) {
+        self.dump = Some(dir);
+    }
+
     pub fn load(pack: Pack, provider: Provider) -> Result<Synth> {
         Synth::load_on(pack, provider, None)
     }
@@ -182,6 +188,7 @@ impl Synth {
             aligner: Aligner::new(),
             tokenizer,
             scratch: Scratch::default(),
+            dump: None,
         })
     }
 
@@ -342,6 +349,7 @@ impl Synth {
             scratch,
             provider,
             tokenizer,
+            dump,
             ..
         } = self;
         #[cfg(not(feature = "cuda"))]
@@ -399,6 +407,34 @@ impl Synth {
                 .collect();
             raw.push((cond.input.as_str(), vec![b as i64, 1], values.into()));
         }
+        // Token ids of a text-conditioned iterative pack: [b, length].
+        let text_ids = match (&m.text, tokenizer.as_ref(), &*graphs) {
+            (Some(spec), Some(tok), Graphs::Iterative(_)) => {
+                let mut ids = Vec::with_capacity(b * spec.length);
+                for job in jobs {
+                    let text = episodes[job.episode].text.as_deref().unwrap_or("");
+                    ids.extend(tokens(tok, text, spec.length)?);
+                }
+                Some((spec, ids))
+            }
+            _ => None,
+        };
+        let mut dumped = dump.take().map(|dir| {
+            let mut batch = dump::Batch::default();
+            for (name, shape, data) in &raw {
+                batch.f32(name, shape.clone(), data);
+            }
+            if let Some((spec, ids)) = &text_ids {
+                batch.i64(&spec.input, vec![b as i64, spec.length as i64], ids);
+            }
+            let mut noise_shape = vec![b as i64];
+            match &m.iterative {
+                Some(it) => noise_shape.extend(it.latent_dims(noise_len)),
+                None => noise_shape.push(noise_len as i64),
+            }
+            batch.f32(&m.noise.input, noise_shape, &scratch.noise);
+            (dir, batch)
+        });
         #[cfg(feature = "cuda")]
         if let (Provider::Cuda, Graphs::Oneshot { model }) = (*provider, &mut *graphs) {
             let shape = vec![b as i64, noise_len as i64];
@@ -439,12 +475,7 @@ impl Synth {
                 extract_windows(&out, "audio", b, ws)?
             }
             Graphs::Iterative(it) => {
-                if let (Some(spec), Some(tok)) = (&m.text, tokenizer.as_ref()) {
-                    let mut ids = Vec::with_capacity(b * spec.length);
-                    for job in jobs {
-                        let text = episodes[job.episode].text.as_deref().unwrap_or("");
-                        ids.extend(tokens(tok, text, spec.length)?);
-                    }
+                if let Some((spec, ids)) = text_ids {
                     video.push((
                         spec.input.as_str().into(),
                         Tensor::from_array((vec![b as i64, spec.length as i64], ids))
@@ -455,6 +486,16 @@ impl Synth {
                 run_iterative(pack, it, video, (&scratch.noise, ws), b, times)?
             }
         };
+        if let Some((dir, mut batch)) = dumped.take() {
+            batch.f32("audio", vec![b as i64, ws as i64], &audio.concat());
+            let text: Vec<Option<String>> = jobs
+                .iter()
+                .map(|j| episodes[j.episode].text.clone())
+                .collect();
+            batch
+                .write(&dir, &text)
+                .map_err(|e| SynthError::Model(format!("{}: {e}", dir.display())))?;
+        }
         Ok(audio)
     }
 }

@@ -71,7 +71,11 @@ impl Iterative {
     ) -> Result<Vec<Named>, SynthError> {
         let mut features = Vec::new();
         for (name, session) in &mut self.encoders {
-            let wanted: Vec<String> = session.inputs().iter().map(|i| i.name().to_string()).collect();
+            let wanted: Vec<String> = session
+                .inputs()
+                .iter()
+                .map(|i| i.name().to_string())
+                .collect();
             let (mine, rest): (Inputs, Inputs) = inputs
                 .into_iter()
                 .partition(|(n, _)| wanted.iter().any(|w| w == n.as_ref()));
@@ -112,9 +116,9 @@ impl Iterative {
                 it.conditions
                     .iter()
                     .map(|c| {
-                        by_name.remove(c).ok_or_else(|| {
-                            SynthError::Model(format!("no encoder output {c:?}"))
-                        })
+                        by_name
+                            .remove(c)
+                            .ok_or_else(|| SynthError::Model(format!("no encoder output {c:?}")))
                     })
                     .collect::<Result<_, _>>()?
             }
@@ -225,9 +229,8 @@ pub(super) fn run_iterative(
         }
     }
     let latent_shape = |rows: usize| {
-        let tail: usize = it.latent_shape[1..].iter().product();
-        let mut shape = vec![rows as i64, (noise_len / tail.max(1)) as i64];
-        shape.extend(it.latent_shape[1..].iter().map(|&d| d as i64));
+        let mut shape = vec![rows as i64];
+        shape.extend(it.latent_dims(noise_len));
         shape
     };
     let mut x = noise.to_vec();
