@@ -231,6 +231,9 @@ def main():
     ap.add_argument("--only", nargs="*", help="export only these graphs (for a quick check)")
     args = ap.parse_args()
     torch.set_grad_enabled(False)
+    # nn.MultiheadAttention's fused inference path (CLIP's attention) has no ONNX export;
+    # the plain path computes the same attention.
+    torch.backends.mha.set_fastpath_enabled(False)
     net, fu = load(args.mmaudio_src, args.checkpoints)
     os.makedirs(args.out, exist_ok=True)
 

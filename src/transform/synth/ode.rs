@@ -179,7 +179,7 @@ fn iterative(m: &PackManifest) -> Result<&crate::transform::pack::IterativeSpec,
 /// row of it broadcast along the dims before (numpy's rule, leading dims only).
 fn broadcast(values: &[f32], shape: &[i64]) -> Result<Vec<f32>, SynthError> {
     let total: usize = shape.iter().map(|&d| d.max(0) as usize).product();
-    if values.is_empty() || total % values.len() != 0 {
+    if values.is_empty() || !total.is_multiple_of(values.len()) {
         return Err(SynthError::Model(format!(
             "an unconditional tensor of {} values does not broadcast to {shape:?}",
             values.len()
