@@ -39,9 +39,39 @@ datasets:
     splits: [train]
 EOF
 rm -rf "$work/inputs" "$work/wav"
-OMP_NUM_THREADS=1 /usr/bin/time -f "pipeline: %e s wall, %U s user, %M KB peak RSS" \
+# One core each (taskset), so the figures compare one thread against one thread.
+taskset -c 0 /usr/bin/time -o "$work/pipeline.time" -f "%e %U %S %M" \
   "$bin" synth -q --manifest "$work/one.yaml" --pack "$pack" --limit 1 \
   --wav-dir "$work/wav" --model-inputs "$work/inputs"
-/usr/bin/time -f "mmaudio: %e s wall, %U s user, %M KB peak RSS" \
+status=0
+taskset -c 0 /usr/bin/time -o "$work/mmaudio.time" -f "%e %U %S %M" \
   "$py" "$repo/pipelines/mmaudio/parity.py" --mmaudio-src "$src" --checkpoints "$ckpt" \
-  --inputs "$work/inputs" --json "$work/parity.json"
+  --inputs "$work/inputs" --json "$work/parity.json" || status=$?
+# Both processes' wall, CPU and peak RSS, the pipeline's model seconds, and the pack's size.
+"$py" - "$work" "$pack" <<'PY'
+import json, os, sys
+work, pack = sys.argv[1], sys.argv[2]
+def proc(name):
+    wall, user, sys_, rss = open(os.path.join(work, name + ".time")).read().split()[-4:]
+    return {"wall_s": float(wall), "cpu_s": float(user) + float(sys_), "peak_rss_mb": int(rss) / 1024}
+synth = json.load(open(os.path.join(work, "wav", "synth.json")))
+parity = json.load(open(os.path.join(work, "parity.json")))
+tensors = json.load(open(os.path.join(work, "inputs", "tensors.json")))["tensors"]
+audio_s = tensors["audio"]["shape"][-1] / 16000
+figures = {
+    "audio_s": audio_s,
+    "pack_bytes": sum(os.path.getsize(os.path.join(pack, f)) for f in os.listdir(pack)),
+    "pipeline": dict(proc("pipeline"), model_s=synth["stage_seconds"]["model_s"]),
+    "mmaudio": dict(proc("mmaudio"), model_s=parity["mmaudio_cpu_s"]),
+    "parity": parity,
+}
+for k in ("pipeline", "mmaudio"):
+    figures[k]["model_s_per_audio_s"] = figures[k]["model_s"] / audio_s
+figures["speedup_model"] = figures["mmaudio"]["model_s"] / figures["pipeline"]["model_s"]
+figures["speedup_process"] = figures["mmaudio"]["wall_s"] / figures["pipeline"]["wall_s"]
+with open(os.path.join(work, "figures.json"), "w") as f:
+    json.dump(figures, f, indent=2)
+    f.write("\n")
+print(json.dumps(figures, indent=2))
+PY
+exit $status
