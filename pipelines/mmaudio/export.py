@@ -20,7 +20,8 @@ plus the learned empty features for the unconditional pass (empty_clip, empty_sy
 empty_text as little-endian float32), the CLIP tokenizer as tokenizer.json (checked token
 for token against open_clip's), and pack.json (format_version 2) with every input's rate,
 size and normalisation, the licences and each checkpoint's sha256. Graphs over 2 GB keep
-their weights in one external data file beside them. Runs on the CPU in fp32.
+their weights in one external data file beside them. Runs on the CPU in fp32; `--fp16`
+writes the GPU variant (float16 inside each graph, float32 at its inputs and outputs).
 """
 import argparse
 import hashlib
@@ -148,8 +149,10 @@ class Decoder(nn.Module):
         return self.fu.vocode(self.fu.decode(x)).reshape(latent.shape[0], -1)
 
 
-def export(module, args, names, out_names, path):
-    """One graph, batch dim dynamic; weights over 2 GB go to `<file>.data` beside it."""
+def export(module, args, names, out_names, path, fp16=False):
+    """One graph, batch dim dynamic; weights over 2 GB go to `<file>.data` beside it. With
+    `fp16` the weights and arithmetic are float16 and the graph's inputs and outputs stay
+    float32 (ONNX Runtime's own converter), so pack.json and the pipeline are unchanged."""
     import onnx
     tmp = tempfile.mkdtemp(dir=os.path.dirname(path))
     try:
@@ -160,6 +163,9 @@ def export(module, args, names, out_names, path):
                               dynamic_axes=dyn, opset_version=OPSET, dynamo=False,
                               do_constant_folding=True)
         model = onnx.load(tmp_path)
+        if fp16:
+            from onnxruntime.transformers.float16 import convert_float_to_float16
+            model = convert_float_to_float16(model, keep_io_types=True)
         size = sum(t.ByteSize() for t in model.graph.initializer)
         name = os.path.basename(path)
         if size > 1_900_000_000:
@@ -227,8 +233,10 @@ def main():
     ap.add_argument("--mmaudio-src", help="MMAudio source folder (holding mmaudio/); or installed")
     ap.add_argument("--checkpoints", required=True, help="folder with the five checkpoints")
     ap.add_argument("--out", required=True, help="pack folder to write")
-    ap.add_argument("--id", default="mmaudio-small-16k")
+    ap.add_argument("--id", help="pack id (default mmaudio-small-16k, -fp16 with --fp16)")
     ap.add_argument("--only", nargs="*", help="export only these graphs (for a quick check)")
+    ap.add_argument("--fp16", action="store_true",
+                    help="float16 weights and arithmetic, float32 IO: the GPU variant")
     args = ap.parse_args()
     torch.set_grad_enabled(False)
     # nn.MultiheadAttention's fused inference path (CLIP's attention) has no ONNX export;
@@ -266,7 +274,7 @@ def main():
             continue
         path = os.path.join(args.out, name + ".onnx")
         print(f"exporting {name} ...", flush=True)
-        export(module, inputs, names, outs, path)
+        export(module, inputs, names, outs, path, fp16=args.fp16)
         ins, outputs = graph_io(path, names, outs)
         g = {"file": name + ".onnx", "sha256": sha256_file(path), "inputs": ins, "outputs": outputs}
         if os.path.exists(path + ".data"):
@@ -290,11 +298,12 @@ def main():
     manifest = {
         "format": "openx-sound-pack",
         "format_version": 2,
-        "id": args.id,
+        "id": args.id or ("mmaudio-small-16k-fp16" if args.fp16 else "mmaudio-small-16k"),
         "version": "1",
         "kind": "iterative",
-        "description": "MMAudio small_16k (hkchengrex/MMAudio), exported by pipelines/mmaudio/export.py",
-        "model": {"name": "MMAudio", "variant": "small_16k",
+        "description": "MMAudio small_16k (hkchengrex/MMAudio), exported by pipelines/mmaudio/export.py"
+                       + (" (float16 weights and arithmetic: for GPUs)" if args.fp16 else ""),
+        "model": {"name": "MMAudio", "variant": "small_16k" + ("-fp16" if args.fp16 else ""),
                   "code": "https://github.com/hkchengrex/MMAudio",
                   "checkpoints": {role: {"file": f, "sha256": sha256_file(os.path.join(args.checkpoints, f))}
                                   for role, f in CHECKPOINTS.items()}},
