@@ -149,7 +149,43 @@ class Decoder(nn.Module):
         return self.fu.vocode(self.fu.decode(x)).reshape(latent.shape[0], -1)
 
 
-def export(module, args, names, out_names, path, fp16=False):
+def nearest_exact_1d(n_in):
+    """ONNX for aten::_upsample_nearest_exact1d, which the opset-17 exporter lacks. Two uses
+    in MMAudio: preprocess_conditions upsamples the `n_in` sync tokens to the latent length
+    (a Gather along time with the indices torch's own nearest-exact picks, computed by torch
+    itself), and the VAE decoder doubles its time axis (`scale_factor=2`: at an integer
+    factor nearest-exact repeats each step, Resize's floor nearest)."""
+    def symbolic(g, x, output_size, scales):
+        from torch.onnx import symbolic_helper as sh
+        size = sh._maybe_get_const(output_size, "is")
+        if isinstance(size, (list, tuple)):
+            src = torch.arange(n_in, dtype=torch.float32)[None, None]
+            idx = torch.nn.functional.interpolate(src, size=size[0], mode="nearest-exact")
+            return g.op("Gather", x, g.op("Constant", value_t=idx[0, 0].long()), axis_i=2)
+        factor = sh._maybe_get_const(scales, "f")
+        if sh._is_value(factor) or factor is None or float(factor) != int(factor):
+            raise RuntimeError("nearest-exact upsampling by a computed or fractional factor")
+        roi = g.op("Constant", value_t=torch.tensor([], dtype=torch.float32))
+        sc = g.op("Constant", value_t=torch.tensor([1.0, 1.0, float(factor)]))
+        return g.op("Resize", x, roi, sc, mode_s="nearest",
+                    coordinate_transformation_mode_s="asymmetric", nearest_mode_s="floor")
+    return symbolic
+
+
+def rms_norm(g, x, normalized_shape, weight, eps):
+    """ONNX for aten::rms_norm (nn.RMSNorm, the q/k norms of MMAudio's attention; the opset-17
+    exporter lacks it): x / sqrt(mean(x^2 over the normalised dims) + eps) * weight, with
+    torch's default eps (the float32 machine epsilon) when none is given."""
+    from torch.onnx import symbolic_helper as sh
+    dims = sh._maybe_get_const(normalized_shape, "is")
+    e = sh._maybe_get_const(eps, "f")
+    e = torch.finfo(torch.float32).eps if e is None or sh._is_value(e) else float(e)
+    ms = g.op("ReduceMean", g.op("Mul", x, x), axes_i=list(range(-len(dims), 0)), keepdims_i=1)
+    y = g.op("Div", x, g.op("Sqrt", g.op("Add", ms, g.op("Constant", value_t=torch.tensor(e)))))
+    return y if sh._is_none(weight) else g.op("Mul", y, weight)
+
+
+def export(module, args, names, out_names, path, fp16=False, batch_dim=True):
     """One graph, batch dim dynamic; weights over 2 GB go to `<file>.data` beside it. With
     `fp16` the weights and arithmetic are float16 and the graph's inputs and outputs stay
     float32 (ONNX Runtime's own converter), so pack.json and the pipeline are unchanged."""
@@ -159,21 +195,34 @@ def export(module, args, names, out_names, path, fp16=False):
         tmp_path = os.path.join(tmp, "g.onnx")
         dyn = {n: {0: "B"} for n in names + out_names}
         with torch.no_grad():
-            torch.onnx.export(module, args, tmp_path, input_names=names, output_names=out_names,
-                              dynamic_axes=dyn, opset_version=OPSET, dynamo=False,
-                              do_constant_folding=True)
+            if batch_dim:
+                torch.onnx.export(module, args, tmp_path, input_names=names,
+                                  output_names=out_names, dynamic_axes=dyn, opset_version=OPSET,
+                                  dynamo=False, do_constant_folding=True)
+            else:
+                # The TorchScript exporter loses BigVGAN's shapes (its anti-aliasing filters
+                # are expanded to a channel count read from the input), so the Conv kernels
+                # have no known shape; torch.export keeps them. One window per run.
+                torch.onnx.export(module, args, tmp_path, input_names=names,
+                                  output_names=out_names, opset_version=18, dynamo=True,
+                                  external_data=False)
         model = onnx.load(tmp_path)
         if fp16:
             from onnxruntime.transformers.float16 import convert_float_to_float16
             model = convert_float_to_float16(model, keep_io_types=True)
         size = sum(t.ByteSize() for t in model.graph.initializer)
         name = os.path.basename(path)
+        # Written aside and renamed into place (data first), so a killed export never
+        # leaves a graph that a rerun would keep.
+        staged = os.path.join(tmp, name)
         if size > 1_900_000_000:
-            onnx.save_model(model, path, save_as_external_data=True,
+            onnx.save_model(model, staged, save_as_external_data=True,
                             all_tensors_to_one_file=True, location=name + ".data",
                             size_threshold=1024)
+            os.replace(staged + ".data", path + ".data")
         else:
-            onnx.save_model(model, path)
+            onnx.save_model(model, staged)
+        os.replace(staged, path)
     finally:
         shutil.rmtree(tmp)
 
@@ -235,6 +284,7 @@ def main():
     ap.add_argument("--out", required=True, help="pack folder to write")
     ap.add_argument("--id", help="pack id (default mmaudio-small-16k, -fp16 with --fp16)")
     ap.add_argument("--only", nargs="*", help="export only these graphs (for a quick check)")
+    ap.add_argument("--force", action="store_true", help="export graphs already in --out again")
     ap.add_argument("--fp16", action="store_true",
                     help="float16 weights and arithmetic, float32 IO: the GPU variant")
     args = ap.parse_args()
@@ -243,6 +293,9 @@ def main():
     # the plain path computes the same attention.
     torch.backends.mha.set_fastpath_enabled(False)
     net, fu = load(args.mmaudio_src, args.checkpoints)
+    torch.onnx.register_custom_op_symbolic("aten::_upsample_nearest_exact1d",
+                                           nearest_exact_1d(net.sync_seq_len), OPSET)
+    torch.onnx.register_custom_op_symbolic("aten::rms_norm", rms_norm, OPSET)
     os.makedirs(args.out, exist_ok=True)
 
     seq = (net.latent_seq_len, net.clip_seq_len, net.sync_seq_len)
@@ -273,8 +326,15 @@ def main():
         if args.only and name not in args.only:
             continue
         path = os.path.join(args.out, name + ".onnx")
-        print(f"exporting {name} ...", flush=True)
-        export(module, inputs, names, outs, path, fp16=args.fp16)
+        if os.path.exists(path) and not args.force:
+            print(f"keeping {name} (written by an earlier run; --force exports it again)", flush=True)
+        else:
+            print(f"exporting {name} ...", flush=True)
+            # BigVGAN's anti-aliasing filters are expanded to the channel count read from the
+            # input's shape, which a dynamic batch dim leaves unknown to the exporter's Conv:
+            # the decoder takes one window per run (so does the pack: batch.max 1).
+            export(module, inputs, names, outs, path, fp16=args.fp16,
+                   batch_dim=name != "decoder")
         ins, outputs = graph_io(path, names, outs)
         g = {"file": name + ".onnx", "sha256": sha256_file(path), "inputs": ins, "outputs": outputs}
         if os.path.exists(path + ".data"):
@@ -309,7 +369,7 @@ def main():
                                   for role, f in CHECKPOINTS.items()}},
         "license": {"code": "MIT", "weights": "CC-BY-NC-4.0"},
         "audio": {"sample_rate": 16000, "window_samples": samples, "output_delay_samples": 0},
-        "batch": {"max": 2, "cpu": 1},
+        "batch": {"max": 1},
         "video": [
             {"input": "clip_frames", "fps": CLIP_FPS, "window_frames": CLIP_FPS * DURATION,
              "size": [384, 384], "resize": "stretch", "filter": "bicubic", "range": [0.0, 1.0],
