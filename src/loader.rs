@@ -521,6 +521,7 @@ mod tests {
                 source_sha256: String::new(),
                 skill: String::new(),
                 damaged_frames: 0,
+                empty_text: false,
             },
             control: Rate::hz(10),
             audio: vec![0.0; 3200],

@@ -62,6 +62,13 @@ pub(super) fn render_html(report: &Report, audio: &[(String, EpisodeAudio)]) -> 
     // Everything here is read back from dataset.json, so it is escaped like any other text.
     let _ = write!(h, "<h2>Inputs</h2><table><tr><td>manifest sha256</td><td><code>{}</code></td></tr><tr><td>plan hash</td><td><code>{}</code></td></tr><tr><td>model pack</td><td>{} {} <code>{}</code></td></tr><tr><td>generator</td><td>{}</td></tr>", esc(&d.build.manifest_sha256), esc(&d.build.plan_hash), esc(&d.build.pack_id), esc(&d.build.pack_version), esc(&d.build.pack_sha256), esc(&d.build.generator));
     model_rows(&mut h, &d.model);
+    let empty: u64 = d.datasets.iter().map(|x| x.empty_text).sum();
+    if empty > 0 {
+        let _ = write!(
+            h,
+            "<tr><td>empty text</td><td>{empty} episodes have no instruction: the model was conditioned on the empty text for them</td></tr>"
+        );
+    }
     if let Some(r) = report.runs.first() {
         let _ = write!(
             h,

@@ -55,6 +55,9 @@ pub struct EpisodeEntry {
     /// Frames (any camera) whose encoding is cut short, written as the decoder fills them.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub damaged_frames: u64,
+    /// The pack reads the instruction and the episode has none: it got the empty text.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub empty_text: bool,
 }
 
 fn is_zero(n: &u64) -> bool {
@@ -131,6 +134,10 @@ pub struct DatasetEntry {
     pub warnings: Vec<String>,
     pub steps: u64,
     pub audio_seconds: f64,
+    /// Written episodes without an instruction that a text-conditioned pack got the empty
+    /// text for.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub empty_text: u64,
 }
 
 /// dataset.json, one field list for every way it is held. `E` is its episode index: a `Vec`

@@ -72,8 +72,8 @@ pub(super) fn finalize_verified(
     let mut shards = Vec::new();
     let mut skipped = Vec::new();
     let mut missing = Vec::new();
-    // Per dataset: episodes, steps and samples written.
-    let mut totals: HashMap<String, (u64, u64, u64)> = HashMap::new();
+    // Per dataset: episodes, steps and samples written, and episodes given the empty text.
+    let mut totals: HashMap<String, (u64, u64, u64, u64)> = HashMap::new();
     // Per dataset, the frames cut short in what was written, in episode order.
     let mut damaged: HashMap<String, DamagedFrames> = HashMap::new();
     let all: Vec<&ShardPlan> = plan.shards.iter().collect();
@@ -95,6 +95,7 @@ pub(super) fn finalize_verified(
                 r.written.len() as u64,
                 sum(|e| e.num_steps),
                 sum(|e| e.num_samples),
+                sum(|e| u64::from(e.empty_text)),
             );
             let mut cut = DamagedFrames::default();
             for e in &r.written {
@@ -112,9 +113,9 @@ pub(super) fn finalize_verified(
     for (s, f) in all.iter().zip(facts) {
         let name = &plan.datasets[s.dataset].name;
         match f {
-            Some((entry, (n, steps, samples), bad, cut)) => {
+            Some((entry, (n, steps, samples, empty), bad, cut)) => {
                 let t = totals.entry(entry.dataset.clone()).or_default();
-                *t = (t.0 + n, t.1 + steps, t.2 + samples);
+                *t = (t.0 + n, t.1 + steps, t.2 + samples, t.3 + empty);
                 damaged
                     .entry(entry.dataset.clone())
                     .or_default()
@@ -188,14 +189,15 @@ pub fn provenance(pack: &Pack) -> dataset::ModelProvenance {
 /// planning could not read.
 fn dataset_entries(
     plan: &Plan,
-    totals: &HashMap<String, (u64, u64, u64)>,
+    totals: &HashMap<String, (u64, u64, u64, u64)>,
     damaged: &HashMap<String, DamagedFrames>,
     skipped: &[SkippedEntry],
 ) -> Vec<DatasetEntry> {
     plan.datasets
         .iter()
         .map(|d| {
-            let (written, steps, samples) = totals.get(&d.name).copied().unwrap_or_default();
+            let (written, steps, samples, empty_text) =
+                totals.get(&d.name).copied().unwrap_or_default();
             DatasetEntry {
                 name: d.name.clone(),
                 version: d.version.clone(),
@@ -221,6 +223,7 @@ fn dataset_entries(
                     .collect(),
                 steps,
                 audio_seconds: samples as f64 / crate::time::SAMPLE_RATE as f64,
+                empty_text,
             }
         })
         .collect()
@@ -351,6 +354,7 @@ mod tests {
             source_sha256: "cd".repeat(32),
             damaged_frames: 0,
             skill: "other".into(),
+            empty_text: false,
         };
         let receipt = ShardReceipt {
             plan_hash: "p1".into(),

@@ -53,6 +53,8 @@ struct Done {
     source_sha256: String,
     /// Frames cut short, as read now (the same count a full plan made).
     damaged_frames: u64,
+    /// A text-conditioned pack got the empty text: the episode has no instruction.
+    empty_text: bool,
 }
 
 /// Each unit of a task with its outcome; `Err` when the plan's units could not be read
@@ -307,6 +309,8 @@ fn encode(
         sync,
         source_sha256: ep.sha256_hex(),
         damaged_frames: ep.damaged_frames(),
+        empty_text: pack.manifest.text.is_some()
+            && ep.instruction().is_none_or(|t| t.trim().is_empty()),
     })
 }
 
@@ -447,6 +451,7 @@ impl OrderedWriter<'_> {
                     source_sha256: done.source_sha256.clone(),
                     skill: unit.skill.clone(),
                     damaged_frames: done.damaged_frames,
+                    empty_text: done.empty_text,
                 });
             }
             Err(SinkError::Episode { message, .. }) => open.skipped.push(skip(message)),
