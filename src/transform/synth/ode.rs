@@ -233,6 +233,21 @@ pub(super) fn run_iterative(
         shape.extend(it.latent_dims(noise_len));
         shape
     };
+    // The conditions (both CFG rows) are bound to the velocity session once and stay bound
+    // for every step; only the latent and the time are bound again per step.
+    let mut binding = graphs.velocity.create_binding().map_err(model_err)?;
+    for (name, shape, data) in &fed {
+        let t = Tensor::from_array((shape.clone(), data.clone())).map_err(model_err)?;
+        binding.bind_input(name.as_str(), &t).map_err(model_err)?;
+    }
+    let host = ort::memory::MemoryInfo::new(
+        ort::memory::AllocationDevice::CPU,
+        0,
+        ort::memory::AllocatorType::Device,
+        ort::memory::MemoryType::Default,
+    )
+    .map_err(model_err)?;
+    binding.bind_output_to_device("v", &host).map_err(model_err)?;
     let mut x = noise.to_vec();
     let n = it.steps;
     let h = (it.t_end - it.t_start) / n as f32;
@@ -243,23 +258,14 @@ pub(super) fn run_iterative(
         if guided {
             xin.extend_from_slice(&x);
         }
-        let mut step: Inputs = vec![
-            (
-                m.noise.input.clone().into(),
-                Tensor::from_array((latent_shape(rows), xin))
-                    .map_err(model_err)?
-                    .into(),
-            ),
-            (
-                "t".into(),
-                Tensor::from_array((vec![rows as i64], vec![t; rows]))
-                    .map_err(model_err)?
-                    .into(),
-            ),
-        ];
-        step.extend(tensor_inputs(&fed)?);
+        let latent = Tensor::from_array((latent_shape(rows), xin)).map_err(model_err)?;
+        let time = Tensor::from_array((vec![rows as i64], vec![t; rows])).map_err(model_err)?;
+        binding
+            .bind_input(m.noise.input.as_str(), &latent)
+            .map_err(model_err)?;
+        binding.bind_input("t", &time).map_err(model_err)?;
         let started = CpuTimer::start();
-        let out = graphs.velocity.run(step).map_err(model_err)?;
+        let out = graphs.velocity.run_binding(&binding).map_err(model_err)?;
         times.model_s += started.secs();
         let v = extract(&out, "v", rows * noise_len)?;
         let s = it.cfg_scale;
