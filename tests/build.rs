@@ -2144,6 +2144,14 @@ fn the_mmaudio_shaped_pack_builds_audits_and_exports_with_its_provenance() {
             dir.to_str().unwrap(),
         ]);
         assert_eq!(code, 0, "{format}: {err}");
+        // Every export carries the model and its licences (it travels without dataset.json).
+        let summary: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.join("export.json")).unwrap()).unwrap();
+        assert_eq!(summary["model"]["model"], "MMAudio twin test", "{format}");
+        assert_eq!(
+            summary["model"]["license"]["code"], "Apache-2.0",
+            "{format}"
+        );
     }
 }
 

@@ -338,5 +338,10 @@ fn provenance(ds: &Dataset, ep: &EpisodeData) -> BTreeMap<String, String> {
         format!("{} {} {}", b.pack_id, b.pack_version, b.pack_sha256),
     );
     m.insert("plan_hash".into(), b.plan_hash.clone());
+    let model = &ds.manifest.model;
+    m.insert("model".into(), model.model.clone());
+    for (what, licence) in &model.license {
+        m.insert(format!("license_{what}"), licence.clone());
+    }
     m
 }

@@ -87,6 +87,10 @@ pub struct Summary {
     pub files: u64,
     pub bytes: u64,
     pub skipped: Vec<Skipped>,
+    /// The model behind the audio and its licences, as dataset.json states them: an export
+    /// travels without its dataset.
+    #[serde(default)]
+    pub model: crate::sink::dataset::ModelProvenance,
     /// Episodes whose files an earlier run had already written (kept as they are). Not in
     /// export.json, which is the same whatever was resumed, and however fast.
     #[serde(skip)]
@@ -125,6 +129,7 @@ pub fn export(o: &ExportOptions, on_episode: &(dyn Fn() + Sync)) -> Result<Summa
         files: done.files,
         bytes: done.bytes,
         skipped: done.skipped,
+        model: ds.manifest.model.clone(),
         seconds: started.elapsed().as_secs_f64(),
     };
     crate::sink::dataset::write_json(&o.out.join(SUMMARY_FILE), &summary)?;

@@ -247,7 +247,9 @@ pub(super) fn run_iterative(
         ort::memory::MemoryType::Default,
     )
     .map_err(model_err)?;
-    binding.bind_output_to_device("v", &host).map_err(model_err)?;
+    binding
+        .bind_output_to_device("v", &host)
+        .map_err(model_err)?;
     let mut x = noise.to_vec();
     let n = it.steps;
     let h = (it.t_end - it.t_start) / n as f32;
