@@ -242,6 +242,26 @@ def graph_io(path, names_in, names_out):
     return ins, outs
 
 
+def resolve_dims(graphs):
+    """Output dims the TorchScript exporter left symbolic (named after the op that made
+    them, such as `Reshapeclip_f_dim_1`), fixed from the graph that reads the tensor (the
+    conditioner's inputs give the encoders' outputs) or, for the velocity, from its latent:
+    pack.json must say what ONNX Runtime infers."""
+    known = {}
+    for g in graphs.values():
+        for name, spec in g["inputs"].items():
+            if all(isinstance(d, int) or d == "B" for d in spec["shape"]):
+                known[name] = spec["shape"]
+    if "velocity" in graphs:
+        known["v"] = graphs["velocity"]["inputs"]["latent"]["shape"]
+    for g in graphs.values():
+        for name, spec in g["outputs"].items():
+            if any(isinstance(d, str) and d != "B" for d in spec["shape"]):
+                if name not in known:
+                    raise SystemExit(f"output {name} has symbolic dims {spec['shape']} and no reader")
+                spec["shape"] = known[name]
+
+
 def write_tokenizer(fu, path):
     """open_clip's CLIP BPE as a tokenizers JSON, checked token for token against open_clip."""
     from tokenizers import Regex, Tokenizer, decoders, models, normalizers, pre_tokenizers
@@ -341,6 +361,7 @@ def main():
             g["external_data"] = {"file": name + ".onnx.data", "sha256": sha256_file(path + ".data")}
         graphs[name] = g
 
+    resolve_dims(graphs)
     tensors = {}
     empties = {
         "empty_clip": net.empty_clip_feat.detach(),      # [1, 1024]
