@@ -48,6 +48,8 @@ CHECKPOINTS = {
 CLIP_FPS, SYNC_FPS, DURATION = 8, 25, 8
 STEPS, CFG = 25, 4.5
 CONDITIONS = ["clip_c", "sync_c", "text_c", "clip_c_global", "text_c_global"]
+# A chunk size no batch reaches: MMAudio's encoders then make one call, whatever B is.
+ONE_CALL = 1 << 30
 
 
 def sha256_file(path):
@@ -95,7 +97,10 @@ class ClipImage(nn.Module):
         self.fu = fu
 
     def forward(self, clip_frames):
-        return self.fu.encode_video_with_clip(clip_frames)
+        # One CLIP call over every frame of the batch: the chunk loop MMAudio uses to bound
+        # memory would be unrolled into the graph, and its traced chunk size would cut a
+        # larger batch short.
+        return self.fu.encode_video_with_clip(clip_frames, batch_size=ONE_CALL)
 
 
 class SyncVideo(nn.Module):
@@ -104,7 +109,9 @@ class SyncVideo(nn.Module):
         self.fu = fu
 
     def forward(self, sync_frames):
-        return self.fu.encode_video_with_sync(sync_frames)
+        # One Synchformer call over all segments (unrolled per segment, the graph had 259k
+        # nodes and ONNX Runtime took over ten minutes to open it).
+        return self.fu.encode_video_with_sync(sync_frames, batch_size=ONE_CALL)
 
 
 class ClipText(nn.Module):
