@@ -184,7 +184,7 @@ fn actual(outlets: &[ort::value::Outlet]) -> Vec<ActualTensor> {
 /// independent of how many threads a machine has.
 pub fn open_session(
     (provider, device): (Provider, Option<u32>),
-    bytes: &[u8],
+    bytes: Option<&[u8]>,
     path: &Path,
     graph: &str,
     spec: &GraphSpec,
@@ -223,11 +223,10 @@ pub fn open_session(
     let _ = device;
 
     // A graph with external data is opened from its path so ONNX Runtime finds the weights
-    // beside it (the pack has checked both files' sha256).
-    let session = if spec.external_data.is_some() {
-        builder.commit_from_file(path)
-    } else {
-        builder.commit_from_memory(bytes)
+    // beside it, and so is one too large to hold (the pack has checked the files' sha256).
+    let session = match bytes {
+        Some(b) if spec.external_data.is_none() => builder.commit_from_memory(b),
+        _ => builder.commit_from_file(path),
     }
     .map_err(|e| fail(e.to_string()))?;
     check_graph_io(

@@ -29,7 +29,9 @@ pub struct Pack {
     pub manifest: PackManifest,
     /// sha256 of pack.json, which pins every graph by its own sha256.
     pub sha256: String,
-    graphs: BTreeMap<String, Vec<u8>>,
+    /// Each graph's checked bytes, shared by every clone (each worker's synthesizer holds
+    /// one); `None` for a graph too large to hold (see `HELD_GRAPH_BYTES`).
+    graphs: BTreeMap<String, Option<std::sync::Arc<[u8]>>>,
     /// Version 2: the shipped float32 tensors, checked, by name.
     tensors: BTreeMap<String, Vec<f32>>,
     /// Version 2: the checked tokenizer JSON.
@@ -40,6 +42,9 @@ pub struct Pack {
 /// The id of the embedded reference pack: a hand-built graph whose audio stands in for a V2A
 /// model's (reports and summaries say so).
 pub const REFERENCE_ID: &str = "oxs-reference";
+
+/// Graph files above this size are not held in memory: ONNX Runtime reads them itself.
+const HELD_GRAPH_BYTES: u64 = 64 << 20;
 
 const EMBEDDED_MANIFEST: &[u8] = include_bytes!("../../../pipelines/reference/pack.json");
 const EMBEDDED_GRAPH: &[u8] = include_bytes!("../../../pipelines/reference/reference.onnx");
@@ -107,10 +112,27 @@ impl Pack {
         };
         let mut graphs = BTreeMap::new();
         for (name, g) in &manifest.graphs {
-            graphs.insert(
-                name.clone(),
-                checked(&format!("graph {name:?}"), &g.file, &g.sha256)?,
-            );
+            let on_disk = dir.join(&g.file);
+            let big = !dir.starts_with("<embedded>")
+                && std::fs::metadata(&on_disk).is_ok_and(|m| m.len() > HELD_GRAPH_BYTES);
+            let held = if big {
+                // Hundreds of MB (MMAudio's velocity and text graphs): hashed as a stream and
+                // opened by ONNX Runtime from the path, not held twice in memory.
+                let sha = hash_file(&on_disk)?;
+                if sha != g.sha256 {
+                    return Err(Error::schema(
+                        format!(
+                            "graph {name:?}: sha256 is {sha}, pack.json says {}",
+                            g.sha256
+                        ),
+                        on_disk,
+                    ));
+                }
+                None
+            } else {
+                Some(checked(&format!("graph {name:?}"), &g.file, &g.sha256)?.into())
+            };
+            graphs.insert(name.clone(), held);
             if let Some(x) = &g.external_data {
                 // Gigabytes: hashed as a stream, opened by ONNX Runtime from the graph's path.
                 let p = dir.join(&x.file);
@@ -171,9 +193,14 @@ impl Pack {
         self.tokenizer.as_deref()
     }
 
-    /// The checked bytes of one graph.
+    /// The checked bytes of one graph; `None` for one opened from its file (too large to
+    /// hold) or not in the pack ([`Pack::has_graph`] tells them apart).
     pub fn graph(&self, name: &str) -> Option<&[u8]> {
-        self.graphs.get(name).map(Vec::as_slice)
+        self.graphs.get(name).and_then(|g| g.as_deref())
+    }
+
+    pub fn has_graph(&self, name: &str) -> bool {
+        self.graphs.contains_key(name)
     }
 
     /// Short label for reports: `id@version (sha256 prefix)`.

@@ -142,9 +142,13 @@ impl Synth {
         let layout = WindowLayout::for_pack(&pack)?;
         let open = |name: &str| {
             let spec = &pack.manifest.graphs[name];
-            let bytes = pack.graph(name).ok_or_else(|| {
-                Error::Invalid(format!("pack {} has no graph {name:?}", pack.manifest.id))
-            })?;
+            if !pack.has_graph(name) {
+                return Err(Error::Invalid(format!(
+                    "pack {} has no graph {name:?}",
+                    pack.manifest.id
+                )));
+            }
+            let bytes = pack.graph(name);
             let file = pack.dir.join(&spec.file);
             runtime::open_session((provider, device), bytes, &file, name, spec)
         };
