@@ -88,9 +88,12 @@ fi
 
 if [ $image_only = 1 ]; then step "image ready in $root"; exit 0; fi
 bind /proc "$root/proc"
-bind /sys "$root/sys"
-# slurmd needs the cgroup tree, a mount of its own under /sys that --bind does not carry.
-[ -d /sys/fs/cgroup ] && bind /sys/fs/cgroup "$root/sys/fs/cgroup"
+# /sys with the mounts under it (--rbind): slurmd needs the cgroup controllers, each a
+# mount of its own below /sys/fs/cgroup. rslave: unmounting the tree leaves the host's alone.
+mkdir -p "$root/sys"
+mount --rbind /sys "$root/sys"
+mount --make-rslave "$root/sys"
+mounts+=("$root/sys")
 bind /dev "$root/dev"
 bind /dev/pts "$root/dev/pts"
 # The image's toolchains, not Debian packages: Rust by rustup, Python by pyenv.
