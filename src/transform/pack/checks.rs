@@ -4,16 +4,8 @@ use super::manifest::{IterativeSpec, PackKind, PackManifest, Uncond, WindowSpec}
 
 impl PackManifest {
     /// Structural checks that need no runtime: graph roles, window arithmetic, supported options.
-    pub fn check(&self) -> std::result::Result<(), String> {
-        let need = |name: &str| {
-            self.graphs
-                .get(name)
-                .ok_or_else(|| format!("a {:?} pack needs a graph named {name:?}", self.kind))
-        };
-        self.check_version()?;
-        if self.video.is_empty() {
-            return Err("the pack declares no video input".into());
-        }
+    /// Version 2's text length and shipped tensors' shapes are in range.
+    fn check_text_and_tensors(&self) -> std::result::Result<(), String> {
         if let Some(t) = &self.text {
             if !(1..=4096).contains(&t.length) {
                 return Err(format!(
@@ -31,6 +23,20 @@ impl PackManifest {
                 ));
             }
         }
+        Ok(())
+    }
+
+    pub fn check(&self) -> std::result::Result<(), String> {
+        let need = |name: &str| {
+            self.graphs
+                .get(name)
+                .ok_or_else(|| format!("a {:?} pack needs a graph named {name:?}", self.kind))
+        };
+        self.check_version()?;
+        if self.video.is_empty() {
+            return Err("the pack declares no video input".into());
+        }
+        self.check_text_and_tensors()?;
         if self.batch.max == 0 {
             return Err("batch.max must be at least 1".into());
         }

@@ -367,31 +367,8 @@ impl Synth {
             (ws as u64 * v.fps.num() / (sr * v.fps.den())) as usize
         };
         let model_err = |e: ort::Error| SynthError::Model(e.to_string());
-        // Frames, one buffer per video input: [b, frames, 3, H, W].
-        scratch.video.resize_with(m.video.len(), Vec::new);
-        for (v, spec) in m.video.iter().enumerate() {
-            let per = spec.frame_len();
-            let buf = &mut scratch.video[v];
-            buf.clear();
-            for job in jobs {
-                let ep = &episodes[job.episode];
-                let start = (job.window * layout.hop_frames[v]) as u64;
-                for f in 0..frames_of(spec) as u64 {
-                    // Past the end of the episode the last frame repeats.
-                    let k =
-                        source_index(start + f, spec.fps, ep.control).min(ep.steps - 1) as usize;
-                    let frame = ep.frames[v].get(k * per..(k + 1) * per).ok_or_else(|| {
-                        SynthError::Model(format!("video input {v} has no frame {k}"))
-                    })?;
-                    buf.extend_from_slice(frame);
-                }
-            }
-        }
+        fill_batch(scratch, m, layout, (episodes, jobs), &frames_of)?;
         let noise_len = m.noise_len_for(ws);
-        scratch.noise.resize(b * noise_len, 0.0);
-        for (job, out) in jobs.iter().zip(scratch.noise.chunks_exact_mut(noise_len)) {
-            fill_noise(window_seed(episodes[job.episode].seed, job.window), out);
-        }
         // Every input but the noise, as (name, shape, values): the frames borrowed from the
         // batch buffers, the conditioning computed here.
         let mut raw: Vec<RawInput> = Vec::new();
@@ -414,30 +391,15 @@ impl Synth {
         // Token ids of a text-conditioned iterative pack: [b, length].
         let text_ids = match (&m.text, tokenizer.as_ref(), &*graphs) {
             (Some(spec), Some(tok), Graphs::Iterative(_)) => {
-                let mut ids = Vec::with_capacity(b * spec.length);
-                for job in jobs {
-                    let text = episodes[job.episode].text.as_deref().unwrap_or("");
-                    ids.extend(tokens(tok, text, spec.length)?);
-                }
-                Some((spec, ids))
+                Some((spec, batch_tokens(tok, episodes, jobs, spec.length)?))
             }
             _ => None,
         };
         let mut dumped = dump.take().map(|dir| {
-            let mut batch = dump::Batch::default();
-            for (name, shape, data) in &raw {
-                batch.f32(name, shape.clone(), data);
-            }
-            if let Some((spec, ids)) = &text_ids {
-                batch.i64(&spec.input, vec![b as i64, spec.length as i64], ids);
-            }
-            let mut noise_shape = vec![b as i64];
-            match &m.iterative {
-                Some(it) => noise_shape.extend(it.latent_dims(noise_len)),
-                None => noise_shape.push(noise_len as i64),
-            }
-            batch.f32(&m.noise.input, noise_shape, &scratch.noise);
-            (dir, batch)
+            let text = text_ids
+                .as_ref()
+                .map(|(spec, ids)| (spec.input.as_str(), ids.as_slice()));
+            (dir, dump_inputs(m, &raw, text, &scratch.noise, b, ws))
         });
         #[cfg(feature = "cuda")]
         if let (Provider::Cuda, Graphs::Oneshot { model }) = (*provider, &mut *graphs) {
@@ -490,15 +452,8 @@ impl Synth {
                 run_iterative(pack, it, video, (&scratch.noise, ws), b, times)?
             }
         };
-        if let Some((dir, mut batch)) = dumped.take() {
-            batch.f32("audio", vec![b as i64, ws as i64], &audio.concat());
-            let text: Vec<Option<String>> = jobs
-                .iter()
-                .map(|j| episodes[j.episode].text.clone())
-                .collect();
-            batch
-                .write(&dir, &text)
-                .map_err(|e| SynthError::Model(format!("{}: {e}", dir.display())))?;
+        if let Some((dir, batch)) = dumped.take() {
+            write_dump(&dir, batch, &audio, (episodes, jobs))?;
         }
         Ok(audio)
     }
@@ -550,6 +505,104 @@ mod cuda {
         let out = model.run_binding(&binding).map_err(err)?;
         Ok(extract_slice(&out, output, want)?.to_vec())
     }
+}
+
+/// The batch's frames, one buffer per video input ([b, frames, 3, H, W]; past the end of an
+/// episode its last frame repeats), and each window's seeded noise.
+fn fill_batch(
+    scratch: &mut Scratch,
+    m: &crate::transform::pack::PackManifest,
+    layout: &WindowLayout,
+    (episodes, jobs): (&[Prepared], &[Job]),
+    frames_of: &dyn Fn(&crate::transform::pack::VideoSpec) -> usize,
+) -> std::result::Result<(), SynthError> {
+    scratch.video.resize_with(m.video.len(), Vec::new);
+    for (v, spec) in m.video.iter().enumerate() {
+        let per = spec.frame_len();
+        let buf = &mut scratch.video[v];
+        buf.clear();
+        for job in jobs {
+            let ep = &episodes[job.episode];
+            let start = (job.window * layout.hop_frames[v]) as u64;
+            for f in 0..frames_of(spec) as u64 {
+                let k = source_index(start + f, spec.fps, ep.control).min(ep.steps - 1) as usize;
+                let frame = ep.frames[v].get(k * per..(k + 1) * per).ok_or_else(|| {
+                    SynthError::Model(format!("video input {v} has no frame {k}"))
+                })?;
+                buf.extend_from_slice(frame);
+            }
+        }
+    }
+    let ws = jobs.first().map_or(m.audio.window_samples, |j| j.len);
+    let noise_len = m.noise_len_for(ws);
+    scratch.noise.resize(jobs.len() * noise_len, 0.0);
+    for (job, out) in jobs.iter().zip(scratch.noise.chunks_exact_mut(noise_len)) {
+        fill_noise(window_seed(episodes[job.episode].seed, job.window), out);
+    }
+    Ok(())
+}
+
+/// Adds the batch's audio to its dumped inputs and writes them all.
+fn write_dump(
+    dir: &std::path::Path,
+    mut batch: dump::Batch,
+    audio: &[Vec<f32>],
+    (episodes, jobs): (&[Prepared], &[Job]),
+) -> std::result::Result<(), SynthError> {
+    let ws = audio.first().map_or(0, Vec::len);
+    batch.f32(
+        "audio",
+        vec![audio.len() as i64, ws as i64],
+        &audio.concat(),
+    );
+    let text: Vec<Option<String>> = jobs
+        .iter()
+        .map(|j| episodes[j.episode].text.clone())
+        .collect();
+    batch
+        .write(dir, &text)
+        .map_err(|e| SynthError::Model(format!("{}: {e}", dir.display())))
+}
+
+/// Each job's instruction as `length` token ids, back to back.
+fn batch_tokens(
+    tok: &tokenizers::Tokenizer,
+    episodes: &[Prepared],
+    jobs: &[Job],
+    length: usize,
+) -> std::result::Result<Vec<i64>, SynthError> {
+    let mut ids = Vec::with_capacity(jobs.len() * length);
+    for job in jobs {
+        let text = episodes[job.episode].text.as_deref().unwrap_or("");
+        ids.extend(tokens(tok, text, length)?);
+    }
+    Ok(ids)
+}
+
+/// A batch's inputs as `synth --model-inputs` writes them (the audio is added after the run).
+fn dump_inputs(
+    m: &crate::transform::pack::PackManifest,
+    raw: &[RawInput],
+    text: Option<(&str, &[i64])>,
+    noise: &[f32],
+    b: usize,
+    ws: usize,
+) -> dump::Batch {
+    let mut batch = dump::Batch::default();
+    for (name, shape, data) in raw {
+        batch.f32(name, shape.clone(), data);
+    }
+    if let Some((input, ids)) = text {
+        batch.i64(input, vec![b as i64, (ids.len() / b.max(1)) as i64], ids);
+    }
+    let noise_len = m.noise_len_for(ws);
+    let mut noise_shape = vec![b as i64];
+    match &m.iterative {
+        Some(it) => noise_shape.extend(it.latent_dims(noise_len)),
+        None => noise_shape.push(noise_len as i64),
+    }
+    batch.f32(&m.noise.input, noise_shape, noise);
+    batch
 }
 
 /// An instruction as exactly `length` token ids, as the pack's tokenizer pads and truncates.
