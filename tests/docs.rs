@@ -323,3 +323,19 @@ fn architecture_names_every_bench_and_manifest_and_only_real_ones() {
         );
     }
 }
+
+#[test]
+fn installing_the_python_loader_leaves_nothing_untracked() {
+    // `pip install ./python` builds in the tree: git must ignore what it leaves there.
+    for path in [
+        "python/build/lib/x.py",
+        "python/openx_sound.egg-info/PKG-INFO",
+    ] {
+        let ignored = std::process::Command::new("git")
+            .args(["check-ignore", "-q", "--no-index", path])
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .status()
+            .unwrap();
+        assert!(ignored.success(), "{path} is not ignored by git");
+    }
+}
