@@ -335,6 +335,12 @@ fn sheets_and_pages_reveal_no_episode_control_or_verdict() {
     for a in &k.annotators {
         let csv = std::fs::read_to_string(dir.join(&a.name).join("sheet.csv")).unwrap();
         let page = std::fs::read_to_string(dir.join(&a.name).join("index.html")).unwrap();
+        // The guide the page cites is beside it, the shipped one.
+        assert!(page.contains("href=\"GUIDE.md\""));
+        assert_eq!(
+            std::fs::read_to_string(dir.join(&a.name).join("GUIDE.md")).unwrap(),
+            std::fs::read_to_string(util::repo().join("audit/GUIDE.md")).unwrap()
+        );
         let lines: Vec<&str> = csv.lines().collect();
         assert_eq!(
             lines[0],

@@ -13,6 +13,8 @@ use crate::error::{Error, Result};
 
 /// The page template (`audit/annotator.html`).
 const PAGE: &str = include_str!("../../audit/annotator.html");
+/// The annotator guide the page points to, copied beside it (`audit/GUIDE.md`).
+const GUIDE: &str = include_str!("../../audit/GUIDE.md");
 /// The Label Studio labeling config (`audit/label-studio.xml`).
 pub const LABEL_STUDIO_CONFIG: &str = include_str!("../../audit/label-studio.xml");
 
@@ -47,7 +49,8 @@ fn write(path: &Path, bytes: &[u8]) -> Result<()> {
     atomic::write(path, bytes).map_err(|e| Error::io(e, "cannot write", path))
 }
 
-/// Writes `annotator-K/sheet.csv` and `annotator-K/index.html` for every annotator of `key`;
+/// Writes `annotator-K/sheet.csv`, `annotator-K/index.html` and the guide it cites
+/// (`annotator-K/GUIDE.md`) for every annotator of `key`;
 /// `views` holds every item, in key order.
 pub fn write_annotator_sheets(dir: &Path, key: &Key, views: &[ItemView]) -> Result<()> {
     for a in &key.annotators {
@@ -82,6 +85,7 @@ pub fn write_annotator_sheets(dir: &Path, key: &Key, views: &[ItemView]) -> Resu
             .replace("__ANNOTATOR__", &a.name)
             .replace("__ITEMS__", &items);
         write(&dir.join(&a.name).join("index.html"), page.as_bytes())?;
+        write(&dir.join(&a.name).join("GUIDE.md"), GUIDE.as_bytes())?;
     }
     Ok(())
 }
