@@ -54,34 +54,9 @@ pub struct BuildOptions {
 pub struct BuildTimes {
     pub read_decode_s: f64,
     pub frame_prep_s: f64,
-    pub synth: StageTimesSum,
+    pub synth: StageTimes,
     pub write_s: f64,
     pub wall_s: f64,
-}
-
-#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
-pub struct StageTimesSum {
-    pub inputs_s: f64,
-    pub model_s: f64,
-    pub assemble_s: f64,
-    pub align_s: f64,
-    pub sync_s: f64,
-    pub batches: u64,
-    pub batch_windows: u64,
-    pub batch_slots: u64,
-}
-
-impl StageTimesSum {
-    fn add(&mut self, t: &StageTimes) {
-        self.inputs_s += t.inputs_s;
-        self.model_s += t.model_s;
-        self.assemble_s += t.assemble_s;
-        self.align_s += t.align_s;
-        self.sync_s += t.sync_s;
-        self.batches += t.batches;
-        self.batch_windows += t.batch_windows;
-        self.batch_slots += t.batch_slots;
-    }
 }
 
 #[derive(Debug, Clone, serde::Serialize)]

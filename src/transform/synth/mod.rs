@@ -86,6 +86,20 @@ pub struct StageTimes {
     pub batch_slots: u64,
 }
 
+impl StageTimes {
+    /// Adds another synthesizer's times (a build sums its workers').
+    pub fn add(&mut self, t: &StageTimes) {
+        self.inputs_s += t.inputs_s;
+        self.model_s += t.model_s;
+        self.assemble_s += t.assemble_s;
+        self.align_s += t.align_s;
+        self.sync_s += t.sync_s;
+        self.batches += t.batches;
+        self.batch_windows += t.batch_windows;
+        self.batch_slots += t.batch_slots;
+    }
+}
+
 /// A loaded pack with its sessions, ready to generate.
 pub struct Synth {
     pub pack: Pack,
