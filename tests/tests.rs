@@ -70,3 +70,5 @@ mod fuzz;
 mod setup;
 // The house: ARCHITECTURE.md names every module, no import circles, stages import downward.
 mod docs;
+// The sync check as a detector on scenes with exact impact times: knocks and the reference pack.
+mod sync_bar;

@@ -223,13 +223,12 @@ pub fn impulse_track(
     out
 }
 
-/// An episode ready to check: its index, visual drop envelope, track, control rate and dataset.
+/// An episode ready to check: its index, visual impact strength, track, control rate and dataset.
 type Loaded = (u64, (Vec<f32>, Vec<f32>, Rate, String));
 
 /// Checks every episode of the dataset.
 pub fn run(o: &DetectorOptions, on_episode: &(dyn Fn() + Sync)) -> Result<DetectorReport> {
     let ds = Dataset::open(&o.dataset)?;
-    let spec = &visual::reference_spec()?;
     let events = match &o.tracks {
         Tracks::Impulses { events, .. } => Some(read_events(events)?),
         Tracks::Built => None,
@@ -258,8 +257,8 @@ pub fn run(o: &DetectorOptions, on_episode: &(dyn Fn() + Sync)) -> Result<Detect
                 .map(|d| d.camera.clone())
                 .ok_or("dataset not in dataset.json")?;
             let frames = visual::decode_frames(&ep, &camera)?;
-            // The check's visual side: the drops of motion (`synccheck::drops`).
-            let drops = synccheck::drops(&visual::motion(&frames, spec)?);
+            // The check's visual side: the impacts the frames show.
+            let strength = visual::impacts(&frames)?;
             let track = match (&o.tracks, &events) {
                 (Tracks::Impulses { jitter_ms, .. }, Some((_, ev))) => {
                     let steps = ev
@@ -276,7 +275,7 @@ pub fn run(o: &DetectorOptions, on_episode: &(dyn Fn() + Sync)) -> Result<Detect
                 }
                 _ => ep.audio,
             };
-            Ok((drops, track, ep.control, e.dataset.clone()))
+            Ok((strength, track, ep.control, e.dataset.clone()))
         })();
         on_episode();
         r.map_err(|m| format!("episode {} ({}): {m}", e.episode_index, e.identity))
@@ -313,9 +312,9 @@ pub fn run(o: &DetectorOptions, on_episode: &(dyn Fn() + Sync)) -> Result<Detect
     })
 }
 
-/// The checks of the episode at `pos` of `loaded` (drops, track, rate, dataset).
+/// The checks of the episode at `pos` of `loaded` (impact strength, track, rate, dataset).
 fn checks_of(loaded: &[Loaded], pos: usize, shifts: &[i64]) -> EpisodeChecks {
-    let (index, (drops, track, control, dataset)) = &loaded[pos];
+    let (index, (strength, track, control, dataset)) = &loaded[pos];
     let index = *index;
     let mut offsets: Vec<i64> = std::iter::once(0).chain(shifts.iter().copied()).collect();
     offsets.sort_unstable();
@@ -324,14 +323,15 @@ fn checks_of(loaded: &[Loaded], pos: usize, shifts: &[i64]) -> EpisodeChecks {
         .iter()
         .map(|&d| {
             let t = control_track(track, None, &Control::Shift { shift_ms: d });
-            (d, synccheck::check_drops(drops, *control, &t))
+            (d, synccheck::check(strength, *control, &t))
         })
         .collect();
-    // The next episode's track (the first one's for the last): a different scene's sound.
-    let swapped = (loaded.len() > 1).then(|| {
-        let (_, (_, other, _, _)) = &loaded[(pos + 1) % loaded.len()];
+    // Another scene's sound: the first following episode (wrapping) whose impacts are not
+    // at ours (scripted scenes can share their timing, and then a swap is no negative).
+    let swapped = donor(loaded, pos).map(|d| {
+        let (_, (_, other, _, _)) = &loaded[d];
         let t = control_track(track, Some(other), &Control::Swap { donor_episode: 0 });
-        synccheck::check_drops(drops, *control, &t)
+        synccheck::check(strength, *control, &t)
     });
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(index ^ 0x5eed);
     let noise: Vec<f32> = (0..track.len())
@@ -346,10 +346,27 @@ fn checks_of(loaded: &[Loaded], pos: usize, shifts: &[i64]) -> EpisodeChecks {
         resolution_limited: resolution_ms > 2.0 * TOLERANCE_MS,
         shifted,
         swapped,
-        silence: synccheck::check_drops(drops, *control, &vec![0.0; track.len()]),
-        noise: synccheck::check_drops(drops, *control, &noise),
-        static_scene: synccheck::check_drops(&vec![0.0; drops.len()], *control, track),
+        silence: synccheck::check(strength, *control, &vec![0.0; track.len()]),
+        noise: synccheck::check(strength, *control, &noise),
+        static_scene: synccheck::check(&vec![0.0; strength.len()], *control, track),
     }
+}
+
+/// The swap donor of the episode at `pos`: the first other episode, in order from the next
+/// one, with none of its impact frames within a frame of ours; failing that, the one sharing
+/// fewest.
+fn donor(loaded: &[Loaded], pos: usize) -> Option<usize> {
+    let ours = crate::transform::impacts::events(&loaded[pos].1 .0);
+    let shared = |d: usize| {
+        let theirs = crate::transform::impacts::events(&loaded[d].1 .0);
+        ours.iter()
+            .filter(|&&k| theirs.iter().any(|&t| t.abs_diff(k) <= 1))
+            .count()
+    };
+    (1..loaded.len())
+        .map(|i| (pos + i) % loaded.len())
+        .min_by_key(|&d| shared(d))
+        .filter(|_| loaded.len() > 1)
 }
 
 fn figures(dataset: &str, hz: &str, eps: &[&EpisodeChecks]) -> GroupFigures {

@@ -428,7 +428,8 @@ impl Render<'_> {
         .map_err(at)?;
         f.commit().map_err(|e| at(e.to_string()))?;
         let motion = visual::motion(&frames, self.spec).map_err(at)?;
-        let events = visual::events(&motion);
+        let strength = visual::impacts(&frames).map_err(at)?;
+        let events = visual::events(&strength);
         let onsets = crate::transform::onsets::detect(&audio, crate::time::SAMPLE_RATE);
         let fps = ep.control.to_string();
         let subtitle = format!(
@@ -455,7 +456,7 @@ impl Render<'_> {
         picture::write(&self.out.join(&files[1]), &scene).map_err(at)?;
         // The reviewer's copy: the check of the track as previewed (for a control, the
         // shifted or swapped one; otherwise what the build found with the reference pack).
-        let shown = crate::transform::synccheck::check(&motion, ep.control, &audio);
+        let shown = crate::transform::synccheck::check(&strength, ep.control, &audio);
         scene.sync = Some(&shown);
         picture::write(&self.out.join(&files[2]), &scene).map_err(at)?;
         Ok(ItemViewRecord {

@@ -1,15 +1,16 @@
 //! An episode's camera view read back from a built dataset: decoded frames for the preview,
-//! and the visual motion and events the sync check and the pictures use.
+//! the motion the pictures plot, and the visual impacts the sync check uses.
 //!
-//! Motion is computed as the build computed it (frames prepared as the reference pack's
-//! first video input, mean absolute difference between consecutive steps), so re-running
-//! the sync check on a dataset built with the reference pack reproduces its `sync_*` columns.
+//! Impacts are found as the build found them (frames prepared at the detector's own size,
+//! [`crate::transform::impacts`]), so re-running the sync check on a built dataset
+//! reproduces its `sync_*` columns whatever pack made the audio.
 
 use arrow_array::cast::AsArray;
 use arrow_array::Array as _;
 
 use crate::loader::EpisodeData;
 use crate::transform::frames;
+use crate::transform::impacts;
 use crate::transform::pack::VideoSpec;
 use crate::transform::synccheck;
 
@@ -79,21 +80,21 @@ pub fn motion(frames: &Frames, spec: &VideoSpec) -> Result<Vec<f32>, String> {
     Ok(synccheck::motion(&prepared, n))
 }
 
-/// Visual events: the steps where motion drops sharply (contacts, set-downs, impacts), as
-/// the check models them (`synccheck::visual_events` of the drops).
-pub fn events(motion: &[f32]) -> Vec<u64> {
-    synccheck::visual_events(&synccheck::drops(motion))
+/// Impact strength of every step, as the build's sync check saw it.
+pub fn impacts(frames: &Frames) -> Result<Vec<f32>, String> {
+    let spec = impacts::spec();
+    let mut tracker = impacts::Tracker::new();
+    let mut prepared = Vec::with_capacity(impacts::FRAME_LEN);
+    for px in &frames.rgb {
+        prepared.clear();
+        frames::prepare_rgb8(frames.width, frames.height, px, &spec, &mut prepared)
+            .map_err(|e| e.to_string())?;
+        tracker.push(&prepared);
+    }
+    Ok(tracker.finish().0)
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn an_abrupt_stop_is_one_event_at_the_stopping_frame() {
-        // Moving steadily through interval 4 (frames 4 -> 5), still from frame 5 on.
-        let m = [1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0];
-        assert_eq!(events(&m), vec![5]);
-        assert!(events(&[0.0; 10]).is_empty());
-    }
+/// Visual events: the steps with an impact.
+pub fn events(strength: &[f32]) -> Vec<u64> {
+    impacts::events(strength)
 }

@@ -199,20 +199,31 @@ pub(super) fn sync_section(h: &mut String, s: &SyncSummary, audio: &[(String, Ep
         .collect();
     h.push_str(&esc(&res.join(", ")));
     h.push_str("</p>");
-    if s.per_dataset.len() > 1 {
-        table(
-            h,
-            &["dataset", "in sync", "out of sync", "inconclusive"],
-            s.per_dataset.iter().map(|d| {
-                vec![
-                    d.dataset.clone(),
-                    d.in_sync.to_string(),
-                    d.out_of_sync.to_string(),
-                    d.inconclusive.to_string(),
-                ]
-            }),
-        );
-    }
+    // Per dataset, with why the undecided ones are undecided.
+    table(
+        h,
+        &[
+            "dataset",
+            "in sync",
+            "out of sync",
+            "inconclusive",
+            "why inconclusive",
+        ],
+        s.per_dataset.iter().map(|d| {
+            let why: Vec<String> = d
+                .inconclusive_why
+                .iter()
+                .map(|(k, n)| format!("{} {n}", k.replace('_', " ")))
+                .collect();
+            vec![
+                d.dataset.clone(),
+                d.in_sync.to_string(),
+                d.out_of_sync.to_string(),
+                d.inconclusive.to_string(),
+                why.join(", "),
+            ]
+        }),
+    );
     h.push_str("<div class=\"plots\">");
     let offsets = conclusive_offsets(audio);
     h.push_str(&plots::histogram(

@@ -209,6 +209,8 @@ pub struct DatasetSync {
     pub in_sync: usize,
     pub out_of_sync: usize,
     pub inconclusive: usize,
+    /// The inconclusive checks by reason (`too_short`, `no_visual_events`, `silence`, ...).
+    pub inconclusive_why: std::collections::BTreeMap<String, usize>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -273,7 +275,11 @@ fn sync_summary(audio: &[(String, EpisodeAudio)]) -> SyncSummary {
         match c.verdict {
             Verdict::InSync => x.in_sync += 1,
             Verdict::OutOfSync => x.out_of_sync += 1,
-            Verdict::Inconclusive => x.inconclusive += 1,
+            Verdict::Inconclusive => {
+                x.inconclusive += 1;
+                let why = c.inconclusive.map_or("unknown", synccheck::Why::as_str);
+                *x.inconclusive_why.entry(why.to_string()).or_default() += 1;
+            }
         }
     }
     let mut flagged: Vec<FlaggedEpisode> = checks
@@ -420,6 +426,8 @@ mod tests {
                     peak_to_sidelobe: 5.0,
                     resolution_ms,
                     verdict,
+                    inconclusive: (verdict == Verdict::Inconclusive)
+                        .then_some(synccheck::Why::NoVisualEvents),
                 }),
             };
             ("d".to_string(), a)
@@ -465,7 +473,14 @@ mod tests {
         let (first, second) = (h.find(&row(3, "600")), h.find(&row(1, "-250")));
         assert!(first.is_some() && second.is_some() && first < second, "{h}");
         assert!(
-            h.contains("<tr><td>e</td><td>1</td><td>0</td><td>0</td></tr>"),
+            h.contains("<tr><td>e</td><td>1</td><td>0</td><td>0</td><td></td></tr>"),
+            "{h}"
+        );
+        // Why the undecided one is undecided.
+        assert!(
+            h.contains(
+                "<tr><td>d</td><td>1</td><td>2</td><td>1</td><td>no visual events 1</td></tr>"
+            ),
             "{h}"
         );
         assert!(

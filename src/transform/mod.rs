@@ -2,6 +2,7 @@
 
 pub mod align;
 pub mod frames;
+pub mod impacts;
 pub mod onsets;
 pub mod pack;
 pub mod runtime;

@@ -1,13 +1,14 @@
 //! Automatic synchronization check: each episode's audio-to-video offset, estimated from its
-//! visual motion and its audio onsets, with a confidence and the time resolution it had.
+//! visual impacts and its audio onsets, with a confidence and the time resolution it had.
 //!
-//! Contact sounds (impacts, set-downs, grasps closing) come when motion stops, so the visual
-//! side is the drop in motion (mean absolute frame difference, as the model saw the frames)
-//! from one control interval to the next, at the frame between them. The audio side is the
-//! rise of the 10 ms RMS envelope, spread by the same one-control-period triangle that
-//! interpolates the visual side. Both go on a 100 Hz grid and are compared by normalized
-//! cross-correlation over lags of +-1 s; the best lag is refined with a parabola. A check with
-//! no motion, a flat track, or a weak or ambiguous peak is inconclusive rather than a verdict.
+//! Impact sounds come when a moving thing is arrested (a dropped object landing, a bounce),
+//! so the visual side is the impact strength of each frame ([`crate::transform::impacts`]),
+//! at the frame's time, not the end of the arm's motion. The audio side is the rise of the
+//! 10 ms RMS envelope, spread by the same one-control-period triangle that interpolates the
+//! visual side. Both go on a 100 Hz grid and are compared by normalized cross-correlation
+//! over lags of +-1 s; the best lag is refined with a parabola. A check with no visual
+//! events, a silent or onset-free track, an episode shorter than the lags, or a weak or
+//! ambiguous peak is inconclusive, and says which.
 
 use serde::{Deserialize, Serialize};
 
@@ -22,6 +23,8 @@ pub const TOLERANCE_MS: f64 = 100.0;
 /// Below this peak correlation, or peak-to-sidelobe ratio, a check is inconclusive.
 const MIN_CORRELATION: f64 = 0.3;
 const MIN_PSR: f64 = 3.0;
+/// The best lag must beat every lag outside its main lobe by this factor.
+const MIN_DISTINCT: f64 = 1.25;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -54,6 +57,51 @@ pub struct SyncCheck {
     /// One control period: finer offsets are interpolated, not seen.
     pub resolution_ms: f32,
     pub verdict: Verdict,
+    /// Why an inconclusive check could not decide (None for a verdict).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub inconclusive: Option<Why>,
+}
+
+/// Why a check is inconclusive.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Why {
+    /// Shorter than the lags searched (2 s): no lag can be told from another.
+    TooShort,
+    /// The frames show no impact.
+    NoVisualEvents,
+    /// The track is silent.
+    Silence,
+    /// The track has sound but no onset (steady noise, swells).
+    NoOnsets,
+    /// Events on both sides, but no lag lines them up clearly.
+    WeakPeak,
+    /// Two lags, farther apart than an event, line the events up about as well.
+    Ambiguous,
+}
+
+impl Why {
+    /// The name stored in the episodes table and reports.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Why::TooShort => "too_short",
+            Why::NoVisualEvents => "no_visual_events",
+            Why::Silence => "silence",
+            Why::NoOnsets => "no_onsets",
+            Why::WeakPeak => "weak_peak",
+            Why::Ambiguous => "ambiguous",
+        }
+    }
+
+    /// All reasons, in report order.
+    pub const ALL: [Why; 6] = [
+        Why::TooShort,
+        Why::NoVisualEvents,
+        Why::Silence,
+        Why::NoOnsets,
+        Why::WeakPeak,
+        Why::Ambiguous,
+    ];
 }
 
 /// Motion of every control interval: `out[k-1]` is the mean absolute difference between
@@ -93,30 +141,21 @@ fn audio_envelope(samples: &[f32]) -> Vec<f64> {
         .collect()
 }
 
-/// How much motion drops at each frame between two intervals: `max(0, motion[j] -
-/// motion[j+1])` at frame j + 1. One value per frame from frame 1 to T - 2.
-pub fn drops(motion: &[f32]) -> Vec<f32> {
-    motion.windows(2).map(|w| (w[0] - w[1]).max(0.0)).collect()
-}
-
-/// Visual events on the grid: the drop envelope (`drops[j]` at frame j + 1, time
-/// `(j + 1) / f_c`), linearly interpolated; cells outside the first and last such frame are
-/// None.
-fn visual_on_grid(drops: &[f32], control: Rate, cells: usize) -> Vec<Option<f64>> {
+/// Visual events on the grid: the impact strength (`strength[k]` at frame k, time k / f_c),
+/// linearly interpolated; cells past the last frame are None.
+fn visual_on_grid(strength: &[f32], control: Rate, cells: usize) -> Vec<Option<f64>> {
     let fc = control.as_f64();
-    let change: Vec<f64> = drops.iter().map(|&d| f64::from(d)).collect();
     (0..cells)
         .map(|i| {
             let t = (i as f64 + 0.5) / f64::from(GRID_HZ);
-            // change[j] sits at (j + 1) / f_c.
-            let x = t * fc - 1.0;
-            if change.is_empty() || x < 0.0 || x > (change.len() - 1) as f64 {
+            let x = t * fc;
+            if strength.is_empty() || x > (strength.len() - 1) as f64 {
                 return None;
             }
-            let j = (x.floor() as usize).min(change.len() - 1);
+            let j = (x.floor() as usize).min(strength.len() - 1);
             let f = x - j as f64;
-            let a = change[j];
-            let b = *change.get(j + 1).unwrap_or(&a);
+            let a = f64::from(strength[j]);
+            let b = strength.get(j + 1).map_or(a, |&v| f64::from(v));
             Some(a + (b - a) * f)
         })
         .collect()
@@ -202,27 +241,36 @@ fn correlations(m: &[Option<f64>], a: &[f64], max_lag: isize) -> Option<Vec<f64>
     )
 }
 
-/// Checks one episode: `motion` from [`motion`], `samples` its 16 kHz track.
-pub fn check(motion: &[f32], control: Rate, samples: &[f32]) -> SyncCheck {
-    check_drops(&drops(motion), control, samples)
-}
-
-/// [`check`] from a visual drop envelope (see [`drops`]) instead of the motion.
-pub fn check_drops(drops: &[f32], control: Rate, samples: &[f32]) -> SyncCheck {
+/// Checks one episode: `strength` its visual impact strength per control step
+/// ([`crate::transform::impacts`]), `samples` its 16 kHz track.
+pub fn check(strength: &[f32], control: Rate, samples: &[f32]) -> SyncCheck {
     let resolution_ms = (1000.0 / control.as_f64()) as f32;
-    let inconclusive = SyncCheck {
+    let inconclusive = |why| SyncCheck {
         offset_ms: 0.0,
         correlation: 0.0,
         peak_to_sidelobe: 0.0,
         resolution_ms,
         verdict: Verdict::Inconclusive,
+        inconclusive: Some(why),
     };
-    let a = onsets_on_grid(samples, control);
-    let m = visual_on_grid(drops, control, a.len());
     let max_lag = (MAX_LAG_MS * f64::from(GRID_HZ) / 1000.0) as isize;
-    // Shorter than the lags searched, an episode cannot show which one is right.
-    let Some(r) = correlations(&m, &a, max_lag).filter(|_| a.len() as isize > 2 * max_lag) else {
-        return inconclusive;
+    // The reasons a reader can act on come first: what the episode lacks.
+    if (samples.len() / (SAMPLE_RATE / GRID_HZ) as usize) as isize <= 2 * max_lag {
+        return inconclusive(Why::TooShort);
+    }
+    if !strength.iter().any(|&v| v > 0.0) {
+        return inconclusive(Why::NoVisualEvents);
+    }
+    if samples.iter().all(|&x| x.abs() < 1e-4) {
+        return inconclusive(Why::Silence);
+    }
+    if crate::transform::onsets::detect(samples, SAMPLE_RATE).is_empty() {
+        return inconclusive(Why::NoOnsets);
+    }
+    let a = onsets_on_grid(samples, control);
+    let m = visual_on_grid(strength, control, a.len());
+    let Some(r) = correlations(&m, &a, max_lag) else {
+        return inconclusive(Why::WeakPeak);
     };
     let Some((best, peak)) = r
         .iter()
@@ -230,7 +278,7 @@ pub fn check_drops(drops: &[f32], control: Rate, samples: &[f32]) -> SyncCheck {
         .enumerate()
         .max_by(|x, y| x.1.total_cmp(&y.1))
     else {
-        return inconclusive;
+        return inconclusive(Why::WeakPeak);
     };
     // Parabolic refinement between the neighbouring lags.
     let refine = match (best.checked_sub(1).map(|i| r[i]), r.get(best + 1)) {
@@ -258,8 +306,24 @@ pub fn check_drops(drops: &[f32], control: Rate, samples: &[f32]) -> SyncCheck {
     } else {
         0.0
     };
+    // The best rival outside the main lobe (two control periods each side): sparse events
+    // (an impact and its bounce half a second later) line up at a second lag when one of
+    // them is not seen, and a peak that does not stand clear of it is no measurement.
+    let rival = r
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| (*i as f64 - best as f64).abs() > 2.0 * guard)
+        .map(|(_, v)| *v)
+        .fold(0f64, f64::max);
     let offset_ms = lag * 1000.0 / f64::from(GRID_HZ);
-    let verdict = if peak < MIN_CORRELATION || psr < MIN_PSR || !has_events(drops, samples) {
+    let why = if peak < MIN_CORRELATION || psr < MIN_PSR {
+        Some(Why::WeakPeak)
+    } else if peak < MIN_DISTINCT * rival {
+        Some(Why::Ambiguous)
+    } else {
+        None
+    };
+    let verdict = if why.is_some() {
         Verdict::Inconclusive
     } else if offset_ms.abs() <= TOLERANCE_MS {
         Verdict::InSync
@@ -272,58 +336,28 @@ pub fn check_drops(drops: &[f32], control: Rate, samples: &[f32]) -> SyncCheck {
         peak_to_sidelobe: psr as f32,
         resolution_ms,
         verdict,
+        inconclusive: why,
     }
-}
-
-/// Visual events: local maxima of the drop envelope standing 1.5 standard deviations above
-/// its mean. Frame indices (`drops[j]` is at frame j + 1).
-pub fn visual_events(drops: &[f32]) -> Vec<u64> {
-    if drops.len() < 3 {
-        return Vec::new();
-    }
-    let d: Vec<f64> = drops.iter().map(|&v| f64::from(v)).collect();
-    let mean = d.iter().sum::<f64>() / d.len() as f64;
-    let sd = (d.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / d.len() as f64).sqrt();
-    let floor = mean + 1.5 * sd;
-    (0..d.len())
-        .filter(|&j| {
-            let left = j.checked_sub(1).map_or(0.0, |i| d[i]);
-            let right = d.get(j + 1).copied().unwrap_or(0.0);
-            d[j] > floor && d[j] >= left && d[j] > right && d[j] > 1e-6
-        })
-        .map(|j| j as u64 + 1)
-        .collect()
-}
-
-/// Whether there is something to be in sync with: at least one audio onset and one
-/// visual event. Steady noise correlates with motion by chance now and then (2% of 500
-/// synthetic episodes passed as in sync before this gate); it has no onset.
-fn has_events(drops: &[f32], samples: &[f32]) -> bool {
-    !crate::transform::onsets::detect(samples, SAMPLE_RATE).is_empty()
-        && !visual_events(drops).is_empty()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    /// Frames of a 1-pixel "video" whose value jumps at the given steps.
-    fn moving(steps: usize, jumps: &[usize]) -> Vec<f32> {
-        let mut v = 0.0;
+    /// Impact strength 1 at the given frames of an episode of `steps` steps.
+    fn impacts_at(steps: usize, frames: &[usize]) -> Vec<f32> {
         (0..steps)
-            .map(|k| {
-                if jumps.contains(&k) {
-                    v = 1.0 - v;
-                }
-                v
-            })
+            .map(|k| if frames.contains(&k) { 1.0 } else { 0.0 })
             .collect()
     }
 
     #[test]
-    fn verdict_names_are_their_serde_names() {
+    fn verdict_and_reason_names_are_their_serde_names() {
         for v in [Verdict::InSync, Verdict::OutOfSync, Verdict::Inconclusive] {
             assert_eq!(serde_json::to_value(v).unwrap(), v.as_str());
+        }
+        for w in Why::ALL {
+            assert_eq!(serde_json::to_value(w).unwrap(), w.as_str());
         }
     }
 
@@ -350,17 +384,17 @@ mod tests {
             .collect()
     }
 
+    const FRAMES: [usize; 8] = [5, 14, 22, 37, 41, 58, 66, 80];
+
     #[test]
     fn a_shifted_track_is_detected_and_an_aligned_one_passes() {
         let control = Rate::hz(10);
-        let jumps = [5, 14, 22, 37, 41, 58, 66, 80];
-        let m = motion(&moving(90, &jumps), 1);
-        // The jump at step k moves the interval ending at k; the next one is still, so the
-        // motion stops at frame k, time k / 10 s.
+        let m = impacts_at(90, &FRAMES);
         let at =
-            |shift: f64| -> Vec<f64> { jumps.iter().map(|&k| k as f64 / 10.0 + shift).collect() };
+            |shift: f64| -> Vec<f64> { FRAMES.iter().map(|&k| k as f64 / 10.0 + shift).collect() };
         let aligned = check(&m, control, &bursts(9.0, &at(0.0)));
         assert_eq!(aligned.verdict, Verdict::InSync, "{aligned:?}");
+        assert_eq!(aligned.inconclusive, None);
         assert!(aligned.offset_ms.abs() < 15.0, "{aligned:?}");
         assert_eq!(aligned.resolution_ms, 100.0);
         for shift in [0.3, -0.25, 0.6] {
@@ -374,34 +408,41 @@ mod tests {
     }
 
     #[test]
-    fn no_motion_or_silence_is_inconclusive_not_a_verdict() {
+    fn an_inconclusive_check_says_why() {
         let control = Rate::hz(10);
-        let still = motion(&[0.5; 50], 1);
-        let c = check(&still, control, &bursts(5.0, &[1.0, 2.0]));
-        assert_eq!(c.verdict, Verdict::Inconclusive);
-        let m = motion(&moving(50, &[10, 30]), 1);
+        let why = |m: &[f32], track: &[f32]| {
+            let c = check(m, control, track);
+            assert_eq!(c.verdict, Verdict::Inconclusive, "{c:?}");
+            c.inconclusive.unwrap()
+        };
+        let m = impacts_at(50, &[10, 30]);
         assert_eq!(
-            check(&m, control, &vec![0.0; 80000]).verdict,
-            Verdict::Inconclusive
+            why(&[0.0; 50], &bursts(5.0, &[1.0, 2.0])),
+            Why::NoVisualEvents
         );
-        assert_eq!(check(&m, control, &[]).verdict, Verdict::Inconclusive);
-        assert_eq!(
-            check(&[], control, &bursts(5.0, &[1.0])).verdict,
-            Verdict::Inconclusive
-        );
+        assert_eq!(why(&m, &vec![0.0; 80000]), Why::Silence);
+        assert_eq!(why(&m, &[]), Why::TooShort);
+        assert_eq!(why(&m, &bursts(1.5, &[1.0])), Why::TooShort);
+        assert_eq!(why(&[], &bursts(5.0, &[1.0])), Why::NoVisualEvents);
+        let steady: Vec<f32> = (0..80000)
+            .map(|i| 0.05 * ((i * 7919) % 13) as f32 / 13.0)
+            .collect();
+        assert_eq!(why(&m, &steady), Why::NoOnsets);
+        // One burst against impacts half a second apart is matched as well at two lags.
+        let m = impacts_at(50, &[20, 25]);
+        assert_eq!(why(&m, &bursts(5.0, &[2.25])), Why::Ambiguous);
     }
 
     #[test]
     fn swells_that_correlate_but_have_no_onset_are_inconclusive() {
         let control = Rate::hz(10);
-        let jumps = [5, 14, 22, 37, 41, 58, 66, 80];
-        let m = motion(&moving(90, &jumps), 1);
+        let m = impacts_at(90, &FRAMES);
         // Noise whose loudness swells slowly (raised cosines of 400 ms) around each event:
-        // correlated with the motion, but never the sharp rise of a sound's onset.
+        // correlated with the impacts, but never the sharp rise of a sound's onset.
         let track: Vec<f32> = (0..9 * 16000)
             .map(|i| {
                 let t = i as f64 / 16000.0;
-                let swell: f64 = jumps
+                let swell: f64 = FRAMES
                     .iter()
                     .map(|&k| {
                         let d = (t - k as f64 / 10.0) / 0.2;
@@ -415,12 +456,9 @@ mod tests {
                 (((i * 7919) % 13) as f64 / 13.0 - 0.5) as f32 * (0.02 + 0.3 * swell) as f32
             })
             .collect();
-        let c = check(&m, control, &track);
         assert!(crate::transform::onsets::detect(&track, 16000).is_empty());
-        assert!(
-            c.correlation >= MIN_CORRELATION as f32 && c.peak_to_sidelobe >= MIN_PSR as f32,
-            "{c:?}"
-        );
+        let c = check(&m, control, &track);
         assert_eq!(c.verdict, Verdict::Inconclusive, "{c:?}");
+        assert_eq!(c.inconclusive, Some(Why::NoOnsets));
     }
 }

@@ -253,7 +253,7 @@ impl Synth {
             .zip(episodes)
             .map(|(t, ep)| {
                 t.map(|mut t: AudioTrack| {
-                    t.sync = Some(synccheck::check(&ep.motion, ep.control, &t.samples));
+                    t.sync = Some(synccheck::check(&ep.impacts, ep.control, &t.samples));
                     t
                 })
             })

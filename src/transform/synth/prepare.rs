@@ -1,11 +1,12 @@
-//! An episode made ready for the model: each video input's frames preprocessed, the motion the sync check reads.
+//! An episode made ready for the model: each video input's frames preprocessed, and the visual
+//! impacts the sync check reads.
 
 use super::*;
 use crate::model::{DType, Episode};
 use crate::time::Rate;
 use crate::transform::frames::{self};
+use crate::transform::impacts;
 use crate::transform::pack::Pack;
-use crate::transform::synccheck;
 
 /// An episode ready for the model: its camera frames preprocessed for each video input.
 #[derive(Debug, Clone)]
@@ -15,8 +16,9 @@ pub struct Prepared {
     pub seed: u64,
     /// Per video input, every control step's C·H·W normalized floats, back to back.
     pub(super) frames: Vec<Vec<f32>>,
-    /// Motion of every control interval in the first video input, for the sync check.
-    pub motion: Vec<f32>,
+    /// Impact strength of every control step ([`impacts`]), for the sync check: measured on
+    /// the detector's own frame size, whatever the pack's inputs are.
+    pub impacts: Vec<f32>,
     /// The instruction a text-conditioned pack reads (`None`: the empty text).
     pub text: Option<String>,
 }
@@ -55,7 +57,9 @@ impl Prepared {
             // Decoded pixels of the current frame; one allocation per worker thread.
             static PIXELS: std::cell::RefCell<Vec<u8>> = const { std::cell::RefCell::new(Vec::new()) };
         }
-        let mut motion = Vec::with_capacity(ep.num_steps.saturating_sub(1));
+        let mut tracker = impacts::Tracker::new();
+        let impact_spec = impacts::spec();
+        let mut impact_frame = Vec::with_capacity(impacts::FRAME_LEN);
         PIXELS.with(|px| {
             let px = &mut *px.borrow_mut();
             for t in 0..ep.num_steps {
@@ -71,17 +75,10 @@ impl Prepared {
                     frames::prepare_rgb8(w, h, px, spec, &mut per_input[v])
                         .map_err(|e| fail(e.to_string()))?;
                 }
-                // While the last two frames are still in cache.
-                if let (Some(f), Some(spec), true) =
-                    (per_input.first(), pack.manifest.video.first(), t > 0)
-                {
-                    let n = spec.frame_len();
-                    if let (Some(a), Some(b)) =
-                        (f.get((t - 1) * n..t * n), f.get(t * n..(t + 1) * n))
-                    {
-                        motion.push(synccheck::mean_abs_diff(a, b));
-                    }
-                }
+                frames::prepare_rgb8(w, h, px, &impact_spec, &mut impact_frame)
+                    .map_err(|e| fail(e.to_string()))?;
+                tracker.push(&impact_frame);
+                impact_frame.clear();
             }
             Ok::<(), SynthError>(())
         })?;
@@ -90,7 +87,7 @@ impl Prepared {
             control,
             seed,
             frames: per_input,
-            motion,
+            impacts: tracker.finish().0,
             text: pack.manifest.text.as_ref().and(ep.instruction()),
         })
     }
@@ -111,9 +108,11 @@ impl Prepared {
             steps,
             control,
             seed,
-            motion: frames
+            // Frames of the detector's size are read by it; others give no visual events.
+            impacts: frames
                 .first()
-                .map_or_else(Vec::new, |f| synccheck::motion(f, frame_len)),
+                .filter(|_| frame_len == impacts::FRAME_LEN)
+                .map_or_else(Vec::new, |f| impacts::strength(f)),
             frames,
             text: None,
         })

@@ -1,0 +1,322 @@
+//! Visual impact events: the frames where a moving thing is arrested after speeding up (a
+//! dropped block landing, a bounce), found one frame at a time so memory stays four frames.
+//!
+//! Whole-frame motion cannot see an impact: the arm keeps moving, and the arm's own stops
+//! (the end of a transport, fingers closing) are stops too but make no sound. So a candidate
+//! is a frame where motion in some region stops (clearly more motion arriving at the frame
+//! than leaving it anywhere near), and the candidate is an impact when the content that
+//! stopped there was accelerating: its displacement into the frame, found by block matching,
+//! is larger than its displacement one interval before (followed back to where it was).
+//! Constant-speed or slowing motion that ends (a controlled stop) is not an impact.
+
+use std::collections::VecDeque;
+
+use crate::time::Rate;
+use crate::transform::pack::{Filter, Resize, VideoSpec};
+
+/// Frames are compared at this size (square, RGB in [0, 1]).
+pub const SIDE: usize = 128;
+/// Motion cells: 8 x 8 of 16 px.
+const CELL: usize = 16;
+const GRID: usize = SIDE / CELL;
+/// Summed cell drop below which a frame is no candidate.
+const MIN_DROP: f32 = 0.05;
+/// A cell stops when its motion exceeds twice the largest next motion around it.
+const STOP_RATIO: f32 = 2.0;
+/// A pixel changed when some channel moved by more than this.
+const CHANGED: f32 = 0.08;
+/// Block matching: patch side and search radius (px at [`SIDE`]).
+const PATCH: usize = 16;
+const RADIUS: isize = 24;
+/// An impact: at least this displacement into the frame, and this much faster than before.
+const MIN_SPEED: f64 = 3.0;
+const SPEED_UP: f64 = 1.15;
+
+/// The frame preparation the detector works on.
+pub fn spec() -> VideoSpec {
+    VideoSpec {
+        input: "impacts".into(),
+        fps: Rate::hz(1),
+        window_frames: 1,
+        size: [SIDE as u32, SIDE as u32],
+        resize: Resize::Stretch,
+        filter: Filter::Box,
+        range: [0.0, 1.0],
+        mean: [0.0; 3],
+        std: [1.0; 3],
+        layout: "NTCHW".into(),
+    }
+}
+
+/// Floats in one prepared frame.
+pub const FRAME_LEN: usize = 3 * SIDE * SIDE;
+
+/// One candidate frame, as the detector judged it (for the measurements and the pictures).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Candidate {
+    pub frame: u64,
+    /// Summed motion drop of the cells that stopped.
+    pub drop: f32,
+    /// Displacement (px at [`SIDE`]) into the frame, and one interval before.
+    pub speed: f32,
+    pub speed_before: f32,
+    pub impact: bool,
+}
+
+/// Streams an episode's prepared frames ([`spec`], CHW) and finds its impacts.
+#[derive(Default)]
+pub struct Tracker {
+    /// The last four frames: k - 2, k - 1, k, k + 1 once full.
+    window: VecDeque<Vec<f32>>,
+    /// Frames pushed so far.
+    pushed: usize,
+    candidates: Vec<Candidate>,
+}
+
+impl Tracker {
+    pub fn new() -> Tracker {
+        Tracker::default()
+    }
+
+    /// Adds the next frame (ignored unless it is [`FRAME_LEN`] floats).
+    pub fn push(&mut self, frame: &[f32]) {
+        if frame.len() != FRAME_LEN {
+            return;
+        }
+        let recycled = if self.window.len() == 4 {
+            self.window.pop_front()
+        } else {
+            None
+        };
+        let mut f = recycled.unwrap_or_default();
+        f.clear();
+        f.extend_from_slice(frame);
+        self.window.push_back(f);
+        self.pushed += 1;
+        // Frame k = pushed - 2 now has its successor.
+        if self.pushed >= 3 {
+            self.judge(self.pushed - 2, true);
+        }
+    }
+
+    /// The impact strength of every frame (0 where none), and the candidates judged.
+    pub fn finish(mut self) -> (Vec<f32>, Vec<Candidate>) {
+        if self.pushed >= 2 {
+            self.judge(self.pushed - 1, false);
+        }
+        let mut strength = vec![0f32; self.pushed];
+        for c in self.candidates.iter().filter(|c| c.impact) {
+            strength[c.frame as usize] = c.drop;
+        }
+        (strength, self.candidates)
+    }
+
+    /// Judges frame `k`: the window ends at k + 1 when `has_next`, else at k.
+    fn judge(&mut self, k: usize, has_next: bool) {
+        let w: Vec<&[f32]> = self.window.iter().map(Vec::as_slice).collect();
+        let end = w.len() - usize::from(has_next);
+        // end - 1 is frame k.
+        let (cur, prev) = (w[end - 1], w[end - 2]);
+        let before = end.checked_sub(3).map(|i| w[i]);
+        let next = has_next.then(|| w[end]);
+        let moving = cell_motion(prev, cur);
+        let after = next.map_or([[0f32; GRID]; GRID], |n| dilate(&cell_motion(cur, n)));
+        let (mut drop, mut best, mut at) = (0f32, 0f32, (0, 0));
+        for i in 0..GRID {
+            for j in 0..GRID {
+                let d = (moving[i][j] - STOP_RATIO * after[i][j]).max(0.0);
+                drop += d;
+                if d > best {
+                    (best, at) = (d, (i, j));
+                }
+            }
+        }
+        if drop < MIN_DROP {
+            return;
+        }
+        let Some((y, x)) = arrived_centre(prev, cur, next, at) else {
+            return;
+        };
+        let (dy, dx) = best_match(prev, cur, y, x);
+        let speed = (dy as f64).hypot(dx as f64);
+        let speed_before = before.map_or(0.0, |b| {
+            let (py, px) = (clamp_patch(y as isize - dy), clamp_patch(x as isize - dx));
+            let (ey, ex) = best_match(b, prev, py, px);
+            (ey as f64).hypot(ex as f64)
+        });
+        self.candidates.push(Candidate {
+            frame: k as u64,
+            drop,
+            speed: speed as f32,
+            speed_before: speed_before as f32,
+            impact: speed >= MIN_SPEED && speed >= SPEED_UP * speed_before,
+        });
+    }
+}
+
+/// The impact strength of every frame of an already prepared episode (`frames`: [`FRAME_LEN`]
+/// floats per step).
+pub fn strength(frames: &[f32]) -> Vec<f32> {
+    let mut t = Tracker::new();
+    frames.chunks_exact(FRAME_LEN).for_each(|f| t.push(f));
+    t.finish().0
+}
+
+/// The frames with an impact.
+pub fn events(strength: &[f32]) -> Vec<u64> {
+    (0..strength.len() as u64)
+        .filter(|&k| strength[k as usize] > 0.0)
+        .collect()
+}
+
+fn px(f: &[f32], c: usize, y: usize, x: usize) -> f32 {
+    f[(c * SIDE + y) * SIDE + x]
+}
+
+/// Mean over each cell of the channel-mean absolute difference.
+fn cell_motion(a: &[f32], b: &[f32]) -> [[f32; GRID]; GRID] {
+    let mut m = [[0f32; GRID]; GRID];
+    for c in 0..3 {
+        for y in 0..SIDE {
+            let row = (c * SIDE + y) * SIDE;
+            for x in 0..SIDE {
+                m[y / CELL][x / CELL] += (a[row + x] - b[row + x]).abs();
+            }
+        }
+    }
+    let n = (3 * CELL * CELL) as f32;
+    m.iter_mut().flatten().for_each(|v| *v /= n);
+    m
+}
+
+/// Largest value over each cell's 3 x 3 neighbourhood.
+fn dilate(m: &[[f32; GRID]; GRID]) -> [[f32; GRID]; GRID] {
+    let mut out = [[0f32; GRID]; GRID];
+    for (i, row) in out.iter_mut().enumerate() {
+        for (j, v) in row.iter_mut().enumerate() {
+            for row_m in &m[i.saturating_sub(1)..(i + 2).min(GRID)] {
+                for &x in &row_m[j.saturating_sub(1)..(j + 2).min(GRID)] {
+                    *v = v.max(x);
+                }
+            }
+        }
+    }
+    out
+}
+
+fn changed(a: &[f32], b: &[f32], y: usize, x: usize) -> bool {
+    (0..3).any(|c| (px(a, c, y, x) - px(b, c, y, x)).abs() > CHANGED)
+}
+
+/// The top-left corner of a patch centred on the pixels around `cell` that changed into
+/// frame k and stay (no change to the next frame), if there are a few.
+fn arrived_centre(
+    prev: &[f32],
+    cur: &[f32],
+    next: Option<&[f32]>,
+    (ci, cj): (usize, usize),
+) -> Option<(usize, usize)> {
+    let (y0, y1) = (
+        (ci * CELL).saturating_sub(CELL),
+        (ci * CELL + 2 * CELL).min(SIDE),
+    );
+    let (x0, x1) = (
+        (cj * CELL).saturating_sub(CELL),
+        (cj * CELL + 2 * CELL).min(SIDE),
+    );
+    let (mut n, mut sy, mut sx) = (0usize, 0usize, 0usize);
+    for y in y0..y1 {
+        for x in x0..x1 {
+            if changed(prev, cur, y, x) && next.is_none_or(|f| !changed(cur, f, y, x)) {
+                (n, sy, sx) = (n + 1, sy + y, sx + x);
+            }
+        }
+    }
+    if n < 4 {
+        return None;
+    }
+    let centre =
+        |s: usize| clamp_patch((s as f64 / n as f64 - PATCH as f64 / 2.0).round() as isize);
+    Some((centre(sy), centre(sx)))
+}
+
+fn clamp_patch(v: isize) -> usize {
+    v.clamp(0, (SIDE - PATCH) as isize) as usize
+}
+
+/// The displacement (dy, dx) that brought the patch of `b` at (y, x) from `a`: the one with
+/// the least mean absolute difference, shorter ones preferred on ties.
+fn best_match(a: &[f32], b: &[f32], y: usize, x: usize) -> (isize, isize) {
+    let mut best = (f64::INFINITY, 0, 0);
+    let limit = (SIDE - PATCH) as isize;
+    for dy in -RADIUS..=RADIUS {
+        for dx in -RADIUS..=RADIUS {
+            let (ay, ax) = (y as isize - dy, x as isize - dx);
+            if ay < 0 || ax < 0 || ay > limit || ax > limit {
+                continue;
+            }
+            let (ay, ax) = (ay as usize, ax as usize);
+            let mut sad = 0f32;
+            for c in 0..3 {
+                for r in 0..PATCH {
+                    let ra = (c * SIDE + ay + r) * SIDE + ax;
+                    let rb = (c * SIDE + y + r) * SIDE + x;
+                    sad += a[ra..ra + PATCH]
+                        .iter()
+                        .zip(&b[rb..rb + PATCH])
+                        .map(|(p, q)| (p - q).abs())
+                        .sum::<f32>();
+                }
+            }
+            let cost =
+                f64::from(sad) / (3 * PATCH * PATCH) as f64 + 1e-4 * (dy as f64).hypot(dx as f64);
+            if cost < best.0 {
+                best = (cost, dy, dx);
+            }
+        }
+    }
+    (best.1, best.2)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A grey frame with a red square of side 12 whose top-left is at (y, x).
+    fn frame(y: usize, x: usize) -> Vec<f32> {
+        let mut f = vec![0.5f32; FRAME_LEN];
+        for r in y..(y + 12).min(SIDE) {
+            for c in x..(x + 12).min(SIDE) {
+                f[r * SIDE + c] = 0.9;
+                f[(SIDE + r) * SIDE + c] = 0.1;
+                f[(2 * SIDE + r) * SIDE + c] = 0.1;
+            }
+        }
+        f
+    }
+
+    #[test]
+    fn a_falling_square_that_lands_is_one_impact_at_the_landing_frame() {
+        // Still, then falling 3, 7, 12, 18 px a step, then resting from frame 8 on.
+        let ys = [10, 10, 10, 10, 13, 20, 32, 50, 50, 50, 50];
+        let frames: Vec<f32> = ys.iter().flat_map(|&y| frame(y, 40)).collect();
+        assert_eq!(events(&strength(&frames)), vec![7]);
+    }
+
+    #[test]
+    fn a_square_moving_steadily_then_stopping_is_no_impact() {
+        // 6 px a step sideways for five steps, then still: a controlled stop.
+        let xs = [10, 16, 22, 28, 34, 40, 40, 40, 40];
+        let frames: Vec<f32> = xs.iter().flat_map(|&x| frame(60, x)).collect();
+        let mut t = Tracker::new();
+        frames.chunks_exact(FRAME_LEN).for_each(|f| t.push(f));
+        let (s, candidates) = t.finish();
+        assert!(events(&s).is_empty(), "{candidates:?}");
+        // It was seen as a stop, and judged not to be an impact.
+        assert!(
+            candidates.iter().any(|c| c.frame == 5 && !c.impact),
+            "{candidates:?}"
+        );
+        assert!(strength(&[]).is_empty());
+    }
+}

@@ -1,0 +1,104 @@
+//! The sync check measured as a detector on generated scenes with exact impact times: knocks
+//! at the true impacts (`--impulses`) must meet the targets, and the reference pack's tracks
+//! are measured beside them (README, "How far to trust the sync check").
+
+use serde_json::Value;
+
+use crate::util;
+
+/// 60 rendered episodes (make-sample --episodes), built with the reference pack.
+fn built_scenes(tmp: &std::path::Path) -> (std::path::PathBuf, std::path::PathBuf) {
+    let scenes = tmp.join("scenes");
+    let (code, _, err) = util::run(&[
+        "make-sample",
+        "-q",
+        "--out",
+        scenes.to_str().unwrap(),
+        "--episodes",
+        "60",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let build = scenes.join("oxs_tabletop/1.0.0");
+    let m = util::one_dataset_manifest(tmp, "out", &build, "");
+    let (code, _, err) = util::run(&["build", "-q", "--manifest", m.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    (tmp.join("out"), scenes.join("oxs_tabletop/events.json"))
+}
+
+fn sync_check(out: &std::path::Path, extra: &[&str]) -> Value {
+    let mut args = vec![
+        "sync-check",
+        "-q",
+        "--json",
+        "--dataset",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let (code, stdout, err) = util::run(&args);
+    assert_eq!(code, 0, "{err}");
+    serde_json::from_str(&stdout).unwrap()
+}
+
+/// (flagged, conclusive) at |shift| in [lo, hi] ms.
+fn detected(g: &Value, lo: i64, hi: i64) -> (u64, u64) {
+    g["by_shift"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|f| (lo..=hi).contains(&f["abs_shift_ms"].as_i64().unwrap()))
+        .fold((0, 0), |(k, n), f| {
+            (
+                k + f["flagged"].as_u64().unwrap(),
+                n + f["conclusive"].as_u64().unwrap(),
+            )
+        })
+}
+
+fn figures(name: &str, g: &Value) -> String {
+    let d = |lo, hi| {
+        let (k, n) = detected(g, lo, hi);
+        format!("{k}/{n}")
+    };
+    format!(
+        "{name}: +-200 ms {} flagged, +-500 ms {}, >= 200 ms {}, false alarms at 0 {:.3}, slope {:.3}, intercept {:+.1} ms, inconclusive {:.3}",
+        d(200, 200),
+        d(500, 500),
+        d(200, 1000),
+        g["false_alarm_rate"].as_f64().unwrap(),
+        g["slope"].as_f64().unwrap(),
+        g["intercept_ms"].as_f64().unwrap(),
+        g["inconclusive_share"].as_f64().unwrap()
+    )
+}
+
+#[test]
+fn sync_check_meets_its_targets_on_knocks_at_true_impacts_and_measures_the_reference_pack() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (out, events) = built_scenes(tmp.path());
+    let shifts = "--shifts=-1000..1000:100";
+    let knocks = sync_check(&out, &["--impulses", events.to_str().unwrap(), shifts]);
+    let reference = sync_check(&out, &[shifts]);
+    let (k, r) = (&knocks["all"], &reference["all"]);
+    eprintln!("{}", figures("knocks at true impacts", k));
+    eprintln!("{}", figures("reference pack", r));
+    for g in [k, r] {
+        for neg in ["silence_in_sync", "noise_in_sync", "static_in_sync"] {
+            assert_eq!(g[neg], 0, "{neg}");
+        }
+    }
+    // The targets, on knocks at the true impacts.
+    for (lo, hi) in [(200, 200), (500, 500), (200, 1000)] {
+        let (f, n) = detected(k, lo, hi);
+        assert!(n > 0 && f as f64 >= 0.95 * n as f64, "{lo}..{hi}: {f}/{n}");
+    }
+    assert!(k["false_alarm_rate"].as_f64().unwrap() <= 0.05, "{k}");
+    let slope = k["slope"].as_f64().unwrap();
+    assert!((0.9..=1.1).contains(&slope), "slope {slope}");
+    assert!(k["intercept_ms"].as_f64().unwrap().abs() <= 40.0);
+    assert!(k["swapped_in_sync"].as_u64().unwrap() <= 3);
+    assert!(k["inconclusive_share"].as_f64().unwrap() < 0.35);
+    // The reference pack knocks at the arm's silent stops too (see the README): what it
+    // reaches, measured, not its targets. +-200 ms shifts are still all caught.
+    let (f, n) = detected(r, 200, 200);
+    assert!(n > 0 && f as f64 >= 0.95 * n as f64, "{f}/{n}");
+}
