@@ -101,4 +101,29 @@ fn sync_check_meets_its_targets_on_knocks_at_true_impacts_and_measures_the_refer
     // reaches, measured, not its targets. +-200 ms shifts are still all caught.
     let (f, n) = detected(r, 200, 200);
     assert!(n > 0 && f as f64 >= 0.95 * n as f64, "{f}/{n}");
+    // The MMAudio shape twin (random weights): its audio has no onset, and every check says
+    // so instead of a verdict.
+    let m = tmp.path().join("twin.yaml");
+    std::fs::write(
+        &m,
+        format!(
+            "version: 1\noutput: twin\npipeline:\n  pack: {}\ndatasets:\n  - path: {}\n    control_hz: 10\n",
+            util::repo().join("tests/data/packs/mmaudio-twin").display(),
+            tmp.path().join("scenes/oxs_tabletop/1.0.0").display()
+        ),
+    )
+    .unwrap();
+    let (code, _, err) = util::run(&["build", "-q", "--manifest", m.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    let twin = sync_check(&tmp.path().join("twin"), &[shifts]);
+    let reasons: std::collections::BTreeSet<&str> = twin["episodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|e| e["shifted"].as_array().unwrap())
+        .map(|c| c[1]["inconclusive"].as_str().unwrap_or("a verdict"))
+        .collect();
+    eprintln!("mmaudio twin: inconclusive for {reasons:?}");
+    assert_eq!(twin["all"]["inconclusive_share"], 1.0);
+    assert_eq!(reasons, ["no_onsets"].into());
 }
