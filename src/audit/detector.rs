@@ -287,8 +287,15 @@ pub fn run(o: &DetectorOptions, on_episode: &(dyn Fn() + Sync)) -> Result<Detect
         .collect::<std::result::Result<_, String>>()
         .map_err(Error::Invalid)?;
     let positions: Vec<usize> = (0..loaded.len()).collect();
+    // Each episode's impact frames, for choosing swap donors.
+    let impacts: Vec<Vec<u64>> = loaded
+        .iter()
+        .map(|(_, (s, ..))| crate::transform::impacts::events(s))
+        .collect();
     let episodes: Vec<EpisodeChecks> = crate::pipeline::run::Pool::new(o.jobs)
-        .map(&positions, |&pos| checks_of(&loaded, pos, &o.shifts));
+        .map(&positions, |&pos| {
+            checks_of(&loaded, pos, donor(&impacts, pos), &o.shifts)
+        });
     let mut groups: BTreeMap<(String, String), Vec<&EpisodeChecks>> = BTreeMap::new();
     for e in &episodes {
         groups
@@ -312,8 +319,9 @@ pub fn run(o: &DetectorOptions, on_episode: &(dyn Fn() + Sync)) -> Result<Detect
     })
 }
 
-/// The checks of the episode at `pos` of `loaded` (impact strength, track, rate, dataset).
-fn checks_of(loaded: &[Loaded], pos: usize, shifts: &[i64]) -> EpisodeChecks {
+/// The checks of the episode at `pos` of `loaded` (impact strength, track, rate, dataset),
+/// swapped with `donor`'s track.
+fn checks_of(loaded: &[Loaded], pos: usize, donor: Option<usize>, shifts: &[i64]) -> EpisodeChecks {
     let (index, (strength, track, control, dataset)) = &loaded[pos];
     let index = *index;
     let mut offsets: Vec<i64> = std::iter::once(0).chain(shifts.iter().copied()).collect();
@@ -328,7 +336,7 @@ fn checks_of(loaded: &[Loaded], pos: usize, shifts: &[i64]) -> EpisodeChecks {
         .collect();
     // Another scene's sound: the first following episode (wrapping) whose impacts are not
     // at ours (scripted scenes can share their timing, and then a swap is no negative).
-    let swapped = donor(loaded, pos).map(|d| {
+    let swapped = donor.map(|d| {
         let (_, (_, other, _, _)) = &loaded[d];
         let t = control_track(track, Some(other), &Control::Swap { donor_episode: 0 });
         synccheck::check(strength, *control, &t)
@@ -352,21 +360,19 @@ fn checks_of(loaded: &[Loaded], pos: usize, shifts: &[i64]) -> EpisodeChecks {
     }
 }
 
-/// The swap donor of the episode at `pos`: the first other episode, in order from the next
-/// one, with none of its impact frames within a frame of ours; failing that, the one sharing
-/// fewest.
-fn donor(loaded: &[Loaded], pos: usize) -> Option<usize> {
-    let ours = crate::transform::impacts::events(&loaded[pos].1 .0);
+/// The swap donor of the episode at `pos` (`impacts`: every episode's impact frames): the
+/// first other episode, in order from the next one, with none of its impact frames within a
+/// frame of ours; failing that, the one sharing fewest.
+fn donor(impacts: &[Vec<u64>], pos: usize) -> Option<usize> {
+    let ours = &impacts[pos];
     let shared = |d: usize| {
-        let theirs = crate::transform::impacts::events(&loaded[d].1 .0);
         ours.iter()
-            .filter(|&&k| theirs.iter().any(|&t| t.abs_diff(k) <= 1))
+            .filter(|&&k| impacts[d].iter().any(|&t| t.abs_diff(k) <= 1))
             .count()
     };
-    (1..loaded.len())
-        .map(|i| (pos + i) % loaded.len())
+    (1..impacts.len())
+        .map(|i| (pos + i) % impacts.len())
         .min_by_key(|&d| shared(d))
-        .filter(|_| loaded.len() > 1)
 }
 
 fn figures(dataset: &str, hz: &str, eps: &[&EpisodeChecks]) -> GroupFigures {

@@ -429,7 +429,7 @@ impl Render<'_> {
         f.commit().map_err(|e| at(e.to_string()))?;
         let motion = visual::motion(&frames, self.spec).map_err(at)?;
         let strength = visual::impacts(&frames).map_err(at)?;
-        let events = visual::events(&strength);
+        let events = crate::transform::impacts::events(&strength);
         let onsets = crate::transform::onsets::detect(&audio, crate::time::SAMPLE_RATE);
         let fps = ep.control.to_string();
         let subtitle = format!(

@@ -82,19 +82,11 @@ pub fn motion(frames: &Frames, spec: &VideoSpec) -> Result<Vec<f32>, String> {
 
 /// Impact strength of every step, as the build's sync check saw it.
 pub fn impacts(frames: &Frames) -> Result<Vec<f32>, String> {
-    let spec = impacts::spec();
     let mut tracker = impacts::Tracker::new();
-    let mut prepared = Vec::with_capacity(impacts::FRAME_LEN);
     for px in &frames.rgb {
-        prepared.clear();
-        frames::prepare_rgb8(frames.width, frames.height, px, &spec, &mut prepared)
+        tracker
+            .push_rgb8(frames.width, frames.height, px)
             .map_err(|e| e.to_string())?;
-        tracker.push(&prepared);
     }
     Ok(tracker.finish().0)
-}
-
-/// Visual events: the steps with an impact.
-pub fn events(strength: &[f32]) -> Vec<u64> {
-    impacts::events(strength)
 }

@@ -51,8 +51,8 @@ pub fn spec() -> VideoSpec {
 /// Floats in one prepared frame.
 pub const FRAME_LEN: usize = 3 * SIDE * SIDE;
 
-/// One candidate frame, as the detector judged it (for the measurements and the pictures).
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+/// One candidate frame, as the detector judged it.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Candidate {
     pub frame: u64,
     /// Summed motion drop of the cells that stopped.
@@ -63,14 +63,29 @@ pub struct Candidate {
     pub impact: bool,
 }
 
-/// Streams an episode's prepared frames ([`spec`], CHW) and finds its impacts.
-#[derive(Default)]
+/// Streams an episode's frames and finds its impacts.
 pub struct Tracker {
-    /// The last four frames: k - 2, k - 1, k, k + 1 once full.
+    spec: VideoSpec,
+    /// The last four frames ([`spec`], CHW): k - 2, k - 1, k, k + 1 once full.
     window: VecDeque<Vec<f32>>,
     /// Frames pushed so far.
     pushed: usize,
+    /// Cell motion of the newest interval, measured as the last frame's "after": the next
+    /// frame's "moving".
+    newest: Option<[[f32; GRID]; GRID]>,
     candidates: Vec<Candidate>,
+}
+
+impl Default for Tracker {
+    fn default() -> Tracker {
+        Tracker {
+            spec: spec(),
+            window: VecDeque::with_capacity(4),
+            pushed: 0,
+            newest: None,
+            candidates: Vec::new(),
+        }
+    }
 }
 
 impl Tracker {
@@ -78,19 +93,43 @@ impl Tracker {
         Tracker::default()
     }
 
-    /// Adds the next frame (ignored unless it is [`FRAME_LEN`] floats).
+    /// Adds the next decoded frame (packed 8-bit RGB), prepared at [`spec`] into the buffer
+    /// of the frame that leaves the window. A frame that fails is not added (its episode is
+    /// given up).
+    pub fn push_rgb8(
+        &mut self,
+        width: u32,
+        height: u32,
+        data: &[u8],
+    ) -> Result<(), crate::transform::frames::FrameError> {
+        let mut f = self.recycled();
+        crate::transform::frames::prepare_rgb8(width, height, data, &self.spec, &mut f)?;
+        self.append(f);
+        Ok(())
+    }
+
+    /// Adds the next prepared frame (ignored unless it is [`FRAME_LEN`] floats).
     pub fn push(&mut self, frame: &[f32]) {
         if frame.len() != FRAME_LEN {
             return;
         }
-        let recycled = if self.window.len() == 4 {
-            self.window.pop_front()
-        } else {
-            None
-        };
-        let mut f = recycled.unwrap_or_default();
-        f.clear();
+        let mut f = self.recycled();
         f.extend_from_slice(frame);
+        self.append(f);
+    }
+
+    /// An empty buffer: the oldest frame's once the window is full.
+    fn recycled(&mut self) -> Vec<f32> {
+        let mut f = if self.window.len() == 4 {
+            self.window.pop_front().unwrap_or_default()
+        } else {
+            Vec::with_capacity(FRAME_LEN)
+        };
+        f.clear();
+        f
+    }
+
+    fn append(&mut self, f: Vec<f32>) {
         self.window.push_back(f);
         self.pushed += 1;
         // Frame k = pushed - 2 now has its successor.
@@ -119,8 +158,12 @@ impl Tracker {
         let (cur, prev) = (w[end - 1], w[end - 2]);
         let before = end.checked_sub(3).map(|i| w[i]);
         let next = has_next.then(|| w[end]);
-        let moving = cell_motion(prev, cur);
-        let after = next.map_or([[0f32; GRID]; GRID], |n| dilate(&cell_motion(cur, n)));
+        // Each interval's motion is measured once: as one frame's "after", then as the next
+        // frame's "moving".
+        let moving = self.newest.take().unwrap_or_else(|| cell_motion(prev, cur));
+        let out = next.map(|n| cell_motion(cur, n));
+        self.newest = out;
+        let after = out.map_or([[0f32; GRID]; GRID], |m| dilate(&m));
         let (mut drop, mut best, mut at) = (0f32, 0f32, (0, 0));
         for i in 0..GRID {
             for j in 0..GRID {

@@ -110,6 +110,17 @@ impl Pack {
             }
             Ok(data)
         };
+        // The same check for files too big to hold: hashed as a stream.
+        let streamed = |what: &str, p: PathBuf, want: &str| -> Result<()> {
+            let sha = hash_file(&p)?;
+            if sha != want {
+                return Err(Error::schema(
+                    format!("{what}: sha256 is {sha}, pack.json says {want}"),
+                    p,
+                ));
+            }
+            Ok(())
+        };
         let mut graphs = BTreeMap::new();
         for (name, g) in &manifest.graphs {
             let on_disk = dir.join(&g.file);
@@ -118,16 +129,7 @@ impl Pack {
             let held = if big {
                 // Hundreds of MB (MMAudio's velocity and text graphs): hashed as a stream and
                 // opened by ONNX Runtime from the path, not held twice in memory.
-                let sha = hash_file(&on_disk)?;
-                if sha != g.sha256 {
-                    return Err(Error::schema(
-                        format!(
-                            "graph {name:?}: sha256 is {sha}, pack.json says {}",
-                            g.sha256
-                        ),
-                        on_disk,
-                    ));
-                }
+                streamed(&format!("graph {name:?}"), on_disk, &g.sha256)?;
                 None
             } else {
                 Some(checked(&format!("graph {name:?}"), &g.file, &g.sha256)?.into())
@@ -135,17 +137,11 @@ impl Pack {
             graphs.insert(name.clone(), held);
             if let Some(x) = &g.external_data {
                 // Gigabytes: hashed as a stream, opened by ONNX Runtime from the graph's path.
-                let p = dir.join(&x.file);
-                let sha = hash_file(&p)?;
-                if sha != x.sha256 {
-                    return Err(Error::schema(
-                        format!(
-                            "graph {name:?}'s external data: sha256 is {sha}, pack.json says {}",
-                            x.sha256
-                        ),
-                        p,
-                    ));
-                }
+                streamed(
+                    &format!("graph {name:?}'s external data"),
+                    dir.join(&x.file),
+                    &x.sha256,
+                )?;
             }
         }
         let mut tensors = BTreeMap::new();

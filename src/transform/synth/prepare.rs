@@ -58,8 +58,6 @@ impl Prepared {
             static PIXELS: std::cell::RefCell<Vec<u8>> = const { std::cell::RefCell::new(Vec::new()) };
         }
         let mut tracker = impacts::Tracker::new();
-        let impact_spec = impacts::spec();
-        let mut impact_frame = Vec::with_capacity(impacts::FRAME_LEN);
         PIXELS.with(|px| {
             let px = &mut *px.borrow_mut();
             for t in 0..ep.num_steps {
@@ -75,10 +73,9 @@ impl Prepared {
                     frames::prepare_rgb8(w, h, px, spec, &mut per_input[v])
                         .map_err(|e| fail(e.to_string()))?;
                 }
-                frames::prepare_rgb8(w, h, px, &impact_spec, &mut impact_frame)
+                tracker
+                    .push_rgb8(w, h, px)
                     .map_err(|e| fail(e.to_string()))?;
-                tracker.push(&impact_frame);
-                impact_frame.clear();
             }
             Ok::<(), SynthError>(())
         })?;
