@@ -2071,13 +2071,15 @@ fn a_batching_pack_with_windows_of_many_lengths_gives_the_same_bytes_whatever_th
     );
 }
 
-/// Builds manifest `m` with the pack at `pack` (and `extra` flags), quietly; it must succeed.
-fn build_with_pack(m: &Path, pack: &Path, extra: &[&str]) {
+/// Builds manifest `m` with the pack at `pack` (and `extra` flags), quietly; it must
+/// succeed. Returns what it printed on stderr.
+pub fn build_with_pack(m: &Path, pack: &Path, extra: &[&str]) -> String {
     let mut args = vec!["build", "--manifest", m.to_str().unwrap()];
     args.extend(["--pack", pack.to_str().unwrap(), "-q"]);
     args.extend(extra);
     let (code, _, err) = util::run(&args);
     assert_eq!(code, 0, "{err}");
+    err
 }
 
 #[test]
@@ -2088,17 +2090,7 @@ fn the_mmaudio_shaped_pack_builds_audits_and_exports_with_its_provenance() {
     let run = |jobs: &str| {
         let tmp = tempfile::tempdir().unwrap();
         let m = util::one_dataset_manifest(tmp.path(), "out", &util::sample_build(), "");
-        let (code, _, err) = util::run(&[
-            "build",
-            "-q",
-            "--manifest",
-            m.to_str().unwrap(),
-            "--pack",
-            pack.to_str().unwrap(),
-            "--jobs",
-            jobs,
-        ]);
-        assert_eq!(code, 0, "{err}");
+        let err = build_with_pack(&m, &pack, &["--jobs", jobs]);
         assert!(!err.contains("placeholder"), "{err}");
         tmp
     };

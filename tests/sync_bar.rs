@@ -103,19 +103,16 @@ fn sync_check_meets_its_targets_on_knocks_at_true_impacts_and_measures_the_refer
     assert!(n > 0 && f as f64 >= 0.95 * n as f64, "{f}/{n}");
     // The MMAudio shape twin (random weights): its audio has no onset, and every check says
     // so instead of a verdict.
-    let m = tmp.path().join("twin.yaml");
-    std::fs::write(
-        &m,
-        format!(
-            "version: 1\noutput: twin\npipeline:\n  pack: {}\ndatasets:\n  - path: {}\n    control_hz: 10\n",
-            util::repo().join("tests/data/packs/mmaudio-twin").display(),
-            tmp.path().join("scenes/oxs_tabletop/1.0.0").display()
-        ),
-    )
-    .unwrap();
-    let (code, _, err) = util::run(&["build", "-q", "--manifest", m.to_str().unwrap()]);
-    assert_eq!(code, 0, "{err}");
-    let twin = sync_check(&tmp.path().join("twin"), &[shifts]);
+    let twin_dir = tmp.path().join("twin");
+    std::fs::create_dir(&twin_dir).unwrap();
+    let m = util::one_dataset_manifest(
+        &twin_dir,
+        "out",
+        &tmp.path().join("scenes/oxs_tabletop/1.0.0"),
+        "",
+    );
+    crate::build::build_with_pack(&m, &util::repo().join("tests/data/packs/mmaudio-twin"), &[]);
+    let twin = sync_check(&twin_dir.join("out"), &[shifts]);
     let reasons: std::collections::BTreeSet<&str> = twin["episodes"]
         .as_array()
         .unwrap()
