@@ -141,12 +141,12 @@ struct Job {
 }
 
 impl Synth {
-    /// Opens every graph of the pack and checks its IO against pack.json.
     /// The next batch's model inputs and audio go to `dir` as tensors (see `dump`).
     pub fn dump_next_batch(&mut self, dir: std::path::PathBuf) {
         self.dump = Some(dir);
     }
 
+    /// Opens every graph of the pack and checks its IO against pack.json.
     pub fn load(pack: Pack, provider: Provider) -> Result<Synth> {
         Synth::load_on(pack, provider, None)
     }
@@ -380,9 +380,8 @@ impl Synth {
         let frames_of = |v: &crate::transform::pack::VideoSpec| {
             (ws as u64 * v.fps.num() / (sr * v.fps.den())) as usize
         };
-        let model_err = |e: ort::Error| SynthError::Model(e.to_string());
-        fill_batch(scratch, m, layout, (episodes, jobs), &frames_of)?;
         let noise_len = m.noise_len_for(ws);
+        fill_batch(scratch, m, layout, (episodes, jobs), &frames_of, noise_len)?;
         // Every input but the noise, as (name, shape, values): the frames borrowed from the
         // batch buffers, the conditioning computed here.
         let mut raw: Vec<RawInput> = Vec::new();
@@ -521,14 +520,20 @@ mod cuda {
     }
 }
 
+/// An ONNX Runtime failure as the synthesizer reports it.
+fn model_err(e: ort::Error) -> SynthError {
+    SynthError::Model(e.to_string())
+}
+
 /// The batch's frames, one buffer per video input ([b, frames, 3, H, W]; past the end of an
-/// episode its last frame repeats), and each window's seeded noise.
+/// episode its last frame repeats), and each window's seeded noise (`noise_len` values).
 fn fill_batch(
     scratch: &mut Scratch,
     m: &crate::transform::pack::PackManifest,
     layout: &WindowLayout,
     (episodes, jobs): (&[Prepared], &[Job]),
     frames_of: &dyn Fn(&crate::transform::pack::VideoSpec) -> usize,
+    noise_len: usize,
 ) -> std::result::Result<(), SynthError> {
     scratch.video.resize_with(m.video.len(), Vec::new);
     for (v, spec) in m.video.iter().enumerate() {
@@ -547,8 +552,6 @@ fn fill_batch(
             }
         }
     }
-    let ws = jobs.first().map_or(m.audio.window_samples, |j| j.len);
-    let noise_len = m.noise_len_for(ws);
     scratch.noise.resize(jobs.len() * noise_len, 0.0);
     for (job, out) in jobs.iter().zip(scratch.noise.chunks_exact_mut(noise_len)) {
         fill_noise(window_seed(episodes[job.episode].seed, job.window), out);

@@ -27,10 +27,6 @@ pub(super) type Named = (String, Vec<i64>, Vec<f32>);
 
 type Inputs<'a> = Vec<(Cow<'a, str>, SessionInputValue<'a>)>;
 
-fn model_err(e: ort::Error) -> SynthError {
-    SynthError::Model(e.to_string())
-}
-
 /// Every output of a run, by name, as owned tensors.
 fn outputs(out: &ort::session::SessionOutputs, names: &[String]) -> Result<Vec<Named>, SynthError> {
     names
