@@ -54,6 +54,52 @@ fn detected(g: &Value, lo: i64, hi: i64) -> (u64, u64) {
         })
 }
 
+/// (found, events) of one kind in a report's `events`.
+fn found(ev: &Value, kind: &str) -> (u64, u64) {
+    let k = ev["by_kind"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|k| k["kind"] == kind)
+        .unwrap_or_else(|| panic!("no {kind} events: {ev}"));
+    (k["found"].as_u64().unwrap(), k["events"].as_u64().unwrap())
+}
+
+fn assert_found(ev: &Value, kind: &str, share: f64) {
+    let (f, n) = found(ev, kind);
+    assert!(
+        n > 0 && f as f64 >= share * n as f64,
+        "{kind}: {f}/{n} found"
+    );
+}
+
+#[test]
+fn the_visual_impacts_are_found_on_the_test_sets_at_their_true_steps() {
+    // ds_a (10 Hz, two views) and ds_b (3 Hz, PNG) with their events.json, as built for the
+    // audit tests. Measured: ds_a impact 9/9, bounce 8/9; ds_b impact 3/4, bounce 4/4.
+    let out = crate::audit::built();
+    for (set, impacts, bounces) in [("ds_a", 0.85, 0.85), ("ds_b", 0.75, 0.75)] {
+        let events = util::fixtures().join(set).join("events.json");
+        let r = sync_check(
+            out,
+            &["--impulses", events.to_str().unwrap(), "--shifts=0..0:1"],
+        );
+        let ev = &r["events"];
+        eprintln!("{set}: {ev}");
+        assert_found(ev, "impact", impacts);
+        assert_found(ev, "bounce_impact", bounces);
+        assert_eq!(found(ev, "grasp_contact").0, 0, "{set}");
+        let (spurious, detections) = (
+            ev["spurious"].as_u64().unwrap(),
+            ev["detections"].as_u64().unwrap(),
+        );
+        assert!(
+            spurious * 5 <= detections,
+            "{set}: {spurious} of {detections} spurious"
+        );
+    }
+}
+
 fn figures(name: &str, g: &Value) -> String {
     let d = |lo, hi| {
         let (k, n) = detected(g, lo, hi);
@@ -97,6 +143,21 @@ fn sync_check_meets_its_targets_on_knocks_at_true_impacts_and_measures_the_refer
     assert!(k["intercept_ms"].as_f64().unwrap().abs() <= 40.0);
     assert!(k["swapped_in_sync"].as_u64().unwrap() <= 3);
     assert!(k["inconclusive_share"].as_f64().unwrap() < 0.35);
+    // What the check listens for, against every event the scenes record.
+    let ev = &knocks["events"];
+    eprintln!("{ev}");
+    assert_found(ev, "impact", 0.95);
+    assert_found(ev, "bounce_impact", 0.9);
+    // A controlled descent onto a block is no impact.
+    assert_eq!(found(ev, "grasp_contact").0, 0);
+    let (spurious, detections) = (
+        ev["spurious"].as_u64().unwrap(),
+        ev["detections"].as_u64().unwrap(),
+    );
+    assert!(
+        spurious * 10 <= detections,
+        "{spurious} of {detections} spurious"
+    );
     // The reference pack knocks at the arm's silent stops too (see the README): what it
     // reaches, measured, not its targets. +-200 ms shifts are still all caught.
     let (f, n) = detected(r, 200, 200);

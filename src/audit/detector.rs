@@ -7,14 +7,15 @@
 //! `--impulses EVENTS_JSON` replaces each track with one the reference model did not make:
 //! decaying knocks of another timbre at the impact steps `events.json` records, on a noise
 //! bed, optionally jittered; the check is then shown to work on audio it was not co-designed
-//! with.
+//! with, and the visual impacts it listens for are measured against every event the file
+//! lists ([`ground_truth`]).
 
 use std::collections::BTreeMap;
-use std::path::Path;
 
 use rand::{Rng as _, SeedableRng as _};
 use serde::Serialize;
 
+use crate::audit::ground_truth::{self, EventFigures, Truth};
 use crate::audit::sample::{control_track, Control};
 use crate::audit::visual;
 use crate::error::{Error, Result};
@@ -113,57 +114,15 @@ pub struct ShiftFigures {
 pub struct DetectorReport {
     pub tracks: String,
     pub tolerance_ms: f64,
+    /// With `--impulses`: the visual impacts against the events file's every event.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub events: Option<EventFigures>,
     pub groups: Vec<GroupFigures>,
     pub all: GroupFigures,
     pub episodes: Vec<EpisodeChecks>,
 }
 
-/// The dataset an events.json describes, and its knock events (`impact`, `bounce_impact`)
-/// per episode identity, in steps.
-fn read_events(path: &Path) -> Result<(String, BTreeMap<String, Vec<u64>>)> {
-    let v: serde_json::Value = crate::sink::dataset::read_json(path)?;
-    let dataset = v["dataset"]
-        .as_str()
-        .ok_or_else(|| Error::Invalid(format!("{}: no \"dataset\" name", path.display())))?
-        .to_string();
-    let mut out = BTreeMap::new();
-    for e in v["episodes"].as_array().into_iter().flatten() {
-        let Some(id) = e["identity"].as_str() else {
-            continue;
-        };
-        let steps = e["events"]
-            .as_array()
-            .into_iter()
-            .flatten()
-            .filter(|x| matches!(x["type"].as_str(), Some("impact" | "bounce_impact")))
-            .filter_map(|x| x["step"].as_u64())
-            .collect::<Vec<u64>>();
-        // An episode without an identity feature is named by its bytes (content identity),
-        // which events.json cannot know: it is matched by its source position instead.
-        if let (Some(split), Some(file), Some(record)) = (
-            e["split"].as_str(),
-            e["shard_file"].as_str(),
-            e["record_index_in_shard"].as_u64(),
-        ) {
-            out.insert(position_key(split, file, record), steps.clone());
-        }
-        out.insert(id.to_string(), steps);
-    }
-    if out.is_empty() {
-        return Err(Error::Invalid(format!(
-            "{}: no episodes with events",
-            path.display()
-        )));
-    }
-    Ok((dataset, out))
-}
-
-/// The key of an episode by where its record is: split, shard file name, record index.
-fn position_key(split: &str, shard_file: &str, record: u64) -> String {
-    format!("@{split}/{shard_file}/{record}")
-}
-
-/// [`position_key`] of a read-back episode, from its row's provenance columns.
+/// [`ground_truth::position_key`] of a read-back episode, from its row's provenance columns.
 fn position_of(ep: &crate::loader::EpisodeData) -> Option<String> {
     use arrow_array::cast::AsArray;
     use arrow_array::types::Int64Type;
@@ -180,7 +139,7 @@ fn position_of(ep: &crate::loader::EpisodeData) -> Option<String> {
         .as_primitive_opt::<Int64Type>()
         .filter(|a| !a.is_empty())?
         .value(0);
-    Some(position_key(
+    Some(ground_truth::position_key(
         &ep.entry.split,
         &file,
         u64::try_from(record).ok()?,
@@ -223,21 +182,30 @@ pub fn impulse_track(
     out
 }
 
-/// An episode ready to check: its index, visual impact strength, track, control rate and dataset.
-type Loaded = (u64, (Vec<f32>, Vec<f32>, Rate, String));
+/// An episode ready to check.
+struct Loaded {
+    index: u64,
+    /// Visual impact strength per step.
+    strength: Vec<f32>,
+    track: Vec<f32>,
+    control: Rate,
+    dataset: String,
+    /// Its true events (with `--impulses`; empty otherwise).
+    truth: Vec<ground_truth::Event>,
+}
 
 /// Checks every episode of the dataset.
 pub fn run(o: &DetectorOptions, on_episode: &(dyn Fn() + Sync)) -> Result<DetectorReport> {
     let ds = Dataset::open(&o.dataset)?;
-    let events = match &o.tracks {
-        Tracks::Impulses { events, .. } => Some(read_events(events)?),
+    let truth = match &o.tracks {
+        Tracks::Impulses { events, .. } => Some(Truth::read(events)?),
         Tracks::Built => None,
     };
     // With knocks, only the episodes of the dataset the events describe.
     let entries: Vec<_> = ds
         .episodes()
         .iter()
-        .filter(|e| events.as_ref().is_none_or(|(d, _)| *d == e.dataset))
+        .filter(|e| truth.as_ref().is_none_or(|t| t.dataset == e.dataset))
         .cloned()
         .collect();
     if entries.is_empty() {
@@ -247,7 +215,7 @@ pub fn run(o: &DetectorOptions, on_episode: &(dyn Fn() + Sync)) -> Result<Detect
         )));
     }
     let results = crate::pipeline::run::Pool::new(o.jobs).map(&entries, |e| {
-        let r = (|| -> std::result::Result<(Vec<f32>, Vec<f32>, Rate, String), String> {
+        let r = (|| -> std::result::Result<Loaded, String> {
             let ep = ds.episode(e.episode_index).map_err(|x| x.to_string())?;
             let camera = ds
                 .manifest
@@ -259,39 +227,52 @@ pub fn run(o: &DetectorOptions, on_episode: &(dyn Fn() + Sync)) -> Result<Detect
             let frames = visual::decode_frames(&ep, &camera)?;
             // The check's visual side: the impacts the frames show.
             let strength = visual::impacts(&frames)?;
-            let track = match (&o.tracks, &events) {
-                (Tracks::Impulses { jitter_ms, .. }, Some((_, ev))) => {
-                    let steps = ev
-                        .get(&e.identity)
-                        .or_else(|| position_of(&ep).and_then(|k| ev.get(&k)))
+            let (track, truth) = match (&o.tracks, &truth) {
+                (Tracks::Impulses { jitter_ms, .. }, Some(t)) => {
+                    let events = t
+                        .of(&e.identity, position_of(&ep))
                         .ok_or_else(|| format!("{} is not in the events file", e.identity))?;
-                    impulse_track(
+                    let track = impulse_track(
                         ep.audio.len(),
-                        steps,
+                        &ground_truth::knocks(events),
                         ep.control,
                         *jitter_ms,
                         e.episode_index,
-                    )
+                    );
+                    (track, events.to_vec())
                 }
-                _ => ep.audio,
+                _ => (ep.audio, Vec::new()),
             };
-            Ok((strength, track, ep.control, e.dataset.clone()))
+            Ok(Loaded {
+                index: e.episode_index,
+                strength,
+                track,
+                control: ep.control,
+                dataset: e.dataset.clone(),
+                truth,
+            })
         })();
         on_episode();
         r.map_err(|m| format!("episode {} ({}): {m}", e.episode_index, e.identity))
     });
-    let loaded: Vec<Loaded> = entries
-        .iter()
-        .zip(results)
-        .map(|(e, r)| r.map(|x| (e.episode_index, x)))
+    let loaded: Vec<Loaded> = results
+        .into_iter()
         .collect::<std::result::Result<_, String>>()
         .map_err(Error::Invalid)?;
     let positions: Vec<usize> = (0..loaded.len()).collect();
-    // Each episode's impact frames, for choosing swap donors.
+    // Each episode's impact frames: for choosing swap donors, and against the truth.
     let impacts: Vec<Vec<u64>> = loaded
         .iter()
-        .map(|(_, (s, ..))| crate::transform::impacts::events(s))
+        .map(|l| crate::transform::impacts::events(&l.strength))
         .collect();
+    let events = truth.is_some().then(|| {
+        ground_truth::measure(
+            loaded
+                .iter()
+                .zip(&impacts)
+                .map(|(l, found)| (l.truth.as_slice(), found.as_slice())),
+        )
+    });
     let episodes: Vec<EpisodeChecks> = crate::pipeline::run::Pool::new(o.jobs)
         .map(&positions, |&pos| {
             checks_of(&loaded, pos, donor(&impacts, pos), &o.shifts)
@@ -310,6 +291,7 @@ pub fn run(o: &DetectorOptions, on_episode: &(dyn Fn() + Sync)) -> Result<Detect
             Tracks::Impulses { jitter_ms, .. } => format!("impulses (jitter up to {jitter_ms} ms)"),
         },
         tolerance_ms: TOLERANCE_MS,
+        events,
         groups: groups
             .iter()
             .map(|((d, hz), eps)| figures(d, hz, eps))
@@ -319,10 +301,16 @@ pub fn run(o: &DetectorOptions, on_episode: &(dyn Fn() + Sync)) -> Result<Detect
     })
 }
 
-/// The checks of the episode at `pos` of `loaded` (impact strength, track, rate, dataset),
-/// swapped with `donor`'s track.
+/// The checks of the episode at `pos` of `loaded`, swapped with `donor`'s track.
 fn checks_of(loaded: &[Loaded], pos: usize, donor: Option<usize>, shifts: &[i64]) -> EpisodeChecks {
-    let (index, (strength, track, control, dataset)) = &loaded[pos];
+    let Loaded {
+        index,
+        strength,
+        track,
+        control,
+        dataset,
+        ..
+    } = &loaded[pos];
     let index = *index;
     let mut offsets: Vec<i64> = std::iter::once(0).chain(shifts.iter().copied()).collect();
     offsets.sort_unstable();
@@ -337,8 +325,11 @@ fn checks_of(loaded: &[Loaded], pos: usize, donor: Option<usize>, shifts: &[i64]
     // Another scene's sound: the first following episode (wrapping) whose impacts are not
     // at ours (scripted scenes can share their timing, and then a swap is no negative).
     let swapped = donor.map(|d| {
-        let (_, (_, other, _, _)) = &loaded[d];
-        let t = control_track(track, Some(other), &Control::Swap { donor_episode: 0 });
+        let t = control_track(
+            track,
+            Some(&loaded[d].track),
+            &Control::Swap { donor_episode: 0 },
+        );
         synccheck::check(strength, *control, &t)
     });
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(index ^ 0x5eed);
@@ -502,6 +493,9 @@ impl DetectorReport {
                     g.swapped_in_sync, g.silence_in_sync, g.noise_in_sync, g.static_in_sync
                 )
             );
+        }
+        if let Some(e) = &self.events {
+            let _ = writeln!(s, "{}", e.to_line());
         }
         let limited: Vec<String> = self
             .episodes

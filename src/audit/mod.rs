@@ -14,6 +14,7 @@
 //! ```
 
 pub mod detector;
+pub mod ground_truth;
 pub mod key;
 pub mod picture;
 pub mod preview;

@@ -6,7 +6,7 @@
 //! the plan, receipts and error messages name it as the user wrote it; only the functions
 //! here, called where a file would be opened, know it is not a file. `object_store` is async:
 //! one small tokio runtime runs on its own threads and the pipeline's threads block on it, so
-//! the stages stay threads (../shared/docs/remote.md).
+//! the stages stay threads.
 //!
 //! - `gs://B/K` reads `https://storage.googleapis.com/B/K` anonymously: OXE's bucket is
 //!   public, and the HTTP store needs no credentials or listing (TFDS names every shard in
