@@ -184,6 +184,10 @@ pub enum Command {
         /// Worker threads [default: every core].
         #[arg(long, short)]
         jobs: Option<usize>,
+        /// Also run this sync model (a folder with sync-model.json, from
+        /// pipelines/synchformer) on each track and report its offsets beside the check.
+        #[arg(long)]
+        model: Option<PathBuf>,
         /// The whole report, per episode too, as JSON.
         #[arg(long)]
         json: bool,

@@ -185,3 +185,96 @@ fn sync_check_meets_its_targets_on_knocks_at_true_impacts_and_measures_the_refer
     assert_eq!(twin["all"]["inconclusive_share"], 1.0);
     assert_eq!(reasons, ["no_onsets"].into());
 }
+
+#[test]
+fn the_sync_model_judges_each_episodes_first_and_last_window_beside_the_check() {
+    // The sync twin (make_packs.py) has Synchformer's IO and a closed form in the window's
+    // mean square ms: logits[k] = 1000 ms (k - 10) - |k - 10|, so both its class and its
+    // confidence say which 76800 samples it was given.
+    let out = crate::audit::built();
+    let twin = util::repo().join("tests/data/packs/sync-twin");
+    let r = sync_check(out, &["--shifts=0..0:1", "--model", twin.to_str().unwrap()]);
+    let m = &r["model"];
+    assert_eq!(m["id"], "test-sync-twin");
+    let ds = openx_sound::loader::Dataset::open(out).unwrap();
+    let (mut judged, mut short) = (0, 0);
+    for e in m["episodes"].as_array().unwrap() {
+        let audio = ds
+            .episode(e["episode_index"].as_u64().unwrap())
+            .unwrap()
+            .audio;
+        const N: usize = 76800;
+        if audio.len() < N {
+            assert!(e["model"].is_null(), "{e}");
+            short += 1;
+            continue;
+        }
+        judged += 1;
+        let mut starts = vec![0];
+        if audio.len() > N {
+            starts.push(audio.len() - N);
+        }
+        let windows = e["model"]["windows"].as_array().unwrap();
+        assert_eq!(windows.len(), starts.len(), "{e}");
+        for (w, &start) in windows.iter().zip(&starts) {
+            let ms = audio[start..start + N]
+                .iter()
+                .map(|&x| f64::from(x) * f64::from(x))
+                .sum::<f64>()
+                / N as f64;
+            let logits: Vec<f64> = (0..21)
+                .map(|k| 1000.0 * ms * (k as f64 - 10.0) - (k as f64 - 10.0).abs())
+                .collect();
+            let (best, top) =
+                logits
+                    .iter()
+                    .enumerate()
+                    .fold((0, f64::MIN), |b, (k, &v)| if v > b.1 { (k, v) } else { b });
+            let confidence = 1.0 / logits.iter().map(|v| (v - top).exp()).sum::<f64>();
+            assert_eq!(w["start_s"].as_f64().unwrap(), start as f64 / 16000.0);
+            let offset = w["offset_s"].as_f64().unwrap();
+            assert!(
+                (offset - (-2.0 + 0.2 * best as f64)).abs() < 1e-9,
+                "{w} vs class {best}"
+            );
+            let got = w["confidence"].as_f64().unwrap();
+            assert!(
+                (got - confidence).abs() < 1e-3,
+                "{w}: confidence {confidence}"
+            );
+        }
+    }
+    // The real Bridge episodes are 2 s: too short for a 4.8 s window.
+    assert!(
+        judged >= 10 && short >= 50,
+        "{judged} judged, {short} too short"
+    );
+    let groups = m["groups"].as_array().unwrap();
+    let total: u64 = groups.iter().map(|g| g["episodes"].as_u64().unwrap()).sum();
+    assert_eq!(total as usize, judged + short);
+}
+
+#[test]
+fn a_sync_model_whose_graph_is_not_the_one_it_names_is_refused_by_name() {
+    let tmp = tempfile::tempdir().unwrap();
+    let twin = util::repo().join("tests/data/packs/sync-twin");
+    for f in ["sync-model.json", "sync.onnx"] {
+        std::fs::copy(twin.join(f), tmp.path().join(f)).unwrap();
+    }
+    let mut g = std::fs::read(tmp.path().join("sync.onnx")).unwrap();
+    let last = g.len() - 1;
+    g[last] ^= 1;
+    std::fs::write(tmp.path().join("sync.onnx"), g).unwrap();
+    let out = crate::audit::built();
+    let (code, _, err) = util::run(&[
+        "sync-check",
+        "-q",
+        "--dataset",
+        out.to_str().unwrap(),
+        "--shifts=0..0:1",
+        "--model",
+        tmp.path().to_str().unwrap(),
+    ]);
+    assert_ne!(code, 0);
+    assert!(err.contains("sync.onnx") && err.contains("sha256"), "{err}");
+}

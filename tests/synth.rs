@@ -498,6 +498,7 @@ fn regenerating_the_packs_gives_the_same_graphs() {
         "tests/data/packs/iterative-linear",
         "tests/data/packs/nan-above-4hz",
         "tests/data/packs/mmaudio-twin",
+        "tests/data/packs/sync-twin",
     ] {
         for e in std::fs::read_dir(util::repo().join(rel)).unwrap() {
             let name = e.unwrap().file_name();

@@ -9,6 +9,7 @@ writes
     OUT_ROOT/tests/data/packs/nan-above-4hz/{pack.json, model.onnx}
     OUT_ROOT/tests/data/packs/mmaudio-twin/{pack.json, six graphs, decoder.onnx.data,
                                             three .f32 tensors, tokenizer.json}
+    OUT_ROOT/tests/data/packs/sync-twin/{sync-model.json, sync.onnx}
 
 Needs the `onnx` and `numpy` packages (scripts/setup.sh installs pinned versions). Output is
 byte-reproducible for those versions; a test regenerates into a temp dir and compares.
@@ -637,6 +638,9 @@ def mmaudio_twin_pack(out):
             # shape inference reads them), as export.py's 1 KB threshold does for MMAudio.
             onnx.external_data_helper.convert_model_to_external_data(
                 m, all_tensors_to_one_file=True, location=data, size_threshold=1024)
+            # onnx appends to an existing data file: regenerating in place must start afresh.
+            if os.path.exists(os.path.join(out, data)):
+                os.remove(os.path.join(out, data))
             onnx.save_model(m, path)
             entry["external_data"] = {"file": data, "sha256": sha256_of(os.path.join(out, data))}
         else:
@@ -688,9 +692,58 @@ def mmaudio_twin_pack(out):
     )
 
 
+# The sync-model twin: Synchformer's IO (sync-model.json as pipelines/synchformer/export.py
+# writes it) at test size, with a closed form: logits[k] = G * mean(audio^2) * (k - 10)
+# - |k - 10| + 0 * mean(frames). A silent window is the 0.0 s class, a loud one +2.0 s.
+SYNC_PX, SYNC_T, SYNC_S = 8, 120, 76800
+SYNC_GAIN = 1000.0
+
+
+def sync_twin(out):
+    os.makedirs(out, exist_ok=True)
+    ramp = np.arange(21, dtype=np.float32) - 10
+    nodes = [
+        helper.make_node("Mul", ["audio", "audio"], ["sq"]),
+        helper.make_node("ReduceMean", ["sq"], ["ms"], axes=[1], keepdims=1),
+        helper.make_node("ReduceMean", ["frames"], ["fm"], axes=[1, 2, 3, 4], keepdims=0),
+        helper.make_node("Mul", ["fm", "zero"], ["f0"]),
+        helper.make_node("Reshape", ["f0", "col"], ["fz"]),
+        helper.make_node("Mul", ["ms", "gain_ramp"], ["lean"]),
+        helper.make_node("Sub", ["lean", "abs_ramp"], ["l0"]),
+        helper.make_node("Add", ["l0", "fz"], ["logits"]),
+    ]
+    graph = helper.make_graph(
+        nodes, "sync_twin",
+        [helper.make_tensor_value_info("frames", TensorProto.FLOAT, ["B", SYNC_T, 3, SYNC_PX, SYNC_PX]),
+         helper.make_tensor_value_info("audio", TensorProto.FLOAT, ["B", SYNC_S])],
+        [helper.make_tensor_value_info("logits", TensorProto.FLOAT, ["B", 21])],
+        [const("zero", np.zeros((), np.float32)), const("col", np.array([-1, 1], np.int64)),
+         const("gain_ramp", (SYNC_GAIN * ramp).reshape(1, 21)),
+         const("abs_ramp", np.abs(ramp).reshape(1, 21))],
+    )
+    sha = save(model_of(graph), os.path.join(out, "sync.onnx"))
+    write_json(
+        {
+            "format": "openx-sound-sync-model", "format_version": 1, "id": "test-sync-twin",
+            "model": "Synchformer twin test", "random_init": False,
+            "graph": {"file": "sync.onnx", "sha256": sha,
+                      "inputs": {"frames": io(["B", SYNC_T, 3, SYNC_PX, SYNC_PX]), "audio": io(["B", SYNC_S])},
+                      "outputs": {"logits": io(["B", 21])}},
+            "video": {"input": "frames", "fps": 25, "window_frames": SYNC_T, "size": [SYNC_PX, SYNC_PX],
+                      "resize": "short_side_center_crop", "filter": "bicubic", "range": [0.0, 1.0],
+                      "mean": [0.5, 0.5, 0.5], "std": [0.5, 0.5, 0.5], "layout": "NTCHW"},
+            "audio": {"input": "audio", "sample_rate": 16000, "samples": SYNC_S},
+            "output": "logits",
+            "offsets_s": [round(-2.0 + 0.2 * i, 1) for i in range(21)],
+        },
+        os.path.join(out, "sync-model.json"),
+    )
+
+
 if __name__ == "__main__":
     root = sys.argv[1]
     reference_pack(os.path.join(root, "pipelines", "reference"))
     iterative_pack(os.path.join(root, "tests", "data", "packs", "iterative-linear"))
     nan_pack(os.path.join(root, "tests", "data", "packs", "nan-above-4hz"))
     mmaudio_twin_pack(os.path.join(root, "tests", "data", "packs", "mmaudio-twin"))
+    sync_twin(os.path.join(root, "tests", "data", "packs", "sync-twin"))

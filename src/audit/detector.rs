@@ -17,6 +17,7 @@ use serde::Serialize;
 
 use crate::audit::ground_truth::{self, EventFigures, Truth};
 use crate::audit::sample::{control_track, Control};
+use crate::audit::second_opinion;
 use crate::audit::visual;
 use crate::error::{Error, Result};
 use crate::loader::Dataset;
@@ -42,6 +43,8 @@ pub struct DetectorOptions {
     pub shifts: Vec<i64>,
     pub tracks: Tracks,
     pub jobs: usize,
+    /// A sync model (pipelines/synchformer) to run beside the check on each track at 0 ms.
+    pub model: Option<std::path::PathBuf>,
 }
 
 /// Parses `-1000..1000:50` into the offsets it names.
@@ -117,6 +120,9 @@ pub struct DetectorReport {
     /// With `--impulses`: the visual impacts against the events file's every event.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub events: Option<EventFigures>,
+    /// With `--model`: the sync model's offsets beside the check.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub model: Option<second_opinion::ModelReport>,
     pub groups: Vec<GroupFigures>,
     pub all: GroupFigures,
     pub episodes: Vec<EpisodeChecks>,
@@ -197,6 +203,11 @@ struct Loaded {
 /// Checks every episode of the dataset.
 pub fn run(o: &DetectorOptions, on_episode: &(dyn Fn() + Sync)) -> Result<DetectorReport> {
     let ds = Dataset::open(&o.dataset)?;
+    // Loaded (and checked) first: a bad model is refused before any work.
+    let mut model = match &o.model {
+        Some(dir) => Some(crate::transform::sync_model::SyncModel::load(dir)?),
+        None => None,
+    };
     let truth = match &o.tracks {
         Tracks::Impulses { events, .. } => Some(Truth::read(events)?),
         Tracks::Built => None,
@@ -285,6 +296,10 @@ pub fn run(o: &DetectorOptions, on_episode: &(dyn Fn() + Sync)) -> Result<Detect
             .push(e);
     }
     let all: Vec<&EpisodeChecks> = episodes.iter().collect();
+    let model = match &mut model {
+        Some(m) => Some(second_opinion_of(&ds, m, &loaded, &episodes, on_episode)?),
+        None => None,
+    };
     Ok(DetectorReport {
         tracks: match &o.tracks {
             Tracks::Built => "built".into(),
@@ -292,6 +307,7 @@ pub fn run(o: &DetectorOptions, on_episode: &(dyn Fn() + Sync)) -> Result<Detect
         },
         tolerance_ms: TOLERANCE_MS,
         events,
+        model,
         groups: groups
             .iter()
             .map(|((d, hz), eps)| figures(d, hz, eps))
@@ -349,6 +365,31 @@ fn checks_of(loaded: &[Loaded], pos: usize, donor: Option<usize>, shifts: &[i64]
         noise: synccheck::check(strength, *control, &noise),
         static_scene: synccheck::check(&vec![0.0; strength.len()], *control, track),
     }
+}
+
+/// The sync model run on each episode's track as checked at 0 ms.
+fn second_opinion_of(
+    ds: &Dataset,
+    model: &mut crate::transform::sync_model::SyncModel,
+    loaded: &[Loaded],
+    episodes: &[EpisodeChecks],
+    on_episode: &(dyn Fn() + Sync),
+) -> Result<second_opinion::ModelReport> {
+    let judged: Vec<second_opinion::Judged> = loaded
+        .iter()
+        .zip(episodes)
+        .filter_map(|(l, e)| {
+            let at0 = e.shifted.iter().find(|(d, _)| *d == 0)?.1;
+            Some(second_opinion::Judged {
+                episode_index: l.index,
+                dataset: &l.dataset,
+                control_hz: e.control_hz.clone(),
+                track: &l.track,
+                check: at0,
+            })
+        })
+        .collect();
+    second_opinion::judge(ds, model, &judged, on_episode)
 }
 
 /// The swap donor of the episode at `pos` (`impacts`: every episode's impact frames): the
@@ -496,6 +537,9 @@ impl DetectorReport {
         }
         if let Some(e) = &self.events {
             let _ = writeln!(s, "{}", e.to_line());
+        }
+        if let Some(m) = &self.model {
+            s.push_str(&m.to_text());
         }
         let limited: Vec<String> = self
             .episodes

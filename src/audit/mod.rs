@@ -20,6 +20,7 @@ pub mod picture;
 pub mod preview;
 pub mod sample;
 pub mod score;
+pub mod second_opinion;
 pub mod sheets;
 pub mod visual;
 

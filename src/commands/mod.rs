@@ -92,6 +92,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             impulses,
             jitter_ms,
             jobs,
+            model,
             json,
         } => sync_check::run(sync_check::Args {
             dataset,
@@ -99,6 +100,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             impulses,
             jitter_ms,
             jobs,
+            model,
             json,
             quiet,
         }),

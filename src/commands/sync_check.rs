@@ -12,6 +12,7 @@ pub struct Args {
     pub impulses: Option<PathBuf>,
     pub jitter_ms: f64,
     pub jobs: Option<usize>,
+    pub model: Option<PathBuf>,
     pub json: bool,
     pub quiet: bool,
 }
@@ -29,6 +30,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             None => Tracks::Built,
         },
         jobs: a.jobs.unwrap_or_else(super::default_jobs).max(1),
+        model: a.model,
     };
     let bar = Progress::new("episodes", None, a.quiet);
     let report = detector::run(&opts, &|| bar.inc())?;

@@ -6,5 +6,6 @@ pub mod impacts;
 pub mod onsets;
 pub mod pack;
 pub mod runtime;
+pub mod sync_model;
 pub mod synccheck;
 pub mod synth;

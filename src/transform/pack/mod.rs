@@ -210,10 +210,11 @@ impl Pack {
     }
 }
 
-/// sha256 of a file read in blocks: external data runs to gigabytes.
-fn hash_file(path: &Path) -> Result<String> {
+/// sha256 of a file of a model (a pack's, a sync model's) read in blocks: external data runs
+/// to gigabytes.
+pub(crate) fn hash_file(path: &Path) -> Result<String> {
     use std::io::Read;
-    let fail = |e| Error::io(e, "cannot read a file of the model pack", path);
+    let fail = |e| Error::io(e, "cannot read a file of the model", path);
     let mut f = std::fs::File::open(path).map_err(fail)?;
     let mut h = Sha256::new();
     let mut buf = vec![0u8; 1 << 20];
