@@ -278,3 +278,28 @@ fn a_sync_model_whose_graph_is_not_the_one_it_names_is_refused_by_name() {
     assert_ne!(code, 0);
     assert!(err.contains("sync.onnx") && err.contains("sha256"), "{err}");
 }
+
+#[test]
+fn a_sync_model_naming_fewer_offsets_than_its_classes_is_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let twin = util::repo().join("tests/data/packs/sync-twin");
+    std::fs::copy(twin.join("sync.onnx"), tmp.path().join("sync.onnx")).unwrap();
+    let mut m: Value =
+        serde_json::from_slice(&std::fs::read(twin.join("sync-model.json")).unwrap()).unwrap();
+    m["offsets_s"].as_array_mut().unwrap().pop();
+    std::fs::write(tmp.path().join("sync-model.json"), m.to_string()).unwrap();
+    let out = crate::audit::built();
+    let (code, _, err) = util::run(&[
+        "sync-check",
+        "-q",
+        "--dataset",
+        out.to_str().unwrap(),
+        "--model",
+        tmp.path().to_str().unwrap(),
+    ]);
+    assert_ne!(code, 0);
+    assert!(
+        err.contains("sync-model.json") && err.contains("21 classes and offsets_s names 20"),
+        "{err}"
+    );
+}

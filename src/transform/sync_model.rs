@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Error, Result};
 use crate::time::{Rate, SAMPLE_RATE};
 use crate::transform::frames;
-use crate::transform::pack::{GraphSpec, VideoSpec};
+use crate::transform::pack::{Dim, GraphSpec, VideoSpec};
 use crate::transform::runtime::{self, Provider};
 
 /// `sync-model.json`, as export.py writes it.
@@ -88,6 +88,27 @@ impl SyncModel {
                 "the model must take {SAMPLE_RATE} Hz audio and name its offset classes"
             )));
         }
+        // One offset per class: the output's last dim, where the graph fixes it.
+        let classes = manifest
+            .graph
+            .outputs
+            .get(&manifest.output)
+            .and_then(|t| t.shape.last());
+        match classes {
+            None => {
+                return Err(bad(format!(
+                    "the graph has no output {:?}",
+                    manifest.output
+                )))
+            }
+            Some(Dim::Fixed(n)) if *n as usize != manifest.offsets_s.len() => {
+                return Err(bad(format!(
+                    "the graph gives {n} classes and offsets_s names {}",
+                    manifest.offsets_s.len()
+                )))
+            }
+            Some(_) => {}
+        }
         let file = dir.join(&manifest.graph.file);
         let sha = crate::transform::pack::hash_file(&file)?;
         if sha != manifest.graph.sha256 {
@@ -138,10 +159,18 @@ impl SyncModel {
         for start in starts {
             let frames = self.window_frames((width, height, rgb), control, start)?;
             let logits = self.run(frames, &audio[start..start + n])?;
+            if logits.len() != self.manifest.offsets_s.len() {
+                return Err(Error::Invalid(format!(
+                    "sync model {}: {} logits for {} offset classes",
+                    self.manifest.id,
+                    logits.len(),
+                    self.manifest.offsets_s.len()
+                )));
+            }
             let (class, confidence) = most_likely(&logits);
             windows.push(WindowOffset {
                 start_s: start as f64 / f64::from(SAMPLE_RATE),
-                offset_s: self.manifest.offsets_s.get(class).copied().unwrap_or(0.0),
+                offset_s: self.manifest.offsets_s[class],
                 confidence,
             });
         }
