@@ -115,6 +115,11 @@ pub enum Command {
         /// before starting many workers, so they read the plan instead of every record.
         #[arg(long, conflicts_with_all = ["dry_run", "finalize"])]
         plan_only: bool,
+        /// Once the dataset is finalized, also run this sync model (a folder with
+        /// sync-model.json, from pipelines/synchformer) on every episode: its offsets go to
+        /// sync-model.json beside dataset.json and into the report's sync section.
+        #[arg(long, conflicts_with_all = ["dry_run", "plan_only"])]
+        sync_model: Option<PathBuf>,
     },
     /// The OXE registry: every dataset's versions, control rate (and its source), main
     /// camera, state and action keys, and known quirks.

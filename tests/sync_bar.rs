@@ -303,3 +303,59 @@ fn a_sync_model_naming_fewer_offsets_than_its_classes_is_refused() {
         "{err}"
     );
 }
+
+#[test]
+fn a_build_with_a_sync_model_records_its_offsets_and_the_report_shows_both() {
+    let tmp = tempfile::tempdir().unwrap();
+    let m = util::one_dataset_manifest(tmp.path(), "out", &util::sample_build(), "");
+    let twin = util::repo().join("tests/data/packs/sync-twin");
+    let (code, _, err) = util::run(&[
+        "build",
+        "-q",
+        "--manifest",
+        m.to_str().unwrap(),
+        "--sync-model",
+        twin.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let out = tmp.path().join("out");
+    let recorded: Value =
+        serde_json::from_slice(&std::fs::read(out.join("sync-model.json")).unwrap()).unwrap();
+    let episodes = recorded["episodes"].as_array().unwrap();
+    // Every written episode, each with the check's verdict beside the model's windows.
+    assert_eq!(episodes.len(), 6);
+    let judged = episodes.iter().filter(|e| !e["model"].is_null()).count();
+    assert!(judged >= 3, "{recorded}");
+    for e in episodes.iter().filter(|e| !e["model"].is_null()) {
+        for w in e["model"]["windows"].as_array().unwrap() {
+            let c = w["confidence"].as_f64().unwrap();
+            assert!(c > 0.0 && c <= 1.0, "{w}");
+        }
+    }
+    let report: Value =
+        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["sync_model"], recorded);
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(
+        html.contains("Second opinion: test-sync-twin"),
+        "no model section"
+    );
+    // The same bytes from a second build of the same inputs.
+    let tmp2 = tempfile::tempdir().unwrap();
+    let m2 = util::one_dataset_manifest(tmp2.path(), "out", &util::sample_build(), "");
+    let (code, _, err) = util::run(&[
+        "build",
+        "-q",
+        "--manifest",
+        m2.to_str().unwrap(),
+        "--sync-model",
+        twin.to_str().unwrap(),
+        "--jobs",
+        "1",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(
+        std::fs::read(out.join("sync-model.json")).unwrap(),
+        std::fs::read(tmp2.path().join("out/sync-model.json")).unwrap()
+    );
+}

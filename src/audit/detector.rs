@@ -11,6 +11,7 @@
 //! lists ([`ground_truth`]).
 
 use std::collections::BTreeMap;
+use std::path::Path;
 
 use rand::{Rng as _, SeedableRng as _};
 use serde::Serialize;
@@ -200,14 +201,12 @@ struct Loaded {
     truth: Vec<ground_truth::Event>,
 }
 
-/// Checks every episode of the dataset.
-pub fn run(o: &DetectorOptions, on_episode: &(dyn Fn() + Sync)) -> Result<DetectorReport> {
-    let ds = Dataset::open(&o.dataset)?;
-    // Loaded (and checked) first: a bad model is refused before any work.
-    let mut model = match &o.model {
-        Some(dir) => Some(crate::transform::sync_model::SyncModel::load(dir)?),
-        None => None,
-    };
+/// Every episode of the dataset (of the events' dataset, with knocks) ready to check.
+fn load(
+    ds: &Dataset,
+    o: &DetectorOptions,
+    on_episode: &(dyn Fn() + Sync),
+) -> Result<(Option<Truth>, Vec<Loaded>)> {
     let truth = match &o.tracks {
         Tracks::Impulses { events, .. } => Some(Truth::read(events)?),
         Tracks::Built => None,
@@ -270,6 +269,18 @@ pub fn run(o: &DetectorOptions, on_episode: &(dyn Fn() + Sync)) -> Result<Detect
         .into_iter()
         .collect::<std::result::Result<_, String>>()
         .map_err(Error::Invalid)?;
+    Ok((truth, loaded))
+}
+
+/// Checks every episode of the dataset.
+pub fn run(o: &DetectorOptions, on_episode: &(dyn Fn() + Sync)) -> Result<DetectorReport> {
+    let ds = Dataset::open(&o.dataset)?;
+    // Loaded (and checked) first: a bad model is refused before any work.
+    let mut model = match &o.model {
+        Some(dir) => Some(crate::transform::sync_model::SyncModel::load(dir)?),
+        None => None,
+    };
+    let (truth, loaded) = load(&ds, o, on_episode)?;
     let positions: Vec<usize> = (0..loaded.len()).collect();
     // Each episode's impact frames: for choosing swap donors, and against the truth.
     let impacts: Vec<Vec<u64>> = loaded
@@ -365,6 +376,29 @@ fn checks_of(loaded: &[Loaded], pos: usize, donor: Option<usize>, shifts: &[i64]
         noise: synccheck::check(strength, *control, &noise),
         static_scene: synccheck::check(&vec![0.0; strength.len()], *control, track),
     }
+}
+
+/// `build --sync-model`: the model on every built track of the dataset at `dataset`, beside
+/// the check at 0 ms.
+pub fn second_opinion(
+    dataset: &Path,
+    model: &mut crate::transform::sync_model::SyncModel,
+    jobs: usize,
+    on_episode: &(dyn Fn() + Sync),
+) -> Result<second_opinion::ModelReport> {
+    let o = DetectorOptions {
+        dataset: dataset.to_path_buf(),
+        shifts: Vec::new(),
+        tracks: Tracks::Built,
+        jobs,
+        model: None,
+    };
+    let ds = Dataset::open(dataset)?;
+    let (_, loaded) = load(&ds, &o, &|| {})?;
+    let positions: Vec<usize> = (0..loaded.len()).collect();
+    let episodes: Vec<EpisodeChecks> = crate::pipeline::run::Pool::new(jobs)
+        .map(&positions, |&pos| checks_of(&loaded, pos, None, &[]));
+    second_opinion_of(&ds, model, &loaded, &episodes, on_episode)
 }
 
 /// The sync model run on each episode's track as checked at 0 ms.

@@ -8,7 +8,7 @@
 
 use std::collections::BTreeMap;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::audit::visual;
 use crate::error::Result;
@@ -25,7 +25,7 @@ pub struct Judged<'a> {
     pub check: SyncCheck,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct EpisodeOpinion {
     pub episode_index: u64,
     pub dataset: String,
@@ -36,7 +36,7 @@ pub struct EpisodeOpinion {
     pub agrees: Option<bool>,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct GroupOpinion {
     pub dataset: String,
     pub control_hz: String,
@@ -49,7 +49,7 @@ pub struct GroupOpinion {
     pub disagree: usize,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ModelReport {
     pub id: String,
     pub model: String,

@@ -27,6 +27,7 @@ pub struct Args {
     pub workers: Option<usize>,
     pub finalize: bool,
     pub plan_only: bool,
+    pub sync_model: Option<PathBuf>,
     pub quiet: bool,
 }
 
@@ -111,8 +112,15 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     if a.plan_only {
         return plan_only(&p, fresh_key.is_some());
     }
+    // Loaded before any work, so a bad model is refused at once.
+    let sync_model = match &a.sync_model {
+        Some(dir) => Some(openx_sound::transform::sync_model::SyncModel::load(dir)?),
+        None => None,
+    };
     if a.finalize {
-        return finalize(&p, &pack, jobs, a.quiet);
+        let code = finalize(&p, &pack, jobs, a.quiet)?;
+        second_opinion(&p.output, sync_model, jobs, a.quiet)?;
+        return Ok(code);
     }
     let share = phases::worker_share(a.worker, a.workers, &|k| std::env::var(k).ok())?;
     let notice = phases::provenance(&pack).notice();
@@ -128,10 +136,32 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     progress.finish();
     let clean = super::print_warning_lines(&outcome.warnings);
     let done = report_outcome(&outcome, share)?;
+    if outcome.finalized {
+        second_opinion(&outcome.output, sync_model, jobs, a.quiet)?;
+    }
     if let Some(n) = notice {
         eprintln!("note: {n}");
     }
     Ok(super::clean_or_skipped(done && clean))
+}
+
+/// `--sync-model`: the model on every episode of the finalized dataset at `out`, written to
+/// sync-model.json, and the report written again with it.
+fn second_opinion(
+    out: &std::path::Path,
+    model: Option<openx_sound::transform::sync_model::SyncModel>,
+    jobs: usize,
+    quiet: bool,
+) -> anyhow::Result<()> {
+    let Some(mut model) = model else {
+        return Ok(());
+    };
+    let bar = openx_sound::pipeline::progress::Progress::new("sync model", None, quiet);
+    let r = openx_sound::audit::detector::second_opinion(out, &mut model, jobs, &|| bar.inc())?;
+    bar.finish();
+    openx_sound::sink::dataset::write_json(&out.join(openx_sound::report::SYNC_MODEL_FILE), &r)?;
+    openx_sound::report::write(out)?;
+    Ok(())
 }
 
 /// The source records planning could not read, every dataset's.

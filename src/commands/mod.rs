@@ -61,6 +61,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             workers,
             finalize,
             plan_only,
+            sync_model,
         } => build::run(build::Args {
             manifest,
             jobs,
@@ -73,6 +74,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             workers,
             finalize,
             plan_only,
+            sync_model,
             quiet,
         }),
         Command::Validate { dir } => validate::run(&dir),

@@ -138,6 +138,9 @@ pub(super) fn render_html(report: &Report, audio: &[(String, EpisodeAudio)]) -> 
     ));
     h.push_str("</div>");
     sync_section(&mut h, &report.sync_check, audio);
+    if let Some(m) = &report.sync_model {
+        sync_model_section(&mut h, &report.sync_check, m);
+    }
     runs_section(&mut h, &report.runs);
     h.push_str("</body></html>\n");
     h
@@ -173,6 +176,66 @@ fn statistics_section(h: &mut String, report: &Report) {
 
 /// The sync-check part of the page: verdict counts, the offset distribution, resolutions,
 /// and the flagged episodes.
+/// The learned sync model beside the check, per dataset: the check's verdicts, the model's
+/// DeSync, and the episodes where they disagree.
+fn sync_model_section(
+    h: &mut String,
+    s: &SyncSummary,
+    m: &crate::audit::second_opinion::ModelReport,
+) {
+    let _ = write!(
+        h,
+        "<h3>Second opinion: {} ({})</h3><p>Offsets of {:.1} s windows in 0.2 s classes (the first and, when longer, the last window of each episode): it cannot see the check's 100 ms, so read it as a dataset-level figure; where the two disagree, look.{}</p>",
+        esc(&m.id),
+        esc(&m.model),
+        m.window_s,
+        if m.random_init {
+            " <b>Random weights: its offsets mean nothing.</b>"
+        } else {
+            ""
+        }
+    );
+    table(
+        h,
+        &[
+            "dataset @ Hz",
+            "check: in / out / inconclusive",
+            "model: judged",
+            "too short",
+            "DeSync",
+            "agree",
+            "disagree",
+        ],
+        m.groups.iter().map(|g| {
+            let check = s
+                .per_dataset
+                .iter()
+                .find(|d| d.dataset == g.dataset)
+                .map_or_else(String::new, |d| {
+                    format!("{} / {} / {}", d.in_sync, d.out_of_sync, d.inconclusive)
+                });
+            vec![
+                format!("{} @ {}", g.dataset, g.control_hz),
+                check,
+                (g.episodes - g.too_short).to_string(),
+                g.too_short.to_string(),
+                g.desync_s.map_or("n/a".into(), |v| format!("{v:.3} s")),
+                g.agree.to_string(),
+                g.disagree.to_string(),
+            ]
+        }),
+    );
+    let disagree: Vec<String> = m
+        .episodes
+        .iter()
+        .filter(|e| e.agrees == Some(false))
+        .map(|e| format!("{} {}", e.dataset, e.episode_index))
+        .collect();
+    if !disagree.is_empty() {
+        let _ = write!(h, "<p>They disagree on: {}.</p>", esc(&disagree.join(", ")));
+    }
+}
+
 pub(super) fn sync_section(h: &mut String, s: &SyncSummary, audio: &[(String, EpisodeAudio)]) {
     h.push_str("<h2>Synchronization check</h2>");
     if s.checked == 0 {
@@ -181,7 +244,7 @@ pub(super) fn sync_section(h: &mut String, s: &SyncSummary, audio: &[(String, Ep
     }
     let _ = write!(
         h,
-        "<p>Audio-to-video offset of every written episode, estimated from the drop in visual motion against audio onsets (tolerance {:.0} ms). {} checked: <b>{}</b> in sync, <b>{}</b> out of sync, {} inconclusive (too little motion, too short, or no clear peak){}.</p>",
+        "<p>Audio-to-video offset of every written episode, estimated from the frames' impacts against audio onsets (tolerance {:.0} ms). {} checked: <b>{}</b> in sync, <b>{}</b> out of sync, {} inconclusive (why, per dataset, below){}.</p>",
         s.tolerance_ms,
         s.checked,
         s.in_sync,

@@ -126,7 +126,13 @@ pub struct Report {
     #[serde(default)]
     pub robot_mass: RobotMassSummary,
     pub runs: Vec<RunFigures>,
+    /// `build --sync-model`: the learned sync model's offsets beside the check.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sync_model: Option<crate::audit::second_opinion::ModelReport>,
 }
+
+/// Where `build --sync-model` writes the model's offsets, beside dataset.json.
+pub const SYNC_MODEL_FILE: &str = "sync-model.json";
 
 /// Robot masses over a build's episodes (`min_kg`/`max_kg` are `None` when no episode's
 /// robot has a recorded mass).
@@ -362,6 +368,14 @@ pub fn write(out: &Path) -> Result<Report> {
         robot_mass: RobotMassSummary::of(&robots),
         robots,
         runs,
+        sync_model: {
+            let p = out.join(SYNC_MODEL_FILE);
+            if p.exists() {
+                Some(dataset::read_json(&p)?)
+            } else {
+                None
+            }
+        },
         dataset,
     };
     dataset::write_json(&out.join("report.json"), &report)?;

@@ -43,7 +43,7 @@ pub struct AudioSpec {
 }
 
 /// One window's prediction.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct WindowOffset {
     pub start_s: f64,
     /// The most likely class's offset, in Synchformer's sign convention.
@@ -53,7 +53,7 @@ pub struct WindowOffset {
 }
 
 /// An episode's predictions.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelOffset {
     pub windows: Vec<WindowOffset>,
     /// Mean |offset| over the windows (av-benchmark's DeSync of one clip).
