@@ -227,14 +227,7 @@ fn load(
     let results = crate::pipeline::run::Pool::new(o.jobs).map(&entries, |e| {
         let r = (|| -> std::result::Result<Loaded, String> {
             let ep = ds.episode(e.episode_index).map_err(|x| x.to_string())?;
-            let camera = ds
-                .manifest
-                .datasets
-                .iter()
-                .find(|d| d.name == e.dataset)
-                .map(|d| d.camera.clone())
-                .ok_or("dataset not in dataset.json")?;
-            let frames = visual::decode_frames(&ep, &camera)?;
+            let frames = visual::episode_frames(ds, &ep, &e.dataset)?;
             // The check's visual side: the impacts the frames show.
             let strength = visual::impacts(&frames)?;
             let (track, truth) = match (&o.tracks, &truth) {

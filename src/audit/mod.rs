@@ -393,15 +393,7 @@ impl Render<'_> {
             .ds
             .episode(item.episode_index)
             .map_err(|e| at(e.to_string()))?;
-        let camera = self
-            .ds
-            .manifest
-            .datasets
-            .iter()
-            .find(|d| d.name == item.dataset)
-            .map(|d| d.camera.clone())
-            .ok_or_else(|| at("its dataset is not in dataset.json".into()))?;
-        let frames = visual::decode_frames(&ep, &camera).map_err(at)?;
+        let frames = visual::episode_frames(self.ds, &ep, &item.dataset).map_err(at)?;
         let audio = match &item.control {
             None => ep.audio.clone(),
             Some(c) => {

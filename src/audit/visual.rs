@@ -59,6 +59,22 @@ pub fn decode_frames(ep: &EpisodeData, camera: &str) -> Result<Frames, String> {
     Ok(Frames { width, height, rgb })
 }
 
+/// Decodes every step's frame of the camera dataset.json names for the episode's dataset.
+pub fn episode_frames(
+    ds: &crate::loader::Dataset,
+    ep: &EpisodeData,
+    dataset: &str,
+) -> Result<Frames, String> {
+    let camera = ds
+        .manifest
+        .datasets
+        .iter()
+        .find(|d| d.name == dataset)
+        .map(|d| d.camera.as_str())
+        .ok_or_else(|| format!("its dataset {dataset:?} is not in dataset.json"))?;
+    decode_frames(ep, camera)
+}
+
 /// The frame preparation motion is measured with: the reference pack's first video input.
 pub fn reference_spec() -> crate::Result<VideoSpec> {
     crate::transform::pack::Pack::embedded()?
