@@ -66,7 +66,7 @@ pub(super) fn survey<'p>(
 }
 
 /// Removes the temp files a killed finalizing run could have left beside the tree's own
-/// files (`.dataset.json.<pid>-<hex>.partial`, the report's, `reports/*`'s): only the
+/// files (`.dataset.json.<pid>-<hex>.partial`, the report's, sync-model.json's, `reports/*`'s): only the
 /// process that finalizes calls it, when no worker writes those any more.
 pub(super) fn remove_top_partials(out: &Path) -> Result<()> {
     let own = [
@@ -74,6 +74,7 @@ pub(super) fn remove_top_partials(out: &Path) -> Result<()> {
         dataset::BUILD_FILE,
         "report.json",
         "report.html",
+        crate::report::SYNC_MODEL_FILE,
     ];
     let clean = |dir: &Path, any: bool| -> Result<()> {
         let Ok(entries) = std::fs::read_dir(dir) else {
