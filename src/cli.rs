@@ -263,6 +263,10 @@ pub struct AuditArgs {
     /// Prefix of the video URLs in label-studio/tasks.json.
     #[arg(long, default_value = "/data/local-files/?d=media/")]
     pub media_url: String,
+    /// Draw the detector's visual events and audio onsets on the annotators' pictures too
+    /// (by default only review/ has them: marks prime a human to agree with the detector).
+    #[arg(long)]
+    pub show_detector: bool,
     /// Items made at once, each on its own thread [default: every core].
     #[arg(long, short)]
     pub jobs: Option<usize>,

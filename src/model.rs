@@ -443,6 +443,8 @@ pub struct AudioTrack {
     pub fit_trimmed: u64,
     /// The automatic sync check, when the track was generated from frames.
     pub sync: Option<crate::transform::synccheck::SyncCheck>,
+    /// The check on the track shifted by known amounts, with the check.
+    pub probe: Option<crate::transform::synccheck::Probe>,
 }
 
 impl Values {

@@ -771,3 +771,198 @@ fn sync_check_flags_injected_offsets_and_never_passes_a_negative_control() {
     assert_eq!(limited.len(), 4);
     assert!(limited.iter().all(|e| e["dataset"] == "ds_b"));
 }
+
+/// The decoded mono track of a preview, as floats.
+fn decoded_track(path: &Path) -> Vec<f32> {
+    let out = std::process::Command::new("ffmpeg")
+        .args(["-v", "error", "-i"])
+        .arg(path)
+        .args(["-map", "0:a", "-f", "s16le", "-ac", "1", "-"])
+        .output()
+        .unwrap();
+    out.stdout
+        .chunks_exact(2)
+        .map(|b| f32::from(i16::from_le_bytes([b[0], b[1]])) / 32768.0)
+        .collect()
+}
+
+/// The longest run of samples below 1e-3 at the start and at the end, in ms.
+fn silent_ends_ms(x: &[f32]) -> (f64, f64) {
+    let quiet = |s: &&f32| s.abs() < 1e-3;
+    let ms = |n: usize| n as f64 * 1000.0 / 16_000.0;
+    (
+        ms(x.iter().take_while(quiet).count()),
+        ms(x.iter().rev().take_while(quiet).count()),
+    )
+}
+
+fn rms(x: &[f32]) -> f64 {
+    (x.iter().map(|&s| f64::from(s) * f64::from(s)).sum::<f64>() / x.len().max(1) as f64).sqrt()
+}
+
+#[test]
+fn no_simple_statistic_tells_a_control_from_its_twin() {
+    // Every episode sampled: the controls must reuse sampled episodes, so each has a twin
+    // showing the same video with the true track, and the audit says so.
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("all");
+    let (code, _, err) = audit(
+        &out,
+        &[
+            "--sample",
+            "1000",
+            "--controls",
+            "8",
+            "--seed",
+            "3",
+            "--jobs",
+            "2",
+        ],
+    );
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("warning: 8 controls show a video"), "{err}");
+    let k = Key::read(&out.join("key.json")).unwrap();
+    assert_eq!(k.repeated_videos.len(), 8);
+    assert!(k
+        .note
+        .as_deref()
+        .unwrap_or("")
+        .contains("see repeated_videos"));
+    let size = |id: &str, ext: &str| {
+        std::fs::metadata(out.join(format!("media/{id}.{ext}")))
+            .unwrap()
+            .len() as f64
+    };
+    let (mut shifts, mut smaller_mp4, mut larger_png) = (0, 0, 0);
+    for r in &k.repeated_videos {
+        let c = k.item(&r.control).unwrap();
+        let twin = k.item(&r.twin).unwrap();
+        assert_eq!(
+            (c.dataset.as_str(), c.episode_index),
+            (twin.dataset.as_str(), twin.episode_index)
+        );
+        let a = decoded_track(&out.join(format!("media/{}.mp4", r.control)));
+        let b = decoded_track(&out.join(format!("media/{}.mp4", r.twin)));
+        // Duration: the same to the sample.
+        assert_eq!(a.len(), b.len(), "{}", r.control);
+        // No silent end a control has and its twin has not (the old shift left 357-595 ms).
+        let ((ca, cb), (ta, tb)) = (silent_ends_ms(&a), silent_ends_ms(&b));
+        for (ctl, own) in [(ca, ta), (cb, tb)] {
+            assert!(
+                ctl < 250.0 || own >= 250.0,
+                "{}: {ctl} ms silent, twin {own} ms",
+                r.control
+            );
+        }
+        let rel = |x: f64, y: f64| (x - y).abs() / y;
+        if matches!(
+            c.control,
+            Some(openx_sound::audit::sample::Control::Shift { .. })
+        ) {
+            shifts += 1;
+            // A shift moves the sound, it neither adds nor removes any.
+            assert!(
+                rel(rms(&a), rms(&b)) < 0.02,
+                "{}: rms {} vs {}",
+                r.control,
+                rms(&a),
+                rms(&b)
+            );
+            let (m, p) = (
+                rel(size(&r.control, "mp4"), size(&r.twin, "mp4")),
+                rel(size(&r.control, "png"), size(&r.twin, "png")),
+            );
+            eprintln!(
+                "{}: mp4 {:+.2}%, png {:+.2}%",
+                r.control,
+                100.0 * (size(&r.control, "mp4") / size(&r.twin, "mp4") - 1.0),
+                100.0 * (size(&r.control, "png") / size(&r.twin, "png") - 1.0)
+            );
+            assert!(
+                m < 0.05 && p < 0.05,
+                "{}: sizes differ by {m} (mp4), {p} (png)",
+                r.control
+            );
+            smaller_mp4 += usize::from(size(&r.control, "mp4") < size(&r.twin, "mp4"));
+            larger_png += usize::from(size(&r.control, "png") > size(&r.twin, "png"));
+            // Pictures are padded to 16 KiB steps: a size says next to nothing.
+            assert_eq!(size(&r.control, "png") as u64 % 16384, 0);
+        }
+    }
+    assert!(shifts >= 4, "{shifts} shift controls");
+    // Smaller files were a tell (18 of 18): now neither way wins every time.
+    assert!(
+        smaller_mp4 > 0 && smaller_mp4 < shifts,
+        "{smaller_mp4} of {shifts} control videos smaller than their twin"
+    );
+    assert!(
+        larger_png * 2 <= shifts,
+        "{larger_png} of {shifts} control pictures larger than their twin"
+    );
+    // Label Studio lists tasks in file order: controls must not come as a block.
+    let tasks: Vec<Value> =
+        serde_json::from_slice(&std::fs::read(out.join("label-studio/tasks.json")).unwrap())
+            .unwrap();
+    let at: Vec<usize> = tasks
+        .iter()
+        .enumerate()
+        .filter(|(_, t)| {
+            k.item(t["data"]["item_id"].as_str().unwrap())
+                .unwrap()
+                .control
+                .is_some()
+        })
+        .map(|(i, _)| i)
+        .collect();
+    let n = tasks.len();
+    assert_eq!(at.len(), 8);
+    assert!(
+        at.iter().any(|&i| i < n / 2) && at.iter().any(|&i| i >= n / 2),
+        "controls at {at:?} of {n}"
+    );
+}
+
+/// Pixels of the detector's marks in a picture: visual events (red), onsets (green).
+fn mark_pixels(path: &Path) -> (usize, usize) {
+    let img = image::open(path).unwrap().to_rgb8();
+    let count = |c: [u8; 3]| img.pixels().filter(|p| p.0 == c).count();
+    (count([255, 0, 0]), count([30, 150, 60]))
+}
+
+#[test]
+fn annotators_see_plain_pictures_and_the_detector_marks_only_when_asked() {
+    let dir = shared_audit();
+    let k = key();
+    let (mut review_marks, mut media_marks) = (0, 0);
+    for i in &k.items {
+        let (r, g) = mark_pixels(&dir.join(format!("review/{}.png", i.item_id)));
+        review_marks += r.min(1) + g.min(1);
+        let (r, g) = mark_pixels(&dir.join(format!("media/{}.png", i.item_id)));
+        media_marks += r + g;
+    }
+    // The reviewer's copies carry events and onsets; the annotators' none at all.
+    assert!(review_marks >= k.items.len(), "{review_marks}");
+    assert_eq!(media_marks, 0);
+    // --show-detector: the annotators' pictures carry them too, in an audit of its own.
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("shown");
+    let args = [
+        "--sample",
+        "4",
+        "--controls",
+        "1",
+        "--seed",
+        "5",
+        "--show-detector",
+    ];
+    let (code, _, err) = audit(&out, &args);
+    assert_eq!(code, 0, "{err}");
+    let shown = Key::read(&out.join("key.json")).unwrap();
+    assert_ne!(shown.audit_id, k.audit_id);
+    let marked = shown
+        .items
+        .iter()
+        .filter(|i| mark_pixels(&out.join(format!("media/{}.png", i.item_id))) != (0, 0))
+        .count();
+    assert!(marked >= 4, "{marked} of {}", shown.items.len());
+}

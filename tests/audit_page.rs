@@ -255,3 +255,60 @@ fn the_annotator_page_plays_every_preview_keeps_answers_and_exports_the_csv() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+#[test]
+fn the_page_survives_any_text_in_its_items_and_runs_none_of_it() {
+    use openx_sound::audit::sheets::{write_annotator_sheets, ItemView};
+    let key = openx_sound::audit::key::Key::read(&shared_audit().join("key.json")).unwrap();
+    let payloads = [
+        "</script><script>window.PWNED=1</script>",
+        "<!--<script>",
+        "<script>window.PWNED=2",
+        "]]> & <b>bold</b> \u{2028} \"quoted\"",
+    ];
+    let views: Vec<ItemView> = key
+        .items
+        .iter()
+        .enumerate()
+        .map(|(i, it)| ItemView {
+            id: it.item_id.clone(),
+            dataset: it.dataset.clone(),
+            instruction: Some(payloads[i % payloads.len()].to_string()),
+            steps: it.num_steps,
+            fps: "10".into(),
+            video: format!("media/{}.mp4", it.item_id),
+            picture: format!("media/{}.png", it.item_id),
+        })
+        .collect();
+    let tmp = tempfile::tempdir().unwrap();
+    write_annotator_sheets(tmp.path(), &key, &views).unwrap();
+    let page = tmp.path().join("annotator-1/index.html");
+    let html = std::fs::read_to_string(&page).unwrap();
+    let items = html
+        .lines()
+        .find(|l| l.starts_with("const ITEMS = "))
+        .unwrap();
+    assert!(!items[14..].contains('<'), "{items}");
+    let out = chromium(&[
+        "--dump-dom",
+        "--virtual-time-budget=2000",
+        &format!("file://{}", page.display()),
+    ]);
+    let dom = String::from_utf8_lossy(&out.stdout);
+    // Every item is on the page, each instruction shown as text, and no payload ran.
+    assert_eq!(
+        dom.matches("<section class=\"item\"").count(),
+        key.items.len(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for p in payloads {
+        let shown = p
+            .replace('&', "&amp;")
+            .replace('<', "&lt;")
+            .replace('>', "&gt;");
+        assert!(dom.contains(&shown), "{p:?} not shown as text");
+    }
+    assert!(!dom.contains("<b>bold</b>") && !dom.contains("PWNED=1</script>"));
+    assert!(dom.contains(&format!("0 of {} answered", key.items.len())));
+}

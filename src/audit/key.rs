@@ -30,6 +30,10 @@ pub struct Key {
     /// Per source dataset: episodes written, and drawn by stratification.
     pub strata: Vec<Stratum>,
     pub items: Vec<KeyItem>,
+    /// Controls whose video an annotator also sees as a normal item (the dataset had too few
+    /// episodes outside the sample): each control with its twin.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub repeated_videos: Vec<RepeatedVideo>,
     /// The annotators' names (`annotator-1`...) and their orders of item ids.
     pub annotators: Vec<AnnotatorOrder>,
 }
@@ -59,6 +63,13 @@ pub fn path_from(from: &Path, to: &Path) -> String {
     } else {
         rel.display().to_string()
     }
+}
+
+/// A control showing the same video as another item.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RepeatedVideo {
+    pub control: String,
+    pub twin: String,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -7,7 +7,7 @@
 //! ```text
 //! key.json                    the organiser's: items → episodes, controls, verdicts, orders
 //! media/<item>.mp4, .png      what annotators see (controls look like any other item)
-//! review/<item>.png           the picture with the sync check's verdict, for after scoring
+//! review/<item>.png           the picture with the detector's marks and the check's verdict, for after scoring
 //! annotator-K/sheet.csv       blank sheet; annotator-K/index.html its page
 //! label-studio/               tasks.json and config.xml
 //! .audit/<item>.json          receipts: a rerun keeps previews whose inputs and bytes match
@@ -49,6 +49,8 @@ pub struct AuditOptions {
     pub jobs: usize,
     /// Prefix of the video URLs in the Label Studio tasks.
     pub media_url: String,
+    /// The annotators' pictures carry the detector's marks too (review/'s always do).
+    pub show_detector: bool,
 }
 
 /// What `audit` did.
@@ -82,7 +84,7 @@ fn sync_checks(root: &Path, m: &DatasetManifest) -> Result<BTreeMap<u64, SyncChe
     Ok(out)
 }
 
-fn audit_id(m: &DatasetManifest, o: &SampleOptions) -> String {
+fn audit_id(m: &DatasetManifest, o: &SampleOptions, show_detector: bool) -> String {
     let mut h = Sha256::new();
     h.update(m.build.plan_hash.as_bytes());
     h.update(m.build.pack_sha256.as_bytes());
@@ -93,6 +95,10 @@ fn audit_id(m: &DatasetManifest, o: &SampleOptions) -> String {
         )
         .as_bytes(),
     );
+    // Only when set, so that audits made before the option keep their ids.
+    if show_detector {
+        h.update(b"|show-detector");
+    }
     hex::encode(&h.finalize()[..8])
 }
 
@@ -168,7 +174,7 @@ pub fn run(o: &AuditOptions, on_item: &(dyn Fn() + Sync)) -> Result<AuditOutcome
         }
     };
     let drawn = sample::draw(&candidates, &options);
-    let id = audit_id(m, &options);
+    let id = audit_id(m, &options, o.show_detector);
     claim(&o.out, &id)?;
     let spec = &visual::reference_spec()?;
     let ctx = Render {
@@ -176,6 +182,7 @@ pub fn run(o: &AuditOptions, on_item: &(dyn Fn() + Sync)) -> Result<AuditOutcome
         out: &o.out,
         spec,
         audit_id: &id,
+        show_detector: o.show_detector,
     };
     let results = crate::pipeline::run::Pool::new(o.jobs).map(&drawn.items, |item| {
         let r = ctx.item(item);
@@ -221,12 +228,22 @@ fn build_key(
         .iter()
         .filter(|i| i.selected == sample::Selected::Stratified)
         .count();
-    let note = (sampled < o.sample.size).then(|| {
-        format!(
+    let repeated_videos = repeated_videos(&items);
+    let mut notes = Vec::new();
+    if sampled < o.sample.size {
+        notes.push(format!(
             "{} asked for, the dataset has {} written episodes: all of them are audited",
             o.sample.size, sampled
-        )
-    });
+        ));
+    }
+    if !repeated_videos.is_empty() {
+        notes.push(format!(
+            "{} of {} controls reuse a sampled episode (too few episodes outside the sample), so an annotator sees their video twice, with different sound: see repeated_videos",
+            repeated_videos.len(),
+            items.iter().filter(|i| i.control.is_some()).count()
+        ));
+    }
+    let note = (!notes.is_empty()).then(|| notes.join("; "));
     Key {
         format: key::FORMAT.into(),
         audit_id: id.clone(),
@@ -270,8 +287,26 @@ fn build_key(
                     .collect(),
             })
             .collect(),
+        repeated_videos,
         items,
     }
+}
+
+/// Controls whose episode is also shown as a normal item, each with that item.
+fn repeated_videos(items: &[KeyItem]) -> Vec<key::RepeatedVideo> {
+    items
+        .iter()
+        .filter(|c| c.control.is_some())
+        .filter_map(|c| {
+            let twin = items.iter().find(|i| {
+                i.control.is_none() && i.dataset == c.dataset && i.episode_index == c.episode_index
+            })?;
+            Some(key::RepeatedVideo {
+                control: c.item_id.clone(),
+                twin: twin.item_id.clone(),
+            })
+        })
+        .collect()
 }
 
 fn key_item(m: &DatasetManifest, item: &Item, auto: Option<&SyncCheck>) -> KeyItem {
@@ -319,6 +354,7 @@ struct Render<'a> {
     out: &'a Path,
     spec: &'a VideoSpec,
     audit_id: &'a str,
+    show_detector: bool,
 }
 
 impl Render<'_> {
@@ -445,9 +481,11 @@ impl Render<'_> {
             visual_events: &events,
             onsets: &onsets,
             control_hz: ep.control.as_f64(),
+            marks: self.show_detector,
             sync: None,
         };
         picture::write(&self.out.join(&files[1]), &scene).map_err(at)?;
+        scene.marks = true;
         // The reviewer's copy: the check of the track as previewed (for a control, the
         // shifted or swapped one; otherwise what the build found with the reference pack).
         let shown = crate::transform::synccheck::check(&strength, ep.control, &audio);

@@ -1,7 +1,8 @@
 //! The picture of one audited episode (PNG, drawn with plotters): the track's waveform and
-//! spectrogram, the visual motion with its detected events, and the audio onsets, all on one
-//! time axis, under the instruction. The reviewer's variant adds the sync check's offset,
-//! confidence and verdict; the annotators' variant leaves them out (the audit is blind).
+//! spectrogram and the visual motion, all on one time axis, under the instruction. The
+//! reviewer's variant adds the detector's visual events and audio onsets and the sync check's
+//! offset, confidence and verdict; the annotators' variant leaves them out (the audit is
+//! blind), marks included unless `--show-detector` asks for them.
 
 use std::path::Path;
 
@@ -27,6 +28,9 @@ pub struct Scene<'a> {
     /// Sample indices of audio onsets.
     pub onsets: &'a [u64],
     pub control_hz: f64,
+    /// Draw the detector's visual events and audio onsets. The annotators' variant leaves
+    /// them out unless asked: marks prime a human to agree with the detector being measured.
+    pub marks: bool,
     /// Shown only in the reviewer's variant.
     pub sync: Option<&'a SyncCheck>,
 }
@@ -40,7 +44,29 @@ pub fn render_png(scene: &Scene) -> Result<Vec<u8>, String> {
     image::codecs::png::PngEncoder::new(&mut png)
         .write_image(&buf, W, H, image::ExtendedColorType::Rgb8)
         .map_err(|e| format!("cannot encode the picture: {e}"))?;
-    Ok(png)
+    Ok(padded(png))
+}
+
+/// Pictures are padded to a multiple of this many bytes.
+const SIZE_STEP: usize = 16 * 1024;
+
+/// `png` with a private ancillary chunk (`oxPd`, zeros) before IEND, so that its size is a
+/// multiple of [`SIZE_STEP`]: a control's picture compresses a little differently from its
+/// twin's, and a file size must not tell them apart. Viewers skip unknown ancillary chunks.
+fn padded(mut png: Vec<u8>) -> Vec<u8> {
+    const IEND: usize = 12;
+    let Some(at) = png.len().checked_sub(IEND) else {
+        return png;
+    };
+    let n = (SIZE_STEP - (png.len() + IEND) % SIZE_STEP) % SIZE_STEP;
+    let mut chunk = Vec::with_capacity(IEND + n);
+    chunk.extend_from_slice(&(n as u32).to_be_bytes());
+    chunk.extend_from_slice(b"oxPd");
+    chunk.resize(8 + n, 0);
+    let crc = crc32fast::hash(&chunk[4..]);
+    chunk.extend_from_slice(&crc.to_be_bytes());
+    png.splice(at..at, chunk);
+    png
 }
 
 use image::ImageEncoder as _;
@@ -225,7 +251,11 @@ where
     let top = s.motion.iter().fold(0f32, |m, &v| m.max(v)).max(1e-6) as f64 * 1.1;
     let mut chart = ChartBuilder::on(area)
         .caption(
-            "visual motion (line), visual events (red), audio onsets (green); seconds",
+            if s.marks {
+                "visual motion (line), visual events (red), audio onsets (green); seconds"
+            } else {
+                "visual motion; seconds"
+            },
             (FAMILY, 13),
         )
         .x_label_area_size(18)
@@ -247,6 +277,9 @@ where
             .map(|(k, &m)| ((k as f64 + 0.5) / fc, f64::from(m))),
         RGBColor(60, 60, 60).stroke_width(2),
     ))?;
+    if !s.marks {
+        return Ok(());
+    }
     chart.draw_series(s.visual_events.iter().map(|&k| {
         let t = k as f64 / fc;
         PathElement::new(vec![(t, 0.0), (t, top)], RED.stroke_width(2))
@@ -267,6 +300,9 @@ fn onset_marks<DB: DrawingBackend>(
 where
     DB::ErrorType: 'static,
 {
+    if !s.marks {
+        return Ok(());
+    }
     chart.draw_series(s.onsets.iter().map(|&n| {
         let t = n as f64 / f64::from(SAMPLE_RATE);
         PathElement::new(vec![(t, lo), (t, hi)], RGBColor(30, 150, 60))
@@ -278,4 +314,25 @@ where
 pub fn write(path: &Path, scene: &Scene) -> Result<(), String> {
     let png = render_png(scene)?;
     crate::atomic::write(path, &png).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_padded_picture_is_a_multiple_of_the_step_and_decodes_to_the_same_pixels() {
+        let pixels: Vec<u8> = (0..64 * 48 * 3).map(|i| (i * 7 % 251) as u8).collect();
+        let mut png = Vec::new();
+        image::codecs::png::PngEncoder::new(&mut png)
+            .write_image(&pixels, 64, 48, image::ExtendedColorType::Rgb8)
+            .unwrap();
+        let p = padded(png.clone());
+        assert_eq!(p.len() % SIZE_STEP, 0);
+        assert!(p.len() > png.len());
+        assert!(p.ends_with(&png[png.len() - 12..]), "IEND stays last");
+        // image's PNG decoder checks each chunk's CRC.
+        let back = image::load_from_memory(&p).unwrap().to_rgb8();
+        assert_eq!(back.into_raw(), pixels);
+    }
 }

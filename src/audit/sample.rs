@@ -38,9 +38,10 @@ pub enum Selected {
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum Control {
-    /// The track delayed (positive) or advanced by this many milliseconds, same length.
+    /// The track delayed (positive) or advanced by this many milliseconds, circularly (the
+    /// track's own sound fills the gap), same length.
     Shift { shift_ms: i64 },
-    /// Another episode's track, cut or zero-padded to this one's length.
+    /// Another episode's track, cut or repeated to this one's length.
     Swap { donor_episode: u64 },
 }
 
@@ -294,24 +295,15 @@ fn controls(
 pub fn control_track(own: &[f32], donor: Option<&[f32]>, control: &Control) -> Vec<f32> {
     let len = own.len();
     match control {
-        Control::Shift { shift_ms } => {
-            let d = (shift_ms.unsigned_abs() as usize * crate::time::SAMPLE_RATE as usize) / 1000;
-            let mut out = vec![0.0; len];
-            if d < len {
-                if *shift_ms >= 0 {
-                    // Later: sample n plays at n + d.
-                    out[d..].copy_from_slice(&own[..len - d]);
-                } else {
-                    out[..len - d].copy_from_slice(&own[d..]);
-                }
-            }
-            out
-        }
+        // Circular: the track's own sound fills what the shift uncovers, so a control differs
+        // from its twin in timing only, never by a silent end.
+        Control::Shift { shift_ms } => crate::transform::synccheck::shifted(own, *shift_ms),
         Control::Swap { .. } => {
-            let src = donor.unwrap_or(&[]);
-            (0..len)
-                .map(|n| src.get(n).copied().unwrap_or(0.0))
-                .collect()
+            // A shorter donor repeats: a silent end would tell the swap apart.
+            match donor.filter(|d| !d.is_empty()) {
+                Some(src) => (0..len).map(|n| src[n % src.len()]).collect(),
+                None => vec![0.0; len],
+            }
         }
     }
 }
@@ -447,15 +439,19 @@ mod tests {
         let later = control_track(&own, None, &Control::Shift { shift_ms: 500 });
         assert_eq!(later.len(), own.len());
         assert_eq!(later[8000], 0.0);
-        assert_eq!(later[8001], 1.0);
+        assert_eq!(later[8100], 100.0);
+        // What the shift uncovers is the track's own sound, never silence.
+        assert_eq!(later[0], 24000.0);
         let earlier = control_track(&own, None, &Control::Shift { shift_ms: -500 });
         assert_eq!(earlier[0], 8000.0);
-        assert_eq!(earlier[31999], 0.0);
-        let donor = vec![9.0; 100];
+        assert_eq!(earlier[23900], 31900.0);
+        assert_eq!(earlier[31999], 7999.0);
+        // A shorter donor repeats rather than leaving the end silent.
+        let donor: Vec<f32> = (1..=100).map(|i| i as f32).collect();
         let swapped = control_track(&own, Some(&donor), &Control::Swap { donor_episode: 1 });
         assert_eq!(
-            (swapped.len(), swapped[99], swapped[100]),
-            (32000, 9.0, 0.0)
+            (swapped.len(), swapped[99], swapped[100], swapped[31999]),
+            (32000, 100.0, 1.0, 100.0)
         );
     }
 }

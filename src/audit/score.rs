@@ -142,7 +142,11 @@ pub fn read_csv(key: &Key, path: &Path) -> Result<Sheet> {
     for (i, rec) in r.records().enumerate() {
         let row = i + 2;
         let rec = rec.map_err(|e| bad(path, format!("row {row}: {e}")))?;
-        let field = |c: usize| rec.get(c).unwrap_or("").trim().to_string();
+        let field = |c: usize| {
+            crate::audit::sheets::cell_value(rec.get(c).unwrap_or(""))
+                .trim()
+                .to_string()
+        };
         let at = |c: usize, m: String| bad(path, format!("row {row}, column {}: {m}", COLUMNS[c]));
         if field(0) != key.audit_id {
             return Err(at(

@@ -49,6 +49,38 @@ fn write(path: &Path, bytes: &[u8]) -> Result<()> {
     atomic::write(path, bytes).map_err(|e| Error::io(e, "cannot write", path))
 }
 
+/// `value` as JSON that is safe inside an HTML `<script>`: every `<`, `>` and `&` escaped
+/// (`\u003c`...), so no text (`</script>`, `<!--`, `<script`, `]]>`) can end the element or
+/// switch the parser's state. JSON syntax has none of them outside strings.
+pub fn script_json(value: &impl serde::Serialize) -> Result<String> {
+    let json = serde_json::to_string(value).map_err(|e| Error::Invalid(e.to_string()))?;
+    Ok(json
+        .replace('<', "\\u003c")
+        .replace('>', "\\u003e")
+        .replace('&', "\\u0026"))
+}
+
+/// Characters that make a spreadsheet read a cell as a formula when it starts with one.
+const FORMULA_START: [char; 6] = ['=', '+', '-', '@', '\t', '\r'];
+
+/// A cell as a sheet holds it: one starting like a formula gets a leading `'`, which
+/// spreadsheets show as text (the page's Export CSV does the same; scoring strips it).
+pub fn sheet_cell(v: &str) -> std::borrow::Cow<'_, str> {
+    if v.starts_with(FORMULA_START) {
+        format!("'{v}").into()
+    } else {
+        v.into()
+    }
+}
+
+/// The value of a sheet's cell: [`sheet_cell`] undone.
+pub fn cell_value(v: &str) -> &str {
+    match v.strip_prefix('\'') {
+        Some(rest) if rest.starts_with(FORMULA_START) => rest,
+        _ => v,
+    }
+}
+
 /// Writes `annotator-K/sheet.csv`, `annotator-K/index.html` and the guide it cites
 /// (`annotator-K/GUIDE.md`) for every annotator of `key`;
 /// `views` holds every item, in key order.
@@ -69,17 +101,15 @@ pub fn write_annotator_sheets(dir: &Path, key: &Key, views: &[ItemView]) -> Resu
         let to_invalid = |e: csv::Error| Error::Invalid(e.to_string());
         csv.write_record(COLUMNS).map_err(to_invalid)?;
         for v in &ordered {
-            csv.write_record([&key.audit_id, &a.name, &v.id, &v.dataset, "", "", ""])
+            let row = [&key.audit_id, &a.name, &v.id, &v.dataset, "", "", ""];
+            csv.write_record(row.map(|c| sheet_cell(c).into_owned()))
                 .map_err(to_invalid)?;
         }
         let csv = csv
             .into_inner()
             .map_err(|e| Error::Invalid(e.to_string()))?;
         write(&dir.join(&a.name).join("sheet.csv"), &csv)?;
-        // JSON inside <script>: a "</" in an instruction must not close the element.
-        let items = serde_json::to_string(&ordered)
-            .map_err(|e| Error::Invalid(e.to_string()))?
-            .replace("</", "<\\/");
+        let items = script_json(&ordered)?;
         let page = PAGE
             .replace("__AUDIT_ID__", &key.audit_id)
             .replace("__ANNOTATOR__", &a.name)
@@ -99,8 +129,12 @@ pub fn write_label_studio(
     views: &[ItemView],
     media_url: &str,
 ) -> Result<()> {
-    let tasks: Vec<serde_json::Value> = views
-        .iter()
+    // Label Studio lists tasks by ID, that is in file order: sorted by the opaque item ids
+    // (seeded digests), controls fall anywhere, never in a block at the end.
+    let mut order: Vec<&ItemView> = views.iter().collect();
+    order.sort_by(|a, b| a.id.cmp(&b.id));
+    let tasks: Vec<serde_json::Value> = order
+        .into_iter()
         .map(|v| {
             serde_json::json!({"data": {
                 "video": format!("{media_url}{}.mp4", v.id),
@@ -119,4 +153,30 @@ pub fn write_label_studio(
         &dir.join("label-studio").join("config.xml"),
         LABEL_STUDIO_CONFIG.as_bytes(),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_cell_that_starts_like_a_formula_is_text_and_reads_back_as_written() {
+        for v in ["=HYPERLINK(\"x\")", "+1", "-2", "@SUM(A1)", "\tx", "\rx"] {
+            let cell = sheet_cell(v);
+            assert_eq!(cell, format!("'{v}"));
+            assert_eq!(cell_value(&cell), v);
+        }
+        for v in ["bridge", "'quoted", "a=b", ""] {
+            assert_eq!(sheet_cell(v), v);
+            assert_eq!(cell_value(v), v);
+        }
+    }
+
+    #[test]
+    fn json_in_a_script_has_no_angle_bracket_or_ampersand_and_parses_back() {
+        let v = serde_json::json!({"a": "</script><!--<script>]]>&"});
+        let s = script_json(&v).unwrap();
+        assert!(!s.contains(['<', '>', '&']), "{s}");
+        assert_eq!(serde_json::from_str::<serde_json::Value>(&s).unwrap(), v);
+    }
 }

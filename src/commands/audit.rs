@@ -37,6 +37,7 @@ pub fn run(a: AuditArgs, quiet: bool) -> anyhow::Result<ExitCode> {
         controls: a.controls,
         jobs: a.jobs.unwrap_or_else(super::default_jobs).max(1),
         media_url: a.media_url,
+        show_detector: a.show_detector,
     };
     let bar = Progress::new("previews", None, quiet);
     let outcome = audit::run(&opts, &|| bar.inc())?;
@@ -47,6 +48,13 @@ pub fn run(a: AuditArgs, quiet: bool) -> anyhow::Result<ExitCode> {
     let k = &outcome.key;
     if let Some(note) = &k.note {
         eprintln!("note: {note}");
+    }
+    if !k.repeated_videos.is_empty() {
+        // Loud: a clip seen twice with different sound tells the annotator which is the control.
+        eprintln!(
+            "warning: {} controls show a video the annotators also see as a normal item; draw a smaller --sample (or use a larger dataset) to keep the audit blind",
+            k.repeated_videos.len()
+        );
     }
     writeln!(
         std::io::stdout().lock(),

@@ -262,7 +262,9 @@ pub(super) fn sync_section(h: &mut String, s: &SyncSummary, audio: &[(String, Ep
         .collect();
     h.push_str(&esc(&res.join(", ")));
     h.push_str("</p>");
-    // Per dataset, with why the undecided ones are undecided.
+    // Per dataset, with why the undecided ones are undecided and how far the check can be
+    // trusted there: its rate on the dataset's own tracks moved by known shifts.
+    h.push_str("<p>Per dataset, the last column is the check measured on that data: every episode's own track, shifted by -500, -200, +200 and +500 ms (circularly, so no gap gives the shift away) and checked again. Where shifts go uncaught, an in-sync verdict there says little.</p>");
     table(
         h,
         &[
@@ -271,6 +273,7 @@ pub(super) fn sync_section(h: &mut String, s: &SyncSummary, audio: &[(String, Ep
             "out of sync",
             "inconclusive",
             "why inconclusive",
+            "own track shifted +-200/+-500 ms: caught",
         ],
         s.per_dataset.iter().map(|d| {
             let why: Vec<String> = d
@@ -284,6 +287,7 @@ pub(super) fn sync_section(h: &mut String, s: &SyncSummary, audio: &[(String, Ep
                 d.out_of_sync.to_string(),
                 d.inconclusive.to_string(),
                 why.join(", "),
+                probe_cell(d),
             ]
         }),
     );
@@ -414,6 +418,22 @@ fn robots_line(robots: &std::collections::BTreeMap<String, u64>) -> String {
 }
 
 /// An HTML table; every cell is escaped.
+/// A dataset's probe figures: shifts caught among those decided, and the undecided.
+fn probe_cell(d: &crate::report::DatasetSync) -> String {
+    let p = &d.shifts_probed;
+    match d.shifts_caught_share() {
+        _ if d.probed_episodes == 0 => "not probed (an older build)".to_string(),
+        None => format!("none decided ({} undecided)", p.inconclusive),
+        Some(share) => format!(
+            "{} of {} decided ({:.1}%); {} undecided",
+            p.caught,
+            p.caught + p.missed,
+            100.0 * share,
+            p.inconclusive
+        ),
+    }
+}
+
 fn table(h: &mut String, headers: &[&str], rows: impl Iterator<Item = Vec<String>>) {
     h.push_str("<table><tr>");
     for c in headers {

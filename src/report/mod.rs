@@ -217,6 +217,20 @@ pub struct DatasetSync {
     pub inconclusive: usize,
     /// The inconclusive checks by reason (`too_short`, `no_visual_events`, `silence`, ...).
     pub inconclusive_why: std::collections::BTreeMap<String, usize>,
+    /// The check's measured rate on this dataset: its episodes' own tracks shifted by
+    /// +-200 and +-500 ms, summed ([`synccheck::Probe`]).
+    pub shifts_probed: synccheck::Probe,
+    /// Episodes whose receipts carry a probe.
+    pub probed_episodes: usize,
+}
+
+impl DatasetSync {
+    /// Shifts caught among the probed shifts the check decided (None when it decided none).
+    pub fn shifts_caught_share(&self) -> Option<f64> {
+        let p = &self.shifts_probed;
+        let decided = p.caught + p.missed;
+        (decided > 0).then(|| f64::from(p.caught) / f64::from(decided))
+    }
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -244,9 +258,9 @@ fn conclusive_offsets(audio: &[(String, EpisodeAudio)]) -> Vec<f64> {
 }
 
 fn sync_summary(audio: &[(String, EpisodeAudio)]) -> SyncSummary {
-    let checks: Vec<(&str, u64, SyncCheck)> = audio
+    let checks: Vec<(&str, u64, SyncCheck, Option<synccheck::Probe>)> = audio
         .iter()
-        .filter_map(|(d, a)| Some((d.as_str(), a.episode_index, a.sync?)))
+        .filter_map(|(d, a)| Some((d.as_str(), a.episode_index, a.sync?, a.probe)))
         .collect();
     let count = |v: Verdict| checks.iter().filter(|c| c.2.verdict == v).count();
     let (in_sync, out_of_sync) = (count(Verdict::InSync), count(Verdict::OutOfSync));
@@ -266,7 +280,7 @@ fn sync_summary(audio: &[(String, EpisodeAudio)]) -> SyncSummary {
     }
     resolutions.sort_by(|a, b| a.resolution_ms.total_cmp(&b.resolution_ms));
     let mut per_dataset: Vec<DatasetSync> = Vec::new();
-    for &(d, _, c) in &checks {
+    for &(d, _, c, probe) in &checks {
         let i = match per_dataset.iter().position(|x| x.dataset == d) {
             Some(i) => i,
             None => {
@@ -278,6 +292,12 @@ fn sync_summary(audio: &[(String, EpisodeAudio)]) -> SyncSummary {
             }
         };
         let x = &mut per_dataset[i];
+        if let Some(p) = probe {
+            x.probed_episodes += 1;
+            x.shifts_probed.caught += p.caught;
+            x.shifts_probed.missed += p.missed;
+            x.shifts_probed.inconclusive += p.inconclusive;
+        }
         match c.verdict {
             Verdict::InSync => x.in_sync += 1,
             Verdict::OutOfSync => x.out_of_sync += 1,
@@ -291,7 +311,7 @@ fn sync_summary(audio: &[(String, EpisodeAudio)]) -> SyncSummary {
     let mut flagged: Vec<FlaggedEpisode> = checks
         .iter()
         .filter(|c| c.2.verdict == Verdict::OutOfSync)
-        .map(|&(d, e, check)| FlaggedEpisode {
+        .map(|&(d, e, check, _)| FlaggedEpisode {
             dataset: d.to_string(),
             episode_index: e,
             check,
@@ -443,6 +463,11 @@ mod tests {
                     inconclusive: (verdict == Verdict::Inconclusive)
                         .then_some(synccheck::Why::NoVisualEvents),
                 }),
+                probe: Some(synccheck::Probe {
+                    caught: 3,
+                    missed: 1,
+                    inconclusive: 0,
+                }),
             };
             ("d".to_string(), a)
         };
@@ -468,6 +493,11 @@ mod tests {
         assert_eq!(s.abs_offset_ms.max, 600.0);
         let flagged: Vec<u64> = s.flagged.iter().map(|f| f.episode_index).collect();
         assert_eq!(flagged, vec![3, 1]);
+        // The probes of the checked episodes of each dataset, summed.
+        let d = &s.per_dataset[0];
+        assert_eq!((d.dataset.as_str(), d.probed_episodes), ("d", 4));
+        assert_eq!((d.shifts_probed.caught, d.shifts_probed.missed), (12, 4));
+        assert_eq!(d.shifts_caught_share(), Some(0.75));
         let res: Vec<(f32, usize)> = s
             .resolutions
             .iter()
@@ -487,13 +517,13 @@ mod tests {
         let (first, second) = (h.find(&row(3, "600")), h.find(&row(1, "-250")));
         assert!(first.is_some() && second.is_some() && first < second, "{h}");
         assert!(
-            h.contains("<tr><td>e</td><td>1</td><td>0</td><td>0</td><td></td></tr>"),
+            h.contains("<tr><td>e</td><td>1</td><td>0</td><td>0</td><td></td><td>3 of 4 decided (75.0%); 0 undecided</td></tr>"),
             "{h}"
         );
         // Why the undecided one is undecided.
         assert!(
             h.contains(
-                "<tr><td>d</td><td>1</td><td>2</td><td>1</td><td>no visual events 1</td></tr>"
+                "<tr><td>d</td><td>1</td><td>2</td><td>1</td><td>no visual events 1</td><td>12 of 16 decided (75.0%); 0 undecided</td></tr>"
             ),
             "{h}"
         );

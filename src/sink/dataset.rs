@@ -84,6 +84,9 @@ pub struct EpisodeAudio {
     /// The automatic sync check (absent in receipts of builds that did not run it).
     #[serde(default)]
     pub sync: Option<crate::transform::synccheck::SyncCheck>,
+    /// The check on the track shifted by known amounts (absent in receipts of older builds).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub probe: Option<crate::transform::synccheck::Probe>,
 }
 
 /// Written next to a finished shard; proves it is complete and says what it holds.

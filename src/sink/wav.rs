@@ -50,6 +50,7 @@ mod tests {
             fit_padded: 0,
             fit_trimmed: 0,
             sync: None,
+            probe: None,
         };
         let p = dir.path().join("a.wav");
         write(&p, &t).unwrap();

@@ -156,6 +156,7 @@ impl Aligner {
             fit_padded,
             fit_trimmed,
             sync: None,
+            probe: None,
         })
     }
 }

@@ -340,6 +340,65 @@ pub fn check(strength: &[f32], control: Rate, samples: &[f32]) -> SyncCheck {
     }
 }
 
+/// The shifts a probe applies to an episode's own track, ms.
+pub const PROBE_SHIFTS_MS: [i64; 4] = [-500, -200, 200, 500];
+
+/// The check run again on the episode's own track shifted by each of [`PROBE_SHIFTS_MS`]: how
+/// often a shift that large is caught on this very episode. Summed per dataset, it is the
+/// check's measured rate on that data, which a reader weighs its verdicts by.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Probe {
+    /// Shifted tracks the check called out of sync.
+    pub caught: u32,
+    /// Shifted tracks the check called in sync.
+    pub missed: u32,
+    /// Shifted tracks the check could not decide.
+    pub inconclusive: u32,
+}
+
+/// Half the fade at a shifted track's seam: 5 ms, under one pixel of an audit picture.
+const SEAM_FADE: usize = 80;
+
+/// `samples` played `shift_ms` later (earlier when negative), circularly: the track's own
+/// sound fills the gap, so only the timing differs from the original (a gap of silence
+/// would give a shift away, to a listener and to a check alike). Where the end meets the
+/// start, a 5 ms raised-cosine fade out and in keeps the jump from clicking.
+pub fn shifted(samples: &[f32], shift_ms: i64) -> Vec<f32> {
+    let mut out = samples.to_vec();
+    let len = out.len();
+    let d = (shift_ms.unsigned_abs() as usize * SAMPLE_RATE as usize / 1000) % len.max(1);
+    if d == 0 {
+        return out;
+    }
+    let seam = if shift_ms >= 0 {
+        out.rotate_right(d);
+        d
+    } else {
+        out.rotate_left(d);
+        len - d
+    };
+    let w = SEAM_FADE.min(seam).min(len - seam);
+    for i in 0..w {
+        let g = (0.5 - 0.5 * (std::f64::consts::PI * (i as f64 + 0.5) / w as f64).cos()) as f32;
+        out[seam - 1 - i] *= g;
+        out[seam + i] *= g;
+    }
+    out
+}
+
+/// The probe of one episode (see [`Probe`]).
+pub fn probe(strength: &[f32], control: Rate, samples: &[f32]) -> Probe {
+    let mut p = Probe::default();
+    for d in PROBE_SHIFTS_MS {
+        match check(strength, control, &shifted(samples, d)).verdict {
+            Verdict::OutOfSync => p.caught += 1,
+            Verdict::InSync => p.missed += 1,
+            Verdict::Inconclusive => p.inconclusive += 1,
+        }
+    }
+    p
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -405,6 +464,31 @@ mod tests {
                 "{shift}: {c:?}"
             );
         }
+    }
+
+    #[test]
+    fn a_shift_is_circular_and_the_probe_counts_each_shifted_check() {
+        let x: Vec<f32> = (0..32_000).map(|n| n as f32).collect();
+        let late = shifted(&x, 500);
+        // 500 ms = 8000 samples: the end's sound fills the start, nothing is silent; only
+        // the 5 ms each side of the seam fade.
+        assert_eq!(late[0], 24_000.0);
+        assert_eq!(late[8100], 100.0);
+        assert!(late[7999] < 0.001 * 31_999.0 && late[7920] > 0.99 * 31_920.0);
+        assert!(late[8001] < 0.001 && late[8079] > 0.99 * 79.0);
+        assert_eq!(late[..7920], x[24_000..31_920]);
+        let early = shifted(&x, -500);
+        assert_eq!(early[0], 8000.0);
+        assert_eq!(early[24_100], 100.0);
+        assert_eq!(shifted(&x, 0), x);
+        let m = impacts_at(90, &FRAMES);
+        let at: Vec<f64> = FRAMES.iter().map(|&k| k as f64 / 10.0).collect();
+        let p = probe(&m, Rate::hz(10), &bursts(9.0, &at));
+        assert_eq!(p.caught + p.missed + p.inconclusive, 4);
+        assert_eq!(p.caught, 4, "{p:?}");
+        // Silence: nothing a shift can move.
+        let p = probe(&m, Rate::hz(10), &vec![0.0; 144_000]);
+        assert_eq!((p.caught, p.inconclusive), (0, 4));
     }
 
     #[test]

@@ -49,6 +49,7 @@ struct Done {
     model_samples: u64,
     stats: AudioStats,
     sync: Option<SyncCheck>,
+    probe: Option<crate::transform::synccheck::Probe>,
     /// sha256 of the source record, as read now (a skimming plan did not know it).
     source_sha256: String,
     /// Frames cut short, as read now (the same count a full plan made).
@@ -290,7 +291,8 @@ fn encode(
     };
     let t0 = CpuTimer::start();
     let (steps_file, _) = parquet::shard_paths(&d.name, unit.shard);
-    let (samples, stats, sync) = (track.samples.len() as u64, track.stats.clone(), track.sync);
+    let (samples, stats) = (track.samples.len() as u64, track.stats.clone());
+    let (sync, probe) = (track.sync, track.probe);
     let windows = track.windows.len() as u64;
     let model_samples: u64 = track.windows.iter().map(|w| w.samples).sum();
     let encoded = w.encoders[unit.dataset]
@@ -307,6 +309,7 @@ fn encode(
         model_samples,
         stats,
         sync,
+        probe,
         source_sha256: ep.sha256_hex(),
         damaged_frames: ep.damaged_frames(),
         empty_text: pack.manifest.text.is_some()
@@ -438,6 +441,7 @@ impl OrderedWriter<'_> {
                     clip_fraction: done.stats.clip_fraction,
                     silent_fraction: done.stats.silent_fraction,
                     sync: done.sync,
+                    probe: done.probe,
                 });
                 open.written.push(EpisodeEntry {
                     episode_index: unit.episode_index,

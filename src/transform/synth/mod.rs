@@ -254,6 +254,7 @@ impl Synth {
             .map(|(t, ep)| {
                 t.map(|mut t: AudioTrack| {
                     t.sync = Some(synccheck::check(&ep.impacts, ep.control, &t.samples));
+                    t.probe = Some(synccheck::probe(&ep.impacts, ep.control, &t.samples));
                     t
                 })
             })
