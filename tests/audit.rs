@@ -307,6 +307,38 @@ fn every_preview_has_its_episodes_timing_and_track() {
     assert!(seen.len() >= 3, "rates covered: {seen:?}");
 }
 
+/// The frames of a video stream that are keyframes, in order.
+pub fn keyframes(path: &Path) -> Vec<usize> {
+    let out = std::process::Command::new("ffprobe")
+        .args(["-v", "error", "-select_streams", "v:0", "-show_entries"])
+        .args(["frame=key_frame", "-of", "csv=p=0"])
+        .arg(path)
+        .output()
+        .unwrap();
+    // One line per frame; side data adds empty lines, which are no frames.
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .enumerate()
+        .filter(|(_, l)| l.trim_end_matches(',') == "1")
+        .map(|(i, _)| i)
+        .collect()
+}
+
+#[test]
+fn a_scrubbing_annotator_lands_on_a_keyframe_within_a_second() {
+    // Closed GOPs of one second: a seek decodes at most f_c frames, from a keyframe no
+    // earlier frame leans on.
+    let k = key();
+    for i in k.items.iter().take(6) {
+        let fc: f64 = i.control_hz.parse().unwrap();
+        let every = fc.round().max(1.0) as usize;
+        let p = shared_audit().join(format!("media/{}.mp4", i.item_id));
+        let want: Vec<usize> = (0..i.num_steps as usize).step_by(every).collect();
+        assert_eq!(keyframes(&p), want, "{}", p.display());
+    }
+}
+
 #[test]
 fn previews_at_fractional_rates_do_not_drift() {
     let tmp = tempfile::tempdir().unwrap();

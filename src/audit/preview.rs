@@ -71,7 +71,9 @@ pub fn write_mp4(
     let global = octx.format().flags().contains(format::Flags::GLOBAL_HEADER);
     // 1/f_c exactly: f_c = num/den, so a frame lasts den/num seconds.
     let frame_tb = Rational(control.den() as i32, control.num() as i32);
-    let mut video = open_video(&mut octx, ow, oh, frame_tb, global)?;
+    // A keyframe every second: an annotator scrubbing lands on the frame at once.
+    let keyint = control.as_f64().round().max(1.0) as u32;
+    let mut video = open_video(&mut octx, ow, oh, frame_tb, global, keyint)?;
     let mut audio_enc = open_audio(&mut octx, global)?;
     let mut opts = Dictionary::new();
     // The index up front, so a browser can start playing before the whole file arrives.
@@ -154,12 +156,17 @@ pub fn write_mp4(
     })
 }
 
+/// Opens libx264 for `w` x `h` frames in time base `tb`, with a closed GOP of `keyint`
+/// frames: every keyframe is an IDR no frame before it references, so a seek lands on the
+/// frame asked for (open GOPs with B-frames gave readers seeking by approximation, as
+/// torchcodec does under LeRobot, the neighbouring frame).
 pub(crate) fn open_video(
     octx: &mut format::context::Output,
     w: u32,
     h: u32,
     tb: Rational,
     global: bool,
+    keyint: u32,
 ) -> Result<encoder::Video, String> {
     let codec = encoder::find_by_name("libx264")
         .ok_or("FFmpeg has no libx264 encoder (Debian's libavcodec59 has it)")?;
@@ -188,6 +195,11 @@ pub(crate) fn open_video(
     // (64x64 views) different bytes from run to run, by heap layout alone (the input planes
     // hashed the same); off, every environment and --jobs tried gives the same file.
     opts.set("mbtree", "0");
+    let k = keyint.max(1);
+    opts.set(
+        "x264-params",
+        &format!("keyint={k}:min-keyint={k}:scenecut=0:open-gop=0"),
+    );
     let enc = enc
         .open_with(opts)
         .map_err(|e| format!("cannot open libx264: {e}"))?;

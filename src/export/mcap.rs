@@ -305,14 +305,70 @@ fn step_json(ep: &EpisodeData, tensors: &[&steps::Column], t: usize, ns: u64) ->
     for c in tensors {
         let v = match c.kind {
             Kind::Text => steps::text(&ep.steps, c, t).map(serde_json::Value::from),
-            _ => crate::loader::step_floats(&ep.steps, &c.name, t)
-                .map(|v| serde_json::json!(v.into_iter().map(f64::from).collect::<Vec<_>>())),
+            _ => step_numbers(&ep.steps, &c.name, t).map(serde_json::Value::Array),
         };
         if let Some(v) = v {
             m.insert(c.name.clone(), v);
         }
     }
     serde_json::Value::Object(m).to_string()
+}
+
+/// Step `t` of a numeric column as JSON numbers, each at its own precision: float64 and
+/// integers exactly, float32 as the shortest decimal that reads back to the same float32
+/// (0.01, not 0.009999999776482582), booleans as 0 and 1.
+fn step_numbers(
+    batch: &arrow_array::RecordBatch,
+    column: &str,
+    t: usize,
+) -> Option<Vec<serde_json::Value>> {
+    use arrow_array::cast::AsArray as _;
+    use arrow_array::types::{Float32Type, Float64Type, Int64Type, UInt64Type};
+    use arrow_array::Array as _;
+    use arrow_schema::DataType;
+    let arr = batch.column_by_name(column)?;
+    if t >= arr.len() {
+        return None;
+    }
+    let one = match arr.data_type() {
+        DataType::FixedSizeList(_, _) => arr.as_fixed_size_list().value(t),
+        DataType::List(_) => arr.as_list::<i32>().value(t),
+        _ => arr.slice(t, 1),
+    };
+    let float =
+        |v: f64| serde_json::Number::from_f64(v).map_or(serde_json::Value::Null, Into::into);
+    Some(match one.data_type() {
+        DataType::Float32 => one
+            .as_primitive::<Float32Type>()
+            .values()
+            .iter()
+            .map(|v| float(v.to_string().parse().unwrap_or(f64::from(*v))))
+            .collect(),
+        DataType::Float64 => one
+            .as_primitive::<Float64Type>()
+            .values()
+            .iter()
+            .map(|&v| float(v))
+            .collect(),
+        DataType::Int64 => one
+            .as_primitive::<Int64Type>()
+            .values()
+            .iter()
+            .map(|&v| v.into())
+            .collect(),
+        DataType::UInt64 => one
+            .as_primitive::<UInt64Type>()
+            .values()
+            .iter()
+            .map(|&v| v.into())
+            .collect(),
+        DataType::Boolean => one
+            .as_boolean()
+            .iter()
+            .map(|b| u8::from(b.unwrap_or(false)).into())
+            .collect(),
+        _ => return None,
+    })
 }
 
 /// The episode's instruction and where it came from, for the metadata record.
@@ -344,4 +400,44 @@ fn provenance(ds: &Dataset, ep: &EpisodeData) -> BTreeMap<String, String> {
         m.insert(format!("license_{what}"), licence.clone());
     }
     m
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Arc;
+
+    use arrow_array::{ArrayRef, FixedSizeListArray, Float32Array, Float64Array, Int64Array};
+    use arrow_schema::Field;
+
+    use super::*;
+
+    fn list(values: ArrayRef, size: i32) -> ArrayRef {
+        let field = Arc::new(Field::new("item", values.data_type().clone(), false));
+        Arc::new(FixedSizeListArray::try_new(field, size, values, None).unwrap())
+    }
+
+    #[test]
+    fn step_numbers_keep_each_columns_precision() {
+        let batch = arrow_array::RecordBatch::try_from_iter([
+            (
+                "f64",
+                list(Arc::new(Float64Array::from(vec![0.01, 1.0 / 3.0])), 2),
+            ),
+            (
+                "f32",
+                list(Arc::new(Float32Array::from(vec![0.01f32, 0.1])), 2),
+            ),
+            (
+                "i64",
+                list(Arc::new(Int64Array::from(vec![(1 << 53) + 1])), 1),
+            ),
+        ])
+        .unwrap();
+        let json = |c| serde_json::Value::Array(step_numbers(&batch, c, 0).unwrap()).to_string();
+        // float64 exactly (through float32 it was 0.009999999776482582).
+        assert_eq!(json("f64"), "[0.01,0.3333333333333333]");
+        assert_eq!(json("f32"), "[0.01,0.1]");
+        assert_eq!(json("i64"), "[9007199254740993]");
+        assert!(step_numbers(&batch, "f64", 1).is_none());
+    }
 }

@@ -9,7 +9,7 @@ pub mod lerobot;
 pub mod mcap;
 pub mod rlds;
 mod steps;
-mod video;
+pub mod video;
 
 use std::path::{Path, PathBuf};
 

@@ -12,6 +12,12 @@ use ffmpeg_next as ffmpeg;
 
 use crate::audit::preview;
 
+/// Frames per closed GOP. LeRobot samples frames at random, and each read decodes from the
+/// keyframe before it: measured on the Bridge fixture and the sample (README, LeRobot), a
+/// GOP of 10 keeps the files at the size x264's default made (2 left them 2.2-3.6 times
+/// larger) and a shuffled epoch within 12% of a GOP of 2.
+pub const KEYINT: u32 = 10;
+
 pub struct VideoWriter {
     octx: format::context::Output,
     enc: ffmpeg::encoder::Video,
@@ -38,7 +44,7 @@ impl VideoWriter {
             format::output_as(path, "mp4").map_err(|e| format!("cannot create the MP4: {e}"))?;
         let global = octx.format().flags().contains(format::Flags::GLOBAL_HEADER);
         let tb = Rational(1, fps as i32);
-        let enc = preview::open_video(&mut octx, ow, oh, tb, global)?;
+        let enc = preview::open_video(&mut octx, ow, oh, tb, global, KEYINT)?;
         octx.write_header_with(Dictionary::new())
             .map_err(|e| format!("cannot write the MP4 header: {e}"))?;
         let stream_tb = octx

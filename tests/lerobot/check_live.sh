@@ -2,7 +2,8 @@
 # Run by scripts/test.sh (OXS_LEROBOT_LIVE=0 skips it; ~8.3 GB: lerobot pulls torch): installs
 # the pinned lerobot (scripts/requirements/lerobot.txt) into its venv, exports the embedded
 # sample (built in 5 shards, so 5 data and video files) to LeRobot v3.0 and loads it with
-# LeRobotDataset, frame by frame (check_live.py).
+# LeRobotDataset, frame by frame (check_live.py); then a shuffled DataLoader epoch
+# (shuffled.py) over it and over the vendored real Bridge fixture's export (4 cameras).
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
 repo=$(cd "$here/../.." && pwd)
@@ -16,3 +17,9 @@ printf 'version: 1\noutput: out\npipeline:\n  shard_mb: 1.5\ndatasets:\n  - path
 "$bin" build --manifest "$tmp/m.yaml" -q >/dev/null
 "$bin" export --dataset "$tmp/out" --format lerobot --out "$tmp/lr" --audio-window-s 0.5 -q >/dev/null
 HF_HUB_OFFLINE=1 "$venv/bin/python" "$here/check_live.py" "$tmp/lr/oxs_tabletop" "$tmp/out" 0.5 "$repo/python"
+HF_HUB_OFFLINE=1 "$venv/bin/python" "$here/shuffled.py" "$tmp/lr/oxs_tabletop"
+printf 'version: 1\noutput: bridge\ndatasets:\n  - path: %s\n' \
+  "$repo/tests/fixtures/rlds/octo_bridge_debug/bridge_dataset/1.0.0" > "$tmp/b.yaml"
+"$bin" build --manifest "$tmp/b.yaml" -q >/dev/null
+"$bin" export --dataset "$tmp/bridge" --format lerobot --out "$tmp/lrb" -q >/dev/null
+HF_HUB_OFFLINE=1 "$venv/bin/python" "$here/shuffled.py" "$tmp/lrb/bridge_dataset"
