@@ -245,3 +245,61 @@ fn mcap_and_lerobot_exports_of_real_bridge_episodes_hold_every_step() {
         );
     }
 }
+
+#[test]
+fn lerobot_columns_have_the_shape_lerobot_reads_from_their_declaration() {
+    // ds_b has shape-[1] tensors (gripper) and scalars (reward). LeRobot maps a declared
+    // shape [1] to a scalar (datasets.Value) and [n] to a list of n: a one-element list
+    // column fails its cast, so the column must be the scalar the declaration means.
+    let tmp = tempfile::tempdir().unwrap();
+    let (_, source) = &util::fixture_builds()[3];
+    let root = build(tmp.path(), source, "3");
+    let out = tmp.path().join("lr");
+    export(&root, "lerobot", &out, "2");
+    let info: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("ds_b/meta/info.json")).unwrap()).unwrap();
+    let file = walk(&out.join("ds_b/data"))[0].clone();
+    let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(
+        std::fs::File::open(&file).unwrap(),
+    )
+    .unwrap();
+    let schema = reader.schema().clone();
+    let (mut scalars, mut lists) = (0, 0);
+    for (name, f) in info["features"].as_object().unwrap() {
+        if f["dtype"] == "video" {
+            continue;
+        }
+        let dt = schema.field_with_name(name).unwrap().data_type().clone();
+        let shape: Vec<u64> = f["shape"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_u64().unwrap())
+            .collect();
+        match shape.as_slice() {
+            [1] => {
+                scalars += 1;
+                assert!(
+                    dt.is_primitive() || dt == arrow_schema::DataType::Boolean,
+                    "{name}: {dt}"
+                );
+            }
+            [n] => {
+                lists += 1;
+                assert!(
+                    matches!(dt, arrow_schema::DataType::FixedSizeList(_, k) if k as u64 == *n),
+                    "{name}: {dt}"
+                );
+            }
+            other => panic!("{name}: shape {other:?}"),
+        }
+    }
+    assert!(
+        info["features"]["action.gripper_closedness_action"]["shape"] == serde_json::json!([1])
+    );
+    assert!(info["features"]["reward"]["shape"] == serde_json::json!([1]));
+    assert!(
+        scalars >= 8 && lists >= 4,
+        "{scalars} scalars, {lists} lists"
+    );
+}

@@ -3,7 +3,8 @@
 # the pinned lerobot (scripts/requirements/lerobot.txt) into its venv, exports the embedded
 # sample (built in 5 shards, so 5 data and video files) to LeRobot v3.0 and loads it with
 # LeRobotDataset, frame by frame (check_live.py); then a shuffled DataLoader epoch
-# (shuffled.py) over it and over the vendored real Bridge fixture's export (4 cameras).
+# (shuffled.py) over it, over the vendored real Bridge fixture's export (4 cameras) and over
+# the generated RT-1-like ds_b's (shape-[1] and scalar tensors, PNG frames, 3 Hz).
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
 repo=$(cd "$here/../.." && pwd)
@@ -23,3 +24,8 @@ printf 'version: 1\noutput: bridge\ndatasets:\n  - path: %s\n' \
 "$bin" build --manifest "$tmp/b.yaml" -q >/dev/null
 "$bin" export --dataset "$tmp/bridge" --format lerobot --out "$tmp/lrb" -q >/dev/null
 HF_HUB_OFFLINE=1 "$venv/bin/python" "$here/shuffled.py" "$tmp/lrb/bridge_dataset"
+"$bin" make-sample --test-set ds_b --out "$tmp/dsb-src" >/dev/null
+printf 'version: 1\noutput: dsb\ndatasets:\n  - path: %s\n    control_hz: 3\n' "$tmp/dsb-src/ds_b/1.0.0" > "$tmp/d.yaml"
+"$bin" build --manifest "$tmp/d.yaml" -q >/dev/null
+"$bin" export --dataset "$tmp/dsb" --format lerobot --out "$tmp/lrd" -q >/dev/null
+HF_HUB_OFFLINE=1 "$venv/bin/python" "$here/shuffled.py" "$tmp/lrd/ds_b"

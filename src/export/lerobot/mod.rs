@@ -351,7 +351,7 @@ fn data_schema(steps_batch: &RecordBatch, numeric: &[steps::Column], window: usi
     ];
     for c in numeric {
         let f = steps_batch.schema().field(c.index).clone();
-        fields.push(Field::new(f.name(), f.data_type().clone(), true));
+        fields.push(Field::new(f.name(), lerobot_type(f.data_type()), true));
     }
     fields.push(Field::new(
         "observation.audio",
@@ -362,6 +362,34 @@ fn data_schema(steps_batch: &RecordBatch, numeric: &[steps::Column], window: usi
         true,
     ));
     Arc::new(Schema::new(fields))
+}
+
+/// The column type LeRobot reads for a step column: LeRobot maps a feature of shape `[1]` to
+/// a scalar (`datasets.Value`), so one-element lists are written as their element; longer
+/// lists stay fixed-size lists (`datasets.Sequence(length=n)`).
+fn lerobot_type(dt: &DataType) -> DataType {
+    match dt {
+        DataType::FixedSizeList(f, 1) => f.data_type().clone(),
+        d => d.clone(),
+    }
+}
+
+/// A step column as [`lerobot_type`] has it.
+fn lerobot_column(col: &arrow_array::ArrayRef) -> arrow_array::ArrayRef {
+    use arrow_array::cast::AsArray as _;
+    match col.data_type() {
+        DataType::FixedSizeList(_, 1) => {
+            // values() ignores a slice's offset: take this array's own rows.
+            let l = col.as_fixed_size_list();
+            let start = if l.is_empty() {
+                0
+            } else {
+                l.value_offset_at(0)
+            };
+            l.values().slice(start, l.len())
+        }
+        _ => col.clone(),
+    }
 }
 
 /// The episode (by index) that failed a data file, and why.
@@ -540,7 +568,7 @@ fn episode_rows(
             vals.extend(v.into_iter().map(f64::from));
         }
         stats.insert(c.name.clone(), stat_of(&vals, dims));
-        cols.push(col.clone());
+        cols.push(lerobot_column(col));
     }
     // The causal window of each frame: audio[n_t - W + 1 ..= n_t], zeros before sample 0.
     let w = t.window;
