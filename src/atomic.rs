@@ -41,6 +41,35 @@ pub fn writer_alive(file_name: &str) -> bool {
     pid.is_some_and(|p| p != std::process::id() && Path::new(&format!("/proc/{p}")).exists())
 }
 
+/// Removes, in `dir` and every folder below it, the temp files (`.{name}.{unique}.partial`)
+/// of writers that are no longer running: a killed run's leftovers, which a rerun would
+/// otherwise keep forever. Returns how many were removed.
+pub fn sweep_dead_partials(dir: &Path) -> io::Result<usize> {
+    let mut removed = 0;
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        let Ok(entries) = std::fs::read_dir(&d) else {
+            continue;
+        };
+        for e in entries.filter_map(|e| e.ok()) {
+            let name = e.file_name().to_string_lossy().into_owned();
+            // Not followed through symlinks: only the tree's own folders are swept.
+            let Ok(kind) = e.file_type() else { continue };
+            if kind.is_dir() {
+                stack.push(e.path());
+            } else if kind.is_file()
+                && name.starts_with('.')
+                && name.ends_with(".partial")
+                && !writer_alive(&name)
+            {
+                std::fs::remove_file(e.path())?;
+                removed += 1;
+            }
+        }
+    }
+    Ok(removed)
+}
+
 /// A file being written; becomes visible under its final name only on [`AtomicFile::commit`].
 pub struct AtomicFile {
     tmp: PathBuf,
@@ -192,6 +221,35 @@ pub fn write(dest: &Path, bytes: &[u8]) -> io::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_sweep_removes_dead_writers_temp_files_at_every_depth_and_nothing_else() {
+        let tmp = tempfile::tempdir().unwrap();
+        let deep = tmp.path().join("videos/chunk-000");
+        std::fs::create_dir_all(&deep).unwrap();
+        // pid 4294967 is no running process here; our own parent (alive) keeps its file.
+        let dead = ".file-000.mp4.4294967-1a.partial";
+        let alive = format!(
+            ".file-001.mp4.{}-1b.partial",
+            std::os::unix::process::parent_id()
+        );
+        for f in [
+            tmp.path().join(dead),
+            deep.join(dead),
+            deep.join(&alive),
+            deep.join("file-000.mp4"),
+        ] {
+            std::fs::write(f, b"x").unwrap();
+        }
+        assert_eq!(sweep_dead_partials(tmp.path()).unwrap(), 2);
+        let mut left: Vec<String> = std::fs::read_dir(&deep)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        left.sort();
+        assert_eq!(left, vec![alive, "file-000.mp4".to_string()]);
+        assert!(!tmp.path().join(dead).exists());
+    }
 
     #[test]
     fn temp_names_are_per_process_and_recognized() {

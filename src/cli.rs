@@ -23,6 +23,9 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Describe a TFDS/RLDS download: datasets, splits, episodes, steps, features, control rate.
+    #[command(
+        after_help = "Example:\n  openx-sound inspect ~/tensorflow_datasets/bridge_dataset/1.0.0"
+    )]
     Inspect {
         /// A TFDS version directory, or a folder holding several.
         path: PathBuf,
@@ -37,6 +40,7 @@ pub enum Command {
         max_episodes: Option<u64>,
     },
     /// Dump every episode's decoded values (hashes and heads) as JSON lines, for cross-checks with TFDS.
+    #[command(after_help = "Example:\n  openx-sound dump sample/oxs_tabletop/1.0.0 > dump.jsonl")]
     Dump {
         /// A TFDS version directory, or a folder holding several.
         path: PathBuf,
@@ -45,6 +49,7 @@ pub enum Command {
         split: Vec<String>,
     },
     /// Resolve a manifest into the ordered list of episodes a build would run.
+    #[command(after_help = "Example:\n  openx-sound plan -m manifests/demo.yaml")]
     Plan {
         /// The subset manifest (YAML; see schemas/manifest.schema.json).
         #[arg(long, short)]
@@ -54,6 +59,7 @@ pub enum Command {
         json: bool,
     },
     /// Generate the audio of a manifest's episodes and write one 16 kHz WAV per episode (plus synth.jsonl).
+    #[command(after_help = "Example:\n  openx-sound synth -m manifests/demo.yaml --wav-dir wavs")]
     Synth {
         /// The subset manifest (YAML; see schemas/manifest.schema.json).
         #[arg(long, short)]
@@ -78,6 +84,7 @@ pub enum Command {
     /// Build the dataset a manifest describes: audio for every episode, Parquet shards, dataset.json.
     ///
     /// Resumable: rerun the same command after a crash; finished shards are verified and kept.
+    #[command(after_help = "Example:\n  openx-sound build -m manifests/demo.yaml")]
     Build {
         /// The subset manifest (YAML; see schemas/manifest.schema.json).
         #[arg(long, short)]
@@ -123,25 +130,34 @@ pub enum Command {
     },
     /// The OXE registry: every dataset's versions, control rate (and its source), main
     /// camera, state and action keys, and known quirks.
+    #[command(
+        after_help = "Example:\n  openx-sound datasets --json | jq '.[] | select(.name == \"bridge\")'"
+    )]
     Datasets {
+        /// The registry as JSON (one object per dataset, every field), for scripts.
         #[arg(long)]
         json: bool,
     },
     /// What a manifest needs from the OXE bucket (gs://gresearch/robotics): per dataset the
     /// URLs, the files a build reads (only the selected splits) with sizes when known, and
     /// ready gcloud / gsutil / rclone commands.
+    #[command(after_help = "Example:\n  openx-sound sources -m manifests/openx-sound.yaml")]
     Sources {
-        #[arg(long)]
+        /// The subset manifest (YAML; see schemas/manifest.schema.json).
+        #[arg(long, short)]
         manifest: PathBuf,
+        /// The same as JSON (per dataset: URLs, files, sizes, commands), for scripts.
         #[arg(long)]
         json: bool,
     },
     /// Check a built dataset: checksums, schema, and the time invariants of every episode.
+    #[command(after_help = "Example:\n  openx-sound validate out/demo")]
     Validate {
         /// A built dataset (the folder with dataset.json).
         dir: PathBuf,
     },
     /// Print loader observations (spec §3) for queries in a JSON file, one JSON line each.
+    #[command(after_help = "Example:\n  openx-sound observe out/demo --queries queries.json")]
     Observe {
         /// A built dataset (the folder with dataset.json).
         dir: PathBuf,
@@ -150,6 +166,7 @@ pub enum Command {
         queries: PathBuf,
     },
     /// Regenerate the embedded sample dataset (rendered scenes with known contact events).
+    #[command(after_help = "Example:\n  openx-sound make-sample --out /tmp/sample")]
     MakeSample {
         /// Output folder; the build lands in OUT/oxs_tabletop/1.0.0.
         #[arg(long)]
@@ -172,6 +189,9 @@ pub enum Command {
     Audit(AuditArgs),
     /// Measure the automatic sync check as a detector: each built track as it is, shifted by
     /// known offsets, swapped, and against negative controls.
+    #[command(
+        after_help = "Example:\n  openx-sound sync-check --dataset out/demo --shifts=-500..500:100"
+    )]
     SyncCheck {
         /// A built dataset (the folder with dataset.json).
         #[arg(long)]
@@ -201,10 +221,14 @@ pub enum Command {
     /// window), RLDS (a TFDS build per source dataset, with audio features) or one MCAP file
     /// per episode for Foxglove.
     /// Streamed, resumable, atomic per file.
+    #[command(
+        after_help = "Example:\n  openx-sound export --dataset out/demo --format lerobot --out out/lerobot"
+    )]
     Export {
         /// A built dataset (the folder with dataset.json).
         #[arg(long)]
         dataset: PathBuf,
+        /// lerobot (LeRobot v3.0), rlds (a TFDS build TFDS loads) or mcap (Foxglove).
         #[arg(long, value_enum)]
         format: ExportFormat,
         /// The export folder: new, empty, or an earlier run of the same export (resumed).
@@ -232,7 +256,11 @@ pub enum ExportFormat {
 }
 
 #[derive(Debug, clap::Args)]
-#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+#[command(
+    args_conflicts_with_subcommands = true,
+    subcommand_negates_reqs = true,
+    after_help = "Examples:\n  openx-sound audit --dataset out/demo --sample 500 --out out/audit\n  openx-sound audit score --key out/audit/key.json annotator-1.csv annotator-2.csv"
+)]
 pub struct AuditArgs {
     #[command(subcommand)]
     pub command: Option<AuditCommand>,
@@ -285,8 +313,67 @@ pub enum AuditCommand {
         /// The scores as JSON instead of text.
         #[arg(long)]
         json: bool,
-        /// Where to write the HTML page [default: score.html beside the key].
+        /// Also write the scores as an HTML page here (nothing is written unless asked).
         #[arg(long)]
         html: Option<PathBuf>,
     },
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::CommandFactory as _;
+
+    use super::*;
+
+    /// Every subcommand (and `audit score`), with its path of names.
+    fn commands() -> Vec<(Vec<String>, clap::Command)> {
+        let mut out = Vec::new();
+        let mut stack = vec![(vec![], Cli::command())];
+        while let Some((path, c)) = stack.pop() {
+            for s in c.get_subcommands() {
+                let mut p = path.clone();
+                p.push(s.get_name().to_string());
+                stack.push((p.clone(), s.clone()));
+                out.push((p, s.clone()));
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn every_option_has_help_and_every_command_an_example_that_parses() {
+        for (path, c) in commands() {
+            for a in c.get_arguments() {
+                let id = a.get_id().as_str();
+                if matches!(id, "help" | "version" | "quiet") {
+                    continue;
+                }
+                assert!(a.get_help().is_some(), "{path:?} --{id} has no help text");
+            }
+            if path == ["audit", "score"] {
+                continue; // shown in audit's examples
+            }
+            let after = c
+                .get_after_help()
+                .map(|h| h.to_string())
+                .unwrap_or_default();
+            let examples: Vec<&str> = after
+                .lines()
+                .filter_map(|l| l.trim().strip_prefix("openx-sound "))
+                .collect();
+            assert!(!examples.is_empty(), "{path:?} shows no example");
+            for e in examples {
+                // What a shell would pass, up to a pipe or a redirection.
+                let words: Vec<&str> = std::iter::once("openx-sound")
+                    .chain(
+                        e.split_whitespace()
+                            .take_while(|w| !matches!(*w, "|" | ">")),
+                    )
+                    .collect();
+                if let Err(err) = Cli::try_parse_from(&words) {
+                    panic!("{path:?}: example {e:?} does not parse: {err}");
+                }
+            }
+        }
+    }
 }

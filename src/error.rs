@@ -135,3 +135,20 @@ pub enum EpisodeErrorKind {
     #[error("feature {key:?}: {message}")]
     Unsupported { key: String, message: String },
 }
+
+/// The option nearest to `word`, when one is close enough to be what was meant (an edit
+/// distance of at most a third of its length, at least 1): for "did you mean" hints.
+pub fn near_match<'a>(word: &str, options: impl IntoIterator<Item = &'a str>) -> Option<&'a str> {
+    options
+        .into_iter()
+        .filter(|o| *o != word)
+        .map(|o| (strsim::levenshtein(word, o), o))
+        .filter(|(d, o)| *d <= (o.chars().count() / 3).max(1))
+        .min_by_key(|(d, o)| (*d, *o))
+        .map(|(_, o)| o)
+}
+
+/// `; did you mean `x`?` for [`near_match`], or nothing.
+pub fn did_you_mean<'a>(word: &str, options: impl IntoIterator<Item = &'a str>) -> String {
+    near_match(word, options).map_or(String::new(), |o| format!("; did you mean `{o}`?"))
+}

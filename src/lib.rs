@@ -15,6 +15,7 @@ pub mod loader;
 pub mod manifest;
 pub mod measure;
 pub mod model;
+pub mod paths;
 pub mod pipeline;
 pub mod report;
 pub mod sample;

@@ -79,6 +79,9 @@ pub const STATE_GROUPS: &[&[&str]] = &[
 pub struct Dataset {
     pub root: PathBuf,
     pub manifest: DatasetManifest,
+    /// With [`Dataset::verifying`]: each shard's check against dataset.json's sha256, made
+    /// once, when an episode of it is first read.
+    verified: Option<Vec<std::sync::OnceLock<std::result::Result<(), String>>>>,
 }
 
 /// One episode, read back.
@@ -96,10 +99,52 @@ pub struct EpisodeData {
 
 impl Dataset {
     pub fn open(root: &Path) -> Result<Dataset> {
-        Ok(Dataset {
+        Ok(Dataset::of(root, DatasetManifest::read(root)?))
+    }
+
+    /// The dataset at `root` described by `manifest` (already read).
+    pub fn of(root: &Path, manifest: DatasetManifest) -> Dataset {
+        Dataset {
             root: root.to_path_buf(),
-            manifest: DatasetManifest::read(root)?,
-        })
+            manifest,
+            verified: None,
+        }
+    }
+
+    /// Checks each shard's files against the sha256 dataset.json records before any of its
+    /// episodes is used: an export or audit must not pass on a damaged or altered file. A
+    /// shard that fails makes each of its episodes an error (the caller skips and reports
+    /// them); the others read as before.
+    pub fn verifying(mut self) -> Dataset {
+        let n = self.manifest.shards.len();
+        self.verified = Some((0..n).map(|_| std::sync::OnceLock::new()).collect());
+        self
+    }
+
+    /// The check of shard `i` (see [`Dataset::verifying`]); always Ok when not verifying.
+    fn check_shard(&self, i: usize) -> Result<()> {
+        let (Some(cells), Some(shard)) = (&self.verified, self.manifest.shards.get(i)) else {
+            return Ok(());
+        };
+        let Some(cell) = cells.get(i) else {
+            return Ok(());
+        };
+        let r = cell.get_or_init(|| {
+            for f in [&shard.steps, &shard.episodes] {
+                let path = self.root.join(&f.path);
+                let (sha, _) = crate::sink::dataset::hash_file(&path)
+                    .map_err(|e| format!("{}: cannot read ({e})", path.display()))?;
+                if sha != f.sha256 {
+                    return Err(format!(
+                        "{}: sha256 {sha} is not the {} dataset.json records: the file was damaged or changed after the build",
+                        path.display(),
+                        f.sha256
+                    ));
+                }
+            }
+            Ok(())
+        });
+        r.clone().map_err(Error::Invalid)
     }
 
     pub fn episodes(&self) -> &[EpisodeEntry] {
@@ -118,8 +163,9 @@ impl Dataset {
             .map(|i| eps[i].clone())
             .ok_or_else(|| {
                 Error::Invalid(format!(
-                    "no episode {episode_index} in {}",
-                    self.root.display()
+                    "no episode {episode_index} in {}: valid episode indices are {}",
+                    self.root.display(),
+                    index_ranges(eps.iter().map(|e| e.episode_index))
                 ))
             })?;
         let shard = self.manifest.shards.get(entry.shard).ok_or_else(|| {
@@ -128,6 +174,7 @@ impl Dataset {
                 entry.shard
             ))
         })?;
+        self.check_shard(entry.shard)?;
         let row = read_row_group(
             &self.root.join(&shard.episodes.path),
             entry.row_group as usize,
@@ -415,9 +462,20 @@ impl EpisodeData {
     }
 
     /// The observation at decision step `q.t_k` (spec §3).
-    pub fn observation(&self, q: &Query) -> Observation {
-        let last = self.num_steps().saturating_sub(1);
-        let t_k = q.t_k.min(last);
+    /// The observation at `q.t_k`, which must be a step of the episode: a step past the end
+    /// is an error naming the valid range, never the last step silently.
+    pub fn observation(&self, q: &Query) -> Result<Observation> {
+        let steps = self.num_steps();
+        if q.t_k >= steps {
+            return Err(Error::Invalid(format!(
+                "episode {}: t_k = {} is not one of its steps 0..={} ({steps} steps)",
+                self.entry.episode_index,
+                q.t_k,
+                steps.saturating_sub(1)
+            )));
+        }
+        let last = steps - 1;
+        let t_k = q.t_k;
         let tbar = time::delayed_step(t_k, q.tau_sys);
         let n = |t: u64| self.control.sample_index(t);
         let n_win = time::window_samples(q.t_win);
@@ -469,7 +527,7 @@ impl EpisodeData {
             Some(c) => c.split(',').map(|s| s.trim().to_string()).collect(),
             None => self.default_state_columns(),
         };
-        Observation {
+        Ok(Observation {
             t_k,
             tbar,
             frames: self.frames(tbar as usize),
@@ -481,8 +539,39 @@ impl EpisodeData {
             future_audio,
             actions,
             action_valid,
+        })
+    }
+}
+
+/// Sorted indices as ranges (`0..=41, 50..=99`), at most four shown.
+fn index_ranges(indices: impl Iterator<Item = u64>) -> String {
+    let mut all: Vec<u64> = indices.collect();
+    all.sort_unstable();
+    let mut ranges: Vec<(u64, u64)> = Vec::new();
+    for i in all {
+        match ranges.last_mut() {
+            Some(r) if i <= r.1 + 1 => r.1 = r.1.max(i),
+            _ => ranges.push((i, i)),
         }
     }
+    if ranges.is_empty() {
+        return "none (the dataset has no episodes)".into();
+    }
+    let shown: Vec<String> = ranges
+        .iter()
+        .take(4)
+        .map(|(a, b)| format!("{a}..={b}"))
+        .collect();
+    let more = ranges.len().saturating_sub(4);
+    format!(
+        "{}{}",
+        shown.join(", "),
+        if more > 0 {
+            format!(" and {more} more ranges")
+        } else {
+            String::new()
+        }
+    )
 }
 
 #[cfg(test)]
@@ -549,14 +638,17 @@ mod tests {
             ),
             ("observation.gripper_position", list(&[&[0.5], &[0.25]])),
         ]);
-        let o = droid.observation(&Query::paper(1, 0));
+        let o = droid.observation(&Query::paper(1, 0)).unwrap();
         assert_eq!(o.state, Some(vec![3.0, 4.0, 5.0, 0.25]));
         // Named columns win, comma-separated, in the order given.
         let q = Query {
             state_column: Some("observation.gripper_position, observation.joint_position".into()),
             ..Query::paper(1, 0)
         };
-        assert_eq!(droid.observation(&q).state, Some(vec![0.25, 3.0, 4.0, 5.0]));
+        assert_eq!(
+            droid.observation(&q).unwrap().state,
+            Some(vec![0.25, 3.0, 4.0, 5.0])
+        );
         let fractal = episode(vec![
             (
                 "observation.base_pose_tool_reached",
@@ -566,6 +658,9 @@ mod tests {
         ]);
         let mut want = vec![2.0; 7];
         want.push(1.0);
-        assert_eq!(fractal.observation(&Query::paper(1, 0)).state, Some(want));
+        assert_eq!(
+            fractal.observation(&Query::paper(1, 0)).unwrap().state,
+            Some(want)
+        );
     }
 }

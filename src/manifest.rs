@@ -411,6 +411,25 @@ fn yaml_message(raw: &str, path: &Path) -> String {
             &format!("duplicate key `{key}` (each key once)"),
         );
     }
+    if let Some(at) = m.find("unknown field `") {
+        // "unknown field `episods`, expected one of path, ..., episodes": name the near one.
+        let rest = &m[at + 15..];
+        let key = rest.split('`').next().unwrap_or("").to_string();
+        let options = rest
+            .split_once("expected one of ")
+            .map(|(_, o)| o.lines().next().unwrap_or(o).to_string())
+            .unwrap_or_default();
+        let hint = crate::error::did_you_mean(&key, options.split(", ").map(str::trim));
+        if let Some(end) = m[at..].find('\n').map(|e| at + e) {
+            m.insert_str(end, &hint);
+        } else {
+            m.push_str(&hint);
+        }
+    }
+    if m.contains("tabs disallowed") {
+        let end = m.find('\n').unwrap_or(m.len());
+        m.insert_str(end, ": indent with spaces (YAML does not allow tabs)");
+    }
     m.replace(
         "invalid u64",
         "expected a whole number from 0 to 18446744073709551615",

@@ -594,6 +594,19 @@ fn scoring_two_filled_sheets_gives_the_hand_computed_figures() {
     assert!(std::fs::read_to_string(tmp.path().join("s.html"))
         .unwrap()
         .contains("89.6% (43/48"));
+    // Without --html, scoring writes nothing, beside the key or anywhere.
+    let before = tree(shared_audit());
+    let (code, _, err) = util::run(&[
+        "audit",
+        "score",
+        "--key",
+        shared_audit().join("key.json").to_str().unwrap(),
+        a1.to_str().unwrap(),
+        a2.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(tree(shared_audit()), before);
+    assert!(!shared_audit().join("score.html").exists());
 }
 
 #[test]

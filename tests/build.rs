@@ -808,13 +808,26 @@ fn builds_and_validates_every_real_fixture() {
     );
     assert_eq!(ep.audio.len() as u64, b.num_steps * 16000 / 3);
     let q = openx_sound::loader::Query::paper(5, 2);
-    let o = ep.observation(&q);
+    let o = ep.observation(&q).unwrap();
     assert_eq!(
         (o.tbar, o.audio_window.len(), o.actions.len()),
         (3, 64_000, 32)
     );
     // ds_b has no `action` column: the chunk concatenates action.* (gripper 1 + rotation 3 + terminate 3 + world 3).
     assert_eq!(o.actions[0].len(), 10);
+    // A step past the end is an error naming the range, not the last step.
+    let past = openx_sound::loader::Query::paper(b.num_steps, 0);
+    let e = ep.observation(&past).unwrap_err().to_string();
+    let last = b.num_steps - 1;
+    assert!(
+        e.contains(&format!(
+            "t_k = {} is not one of its steps 0..={last}",
+            b.num_steps
+        )),
+        "{e}"
+    );
+    let e = ds.episode(1 << 40).err().unwrap().to_string();
+    assert!(e.contains("valid episode indices"), "{e}");
     // The sync check per source dataset: the real Bridge episodes (2 s and 0.6 s) are too
     // short to judge; ds_b at 3 Hz is judged at 333 ms resolution; nothing is flagged.
     let r: serde_json::Value =

@@ -802,7 +802,8 @@ fn sources_and_plan_say_what_a_manifest_still_needs() {
     // plan names every missing dataset at once, with its line and where OXE has it.
     let (code, _, err) = util::run(&["plan", "--manifest", m.to_str().unwrap(), "-q"]);
     assert_eq!(code, 2);
-    assert!(err.contains("2 of 3 datasets are not on disk"), "{err}");
+    assert!(err.contains("2 of 3 datasets cannot be read"), "{err}");
+    assert!(err.contains(": not on disk ("), "{err}");
     assert!(
         err.contains("line 7:")
             && err.contains("line 8:")
@@ -817,7 +818,7 @@ fn the_shipped_openx_sound_manifest_parses_and_explains_what_is_missing() {
     let m = util::repo().join("manifests/openx-sound.yaml");
     let (code, _, err) = util::run(&["plan", "--manifest", m.to_str().unwrap(), "-q"]);
     assert_eq!(code, 2);
-    assert!(err.contains("of 19 datasets are not on disk"), "{err}");
+    assert!(err.contains("of 19 datasets cannot be read"), "{err}");
     let (code, stdout, _) = util::run(&["sources", "--manifest", m.to_str().unwrap(), "--json"]);
     assert_eq!(code, 1);
     let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
@@ -876,4 +877,38 @@ fn skills_label_every_episode_and_select_in_the_manifest() {
         err.contains("skill \"juggle\" is not in manifests/skills.yaml") && err.contains(":7:"),
         "{err}"
     );
+}
+
+#[test]
+fn a_typo_in_a_manifest_gets_the_near_match_and_a_tab_the_fix() {
+    let tmp = tempfile::tempdir().unwrap();
+    let sample = util::sample_build();
+    let cases = [
+        (
+            format!("version: 1\noutput: o\ndatasets:\n  - path: {}\n    episods: {{}}\n", sample.display()),
+            "did you mean `episodes`?",
+        ),
+        (
+            format!("version: 1\noutput: o\ndatasets:\n\t- path: {}\n", sample.display()),
+            "indent with spaces",
+        ),
+        (
+            format!("version: 1\noutput: o\ndatasets:\n  - path: {}\n", sample.with_file_name("1.0.O").display()),
+            &format!("did you mean {}?", sample.display()),
+        ),
+        (
+            format!(
+                "version: 1\noutput: o\ndatasets:\n  - path: {}\n    control_hz: 10\n    episodes:\n      skills: [pick_blok]\n",
+                sample.display()
+            ),
+            "did you mean `pick_block`?",
+        ),
+    ];
+    for (i, (text, want)) in cases.iter().enumerate() {
+        let m = tmp.path().join(format!("m{i}.yaml"));
+        std::fs::write(&m, text).unwrap();
+        let (code, _, err) = util::run(&["plan", "-q", "--manifest", m.to_str().unwrap()]);
+        assert_eq!(code, 2, "{err}");
+        assert!(err.contains(want), "{want:?} not in {err}");
+    }
 }

@@ -215,13 +215,22 @@ fn mcap_and_lerobot_exports_of_real_bridge_episodes_hold_every_step() {
     assert_eq!(info["fps"], 5);
     assert_eq!(info["total_episodes"], 50);
     assert_eq!(info["total_frames"], 500);
-    let videos = info["features"]
+    let videos: Vec<&String> = info["features"]
         .as_object()
         .unwrap()
-        .values()
-        .filter(|f| f["dtype"] == "video")
-        .count();
-    assert_eq!(videos, 4);
+        .iter()
+        .filter(|(_, f)| f["dtype"] == "video")
+        .map(|(k, _)| k)
+        .collect();
+    // LeRobot's camera keys: observation.images.<view>.
+    assert_eq!(
+        videos,
+        (0..4)
+            .map(|i| format!("observation.images.image_{i}"))
+            .collect::<Vec<_>>()
+            .iter()
+            .collect::<Vec<_>>()
+    );
     // One data file per built shard (shard_mb 1.5 here): their rows are every frame.
     let rows: i64 = walk(&out.join("bridge_dataset/data"))
         .iter()
@@ -301,5 +310,78 @@ fn lerobot_columns_have_the_shape_lerobot_reads_from_their_declaration() {
     assert!(
         scalars >= 8 && lists >= 4,
         "{scalars} scalars, {lists} lists"
+    );
+}
+
+#[test]
+fn a_damaged_shard_is_skipped_and_reported_by_every_export_and_the_audit() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = build(tmp.path(), &util::sample_build(), "10");
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(root.join("dataset.json")).unwrap()).unwrap();
+    assert!(m["shards"].as_array().unwrap().len() > 1);
+    let victim = root.join(m["shards"][0]["steps"]["path"].as_str().unwrap());
+    let in_shard0: Vec<u64> = m["episodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["shard"] == 0)
+        .map(|e| e["episode_index"].as_u64().unwrap())
+        .collect();
+    // One byte flipped in the middle of the steps file (a frame's bytes): validate sees it.
+    let mut bytes = std::fs::read(&victim).unwrap();
+    let at = bytes.len() / 2;
+    bytes[at] ^= 0x5a;
+    std::fs::write(&victim, &bytes).unwrap();
+    for format in ["mcap", "lerobot", "rlds"] {
+        let out = tmp.path().join(format);
+        let (code, stdout, err) = util::run(&[
+            "export",
+            "-q",
+            "--dataset",
+            root.to_str().unwrap(),
+            "--format",
+            format,
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_eq!(code, 1, "{format}: {stdout}{err}");
+        assert!(
+            err.contains("sha256") && err.contains("damaged or changed"),
+            "{format}: {err}"
+        );
+        let summary: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("export.json")).unwrap()).unwrap();
+        let skipped: Vec<u64> = summary["skipped"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|s| s["episode_index"].as_u64().unwrap())
+            .collect();
+        // Exactly the damaged shard's episodes; LeRobot loses the data file holding them.
+        if format == "lerobot" {
+            assert!(
+                in_shard0.iter().all(|e| skipped.contains(e)),
+                "{format}: {skipped:?}"
+            );
+        } else {
+            assert_eq!(skipped, in_shard0, "{format}");
+        }
+    }
+    let out = tmp.path().join("audit");
+    let (code, _, err) = util::run(&[
+        "audit",
+        "-q",
+        "--dataset",
+        root.to_str().unwrap(),
+        "--sample",
+        "100",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("skipped item") && err.contains("sha256"),
+        "{err}"
     );
 }

@@ -72,3 +72,5 @@ mod setup;
 mod docs;
 // The sync check as a detector on scenes with exact impact times: knocks and the reference pack.
 mod sync_bar;
+// Output folders: resolved paths, exclusive claims, foreign files, killed runs' temp files.
+mod claims;

@@ -128,10 +128,12 @@ class Episode:
     def observation(self, t_k: int, tau_sys: int = 0, t_win=4, prev_t_k: Optional[int] = "auto", next_t_k: Optional[int] = None,
                     packet: int = 640, horizon: int = 32, state_column: Optional[str] = None, action_column: Optional[str] = None,
                     augment: Optional[Augment] = None) -> Observation:
+        if not 0 <= t_k < self.num_steps:
+            # Never the last step silently: a t_k past the end is a bug in the caller.
+            raise IndexError(f"episode {self.entry['episode_index']}: t_k = {t_k} is not one of its steps 0..{self.num_steps - 1} ({self.num_steps} steps)")
         last = max(self.num_steps - 1, 0)
         if prev_t_k == "auto":
             prev_t_k = t_k - 1 if t_k > 0 else None
-        t_k = min(t_k, last)
         tbar = max(0, t_k - tau_sys)
         n_win = window_samples(t_win)
         window = self._span(self.n(tbar) - n_win + 1, n_win)
@@ -173,6 +175,21 @@ def _row_group(path: str, rg: int):
     return pq.ParquetFile(path).read_row_group(rg)
 
 
+def _confined(root: str, rel: str, field: str) -> str:
+    """root/rel for a path dataset.json names: a downloaded dataset is untrusted input, so an
+    absolute path, a `..` or a symlink leading out of root is refused, naming the field."""
+    where = f"{os.path.join(root, 'dataset.json')}: {field} {rel!r}"
+    if not rel or os.path.isabs(rel):
+        raise ValueError(f"{where} is empty or absolute: a dataset's files are named inside its folder")
+    if ".." in rel.replace("\\", "/").split("/"):
+        raise ValueError(f"{where} leads out of the dataset's folder (`..`)")
+    path = os.path.join(root, rel)
+    real_root = os.path.realpath(root)
+    if os.path.commonpath([os.path.realpath(path), real_root]) != real_root:
+        raise ValueError(f"{where} leads out of the dataset's folder through a symlink")
+    return path
+
+
 class Dataset:
     """An OpenX-Sound dataset directory (the one holding dataset.json)."""
 
@@ -180,6 +197,9 @@ class Dataset:
         self.root = root
         with open(os.path.join(root, "dataset.json")) as f:
             self.manifest = json.load(f)
+        for i, shard in enumerate(self.manifest["shards"]):
+            for part in ("steps", "episodes"):
+                _confined(root, shard[part]["path"], f"shards[{i}].{part}.path")
         self.episodes = self.manifest["episodes"]
         self._by_index = {e["episode_index"]: e for e in self.episodes}
 
@@ -200,7 +220,11 @@ class Dataset:
         return out
 
     def episode(self, episode_index: int) -> Episode:
-        e = self._by_index[episode_index]
+        e = self._by_index.get(episode_index)
+        if e is None:
+            known = sorted(self._by_index)
+            span = f"{known[0]}..{known[-1]} ({len(known)} episodes)" if known else "none"
+            raise KeyError(f"no episode {episode_index} in {self.root}: episode indices are {span}")
         shard = self.manifest["shards"][e["shard"]]
         row = _row_group(os.path.join(self.root, shard["episodes"]["path"]), e["row_group"])
         steps = _row_group(os.path.join(self.root, shard["steps"]["path"]), e["row_group"])

@@ -170,7 +170,7 @@ def test_lerobot_layout_loads_as_lerobot_reads_it(built, lerobot_export):
     assert tasks.index.name == "task" and list(tasks["task_index"]) == list(range(info["total_tasks"]))
     stats = json.loads((root / "meta" / "stats.json").read_text())
     assert len(stats["observation.state"]["mean"]) == 8
-    assert np.asarray(stats["observation.image"]["mean"]).shape == (3, 1, 1)
+    assert np.asarray(stats["observation.images.image"]["mean"]).shape == (3, 1, 1)
 
 
 def test_lerobot_videos_hold_every_frame_at_its_time(lerobot_export):

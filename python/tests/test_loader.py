@@ -2,13 +2,14 @@
 import hashlib
 import itertools
 import json
+import subprocess
 import sys
 from fractions import Fraction
 
 import numpy as np
 import pytest
 
-from conftest import REPO, observe
+from conftest import REPO, binary, observe
 from openx_sound import Augment, Dataset, VSLADataset, window_samples
 
 
@@ -22,7 +23,7 @@ def queries_for(ds):
     for e in ds.episodes:
         T = e["num_steps"]
         for t_k, tau, t_win, prev, nxt, packet, horizon in itertools.product(
-            [0, 1, 2, T // 2, T - 1, T + 5], [0, 1, 3, 50], ["4", "0.5", "10"], ["auto", None, 5], [None, 3], [640, 333], [32]
+            [0, 1, 2, T // 2, T - 2, T - 1], [0, 1, 3, 50], ["4", "0.5", "10"], ["auto", None, 5], [None, 3], [640, 333], [32]
         ):
             prev_t = (t_k - 1 if t_k > 0 else None) if prev == "auto" else (None if prev is None else max(t_k - prev, 0))
             next_t = None if nxt is None else t_k + nxt
@@ -87,6 +88,24 @@ def test_observation_follows_the_equations_at_every_edge(built, hz):
             # Action chunk of H from t_k, padded past the end.
             assert o.actions.shape[0] == 32
             assert o.action_valid.sum() == min(32, T - t_k)
+
+
+def test_a_step_or_episode_outside_the_dataset_is_an_error_naming_the_range(built, tmp_path):
+    ds = Dataset(str(built["10"]))
+    e = ds.episodes[0]
+    ep = ds.episode(e["episode_index"])
+    T = e["num_steps"]
+    for bad in [T, T + 1000, -5]:
+        with pytest.raises(IndexError, match=f"is not one of its steps 0..{T - 1}"):
+            ep.observation(bad)
+    with pytest.raises(KeyError, match="episode indices are"):
+        ds.episode(10**9)
+    # The Rust loader (observe) refuses the same, naming the range.
+    for bad in [T, -5]:
+        q = tmp_path / "q.json"
+        q.write_text(json.dumps([{"episode": e["episode_index"], "t_k": bad}]))
+        r = subprocess.run([binary(), "observe", str(built["10"]), "--queries", str(q)], capture_output=True, text=True)
+        assert r.returncode != 0 and "t_k" in r.stderr, r.stderr
 
 
 def test_augmentation_is_seeded_and_in_range(built):
@@ -200,3 +219,18 @@ def test_droid_and_fractal_style_proprioception_is_found_and_concatenated_in_ord
         "observation.gripper_closed": pa.array([[0.0], [1.0]], type=pa.list_(pa.float32())),
     })
     assert fractal.observation(t_k=1).state.tolist() == [2.0] * 7 + [1.0]
+
+
+def test_a_dataset_naming_files_outside_its_folder_is_refused_by_both_loaders(built, tmp_path):
+    import shutil
+    for bad, why in [("../../../etc/passwd", "leads out"), ("/etc/passwd", "absolute"), ("link/passwd", "symlink")]:
+        root = tmp_path / f"copy{abs(hash(bad))}"
+        shutil.copytree(built["10"], root)
+        (root / "link").symlink_to("/etc")
+        m = json.loads((root / "dataset.json").read_text())
+        m["shards"][0]["steps"]["path"] = bad
+        (root / "dataset.json").write_text(json.dumps(m))
+        with pytest.raises(ValueError, match=why):
+            Dataset(str(root))
+        r = subprocess.run([binary(), "validate", str(root)], capture_output=True, text=True)
+        assert r.returncode == 2 and "shards[0].steps.path" in r.stdout and why in r.stdout, r.stdout

@@ -509,7 +509,7 @@ fn fit(p: &[(f64, f64)]) -> Option<(f64, f64)> {
 }
 
 fn pct(v: Option<f64>) -> String {
-    v.map_or_else(|| "n/a".into(), |x| format!("{:.1}%", 100.0 * x))
+    v.map_or_else(|| "n/a".into(), crate::report::percent)
 }
 
 impl DetectorReport {

@@ -102,9 +102,39 @@ fn audit_id(m: &DatasetManifest, o: &SampleOptions, show_detector: bool) -> Stri
     hex::encode(&h.finalize()[..8])
 }
 
-/// The audit folder is empty, new, or holds this same audit (a rerun); anything else is
-/// refused before a file is written.
-fn claim(out: &Path, id: &str) -> Result<()> {
+/// The claim an audit folder carries from its first write: the audit's id.
+const CLAIM_FILE: &str = ".audit/claim";
+
+/// Whether `name`, in the audit folder's `sub`-folder, is a file an audit writes there.
+fn audit_owns(sub: &str, name: &str) -> bool {
+    let item = |n: &str, ext: &[&str]| {
+        n.strip_prefix('i')
+            .and_then(|r| r.split_once('.'))
+            .is_some_and(|(hex, e)| {
+                hex.len() == 12 && hex.bytes().all(|b| b.is_ascii_hexdigit()) && ext.contains(&e)
+            })
+    };
+    let partial = name.starts_with('.') && name.ends_with(".partial");
+    match sub {
+        "media" => partial || item(name, &["mp4", "png"]),
+        "review" => partial || item(name, &["png"]),
+        ".audit" => partial || name == "claim" || item(name, &["json"]),
+        _ => false,
+    }
+}
+
+/// The audit folder is new, empty, or holds this same audit (a rerun, finished or not);
+/// anything else is refused before a file is written: another audit (even one still
+/// running: the claim is taken exclusively), the user's files, or a folder inside the
+/// dataset audited.
+fn claim(out: &Path, dataset: &Path, id: &str) -> Result<()> {
+    if crate::paths::is_within(out, dataset) {
+        return Err(Error::Invalid(format!(
+            "the audit folder {} is inside the dataset {}: choose another --out",
+            out.display(),
+            dataset.display()
+        )));
+    }
     let key_path = out.join(key::KEY_FILE);
     if key_path.exists() {
         let have = Key::read(&key_path)?;
@@ -115,6 +145,7 @@ fn claim(out: &Path, id: &str) -> Result<()> {
                 have.audit_id
             )));
         }
+        crate::atomic::sweep_dead_partials(out).map_err(|e| Error::io(e, "cannot clean", out))?;
         return Ok(());
     }
     if let Ok(mut entries) = std::fs::read_dir(out) {
@@ -132,18 +163,59 @@ fn claim(out: &Path, id: &str) -> Result<()> {
                 others.join(", ")
             )));
         }
+        // An audit's own folders hold only what an audit writes there.
+        for sub in ["media", "review", ".audit"] {
+            let Ok(entries) = std::fs::read_dir(out.join(sub)) else {
+                continue;
+            };
+            let foreign: Vec<String> = entries
+                .filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| !audit_owns(sub, n))
+                .take(5)
+                .collect();
+            if !foreign.is_empty() {
+                return Err(Error::Invalid(format!(
+                    "{} holds files no audit wrote ({}); give audit a new or empty folder",
+                    out.join(sub).display(),
+                    foreign.join(", ")
+                )));
+            }
+        }
     }
     for d in ["media", "review", ".audit"] {
         std::fs::create_dir_all(out.join(d))
             .map_err(|e| Error::io(e, "cannot create the audit folder", out.join(d)))?;
     }
+    let claim = out.join(CLAIM_FILE);
+    let created = crate::atomic::create_new(&claim, format!("{id}\n").as_bytes())
+        .map_err(|e| Error::io(e, "cannot write", &claim))?;
+    if !created {
+        let have =
+            std::fs::read_to_string(&claim).map_err(|e| Error::io(e, "cannot read", &claim))?;
+        if have.trim() != id {
+            return Err(Error::Invalid(format!(
+                "{} holds another audit ({}, started and perhaps still running; this one is {id}): use a new folder",
+                out.display(),
+                have.trim()
+            )));
+        }
+    }
+    // A killed run's temp files go now; finished files are checked against receipts.
+    crate::atomic::sweep_dead_partials(out).map_err(|e| Error::io(e, "cannot clean", out))?;
     Ok(())
 }
 
 /// Runs the audit: sample, previews and pictures (on `jobs` threads, `on_item` after each),
 /// sheets, Label Studio project, key.
 pub fn run(o: &AuditOptions, on_item: &(dyn Fn() + Sync)) -> Result<AuditOutcome> {
-    let ds = Dataset::open(&o.dataset)?;
+    // Every check and write on the folder the output really is (`victim/x/..` is `victim`).
+    let o = &AuditOptions {
+        out: crate::paths::resolved(&o.out),
+        ..o.clone()
+    };
+    // Every shard an item reads checked against its sha256 first.
+    let ds = Dataset::open(&o.dataset)?.verifying();
     let m = &ds.manifest;
     let checks = sync_checks(&o.dataset, m)?;
     let candidates: Vec<sample::Candidate> = m
@@ -175,7 +247,7 @@ pub fn run(o: &AuditOptions, on_item: &(dyn Fn() + Sync)) -> Result<AuditOutcome
     };
     let drawn = sample::draw(&candidates, &options);
     let id = audit_id(m, &options, o.show_detector);
-    claim(&o.out, &id)?;
+    claim(&o.out, &o.dataset, &id)?;
     let spec = &visual::reference_spec()?;
     let ctx = Render {
         ds: &ds,

@@ -578,8 +578,8 @@ pub fn score(key: &Key, sheets: &[Sheet]) -> Score {
 fn pct(p: &Proportion) -> String {
     match (p.p, p.wilson95) {
         (Some(v), Some((lo, hi))) => format!(
-            "{:.1}% ({}/{}; Wilson 95% {:.1}-{:.1}%)",
-            100.0 * v,
+            "{} ({}/{}; Wilson 95% {:.1}-{:.1}%)",
+            crate::report::percent(v),
             p.k,
             p.n,
             100.0 * lo,

@@ -79,9 +79,11 @@ fn score_sheets(
     let k = Key::read(key)?;
     let sheets = score::read_sheets(&k, sheets)?;
     let s = score::score(&k, &sheets);
-    let html = html.unwrap_or_else(|| key.with_file_name("score.html"));
-    openx_sound::atomic::write(&html, s.to_html().as_bytes())
-        .map_err(|e| openx_sound::Error::io(e, "cannot write", &html))?;
+    // Scoring reads; it writes a page only when asked (a rerun must not touch the audit).
+    if let Some(html) = html {
+        openx_sound::atomic::write(&html, s.to_html().as_bytes())
+            .map_err(|e| openx_sound::Error::io(e, "cannot write", &html))?;
+    }
     super::print_json_or_text(&mut std::io::stdout().lock(), json, &s, || s.to_text())?;
     Ok(ExitCode::SUCCESS)
 }

@@ -24,7 +24,7 @@ pub fn run(dir: &Path, queries: &Path) -> anyhow::Result<ExitCode> {
             Entry::Occupied(o) => o.into_mut(),
             Entry::Vacant(v) => v.insert(ds.episode(index)?),
         };
-        let o = e.observation(&query_of(&q)?);
+        let o = e.observation(&query_of(&q)?)?;
         writeln!(out, "{}", observation_line(e.entry.episode_index, &o))?;
     }
     Ok(ExitCode::SUCCESS)
@@ -43,8 +43,15 @@ fn query_of(q: &serde_json::Value) -> anyhow::Result<Query> {
         .unwrap_or_else(|| "4".into())
         .parse()
         .map_err(Error::Invalid)?;
+    // A step index is a non-negative integer: -5 or 2.5 is refused, not read as 0.
+    let t_k = match q.get("t_k") {
+        None => 0,
+        Some(v) => v
+            .as_u64()
+            .ok_or_else(|| Error::Invalid(format!("t_k = {v} is not a step index (0 or more)")))?,
+    };
     Ok(Query {
-        t_k: get("t_k").unwrap_or(0),
+        t_k,
         tau_sys: get("tau_sys").unwrap_or(0),
         t_win,
         prev_t_k: get("prev_t_k"),

@@ -102,7 +102,13 @@ pub struct Summary {
 /// Runs an export; `on_episode` is called once per episode done (for progress).
 pub fn export(o: &ExportOptions, on_episode: &(dyn Fn() + Sync)) -> Result<Summary> {
     let started = std::time::Instant::now();
-    let ds = Dataset::open(&o.dataset)?;
+    // Every check and write on the folder the output really is (`victim/x/..` is `victim`).
+    let o = &ExportOptions {
+        out: crate::paths::resolved(&o.out),
+        ..o.clone()
+    };
+    // Every shard checked against its sha256 before its episodes go out.
+    let ds = Dataset::open(&o.dataset)?.verifying();
     let claim = Claim {
         format: o.format,
         tool: env!("CARGO_PKG_VERSION").to_string(),
@@ -115,6 +121,8 @@ pub fn export(o: &ExportOptions, on_episode: &(dyn Fn() + Sync)) -> Result<Summa
         },
     };
     claim_folder(&o.out, &o.dataset, &claim)?;
+    // A killed run's temp files go now (a rerun keeps only finished files).
+    crate::atomic::sweep_dead_partials(&o.out).map_err(|e| Error::io(e, "cannot clean", &o.out))?;
     let done = match o.format {
         Format::Mcap => mcap::export(&ds, o, on_episode)?,
         Format::Rlds => rlds::export(&ds, o, on_episode)?,
@@ -160,8 +168,7 @@ pub(crate) struct Done {
 /// else (another export, another dataset's, the user's files, the dataset itself) is
 /// refused, naming what is there.
 fn claim_folder(out: &Path, dataset: &Path, claim: &Claim) -> Result<()> {
-    let canon = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
-    if canon(out).starts_with(canon(dataset)) {
+    if crate::paths::is_within(out, dataset) {
         return Err(Error::Invalid(format!(
             "the export folder {} is inside the dataset {}: choose another --out",
             out.display(),

@@ -417,6 +417,23 @@ fn audio_columns(audio: &[(String, EpisodeAudio)]) -> [Vec<f64>; 5] {
     ]
 }
 
+/// A share as a percentage that says what was measured: one decimal, more where one decimal
+/// would round a miss away (5 of 15 834 missed is 99.97%, never 100.0%) or a hit to 0.
+pub fn percent(share: f64) -> String {
+    let p = 100.0 * share;
+    let mut digits = 1;
+    while digits < 6 {
+        let shown = format!("{p:.digits$}");
+        let v: f64 = shown.parse().unwrap_or(p);
+        let rounded_away = (v == 100.0 && p < 100.0) || (v == 0.0 && p > 0.0);
+        if !rounded_away {
+            return format!("{shown}%");
+        }
+        digits += 1;
+    }
+    format!("{p:.digits$}%")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -442,6 +459,15 @@ mod tests {
         let none = RobotMassSummary::of(&[("Google Robot".to_string(), 3)].into());
         assert_eq!((none.min_kg, none.episodes_without_mass), (None, 3));
         assert!(none.line().starts_with("not recorded"));
+    }
+
+    #[test]
+    fn a_percentage_never_rounds_a_miss_or_a_hit_away() {
+        assert_eq!(percent(1.0 - 5.0 / 15_834.0), "99.97%");
+        assert_eq!(percent(1.0), "100.0%");
+        assert_eq!(percent(0.5), "50.0%");
+        assert_eq!(percent(0.0), "0.0%");
+        assert_eq!(percent(1.0 / 100_000.0), "0.001%");
     }
 
     #[test]

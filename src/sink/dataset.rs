@@ -243,9 +243,29 @@ impl<'de> Deserialize<'de> for NoIndex {
 }
 
 impl DatasetManifest {
+    /// dataset.json of `dir`, with every file it names confined to `dir`.
     pub fn read(dir: &Path) -> crate::Result<DatasetManifest> {
-        read_json(&dir.join(DATASET_FILE))
+        let m: DatasetManifest = read_json(&dir.join(DATASET_FILE))?;
+        check_shard_paths(dir, &m.shards)?;
+        Ok(m)
     }
+}
+
+/// Refuses a dataset.json whose shards name a file outside `dir` (absolute, `..`, or a
+/// symlink leading out), naming the field: a downloaded dataset is input like any other.
+fn check_shard_paths(dir: &Path, shards: &[ShardEntry]) -> crate::Result<()> {
+    for (i, s) in shards.iter().enumerate() {
+        for (field, f) in [("steps", &s.steps), ("episodes", &s.episodes)] {
+            crate::paths::confined(dir, &f.path).map_err(|why| {
+                crate::Error::Invalid(format!(
+                    "{}: shards[{i}].{field}.path {:?} {why}",
+                    dir.join(DATASET_FILE).display(),
+                    f.path
+                ))
+            })?;
+        }
+    }
+    Ok(())
 }
 
 impl DatasetDoc<NoIndex> {
@@ -254,8 +274,10 @@ impl DatasetDoc<NoIndex> {
         let path = dir.join(DATASET_FILE);
         let f =
             std::fs::File::open(&path).map_err(|e| crate::Error::io(e, "cannot read", &path))?;
-        serde_json::from_reader(std::io::BufReader::new(f))
-            .map_err(|e| crate::Error::json(&e, &path))
+        let doc: DatasetDoc<NoIndex> = serde_json::from_reader(std::io::BufReader::new(f))
+            .map_err(|e| crate::Error::json(&e, &path))?;
+        check_shard_paths(dir, &doc.shards)?;
+        Ok(doc)
     }
 }
 

@@ -48,10 +48,7 @@ pub fn validate(root: &Path) -> Vec<String> {
             ok.iter().all(|&b| b)
         })
         .collect();
-    let ds = Dataset {
-        root: root.to_path_buf(),
-        manifest: m.clone(),
-    };
+    let ds = Dataset::of(root, m.clone());
     let mut per_shard_rows = vec![0u64; m.shards.len()];
     for e in &m.episodes {
         if m.shards.get(e.shard).is_none() {

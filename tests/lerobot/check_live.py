@@ -32,7 +32,7 @@ def main(root, dataset, window_s):
         assert np.allclose(item["observation.state"].numpy(), ep.steps.column("observation.state")[t].as_py())
         assert np.allclose(item["action"].numpy(), ep.steps.column("action")[t].as_py())
         src = np.asarray(Image.open(io.BytesIO(dict(ep.frames(t))["observation.image"])).convert("RGB"), dtype=np.float64)
-        got = item["observation.image"].numpy().transpose(1, 2, 0).astype(np.float64) * 255.0
+        got = item["observation.images.image"].numpy().transpose(1, 2, 0).astype(np.float64) * 255.0
         mse = np.mean((got - src[: got.shape[0], : got.shape[1]]) ** 2)
         worst_psnr = min(worst_psnr, 10 * np.log10(255.0**2 / max(mse, 1e-12)))
         frames += 1

@@ -63,7 +63,7 @@ pub(super) fn write_meta(
         let (w, h) = t.sizes[&c.name];
         let (w, h) = ((w & !1).max(2), (h & !1).max(2));
         features.insert(
-            c.name.clone(),
+            super::video_key(&c.name),
             json!({"dtype": "video", "shape": [h, w, 3], "names": ["height", "width", "channels"],
                    "info": {"video.height": h, "video.width": w, "video.codec": "h264", "video.pix_fmt": "yuv420p",
                             "video.is_depth_map": false, "video.fps": t.fps, "video.channels": 3, "has_audio": false}}),
@@ -94,7 +94,10 @@ pub(super) fn write_meta(
         .unwrap_or_default();
     for name in names {
         let all: Vec<&Stat> = metas.iter().filter_map(|m| m.stats.get(name)).collect();
-        let video = t.cameras.iter().any(|c| &c.name == name);
+        let video = t
+            .cameras
+            .iter()
+            .any(|c| super::video_key(&c.name) == **name);
         stats.insert(name.clone(), stat_json(&aggregate(&all), video));
     }
     crate::sink::dataset::write_json(&meta_dir.join("stats.json"), &Json::Object(stats))?;
@@ -189,12 +192,13 @@ pub(super) fn episodes_batch(t: &Target, metas: &[EpisodeMeta]) -> Result<Record
         int(&|m| (m.from_index + m.length) as i64),
     );
     for c in &t.cameras {
+        let key = super::video_key(&c.name);
         push(
-            format!("videos/{}/chunk_index", c.name),
+            format!("videos/{key}/chunk_index"),
             Arc::new(Int64Array::from(chunks.clone())),
         );
         push(
-            format!("videos/{}/file_index", c.name),
+            format!("videos/{key}/file_index"),
             Arc::new(Int64Array::from(files.clone())),
         );
         let range = |i: usize| {
@@ -202,17 +206,17 @@ pub(super) fn episodes_batch(t: &Target, metas: &[EpisodeMeta]) -> Result<Record
                 .iter()
                 .map(|m| {
                     m.videos
-                        .get(&c.name)
+                        .get(&key)
                         .map_or(0.0, |r| if i == 0 { r.0 } else { r.1 })
                 })
                 .collect::<Vec<_>>()
         };
         push(
-            format!("videos/{}/from_timestamp", c.name),
+            format!("videos/{key}/from_timestamp"),
             Arc::new(Float64Array::from(range(0))),
         );
         push(
-            format!("videos/{}/to_timestamp", c.name),
+            format!("videos/{key}/to_timestamp"),
             Arc::new(Float64Array::from(range(1))),
         );
     }

@@ -112,10 +112,28 @@ pub(super) fn export(
             .filter(|e| e.dataset == d.name)
             .cloned()
             .collect();
-        let Some(first) = entries.first() else {
+        if entries.is_empty() {
+            continue;
+        }
+        // The layout comes from the first episode that reads (a damaged shard's episodes are
+        // skipped below, with the others of their data file).
+        let mut first_error = None;
+        let Some(sample) = entries.iter().find_map(|e| {
+            ds.episode(e.episode_index)
+                .map_err(|err| first_error.get_or_insert(err.to_string()).clone())
+                .ok()
+        }) else {
+            let why = first_error.unwrap_or_default();
+            for e in &entries {
+                on_episode();
+                done.skipped.push(Skipped {
+                    episode_index: e.episode_index,
+                    identity: e.identity.clone(),
+                    reason: why.clone(),
+                });
+            }
             continue;
         };
-        let sample = ds.episode(first.episode_index)?;
         if sample.control.den() != 1 {
             let why = format!(
                 "{} is at {} Hz and LeRobot's fps is an integer: its steps are not resampled and their times never truncated. Export it with --skip-fractional-fps (its episodes are then skipped, reported), or to RLDS or MCAP, which keep any rate",
@@ -364,6 +382,13 @@ fn data_schema(steps_batch: &RecordBatch, numeric: &[steps::Column], window: usi
     Arc::new(Schema::new(fields))
 }
 
+/// A camera's LeRobot key: `observation.images.<view>`, the prefix LeRobot's own datasets
+/// use and its policies look for (`observation.image_3` becomes `observation.images.image_3`).
+pub(super) fn video_key(column: &str) -> String {
+    let view = column.strip_prefix("observation.").unwrap_or(column);
+    format!("observation.images.{view}")
+}
+
 /// The column type LeRobot reads for a step column: LeRobot maps a feature of shape `[1]` to
 /// a scalar (`datasets.Value`), so one-element lists are written as their element; longer
 /// lists stay fixed-size lists (`datasets.Sequence(length=n)`).
@@ -441,7 +466,7 @@ fn write_file(
         .map_err(|e| err(&first, e.to_string()))?;
     let mut videos = Vec::new();
     for c in &t.cameras {
-        let rel = path_of(&format!("videos/{}", c.name), j.file, "mp4");
+        let rel = path_of(&format!("videos/{}", video_key(&c.name)), j.file, "mp4");
         let f = create(&rel)?;
         let (w, h) = t.sizes[&c.name];
         let v = super::video::VideoWriter::create(f.temp_path(), w, h, t.fps)
@@ -464,10 +489,10 @@ fn write_file(
         for ((_, _, v), c) in videos.iter_mut().zip(&t.cameras) {
             let stat =
                 push_frames(v, &ep, c).map_err(|m| err(e, format!("camera {}: {m}", c.name)))?;
-            meta.stats.insert(c.name.clone(), stat);
+            meta.stats.insert(video_key(&c.name), stat);
             let from = video_frames as f64 / t.fps as f64;
             let to = (video_frames + ep.num_steps()) as f64 / t.fps as f64;
-            meta.videos.insert(c.name.clone(), (from, to));
+            meta.videos.insert(video_key(&c.name), (from, to));
         }
         data.write(&batch).map_err(|x| err(e, x.to_string()))?;
         // One row group per episode, written now: the file's episodes are not held until

@@ -69,11 +69,10 @@ const OWN_DIR: &str = ".openx-sound";
 /// (its `build.json`) or the tool's own folder. Called before planning writes anything
 /// there, and again when the build claims the folder.
 pub fn check_output(out: &Path, sources: &[&Path]) -> Result<()> {
-    let canon = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
-    let o = canon(out);
+    // Where the output really lands: `victim/x/..` is `victim`, a symlink its target.
+    let real = crate::paths::resolved(out);
     for src in sources {
-        let s = canon(src);
-        if o == s || o.starts_with(&s) {
+        if real.starts_with(crate::paths::resolved(src)) {
             return Err(Error::Invalid(format!(
                 "the output {} is inside the source dataset {}: a build never writes into its sources; choose another output",
                 out.display(),
@@ -82,10 +81,10 @@ pub fn check_output(out: &Path, sources: &[&Path]) -> Result<()> {
         }
     }
     // Not there (or not creatable, which creating it says better): nothing to protect.
-    if !out.exists() || out.join(dataset::BUILD_FILE).is_file() {
+    if !real.exists() || real.join(dataset::BUILD_FILE).is_file() {
         return Ok(());
     }
-    match std::fs::read_dir(out) {
+    match std::fs::read_dir(&real) {
         Err(e) => Err(Error::io(e, "cannot read the output folder", out)),
         Ok(entries) => {
             let mut others: Vec<String> = entries

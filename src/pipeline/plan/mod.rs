@@ -116,12 +116,35 @@ fn missing_sources(manifest: &Manifest) -> Result<()> {
                     Ok(true) => return None,
                     Ok(false) => std::io::Error::new(
                         std::io::ErrorKind::NotFound,
-                        "no dataset_info.json at this URL",
+                        "reached, but no dataset_info.json at this URL: check the name and version folder",
                     ),
-                    Err(e) => e,
+                    Err(e) => std::io::Error::new(
+                        e.kind(),
+                        format!("cannot be reached ({e}): check the URL, the network and, for gs:// or s3://, the credentials"),
+                    ),
                 }
             } else {
-                std::fs::metadata(&d.path).err()?
+                let e = std::fs::metadata(&d.path).err()?;
+                // A typo in a version folder (1.0.O): the sibling that is there.
+                let near = d.path.parent().zip(d.path.file_name()).and_then(|(dir, name)| {
+                    let names: Vec<String> = std::fs::read_dir(dir)
+                        .ok()?
+                        .filter_map(|e| e.ok())
+                        .map(|e| e.file_name().to_string_lossy().into_owned())
+                        .collect();
+                    crate::error::near_match(&name.to_string_lossy(), names.iter().map(String::as_str))
+                        .map(|n| dir.join(n))
+                });
+                match near {
+                    Some(n) => std::io::Error::new(
+                        e.kind(),
+                        format!("not on disk; did you mean {}?", n.display()),
+                    ),
+                    None => std::io::Error::new(
+                        e.kind(),
+                        format!("not on disk ({e}); `openx-sound sources` gives the commands that fetch it"),
+                    ),
+                }
             };
             let s = crate::fetch::dataset_sources(d);
             let bucket = Some(&s)
@@ -147,7 +170,7 @@ fn missing_sources(manifest: &Manifest) -> Result<()> {
     Err(manifest.error_at(
         first.path_pos,
         format!(
-            "{} of {} datasets are not on disk:\n{}\n`openx-sound sources --manifest {}` lists the files each needs and the commands that fetch them",
+            "{} of {} datasets cannot be read (a local path not on disk, or a URL not reached):\n{}\n`openx-sound sources --manifest {}` lists the files each needs and the commands that fetch them",
             missing.len(),
             manifest.datasets.len(),
             lines.join("\n"),

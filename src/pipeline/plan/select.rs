@@ -147,8 +147,12 @@ impl<'a> Selector<'a> {
         if let Some(bad) = sel.skills.iter().find(|s| {
             *s != crate::skills::OTHER && !crate::skills::taxonomy().iter().any(|k| &k.name == *s)
         }) {
+            let hint = crate::error::did_you_mean(
+                bad,
+                crate::skills::taxonomy().iter().map(|k| k.name.as_str()),
+            );
             return Err(format!(
-                "skill {bad:?} is not in manifests/skills.yaml (its skills are listed there, and `other`)"
+                "skill {bad:?} is not in manifests/skills.yaml (its skills are listed there, and `other`){hint}"
             ));
         }
         let ranges = sel
