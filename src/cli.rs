@@ -156,7 +156,7 @@ pub enum Command {
         /// A built dataset (the folder with dataset.json).
         dir: PathBuf,
     },
-    /// Print loader observations (spec §3) for queries in a JSON file, one JSON line each.
+    /// Print loader observations (docs/time.md) for queries in a JSON file, one JSON line each.
     #[command(after_help = "Example:\n  openx-sound observe out/demo --queries queries.json")]
     Observe {
         /// A built dataset (the folder with dataset.json).
@@ -183,7 +183,7 @@ pub enum Command {
         #[arg(long, value_name = "NAME", conflicts_with = "episodes")]
         test_set: Option<String>,
     },
-    /// The audit (spec §4): a seeded sample of a built dataset with a playable preview and a
+    /// The audit (docs/audit-protocol.md): a seeded sample of a built dataset with a playable preview and a
     /// picture per episode, hidden controls, one sheet and page per annotator, a Label Studio
     /// project and the key. `audit score` scores the filled sheets.
     Audit(AuditArgs),

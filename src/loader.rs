@@ -1,4 +1,4 @@
-//! Reading a finished OpenX-Sound dataset back: episodes and steps by index, and the VSLA observation of spec §3.
+//! Reading a finished OpenX-Sound dataset back: episodes and steps by index, and the VSLA observation of docs/time.md.
 //!
 //! `dataset.json` says where every episode is (shard and row group), so one episode costs
 //! one row group of the episodes file (its audio) and one of the steps file (its frames and
@@ -232,7 +232,7 @@ impl Dataset {
     }
 }
 
-/// What a loader returns for one decision step (spec §3).
+/// What a loader returns for one decision step (docs/time.md).
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Observation {
     pub t_k: u64,
@@ -290,7 +290,7 @@ impl Query {
     }
 }
 
-/// Seeded training augmentation of the audio window (spec §3): additive white noise at an SNR
+/// Seeded training augmentation of the audio window (docs/time.md): additive white noise at an SNR
 /// drawn from `snr_db`, then a gain drawn from `gain_db`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Augment {
@@ -461,7 +461,7 @@ impl EpisodeData {
             .collect()
     }
 
-    /// The observation at decision step `q.t_k` (spec §3).
+    /// The observation at decision step `q.t_k` (docs/time.md).
     /// The observation at `q.t_k`, which must be a step of the episode: a step past the end
     /// is an error naming the valid range, never the last step silently.
     pub fn observation(&self, q: &Query) -> Result<Observation> {

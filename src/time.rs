@@ -1,4 +1,4 @@
-//! The time rules of spec.md §2 in exact rational arithmetic: control rates, sample indices, track length.
+//! The time rules of docs/time.md in exact rational arithmetic: control rates, sample indices, track length.
 //!
 //! Control rates such as 12.5, 3.75 or 66.6 Hz are not integers and 16000/f_c is often not
 //! one either, so rates are kept as reduced fractions and every sample index is a single

@@ -339,3 +339,65 @@ fn installing_the_python_loader_leaves_nothing_untracked() {
         assert!(ignored.success(), "{path} is not ignored by git");
     }
 }
+
+#[test]
+fn user_facing_text_cites_only_documents_the_repo_holds() {
+    // The documents the project was planned from are not in a user's clone: user-facing text
+    // (help, messages, README, the Python package, audit pages) points to docs/ instead.
+    let repo = util::repo();
+    let mut texts: Vec<(String, String)> = source_files()
+        .into_iter()
+        .map(|f| (f.clone(), std::fs::read_to_string(repo.join(&f)).unwrap()))
+        .collect();
+    for f in [
+        "README.md",
+        "python/openx_sound/loader.py",
+        "python/openx_sound/__init__.py",
+        "audit/GUIDE.md",
+        "audit/annotator.html",
+    ] {
+        if let Ok(t) = std::fs::read_to_string(repo.join(f)) {
+            texts.push((f.to_string(), t));
+        }
+    }
+    let foreign = [
+        "spec §",
+        "spec.md",
+        "models.md",
+        "formats-rlds.md",
+        "formats-consumers.md",
+        "deps.md",
+        "engines.md",
+        "style.md",
+        "../shared",
+    ];
+    let mut cited = BTreeSet::new();
+    for (file, text) in &texts {
+        for f in foreign {
+            assert!(!text.contains(f), "{file} cites {f:?}, which no clone has");
+        }
+        // docs/NAME.md as this repo's path (not a path inside another project's name).
+        for (i, _) in text.match_indices("docs/") {
+            let before = text[..i].chars().next_back().unwrap_or(' ');
+            let rest = &text[i..];
+            let end = rest.find(".md").map(|e| e + 3);
+            if let (true, Some(end)) = (matches!(before, ' ' | '(' | '`' | '[' | '\n'), end) {
+                let path = &rest[..end];
+                if path[5..end - 3]
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+                    && !text[..i].ends_with("high-level-robot-planner ")
+                {
+                    cited.insert((file.clone(), path.to_string()));
+                }
+            }
+        }
+    }
+    assert!(cited.len() >= 5, "{cited:?}");
+    for (file, path) in &cited {
+        assert!(
+            repo.join(path).is_file(),
+            "{file} cites {path}, which does not exist"
+        );
+    }
+}

@@ -1,4 +1,4 @@
-"""Episodes, steps and the VSLA observation of spec §3, read from the Parquet shards.
+"""Episodes, steps and the VSLA observation of docs/time.md, read from the Parquet shards.
 
 The index rules mirror openx-sound's `time.rs` exactly (integer arithmetic, no float
 accumulation): n_t = floor(t * 16000 / f_c) with f_c = num/den, tbar = max(0, t_k - tau_sys),

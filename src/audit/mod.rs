@@ -1,4 +1,4 @@
-//! The audit (spec §4): a built dataset → a reproducible sample, a playable preview and a
+//! The audit (docs/audit-protocol.md): a built dataset → a reproducible sample, a playable preview and a
 //! picture per item, hidden controls, one sheet and page per annotator, a Label Studio
 //! project, and the key that scoring reads. [`score`] turns the filled sheets into figures,
 //! [`detector`] measures the automatic sync check itself.

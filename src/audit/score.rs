@@ -713,7 +713,7 @@ mod tests {
 
     #[test]
     fn wilson_matches_the_published_intervals() {
-        // models.md §5: 987/1000 -> [97.8%, 99.2%]; 493/500 -> [97.1%, 99.3%].
+        // the paper's figures: 987/1000 -> [97.8%, 99.2%]; 493/500 -> [97.1%, 99.3%].
         let p = Proportion::of(987, 1000);
         let (lo, hi) = p.wilson95.unwrap();
         assert!(

@@ -1,4 +1,4 @@
-//! `openx-sound observe`: the loader's observation (spec §3) for each query, as digests.
+//! `openx-sound observe`: the loader's observation (docs/time.md) for each query, as digests.
 
 use std::collections::{btree_map::Entry, BTreeMap};
 use std::io::Write as _;

@@ -1,6 +1,6 @@
 //! Facts about OXE datasets that no file records (control rates, robots and their masses) or that a user should not have to find by trial (versions, main camera, state and action keys, quirks, published sizes).
 //!
-//! Sources (formats-rlds.md §9): RoboticsDiffusionTransformer's `dataset_control_freq.json`
+//! Sources (docs/registry.md): RoboticsDiffusionTransformer's `dataset_control_freq.json`
 //! and LeRobot's OXE `configs.yaml`, both derived from the OXE dataset spreadsheet, and the
 //! spreadsheet's own column where they have no rate. Where they disagree the entry says so.
 //! A manifest's `control_hz` always wins. Episode counts, shards and sizes per split come
@@ -100,7 +100,7 @@ const fn k(
     }
 }
 
-/// The OXE release, from formats-rlds.md §9: versions, keys and actions from an inventory
+/// The OXE release, from docs/registry.md: versions, keys and actions from an inventory
 /// of a full OXE mirror's features.json cross-checked with TFDS's rtx.py and catalog;
 /// rates from RDT's dataset_control_freq.json and LeRobot's openx configs.yaml, or the OXE
 /// spreadsheet where they have none.
@@ -189,7 +189,7 @@ pub fn no_rate(name: &str) -> Option<&'static str> {
 }
 
 /// Where the published split figures come from.
-pub const PUBLISHED_SOURCE: &str = "each build's dataset_info.json, as listed by the inventory of a full OXE mirror (felixmin/high-level-robot-planner docs/openx_local_dataset_inventory.md, formats-rlds.md §9); sizes are TFDS's numBytes in binary units";
+pub const PUBLISHED_SOURCE: &str = "each build's dataset_info.json, as listed by the inventory of a full OXE mirror (felixmin/high-level-robot-planner docs/openx_local_dataset_inventory.md, docs/registry.md); sizes are TFDS's numBytes in binary units";
 
 /// A build of the OXE bucket as its `dataset_info.json` describes it: per split, its
 /// episodes, shards and size.

@@ -1,7 +1,7 @@
 //! Model audio → the exact 16 kHz control-time track: delay compensation, rubato resampling, fit to N, boundaries, checks.
 //!
 //! The track of an episode of T steps at f_c has exactly `N = floor(T * 16000 / f_c)`
-//! samples and step boundaries `n_t = floor(t * 16000 / f_c)` (spec §2, in [`crate::time`]).
+//! samples and step boundaries `n_t = floor(t * 16000 / f_c)` (docs/time.md, in [`crate::time`]).
 //! The model's own declared output delay is removed first, then rubato's FFT resampler
 //! (which trims its own integer delay) converts to 16 kHz, and the result is cut or
 //! zero-padded at the end to N. The fit changes at most a couple of samples; anything more

@@ -8,7 +8,7 @@ use crate::source::features::Schema;
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 
-/// Identity keys, most specific first (formats-rlds.md §6).
+/// Identity keys, most specific first (docs/registry.md).
 pub(super) const IDENTITY_KEYS: [&str; 3] = [
     "episode_metadata/file_path",
     "episode_metadata/episode_id",
