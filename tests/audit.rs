@@ -537,6 +537,14 @@ fn scoring_two_filled_sheets_gives_the_hand_computed_figures() {
     let w = &s["synchronized"]["wilson95"];
     assert!((w[0].as_f64().unwrap() - (centre - half)).abs() < 1e-12);
     assert!((w[1].as_f64().unwrap() - (centre + half)).abs() < 1e-12);
+    // Over items: both confirmed items 4..23 (20 of 24), at least one all but item 1.
+    assert_eq!(s["synchronized_items_agreed"]["k"], 20);
+    assert_eq!(s["synchronized_items_agreed"]["n"], 24);
+    assert_eq!(s["synchronized_items_any"]["k"], 23);
+    // The cluster bootstrap's interval holds the pooled share, and is the same every run.
+    let c = &s["synchronized_cluster95"];
+    let (lo, hi) = (c[0].as_f64().unwrap(), c[1].as_f64().unwrap());
+    assert!(lo < p && p < hi && hi - lo > 0.05, "{c}");
     // Kappa and AC1 on "synchronized", 3 categories, 24 items. Table (rows a1, cols a2):
     // item 0: no/yes, 1: no/no, 2: unsure/yes, 3: yes/no, 4..23: yes/yes (20).
     let po = 21.0 / 24.0;
@@ -1010,4 +1018,53 @@ fn annotators_see_plain_pictures_and_the_detector_marks_only_when_asked() {
         .filter(|i| mark_pixels(&out.join(format!("media/{}.png", i.item_id))) != (0, 0))
         .count();
     assert!(marked >= 4, "{marked} of {}", shown.items.len());
+}
+
+#[test]
+fn scoring_reads_no_more_than_an_audit_of_this_size_can_hold() {
+    let tmp = tempfile::tempdir().unwrap();
+    let k = key();
+    let score = |sheet: &Path| {
+        util::run(&[
+            "audit",
+            "score",
+            "--key",
+            shared_audit().join("key.json").to_str().unwrap(),
+            sheet.to_str().unwrap(),
+        ])
+    };
+    // A file far larger than the audit's items can fill is refused before it is read.
+    let huge = tmp.path().join("huge.json");
+    std::fs::File::create(&huge)
+        .unwrap()
+        .set_len(1 << 30)
+        .unwrap();
+    let (code, _, err) = score(&huge);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("more than an audit of") && err.contains("huge.json"),
+        "{err}"
+    );
+    // A notes field beyond the limit, named by row and column.
+    let sheet = filled_sheet(tmp.path(), 0, &|_| ("yes", "yes"));
+    let text = std::fs::read_to_string(&sheet).unwrap();
+    let long = "x".repeat(openx_sound::audit::score::MAX_NOTES_CHARS + 1);
+    std::fs::write(&sheet, text.replacen("a note, with a comma", &long, 1)).unwrap();
+    let (code, _, err) = score(&sheet);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("row 2, column notes") && err.contains("characters"),
+        "{err}"
+    );
+    // More Label Studio tasks than the audit has items.
+    let task = serde_json::json!({"data": {"audit_id": k.audit_id, "item_id": k.items[0].item_id}, "annotations": []});
+    let many: Vec<serde_json::Value> = vec![task; k.items.len() + 1];
+    let ls = tmp.path().join("ls.json");
+    std::fs::write(&ls, serde_json::to_vec(&many).unwrap()).unwrap();
+    let (code, _, err) = score(&ls);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains(&format!("but the audit has {} items", k.items.len())),
+        "{err}"
+    );
 }

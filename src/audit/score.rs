@@ -102,8 +102,45 @@ fn check_complete(key: &Key, file: &Path, answers: &BTreeMap<String, Answer>) ->
     Ok(())
 }
 
+/// Bytes a sheet or export may hold per item of the audit (a Label Studio task with two
+/// annotations and notes is a few KB), beyond a fixed allowance: scoring's memory is bounded
+/// by the audit, not by what a file claims.
+const BYTES_PER_ITEM: u64 = 64 * 1024;
+/// The longest notes field accepted, in characters.
+pub const MAX_NOTES_CHARS: usize = 10_000;
+
+/// Refuses a file larger than an audit of `key`'s size can fill, before reading it.
+fn bounded_size(key: &Key, path: &Path) -> Result<()> {
+    let len = std::fs::metadata(path)
+        .map_err(|e| Error::io(e, "cannot read", path))?
+        .len();
+    let limit = (key.items.len() as u64 + 16) * BYTES_PER_ITEM;
+    if len > limit {
+        return Err(bad(
+            path,
+            format!(
+                "{len} bytes is more than an audit of {} items can fill (at most {limit}): not this audit's sheet or export",
+                key.items.len()
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Refuses notes longer than [`MAX_NOTES_CHARS`].
+fn bounded_notes(notes: String, at: &dyn Fn(String) -> Error) -> Result<String> {
+    let n = notes.chars().count();
+    if n > MAX_NOTES_CHARS {
+        return Err(at(format!(
+            "notes of {n} characters (at most {MAX_NOTES_CHARS})"
+        )));
+    }
+    Ok(notes)
+}
+
 /// Our CSV sheet: exactly [`COLUMNS`], every row this audit's, every answer a choice.
 pub fn read_csv(key: &Key, path: &Path) -> Result<Sheet> {
+    bounded_size(key, path)?;
     let mut r = csv::ReaderBuilder::new()
         .has_headers(true)
         .from_path(path)
@@ -192,7 +229,7 @@ pub fn read_csv(key: &Key, path: &Path) -> Result<Sheet> {
         let a = Answer {
             synchronized: pick(4)?,
             relevant: pick(5)?,
-            notes: field(6),
+            notes: bounded_notes(field(6), &|m| at(6, m))?,
         };
         if answers.insert(id.clone(), a).is_some() {
             return Err(at(2, format!("item {id} has a second row")));
@@ -209,9 +246,20 @@ pub fn read_csv(key: &Key, path: &Path) -> Result<Sheet> {
 
 /// A Label Studio JSON export of this audit's project: one sheet per annotator in it.
 pub fn read_label_studio(key: &Key, path: &Path) -> Result<Vec<Sheet>> {
+    bounded_size(key, path)?;
     let bytes = std::fs::read(path).map_err(|e| Error::io(e, "cannot read", path))?;
     let tasks: Vec<serde_json::Value> = serde_json::from_slice(&bytes)
         .map_err(|e| bad(path, format!("not a Label Studio JSON export ({e})")))?;
+    if tasks.len() > key.items.len() {
+        return Err(bad(
+            path,
+            format!(
+                "{} tasks, but the audit has {} items (one task each)",
+                tasks.len(),
+                key.items.len()
+            ),
+        ));
+    }
     let mut by: BTreeMap<String, BTreeMap<String, Answer>> = BTreeMap::new();
     for (t, task) in tasks.iter().enumerate() {
         let at = |m: String| bad(path, format!("task {} : {m}", t + 1).replace(" :", ":"));
@@ -276,7 +324,7 @@ pub fn read_label_studio(key: &Key, path: &Path) -> Result<Vec<Sheet>> {
             let answer = Answer {
                 synchronized: pick(QUESTIONS[0])?,
                 relevant: pick(QUESTIONS[1])?,
-                notes: values.get("notes").cloned().unwrap_or_default(),
+                notes: bounded_notes(values.get("notes").cloned().unwrap_or_default(), &at)?,
             };
             if by
                 .entry(format!("label-studio:{who}"))
@@ -429,8 +477,17 @@ pub struct Score {
     pub rules: &'static str,
     /// Stratified items, flagged additions and controls in the key.
     pub items: (usize, usize, usize),
-    /// The headline: every annotator's "yes" over the stratified items, pooled.
+    /// Every annotator's "yes" over the stratified items, pooled (ratings, not items: its
+    /// Wilson interval treats 2 x 500 ratings as 1 000 trials; see `synchronized_cluster95`).
     pub synchronized: Proportion,
+    /// The pooled share's 95% interval from a bootstrap over items (seeded by the audit id,
+    /// 2 000 resamples): ratings of one item are not independent, so this is the interval
+    /// to quote beside the paper-comparable pooled share.
+    pub synchronized_cluster95: Option<(f64, f64)>,
+    /// Items every annotator called synchronized, with a Wilson interval over items.
+    pub synchronized_items_agreed: Proportion,
+    /// Items at least one annotator called synchronized, over items.
+    pub synchronized_items_any: Proportion,
     pub relevant: Proportion,
     pub annotators: Vec<AnnotatorScore>,
     pub pairs: Vec<PairScore>,
@@ -438,7 +495,7 @@ pub struct Score {
     pub disagreements: Vec<Disagreement>,
 }
 
-pub const RULES: &str = "headline = share of \"yes\" to synchronized-within-100-ms over the stratified items, all annotators pooled, Wilson 95% interval; \"unsure\" counts as not confirmed; controls and flagged additions are left out of it. Kappa and AC1 over yes/no/unsure as three categories. A control is caught by a \"no\". Agreement with the automatic check: items with a conclusive check and a yes/no answer.";
+pub const RULES: &str = "headline = share of \"yes\" to synchronized-within-100-ms over the stratified items, all annotators' ratings pooled (the paper-comparable figure), with a cluster-robust 95% interval from a seeded bootstrap over items; over items, the shares every annotator and at least one annotator confirmed, each with a Wilson interval over items; \"unsure\" counts as not confirmed; controls and flagged additions are left out of it. Kappa and AC1 over yes/no/unsure as three categories. A control is caught by a \"no\". Agreement with the automatic check: items with a conclusive check and a yes/no answer.";
 
 fn count(items: &[&KeyItem], s: &Sheet, q: fn(&Answer) -> &str, want: &str) -> Proportion {
     let k = items
@@ -477,6 +534,45 @@ fn with_check(items: &[&KeyItem], s: &Sheet) -> (u64, u64) {
         agree += u64::from(human == auto);
     }
     (agree, n)
+}
+
+/// Per stratified item, (yes ratings, ratings) to "synchronized".
+fn item_ratings(items: &[&KeyItem], sheets: &[Sheet]) -> Vec<(u64, u64)> {
+    items
+        .iter()
+        .map(|it| {
+            sheets
+                .iter()
+                .filter_map(|s| s.answers.get(&it.item_id))
+                .fold((0, 0), |(y, n), a| {
+                    (y + u64::from(a.synchronized == "yes"), n + 1)
+                })
+        })
+        .collect()
+}
+
+/// 95% percentile interval of the pooled share, resampling items with replacement.
+fn cluster_bootstrap95(per_item: &[(u64, u64)], seed: &str) -> Option<(f64, f64)> {
+    use rand::{Rng as _, SeedableRng as _};
+    if per_item.is_empty() {
+        return None;
+    }
+    let digest = <sha2::Sha256 as sha2::Digest>::digest(seed.as_bytes());
+    let mut rng = rand_chacha::ChaCha8Rng::from_seed(digest.into());
+    let mut shares: Vec<f64> = (0..2000)
+        .filter_map(|_| {
+            let (mut y, mut n) = (0u64, 0u64);
+            for _ in 0..per_item.len() {
+                let (a, b) = per_item[rng.random_range(0..per_item.len())];
+                y += a;
+                n += b;
+            }
+            (n > 0).then(|| y as f64 / n as f64)
+        })
+        .collect();
+    shares.sort_by(f64::total_cmp);
+    let at = |q: f64| shares[((shares.len() - 1) as f64 * q).round() as usize];
+    (!shares.is_empty()).then(|| (at(0.025), at(0.975)))
 }
 
 /// Scores `sheets` against `key`.
@@ -562,10 +658,21 @@ pub fn score(key: &Key, sheets: &[Sheet]) -> Score {
             })
         })
         .collect();
+    let per_item = item_ratings(&real, sheets);
+    let items_where = |ok: fn(u64, u64) -> bool| {
+        let rated: Vec<&(u64, u64)> = per_item.iter().filter(|(_, n)| *n > 0).collect();
+        Proportion::of(
+            rated.iter().filter(|(y, n)| ok(*y, *n)).count() as u64,
+            rated.len() as u64,
+        )
+    };
     Score {
         audit_id: key.audit_id.clone(),
         rules: RULES,
         items: (real.len(), flagged.len(), controls.len()),
+        synchronized_cluster95: cluster_bootstrap95(&per_item, &key.audit_id),
+        synchronized_items_agreed: items_where(|y, n| y == n),
+        synchronized_items_any: items_where(|y, _| y > 0),
         synchronized: pooled(|a| &a.synchronized),
         relevant: pooled(|a| &a.relevant),
         agrees_with_check: pooled(|a| &a.agrees_with_check),
@@ -605,8 +712,21 @@ impl Score {
         );
         let _ = writeln!(
             s,
-            "synchronized within 100 ms (pooled): {}",
-            pct(&self.synchronized)
+            "synchronized within 100 ms (pooled ratings, the paper-comparable figure): {}{}",
+            pct(&self.synchronized),
+            self.synchronized_cluster95
+                .map(|(lo, hi)| format!(
+                    "; over items (bootstrap) 95% {:.1}-{:.1}%",
+                    100.0 * lo,
+                    100.0 * hi
+                ))
+                .unwrap_or_default()
+        );
+        let _ = writeln!(
+            s,
+            "  items every annotator confirmed: {}; items at least one confirmed: {}",
+            pct(&self.synchronized_items_agreed),
+            pct(&self.synchronized_items_any)
         );
         let _ = writeln!(s, "sound relevant (pooled): {}", pct(&self.relevant));
         let _ = writeln!(
@@ -664,6 +784,17 @@ impl Score {
     }
 
     /// The report as a standalone HTML page.
+    /// What the pooled share means, and the item-level shares beside it.
+    fn item_level_line(&self) -> String {
+        format!(
+            "Pooled ratings (the paper-comparable figure); over items, 95% {}. Items every annotator confirmed: {}; at least one: {}.",
+            self.synchronized_cluster95
+                .map_or("n/a".into(), |(lo, hi)| format!("{:.1}-{:.1}% by a bootstrap", 100.0 * lo, 100.0 * hi)),
+            pct(&self.synchronized_items_agreed),
+            pct(&self.synchronized_items_any)
+        )
+    }
+
     pub fn to_html(&self) -> String {
         let esc = |t: &str| {
             t.replace('&', "&amp;")
@@ -672,7 +803,7 @@ impl Score {
                 .replace('"', "&quot;")
         };
         let mut h = String::from("<!doctype html><html><head><meta charset=\"utf-8\"><title>OpenX-Sound audit score</title><style>body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #ccc;padding:3px 8px;text-align:left}th{background:#f3f3f3}.big{font-size:22px}</style></head><body>");
-        h += &format!("<h1>Audit {}</h1><p class=\"big\">Synchronized within 100 ms: <b>{}</b></p><p>Sound relevant: {}<br>Humans agree with the automatic check: {}</p><p>{} stratified items, {} flagged additions, {} hidden controls.</p>", esc(&self.audit_id), esc(&pct(&self.synchronized)), esc(&pct(&self.relevant)), esc(&pct(&self.agrees_with_check)), self.items.0, self.items.1, self.items.2);
+        h += &format!("<h1>Audit {}</h1><p class=\"big\">Synchronized within 100 ms: <b>{}</b></p><p>{}</p><p>Sound relevant: {}<br>Humans agree with the automatic check: {}</p><p>{} stratified items, {} flagged additions, {} hidden controls.</p>", esc(&self.audit_id), esc(&pct(&self.synchronized)), esc(&self.item_level_line()), esc(&pct(&self.relevant)), esc(&pct(&self.agrees_with_check)), self.items.0, self.items.1, self.items.2);
         h += "<h2>Annotators</h2><table><tr><th>annotator</th><th>synchronized</th><th>relevant</th><th>unsure</th><th>controls caught</th><th>shifts</th><th>swaps</th><th>agrees with check</th></tr>";
         for a in &self.annotators {
             h += &format!("<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>", esc(&a.annotator), esc(&pct(&a.synchronized)), esc(&pct(&a.relevant)), a.unsure_synchronized, esc(&pct(&a.controls_caught)), esc(&pct(&a.shifts_caught)), esc(&pct(&a.swaps_caught)), esc(&pct(&a.agrees_with_check)));
