@@ -1,6 +1,6 @@
 """Readers for OpenX-Sound datasets built by the `openx-sound` tool (pure pyarrow + numpy)."""
 
 from .loader import Augment, Dataset, Episode, Observation, window_samples
-from .torch_dataset import VSLADataset
+from .torch_dataset import VSLADataset, collate
 
-__all__ = ["Augment", "Dataset", "Episode", "Observation", "VSLADataset", "window_samples"]
+__all__ = ["Augment", "Dataset", "Episode", "Observation", "VSLADataset", "collate", "window_samples"]

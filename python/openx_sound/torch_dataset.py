@@ -1,7 +1,14 @@
 """A PyTorch-style map dataset of VSLA samples that does not need torch to import.
 
-`torch.utils.data.DataLoader(VSLADataset(...))` works as is (it only needs __len__ and
-__getitem__); the samples are numpy arrays, which the default collate turns into tensors.
+Samples differ in length where the data does: the streaming `packets` and `future_audio`
+(how many samples arrived since the last decision), `state` (its width differs between
+datasets) and `frames` (views, as encoded bytes). Batch them with `collate`:
+
+    loader = torch.utils.data.DataLoader(VSLADataset(root), batch_size=8, collate_fn=collate)
+
+It pads each variable-length array to the longest in the batch and adds `<key>_mask` (True
+where real), stacks the fixed ones, and keeps `frames` and `instruction` as lists. torch's
+default collate cannot batch them and raises on the first uneven pair.
 """
 from __future__ import annotations
 
@@ -52,3 +59,34 @@ class VSLADataset:
             "actions": o.actions,
             "action_valid": o.action_valid,
         }
+
+
+# Keys whose arrays vary in length along their first axis, padded by `collate`.
+_RAGGED = ("packets", "future_audio", "state")
+# Keys kept as one Python list per batch.
+_LISTS = ("frames", "instruction")
+
+
+def collate(batch: list) -> dict:
+    """Batches `VSLADataset` samples into torch tensors: ragged arrays padded with a mask."""
+    import torch  # only when batching: the dataset itself needs no torch
+
+    out = {}
+    for key in batch[0]:
+        values = [b[key] for b in batch]
+        if key in _LISTS:
+            out[key] = values
+        elif key in _RAGGED:
+            longest = max(len(v) for v in values)
+            shape = (len(values), longest) + values[0].shape[1:]
+            padded = np.zeros(shape, dtype=values[0].dtype)
+            mask = np.zeros((len(values), longest), dtype=bool)
+            for i, v in enumerate(values):
+                padded[i, : len(v)] = v
+                mask[i, : len(v)] = True
+            out[key] = torch.from_numpy(padded)
+            out[key + "_mask"] = torch.from_numpy(mask)
+        else:
+            out[key] = torch.from_numpy(np.stack([np.asarray(v) for v in values]))
+    return out
+

@@ -4,7 +4,8 @@
 # sample (built in 5 shards, so 5 data and video files) to LeRobot v3.0 and loads it with
 # LeRobotDataset, frame by frame (check_live.py); then a shuffled DataLoader epoch
 # (shuffled.py) over it, over the vendored real Bridge fixture's export (4 cameras) and over
-# the generated RT-1-like ds_b's (shape-[1] and scalar tensors, PNG frames, 3 Hz).
+# the generated RT-1-like ds_b's (shape-[1] and scalar tensors, PNG frames, 3 Hz); and our
+# own VSLADataset under torch's DataLoader with the shipped collate (vsla_batches.py).
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
 repo=$(cd "$here/../.." && pwd)
@@ -19,6 +20,8 @@ printf 'version: 1\noutput: out\npipeline:\n  shard_mb: 1.5\ndatasets:\n  - path
 "$bin" export --dataset "$tmp/out" --format lerobot --out "$tmp/lr" --audio-window-s 0.5 -q >/dev/null
 HF_HUB_OFFLINE=1 "$venv/bin/python" "$here/check_live.py" "$tmp/lr/oxs_tabletop" "$tmp/out" 0.5 "$repo/python"
 HF_HUB_OFFLINE=1 "$venv/bin/python" "$here/shuffled.py" "$tmp/lr/oxs_tabletop"
+# Our own loader under torch's DataLoader (lerobot's venv has torch).
+"$venv/bin/python" "$here/vsla_batches.py" "$tmp/out" "$repo/python"
 printf 'version: 1\noutput: bridge\ndatasets:\n  - path: %s\n' \
   "$repo/tests/fixtures/rlds/octo_bridge_debug/bridge_dataset/1.0.0" > "$tmp/b.yaml"
 "$bin" build --manifest "$tmp/b.yaml" -q >/dev/null
