@@ -214,6 +214,11 @@ fn mcap_and_lerobot_exports_of_real_bridge_episodes_hold_every_step() {
             .unwrap();
     assert_eq!(info["fps"], 5);
     assert_eq!(info["total_episodes"], 50);
+    // The source's splits, kept apart (not all merged into train).
+    assert_eq!(
+        info["splits"],
+        serde_json::json!({"train": "0:25", "val": "25:50"})
+    );
     assert_eq!(info["total_frames"], 500);
     let videos: Vec<&String> = info["features"]
         .as_object()

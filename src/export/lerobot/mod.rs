@@ -347,7 +347,8 @@ fn export_dataset(
         }
     }
     if done.skipped.is_empty() {
-        write_meta(&target, &order, &metas, total_frames(entries))?;
+        let splits: Vec<&str> = entries.iter().map(|e| e.split.as_str()).collect();
+        write_meta(&target, &order, &metas, &splits, total_frames(entries))?;
         done.files += 4;
     }
     Ok(done)
