@@ -330,15 +330,7 @@ impl Augment {
 
 /// Float values of a step column at row `t` (scalar, fixed-size or variable list of f32/f64/i64/bool).
 pub fn step_floats(batch: &RecordBatch, column: &str, t: usize) -> Option<Vec<f32>> {
-    let arr = batch.column_by_name(column)?;
-    if t >= arr.len() {
-        return None;
-    }
-    let one = match arr.data_type() {
-        DataType::FixedSizeList(_, _) => arr.as_fixed_size_list().value(t),
-        DataType::List(_) => arr.as_list::<i32>().value(t),
-        _ => arr.slice(t, 1),
-    };
+    let one = step_cell(batch, column, t)?;
     Some(match one.data_type() {
         DataType::Float32 => one.as_primitive::<Float32Type>().values().to_vec(),
         DataType::Float64 => one
@@ -365,6 +357,20 @@ pub fn step_floats(batch: &RecordBatch, column: &str, t: usize) -> Option<Vec<f3
             .map(|b| b.map_or(0.0, |b| b as u8 as f32))
             .collect(),
         _ => return None,
+    })
+}
+
+/// Step `t`'s values of a numeric column, as a flat array of its element type (a list
+/// column's list; a scalar column's one value). None when the column or step is absent.
+pub fn step_cell(batch: &RecordBatch, column: &str, t: usize) -> Option<arrow_array::ArrayRef> {
+    let arr = batch.column_by_name(column)?;
+    if t >= arr.len() {
+        return None;
+    }
+    Some(match arr.data_type() {
+        DataType::FixedSizeList(_, _) => arr.as_fixed_size_list().value(t),
+        DataType::List(_) => arr.as_list::<i32>().value(t),
+        _ => arr.slice(t, 1),
     })
 }
 

@@ -2,31 +2,11 @@
 //! written (`x/..`, relative, symlinked), claim a folder exclusively, refuse folders holding
 //! other files, and sweep the temp files of killed runs.
 
-use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::Command;
 
+use crate::audit::tree as files;
 use crate::util;
-
-/// Every file under `dir` with its bytes.
-fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
-    let mut out = BTreeMap::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap().flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                out.insert(
-                    p.strip_prefix(dir).unwrap().display().to_string(),
-                    std::fs::read(&p).unwrap(),
-                );
-            }
-        }
-    }
-    out
-}
 
 /// The CLI run in `cwd`.
 fn run_in(cwd: &Path, args: &[&str]) -> (i32, String) {

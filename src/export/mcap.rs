@@ -324,17 +324,8 @@ fn step_numbers(
 ) -> Option<Vec<serde_json::Value>> {
     use arrow_array::cast::AsArray as _;
     use arrow_array::types::{Float32Type, Float64Type, Int64Type, UInt64Type};
-    use arrow_array::Array as _;
     use arrow_schema::DataType;
-    let arr = batch.column_by_name(column)?;
-    if t >= arr.len() {
-        return None;
-    }
-    let one = match arr.data_type() {
-        DataType::FixedSizeList(_, _) => arr.as_fixed_size_list().value(t),
-        DataType::List(_) => arr.as_list::<i32>().value(t),
-        _ => arr.slice(t, 1),
-    };
+    let one = crate::loader::step_cell(batch, column, t)?;
     let float =
         |v: f64| serde_json::Number::from_f64(v).map_or(serde_json::Value::Null, Into::into);
     Some(match one.data_type() {

@@ -118,20 +118,22 @@ pub(super) fn export(
         // The layout comes from the first episode that reads (a damaged shard's episodes are
         // skipped below, with the others of their data file).
         let mut first_error = None;
-        let Some(sample) = entries.iter().find_map(|e| {
-            ds.episode(e.episode_index)
-                .map_err(|err| first_error.get_or_insert(err.to_string()).clone())
-                .ok()
-        }) else {
-            let why = first_error.unwrap_or_default();
-            for e in &entries {
-                on_episode();
-                done.skipped.push(Skipped {
-                    episode_index: e.episode_index,
-                    identity: e.identity.clone(),
-                    reason: why.clone(),
-                });
-            }
+        let Some(sample) = entries
+            .iter()
+            .find_map(|e| match ds.episode(e.episode_index) {
+                Ok(s) => Some(s),
+                Err(err) => {
+                    first_error.get_or_insert(err.to_string());
+                    None
+                }
+            })
+        else {
+            skip_all(
+                &mut done,
+                &entries,
+                &first_error.unwrap_or_default(),
+                on_episode,
+            );
             continue;
         };
         if sample.control.den() != 1 {
@@ -142,14 +144,7 @@ pub(super) fn export(
             if !o.skip_fractional_fps {
                 return Err(Error::Invalid(why));
             }
-            for e in &entries {
-                on_episode();
-                done.skipped.push(Skipped {
-                    episode_index: e.episode_index,
-                    identity: e.identity.clone(),
-                    reason: why.clone(),
-                });
-            }
+            skip_all(&mut done, &entries, &why, on_episode);
             continue;
         }
         let d_done = export_dataset(ds, o, claim, &d.name, &entries, &sample, on_episode)?;
@@ -159,6 +154,18 @@ pub(super) fn export(
         done.skipped.extend(d_done.skipped);
     }
     Ok(done)
+}
+
+/// Records every episode of `entries` as skipped for `why`.
+fn skip_all(done: &mut Done, entries: &[EpisodeEntry], why: &str, on_episode: &(dyn Fn() + Sync)) {
+    for e in entries {
+        on_episode();
+        done.skipped.push(Skipped {
+            episode_index: e.episode_index,
+            identity: e.identity.clone(),
+            reason: why.to_string(),
+        });
+    }
 }
 
 /// The instruction of every episode of `entries`, read from the episodes tables' one column.
