@@ -616,6 +616,7 @@ mod tests {
                 source_sha256: String::new(),
                 skill: String::new(),
                 damaged_frames: 0,
+                blank_camera: false,
                 empty_text: false,
             },
             control: Rate::hz(10),

@@ -2181,3 +2181,96 @@ fn a_build_with_the_reference_pack_says_its_audio_is_a_placeholder() {
         "no notice in the report"
     );
 }
+
+/// ds_a with every main-camera frame of its first episode replaced by a black JPEG of the
+/// same size: a camera that failed for one episode.
+fn ds_a_with_a_blank_first_episode() -> (tempfile::TempDir, PathBuf) {
+    use openx_sound::source::example::{self, Kind};
+    use openx_sound::source::tfrecord::{write_record, Item, RecordReader};
+    let (tmp, build) = util::copy_build(&util::fixtures().join("ds_a/1.0.0"));
+    let shard = build.join("ds_a-train.tfrecord-00000-of-00002");
+    let mut r = RecordReader::open(&shard).unwrap();
+    let mut out = Vec::new();
+    let mut first = true;
+    while let Some(Item::Record(rec)) = r.next_item().unwrap() {
+        let mut data = rec.data;
+        if std::mem::take(&mut first) {
+            let mut f = example::parse(data.into()).unwrap();
+            let image = f.get_mut("steps/observation/image").unwrap();
+            let Some(Kind::BytesList(list)) = &mut image.kind else {
+                panic!("the main camera is a bytes list");
+            };
+            let frame = image::load_from_memory(&list.value[0]).unwrap();
+            let mut black = Vec::new();
+            image::RgbImage::new(frame.width(), frame.height())
+                .write_to(
+                    &mut std::io::Cursor::new(&mut black),
+                    image::ImageFormat::Jpeg,
+                )
+                .unwrap();
+            for v in &mut list.value {
+                *v = black.clone().into();
+            }
+            data = example::serialize(f);
+        }
+        write_record(&mut out, &data).unwrap();
+    }
+    std::fs::write(&shard, out).unwrap();
+    (tmp, build)
+}
+
+/// Each written episode's identity with the sha256 of its audio.
+fn audio_by_identity(out: &Path) -> std::collections::BTreeMap<String, String> {
+    use sha2::Digest as _;
+    let ds = openx_sound::loader::Dataset::open(out).unwrap();
+    ds.episodes()
+        .iter()
+        .map(|e| {
+            let mut h = sha2::Sha256::new();
+            for x in ds.episode(e.episode_index).unwrap().audio {
+                h.update(x.to_le_bytes());
+            }
+            (e.identity.clone(), hex::encode(h.finalize()))
+        })
+        .collect()
+}
+
+#[test]
+fn one_blank_episode_is_reported_and_moves_no_other_episodes_camera() {
+    let tmp = tempfile::tempdir().unwrap();
+    let build_of = |name: &str, src: &Path| {
+        let m = util::one_dataset_manifest(tmp.path(), name, src, "");
+        let (code, _, err) = util::run(&["build", "-q", "--manifest", m.to_str().unwrap()]);
+        (code, err, tmp.path().join(name))
+    };
+    let (code, err, intact) = build_of("intact", &util::fixtures().join("ds_a/1.0.0"));
+    assert_eq!(code, 0, "{err}");
+    let (_keep, blanked) = ds_a_with_a_blank_first_episode();
+    let (code, err, with_blank) = build_of("with_blank", &blanked);
+    assert_eq!(code, 1, "a blank episode is a warning: {err}");
+    let ds: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(with_blank.join("dataset.json")).unwrap()).unwrap();
+    assert_eq!(ds["datasets"][0]["camera"], "observation/image", "{ds}");
+    let blank: Vec<&serde_json::Value> = ds["episodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["blank_camera"] == true)
+        .collect();
+    assert_eq!(blank.len(), 1, "the blank episode is marked: {ds}");
+    let id = blank[0]["identity"].as_str().unwrap().to_string();
+    let warned = ds["datasets"][0]["warnings"].to_string();
+    assert!(
+        warned.contains("1 episode shows a blank observation/image")
+            && warned.contains(&format!("first: episode {id}"))
+            && err.contains("1 episode shows a blank observation/image"),
+        "{warned}\n{err}"
+    );
+    // Every other episode has the same audio as in the intact dataset.
+    let (a, mut b) = (audio_by_identity(&intact), audio_by_identity(&with_blank));
+    assert!(b.remove(&id).is_some());
+    assert_eq!(b.len(), 5);
+    for (k, v) in &b {
+        assert_eq!(a.get(k), Some(v), "episode {k}'s audio changed");
+    }
+}

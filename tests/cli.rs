@@ -461,7 +461,7 @@ fn the_default_camera_is_the_first_rgb_view_that_is_not_blank_and_a_depth_view_i
     let (code, out, err) = util::run(&["plan", "--manifest", m.to_str().unwrap(), "-q"]);
     assert_eq!(code, 0, "{err}");
     assert!(
-        out.contains("every RGB view is blank in the first episode: name a `camera`"),
+        out.contains("every RGB view is blank in most sampled episodes: name a `camera`"),
         "{out}"
     );
     // A manifest that names a depth view: refused at plan time, with the RGB views.

@@ -1,7 +1,9 @@
 // Property tests ("fuzz targets" on stable Rust) over every parser of untrusted input,
 // seeded from the real fixtures: TFRecord framing, Example decoding and frames,
-// features.json, dataset_info.json, manifests and pack.json. Each must return an error,
-// never panic, and the framing must never lose an intact record.
+// features.json, dataset_info.json, manifests, pack.json, annotators' sheets and Label
+// Studio exports, and the ranged reader against a server spoiling its answers. Each must
+// return an error, never panic; the framing must never lose an intact record, and a ranged
+// read must give exactly the bytes asked or an error.
 //
 // Bounded for CI (`OXS_FUZZ_CASES`, default 400 cases per target and scale, seconds in a
 // debug build); a long run: `OXS_FUZZ_CASES=10000 OXS_FUZZ_SEED=7 cargo test --test integration fuzz::`.
@@ -12,22 +14,33 @@ use proptest::prelude::*;
 use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
 use serde_json::Value;
 
+use openx_sound::audit::key::Key;
+use openx_sound::audit::score;
 use openx_sound::manifest::Manifest;
 use openx_sound::model::SourceRef;
 use openx_sound::source::features::Schema;
+use openx_sound::source::remote;
 use openx_sound::source::tfds::{self, Build, RawEpisode, RecordStream};
 use openx_sound::source::tfrecord::{masked_crc32c, write_record, Item, RecordReader};
 use openx_sound::transform::pack::Pack;
 
 use crate::util;
 
-fn runner(scale: u32) -> TestRunner {
-    let cases = std::env::var("OXS_FUZZ_CASES")
+/// Cases per target and scale: `OXS_FUZZ_CASES`, 400 unless set.
+fn base_cases() -> u32 {
+    std::env::var("OXS_FUZZ_CASES")
         .ok()
         .and_then(|v| v.parse().ok())
-        .unwrap_or(400u32);
+        .unwrap_or(400u32)
+}
+
+fn runner(scale: u32) -> TestRunner {
+    runner_of(base_cases() * scale)
+}
+
+fn runner_of(cases: u32) -> TestRunner {
     let config = Config {
-        cases: (cases * scale).max(1),
+        cases: cases.max(1),
         failure_persistence: None,
         ..Config::default()
     };
@@ -595,4 +608,285 @@ fn json_edits_reach_every_node() {
         seen.insert(d.to_string());
     }
     assert_eq!(seen.len(), 6);
+}
+
+/// A filled sheet and a Label Studio export of the shared audit: the seeds of the scoring
+/// targets (what annotators send back).
+fn filled_answers(dir: &Path) -> (Key, Vec<u8>, Value) {
+    let key_path = crate::audit::shared_audit().join("key.json");
+    let key = Key::read(&key_path).unwrap();
+    let csv = crate::audit::filled_sheet(dir, 0, &|i| {
+        if i.control.is_some() {
+            ("no", "yes")
+        } else {
+            ("yes", "no")
+        }
+    });
+    let tasks: Vec<Value> = serde_json::from_slice(
+        &std::fs::read(crate::audit::shared_audit().join("label-studio/tasks.json")).unwrap(),
+    )
+    .unwrap();
+    let export: Vec<Value> = tasks
+        .iter()
+        .map(|t| {
+            let choice = |f: &str, s: &str| serde_json::json!({"from_name": f, "to_name": "video", "type": "choices", "value": {"choices": [s]}});
+            serde_json::json!({"id": 1, "data": t["data"], "annotations": [{
+                "completed_by": 1,
+                "was_cancelled": false,
+                "result": [choice("synchronized", "yes"), choice("relevant", "no"),
+                    {"from_name": "notes", "to_name": "video", "type": "textarea", "value": {"text": ["ok"]}}]
+            }]})
+        })
+        .collect();
+    (key, std::fs::read(csv).unwrap(), Value::Array(export))
+}
+
+#[test]
+fn mutated_sheets_and_label_studio_exports_score_or_fail_cleanly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (key, csv, export) = filled_answers(tmp.path());
+    let sheet = tmp.path().join("annotator.csv");
+    let ls = tmp.path().join("export.json");
+    // The unmutated seeds read, so the targets start from inputs that pass.
+    std::fs::write(&sheet, &csv).unwrap();
+    std::fs::write(&ls, serde_json::to_vec(&export).unwrap()).unwrap();
+    score::read_csv(&key, &sheet).unwrap();
+    score::read_label_studio(&key, &ls).unwrap();
+    runner(1)
+        .run(&proptest::collection::vec(edit(), 1..6), |edits| {
+            let mut b = csv.clone();
+            apply(&mut b, &edits);
+            std::fs::write(&sheet, &b).unwrap();
+            if let Ok(s) = score::read_csv(&key, &sheet) {
+                // Whatever reads is scored, alone: a sheet that reads must score.
+                let _ = score::score(&key, std::slice::from_ref(&s));
+            }
+            Ok(())
+        })
+        .unwrap();
+    runner(1)
+        .run(&proptest::collection::vec(json_edit(), 1..5), |edits| {
+            let mut doc = export.clone();
+            apply_json(&mut doc, &edits);
+            std::fs::write(&ls, serde_json::to_vec(&doc).unwrap()).unwrap();
+            if let Ok(sheets) = score::read_label_studio(&key, &ls) {
+                let _ = score::score(&key, &sheets);
+            }
+            Ok(())
+        })
+        .unwrap();
+}
+
+/// How the fuzz server spoils the first answer to a ranged GET (the retries get honest ones).
+#[derive(Debug, Clone)]
+struct Spoilt {
+    status: u16,
+    /// Content-Length: right (0), missing (1), one short (2), one long (3), huge (4), junk (5).
+    length: u8,
+    /// Content-Range: right (0), missing (1), shifted (2), wrong total (3), junk (4).
+    range: u8,
+    /// Body: exact (0), cut in half (1), extra bytes after (2), none (3).
+    body: u8,
+    /// ETag: right (0), another (1), missing (2).
+    etag: u8,
+    /// A junk header line (non-UTF-8, no colon).
+    junk: bool,
+    /// Every answer spoilt, not only the first (never with a status the store retries
+    /// itself with backoff: those cases would take seconds each).
+    every: bool,
+}
+
+fn spoilt() -> impl Strategy<Value = Spoilt> {
+    (
+        prop_oneof![
+            Just(200u16),
+            Just(206),
+            Just(302),
+            Just(404),
+            Just(412),
+            Just(416),
+            Just(500),
+            Just(503),
+            100u16..600
+        ],
+        0u8..6,
+        0u8..5,
+        0u8..4,
+        0u8..3,
+        any::<bool>(),
+        any::<bool>(),
+    )
+        .prop_map(|(status, length, range, body, etag, junk, every)| Spoilt {
+            status,
+            length,
+            range,
+            body,
+            etag,
+            junk,
+            every: every && !(status >= 500 || status == 429 || status == 408),
+        })
+}
+
+/// A one-object HTTP server on 127.0.0.1 answering ranged GETs, the next one spoilt as
+/// `next` says; every connection is closed after one answer.
+struct RangeServer {
+    port: u16,
+    next: std::sync::Arc<std::sync::Mutex<Option<Spoilt>>>,
+}
+
+const OBJECT_ETAG: &str = "\"fuzz-etag\"";
+
+fn range_server(object: std::sync::Arc<Vec<u8>>) -> RangeServer {
+    use std::io::{BufRead, BufReader, Write};
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    let next: std::sync::Arc<std::sync::Mutex<Option<Spoilt>>> = Default::default();
+    let spoil = next.clone();
+    std::thread::spawn(move || {
+        for conn in listener.incoming().flatten() {
+            let mut reader = BufReader::new(conn.try_clone().unwrap());
+            let mut range = None;
+            let mut line = String::new();
+            while reader.read_line(&mut line).is_ok_and(|n| n > 0) {
+                if line == "\r\n" {
+                    break;
+                }
+                if let Some(v) = line.to_ascii_lowercase().strip_prefix("range: bytes=") {
+                    let (a, b) = v.trim().split_once('-').unwrap_or(("0", ""));
+                    range = Some((
+                        a.parse::<usize>().unwrap_or(0),
+                        b.parse::<usize>().map_or(object.len(), |b| b + 1),
+                    ));
+                }
+                line.clear();
+            }
+            let (start, end) = range.unwrap_or((0, object.len()));
+            let end = end.min(object.len());
+            let start = start.min(end);
+            let s = {
+                let mut next = spoil.lock().unwrap();
+                match &*next {
+                    Some(s) if s.every => Some(s.clone()),
+                    _ => next.take(),
+                }
+            };
+            let mut out = Vec::new();
+            let body = &object[start..end];
+            let n = body.len();
+            let total = object.len();
+            match &s {
+                None => {
+                    out.extend(format!("HTTP/1.1 206 Partial Content\r\nContent-Length: {n}\r\nContent-Range: bytes {start}-{}/{total}\r\nETag: {OBJECT_ETAG}\r\nConnection: close\r\n\r\n", end - 1).bytes());
+                    out.extend_from_slice(body);
+                }
+                Some(s) => {
+                    out.extend(format!("HTTP/1.1 {} X\r\n", s.status).bytes());
+                    if s.status == 302 {
+                        out.extend(format!("Location: http://127.0.0.1:{port}/object\r\n").bytes());
+                    }
+                    match s.length {
+                        0 => out.extend(format!("Content-Length: {n}\r\n").bytes()),
+                        1 => {}
+                        2 => out
+                            .extend(format!("Content-Length: {}\r\n", n.saturating_sub(1)).bytes()),
+                        3 => out.extend(format!("Content-Length: {}\r\n", n + 1).bytes()),
+                        4 => out.extend(b"Content-Length: 1099511627776\r\n"),
+                        _ => out.extend(b"Content-Length: twelve\r\n"),
+                    }
+                    match s.range {
+                        0 => out.extend(
+                            format!("Content-Range: bytes {start}-{}/{total}\r\n", end - 1).bytes(),
+                        ),
+                        1 => {}
+                        2 => out.extend(
+                            format!("Content-Range: bytes {}-{}/{total}\r\n", start + 1, end)
+                                .bytes(),
+                        ),
+                        3 => out.extend(
+                            format!("Content-Range: bytes {start}-{}/{}\r\n", end - 1, total * 2)
+                                .bytes(),
+                        ),
+                        _ => out.extend(b"Content-Range: bytes x-y/z\r\n"),
+                    }
+                    match s.etag {
+                        0 => out.extend(format!("ETag: {OBJECT_ETAG}\r\n").bytes()),
+                        1 => out.extend(b"ETag: \"other\"\r\n"),
+                        _ => {}
+                    }
+                    if s.junk {
+                        out.extend(b"\xff\xfe junk line\r\n");
+                    }
+                    out.extend(b"Connection: close\r\n\r\n");
+                    match s.body {
+                        0 => out.extend_from_slice(body),
+                        1 => out.extend_from_slice(&body[..n / 2]),
+                        2 => {
+                            out.extend_from_slice(body);
+                            out.extend(std::iter::repeat_n(0u8, 4096));
+                        }
+                        _ => {}
+                    }
+                }
+            }
+            let mut conn = conn;
+            let _ = conn.write_all(&out);
+            let _ = conn.shutdown(std::net::Shutdown::Both);
+        }
+    });
+    RangeServer { port, next }
+}
+
+#[test]
+fn a_ranged_read_from_a_misbehaving_server_is_exact_or_an_error() {
+    let object: Vec<u8> = (0..256 * 1024u32).map(|i| (i * 2654435761) as u8).collect();
+    let object = std::sync::Arc::new(object);
+    let server = range_server(object.clone());
+    let path = PathBuf::from(format!("http://127.0.0.1:{}/object", server.port));
+    let meta = remote::Meta {
+        size: object.len() as u64,
+        etag: Some(OBJECT_ETAG.into()),
+    };
+    // Honest answers read exactly.
+    let got = remote::read_range(&path, &meta, 1000..5000).unwrap();
+    assert_eq!(&got[..], &object[1000..5000]);
+    let accepted = std::cell::Cell::new(0);
+    let refused = std::cell::Cell::new(0);
+    // Each case waits out at least one retry's backoff: fewer cases than the other targets.
+    runner_of(base_cases() / 10)
+        .run(
+            &(spoilt(), 0usize..200_000, 1usize..60_000),
+            |(s, at, len)| {
+                let range = at as u64..(at + len).min(object.len()) as u64;
+                *server.next.lock().unwrap() = Some(s.clone());
+                let (tx, rx) = std::sync::mpsc::channel();
+                let (p, m, r) = (path.clone(), meta.clone(), range.clone());
+                std::thread::spawn(move || {
+                    let _ = tx.send(remote::read_range(&p, &m, r));
+                });
+                let got = rx
+                    .recv_timeout(std::time::Duration::from_secs(60))
+                    .unwrap_or_else(|_| panic!("{s:?}: the read did not end in 60 s"));
+                match got {
+                    Ok(b) => {
+                        accepted.set(accepted.get() + 1);
+                        prop_assert!(
+                            b[..] == object[range.start as usize..range.end as usize],
+                            "{s:?}: accepted bytes that are not the range asked"
+                        );
+                    }
+                    Err(e) => {
+                        refused.set(refused.get() + 1);
+                        prop_assert!(!e.to_string().is_empty());
+                    }
+                }
+                Ok(())
+            },
+        )
+        .unwrap();
+    eprintln!(
+        "range reader: {} reads exact, {} refused with an error",
+        accepted.get(),
+        refused.get()
+    );
+    assert!(accepted.get() > 0 && refused.get() > 0);
 }

@@ -66,12 +66,41 @@ fn build(dir: &Path, name: &str, path: &str, env: &[(&str, &str)]) -> (i32, Stri
     for (k, v) in env {
         cmd.env(k, v);
     }
-    let out = cmd.output().unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stderr).into(),
-        dir.join(name),
-    )
+    let (code, err) = within(cmd, Duration::from_secs(300));
+    (code, err, dir.join(name))
+}
+
+/// Runs `cmd`, killing it if it has not ended in `limit` (a hung read fails the test
+/// instead of hanging it); gives its exit code and stderr.
+fn within(mut cmd: Command, limit: Duration) -> (i32, String) {
+    let mut child = cmd
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stderr = child.stderr.take().unwrap();
+    let reader = std::thread::spawn(move || {
+        let mut s = String::new();
+        std::io::Read::read_to_string(&mut stderr, &mut s).unwrap();
+        s
+    });
+    let start = Instant::now();
+    let status = loop {
+        if let Some(st) = child.try_wait().unwrap() {
+            break st;
+        }
+        if start.elapsed() > limit {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!(
+                "still running after {} s: {}",
+                limit.as_secs(),
+                reader.join().unwrap()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    (status.code().unwrap_or(-1), reader.join().unwrap())
 }
 
 /// Every file of a build's `data/` folder and its dataset.json minus the manifest's hash:
@@ -179,10 +208,18 @@ fn a_second_build_with_a_cache_downloads_no_shard_again() {
             .count()
     };
     assert!(shard_gets(&log) >= 2);
+    let names: Vec<String> = std::fs::read_dir(&cache)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
     assert_eq!(
-        std::fs::read_dir(&cache).unwrap().count(),
-        2,
-        "one copy per shard"
+        names.len(),
+        4,
+        "one copy and its record per shard: {names:?}"
+    );
+    assert_eq!(
+        names.iter().filter(|n| n.ends_with(".sha256.json")).count(),
+        2
     );
     // A partial copy a killed build left behind (its pid is gone) is swept by the next.
     std::fs::write(cache.join(".copy.999999999-0.partial"), b"partial").unwrap();
@@ -406,4 +443,239 @@ fn shard_reads(log: &Path) -> (usize, u64) {
         .collect();
     let bytes = ranges.iter().map(|(a, b)| b + 1 - a).sum();
     (ranges.len(), bytes)
+}
+
+/// The dataset.json of a build that read nothing, and the build's exit code: what a build
+/// whose every shard the server spoils must end as.
+fn assert_nothing_written(out: &Path) {
+    let ds: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("dataset.json")).unwrap()).unwrap();
+    assert_eq!(ds["episodes"].as_array().map(Vec::len), Some(0), "{ds}");
+}
+
+#[test]
+fn a_server_claiming_more_bytes_than_dataset_info_publishes_fails_the_shard_before_reading_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let log = tmp.path().join("log");
+    // Every HEAD of a shard says 1 TiB; every GET body would never end.
+    let s = serve(&fixture(), &log, &["--fault", "oversize", "--every", "1"]);
+    let url = format!("http://127.0.0.1:{}", s.port);
+    let cache = tmp.path().join("cache");
+    let (code, err, out) = build(
+        tmp.path(),
+        "oversize",
+        &url,
+        &[("OPENX_SOUND_CACHE", cache.to_str().unwrap())],
+    );
+    assert_ne!(code, 0, "{err}");
+    let info: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(fixture().join("dataset_info.json")).unwrap())
+            .unwrap();
+    let num_bytes = info["splits"][0]["numBytes"].as_str().unwrap();
+    assert!(
+        err.contains(&format!("{url}/ds_a-train.tfrecord-00000-of-00002"))
+            && err.contains("the server says it is 1099511627776 bytes")
+            && err.contains(&format!("numBytes {num_bytes} plus 16 bytes of framing")),
+        "the error names the shard and both figures: {err}"
+    );
+    let cached: u64 = std::fs::read_dir(&cache)
+        .map(|d| d.map(|e| e.unwrap().metadata().unwrap().len()).sum())
+        .unwrap_or(0);
+    assert_eq!(cached, 0, "nothing was cached");
+    assert!(
+        !std::fs::read_to_string(&log)
+            .unwrap()
+            .lines()
+            .any(|l| l.starts_with("GET") && l.contains(".tfrecord")),
+        "no shard body was asked for"
+    );
+    if out.join("dataset.json").exists() {
+        assert_nothing_written(&out);
+    }
+}
+
+#[test]
+fn a_body_longer_than_the_range_asked_is_refused_at_once_not_collected() {
+    let tmp = tempfile::tempdir().unwrap();
+    let log = tmp.path().join("log");
+    let s = serve(&fixture(), &log, &["--fault", "endless", "--every", "1"]);
+    let url = format!("http://127.0.0.1:{}", s.port);
+    let (code, err, out) = build(tmp.path(), "endless", &url, &[]);
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("the server sent more than the") && err.contains("ds_a-train.tfrecord"),
+        "{err}"
+    );
+    assert!(!err.contains("attempts"), "not retried: {err}");
+    assert_nothing_written(&out);
+}
+
+#[test]
+fn a_dripping_server_is_a_stall_reported_at_once_even_when_quiet() {
+    let tmp = tempfile::tempdir().unwrap();
+    let log = tmp.path().join("log");
+    let s = serve(&fixture(), &log, &["--fault", "drip", "--every", "1"]);
+    let url = format!("http://127.0.0.1:{}", s.port);
+    let manifest = tmp.path().join("drip.yaml");
+    std::fs::write(
+        &manifest,
+        format!("version: 1\noutput: drip\ndatasets:\n  - path: {url}\n    control_hz: 10\n"),
+    )
+    .unwrap();
+    let mut cmd = util::bin();
+    cmd.args(["build", "--quiet", "--manifest"])
+        .arg(&manifest)
+        .env("OPENX_SOUND_REMOTE_CHUNK", "65536")
+        .env("OPENX_SOUND_REMOTE_STALL_SECS", "1")
+        .env_remove("OPENX_SOUND_CACHE");
+    let (code, err) = within(cmd, Duration::from_secs(120));
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("warning: reading bytes")
+            && err.contains("stalled (")
+            && err.contains("below 1024 bytes a second"),
+        "the first stall is said, even with --quiet: {err}"
+    );
+    assert!(err.contains("after 2 stalled attempts"), "{err}");
+    assert_eq!(
+        err.matches("warning: reading bytes").count(),
+        1,
+        "said once: {err}"
+    );
+    assert_nothing_written(&tmp.path().join("drip"));
+}
+
+/// Spoils a cached copy (its path, its record's path).
+type Spoil = fn(&Path, &Path);
+
+#[test]
+fn a_cached_copy_that_is_not_the_object_is_fetched_again() {
+    let tmp = tempfile::tempdir().unwrap();
+    let log = tmp.path().join("log");
+    let s = serve(&fixture(), &log, &[]);
+    let url = format!("http://127.0.0.1:{}", s.port);
+    let cache = tmp.path().join("cache");
+    let cache_env = [("OPENX_SOUND_CACHE", cache.to_str().unwrap())];
+    let (code, err, first) = build(tmp.path(), "first", &url, &cache_env);
+    assert_eq!(code, 0, "{err}");
+    let want = contents(&first);
+    let copies = || {
+        let mut c: Vec<PathBuf> = std::fs::read_dir(&cache)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| !p.to_string_lossy().ends_with(".sha256.json"))
+            .collect();
+        c.sort();
+        c
+    };
+    let shard_gets = || {
+        std::fs::read_to_string(&log)
+            .unwrap()
+            .lines()
+            .filter(|l| l.starts_with("GET") && l.contains(".tfrecord"))
+            .count()
+    };
+    let record = |p: &Path| PathBuf::from(format!("{}.sha256.json", p.display()));
+    // Three ways a copy can be wrong, each of the same size as the object.
+    let spoil: [(&str, Spoil); 3] = [
+        ("garbage with its record", |copy, _| {
+            let n = std::fs::metadata(copy).unwrap().len() as usize;
+            std::fs::write(copy, vec![0x5a; n]).unwrap();
+        }),
+        (
+            "the other shard's bytes, cut to size, without a record",
+            |copy, record| {
+                // A copy planted by hand: real TFRecord bytes, no record of what it is.
+                let n = std::fs::metadata(copy).unwrap().len() as usize;
+                let mut b =
+                    std::fs::read(fixture().join("ds_a-train.tfrecord-00001-of-00002")).unwrap();
+                b.resize(n, 0);
+                std::fs::write(copy, b).unwrap();
+                std::fs::remove_file(record).unwrap();
+            },
+        ),
+        ("one flipped byte, record intact", |copy, _| {
+            let mut b = std::fs::read(copy).unwrap();
+            let mid = b.len() / 2;
+            b[mid] ^= 1;
+            std::fs::write(copy, b).unwrap();
+        }),
+    ];
+    for (i, (how, f)) in spoil.iter().enumerate() {
+        let copy = copies()[0].clone();
+        f(&copy, &record(&copy));
+        std::fs::write(&log, "").unwrap();
+        let (code, err, again) = build(tmp.path(), &format!("again{i}"), &url, &cache_env);
+        assert_eq!(code, 0, "{how}: {err}");
+        assert!(
+            err.contains("is not used") && err.contains("fetching the object again"),
+            "{how}: {err}"
+        );
+        assert!(shard_gets() >= 1, "{how}: the copy was fetched again");
+        assert!(
+            contents(&again) == want,
+            "{how}: the build read the spoiled copy"
+        );
+        assert!(
+            record(&copies()[0]).exists(),
+            "{how}: the new copy has its record"
+        );
+    }
+}
+
+#[test]
+fn a_redirect_to_another_host_is_refused_unless_allowed_and_then_reported() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = fixture();
+    let (code, err, local) = build(tmp.path(), "local", &root.display().to_string(), &[]);
+    assert_eq!(code, 0, "{err}");
+    // Served from the folder above the dataset, so the version folder keeps its name.
+    let served = root.parent().unwrap().parent().unwrap();
+    let other = serve(served, &tmp.path().join("other.log"), &[]);
+    // The same machine by another name: another host to the client.
+    let elsewhere = format!("http://localhost:{}", other.port);
+    let first = serve(
+        served,
+        &tmp.path().join("first.log"),
+        &["--redirect-to", &elsewhere],
+    );
+    let url = format!("http://127.0.0.1:{}/ds_a/1.0.0", first.port);
+    let (code, err, out) = build(tmp.path(), "refused", &url, &[]);
+    assert_ne!(code, 0, "{err}");
+    assert!(
+        err.contains("redirect to another host refused")
+            && err.contains(&format!(
+                "OPENX_SOUND_ALLOW_REDIRECTS=localhost:{}",
+                other.port
+            )),
+        "the error names the hosts and the way to allow it: {err}"
+    );
+    let other_gets = || {
+        std::fs::read_to_string(tmp.path().join("other.log"))
+            .unwrap()
+            .lines()
+            .filter(|l| l.contains(".tfrecord"))
+            .count()
+    };
+    assert_eq!(other_gets(), 0, "nothing was read from the other host");
+    if out.join("dataset.json").exists() {
+        assert_nothing_written(&out);
+    }
+    let allow = format!("localhost:{}", other.port);
+    let (code, err, out) = build(
+        tmp.path(),
+        "allowed",
+        &url,
+        &[("OPENX_SOUND_ALLOW_REDIRECTS", &allow)],
+    );
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        err.contains(&format!(
+            "redirects reads to http://localhost:{}",
+            other.port
+        )),
+        "a followed redirect is reported: {err}"
+    );
+    assert!(other_gets() > 0);
+    assert!(contents(&out) == contents(&local), "{err}");
 }

@@ -55,6 +55,10 @@ pub struct EpisodeEntry {
     /// Frames (any camera) whose encoding is cut short, written as the decoder fills them.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub damaged_frames: u64,
+    /// Every frame of the dataset's camera is blank in this episode (a camera that failed):
+    /// its audio is made from black frames. Reported; the dataset's camera is not re-decided.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub blank_camera: bool,
     /// The pack reads the instruction and the episode has none: it got the empty text.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub empty_text: bool,

@@ -7,6 +7,13 @@ Faults hit every Nth ranged GET of a `.tfrecord` object (`--every N`), or every 
   truncate  send a Content-Length for the whole range, then half of it, then close
   delay     wait `--delay-ms` before answering
   error     answer 503
+  endless   answer a ranged GET with the range's bytes and then zeros without end (its
+            Content-Length says 1 TiB: the body ends when the client hangs up)
+  oversize  say in HEAD that a `.tfrecord` object is 1 TiB (every HEAD), and answer a GET
+            like `endless`
+  drip      send the headers, then one byte a second
+`--redirect-to URL` answers every request for a `.tfrecord` object with 302 to the same path
+under URL (another server).
 `--mbps R` caps what the server sends, all connections together, at R MB/s (a link, for
 benchmarks). Every request is logged to `--log` as `METHOD PATH RANGE FAULT`, so a test can
 check that its faults really happened.
@@ -23,11 +30,12 @@ import time
 
 parser = argparse.ArgumentParser()
 parser.add_argument("root")
-parser.add_argument("--fault", choices=["none", "drop", "truncate", "delay", "error"], default="none")
+parser.add_argument("--fault", choices=["none", "drop", "truncate", "delay", "error", "endless", "oversize", "drip"], default="none")
 parser.add_argument("--every", type=int, default=0)
 parser.add_argument("--delay-ms", type=int, default=300)
 parser.add_argument("--log", default=os.devnull)
 parser.add_argument("--mbps", type=float, default=0)
+parser.add_argument("--redirect-to", default="")
 args = parser.parse_args()
 
 # The link: the time at which it is next free, shared by every connection.
@@ -89,6 +97,13 @@ class Handler(http.server.BaseHTTPRequestHandler):
             self.send_header("Content-Length", "0")
             self.end_headers()
             return
+        if args.redirect_to and ".tfrecord" in path:
+            log.write(f"{self.command} {self.path} - redirect\n")
+            self.send_response(302)
+            self.send_header("Location", args.redirect_to.rstrip("/") + self.path)
+            self.send_header("Content-Length", "0")
+            self.end_headers()
+            return
         size = os.path.getsize(path)
         tag = etag(path)
         want = self.headers.get("If-Match")
@@ -98,6 +113,10 @@ class Handler(http.server.BaseHTTPRequestHandler):
             self.send_header("Content-Length", "0")
             self.end_headers()
             return
+        if args.fault == "oversize" and ".tfrecord" in path:
+            size = 1 << 40
+            if head:
+                fault = "oversize"
         start, end = 0, size
         rng = self.headers.get("Range")
         m = re.fullmatch(r"bytes=(\d+)-(\d*)", rng or "")
@@ -123,6 +142,9 @@ class Handler(http.server.BaseHTTPRequestHandler):
             return
         if fault == "delay":
             time.sleep(args.delay_ms / 1000)
+        if fault in ("endless", "oversize", "drip") and not head:
+            self.endless(path, start, end, size, tag, fault)
+            return
         self.send_response(206 if m else 200)
         self.send_header("Content-Length", str(end - start))
         self.send_header("ETag", tag)
@@ -144,6 +166,35 @@ class Handler(http.server.BaseHTTPRequestHandler):
             self.close_connection = True
             return
         send(self.wfile, body)
+
+
+    def endless(self, path, start, end, size, tag, fault):
+        self.send_response(206)
+        self.send_header("ETag", tag)
+        self.send_header("Content-Range", f"bytes {start}-{end - 1}/{size}")
+        # A drip is honest about its length; an endless body claims one it never ends.
+        length = end - start if fault == "drip" else 1 << 40
+        self.send_header("Content-Length", str(length))
+        self.send_header("Connection", "close")
+        self.end_headers()
+        self.close_connection = True
+        try:
+            if fault == "drip":
+                with open(path, "rb") as f:
+                    f.seek(start)
+                    for b in f.read(end - start):
+                        self.wfile.write(bytes([b]))
+                        self.wfile.flush()
+                        time.sleep(1)
+                return
+            with open(path, "rb") as f:
+                f.seek(start)
+                self.wfile.write(f.read(max(0, end - start)))
+            zeros = bytes(64 << 10)
+            while True:
+                self.wfile.write(zeros)
+        except OSError:
+            pass  # the client hung up: the end of an endless body
 
 
 class Server(http.server.ThreadingHTTPServer):

@@ -5,7 +5,7 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use crate::error::{Error, Result};
-use crate::pipeline::plan::{DamagedFrames, Plan, ShardPlan};
+use crate::pipeline::plan::{BlankCameras, DamagedFrames, Plan, ShardPlan};
 use crate::pipeline::run;
 use crate::sink::dataset::{
     self, BuildIdentity, DatasetEntry, EpisodeEntry, ShardEntry, ShardReceipt, SkippedEntry,
@@ -45,14 +45,8 @@ fn workers_of(out: &Path) -> Option<usize> {
     n
 }
 
-/// `hashed`: this process has hashed every shard file already, so only sizes are checked.
-pub(super) fn finalize_verified(
-    plan: &Plan,
-    pack: &Pack,
-    hashed: bool,
-    jobs: usize,
-    progress: &dyn Progress,
-) -> Result<Finalized> {
+/// The identity of the build in the output tree, when it is this plan's with this pack.
+fn tree_identity(plan: &Plan, pack: &Pack) -> Result<BuildIdentity> {
     let out = &plan.output;
     let have: BuildIdentity = dataset::read_json(&out.join(dataset::BUILD_FILE))?;
     // Finalizing runs no model: the provider and runtime are the ones the workers claimed
@@ -69,6 +63,19 @@ pub(super) fn finalize_verified(
             claim::mismatch(&have, &id)
         )));
     }
+    Ok(id)
+}
+
+/// `hashed`: this process has hashed every shard file already, so only sizes are checked.
+pub(super) fn finalize_verified(
+    plan: &Plan,
+    pack: &Pack,
+    hashed: bool,
+    jobs: usize,
+    progress: &dyn Progress,
+) -> Result<Finalized> {
+    let out = &plan.output;
+    let id = tree_identity(plan, pack)?;
     let mut shards = Vec::new();
     let mut skipped = Vec::new();
     let mut missing = Vec::new();
@@ -76,6 +83,8 @@ pub(super) fn finalize_verified(
     let mut totals: HashMap<String, (u64, u64, u64, u64)> = HashMap::new();
     // Per dataset, the frames cut short in what was written, in episode order.
     let mut damaged: HashMap<String, DamagedFrames> = HashMap::new();
+    // Per dataset, the episodes whose camera is blank in every frame.
+    let mut blank: HashMap<String, BlankCameras> = HashMap::new();
     let all: Vec<&ShardPlan> = plan.shards.iter().collect();
     let check = if hashed {
         survey::size_matches
@@ -98,8 +107,15 @@ pub(super) fn finalize_verified(
                 sum(|e| u64::from(e.empty_text)),
             );
             let mut cut = DamagedFrames::default();
+            let mut dark = BlankCameras::default();
             for e in &r.written {
                 cut.add(&e.identity, e.damaged_frames);
+                let id = if e.identity.is_empty() {
+                    format!("#{}", e.episode_index)
+                } else {
+                    e.identity.clone()
+                };
+                dark.add(&id, e.blank_camera);
             }
             let entry = ShardEntry {
                 dataset: r.dataset,
@@ -107,19 +123,20 @@ pub(super) fn finalize_verified(
                 steps: r.steps,
                 episodes: r.episodes,
             };
-            (entry, written, r.skipped, cut)
+            (entry, written, r.skipped, (cut, dark))
         })
     });
     for (s, f) in all.iter().zip(facts) {
         let name = &plan.datasets[s.dataset].name;
         match f {
-            Some((entry, (n, steps, samples, empty), bad, cut)) => {
+            Some((entry, (n, steps, samples, empty), bad, (cut, dark))) => {
                 let t = totals.entry(entry.dataset.clone()).or_default();
                 *t = (t.0 + n, t.1 + steps, t.2 + samples, t.3 + empty);
                 damaged
                     .entry(entry.dataset.clone())
                     .or_default()
                     .extend(cut);
+                blank.entry(entry.dataset.clone()).or_default().extend(dark);
                 shards.push((entry, n));
                 skipped.extend(bad);
             }
@@ -129,7 +146,7 @@ pub(super) fn finalize_verified(
     if !missing.is_empty() {
         return Err(not_finished(out, plan, &missing));
     }
-    let datasets = dataset_entries(plan, &totals, &damaged, &skipped);
+    let datasets = dataset_entries(plan, &totals, (&damaged, &blank), &skipped);
     let warnings = datasets
         .iter()
         .flat_map(|d| d.warnings.iter().map(move |w| format!("{}: {w}", d.name)))
@@ -190,7 +207,10 @@ pub fn provenance(pack: &Pack) -> dataset::ModelProvenance {
 fn dataset_entries(
     plan: &Plan,
     totals: &HashMap<String, (u64, u64, u64, u64)>,
-    damaged: &HashMap<String, DamagedFrames>,
+    (damaged, blank): (
+        &HashMap<String, DamagedFrames>,
+        &HashMap<String, BlankCameras>,
+    ),
     skipped: &[SkippedEntry],
 ) -> Vec<DatasetEntry> {
     plan.datasets
@@ -220,6 +240,7 @@ fn dataset_entries(
                     .filter(|w| !DamagedFrames::is_line(w))
                     .cloned()
                     .chain(damaged.get(&d.name).and_then(DamagedFrames::line))
+                    .chain(blank.get(&d.name).and_then(|b| b.line(&d.camera, written)))
                     .collect(),
                 steps,
                 audio_seconds: samples as f64 / crate::time::SAMPLE_RATE as f64,
@@ -353,6 +374,7 @@ mod tests {
             num_samples: 4800,
             source_sha256: "cd".repeat(32),
             damaged_frames: 0,
+            blank_camera: false,
             skill: "other".into(),
             empty_text: false,
         };

@@ -54,6 +54,8 @@ struct Done {
     source_sha256: String,
     /// Frames cut short, as read now (the same count a full plan made).
     damaged_frames: u64,
+    /// Every camera frame is blank ([`Prepared::blank`]).
+    blank_camera: bool,
     /// A text-conditioned pack got the empty text: the episode has no instruction.
     empty_text: bool,
 }
@@ -249,6 +251,7 @@ fn work(plan: &Plan, pack: &Pack, w: &mut Worker, task: Task) -> TaskResult {
         .into_iter()
         .map(|r| Some(r.map_err(|e| e.to_string())))
         .collect();
+    let blank: Vec<bool> = prepared.iter().map(|p| p.blank).collect();
     drop(prepared);
     Ok(slots
         .into_iter()
@@ -259,7 +262,9 @@ fn work(plan: &Plan, pack: &Pack, w: &mut Worker, task: Task) -> TaskResult {
                     .take()
                     .unwrap_or_else(|| Err("no result".into()))?;
                 let ep = eps[i].take().ok_or("no episode")?;
-                encode(plan, pack, w, &unit, &ep, track)
+                let mut done = encode(plan, pack, w, &unit, &ep, track)?;
+                done.blank_camera = blank[i];
+                Ok(done)
             });
             (unit, r)
         })
@@ -312,6 +317,7 @@ fn encode(
         probe,
         source_sha256: ep.sha256_hex(),
         damaged_frames: ep.damaged_frames(),
+        blank_camera: false,
         empty_text: pack.manifest.text.is_some()
             && ep.instruction().is_none_or(|t| t.trim().is_empty()),
     })
@@ -455,6 +461,7 @@ impl OrderedWriter<'_> {
                     source_sha256: done.source_sha256.clone(),
                     skill: unit.skill.clone(),
                     damaged_frames: done.damaged_frames,
+                    blank_camera: done.blank_camera,
                     empty_text: done.empty_text,
                 });
             }

@@ -1,5 +1,5 @@
 //! The camera rule: which view of a dataset feeds the model, and why (named in the
-//! manifest, or the first 8-bit RGB view that is not blank in the first readable episode).
+//! manifest, or the first 8-bit RGB view that is not blank in most sampled episodes).
 
 use crate::error::Result;
 use crate::manifest::{DatasetSpec, Manifest};
@@ -8,9 +8,9 @@ use crate::source::tfds::{self, Build, RecordStream, Skip};
 
 /// The view fed to the model, and why. A view the manifest names must be an 8-bit RGB
 /// image feature of this dataset; without one, the default is the first 8-bit RGB view
-/// whose first frame (in the first readable episode) is not blank: OXE datasets list depth
-/// views (uint16, float32) and black placeholder cameras among their images, and neither
-/// is something to make sound from.
+/// whose first frame is not blank in most of a few sampled episodes: OXE datasets list
+/// depth views (uint16, float32) and black placeholder cameras among their images, and
+/// neither is something to make sound from. One blank episode cannot move the choice.
 pub(super) fn choose_camera(
     manifest: &Manifest,
     spec: &DatasetSpec,
@@ -121,43 +121,69 @@ pub(super) fn choose_camera(
         ),
         None => (
             rgb[0].to_string(),
-            "default: the first 8-bit RGB view (every RGB view is blank in the first episode: name a `camera`)".to_string(),
+            "default: the first 8-bit RGB view (every RGB view is blank in most sampled episodes: name a `camera`)".to_string(),
         ),
     })
 }
 
-/// Which of `views` show a blank frame (every value at most 2) at step 0 of the first
-/// readable episode; a view that does not decode counts as blank.
+/// Episodes sampled for the blank rule: a view is blank when its first frame is blank in
+/// most of them, so no single episode (a camera that failed once) moves the dataset's view.
+const SAMPLED: usize = 3;
+
+/// Which of `views` show a blank frame (every value at most 2, or no frame that decodes)
+/// at step 0 of most of the sampled episodes: the first readable episodes of the shards,
+/// taken in turn (first of each shard, then second, ...) up to `SAMPLED`.
 fn blank_views(build: &Build, splits: &[String], views: &[&str]) -> Vec<String> {
     let Ok(files) = RecordStream::shards(build, splits) else {
         return Vec::new();
     };
     let prefix = build.schema.steps_prefix.as_deref().unwrap_or("");
-    for &(split, shard) in &files {
-        for item in first_records(build, split, shard) {
-            let Ok(ep) = item
-                .and_then(|raw| tfds::decode_episode(&build.schema, raw).map_err(Skip::Episode))
-            else {
-                continue;
+    let mut shards: Vec<_> = files
+        .iter()
+        .map(|&(split, shard)| first_records(build, split, shard))
+        .collect();
+    let mut blank_in = vec![0usize; views.len()];
+    let mut sampled = 0;
+    while sampled < SAMPLED && !shards.is_empty() {
+        // One readable episode from each shard in turn; a shard with none left drops out.
+        shards.retain_mut(|records| {
+            if sampled >= SAMPLED {
+                return true;
+            }
+            let ep = records.by_ref().find_map(|item| {
+                item.and_then(|raw| tfds::decode_episode(&build.schema, raw).map_err(Skip::Episode))
+                    .ok()
+            });
+            let Some(ep) = ep else {
+                return false;
             };
-            return ep
-                .views()
-                .filter(|c| views.contains(&c.leaf.short_key(prefix)))
-                .filter(|c| {
-                    !c.bytes_step(0)
-                        .and_then(|b| crate::transform::frames::decode(b, c.leaf.dtype).ok())
-                        .is_some_and(|f| match f {
-                            crate::transform::frames::Frame::Rgb8 { data, .. } => {
-                                data.iter().any(|&p| p > 2)
-                            }
-                            _ => false,
-                        })
-                })
-                .map(|c| c.leaf.short_key(prefix).to_string())
-                .collect();
-        }
+            sampled += 1;
+            for c in ep.views() {
+                let Some(i) = views.iter().position(|v| *v == c.leaf.short_key(prefix)) else {
+                    continue;
+                };
+                let lit = c
+                    .bytes_step(0)
+                    .and_then(|b| crate::transform::frames::decode(b, c.leaf.dtype).ok())
+                    .is_some_and(|f| match f {
+                        crate::transform::frames::Frame::Rgb8 { data, .. } => {
+                            data.iter().any(|&p| p > 2)
+                        }
+                        _ => false,
+                    });
+                if !lit {
+                    blank_in[i] += 1;
+                }
+            }
+            true
+        });
     }
-    Vec::new()
+    views
+        .iter()
+        .zip(&blank_in)
+        .filter(|&(_, &n)| sampled > 0 && 2 * n > sampled)
+        .map(|(v, _)| v.to_string())
+        .collect()
 }
 
 /// The records of a shard one at a time, each fetched alone once its length is known: the

@@ -27,7 +27,7 @@ pub use data::{Plan, PlannedDataset, PlanningRead, ShardPlan, UnitSink, UnitStor
 pub(crate) use data::{PlanHasher, UnitCheck};
 pub use limits::{track_bound, MAX_TRACK_SAMPLES};
 pub use names::safe_name;
-pub use notes::DamagedFrames;
+pub use notes::{BlankCameras, DamagedFrames};
 pub use seed::episode_seed;
 pub use shards::{DEFAULT_SHARD_EPISODES, DEFAULT_SHARD_MB};
 

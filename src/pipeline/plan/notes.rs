@@ -87,6 +87,46 @@ impl DamagedFrames {
     }
 }
 
+/// Episodes whose camera is blank in every frame, in episode order (counted by the build,
+/// which decodes every frame).
+#[derive(Debug, Default, Clone, PartialEq)]
+pub struct BlankCameras {
+    pub episodes: u64,
+    pub first: Option<String>,
+}
+
+impl BlankCameras {
+    pub fn add(&mut self, identity: &str, blank: bool) {
+        if blank {
+            self.episodes += 1;
+            self.first.get_or_insert_with(|| identity.to_string());
+        }
+    }
+
+    /// Appends `later`'s episodes after these.
+    pub fn extend(&mut self, later: BlankCameras) {
+        self.episodes += later.episodes;
+        if self.first.is_none() {
+            self.first = later.first;
+        }
+    }
+
+    /// The warning for a dataset whose camera is `camera`, when some of its `written`
+    /// episodes are blank and others are not. A camera blank in every episode is the
+    /// dataset's, which planning's camera rule already says (a placeholder view).
+    pub fn line(&self, camera: &str, written: u64) -> Option<String> {
+        let id = self.first.as_ref()?;
+        if self.episodes >= written {
+            return None;
+        }
+        Some(format!(
+            "{} {} a blank {camera} (every frame black): its audio is made from black frames, and the dataset's camera stays {camera}; first: episode {id}",
+            count(self.episodes, "episode"),
+            if self.episodes == 1 { "shows" } else { "show" },
+        ))
+    }
+}
+
 /// "1 frame", "3 frames".
 fn count(n: u64, what: &str) -> String {
     format!("{n} {what}{}", if n == 1 { "" } else { "s" })

@@ -223,10 +223,27 @@ fn read_split(s: &Json, dir: &Path, name: &str, format: &str, info_path: &Path) 
                 )));
         }
     }
+    let num_bytes = s.get("numBytes").and_then(json_u64);
+    if let (Some(total), true) = (num_bytes, remote::is_remote(dir)) {
+        // TFDS's numBytes counts the serialized examples; each record adds 16 bytes of
+        // framing. A shard holds some of those examples, so it is at most that.
+        for (shard, &records) in shards.iter().zip(&shard_lengths) {
+            remote::limit_size(
+                shard,
+                remote::SizeLimit {
+                    bytes: total.saturating_add(records.saturating_mul(16)),
+                    source: info_path.display().to_string(),
+                    why: format!(
+                        "split {split:?}'s numBytes {total} plus 16 bytes of framing for each of the shard's {records} records"
+                    ),
+                },
+            );
+        }
+    }
     Ok(Split {
         name: split.to_string(),
         shard_lengths,
-        num_bytes: s.get("numBytes").and_then(json_u64),
+        num_bytes,
         template,
         shards,
     })

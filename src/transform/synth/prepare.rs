@@ -21,6 +21,9 @@ pub struct Prepared {
     pub impacts: Vec<f32>,
     /// The instruction a text-conditioned pack reads (`None`: the empty text).
     pub text: Option<String>,
+    /// Every frame of the camera is blank (no value above 2): the audio is made from black
+    /// frames, which the build reports for the episode.
+    pub blank: bool,
 }
 
 impl Prepared {
@@ -58,6 +61,7 @@ impl Prepared {
             static PIXELS: std::cell::RefCell<Vec<u8>> = const { std::cell::RefCell::new(Vec::new()) };
         }
         let mut tracker = impacts::Tracker::new();
+        let mut blank = true;
         PIXELS.with(|px| {
             let px = &mut *px.borrow_mut();
             for t in 0..ep.num_steps {
@@ -69,6 +73,8 @@ impl Prepared {
                 let bytes = col.bytes_step(t).ok_or_else(|| fail("no frame".into()))?;
                 let (w, h) =
                     frames::decode_rgb8_into(bytes, px).map_err(|e| fail(e.to_string()))?;
+                // Stops at the first lit value: one comparison per frame of any real video.
+                blank = blank && !px.iter().any(|&p| p > 2);
                 for (v, spec) in pack.manifest.video.iter().enumerate() {
                     frames::prepare_rgb8(w, h, px, spec, &mut per_input[v])
                         .map_err(|e| fail(e.to_string()))?;
@@ -86,6 +92,7 @@ impl Prepared {
             frames: per_input,
             impacts: tracker.finish().0,
             text: pack.manifest.text.as_ref().and(ep.instruction()),
+            blank,
         })
     }
 
@@ -112,6 +119,7 @@ impl Prepared {
                 .map_or_else(Vec::new, |f| impacts::strength(f)),
             frames,
             text: None,
+            blank: false,
         })
     }
 }

@@ -21,14 +21,20 @@
 use std::collections::{HashMap, VecDeque};
 use std::fs::File;
 use std::io::{self, BufReader, Read, Seek, SeekFrom};
-use std::ops::Range;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex, OnceLock};
-use std::time::Duration;
+use std::sync::{Mutex, OnceLock};
 
 use bytes::Bytes;
-use object_store::{GetOptions, GetRange, ObjectStore, ObjectStoreExt as _};
-use sha2::{Digest, Sha256};
+
+mod cache;
+mod get;
+mod store;
+
+use cache::{cache_file, fetch_to_cache, open_verified, sweep_once};
+use get::fetch_async;
+pub use get::{bytes_fetched, exists, head, read_range, STALL_ENV};
+pub use store::ALLOW_REDIRECTS_ENV;
+use store::{runtime, target, Target};
 
 /// Environment variable naming the local cache folder for remote objects (off when unset).
 pub const CACHE_ENV: &str = "OPENX_SOUND_CACHE";
@@ -43,16 +49,13 @@ const DEFAULT_CHUNK: u64 = 8 << 20;
 const SPARSE_CHUNK: u64 = 4 << 10;
 /// Chunks fetched ahead of the reader: memory per open shard is `(AHEAD + 1) × chunk`.
 const AHEAD: usize = 2;
-/// Attempts per ranged read on top of the store's own retries, for what those do not cover
-/// (a body that ends short, a connection dropped mid-body).
-const ATTEMPTS: u32 = 5;
 
 /// Whether `path` names an object in a store rather than a local file.
 pub fn is_remote(path: &Path) -> bool {
     url_of(path).is_some()
 }
 
-fn url_of(path: &Path) -> Option<&str> {
+pub(super) fn url_of(path: &Path) -> Option<&str> {
     let s = path.to_str()?;
     ["gs://", "s3://", "http://", "https://"]
         .iter()
@@ -95,210 +98,6 @@ pub struct Meta {
     pub etag: Option<String>,
 }
 
-/// One store and the key of an object in it.
-struct Target {
-    store: Arc<dyn ObjectStore>,
-    key: object_store::path::Path,
-}
-
-fn runtime() -> io::Result<&'static tokio::runtime::Runtime> {
-    static RT: OnceLock<Result<tokio::runtime::Runtime, String>> = OnceLock::new();
-    RT.get_or_init(|| {
-        tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(2)
-            .thread_name("openx-sound-remote")
-            .enable_all()
-            .build()
-            .map_err(|e| e.to_string())
-    })
-    .as_ref()
-    .map_err(|e| io::Error::other(format!("cannot start the object-store runtime: {e}")))
-}
-
-fn retry_config() -> object_store::RetryConfig {
-    object_store::RetryConfig {
-        backoff: object_store::BackoffConfig {
-            init_backoff: Duration::from_millis(50),
-            max_backoff: Duration::from_secs(5),
-            base: 2.0,
-        },
-        max_retries: 6,
-        retry_timeout: Duration::from_secs(120),
-    }
-}
-
-fn client_options(allow_http: bool) -> object_store::ClientOptions {
-    object_store::ClientOptions::new()
-        .with_allow_http(allow_http)
-        .with_connect_timeout(Duration::from_secs(10))
-        .with_timeout(Duration::from_secs(120))
-}
-
-/// The store for `url` (one per bucket or host, built once) and the object's key.
-fn target(url: &str) -> io::Result<Target> {
-    static STORES: OnceLock<Mutex<HashMap<String, Arc<dyn ObjectStore>>>> = OnceLock::new();
-    let bad = |m: &str| io::Error::new(io::ErrorKind::InvalidInput, format!("{url}: {m}"));
-    let (scheme, rest) = url.split_once("://").ok_or_else(|| bad("not a URL"))?;
-    let (authority, key) = rest.split_once('/').unwrap_or((rest, ""));
-    if authority.is_empty() {
-        return Err(bad("no bucket or host"));
-    }
-    let store_id = format!("{scheme}://{authority}");
-    let mut stores = STORES
-        .get_or_init(Default::default)
-        .lock()
-        .unwrap_or_else(|e| e.into_inner());
-    let store = match stores.get(&store_id) {
-        Some(s) => s.clone(),
-        None => {
-            let s = build_store(scheme, authority).map_err(|e| bad(&e.to_string()))?;
-            stores.insert(store_id, s.clone());
-            s
-        }
-    };
-    Ok(Target {
-        store,
-        key: object_store::path::Path::from(key),
-    })
-}
-
-fn build_store(scheme: &str, authority: &str) -> object_store::Result<Arc<dyn ObjectStore>> {
-    let http = |base: String| -> object_store::Result<Arc<dyn ObjectStore>> {
-        let allow_http = base.starts_with("http://");
-        Ok(Arc::new(
-            object_store::http::HttpBuilder::new()
-                .with_url(base)
-                .with_retry(retry_config())
-                .with_client_options(client_options(allow_http))
-                .build()?,
-        ))
-    };
-    match scheme {
-        "gs" => {
-            let endpoint = std::env::var(GCS_ENDPOINT_ENV)
-                .unwrap_or_else(|_| "https://storage.googleapis.com".into());
-            http(format!("{}/{authority}", endpoint.trim_end_matches('/')))
-        }
-        "s3" => {
-            let mut b = object_store::aws::AmazonS3Builder::from_env()
-                .with_bucket_name(authority)
-                .with_retry(retry_config());
-            let endpoint = std::env::var("AWS_ENDPOINT_URL_S3")
-                .or_else(|_| std::env::var("AWS_ENDPOINT_URL"))
-                .or_else(|_| std::env::var("AWS_ENDPOINT"))
-                .ok();
-            let allow_http = endpoint
-                .as_deref()
-                .is_some_and(|e| e.starts_with("http://"));
-            if let Some(e) = endpoint {
-                // A custom endpoint (MinIO, moto, a mirror) addresses buckets by path.
-                b = b.with_endpoint(e).with_virtual_hosted_style_request(false);
-            }
-            Ok(Arc::new(
-                b.with_client_options(client_options(allow_http)).build()?,
-            ))
-        }
-        _ => http(format!("{scheme}://{authority}")),
-    }
-}
-
-fn io_error(url: &str, what: &str, e: object_store::Error) -> io::Error {
-    let kind = match e {
-        object_store::Error::NotFound { .. } => io::ErrorKind::NotFound,
-        object_store::Error::Precondition { .. } => io::ErrorKind::InvalidData,
-        _ => io::ErrorKind::Other,
-    };
-    io::Error::new(kind, format!("{what} {url}: {e}"))
-}
-
-/// Size and ETag of the object at `path`.
-pub fn head(path: &Path) -> io::Result<Meta> {
-    let url = url_of(path).ok_or_else(|| io::Error::other("not a remote path"))?;
-    let t = target(url)?;
-    let meta = runtime()?
-        .block_on(t.store.head(&t.key))
-        .map_err(|e| io_error(url, "cannot stat", e))?;
-    Ok(Meta {
-        size: meta.size,
-        etag: meta.e_tag,
-    })
-}
-
-/// Whether an object exists at `path` (any other failure is reported as an error).
-pub fn exists(path: &Path) -> io::Result<bool> {
-    match head(path) {
-        Ok(_) => Ok(true),
-        Err(e) if e.kind() == io::ErrorKind::NotFound => Ok(false),
-        Err(e) => Err(e),
-    }
-}
-
-/// Reads `range` of the object, checking the ETag and that every byte came: a short body or
-/// a dropped connection is retried with backoff, then reported with the range.
-pub fn read_range(path: &Path, meta: &Meta, range: Range<u64>) -> io::Result<Bytes> {
-    let url = url_of(path).ok_or_else(|| io::Error::other("not a remote path"))?;
-    let t = target(url)?;
-    runtime()?.block_on(fetch_async(
-        url.to_string(),
-        t.store,
-        t.key,
-        meta.etag.clone(),
-        range,
-    ))
-}
-
-/// Bytes asked of stores by this process (every ranged read, retries not counted again):
-/// what planning reports it downloaded.
-static FETCHED: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-
-/// Bytes this process has read from object stores so far.
-pub fn bytes_fetched() -> u64 {
-    FETCHED.load(std::sync::atomic::Ordering::Relaxed)
-}
-
-async fn fetch_async(
-    url: String,
-    store: Arc<dyn ObjectStore>,
-    key: object_store::path::Path,
-    etag: Option<String>,
-    range: Range<u64>,
-) -> io::Result<Bytes> {
-    let want = range.end - range.start;
-    FETCHED.fetch_add(want, std::sync::atomic::Ordering::Relaxed);
-    let mut last = String::new();
-    for attempt in 0..ATTEMPTS {
-        if attempt > 0 {
-            tokio::time::sleep(Duration::from_millis(100 << attempt)).await;
-        }
-        let opts = GetOptions {
-            if_match: etag.clone(),
-            range: Some(GetRange::Bounded(range.clone())),
-            ..Default::default()
-        };
-        let got = match store.get_opts(&key, opts).await {
-            Ok(r) => r.bytes().await,
-            Err(e) => Err(e),
-        };
-        match got {
-            Ok(b) if b.len() as u64 == want => return Ok(b),
-            Ok(b) => last = format!("{} of {want} bytes arrived", b.len()),
-            Err(e @ object_store::Error::NotFound { .. })
-            | Err(e @ object_store::Error::Precondition { .. }) => {
-                return Err(io_error(
-                    &url,
-                    &format!("cannot read bytes {}..{} of", range.start, range.end),
-                    e,
-                ))
-            }
-            Err(e) => last = e.to_string(),
-        }
-    }
-    Err(io::Error::other(format!(
-        "cannot read bytes {}..{} of {url} after {ATTEMPTS} attempts: {last}",
-        range.start, range.end
-    )))
-}
-
 /// A whole small object (`dataset_info.json`, `features.json`) as text.
 pub fn read_to_string(path: &Path) -> io::Result<String> {
     let meta = head(path)?;
@@ -331,51 +130,6 @@ fn chunk_size() -> u64 {
         .and_then(|v| v.parse().ok())
         .filter(|&n: &u64| n >= 1024)
         .unwrap_or(DEFAULT_CHUNK)
-}
-
-/// Where a finished copy of the object would sit in the cache: one file per URL and ETag.
-fn cache_file(url: &str, meta: &Meta) -> Option<PathBuf> {
-    let dir = std::env::var_os(CACHE_ENV).filter(|d| !d.is_empty())?;
-    cache_file_in(Path::new(&dir), url, meta)
-}
-
-fn cache_file_in(dir: &Path, url: &str, meta: &Meta) -> Option<PathBuf> {
-    let etag = meta.etag.as_deref()?;
-    let h = |s: &str| hex::encode(&Sha256::digest(s.as_bytes())[..8]);
-    let name = url.rsplit('/').next().unwrap_or("object");
-    let name: String = name
-        .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || ".-_".contains(c) {
-                c
-            } else {
-                '_'
-            }
-        })
-        .take(80)
-        .collect();
-    Some(dir.join(format!("{}-{}-{name}", h(url), h(etag))))
-}
-
-/// Removes, once per process, the partial copies that killed processes left in the cache
-/// (an [`AtomicFile`](crate::atomic::AtomicFile) temp name whose pid is gone); a live
-/// writer's are its own to finish. It runs before this process starts any copy.
-fn sweep_once(dir: &Path) {
-    static SWEPT: OnceLock<()> = OnceLock::new();
-    SWEPT.get_or_init(|| {
-        let Ok(entries) = std::fs::read_dir(dir) else {
-            return;
-        };
-        for e in entries.flatten() {
-            let name = e.file_name().to_string_lossy().into_owned();
-            if name.starts_with('.')
-                && name.ends_with(".partial")
-                && !crate::atomic::writer_alive(&name)
-            {
-                let _ = std::fs::remove_file(e.path());
-            }
-        }
-    });
 }
 
 /// A shard's bytes: a local file, a cached copy of an object, or the object itself.
@@ -431,11 +185,7 @@ impl Input {
             if let Some(dir) = c.parent() {
                 sweep_once(dir);
             }
-            let copy = || {
-                File::open(&c)
-                    .ok()
-                    .filter(|f| f.metadata().is_ok_and(|m| m.len() == meta.size))
-            };
+            let copy = || open_verified(&c, url, &meta);
             if let Some(f) = copy() {
                 return Ok((local(f), meta.size));
             }
@@ -497,6 +247,21 @@ fn shard_meta(path: &Path) -> io::Result<Meta> {
         return Ok(m.clone());
     }
     let m = head(path)?;
+    if let Some(limit) = size_limit(path) {
+        if m.size > limit.bytes {
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidData,
+                format!(
+                    "{}: the server says it is {} bytes, but {} allows at most {} for this shard ({}): refusing to read it",
+                    path.display(),
+                    m.size,
+                    limit.source,
+                    limit.bytes,
+                    limit.why
+                ),
+            ));
+        }
+    }
     metas
         .lock()
         .unwrap_or_else(|e| e.into_inner())
@@ -504,37 +269,37 @@ fn shard_meta(path: &Path) -> io::Result<Meta> {
     Ok(m)
 }
 
-/// Downloads the whole object into the cache as `dest`, written atomically
-/// ([`AtomicFile`](crate::atomic::AtomicFile)), so a copy is whole or absent. Threads
-/// of one process fetch an object once; another process fetching it too renames an
-/// identical copy.
-fn fetch_to_cache(url: &str, meta: &Meta, dest: &Path) -> io::Result<()> {
-    static LOCKS: OnceLock<Mutex<HashMap<PathBuf, Arc<Mutex<()>>>>> = OnceLock::new();
-    let lock = LOCKS
-        .get_or_init(Default::default)
+/// The most bytes a shard may have by what its dataset publishes, and where that comes from.
+#[derive(Debug, Clone)]
+pub struct SizeLimit {
+    pub bytes: u64,
+    /// The file that publishes it (`…/dataset_info.json`).
+    pub source: String,
+    /// How it follows from what is published.
+    pub why: String,
+}
+
+fn size_limits() -> &'static Mutex<HashMap<PathBuf, SizeLimit>> {
+    static LIMITS: OnceLock<Mutex<HashMap<PathBuf, SizeLimit>>> = OnceLock::new();
+    LIMITS.get_or_init(Default::default)
+}
+
+/// Records the most bytes the shard at `path` may have (what the metadata that names it
+/// publishes): a server saying more fails that shard before any body is read, so a lying
+/// or endless server cannot fill the cache or the memory of a read.
+pub fn limit_size(path: &Path, limit: SizeLimit) {
+    size_limits()
         .lock()
         .unwrap_or_else(|e| e.into_inner())
-        .entry(dest.to_path_buf())
-        .or_default()
-        .clone();
-    let _held = lock.lock().unwrap_or_else(|e| e.into_inner());
-    if std::fs::metadata(dest).is_ok_and(|m| m.len() == meta.size) {
-        return Ok(());
-    }
-    if let Some(dir) = dest.parent() {
-        std::fs::create_dir_all(dir)?;
-    }
-    let mut file = crate::atomic::AtomicFile::create(dest)?;
-    let mut reader = Reader::new(url, meta.clone())?;
-    let copied = io::copy(&mut reader, &mut file)?;
-    if copied != meta.size {
-        // Dropped uncommitted: the temp file goes with it.
-        return Err(io::Error::other(format!(
-            "{url}: {copied} of {} bytes arrived",
-            meta.size
-        )));
-    }
-    file.commit()
+        .insert(path.to_path_buf(), limit);
+}
+
+fn size_limit(path: &Path) -> Option<SizeLimit> {
+    size_limits()
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .get(path)
+        .cloned()
 }
 
 type Pending = tokio::task::JoinHandle<io::Result<Bytes>>;
@@ -560,7 +325,7 @@ pub struct Reader {
 }
 
 impl Reader {
-    fn new(url: &str, meta: Meta) -> io::Result<Reader> {
+    pub(super) fn new(url: &str, meta: Meta) -> io::Result<Reader> {
         Ok(Reader {
             url: url.to_string(),
             target: target(url)?,
@@ -685,32 +450,5 @@ mod tests {
         );
         assert!(normalize("data/bridge").is_none());
         assert!(!is_remote(Path::new("/data/gs://x")));
-    }
-
-    #[test]
-    fn cache_names_depend_on_url_and_etag() {
-        let m = |e: &str| Meta {
-            size: 1,
-            etag: Some(e.into()),
-        };
-        let a = cache_file_in(Path::new("/c"), "s3://b/x/f", &m("1")).unwrap();
-        assert_ne!(
-            a,
-            cache_file_in(Path::new("/c"), "s3://b/x/f", &m("2")).unwrap()
-        );
-        assert_ne!(
-            a,
-            cache_file_in(Path::new("/c"), "s3://b/y/f", &m("1")).unwrap()
-        );
-        assert!(a.to_string_lossy().ends_with("-f"));
-        assert!(cache_file_in(
-            Path::new("/c"),
-            "s3://b/x/f",
-            &Meta {
-                size: 1,
-                etag: None
-            }
-        )
-        .is_none());
     }
 }
