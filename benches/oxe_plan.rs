@@ -263,11 +263,14 @@ fn plans(root: &Path, m: &Manifest, text: &str, episodes: u64) {
     std::fs::create_dir_all(root.join("manifests")).expect("manifests dir");
     let bin = env!("CARGO_BIN_EXE_openx-sound");
     for planning in ["full", "skim"] {
-        let body = text.replacen(
-            "pipeline:\n",
-            &format!("pipeline:\n  planning: {planning}\n"),
-            1,
-        );
+        // The entries read in place from the bucket read the stand-in on disk here.
+        let body = text
+            .replace("gs://gresearch/robotics/", "../data/oxe/")
+            .replacen(
+                "pipeline:\n",
+                &format!("pipeline:\n  planning: {planning}\n"),
+                1,
+            );
         let mpath = root.join("manifests/openx-sound.yaml");
         std::fs::write(&mpath, body).expect("manifest copy");
         let (wall, rss) = common::run(

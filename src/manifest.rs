@@ -135,6 +135,10 @@ fn pos<T>(s: &Spanned<T>) -> Pos {
     }
 }
 
+/// The splits a dataset entry without `splits` takes: training data only, so a policy
+/// pretrained on the output can still be evaluated on the sources' test and val splits.
+pub const DEFAULT_SPLITS: &[&str] = &["train"];
+
 /// One dataset entry, paths resolved.
 #[derive(Debug, Clone, Serialize)]
 pub struct DatasetSpec {
@@ -142,7 +146,8 @@ pub struct DatasetSpec {
     pub path_pos: Pos,
     pub name: Option<String>,
     pub control_hz: Option<(Rate, Pos)>,
-    /// Empty = every split.
+    /// The splits taken, in order: the manifest's `splits`, else [`DEFAULT_SPLITS`]. Never
+    /// every split by default: OXE's test and val splits are what a policy is evaluated on.
     pub splits: Vec<String>,
     pub splits_pos: Option<Pos>,
     pub camera: Option<(String, Pos)>,
@@ -252,16 +257,22 @@ impl Manifest {
                     }
                 }
             }
+            if let Some(sp) = d.splits.as_ref().filter(|s| s.value.is_empty()) {
+                return Err(err(
+                    pos(sp),
+                    "`splits` is empty; name the splits to take (without `splits:`, train only)"
+                        .into(),
+                ));
+            }
             datasets.push(DatasetSpec {
                 path: resolve(&d.path.value),
                 path_pos: pos(&d.path),
                 name: d.name.clone(),
                 control_hz: d.control_hz.as_ref().map(|r| (r.value, pos(r))),
-                splits: d
-                    .splits
-                    .as_ref()
-                    .map(|s| s.value.clone())
-                    .unwrap_or_default(),
+                splits: d.splits.as_ref().map_or_else(
+                    || DEFAULT_SPLITS.iter().map(|s| s.to_string()).collect(),
+                    |s| s.value.clone(),
+                ),
                 splits_pos: d.splits.as_ref().map(pos),
                 camera: d.camera.as_ref().map(|c| (c.value.clone(), pos(c))),
                 episodes,

@@ -22,7 +22,7 @@ pub fn built() -> &'static Path {
             std::fs::write(
                 &m,
                 format!(
-                    "version: 1\noutput: out\ndatasets:\n  - path: {}\n    control_hz: 10\n  - path: {}\n  - path: {}\n    control_hz: 3\n  - path: {}\n  - path: {}\n    control_hz: 10\n",
+                    "version: 1\noutput: out\ndatasets:\n  - path: {}\n    control_hz: 10\n    splits: [train, val]\n  - path: {}\n    splits: [train, val]\n  - path: {}\n    control_hz: 3\n  - path: {}\n  - path: {}\n    control_hz: 10\n",
                     util::sample_build().display(),
                     f.join("octo_bridge_debug/bridge_dataset/1.0.0").display(),
                     f.join("ds_b/1.0.0").display(),

@@ -11,7 +11,11 @@ use crate::util;
 /// A manifest over a (possibly copied) sample build, output `out` next to it.
 fn manifest_in(dir: &Path, sample: &Path, extra: &str) -> PathBuf {
     let p = dir.join("subset.yaml");
-    let body = format!("version: 1\noutput: out\npipeline:\n  seed: 3\n{extra}datasets:\n  - path: {}\n    control_hz: 10\n", sample.display());
+    let body = format!(
+        "version: 1\noutput: out\npipeline:\n  seed: 3\n{extra}datasets:\n  - path: {}\n    control_hz: 10\n{}",
+        sample.display(),
+        util::all_splits(sample)
+    );
     std::fs::write(&p, body).unwrap();
     p
 }
@@ -587,7 +591,7 @@ fn finalize_names_the_first_missing_shards_not_all_of_them() {
     std::fs::write(
         &p,
         format!(
-            "version: 1\noutput: out\npipeline:\n  shard_episodes: 1\ndatasets:\n  - path: {}\n",
+            "version: 1\noutput: out\npipeline:\n  shard_episodes: 1\ndatasets:\n  - path: {}\n    splits: [train, val]\n",
             bridge.display()
         ),
     )
@@ -734,7 +738,7 @@ fn all_fixtures_manifest(dir: &Path, ds_a_extra: &str) -> PathBuf {
     std::fs::write(
         &p,
         format!(
-            "version: 1\noutput: out\ndatasets:\n  - path: {}\n  - path: {}\n    control_hz: 3\n  - path: {}\n  - path: {}\n    control_hz: 10\n{ds_a_extra}",
+            "version: 1\noutput: out\ndatasets:\n  - path: {}\n    splits: [train, val]\n  - path: {}\n    control_hz: 3\n  - path: {}\n  - path: {}\n    control_hz: 10\n{ds_a_extra}",
             f.join("octo_bridge_debug/bridge_dataset/1.0.0").display(),
             f.join("ds_b/1.0.0").display(),
             f.join("tfds_bridge_dummy/bridge/1.0.0").display(),
@@ -1494,7 +1498,7 @@ fn without_a_terminal_progress_is_plain_log_lines_with_counts_and_rates() {
 fn nan_pack_manifest(dir: &Path, with_bridge: bool) -> PathBuf {
     let f = util::fixtures();
     let bridge = format!(
-        "  - path: {}\n",
+        "  - path: {}\n    splits: [train, val]\n",
         f.join("octo_bridge_debug/bridge_dataset/1.0.0").display()
     );
     let p = dir.join("subset.yaml");
@@ -1751,7 +1755,7 @@ fn shards_hold_at_most_shard_episodes_episodes() {
         std::fs::write(
             &p,
             format!(
-                "version: 1\noutput: out\npipeline:\n{extra}datasets:\n  - path: {}\n",
+                "version: 1\noutput: out\npipeline:\n{extra}datasets:\n  - path: {}\n    splits: [train, val]\n",
                 f.join("octo_bridge_debug/bridge_dataset/1.0.0").display()
             ),
         )
@@ -1913,7 +1917,7 @@ fn the_report_accounts_model_seconds_against_audio_seconds_kept() {
     std::fs::write(
         &m,
         format!(
-            "version: 1\noutput: out\ndatasets:\n  - path: {}\n    control_hz: 5\n",
+            "version: 1\noutput: out\ndatasets:\n  - path: {}\n    control_hz: 5\n    splits: [train, val]\n",
             util::fixtures()
                 .join("octo_bridge_debug/bridge_dataset/1.0.0")
                 .display()

@@ -761,9 +761,9 @@ fn sources_and_plan_say_what_a_manifest_still_needs() {
         "https://storage.googleapis.com/gresearch/robotics/droid/1.0.1"
     );
     let cmds = droid["commands"].to_string();
+    // Its one published split is the one taken: the whole version folder, one copy.
     assert!(
-        cmds.contains("gsutil -m cp")
-            && cmds.contains("droid-train.tfrecord-*")
+        cmds.contains("gsutil -m cp -r 'gs://gresearch/robotics/droid/1.0.1'")
             && cmds.contains("rclone copy"),
         "{cmds}"
     );
@@ -785,6 +785,12 @@ fn sources_and_plan_say_what_a_manifest_still_needs() {
     assert_eq!(bv[0]["bucket"], home);
     let bcmds = bv[0]["commands"].to_string();
     assert!(bcmds.contains("wget -r") && bcmds.contains(home), "{bcmds}");
+    // Only the splits taken: the metadata and the train shards, never val.
+    assert!(
+        bcmds
+            .contains("--accept 'dataset_info.json,features.json,bridge_dataset-train.tfrecord-*'"),
+        "{bcmds}"
+    );
     assert!(!bcmds.contains("gresearch"), "{bcmds}");
     let (_, _, err) = util::run(&["plan", "--manifest", b.to_str().unwrap(), "-q"]);
     assert!(
@@ -822,6 +828,47 @@ fn the_shipped_openx_sound_manifest_parses_and_explains_what_is_missing() {
     let (code, stdout, _) = util::run(&["sources", "--manifest", m.to_str().unwrap(), "--json"]);
     assert_eq!(code, 1);
     let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    // Every entry with published figures has its expected selection; none has a cap
+    // above what its dataset publishes.
+    for d in v.as_array().unwrap() {
+        let name = d["name"].as_str().unwrap();
+        assert_eq!(d["warnings"], serde_json::json!([]), "{name}");
+        if name != "bridge_dataset" {
+            let e = &d["expected"];
+            assert!(
+                e["at_most"].as_u64().unwrap() <= e["published"].as_u64().unwrap(),
+                "{name}"
+            );
+        }
+    }
+    let (_, text, _) = util::run(&["sources", "--manifest", m.to_str().unwrap()]);
+    let total: u64 = v
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|d| d["expected"]["at_most"].as_u64())
+        .sum();
+    assert!(
+        text.contains(&format!("total: at most {total} of "))
+            && text.contains("without figures (not counted): bridge_dataset"),
+        "{text}"
+    );
+    // The manifest's own comment states what the tool computes.
+    let comment = std::fs::read_to_string(&m).unwrap();
+    let spaced = format!("{} {:03}", total / 1000, total % 1000);
+    assert!(
+        comment.contains(&format!("at most {spaced} episodes")),
+        "{spaced}"
+    );
+    // The heavily sampled datasets are read in place, as sources recommends.
+    let kuka = v
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|d| d["name"] == "kuka")
+        .unwrap();
+    assert!(kuka["path"].as_str().unwrap().starts_with("gs://"));
+    assert_eq!(kuka["expected"]["direct_recommended"], true);
     // Every entry is an OXE dataset the registry knows, at a published version.
     for d in v.as_array().unwrap() {
         let name = d["name"].as_str().unwrap();

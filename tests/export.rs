@@ -15,8 +15,9 @@ fn build(dir: &Path, source: &Path, hz: &str) -> PathBuf {
     std::fs::write(
         &m,
         format!(
-            "version: 1\noutput: out\npipeline:\n  shard_mb: 1.5\ndatasets:\n  - path: {}\n    control_hz: {hz}\n",
-            source.display()
+            "version: 1\noutput: out\npipeline:\n  shard_mb: 1.5\ndatasets:\n  - path: {}\n    control_hz: {hz}\n{}",
+            source.display(),
+            util::all_splits(source)
         ),
     )
     .unwrap();

@@ -426,7 +426,8 @@ fn gs_paths_read_the_public_bucket_over_https_ranges() {
     assert!(bytes * 4 < shards, "planning fetched {bytes} of {shards}");
     assert!(gets <= 4 * 100, "{gets} requests for 100 records");
     let plan: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert_eq!(plan["units"].as_array().unwrap().len(), 50);
+    // The train split's 25 episodes: an entry without `splits:` takes train only.
+    assert_eq!(plan["units"].as_array().unwrap().len(), 25);
 }
 
 /// Ranged GETs of shard files in a server log, and the bytes they asked for.

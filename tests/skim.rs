@@ -18,7 +18,11 @@ fn manifest(dir: &Path, name: &str, paths: &[&Path], planning: &str, extra: &str
         "version: 1\noutput: out-{name}\npipeline:\n  seed: 3\n  planning: {planning}\ndatasets:\n"
     );
     for p in paths {
-        body.push_str(&format!("  - path: {}\n", p.display()));
+        body.push_str(&format!(
+            "  - path: {}\n{}",
+            p.display(),
+            util::all_splits(p)
+        ));
         if !p.to_string_lossy().contains("bridge") {
             body.push_str("    control_hz: 10\n");
         }

@@ -37,13 +37,35 @@ pub fn sample_build() -> PathBuf {
     repo().join("sample/oxs_tabletop/1.0.0")
 }
 
-/// Writes `dir/subset.yaml`: one dataset at `build` (10 Hz), output `output`, and `extra`
-/// lines under the dataset (an `episodes:` block, say).
+/// The manifest line taking every split of the local build at `build` (a manifest entry
+/// without `splits:` takes train only): the tests build every episode of their fixtures.
+/// Nothing for a path that is not a build folder (a tree of builds, a URL, a missing one).
+pub fn all_splits(build: &Path) -> String {
+    let Ok(text) = std::fs::read_to_string(build.join("dataset_info.json")) else {
+        return String::new();
+    };
+    let info: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let names: Vec<&str> = info["splits"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter_map(|s| s["name"].as_str())
+        .collect();
+    format!("    splits: [{}]\n", names.join(", "))
+}
+
+/// Writes `dir/subset.yaml`: one dataset at `build` (10 Hz, every split), output `output`,
+/// and `extra` lines under the dataset (an `episodes:` block, say).
 pub fn one_dataset_manifest(dir: &Path, output: &str, build: &Path, extra: &str) -> PathBuf {
     let p = dir.join("subset.yaml");
     let body = format!(
-        "version: 1\noutput: {output}\ndatasets:\n  - path: {}\n    control_hz: 10\n{extra}",
-        build.display()
+        "version: 1\noutput: {output}\ndatasets:\n  - path: {}\n    control_hz: 10\n{}{extra}",
+        build.display(),
+        if extra.contains("splits:") {
+            String::new()
+        } else {
+            all_splits(build)
+        }
     );
     std::fs::write(&p, body).unwrap();
     p

@@ -21,7 +21,7 @@ def build(tmp: pathlib.Path, control_hz: str) -> pathlib.Path:
     m = tmp / "subset.yaml"
     m.write_text(
         "version: 1\noutput: out\npipeline:\n  seed: 11\n  shard_mb: 1.5\n"
-        f"datasets:\n  - path: {REPO / 'sample' / 'oxs_tabletop' / '1.0.0'}\n    control_hz: {control_hz}\n"
+        f"datasets:\n  - path: {REPO / 'sample' / 'oxs_tabletop' / '1.0.0'}\n    control_hz: {control_hz}\n    splits: [train, val]\n"
     )
     subprocess.run([binary(), "build", "--manifest", str(m), "-q", "-j", "2"], check=True)
     return tmp / "out"

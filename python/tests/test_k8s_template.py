@@ -102,7 +102,7 @@ def test_indexed_job_pods_then_finalize_equal_one_process_build(tmp_path):
     body = (
         f"version: 1\noutput: out\npipeline:\n  seed: 5\n  shard_mb: 3\n"
         f"  pack: {REPO / 'tests' / 'data' / 'packs' / 'nan-above-4hz'}\n"
-        f"datasets:\n  - path: {source}\n    control_hz: 10\n"
+        f"datasets:\n  - path: {source}\n    control_hz: 10\n    splits: [train, val]\n"
         f"  - path: {tmp_path / 'fx' / 'ds_b' / '1.0.0'}\n    control_hz: 3\n"
     )
     volume, single = tmp_path / "volume", tmp_path / "single"

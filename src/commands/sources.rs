@@ -18,6 +18,7 @@ pub fn run(manifest: &Path, json: bool) -> anyhow::Result<ExitCode> {
         for d in &all {
             write!(out, "{}", d.to_text())?;
         }
+        writeln!(out, "{}", openx_sound::fetch::totals_line(&all))?;
         let missing = all.iter().filter(|d| !d.present).count();
         writeln!(
             out,

@@ -52,7 +52,7 @@ def main():
     work = Path(tempfile.mkdtemp(prefix="oxs-ls-"))
     manifest = work / "subset.yaml"
     manifest.write_text(
-        f"version: 1\noutput: out\ndatasets:\n  - path: {REPO / 'sample/oxs_tabletop/1.0.0'}\n    control_hz: 10\n"
+        f"version: 1\noutput: out\ndatasets:\n  - path: {REPO / 'sample/oxs_tabletop/1.0.0'}\n    control_hz: 10\n    splits: [train, val]\n"
     )
     sh(BIN, "build", "-q", "--manifest", str(manifest), "--jobs", "2")
     sh(BIN, "audit", "-q", "--dataset", str(work / "out"), "--out", str(work / "audit"), "--sample", "6")

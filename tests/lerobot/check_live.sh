@@ -14,7 +14,7 @@ venv=${OXS_LEROBOT_VENV:-$repo/target/lrvenv}
 bash "$repo/scripts/venv.sh" "$venv" "$repo/scripts/requirements/lerobot.txt"
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
-printf 'version: 1\noutput: out\npipeline:\n  shard_mb: 1.5\ndatasets:\n  - path: %s\n    control_hz: 10\n' \
+printf 'version: 1\noutput: out\npipeline:\n  shard_mb: 1.5\ndatasets:\n  - path: %s\n    control_hz: 10\n    splits: [train, val]\n' \
   "$repo/sample/oxs_tabletop/1.0.0" > "$tmp/m.yaml"
 "$bin" build --manifest "$tmp/m.yaml" -q >/dev/null
 "$bin" export --dataset "$tmp/out" --format lerobot --out "$tmp/lr" --audio-window-s 0.5 -q >/dev/null
@@ -22,7 +22,7 @@ HF_HUB_OFFLINE=1 "$venv/bin/python" "$here/check_live.py" "$tmp/lr/oxs_tabletop"
 HF_HUB_OFFLINE=1 "$venv/bin/python" "$here/shuffled.py" "$tmp/lr/oxs_tabletop"
 # Our own loader under torch's DataLoader (lerobot's venv has torch).
 "$venv/bin/python" "$here/vsla_batches.py" "$tmp/out" "$repo/python"
-printf 'version: 1\noutput: bridge\ndatasets:\n  - path: %s\n' \
+printf 'version: 1\noutput: bridge\ndatasets:\n  - path: %s\n    splits: [train, val]\n' \
   "$repo/tests/fixtures/rlds/octo_bridge_debug/bridge_dataset/1.0.0" > "$tmp/b.yaml"
 "$bin" build --manifest "$tmp/b.yaml" -q >/dev/null
 "$bin" export --dataset "$tmp/bridge" --format lerobot --out "$tmp/lrb" -q >/dev/null

@@ -89,6 +89,7 @@ pipeline:
 datasets:
   - path: $work/source
     control_hz: 10
+    splits: [train, val]
 YAML
 done
 rc=0

@@ -18,7 +18,7 @@ echo "TFDS: the dumps TensorFlow Datasets decodes equal the committed ones ($(ls
 write_back() { # NAME SOURCE_VERSION_DIR CONTROL_HZ
   local d="$tmp/$1"
   mkdir -p "$d"
-  printf 'version: 1\noutput: out\ndatasets:\n  - path: %s\n    control_hz: %s\n' "$2" "$3" > "$d/m.yaml"
+  printf 'version: 1\noutput: out\ndatasets:\n  - path: %s\n    control_hz: %s\n    splits: [train, val]\n' "$2" "$3" > "$d/m.yaml"
   "$bin" build --manifest "$d/m.yaml" -q >/dev/null
   "$bin" export --dataset "$d/out" --format rlds --out "$d/rlds" -q >/dev/null
   local version

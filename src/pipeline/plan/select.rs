@@ -88,10 +88,15 @@ pub(super) fn check_splits(manifest: &Manifest, spec: &DatasetSpec, build: &Buil
         if build.split(s).is_none() {
             let have: Vec<&str> = build.splits.iter().map(|x| x.name.as_str()).collect();
             let p = spec.splits_pos.unwrap_or(spec.pos);
+            let why = if spec.splits_pos.is_none() {
+                " (an entry without `splits:` takes train only; name the splits to take)"
+            } else {
+                ""
+            };
             return Err(manifest.error_at(
                 p,
                 format!(
-                    "split {s:?} is not in {} (it has: {})",
+                    "split {s:?} is not in {} (it has: {}){why}",
                     build.name,
                     have.join(", ")
                 ),

@@ -10,6 +10,9 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
+mod cost;
+pub use cost::{Expected, SKIM_SHARE};
+
 use crate::manifest::{DatasetSpec, Manifest};
 use crate::source::{registry, remote, tfds};
 
@@ -41,6 +44,12 @@ pub struct DatasetSources {
     /// registry has it for this version: episodes, shards and bytes.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub published: Option<PublishedFigures>,
+    /// What the selection takes and costs, by the figures of the build on disk or else the
+    /// published ones (nothing is read).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub expected: Option<Expected>,
+    /// What does not add up (a sample cap above the published count).
+    pub warnings: Vec<String>,
     pub commands: Vec<String>,
     pub note: String,
 }
@@ -119,6 +128,28 @@ pub fn sources(m: &Manifest) -> Vec<DatasetSources> {
     m.datasets.iter().map(dataset_sources).collect()
 }
 
+/// (split, episodes, bytes) of the splits taken: the build's own when it is at hand, else
+/// as published.
+fn split_figures(
+    built: Option<&tfds::Build>,
+    (name, version): (&str, &str),
+    splits: &[String],
+    size_of: &dyn Fn(&Path) -> Option<u64>,
+) -> Vec<(String, u64, u64)> {
+    match built {
+        Some(b) => b
+            .splits
+            .iter()
+            .filter(|s| splits.contains(&s.name))
+            .map(|s| {
+                let bytes = s.shards.iter().filter_map(|p| size_of(p)).sum();
+                (s.name.clone(), s.num_episodes(), bytes)
+            })
+            .collect(),
+        None => cost::published_splits(name, version, splits),
+    }
+}
+
 /// What one manifest entry needs.
 pub fn dataset_sources(spec: &DatasetSpec) -> DatasetSources {
     let built = tfds::resolve_one(&spec.path)
@@ -170,18 +201,13 @@ pub fn dataset_sources(spec: &DatasetSpec) -> DatasetSources {
             }
         }
         None => {
-            if splits.is_empty() {
+            // Sized as published until the files are on disk.
+            let published = cost::published_splits(&name, &version, &splits);
+            for s in &splits {
                 files.push(Need {
-                    name: format!("{name}-*.tfrecord-*"),
-                    bytes: None,
+                    name: format!("{name}-{s}.tfrecord-*"),
+                    bytes: published.iter().find(|p| &p.0 == s).map(|p| p.2),
                 });
-            } else {
-                for s in &splits {
-                    files.push(Need {
-                        name: format!("{name}-{s}.tfrecord-*"),
-                        bytes: None,
-                    });
-                }
             }
             note = if registry::entry(&name).is_some() {
                 "not on disk: the shard files are named by pattern; fetch dataset_info.json first and rerun for the exact files and sizes".into()
@@ -217,14 +243,18 @@ pub fn dataset_sources(spec: &DatasetSpec) -> DatasetSources {
                 .into()
         };
     }
+    let figures = split_figures(built.as_ref(), (&name, &version), &splits, &size_of);
+    let (expected, warnings) = cost::expected(spec, &name, &figures);
     let commands = match (remote, elsewhere) {
         (true, _) => Vec::new(),
-        (false, Some(_)) => vec![wget_command(spec, &bucket)],
+        (false, Some(_)) => vec![wget_command(spec, &bucket, &name, &splits)],
         (false, None) => fetch_commands(spec, &files, &bucket, &name, &version),
     };
     DatasetSources {
         line: spec.pos.line,
         published: published(&name, &version, &splits),
+        expected,
+        warnings,
         https,
         name,
         version,
@@ -242,10 +272,17 @@ pub fn dataset_sources(spec: &DatasetSpec) -> DatasetSources {
 /// A `wget` mirror of a build published over plain HTTPS into the manifest's path (the
 /// folder's index pages are not kept). A manifest can also name the URL as its path and
 /// read it in place.
-fn wget_command(spec: &DatasetSpec, url: &str) -> String {
+/// Only the metadata and the shards of the splits taken are kept (`--accept`): a mirror of
+/// the folder would fetch the test and val splits too.
+fn wget_command(spec: &DatasetSpec, url: &str, name: &str, splits: &[String]) -> String {
     let dest = spec.path.display().to_string();
+    let accept: Vec<String> = ["dataset_info.json".to_string(), "features.json".to_string()]
+        .into_iter()
+        .chain(splits.iter().map(|s| format!("{name}-{s}.tfrecord-*")))
+        .collect();
     format!(
-        "mkdir -p '{dest}' && wget -r -np -nH -nd -c --reject 'index.html*' -P '{dest}' '{url}/'"
+        "mkdir -p '{dest}' && wget -r -np -nH -nd -c --accept '{}' --reject 'index.html*' -P '{dest}' '{url}/'",
+        accept.join(",")
     )
 }
 
@@ -259,7 +296,19 @@ fn fetch_commands(
     version: &str,
 ) -> Vec<String> {
     let dest = spec.path.display().to_string();
-    let all = spec.splits.is_empty();
+    // The whole version folder when the splits taken are all it has (as the build on disk
+    // or the registry's published figures say): one recursive copy instead of patterns.
+    let have: Vec<String> = tfds::resolve_one(&spec.path)
+        .ok()
+        .and_then(|d| tfds::Build::open(&d).ok())
+        .map(|b| b.splits.iter().map(|s| s.name.clone()).collect())
+        .or_else(|| {
+            registry::published(name)
+                .filter(|p| p.version == version)
+                .map(|p| p.splits.iter().map(|s| s.0.to_string()).collect())
+        })
+        .unwrap_or_default();
+    let all = !have.is_empty() && have.iter().all(|s| spec.splits.contains(s));
     let objects: Vec<String> = files
         .iter()
         .map(|f| format!("'{bucket}/{}'", f.name))
@@ -289,6 +338,51 @@ fn fetch_commands(
             format!("rclone copy ':gcs:gresearch/robotics/{name}/{version}' '{dest}' --gcs-anonymous {}", includes.join(" ")),
         ]
     }
+}
+
+/// The manifest's totals: episodes at most, and the bytes each way of getting them moves
+/// (a dataset without figures is counted apart).
+pub fn totals_line(all: &[DatasetSources]) -> String {
+    let known: Vec<(&DatasetSources, &Expected)> = all
+        .iter()
+        .filter_map(|d| d.expected.as_ref().map(|e| (d, e)))
+        .collect();
+    let gb = |b: u64| b as f64 / 1e9;
+    let sum = |f: &dyn Fn(&DatasetSources, &Expected) -> u64| -> u64 {
+        known.iter().map(|(d, e)| f(d, e)).sum()
+    };
+    let at_most = sum(&|_, e| e.at_most);
+    let published = sum(&|_, e| e.published);
+    let full = sum(&|_, e| e.full_bytes);
+    let direct = sum(&|_, e| e.direct_bytes);
+    // Each entry the better way: in place where recommended (or already so), else downloaded.
+    let best = sum(&|d, e| {
+        if e.direct_recommended || remote::is_remote(&d.path) {
+            e.direct_bytes
+        } else {
+            e.full_bytes
+        }
+    });
+    let unknown: Vec<&str> = all
+        .iter()
+        .filter(|d| d.expected.is_none())
+        .map(|d| d.name.as_str())
+        .collect();
+    format!(
+        "total: at most {at_most} of {published} episodes; published size {:.1} GB; downloading everything moves {:.1} GB, reading everything in place about {:.1} GB, each entry the recommended way about {:.1} GB{}",
+        gb(full),
+        gb(full),
+        gb(direct),
+        gb(best),
+        if unknown.is_empty() {
+            String::new()
+        } else {
+            format!(
+                "; without figures (not counted): {}",
+                unknown.join(", ")
+            )
+        }
+    )
 }
 
 impl DatasetSources {
@@ -333,6 +427,17 @@ impl DatasetSources {
                 p.shards,
                 p.bytes as f64 / 1e9
             );
+        }
+        if let Some(e) = &self.expected {
+            let _ = writeln!(s, "  {}", e.selection_line());
+            let _ = writeln!(
+                s,
+                "  {}",
+                e.cost_line(remote::is_remote(&self.path), &self.bucket)
+            );
+        }
+        for w in &self.warnings {
+            let _ = writeln!(s, "  warning: {w}");
         }
         for f in &self.files {
             let _ = writeln!(s, "    {}  {}", f.name, size(f.bytes));
