@@ -131,12 +131,16 @@ pub enum Command {
     /// The OXE registry: every dataset's versions, control rate (and its source), main
     /// camera, state and action keys, and known quirks.
     #[command(
-        after_help = "Example:\n  openx-sound datasets --json | jq '.[] | select(.name == \"bridge\")'"
+        after_help = "Examples:\n  openx-sound datasets\n  openx-sound datasets --wide | less -S\n  openx-sound datasets --json | jq '.[] | select(.name == \"bridge\")'"
     )]
     Datasets {
         /// The registry as JSON (one object per dataset, every field), for scripts.
         #[arg(long)]
         json: bool,
+        /// Every column (version, robot, state and action keys, quirks), lines as long as
+        /// they need; the default table fits the terminal's width.
+        #[arg(long, conflicts_with = "json")]
+        wide: bool,
     },
     /// What a manifest needs from the OXE bucket (gs://gresearch/robotics): per dataset the
     /// URLs, the files a build reads (only the selected splits) with sizes when known, and

@@ -712,11 +712,38 @@ fn datasets_prints_the_oxe_registry_with_exact_rates() {
         find("droid")["bucket"][0],
         "gs://gresearch/robotics/droid/1.0.1"
     );
-    let (code, text, _) = util::run(&["datasets"]);
-    assert_eq!(code, 0);
+    // The default table fits the terminal; a build without a rate says why on its own line.
+    let out = util::bin()
+        .arg("datasets")
+        .env("COLUMNS", "90")
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
     assert!(text.contains("fractal20220817_data") && text.contains("datasets with rates"));
     assert!(text.contains("87212"), "{text}");
-    assert!(text.contains("Franka (17.45 kg)"), "{text}");
+    let longest = text.lines().map(|l| l.chars().count()).max().unwrap();
+    assert!(longest <= 90, "{longest} characters:\n{text}");
+    let vima = text
+        .lines()
+        .find(|l| l.starts_with("vima_"))
+        .unwrap();
+    assert!(
+        vima.trim_end().ends_with(" -"),
+        "no reason in the camera column: {vima}"
+    );
+    let reasons = text.split("no control rate").nth(1).unwrap();
+    assert!(
+        reasons.contains("vima_converted_externally_to_rlds: the OXE spreadsheet"),
+        "{text}"
+    );
+    // --wide keeps every column, the robot and its mass among them.
+    let (code, wide, _) = util::run(&["datasets", "--wide"]);
+    assert_eq!(code, 0);
+    assert!(
+        wide.contains("Franka (17.45 kg)") && wide.contains("quirks"),
+        "{wide}"
+    );
 }
 
 #[test]

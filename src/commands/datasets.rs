@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use openx_sound::source::registry;
 
-pub fn run(json: bool) -> anyhow::Result<ExitCode> {
+pub fn run(json: bool, wide: bool) -> anyhow::Result<ExitCode> {
     let entries = registry::entries();
     let mut out = std::io::stdout().lock();
     if json {
@@ -39,15 +39,148 @@ pub fn run(json: bool) -> anyhow::Result<ExitCode> {
         writeln!(out)?;
         return Ok(ExitCode::SUCCESS);
     }
+    let width = terminal_width();
+    if wide {
+        write_wide(&mut out, entries)?;
+    } else {
+        write_table(&mut out, entries, width)?;
+    }
+    let sources = format!(
+        "{} datasets with rates, {} more builds published without; rates from RDT's and LeRobot's OXE tables and the OXE spreadsheet, episodes and sizes from each build's dataset_info.json, robots from OpenVLA's OXE configs as annotated by openx2lerobot, masses summed from published robot descriptions (--wide for every column, --json for every field and its source)",
+        entries.len(),
+        unrated().count()
+    );
+    writeln!(out, "\n{}", wrap(&sources, width.unwrap_or(PROSE), ""))?;
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Published episodes and size of a dataset, or dashes.
+fn figures(name: &str) -> (String, String) {
+    match registry::published(name) {
+        Some(p) => (p.episodes().to_string(), gb(p.bytes())),
+        None => ("-".to_string(), "-".to_string()),
+    }
+}
+
+/// The default table: name, rate, episodes, size and main camera, sized to its content and
+/// fitted to `width` (names elided in the middle when the terminal is narrower). Builds
+/// without a rate follow, each with its reason on its own line.
+fn write_table(
+    out: &mut impl std::io::Write,
+    entries: &[registry::Entry],
+    width: Option<usize>,
+) -> std::io::Result<()> {
+    let unrated: Vec<_> = unrated().collect();
+    let names = entries
+        .iter()
+        .map(|e| e.name)
+        .chain(unrated.iter().map(|p| p.name));
+    let longest = names.map(|n| n.chars().count()).max().unwrap_or(7).max(7);
+    let camera = entries
+        .iter()
+        .filter_map(|e| e.cameras.first())
+        .map(|c| c.len())
+        .max()
+        .unwrap_or(11)
+        .max(11);
+    // Everything but the name: "  Hz(6) episodes(9) size(10)  camera".
+    let rest = 1 + 6 + 1 + 9 + 1 + 10 + 2 + camera;
+    let name_w = width.map_or(longest, |w| w.saturating_sub(rest).clamp(12, longest));
+    let row = |name: &str, hz: &str, episodes: &str, size: &str, cam: &str| {
+        format!(
+            "{:<name_w$} {hz:>6} {episodes:>9} {size:>10}  {cam}",
+            elide(name, name_w)
+        )
+    };
+    writeln!(
+        out,
+        "{}",
+        row("dataset", "Hz", "episodes", "size", "main camera").trim_end()
+    )?;
+    for e in entries {
+        let (episodes, size) = figures(e.name);
+        let cam = e.cameras.first().copied().unwrap_or("-");
+        writeln!(
+            out,
+            "{}",
+            row(e.name, e.hz, &episodes, &size, cam).trim_end()
+        )?;
+    }
+    for p in &unrated {
+        let line = row(p.name, "-", &p.episodes().to_string(), &gb(p.bytes()), "-");
+        writeln!(out, "{}", line.trim_end())?;
+    }
+    if !unrated.is_empty() {
+        writeln!(
+            out,
+            "\nno control rate (set control_hz and camera in the manifest):"
+        )?;
+        for p in &unrated {
+            let why = registry::no_rate(p.name).unwrap_or("no source gives one");
+            let line = format!("  {}: {why}", p.name);
+            writeln!(out, "{}", wrap(&line, width.unwrap_or(PROSE), "    "))?;
+        }
+    }
+    Ok(())
+}
+
+/// Width prose lines are wrapped at when there is no terminal to fit.
+const PROSE: usize = 100;
+
+/// `text` wrapped at spaces to lines of at most `width` characters (a longer word stands
+/// alone), continuation lines starting with `indent`.
+fn wrap(text: &str, width: usize, indent: &str) -> String {
+    let body = text.trim_start();
+    let mut lines = Vec::new();
+    let mut line = text[..text.len() - body.len()].to_string();
+    let mut empty = true;
+    for word in body.split_whitespace() {
+        if !empty && line.chars().count() + 1 + word.chars().count() > width {
+            lines.push(std::mem::replace(&mut line, indent.to_string()));
+            empty = true;
+        }
+        if !empty {
+            line.push(' ');
+        }
+        line.push_str(word);
+        empty = false;
+    }
+    lines.push(line);
+    lines.join("\n")
+}
+
+/// `name` cut to `width` characters with an ellipsis in the middle, so both its start and
+/// its distinguishing end stay (`..._converted_externally_to_rlds`).
+fn elide(name: &str, width: usize) -> String {
+    let n = name.chars().count();
+    if n <= width || width < 5 {
+        return name.to_string();
+    }
+    let keep = width - 1;
+    let head: String = name.chars().take(keep - keep / 2).collect();
+    let tail: String = name.chars().skip(n - keep / 2).collect();
+    format!("{head}…{tail}")
+}
+
+/// The terminal's width: `COLUMNS` when set, else the width of the terminal stdout is;
+/// `None` when it is not a terminal (a pipe or a file gets whole names).
+fn terminal_width() -> Option<usize> {
+    if let Some(c) = std::env::var("COLUMNS").ok().and_then(|v| v.parse().ok()) {
+        return Some(c);
+    }
+    // SAFETY: TIOCGWINSZ writes a winsize into the struct we own, on our stdout.
+    let mut ws: libc::winsize = unsafe { std::mem::zeroed() };
+    let ok = unsafe { libc::ioctl(libc::STDOUT_FILENO, libc::TIOCGWINSZ, &mut ws) } == 0;
+    (ok && ws.ws_col > 0).then_some(ws.ws_col as usize)
+}
+
+/// Every column, unwrapped: the table before `--wide` existed.
+fn write_wide(out: &mut impl std::io::Write, entries: &[registry::Entry]) -> std::io::Result<()> {
     writeln!(
         out,
         "{:<64} {:<7} {:>6} {:>9} {:>10}  {:<22} {:<34} state | action | quirks",
         "dataset", "version", "Hz", "episodes", "size", "robot", "main camera"
     )?;
-    let figures = |name: &str| match registry::published(name) {
-        Some(p) => (p.episodes().to_string(), gb(p.bytes())),
-        None => ("-".to_string(), "-".to_string()),
-    };
     for e in entries {
         let or_dash = |v: &[&str]| {
             if v.is_empty() {
@@ -74,27 +207,21 @@ pub fn run(json: bool) -> anyhow::Result<ExitCode> {
             }
         )?;
     }
-    let others: Vec<_> = unrated().collect();
-    for p in &others {
+    for p in unrated() {
         writeln!(
             out,
-            "{:<64} {:<7} {:>6} {:>9} {:>10}  {:<22} no rate ({}): set control_hz and camera",
+            "{:<64} {:<7} {:>6} {:>9} {:>10}  {:<22} {:<34} no rate: {}",
             p.name,
             p.version,
             "-",
             p.episodes(),
             gb(p.bytes()),
             robot_cell(p.name),
+            "-",
             registry::no_rate(p.name).unwrap_or("no source gives one")
         )?;
     }
-    writeln!(
-        out,
-        "{} datasets with rates, {} more builds published without; rates from RDT's and LeRobot's OXE tables and the OXE spreadsheet, episodes and sizes from each build's dataset_info.json, robots from OpenVLA's OXE configs as annotated by openx2lerobot, masses summed from published robot descriptions (--json for every field and its source)",
-        entries.len(),
-        others.len()
-    )?;
-    Ok(ExitCode::SUCCESS)
+    Ok(())
 }
 
 /// A dataset's robot with its mass and both sources, for `--json`.

@@ -78,7 +78,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             quiet,
         }),
         Command::Validate { dir } => validate::run(&dir),
-        Command::Datasets { json } => datasets::run(json),
+        Command::Datasets { json, wide } => datasets::run(json, wide),
         Command::Sources { manifest, json } => sources::run(&manifest, json),
         Command::Observe { dir, queries } => observe::run(&dir, &queries),
         Command::MakeSample {
