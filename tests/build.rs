@@ -2278,3 +2278,131 @@ fn one_blank_episode_is_reported_and_moves_no_other_episodes_camera() {
         assert_eq!(a.get(k), Some(v), "episode {k}'s audio changed");
     }
 }
+
+/// ds_a whose steps carry a feature named after every reserved steps column and whose
+/// episodes carry one named after every reserved episodes column (int64: 1000 × the
+/// name's position + the step, or the name's position), as an MT-Opt-like build with a
+/// top-level `skill` would.
+fn ds_a_with_every_reserved_name() -> (tempfile::TempDir, PathBuf) {
+    use openx_sound::sink::parquet::{reserved_episode_columns, reserved_step_columns};
+    use openx_sound::source::example::{self, Feature, Kind};
+    use openx_sound::source::tfrecord::{write_record, Item, RecordReader};
+    let (tmp, build) = util::copy_build(&util::fixtures().join("ds_a/1.0.0"));
+    let (steps, episodes) = (reserved_step_columns(), reserved_episode_columns());
+    let fpath = build.join("features.json");
+    let mut f: serde_json::Value = serde_json::from_slice(&std::fs::read(&fpath).unwrap()).unwrap();
+    let scalar = serde_json::json!({"pythonClassName": "tensorflow_datasets.core.features.scalar.Scalar", "tensor": {"dtype": "int64", "encoding": "none", "shape": {}}});
+    for n in &steps {
+        f["featuresDict"]["features"]["steps"]["sequence"]["feature"]["featuresDict"]["features"]
+            [n.as_str()] = scalar.clone();
+    }
+    for n in &episodes {
+        f["featuresDict"]["features"][n.as_str()] = scalar.clone();
+    }
+    std::fs::write(&fpath, serde_json::to_vec(&f).unwrap()).unwrap();
+    for e in std::fs::read_dir(&build).unwrap() {
+        let shard = e.unwrap().path();
+        if !shard.to_string_lossy().contains(".tfrecord") {
+            continue;
+        }
+        let mut r = RecordReader::open(&shard).unwrap();
+        let mut out = Vec::new();
+        while let Some(Item::Record(rec)) = r.next_item().unwrap() {
+            let mut ex = example::parse(rec.data.into()).unwrap();
+            let Some(Kind::FloatList(l)) = &ex["steps/reward"].kind else {
+                panic!("reward is a float list");
+            };
+            let t = l.value.len() as i64;
+            for (i, n) in steps.iter().enumerate() {
+                let v = (0..t).map(|s| 1000 * i as i64 + s).collect();
+                ex.insert(format!("steps/{n}"), Feature::ints(v));
+            }
+            for (i, n) in episodes.iter().enumerate() {
+                ex.insert(n.clone(), Feature::ints(vec![i as i64]));
+            }
+            write_record(&mut out, &example::serialize(ex)).unwrap();
+        }
+        std::fs::write(&shard, out).unwrap();
+    }
+    (tmp, build)
+}
+
+#[test]
+fn source_features_with_reserved_names_are_kept_under_source_and_warned_about() {
+    use openx_sound::sink::parquet::{reserved_episode_columns, reserved_step_columns};
+    let (_keep, src) = ds_a_with_every_reserved_name();
+    let tmp = tempfile::tempdir().unwrap();
+    let m = util::one_dataset_manifest(tmp.path(), "out", &src, "");
+    let (code, _, err) = util::run(&["build", "-q", "--manifest", m.to_str().unwrap()]);
+    assert_eq!(code, 1, "written, with warnings: {err}");
+    let (steps, episodes) = (reserved_step_columns(), reserved_episode_columns());
+    assert!(
+        err.contains("feature skill is written as column source.skill")
+            && err.contains("feature steps/timestamp is written as column source.timestamp"),
+        "{err}"
+    );
+    let out = tmp.path().join("out");
+    let ds = openx_sound::loader::Dataset::open(&out).unwrap();
+    assert_eq!(ds.episodes().len(), 6);
+    for e in ds.episodes() {
+        let ep = ds.episode(e.episode_index).unwrap();
+        let t = ep.num_steps() as usize;
+        // The project's columns are its own: the step timestamps are t / f_c, not the source's.
+        for (i, n) in steps.iter().enumerate() {
+            let col = format!("source.{n}");
+            for s in [0, t - 1] {
+                let v = openx_sound::loader::step_floats(&ep.steps, &col, s)
+                    .unwrap_or_else(|| panic!("{col} is in the steps table"));
+                assert_eq!(v, vec![(1000 * i + s) as f32], "{col} at step {s}");
+            }
+        }
+        let ts = openx_sound::loader::step_floats(&ep.steps, "timestamp", t - 1).unwrap();
+        assert!((ts[0] - (t - 1) as f32 / 10.0).abs() < 1e-6);
+    }
+    // The episodes table holds every source episode feature under source.<name>, and the
+    // project's skill column stays the skill.
+    let batch = ds.episode(ds.episodes()[0].episode_index).unwrap().row;
+    for (i, n) in episodes.iter().enumerate() {
+        let col = batch
+            .column_by_name(&format!("source.{n}"))
+            .unwrap_or_else(|| panic!("source.{n}"));
+        let v = col
+            .as_any()
+            .downcast_ref::<arrow_array::Int64Array>()
+            .unwrap();
+        assert_eq!(v.value(0), i as i64, "source.{n}");
+    }
+    let skill = batch
+        .column_by_name("skill")
+        .unwrap()
+        .as_any()
+        .downcast_ref::<arrow_array::StringArray>()
+        .unwrap()
+        .value(0)
+        .to_string();
+    assert!(
+        !skill.is_empty() && skill.parse::<i64>().is_err(),
+        "{skill}"
+    );
+    // The documented list is the one the code reserves.
+    let doc = std::fs::read_to_string(util::repo().join("schemas/README.md")).unwrap();
+    let section = doc.split("## Reserved columns").nth(1).unwrap();
+    let names = |table: &str| -> Vec<String> {
+        let line_start = format!("- {table}: ");
+        let block = section.split(&line_start).nth(1).unwrap();
+        let block = block
+            .split("\n- ")
+            .next()
+            .unwrap()
+            .split("\n\n")
+            .next()
+            .unwrap();
+        block
+            .split(',')
+            .map(|s| s.trim().trim_matches('`').to_string())
+            .filter(|s| !s.is_empty())
+            .collect()
+    };
+    assert_eq!(names("steps"), steps);
+    assert_eq!(names("episodes"), episodes);
+}

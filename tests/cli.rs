@@ -724,10 +724,7 @@ fn datasets_prints_the_oxe_registry_with_exact_rates() {
     assert!(text.contains("87212"), "{text}");
     let longest = text.lines().map(|l| l.chars().count()).max().unwrap();
     assert!(longest <= 90, "{longest} characters:\n{text}");
-    let vima = text
-        .lines()
-        .find(|l| l.starts_with("vima_"))
-        .unwrap();
+    let vima = text.lines().find(|l| l.starts_with("vima_")).unwrap();
     assert!(
         vima.trim_end().ends_with(" -"),
         "no reason in the camera column: {vima}"

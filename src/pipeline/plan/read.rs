@@ -126,7 +126,11 @@ pub(super) fn plan_dataset(
         available,
         selected,
         skipped,
-        warnings: notes.lines(&undeclared, available),
+        warnings: notes
+            .lines(&undeclared, available)
+            .into_iter()
+            .chain(renamed_lines(&build.schema))
+            .collect(),
         read,
     };
     Ok(planned)
@@ -304,4 +308,17 @@ fn with_causes(e: &Error) -> String {
         cause = c.source();
     }
     m
+}
+
+/// A warning per source feature written under `source.<name>`: its plain name is a column
+/// openx-sound adds (or another feature's).
+fn renamed_lines(schema: &crate::source::features::Schema) -> Vec<String> {
+    crate::sink::parquet::renamed_columns(schema)
+        .into_iter()
+        .map(|(key, column)| {
+            format!(
+                "feature {key} is written as column {column}: its plain name is a column openx-sound adds, or another feature's (schemas/README.md, reserved columns)"
+            )
+        })
+        .collect()
 }

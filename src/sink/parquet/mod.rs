@@ -340,6 +340,20 @@ mod tests {
     use std::sync::Arc;
 
     #[test]
+    fn a_feature_whose_column_is_taken_gets_source_before_it_until_free() {
+        use crate::model::{DType, LeafKind};
+        let leaf = |k: &str| crate::sink::rlds::leaf(k, LeafKind::Tensor, DType::Int64, &[], "");
+        // "a/b" and "a.b" share a plain name; "skill" is reserved; "source/skill" is the
+        // name a renamed "skill" would take, so that one goes one prefix further.
+        let leaves = [leaf("a/b"), leaf("a.b"), leaf("skill"), leaf("source/skill")];
+        let names = column_names(&leaves, "", &["skill".to_string()]);
+        assert_eq!(
+            names,
+            ["a.b", "source.a.b", "source.source.skill", "source.skill"]
+        );
+    }
+
+    #[test]
     fn large_tensors_and_audio_are_compressed_and_only_scalars_carry_statistics() {
         let item = Arc::new(Field::new("item", DataType::Float32, true));
         let image = Fields::from(vec![

@@ -8,9 +8,83 @@ use arrow_schema::{DataType, Field, Fields, Schema as ArrowSchema, SchemaRef};
 use serde_json::json;
 use std::sync::Arc;
 
-/// Column name of a source feature: the key without the step prefix, `/` → `.`.
+/// Plain column name of a source feature: the key without the step prefix, `/` → `.`.
 pub fn column_name(leaf: &Leaf, steps_prefix: &str) -> String {
     leaf.short_key(steps_prefix).replace('/', ".")
+}
+
+/// Prefix of a source feature's column when its plain name is one openx-sound adds (or an
+/// earlier feature's): `source.skill` for an episode feature `skill`.
+pub const SOURCE_PREFIX: &str = "source.";
+
+/// The columns openx-sound adds to every steps table (schemas/README.md).
+pub fn reserved_step_columns() -> Vec<String> {
+    step_fixed_fields()
+        .iter()
+        .map(|(f, _)| f.name().clone())
+        .collect()
+}
+
+/// The columns openx-sound adds to every episodes table (schemas/README.md).
+pub fn reserved_episode_columns() -> Vec<String> {
+    episode_fixed_fields()
+        .iter()
+        .map(|(f, _)| f.name().clone())
+        .collect()
+}
+
+/// The column of each of `leaves` in a table whose own columns are `reserved`: its plain
+/// name, or, when that is reserved or an earlier feature's, `source.` before it (again,
+/// until free). No source feature fails a build or vanishes, and the project's columns
+/// keep their names.
+pub fn column_names(leaves: &[Leaf], steps_prefix: &str, reserved: &[String]) -> Vec<String> {
+    let plain: Vec<String> = leaves
+        .iter()
+        .map(|l| column_name(l, steps_prefix))
+        .collect();
+    let mut taken: std::collections::BTreeSet<String> = reserved.iter().cloned().collect();
+    // A plain name that is free is its feature's, whatever comes before it.
+    taken.extend(plain.iter().filter(|p| !reserved.contains(p)).cloned());
+    let mut given = std::collections::BTreeSet::new();
+    plain
+        .iter()
+        .map(|p| {
+            if !reserved.contains(p) && given.insert(p.clone()) {
+                return p.clone();
+            }
+            let mut name = format!("{SOURCE_PREFIX}{p}");
+            while taken.contains(&name) {
+                name = format!("{SOURCE_PREFIX}{name}");
+            }
+            taken.insert(name.clone());
+            name
+        })
+        .collect()
+}
+
+/// The source features of `schema` written under another column than their plain name:
+/// (feature key, column), steps first.
+pub fn renamed_columns(schema: &Schema) -> Vec<(String, String)> {
+    let prefix = schema.steps_prefix.clone().unwrap_or_default();
+    let steps: Vec<Leaf> = schema.step_leaves().cloned().collect();
+    let episodes: Vec<Leaf> = schema
+        .leaves
+        .iter()
+        .filter(|l| !l.per_step)
+        .cloned()
+        .collect();
+    let mut out = Vec::new();
+    for (leaves, reserved) in [
+        (steps, reserved_step_columns()),
+        (episodes, reserved_episode_columns()),
+    ] {
+        for (l, c) in leaves.iter().zip(column_names(&leaves, &prefix, &reserved)) {
+            if c != column_name(l, &prefix) {
+                out.push((l.key.clone(), c));
+            }
+        }
+    }
+    out
 }
 
 pub(super) fn item_type(leaf: &Leaf, values_f64: bool) -> DataType {
@@ -218,16 +292,20 @@ impl TableSchemas {
             .collect();
         let meta = |table: &str| json!({"schema_version": SCHEMA_VERSION, "table": table, "dataset": dataset, "dataset_version": version, "control_hz": control.to_string(), "sample_rate": crate::time::SAMPLE_RATE});
         let mut steps = step_fixed_fields();
+        let names = column_names(&step_leaves, &prefix, &reserved_step_columns());
         steps.extend(
             step_leaves
                 .iter()
-                .map(|l| feature_field(l, &column_name(l, &prefix))),
+                .zip(&names)
+                .map(|(l, n)| feature_field(l, n)),
         );
         let mut episodes = episode_fixed_fields();
+        let names = column_names(&episode_leaves, &prefix, &reserved_episode_columns());
         episodes.extend(
             episode_leaves
                 .iter()
-                .map(|l| feature_field(l, &column_name(l, &prefix))),
+                .zip(&names)
+                .map(|(l, n)| feature_field(l, n)),
         );
         Ok(TableSchemas {
             steps: schema_with_meta(steps, meta("steps"))?,
