@@ -838,7 +838,9 @@ fn range_server(object: std::sync::Arc<Vec<u8>>) -> RangeServer {
 
 #[test]
 fn a_ranged_read_from_a_misbehaving_server_is_exact_or_an_error() {
-    let object: Vec<u8> = (0..256 * 1024u32).map(|i| (i * 2654435761) as u8).collect();
+    let object: Vec<u8> = (0..256 * 1024u32)
+        .map(|i| i.wrapping_mul(2654435761) as u8)
+        .collect();
     let object = std::sync::Arc::new(object);
     let server = range_server(object.clone());
     let path = PathBuf::from(format!("http://127.0.0.1:{}/object", server.port));

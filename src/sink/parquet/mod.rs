@@ -345,7 +345,12 @@ mod tests {
         let leaf = |k: &str| crate::sink::rlds::leaf(k, LeafKind::Tensor, DType::Int64, &[], "");
         // "a/b" and "a.b" share a plain name; "skill" is reserved; "source/skill" is the
         // name a renamed "skill" would take, so that one goes one prefix further.
-        let leaves = [leaf("a/b"), leaf("a.b"), leaf("skill"), leaf("source/skill")];
+        let leaves = [
+            leaf("a/b"),
+            leaf("a.b"),
+            leaf("skill"),
+            leaf("source/skill"),
+        ];
         let names = column_names(&leaves, "", &["skill".to_string()]);
         assert_eq!(
             names,
