@@ -905,6 +905,33 @@ fn the_shipped_openx_sound_manifest_parses_and_explains_what_is_missing() {
 }
 
 #[test]
+fn plan_says_the_expected_selection_before_reading_and_warns_on_a_cap_above_the_published_count() {
+    let tmp = tempfile::tempdir().unwrap();
+    let m = tmp.path().join("m.yaml");
+    std::fs::write(
+        &m,
+        "version: 1\noutput: out\ndatasets:\n  - path: oxe/viola/0.1.0\n    episodes:\n      sample: { k: 200, seed: 1 }\n  - path: oxe/kuka/0.1.0\n    episodes:\n      sample: { k: 10000, seed: 3 }\n",
+    )
+    .unwrap();
+    // Nothing is on disk: the figures come from the registry alone.
+    let (code, _, err) = util::run(&["plan", "--manifest", m.to_str().unwrap()]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("plan: viola 0.1.0: selection: at most 135 of 135 episodes")
+            && err.contains("plan: kuka 0.1.0: selection: at most 10000 of 580392 episodes")
+            && err.contains("plan: expected: at most 10135 of 580527 published episodes")
+            && err.contains("warning: viola: the sample cap k = 200 exceeds the 135 episodes"),
+        "{err}"
+    );
+    let (_, text, _) = util::run(&["sources", "--manifest", m.to_str().unwrap()]);
+    assert!(
+        text.contains("warning: viola: the sample cap k = 200")
+            && text.contains("total: at most 10135 of 580527 episodes"),
+        "{text}"
+    );
+}
+
+#[test]
 fn skills_label_every_episode_and_select_in_the_manifest() {
     let tmp = tempfile::tempdir().unwrap();
     let bridge = util::fixtures().join("octo_bridge_debug/bridge_dataset/1.0.0");

@@ -10,6 +10,14 @@ use openx_sound::pipeline::{plan, progress::Progress};
 pub fn run(manifest: &Path, json: bool, quiet: bool) -> anyhow::Result<ExitCode> {
     let m = Manifest::load(manifest)?;
     let bar = Progress::new("records", None, quiet);
+    // Before anything is read: what the selection should come to, by the published counts.
+    let (expected, cap_warnings) = openx_sound::fetch::expected_selection(&m);
+    for l in &expected {
+        bar.note(&format!("plan: {l}"));
+    }
+    for w in &cap_warnings {
+        eprintln!("warning: {w}");
+    }
     let first = std::sync::Once::new();
     let p = plan::plan(&m, super::default_jobs(), || {
         first.call_once(|| super::remote_planning_notes(&m, &bar));
@@ -18,6 +26,6 @@ pub fn run(manifest: &Path, json: bool, quiet: bool) -> anyhow::Result<ExitCode>
     bar.finish();
     super::print_json_or_text(&mut std::io::stdout().lock(), json, &p, || p.to_text())?;
     let skipped = p.datasets.iter().any(|d| !d.skipped.is_empty());
-    let warned = !super::print_warnings(&p);
+    let warned = !super::print_warnings(&p) || !cap_warnings.is_empty();
     Ok(super::clean_or_skipped(!skipped && !warned))
 }

@@ -340,6 +340,43 @@ fn fetch_commands(
     }
 }
 
+/// What `m` is expected to select, from the registry's published figures alone (no file or
+/// object is opened, so planning can say it before it reads): one line per dataset with
+/// figures, the total, and the warnings (caps above the published counts).
+pub fn expected_selection(m: &Manifest) -> (Vec<String>, Vec<String>) {
+    let mut lines = Vec::new();
+    let mut warnings = Vec::new();
+    let (mut at_most, mut published, mut without) = (0u64, 0u64, Vec::new());
+    for spec in &m.datasets {
+        let (name, version) = name_version(spec);
+        let figures = cost::published_splits(&name, &version, &spec.splits);
+        let (e, w) = cost::expected(spec, &name, &figures);
+        warnings.extend(w);
+        match e {
+            Some(e) => {
+                at_most += e.at_most;
+                published += e.published;
+                lines.push(format!("{name} {version}: {}", e.selection_line()));
+            }
+            None => without.push(name),
+        }
+    }
+    if !lines.is_empty() {
+        lines.push(format!(
+            "expected: at most {at_most} of {published} published episodes{}",
+            if without.is_empty() {
+                String::new()
+            } else {
+                format!(
+                    ", and those of {} (no published figures)",
+                    without.join(", ")
+                )
+            }
+        ));
+    }
+    (lines, warnings)
+}
+
 /// The manifest's totals: episodes at most, and the bytes each way of getting them moves
 /// (a dataset without figures is counted apart).
 pub fn totals_line(all: &[DatasetSources]) -> String {

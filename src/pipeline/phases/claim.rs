@@ -90,9 +90,14 @@ pub fn check_output(out: &Path, sources: &[&Path]) -> Result<()> {
             let mut others: Vec<String> = entries
                 .filter_map(|e| e.ok())
                 .map(|e| e.file_name().to_string_lossy().into_owned())
-                // Workers starting together: another one's planning folder, or its build.json
-                // a moment before the link makes it visible.
-                .filter(|n| n != OWN_DIR && !crate::atomic::is_partial_of(n, dataset::BUILD_FILE))
+                // Workers starting together: another one's planning folder, its build.json a
+                // moment before the link makes it visible, or the build.json it linked since
+                // the check above (the claim then compares it with this build's).
+                .filter(|n| {
+                    n != OWN_DIR
+                        && n != dataset::BUILD_FILE
+                        && !crate::atomic::is_partial_of(n, dataset::BUILD_FILE)
+                })
                 .collect();
             if others.is_empty() {
                 return Ok(());
