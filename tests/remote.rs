@@ -200,13 +200,6 @@ fn a_second_build_with_a_cache_downloads_no_shard_again() {
         err.contains("ds_a: planning read 0.0") && err.contains(" MB past the frames of 6 records"),
         "{err}"
     );
-    let shard_gets = |log: &Path| {
-        std::fs::read_to_string(log)
-            .unwrap()
-            .lines()
-            .filter(|l| l.starts_with("GET") && l.contains(".tfrecord"))
-            .count()
-    };
     assert!(shard_gets(&log) >= 2);
     let names: Vec<String> = std::fs::read_dir(&cache)
         .unwrap()
@@ -446,8 +439,17 @@ fn shard_reads(log: &Path) -> (usize, u64) {
     (ranges.len(), bytes)
 }
 
-/// The dataset.json of a build that read nothing, and the build's exit code: what a build
-/// whose every shard the server spoils must end as.
+/// GETs of shard files in a server log, ranged or not.
+fn shard_gets(log: &Path) -> usize {
+    std::fs::read_to_string(log)
+        .unwrap()
+        .lines()
+        .filter(|l| l.starts_with("GET") && l.contains(".tfrecord"))
+        .count()
+}
+
+/// Asserts the build at `out` wrote no episode: how a build whose every shard the server
+/// spoils must end.
 fn assert_nothing_written(out: &Path) {
     let ds: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("dataset.json")).unwrap()).unwrap();
@@ -483,13 +485,7 @@ fn a_server_claiming_more_bytes_than_dataset_info_publishes_fails_the_shard_befo
         .map(|d| d.map(|e| e.unwrap().metadata().unwrap().len()).sum())
         .unwrap_or(0);
     assert_eq!(cached, 0, "nothing was cached");
-    assert!(
-        !std::fs::read_to_string(&log)
-            .unwrap()
-            .lines()
-            .any(|l| l.starts_with("GET") && l.contains(".tfrecord")),
-        "no shard body was asked for"
-    );
+    assert_eq!(shard_gets(&log), 0, "no shard body was asked for");
     if out.join("dataset.json").exists() {
         assert_nothing_written(&out);
     }
@@ -569,13 +565,6 @@ fn a_cached_copy_that_is_not_the_object_is_fetched_again() {
         c.sort();
         c
     };
-    let shard_gets = || {
-        std::fs::read_to_string(&log)
-            .unwrap()
-            .lines()
-            .filter(|l| l.starts_with("GET") && l.contains(".tfrecord"))
-            .count()
-    };
     let record = |p: &Path| PathBuf::from(format!("{}.sha256.json", p.display()));
     // Three ways a copy can be wrong, each of the same size as the object.
     let spoil: [(&str, Spoil); 3] = [
@@ -612,7 +601,7 @@ fn a_cached_copy_that_is_not_the_object_is_fetched_again() {
             err.contains("is not used") && err.contains("fetching the object again"),
             "{how}: {err}"
         );
-        assert!(shard_gets() >= 1, "{how}: the copy was fetched again");
+        assert!(shard_gets(&log) >= 1, "{how}: the copy was fetched again");
         assert!(
             contents(&again) == want,
             "{how}: the build read the spoiled copy"
