@@ -4,85 +4,21 @@
 //! wall time, peak RSS and peak RSS per output audio sample. Flat figures mean memory
 //! holds the work in flight; figures that grow with the steps show what still holds the
 //! whole episode. `cargo bench --bench episode_length`.
+//!
+//! Each command has a bound on its growth: the bytes of peak RSS each output sample adds
+//! between the 1 min and the 10 min episode. The build holds the episode's frames prepared
+//! for the model (the reference pack's 3x64x64 floats a step, 31 B a sample at 10 Hz); the
+//! audit and the export hold the episode as read and its track, and stream the rest
+//! (frames one at a time, LeRobot windows a row group at a time). The bench exits 1 when
+//! a bound is broken.
 
-use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
-
-use openx_sound::source::example::{self, Kind};
-use openx_sound::source::tfrecord::{write_record, Item, RecordReader};
+use std::path::Path;
 
 #[path = "common/mod.rs"]
 #[allow(dead_code)]
 mod common;
+use common::long::long_build;
 use common::run;
-
-fn repo() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-/// Number of values in a feature's list.
-fn len(k: &Option<Kind>) -> usize {
-    match k {
-        Some(Kind::BytesList(l)) => l.value.len(),
-        Some(Kind::FloatList(l)) => l.value.len(),
-        Some(Kind::Int64List(l)) => l.value.len(),
-        None => 0,
-    }
-}
-
-/// The first `n` of `per_step × steps` values, cycling through the source's.
-fn stretch(k: &mut Option<Kind>, from: usize, to: usize) {
-    fn cycle<T: Clone>(v: &mut Vec<T>, from: usize, to: usize) {
-        let per = v.len() / from.max(1);
-        let src = std::mem::take(v);
-        *v = src.iter().cycle().take(per * to).cloned().collect();
-    }
-    match k {
-        Some(Kind::BytesList(l)) => cycle(&mut l.value, from, to),
-        Some(Kind::FloatList(l)) => cycle(&mut l.value, from, to),
-        Some(Kind::Int64List(l)) => cycle(&mut l.value, from, to),
-        None => {}
-    }
-}
-
-/// A one-episode TFDS build of `steps` steps under `dir/oxs_tabletop/1.0.0`.
-fn long_build(dir: &Path, steps: usize) -> PathBuf {
-    let sample = repo().join("sample/oxs_tabletop/1.0.0");
-    let out = dir.join("oxs_tabletop/1.0.0");
-    if out.join("dataset_info.json").exists() {
-        return out;
-    }
-    std::fs::create_dir_all(&out).expect("build dir");
-    let shard = sample.join("oxs_tabletop-train.tfrecord-00000-of-00002");
-    let mut r = RecordReader::open(&shard).expect("sample shard");
-    let Some(Item::Record(rec)) = r.next_item().expect("a record") else {
-        panic!("the sample's first record reads");
-    };
-    let mut ex: BTreeMap<_, _> = example::parse(rec.data.into()).expect("example");
-    let t0 = len(&ex["steps/reward"].kind);
-    for (k, f) in ex.iter_mut() {
-        if k.starts_with("steps/") {
-            stretch(&mut f.kind, t0, steps);
-        }
-    }
-    let data = example::serialize(ex);
-    let mut bytes = Vec::new();
-    write_record(&mut bytes, &data).expect("record");
-    std::fs::write(
-        out.join("oxs_tabletop-train.tfrecord-00000-of-00001"),
-        &bytes,
-    )
-    .expect("shard");
-    std::fs::copy(sample.join("features.json"), out.join("features.json")).expect("features");
-    let mut info: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(sample.join("dataset_info.json")).expect("info"))
-            .expect("json");
-    info["splits"] = serde_json::json!([{"name": "train", "shardLengths": ["1"],
-        "numBytes": data.len().to_string(),
-        "filepathTemplate": "{DATASET}-{SPLIT}.{FILEFORMAT}-{SHARD_X_OF_Y}"}]);
-    std::fs::write(out.join("dataset_info.json"), info.to_string()).expect("info");
-    out
-}
 
 fn main() {
     let bin = env!("CARGO_BIN_EXE_openx-sound");
@@ -91,6 +27,9 @@ fn main() {
         "{:>6} {:>9} | {:>26} | {:>26} | {:>26}   (peak RSS, bytes per output sample, wall)",
         "steps", "samples", "build", "audit (1 item)", "LeRobot export"
     );
+    // Growth bounds, bytes of peak RSS per added output sample: build, audit, export.
+    const BOUNDS: [(&str, f64); 3] = [("build", 56.0), ("audit", 32.0), ("LeRobot export", 24.0)];
+    let mut peaks: Vec<[f64; 3]> = Vec::new();
     for steps in [100usize, 600, 6000] {
         let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("bench-length-{steps}"));
         let src = long_build(&dir.join("src"), steps);
@@ -160,5 +99,21 @@ fn main() {
             cell(audit),
             cell(export)
         );
+        peaks.push([build.1, audit.1, export.1]);
+    }
+    // From 600 to 6000 steps: 8.64 M samples more.
+    let added = (6000 - 600) as f64 * 1600.0;
+    let mut broken = false;
+    for (c, (name, bound)) in BOUNDS.iter().enumerate() {
+        let growth = (peaks[2][c] - peaks[1][c]) * 1e6 / added;
+        let ok = growth <= *bound;
+        broken |= !ok;
+        println!(
+            "{name:>15}: {growth:>5.1} B per added sample (bound {bound:.0}) {}",
+            if ok { "within" } else { "OVER" }
+        );
+    }
+    if broken {
+        std::process::exit(1);
     }
 }

@@ -320,6 +320,67 @@ fn lerobot_columns_have_the_shape_lerobot_reads_from_their_declaration() {
 }
 
 #[test]
+fn a_long_episode_is_exported_a_row_group_at_a_time_with_every_window_exact() {
+    // 300 steps cross the 256-frame group of the LeRobot data rows: the windows on both
+    // sides of the cut, and the track's stats, equal what one pass over the episode gives.
+    let tmp = tempfile::tempdir().unwrap();
+    let source = crate::long::long_build(&tmp.path().join("src"), 300);
+    let root = build(tmp.path(), &source, "10");
+    let out = tmp.path().join("lr");
+    export(&root, "lerobot", &out, "2");
+    let ds = Dataset::open(&root).unwrap();
+    let ep = ds.episode(0).unwrap();
+    assert_eq!(ep.num_steps(), 300);
+    let file = walk(&out.join("oxs_tabletop/data"))[0].clone();
+    let builder = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(
+        std::fs::File::open(&file).unwrap(),
+    )
+    .unwrap();
+    let groups: Vec<i64> = builder
+        .metadata()
+        .row_groups()
+        .iter()
+        .map(|g| g.num_rows())
+        .collect();
+    assert_eq!(groups, vec![256, 44]);
+    let window = 16000usize;
+    let mut frame = 0usize;
+    for batch in builder.build().unwrap() {
+        let batch = batch.unwrap();
+        let col = batch.column_by_name("observation.audio").unwrap();
+        let lists = arrow_array::cast::AsArray::as_fixed_size_list(col);
+        for r in 0..batch.num_rows() {
+            let got = lists.value(r);
+            let got =
+                arrow_array::cast::AsArray::as_primitive::<arrow_array::types::Float32Type>(&got);
+            let end = ep.boundaries[frame] as i64;
+            let want: Vec<f32> = (end - window as i64 + 1..=end)
+                .map(|i| if i < 0 { 0.0 } else { ep.audio[i as usize] })
+                .collect();
+            assert_eq!(got.values().as_ref(), want.as_slice(), "frame {frame}");
+            frame += 1;
+        }
+    }
+    assert_eq!(frame, 300);
+    // The track's stats, from one sorted copy, as numpy gives them on the whole track.
+    let stats: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("oxs_tabletop/meta/stats.json")).unwrap())
+            .unwrap();
+    let a = &stats["observation.audio"];
+    let mut sorted: Vec<f64> = ep.audio.iter().map(|&x| f64::from(x)).collect();
+    sorted.sort_by(f64::total_cmp);
+    let n = sorted.len() as f64;
+    let mean = sorted.iter().sum::<f64>() / n;
+    assert_eq!(a["min"][0].as_f64().unwrap(), sorted[0]);
+    assert_eq!(a["max"][0].as_f64().unwrap(), sorted[sorted.len() - 1]);
+    assert_eq!(a["mean"][0].as_f64().unwrap(), mean);
+    let pos = 0.5 * (n - 1.0);
+    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    let q50 = sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64);
+    assert_eq!(a["q50"][0].as_f64().unwrap(), q50);
+}
+
+#[test]
 fn a_damaged_shard_is_skipped_and_reported_by_every_export_and_the_audit() {
     let tmp = tempfile::tempdir().unwrap();
     let root = build(tmp.path(), &util::sample_build(), "10");

@@ -42,6 +42,9 @@ mod cap {
 
 // Shared helpers: fixture paths, temp copies, running the CLI.
 mod util;
+// One-episode builds of any length, shared with the benches.
+#[path = "../benches/common/long.rs"]
+mod long;
 
 // The source stage on the real RLDS fixtures: completeness and parity with TFDS.
 mod source;

@@ -1,5 +1,8 @@
 //! Shared by the benches: run the binary as a fresh process and measure it.
 
+#[allow(dead_code)] // not every bench builds long episodes
+pub mod long;
+
 use std::path::Path;
 use std::time::Instant;
 

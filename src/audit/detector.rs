@@ -227,9 +227,8 @@ fn load(
     let results = crate::pipeline::run::Pool::new(o.jobs).map(&entries, |e| {
         let r = (|| -> std::result::Result<Loaded, String> {
             let ep = ds.episode(e.episode_index).map_err(|x| x.to_string())?;
-            let frames = visual::episode_frames(ds, &ep, &e.dataset)?;
             // The check's visual side: the impacts the frames show.
-            let strength = visual::impacts(&frames)?;
+            let strength = visual::episode_impacts(ds, &ep, &e.dataset)?;
             let (track, truth) = match (&o.tracks, &truth) {
                 (Tracks::Impulses { jitter_ms, .. }, Some(t)) => {
                     let events = t

@@ -501,7 +501,6 @@ impl Render<'_> {
             .ds
             .episode(item.episode_index)
             .map_err(|e| at(e.to_string()))?;
-        let frames = visual::episode_frames(self.ds, &ep, &item.dataset).map_err(at)?;
         let audio = match &item.control {
             None => ep.audio.clone(),
             Some(c) => {
@@ -517,20 +516,31 @@ impl Render<'_> {
                 sample::control_track(&ep.audio, donor.as_deref(), c)
             }
         };
+        // One pass over the frames, one frame held: the preview, the motion the pictures
+        // plot and the impacts the check reads.
         let mp4 = self.out.join(&files[0]);
         let f = crate::atomic::AtomicFile::create(&mp4).map_err(|e| at(e.to_string()))?;
-        preview::write_mp4(
-            f.temp_path(),
-            frames.width,
-            frames.height,
-            &frames.rgb,
-            ep.control,
-            &audio,
-        )
+        let mut writer = None;
+        let mut motion = visual::Motion::new(self.spec);
+        let mut tracker = crate::transform::impacts::Tracker::new();
+        let camera = visual::camera_of(self.ds, &item.dataset).map_err(at)?;
+        visual::each_frame(&ep, camera, |w, h, px| {
+            let v = match &mut writer {
+                Some(v) => v,
+                None => writer.insert(preview::Mp4Writer::create(f.temp_path(), w, h, ep.control)?),
+            };
+            v.push(px)?;
+            motion.push(w, h, px)?;
+            tracker.push_rgb8(w, h, px).map_err(|e| e.to_string())
+        })
         .map_err(at)?;
+        writer
+            .ok_or_else(|| at("no frames".into()))?
+            .finish(&audio)
+            .map_err(at)?;
         f.commit().map_err(|e| at(e.to_string()))?;
-        let motion = visual::motion(&frames, self.spec).map_err(at)?;
-        let strength = visual::impacts(&frames).map_err(at)?;
+        let motion = motion.finish();
+        let strength = tracker.finish().0;
         let events = crate::transform::impacts::events(&strength);
         let onsets = crate::transform::onsets::detect(&audio, crate::time::SAMPLE_RATE);
         let fps = ep.control.to_string();

@@ -21,7 +21,7 @@ pub struct Scene<'a> {
     pub title: &'a str,
     pub subtitle: String,
     pub audio: &'a [f32],
-    /// One value per control interval (see `visual::motion`).
+    /// One value per control interval (see `visual::Motion`).
     pub motion: &'a [f32],
     /// Step indices of visual events.
     pub visual_events: &'a [u64],

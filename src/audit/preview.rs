@@ -60,100 +60,181 @@ pub fn write_mp4(
     control: Rate,
     audio: &[f32],
 ) -> Result<PreviewInfo, String> {
-    init()?;
     if frames.is_empty() {
         return Err("no frames".into());
     }
-    let fail = |what: &str, e: ffmpeg::Error| format!("{what}: {e}");
-    let (ow, oh) = output_size(width, height);
-    let mut octx =
-        format::output_as(path, "mp4").map_err(|e| fail("cannot create the MP4 file", e))?;
-    let global = octx.format().flags().contains(format::Flags::GLOBAL_HEADER);
-    // 1/f_c exactly: f_c = num/den, so a frame lasts den/num seconds.
-    let frame_tb = Rational(control.den() as i32, control.num() as i32);
-    // A keyframe every second: an annotator scrubbing lands on the frame at once.
-    let keyint = control.as_f64().round().max(1.0) as u32;
-    let mut video = open_video(&mut octx, ow, oh, frame_tb, global, keyint)?;
-    let mut audio_enc = open_audio(&mut octx, global)?;
-    let mut opts = Dictionary::new();
-    // The index up front, so a browser can start playing before the whole file arrives.
-    opts.set("movflags", "+faststart");
-    octx.write_header_with(opts)
-        .map_err(|e| fail("cannot write the MP4 header", e))?;
-    // Stream time bases are the muxer's choice, known only after the header.
-    let video_tb = octx
-        .stream(0)
-        .map(|s| s.time_base())
-        .ok_or("no video stream")?;
-    let audio_tb = octx
-        .stream(1)
-        .map(|s| s.time_base())
-        .ok_or("no audio stream")?;
+    let mut w = Mp4Writer::create(path, width, height, control)?;
+    for px in frames {
+        w.push(px)?;
+    }
+    w.finish(audio)
+}
 
-    let mut scaler = scaling::Context::get(
-        format::Pixel::RGB24,
-        width,
-        height,
-        format::Pixel::YUV420P,
-        ow,
-        oh,
-        scaling::Flags::POINT,
-    )
-    .map_err(|e| fail("cannot set up scaling", e))?;
-    let mut rgb = frame::Video::new(format::Pixel::RGB24, width, height);
-    let mut yuv = frame::Video::new(format::Pixel::YUV420P, ow, oh);
-    let row = width as usize * 3;
-    for (t, px) in frames.iter().enumerate() {
-        if px.len() != row * height as usize {
-            return Err(format!("frame {t} is not {width}x{height} RGB"));
+/// A preview written a frame at a time (what it holds is one frame and the encoder's
+/// look-ahead, whatever the episode's length), then its track.
+pub struct Mp4Writer {
+    octx: format::context::Output,
+    video: encoder::Video,
+    audio: encoder::Audio,
+    scaler: scaling::Context,
+    rgb: frame::Video,
+    yuv: frame::Video,
+    frame_tb: Rational,
+    video_tb: Rational,
+    audio_tb: Rational,
+    width: u32,
+    height: u32,
+    frames: u64,
+}
+
+impl Mp4Writer {
+    /// An MP4 at `path` for frames of `width` x `height` at `control`.
+    pub fn create(
+        path: &Path,
+        width: u32,
+        height: u32,
+        control: Rate,
+    ) -> Result<Mp4Writer, String> {
+        init()?;
+        let fail = |what: &str, e: ffmpeg::Error| format!("{what}: {e}");
+        let (ow, oh) = output_size(width, height);
+        let mut octx =
+            format::output_as(path, "mp4").map_err(|e| fail("cannot create the MP4 file", e))?;
+        let global = octx.format().flags().contains(format::Flags::GLOBAL_HEADER);
+        // 1/f_c exactly: f_c = num/den, so a frame lasts den/num seconds.
+        let frame_tb = Rational(control.den() as i32, control.num() as i32);
+        // A keyframe every second: an annotator scrubbing lands on the frame at once.
+        let keyint = control.as_f64().round().max(1.0) as u32;
+        let video = open_video(&mut octx, ow, oh, frame_tb, global, keyint)?;
+        let audio = open_audio(&mut octx, global)?;
+        let mut opts = Dictionary::new();
+        // The index up front, so a browser can start playing before the whole file arrives.
+        opts.set("movflags", "+faststart");
+        octx.write_header_with(opts)
+            .map_err(|e| fail("cannot write the MP4 header", e))?;
+        // Stream time bases are the muxer's choice, known only after the header.
+        let video_tb = octx
+            .stream(0)
+            .map(|s| s.time_base())
+            .ok_or("no video stream")?;
+        let audio_tb = octx
+            .stream(1)
+            .map(|s| s.time_base())
+            .ok_or("no audio stream")?;
+        let scaler = scaling::Context::get(
+            format::Pixel::RGB24,
+            width,
+            height,
+            format::Pixel::YUV420P,
+            ow,
+            oh,
+            scaling::Flags::POINT,
+        )
+        .map_err(|e| fail("cannot set up scaling", e))?;
+        Ok(Mp4Writer {
+            octx,
+            video,
+            audio,
+            scaler,
+            rgb: frame::Video::new(format::Pixel::RGB24, width, height),
+            yuv: frame::Video::new(format::Pixel::YUV420P, ow, oh),
+            frame_tb,
+            video_tb,
+            audio_tb,
+            width,
+            height,
+            frames: 0,
+        })
+    }
+
+    /// Encodes the next control step's frame (packed RGB24 of the writer's size).
+    pub fn push(&mut self, px: &[u8]) -> Result<(), String> {
+        let fail = |what: &str, e: ffmpeg::Error| format!("{what}: {e}");
+        let row = self.width as usize * 3;
+        if px.len() != row * self.height as usize {
+            return Err(format!(
+                "frame {} is not {}x{} RGB",
+                self.frames, self.width, self.height
+            ));
         }
-        let stride = rgb.stride(0);
-        let data = rgb.data_mut(0);
-        for y in 0..height as usize {
+        let stride = self.rgb.stride(0);
+        let data = self.rgb.data_mut(0);
+        for y in 0..self.height as usize {
             data[y * stride..y * stride + row].copy_from_slice(&px[y * row..(y + 1) * row]);
         }
-        scaler
-            .run(&rgb, &mut yuv)
+        self.scaler
+            .run(&self.rgb, &mut self.yuv)
             .map_err(|e| fail("cannot convert a frame", e))?;
-        yuv.set_pts(Some(t as i64));
-        video
-            .send_frame(&yuv)
+        self.yuv.set_pts(Some(self.frames as i64));
+        self.video
+            .send_frame(&self.yuv)
             .map_err(|e| fail("cannot encode a frame", e))?;
-        drain(&mut video, &mut octx, 0, frame_tb, video_tb, true)?;
+        self.frames += 1;
+        drain(
+            &mut self.video,
+            &mut self.octx,
+            0,
+            self.frame_tb,
+            self.video_tb,
+            true,
+        )
     }
-    video
-        .send_eof()
-        .map_err(|e| fail("cannot flush the video encoder", e))?;
-    drain(&mut video, &mut octx, 0, frame_tb, video_tb, true)?;
 
-    let samples_tb = Rational(1, SAMPLE_RATE as i32);
-    let chunk = audio_enc.frame_size().max(1) as usize;
-    for (i, part) in audio.chunks(chunk).enumerate() {
-        let mut f = frame::Audio::new(
-            format::Sample::F32(format::sample::Type::Planar),
-            part.len(),
-            ffmpeg::ChannelLayout::MONO,
-        );
-        f.set_rate(SAMPLE_RATE);
-        f.plane_mut::<f32>(0)[..part.len()].copy_from_slice(part);
-        f.set_pts(Some((i * chunk) as i64));
-        audio_enc
-            .send_frame(&f)
-            .map_err(|e| fail("cannot encode audio", e))?;
-        drain(&mut audio_enc, &mut octx, 1, samples_tb, audio_tb, false)?;
+    /// Flushes the video, muxes `audio` (the 16 kHz track) and finishes the file.
+    pub fn finish(mut self, audio: &[f32]) -> Result<PreviewInfo, String> {
+        let fail = |what: &str, e: ffmpeg::Error| format!("{what}: {e}");
+        if self.frames == 0 {
+            return Err("no frames".into());
+        }
+        self.video
+            .send_eof()
+            .map_err(|e| fail("cannot flush the video encoder", e))?;
+        let (frame_tb, video_tb, audio_tb) = (self.frame_tb, self.video_tb, self.audio_tb);
+        drain(&mut self.video, &mut self.octx, 0, frame_tb, video_tb, true)?;
+        let samples_tb = Rational(1, SAMPLE_RATE as i32);
+        let chunk = self.audio.frame_size().max(1) as usize;
+        for (i, part) in audio.chunks(chunk).enumerate() {
+            let mut f = frame::Audio::new(
+                format::Sample::F32(format::sample::Type::Planar),
+                part.len(),
+                ffmpeg::ChannelLayout::MONO,
+            );
+            f.set_rate(SAMPLE_RATE);
+            f.plane_mut::<f32>(0)[..part.len()].copy_from_slice(part);
+            f.set_pts(Some((i * chunk) as i64));
+            self.audio
+                .send_frame(&f)
+                .map_err(|e| fail("cannot encode audio", e))?;
+            drain(
+                &mut self.audio,
+                &mut self.octx,
+                1,
+                samples_tb,
+                audio_tb,
+                false,
+            )?;
+        }
+        self.audio
+            .send_eof()
+            .map_err(|e| fail("cannot flush the audio encoder", e))?;
+        drain(
+            &mut self.audio,
+            &mut self.octx,
+            1,
+            samples_tb,
+            audio_tb,
+            false,
+        )?;
+        self.octx
+            .write_trailer()
+            .map_err(|e| fail("cannot finish the MP4 file", e))?;
+        Ok(PreviewInfo {
+            width: self.yuv.width(),
+            height: self.yuv.height(),
+            frames: self.frames,
+            audio_samples: audio.len() as u64,
+        })
     }
-    audio_enc
-        .send_eof()
-        .map_err(|e| fail("cannot flush the audio encoder", e))?;
-    drain(&mut audio_enc, &mut octx, 1, samples_tb, audio_tb, false)?;
-    octx.write_trailer()
-        .map_err(|e| fail("cannot finish the MP4 file", e))?;
-    Ok(PreviewInfo {
-        width: ow,
-        height: oh,
-        frames: frames.len() as u64,
-        audio_samples: audio.len() as u64,
-    })
 }
 
 /// Opens libx264 for `w` x `h` frames in time base `tb`, with a closed GOP of `keyint`

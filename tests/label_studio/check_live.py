@@ -1,10 +1,12 @@
 """The audit's Label Studio project against a real Label Studio on 127.0.0.1.
 
 Builds the embedded sample, makes an audit of it, starts Label Studio (from the venv given
-as LS_VENV) on loopback with a fresh data dir, creates a project with the audit's
-config.xml, imports tasks.json through the API and reads the tasks back; then annotates every
-task through the API, exports the project as Label Studio writes it and scores that export
-with `openx-sound audit score`. Run by scripts/test.sh from a pinned venv (about 1 GB).
+as LS_VENV) on loopback with a fresh data dir, its document root at the audit folder, and
+sets the project up with audit/label_studio_project.py as the README says (config, a Local
+Files storage at media/, tasks); reads the tasks back, fetches one video and one picture
+through Label Studio and checks key.json is not served; then annotates every task through
+the API, exports the project as Label Studio writes it and scores that export with
+`openx-sound audit score`. Run by scripts/test.sh from a pinned venv (about 1 GB).
 """
 
 import json
@@ -14,6 +16,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import urllib.error
 import urllib.request
 from pathlib import Path
 
@@ -40,6 +43,16 @@ def api(port, method, path, body=None):
     with urllib.request.urlopen(req, timeout=60) as r:
         text = r.read()
         return r.status, (json.loads(text) if text else None)
+
+
+def fetch(port, url):
+    """(status, body) of a GET through Label Studio, logged in by the token."""
+    req = urllib.request.Request(f"http://127.0.0.1:{port}{url}", headers={"Authorization": f"Token {TOKEN}"})
+    try:
+        with urllib.request.urlopen(req, timeout=60) as r:
+            return r.status, r.read()
+    except urllib.error.HTTPError as e:
+        return e.code, b""
 
 
 def free_port():
@@ -87,15 +100,23 @@ def main():
             if time.time() > deadline or server.poll() is not None:
                 sys.exit("Label Studio did not start:\n" + (work / "ls.log").read_text()[-3000:])
             time.sleep(2)
-        status, project = api(port, "POST", "/api/projects", {"title": f"audit {key['audit_id']}", "label_config": config})
-        assert status == 201, (status, project)
-        pid = project["id"]
-        status, imported = api(port, "POST", f"/api/projects/{pid}/import", tasks)
-        assert status == 201 and imported["task_count"] == len(tasks), imported
+        made = json.loads(sh(sys.executable, str(REPO / "audit/label_studio_project.py"), str(audit),
+                             "--url", f"http://127.0.0.1:{port}", "--token", TOKEN))
+        pid = made["project"]
+        assert made["tasks"] == len(tasks), made
         _, listed = api(port, "GET", f"/api/tasks?project={pid}&page_size=1000")
         listed = listed["tasks"] if isinstance(listed, dict) else listed
         got = sorted(t["data"]["item_id"] for t in listed)
         assert got == sorted(i["item_id"] for i in key["items"]), got
+        # The media play: Label Studio serves them under the storage, byte for byte.
+        first = listed[0]["data"]
+        for field, ext in (("video", "mp4"), ("picture", "png")):
+            status, body = fetch(port, first[field])
+            want = (audit / "media" / f"{first['item_id']}.{ext}").read_bytes()
+            assert status == 200 and body == want, (field, first[field], status, len(body), len(want))
+        # The key is outside every storage: never served.
+        status, _ = fetch(port, "/data/local-files/?d=key.json")
+        assert status in (403, 404), status
         # Annotate every task as a person would in the labeling config, then export.
         for t in listed:
             result = [
@@ -113,7 +134,8 @@ def main():
         real = sum(1 for i in key["items"] if i["selected"] == "stratified")
         assert scored["synchronized"]["k"] == real and scored["synchronized"]["n"] == real, scored["synchronized"]
         assert len(scored["annotators"]) == 1
-        print(f"Label Studio {project.get('id')}: config accepted, {len(tasks)} tasks imported and read back, "
+        print(f"Label Studio {pid}: project, media storage and {len(tasks)} tasks made by label_studio_project.py, read back; "
+              f"a video and a picture served, key.json refused; "
               f"{len(export)} annotations exported and scored ({scored['annotators'][0]['annotator']}: "
               f"{scored['synchronized']['k']}/{scored['synchronized']['n']} synchronized)")
     finally:

@@ -38,6 +38,7 @@ use crate::loader::{Dataset, EpisodeData};
 use crate::sink::dataset::EpisodeEntry;
 
 mod meta;
+mod rows;
 mod stats;
 
 use meta::write_meta;
@@ -147,7 +148,7 @@ pub(super) fn export(
             skip_all(&mut done, &entries, &why, on_episode);
             continue;
         }
-        let d_done = export_dataset(ds, o, claim, &d.name, &entries, &sample, on_episode)?;
+        let d_done = export_dataset(ds, o, claim, &d.name, &entries, sample, on_episode)?;
         done.kept += d_done.kept;
         done.files += d_done.files;
         done.bytes += d_done.bytes;
@@ -259,7 +260,7 @@ fn export_dataset(
     claim: &Claim,
     name: &str,
     entries: &[EpisodeEntry],
-    sample: &EpisodeData,
+    sample: EpisodeData,
     on_episode: &(dyn Fn() + Sync),
 ) -> Result<Done> {
     let root = o.out.join(name);
@@ -281,7 +282,7 @@ fn export_dataset(
         })
         .cloned()
         .collect();
-    let sizes = frame_sizes(name, sample, &cameras)?;
+    let sizes = frame_sizes(name, &sample, &cameras)?;
     let task_of = instructions(ds, entries)?;
     let (tasks, order) = task_indices(entries, &task_of);
     let window = claim.audio_window_samples as usize;
@@ -298,6 +299,8 @@ fn export_dataset(
         task_of,
         sizes,
     };
+    // The layout is read; the episode (its frames and track) goes before the others load.
+    drop(sample);
     let mut jobs = Vec::new();
     let (mut first_episode, mut first_frame) = (0u64, 0u64);
     for e in entries {
@@ -492,7 +495,7 @@ fn write_file(
         let ep = ds
             .episode(e.episode_index)
             .map_err(|x| err(e, x.to_string()))?;
-        let (batch, mut meta) = episode_rows(t, &ep, episode, frame).map_err(|m| err(e, m))?;
+        let mut meta = rows::episode_meta(t, &ep, episode, frame).map_err(|m| err(e, m))?;
         meta.file = j.file;
         for ((_, _, v), c) in videos.iter_mut().zip(&t.cameras) {
             let stat =
@@ -502,10 +505,7 @@ fn write_file(
             let to = (video_frames + ep.num_steps()) as f64 / t.fps as f64;
             meta.videos.insert(video_key(&c.name), (from, to));
         }
-        data.write(&batch).map_err(|x| err(e, x.to_string()))?;
-        // One row group per episode, written now: the file's episodes are not held until
-        // it closes (a second of audio per frame is 64 KB a frame).
-        data.flush().map_err(|x| err(e, x.to_string()))?;
+        rows::write_rows(&mut data, t, &ep, episode, frame).map_err(|m| err(e, m))?;
         let wav = format!(
             "audio/chunk-{:03}/episode-{episode:06}.wav",
             episode as usize / CHUNKS_SIZE
@@ -540,102 +540,6 @@ fn write_file(
     crate::sink::dataset::write_json(&receipt_path, &receipt)
         .map_err(|x| err(&first, x.to_string()))?;
     Ok((receipt, false))
-}
-
-/// An episode's data rows and its numeric stats.
-fn episode_rows(
-    t: &Target,
-    ep: &EpisodeData,
-    episode: u64,
-    first_frame: u64,
-) -> std::result::Result<(RecordBatch, EpisodeMeta), String> {
-    let n = ep.num_steps() as usize;
-    let task = t
-        .task_of
-        .get(&ep.entry.episode_index)
-        .cloned()
-        .unwrap_or_default();
-    let task_index = t.tasks.get(&task).copied().unwrap_or(0) as i64;
-    let fps = t.fps as f32;
-    let timestamp: Vec<f32> = (0..n).map(|k| k as f32 / fps).collect();
-    let frame_index: Vec<i64> = (0..n as i64).collect();
-    let index: Vec<i64> = (0..n as i64).map(|k| first_frame as i64 + k).collect();
-    let mut cols: Vec<ArrayRef> = vec![
-        Arc::new(Float32Array::from(timestamp.clone())),
-        Arc::new(Int64Array::from(frame_index.clone())),
-        Arc::new(Int64Array::from(vec![episode as i64; n])),
-        Arc::new(Int64Array::from(index.clone())),
-        Arc::new(Int64Array::from(vec![task_index; n])),
-    ];
-    let mut stats = BTreeMap::new();
-    stats.insert(
-        "timestamp".into(),
-        stat_of(
-            &timestamp.iter().map(|&x| f64::from(x)).collect::<Vec<_>>(),
-            1,
-        ),
-    );
-    stats.insert(
-        "frame_index".into(),
-        stat_of(
-            &frame_index.iter().map(|&x| x as f64).collect::<Vec<_>>(),
-            1,
-        ),
-    );
-    stats.insert("episode_index".into(), stat_of(&vec![episode as f64; n], 1));
-    stats.insert(
-        "index".into(),
-        stat_of(&index.iter().map(|&x| x as f64).collect::<Vec<_>>(), 1),
-    );
-    stats.insert("task_index".into(), stat_of(&vec![task_index as f64; n], 1));
-    for c in &t.numeric {
-        let col = ep
-            .steps
-            .column_by_name(&c.name)
-            .ok_or_else(|| format!("no column {} in this episode", c.name))?;
-        let mut vals = Vec::new();
-        let mut dims = 1;
-        for k in 0..n {
-            let v = crate::loader::step_floats(&ep.steps, &c.name, k).unwrap_or_default();
-            dims = v.len().max(1);
-            vals.extend(v.into_iter().map(f64::from));
-        }
-        stats.insert(c.name.clone(), stat_of(&vals, dims));
-        cols.push(lerobot_column(col));
-    }
-    // The causal window of each frame: audio[n_t - W + 1 ..= n_t], zeros before sample 0.
-    let w = t.window;
-    let mut b = FixedSizeListBuilder::new(Float32Builder::with_capacity(n * w), w as i32);
-    for k in 0..n {
-        let end = ep.boundaries[k] as i64; // n_t, inclusive
-        for i in 0..w as i64 {
-            let at = end - w as i64 + 1 + i;
-            let v = if at >= 0 {
-                ep.audio.get(at as usize).copied().unwrap_or(0.0)
-            } else {
-                0.0
-            };
-            b.values().append_value(v);
-        }
-        b.append(true);
-    }
-    // The builder's item field (`item`, nullable float32) is the schema's.
-    cols.push(Arc::new(b.finish()));
-    let audio: Vec<f64> = ep.audio.iter().map(|&x| f64::from(x)).collect();
-    stats.insert("observation.audio".into(), stat_of(&audio, 1));
-    let batch = RecordBatch::try_new(t.schema.clone(), cols).map_err(|e| e.to_string())?;
-    Ok((
-        batch,
-        EpisodeMeta {
-            episode_index: episode,
-            file: 0,
-            task,
-            length: n as u64,
-            from_index: first_frame,
-            videos: BTreeMap::new(),
-            stats,
-        },
-    ))
 }
 
 /// Decodes one camera's frames into the video and returns their stats.

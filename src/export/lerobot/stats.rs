@@ -29,37 +29,62 @@ pub(super) fn stat_of(values: &[f64], dims: usize) -> Stat {
     let frames = values.len() / dims.max(1);
     let mut s = Stat {
         count: frames as u64,
+        quantiles: vec![Vec::with_capacity(dims); QUANTILES.len()],
         ..Default::default()
     };
     let mut col = Vec::with_capacity(frames);
-    let mut qs = vec![Vec::with_capacity(dims); QUANTILES.len()];
     for d in 0..dims {
         col.clear();
         col.extend((0..frames).map(|f| values[f * dims + d]));
         col.sort_by(f64::total_cmp);
-        let n = col.len().max(1) as f64;
-        let mean = col.iter().sum::<f64>() / n;
-        let var = col.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / n;
-        s.min.push(col.first().copied().unwrap_or(0.0));
-        s.max.push(col.last().copied().unwrap_or(0.0));
-        s.mean.push(mean);
-        s.std.push(var.sqrt());
-        for (qi, (_, q)) in QUANTILES.iter().enumerate() {
-            qs[qi].push(quantile(&col, *q));
-        }
+        push_sorted(&mut s, &col);
     }
-    s.quantiles = qs;
     s
 }
 
+/// Stats of a whole track, as [`stat_of`] gives for its values widened to f64, from one
+/// sorted f32 copy: half the memory of a widened copy, for tracks up to an hour long.
+pub(super) fn stat_of_track(audio: &[f32]) -> Stat {
+    let mut col = audio.to_vec();
+    // total_cmp orders f32 as it orders their exact f64 widenings: the same sequence.
+    col.sort_by(f32::total_cmp);
+    let mut s = Stat {
+        count: col.len() as u64,
+        quantiles: vec![Vec::with_capacity(1); QUANTILES.len()],
+        ..Default::default()
+    };
+    push_sorted(&mut s, &col);
+    s
+}
+
+/// Appends one dimension's min, max, mean, std and quantiles, from its sorted values
+/// (sums taken in sorted order, so both callers give the same bits).
+fn push_sorted<T: Copy + Into<f64>>(s: &mut Stat, col: &[T]) {
+    let n = col.len().max(1) as f64;
+    let mean = col.iter().map(|&x| x.into()).sum::<f64>() / n;
+    let var = col
+        .iter()
+        .map(|&x| (x.into() - mean) * (x.into() - mean))
+        .sum::<f64>()
+        / n;
+    s.min.push(col.first().map_or(0.0, |&x| x.into()));
+    s.max.push(col.last().map_or(0.0, |&x| x.into()));
+    s.mean.push(mean);
+    s.std.push(var.sqrt());
+    for (qi, (_, q)) in QUANTILES.iter().enumerate() {
+        s.quantiles[qi].push(quantile(col, *q));
+    }
+}
+
 /// Linear-interpolated quantile of sorted values (numpy's default).
-pub(super) fn quantile(sorted: &[f64], q: f64) -> f64 {
+pub(super) fn quantile<T: Copy + Into<f64>>(sorted: &[T], q: f64) -> f64 {
     if sorted.is_empty() {
         return 0.0;
     }
     let pos = q * (sorted.len() - 1) as f64;
     let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
-    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
+    let (a, b): (f64, f64) = (sorted[lo].into(), sorted[hi].into());
+    a + (b - a) * (pos - lo as f64)
 }
 
 /// Per-channel stats of RGB frames on LeRobot's [0, 1] scale, from 256-bin histograms.
