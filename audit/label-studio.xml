@@ -3,6 +3,7 @@
   <Text name="instruction" value="$instruction"/>
   <Video name="video" value="$video" frameRate="$fps" sync="audio"/>
   <Audio name="audio" value="$video" sync="video"/>
+  <Image name="picture" value="$picture" zoom="true"/>
   <Header value="Is the sound synchronized with what you see, within 100 ms?"/>
   <Choices name="synchronized" toName="video" choice="single-radio" required="true" showInline="true">
     <Choice value="yes"/>

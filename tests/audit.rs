@@ -438,11 +438,21 @@ fn sheets_and_pages_reveal_no_episode_control_or_verdict() {
     assert!(tasks
         .iter()
         .all(|t| t.get("predictions").is_none() && t["data"]["audit_id"] == k.audit_id.as_str()));
+    // Each task's media are the item's files under media/, where the project's storage is.
+    for t in &tasks {
+        let id = t["data"]["item_id"].as_str().unwrap();
+        for (field, ext) in [("video", "mp4"), ("picture", "png")] {
+            let url = t["data"][field].as_str().unwrap();
+            assert_eq!(url, format!("/data/local-files/?d=media/{id}.{ext}"));
+            assert!(dir.join(format!("media/{id}.{ext}")).is_file(), "{url}");
+        }
+    }
     let config = std::fs::read_to_string(dir.join("label-studio/config.xml")).unwrap();
     for tag in [
         "<Video name=\"video\" value=\"$video\"",
         "sync=\"audio\"",
         "<Audio name=\"audio\" value=\"$video\" sync=\"video\"",
+        "<Image name=\"picture\" value=\"$picture\"",
         "<Choices name=\"synchronized\"",
         "<Choices name=\"relevant\"",
         "<TextArea name=\"notes\"",

@@ -22,6 +22,8 @@ const HARNESS: &str = r#"<!doctype html><html><body>
 const f = document.getElementById("f");
 f.addEventListener("load", async () => {
   const d = f.contentDocument, w = f.contentWindow;
+  // Media load as items come into view: bring every one in.
+  for (const s of d.querySelectorAll("section.item")) w.show(s);
   const videos = [...d.querySelectorAll("video")];
   for (const v of videos) { v.preload = "auto"; v.play().catch(() => {}); }
   await new Promise(r => setTimeout(r, 3000));
@@ -34,6 +36,46 @@ f.addEventListener("load", async () => {
   const stored = Object.keys(w.localStorage).map(k => [k, w.localStorage.getItem(k)]);
   document.getElementById("result").textContent = JSON.stringify({ stats, first,
     csv: d.getElementById("csv-out").value, stored });
+});
+</script></body></html>"#;
+
+/// Opens a 525-item page at 1440 px, times it, answers by keyboard alone and reports.
+const BIG_HARNESS: &str = r#"<!doctype html><html><body>
+<iframe id="f" src="/annotator-1/index.html" width="1440" height="900"></iframe>
+<pre id="result">pending</pre>
+<img src="/__slow">
+<script>
+const t0 = performance.now();
+const f = document.getElementById("f");
+f.addEventListener("load", () => {
+  const opened = performance.now() - t0;
+  const d = f.contentDocument, w = f.contentWindow;
+  const sections = [...d.querySelectorAll("section.item")];
+  const withSrc = () => [...d.querySelectorAll("video")].filter(v => v.getAttribute("src")).length;
+  const loadedAtOpen = withSrc();
+  const key = k => d.dispatchEvent(new w.KeyboardEvent("keydown", { key: k, bubbles: true, cancelable: true }));
+  key("y"); key("n");          // item 1: yes, no; item 2 comes up
+  const afterFirst = d.querySelector("section.current").id;
+  key("u"); key("y");          // item 2: unsure, yes; item 3 comes up
+  key("j");                    // skip to item 4
+  key("y"); key("y");          // item 4; item 5 comes up
+  key("g");                    // next unanswered after 5: item 6
+  const afterG = d.querySelector("section.current").id;
+  for (let i = 0; i < 300; i++) key("j");
+  const far = d.querySelector("section.current");
+  const head = d.querySelector("header").getBoundingClientRect();
+  const box = far.getBoundingClientRect();
+  const notes = sections[0].querySelector("textarea").getBoundingClientRect();
+  const qcol = sections[0].lastElementChild;
+  document.getElementById("result").textContent = JSON.stringify({
+    opened, loadedAtOpen, afterFirst, afterG, far: far.id, farTop: box.top, headBottom: head.bottom,
+    farLoaded: !!far.querySelector("video").getAttribute("src"),
+    loadedAfter: withSrc(), done: sections.map(s => s.classList.contains("done")),
+    todo: sections.map(s => s.classList.contains("todo")),
+    imgWidth: sections[0].querySelector("img").getBoundingClientRect().width,
+    notesRight: notes.right, sectionRight: sections[0].getBoundingClientRect().right,
+    qOverflow: qcol.scrollWidth - qcol.clientWidth, pageOverflow: d.documentElement.scrollWidth - d.documentElement.clientWidth,
+    csv: w.buildCsv(), ids: sections.map(s => s.id) });
 });
 </script></body></html>"#;
 
@@ -77,6 +119,7 @@ fn answer(mut s: TcpStream, root: &Path) -> std::io::Result<()> {
         let path = path.split('?').next().unwrap_or("/");
         let (body, kind): (Vec<u8>, &str) = match path {
             "/__harness.html" => (HARNESS.as_bytes().to_vec(), "text/html"),
+            "/__big.html" => (BIG_HARNESS.as_bytes().to_vec(), "text/html"),
             "/__slow" => {
                 std::thread::sleep(Duration::from_secs(7));
                 (b"GIF89a\x01\x00\x01\x00\x00\x00\x00;".to_vec(), "image/gif")
@@ -297,7 +340,7 @@ fn the_page_survives_any_text_in_its_items_and_runs_none_of_it() {
     let dom = String::from_utf8_lossy(&out.stdout);
     // Every item is on the page, each instruction shown as text, and no payload ran.
     assert_eq!(
-        dom.matches("<section class=\"item\"").count(),
+        dom.matches("<section class=\"item").count(),
         key.items.len(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
@@ -311,4 +354,132 @@ fn the_page_survives_any_text_in_its_items_and_runs_none_of_it() {
     }
     assert!(!dom.contains("<b>bold</b>") && !dom.contains("PWNED=1</script>"));
     assert!(dom.contains(&format!("0 of {} answered", key.items.len())));
+}
+
+#[test]
+fn a_page_of_525_items_opens_in_seconds_over_http_and_is_answered_by_keyboard_alone() {
+    use openx_sound::audit::key::AnnotatorOrder;
+    use openx_sound::audit::sheets::{write_annotator_sheets, ItemView};
+    let shared = shared_audit();
+    let mut key = openx_sound::audit::key::Key::read(&shared.join("key.json")).unwrap();
+    // 525 items (500 and 25 controls, the card's size), their media the shared audit's.
+    let views: Vec<ItemView> = (0..525)
+        .map(|i| {
+            let real = &key.items[i % key.items.len()];
+            ItemView {
+                id: format!("item{i:04}"),
+                dataset: real.dataset.clone(),
+                instruction: Some(format!("instruction {i}")),
+                steps: real.num_steps,
+                fps: real.control_hz.clone(),
+                video: format!("media/{}.mp4", real.item_id),
+                picture: format!("media/{}.png", real.item_id),
+            }
+        })
+        .collect();
+    key.annotators = vec![AnnotatorOrder {
+        name: "annotator-1".into(),
+        items: views.iter().map(|v| v.id.clone()).collect(),
+    }];
+    let tmp = tempfile::tempdir().unwrap();
+    write_annotator_sheets(tmp.path(), &key, &views).unwrap();
+    std::os::unix::fs::symlink(shared.join("media"), tmp.path().join("media")).unwrap();
+    let port = serve(tmp.path().to_path_buf());
+    let out = chromium(&[
+        "--dump-dom",
+        "--window-size=1500,1000",
+        &format!("http://127.0.0.1:{port}/__big.html"),
+    ]);
+    let dom = String::from_utf8_lossy(&out.stdout);
+    let result = dom
+        .split("<pre id=\"result\">")
+        .nth(1)
+        .and_then(|r| r.split("</pre>").next())
+        .unwrap_or("");
+    let r: Value = serde_json::from_str(&unescape(result)).unwrap_or_else(|e| {
+        panic!(
+            "no result from the page ({e}): {result:?}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        )
+    });
+    let opened = r["opened"].as_f64().unwrap();
+    println!(
+        "525-item page opened in {opened:.0} ms over http, {} videos loading at open",
+        r["loadedAtOpen"]
+    );
+    assert!(opened < 5000.0, "opened in {opened} ms");
+    // Only what is near the view loads.
+    let at_open = r["loadedAtOpen"].as_u64().unwrap();
+    assert!((1..=20).contains(&at_open), "{at_open} videos at open");
+    let ids: Vec<&str> = r["ids"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap())
+        .collect();
+    assert_eq!(ids.len(), 525);
+    assert_eq!(r["afterFirst"], ids[1]);
+    assert_eq!(r["afterG"], ids[5]);
+    assert_eq!(r["far"], ids[305]);
+    assert!(
+        r["farLoaded"].as_bool().unwrap(),
+        "the item scrolled to has its media"
+    );
+    // The sticky header does not cover the item scrolled to.
+    assert!(
+        r["farTop"].as_f64().unwrap() >= r["headBottom"].as_f64().unwrap() - 1.0,
+        "{} under a header ending at {}",
+        r["farTop"],
+        r["headBottom"]
+    );
+    let done: Vec<bool> = r["done"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_bool().unwrap())
+        .collect();
+    let todo: Vec<bool> = r["todo"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_bool().unwrap())
+        .collect();
+    assert_eq!(&done[..6], &[true, true, false, true, false, false]);
+    assert!(
+        done.iter().zip(&todo).all(|(d, t)| d != t),
+        "every item is marked one way"
+    );
+    assert_eq!(done.iter().filter(|d| **d).count(), 3);
+    // Answers given by key are the sheet's.
+    let csv = r["csv"].as_str().unwrap();
+    let rows: Vec<Vec<&str>> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    for (i, want) in [
+        ("yes", "no"),
+        ("unsure", "yes"),
+        ("", ""),
+        ("yes", "yes"),
+        ("", ""),
+    ]
+    .iter()
+    .enumerate()
+    {
+        assert_eq!(rows[i][2], ids[i]);
+        assert_eq!((rows[i][4], rows[i][5]), *want, "row {i}: {:?}", rows[i]);
+    }
+    // At 1440 px the notes box and the questions fit their column, the page its width.
+    assert!(r["notesRight"].as_f64().unwrap() <= r["sectionRight"].as_f64().unwrap());
+    assert!(
+        r["qOverflow"].as_f64().unwrap() <= 0.0,
+        "questions overflow by {}",
+        r["qOverflow"]
+    );
+    assert!(
+        r["pageOverflow"].as_f64().unwrap() <= 0.0,
+        "page overflows by {}",
+        r["pageOverflow"]
+    );
 }

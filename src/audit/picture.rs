@@ -15,6 +15,11 @@ use crate::transform::synccheck::SyncCheck;
 const W: u32 = 960;
 const H: u32 = 620;
 const FAMILY: &str = crate::fonts::PICTURE;
+/// Tick label size in pixels of the picture: the page shows it about 0.8 times its width
+/// at 1440 px, where 16 px labels read at about 12 px (11 px ones read at 7).
+pub const TICK_PX: u32 = 16;
+/// Panel captions and the subtitle.
+const CAPTION_PX: u32 = 16;
 
 /// Everything a picture shows.
 pub struct Scene<'a> {
@@ -76,12 +81,12 @@ type DrawResult = Result<(), Box<dyn std::error::Error>>;
 fn draw(s: &Scene, buf: &mut [u8]) -> DrawResult {
     let root = BitMapBackend::with_buffer(buf, (W, H)).into_drawing_area();
     root.fill(&WHITE)?;
-    let title = (FAMILY, 17).into_font();
-    let small = (FAMILY, 13).into_font();
-    root.draw(&Text::new(ellipsize(s.title, 90), (14, 10), title))?;
-    root.draw(&Text::new(s.subtitle.clone(), (14, 32), small.clone()))?;
-    let footer = if s.sync.is_some() { 40 } else { 0 };
-    let body = root.margin(56, 8 + footer, 6, 14);
+    let title = (FAMILY, 20).into_font();
+    let small = (FAMILY, CAPTION_PX).into_font();
+    root.draw(&Text::new(ellipsize(s.title, 76), (14, 8), title))?;
+    root.draw(&Text::new(s.subtitle.clone(), (14, 34), small.clone()))?;
+    let footer = if s.sync.is_some() { 46 } else { 0 };
+    let body = root.margin(62, 8 + footer, 6, 14);
     let panels = body.split_evenly((3, 1));
     let seconds = s.audio.len() as f64 / f64::from(SAMPLE_RATE);
     let x_max = seconds.max(1e-3);
@@ -89,15 +94,18 @@ fn draw(s: &Scene, buf: &mut [u8]) -> DrawResult {
     spectrogram(&panels[1], s, x_max)?;
     motion(&panels[2], s, x_max)?;
     if let Some(c) = s.sync {
-        let text = format!(
-            "sync check: offset {:+.0} ms (audio later than video is +), correlation {:.2}, peak-to-sidelobe {:.1}, resolution {:.0} ms: {}",
-            c.offset_ms,
+        let first = format!(
+            "sync check: offset {:+.0} ms (audio later than video is +), resolution {:.0} ms",
+            c.offset_ms, c.resolution_ms
+        );
+        let second = format!(
+            "correlation {:.2}, peak-to-sidelobe {:.1}: {}",
             c.correlation,
             c.peak_to_sidelobe,
-            c.resolution_ms,
             c.verdict.as_str()
         );
-        root.draw(&Text::new(text, (14, H as i32 - 34), small))?;
+        root.draw(&Text::new(first, (14, H as i32 - 44), small.clone()))?;
+        root.draw(&Text::new(second, (14, H as i32 - 24), small))?;
     }
     root.present()?;
     Ok(())
@@ -123,14 +131,14 @@ where
 {
     let peak = s.audio.iter().fold(0f32, |m, &v| m.max(v.abs())).max(1e-3) as f64;
     let mut chart = ChartBuilder::on(area)
-        .caption("waveform", (FAMILY, 13))
-        .x_label_area_size(18)
-        .y_label_area_size(50)
+        .caption("waveform", (FAMILY, CAPTION_PX))
+        .x_label_area_size(24)
+        .y_label_area_size(62)
         .build_cartesian_2d(0f64..x_max, -peak..peak)?;
     chart
         .configure_mesh()
         .disable_mesh()
-        .label_style((FAMILY, 11))
+        .label_style((FAMILY, TICK_PX))
         .x_labels(10)
         .y_labels(3)
         .draw()?;
@@ -158,14 +166,14 @@ where
     DB::ErrorType: 'static,
 {
     let mut chart = ChartBuilder::on(area)
-        .caption("spectrogram (dB)", (FAMILY, 13))
-        .x_label_area_size(18)
-        .y_label_area_size(50)
+        .caption("spectrogram (dB)", (FAMILY, CAPTION_PX))
+        .x_label_area_size(24)
+        .y_label_area_size(62)
         .build_cartesian_2d(0f64..x_max, 0f64..8.0)?;
     chart
         .configure_mesh()
         .disable_mesh()
-        .label_style((FAMILY, 11))
+        .label_style((FAMILY, TICK_PX))
         .x_labels(10)
         .y_labels(3)
         .y_desc("kHz")
@@ -256,15 +264,15 @@ where
             } else {
                 "visual motion; seconds"
             },
-            (FAMILY, 13),
+            (FAMILY, CAPTION_PX),
         )
-        .x_label_area_size(18)
-        .y_label_area_size(50)
+        .x_label_area_size(24)
+        .y_label_area_size(62)
         .build_cartesian_2d(0f64..x_max, 0f64..top)?;
     chart
         .configure_mesh()
         .disable_mesh()
-        .label_style((FAMILY, 11))
+        .label_style((FAMILY, TICK_PX))
         .x_labels(10)
         .y_labels(3)
         .draw()?;

@@ -121,8 +121,10 @@ pub fn write_annotator_sheets(dir: &Path, key: &Key, views: &[ItemView]) -> Resu
 }
 
 /// Writes `label-studio/config.xml` and `label-studio/tasks.json`: one task per item, the
-/// video at `media_url` + `<item>.mp4` (by default Label Studio's local-files URL with its
-/// document root at the audit folder). No predictions: the audit is blind.
+/// video at `media_url` + `<item>.mp4` and its picture at `<item>.png` (by default Label
+/// Studio's local-files URL with its document root at the audit folder and a Local Files
+/// storage at `media/`, as `audit/label_studio_project.py` sets up). No predictions: the
+/// audit is blind.
 pub fn write_label_studio(
     dir: &Path,
     key: &Key,
@@ -138,6 +140,8 @@ pub fn write_label_studio(
         .map(|v| {
             serde_json::json!({"data": {
                 "video": format!("{media_url}{}.mp4", v.id),
+                // The picture the page shows beside the clip (waveform, spectrogram, motion).
+                "picture": format!("{media_url}{}.png", v.id),
                 "item_id": v.id,
                 "audit_id": key.audit_id,
                 "dataset": v.dataset,
