@@ -614,6 +614,44 @@ fn a_cached_copy_that_is_not_the_object_is_fetched_again() {
 }
 
 #[test]
+fn a_copy_spoiled_on_the_way_fails_its_record_check_and_is_fetched_again() {
+    // The server flips a byte in each object's first whole fetch: the copy hashes to what
+    // arrived, so only the records' own CRCs can tell, and a copy kept would skip an
+    // episode on every run.
+    let tmp = tempfile::tempdir().unwrap();
+    let (code, err, local) = build(tmp.path(), "local", &fixture().display().to_string(), &[]);
+    assert_eq!(code, 0, "{err}");
+    let log = tmp.path().join("log");
+    // Served as the local build's folder is named, so both name the dataset alike.
+    let served = fixture().parent().unwrap().parent().unwrap().to_path_buf();
+    let s = serve(&served, &log, &["--fault", "flip"]);
+    let url = format!("http://127.0.0.1:{}/ds_a/1.0.0", s.port);
+    let cache = tmp.path().join("cache");
+    let cache_env = [("OPENX_SOUND_CACHE", cache.to_str().unwrap())];
+    let (code, err, remote) = build(tmp.path(), "remote", &url, &cache_env);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        faults_logged(&log, "flip") >= 1,
+        "no fetch was spoiled: {}",
+        std::fs::read_to_string(&log).unwrap()
+    );
+    assert!(
+        err.contains("fails its check") && err.contains("fetching it again"),
+        "{err}"
+    );
+    assert!(
+        contents(&remote) == contents(&local),
+        "a spoiled copy was read"
+    );
+    // The copies kept are the objects: a second build reads them and fetches nothing.
+    std::fs::write(&log, "").unwrap();
+    let (code, err, again) = build(tmp.path(), "again", &url, &cache_env);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(shard_gets(&log), 0, "every shard came from the cache");
+    assert!(contents(&again) == contents(&local));
+}
+
+#[test]
 fn a_redirect_to_another_host_is_refused_unless_allowed_and_then_reported() {
     let tmp = tempfile::tempdir().unwrap();
     let root = fixture();

@@ -12,6 +12,9 @@ Faults hit every Nth ranged GET of a `.tfrecord` object (`--every N`), or every 
   oversize  say in HEAD that a `.tfrecord` object is 1 TiB (every HEAD), and answer a GET
             like `endless`
   drip      send the headers, then one byte a second
+  flip      flip one byte in the middle of the body, on the first ranged GET of each object
+            from its start for 64 KiB or more (a cache fetch; a skim's small reads pass): a transfer
+            spoiled on the way (`--every` is ignored)
 `--redirect-to URL` answers every request for a `.tfrecord` object with 302 to the same path
 under URL (another server).
 `--mbps R` caps what the server sends, all connections together, at R MB/s (a link, for
@@ -30,7 +33,7 @@ import time
 
 parser = argparse.ArgumentParser()
 parser.add_argument("root")
-parser.add_argument("--fault", choices=["none", "drop", "truncate", "delay", "error", "endless", "oversize", "drip"], default="none")
+parser.add_argument("--fault", choices=["none", "drop", "truncate", "delay", "error", "endless", "oversize", "drip", "flip"], default="none")
 parser.add_argument("--every", type=int, default=0)
 parser.add_argument("--delay-ms", type=int, default=300)
 parser.add_argument("--log", default=os.devnull)
@@ -59,6 +62,7 @@ def send(wfile, body):
 
 lock = threading.Lock()
 count = {"ranged": 0}
+flipped = set()
 log = open(args.log, "a", buffering=1)
 
 
@@ -124,7 +128,12 @@ class Handler(http.server.BaseHTTPRequestHandler):
             start = int(m.group(1))
             end = min(size, int(m.group(2)) + 1) if m.group(2) else size
         fault = "none"
-        if m and not head and ".tfrecord" in path and args.every > 0:
+        if args.fault == "flip" and m and not head and ".tfrecord" in path and start == 0 and end - start >= 65536:
+            with lock:
+                if path not in flipped:
+                    flipped.add(path)
+                    fault = "flip"
+        elif m and not head and ".tfrecord" in path and args.every > 0:
             with lock:
                 count["ranged"] += 1
                 n = count["ranged"]
@@ -165,6 +174,10 @@ class Handler(http.server.BaseHTTPRequestHandler):
             self.wfile.flush()
             self.close_connection = True
             return
+        if fault == "flip" and body:
+            body = bytearray(body)
+            body[len(body) // 2] ^= 0xFF
+            body = bytes(body)
         send(self.wfile, body)
 
 

@@ -180,19 +180,42 @@ pub(super) fn fetch_to_cache(url: &str, meta: &Meta, dest: &Path) -> io::Result<
     if let Some(dir) = dest.parent() {
         std::fs::create_dir_all(dir)?;
     }
-    let mut out = Hashing {
-        inner: crate::atomic::AtomicFile::create(dest)?,
-        hash: Sha256::new(),
+    // A copy is checked record by record (framing and CRCs) before it is kept: a transfer
+    // spoiled on the way would otherwise be recorded as the object and skip its episodes on
+    // every run. One spoiled fetch is fetched again; two mean the object itself is damaged,
+    // and its copy is kept as served (the reader then skips and reports that episode).
+    let mut attempt = 0;
+    let out = loop {
+        attempt += 1;
+        let mut out = Hashing {
+            inner: crate::atomic::AtomicFile::create(dest)?,
+            hash: Sha256::new(),
+        };
+        let mut reader = Reader::new(url, meta.clone())?;
+        let copied = io::copy(&mut reader, &mut out)?;
+        if copied != meta.size {
+            // Dropped uncommitted: the temp file goes with it.
+            return Err(io::Error::other(format!(
+                "{url}: {copied} of {} bytes arrived",
+                meta.size
+            )));
+        }
+        out.inner.flush()?;
+        match first_bad_record(out.inner.temp_path(), meta.size)? {
+            Some(bad) if attempt == 1 => {
+                eprintln!(
+                    "warning: {url}: the fetched copy fails its check ({bad}); fetching it again"
+                );
+            }
+            Some(bad) => {
+                eprintln!(
+                    "warning: {url}: two fetches fail the same check ({bad}): the object itself is damaged; its episode is skipped and reported"
+                );
+                break out;
+            }
+            None => break out,
+        }
     };
-    let mut reader = Reader::new(url, meta.clone())?;
-    let copied = io::copy(&mut reader, &mut out)?;
-    if copied != meta.size {
-        // Dropped uncommitted: the temp file goes with it.
-        return Err(io::Error::other(format!(
-            "{url}: {copied} of {} bytes arrived",
-            meta.size
-        )));
-    }
     let record = Record {
         url: url.to_string(),
         etag: meta.etag.clone().unwrap_or_default(),
@@ -208,6 +231,19 @@ pub(super) fn fetch_to_cache(url: &str, meta: &Meta, dest: &Path) -> io::Result<
         .unwrap_or_else(|e| e.into_inner())
         .insert(dest.to_path_buf());
     Ok(())
+}
+
+/// The first record of the TFRecord file at `path` whose framing or CRC fails, described.
+fn first_bad_record(path: &Path, len: u64) -> io::Result<Option<String>> {
+    use crate::source::tfrecord::{Item, RecordReader};
+    let file = io::BufReader::with_capacity(1 << 20, File::open(path)?);
+    let mut r = RecordReader::new(file, len, path.to_path_buf());
+    while let Some(item) = r.next_item()? {
+        if let Item::Bad { index, error, .. } = item {
+            return Ok(Some(format!("record {index}: {error}")));
+        }
+    }
+    Ok(None)
 }
 
 #[cfg(test)]
