@@ -452,3 +452,191 @@ fn a_damaged_shard_is_skipped_and_reported_by_every_export_and_the_audit() {
         "{err}"
     );
 }
+
+/// ds_a with depth, as real OXE builds carry it: its wrist view made uint16 depth (16-bit
+/// grey PNG, millimetres 0 to 1600) and a float32 depth view added (`observation/depth`,
+/// metres, bitcast into an 8-bit RGBA PNG as TFDS writes it).
+fn depth_build(dir: &Path) -> PathBuf {
+    use openx_sound::source::example::{self, Feature, Kind};
+    use openx_sound::source::tfrecord::{write_record, Item, RecordReader};
+    let src = util::fixtures().join("ds_a/1.0.0");
+    let out = dir.join("ds_a/1.0.0");
+    std::fs::create_dir_all(&out).unwrap();
+    let png = |img: image::DynamicImage| {
+        let mut b = Vec::new();
+        img.write_to(&mut std::io::Cursor::new(&mut b), image::ImageFormat::Png)
+            .unwrap();
+        b
+    };
+    let mut bytes_total = 0u64;
+    let mut shards: Vec<PathBuf> = std::fs::read_dir(&src)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.to_string_lossy().contains(".tfrecord-"))
+        .collect();
+    shards.sort();
+    for shard in shards {
+        let mut r = RecordReader::open(&shard).unwrap();
+        let mut bytes = Vec::new();
+        while let Some(Item::Record(rec)) = r.next_item().unwrap() {
+            let mut ex = example::parse(rec.data.into()).unwrap();
+            let steps = match &ex["steps/reward"].kind {
+                Some(Kind::FloatList(l)) => l.value.len(),
+                _ => panic!("reward"),
+            };
+            let wrist: Vec<Vec<u8>> = (0..steps)
+                .map(|k| {
+                    png(image::DynamicImage::ImageLuma16(
+                        image::ImageBuffer::from_fn(128, 128, |x, y| {
+                            image::Luma([((x * 13 + y * 7 + k as u32 * 31) % 1601) as u16])
+                        }),
+                    ))
+                })
+                .collect();
+            let depth: Vec<Vec<u8>> = (0..steps)
+                .map(|k| {
+                    let raw: Vec<u8> = (0..32 * 32)
+                        .flat_map(|i| (0.25 + i as f32 * 0.001 + k as f32 * 0.01).to_le_bytes())
+                        .collect();
+                    png(image::DynamicImage::ImageRgba8(
+                        image::RgbaImage::from_raw(32, 32, raw).unwrap(),
+                    ))
+                })
+                .collect();
+            ex.insert(
+                "steps/observation/wrist_image".into(),
+                Feature::bytes(wrist),
+            );
+            ex.insert("steps/observation/depth".into(), Feature::bytes(depth));
+            write_record(&mut bytes, &example::serialize(ex)).unwrap();
+        }
+        bytes_total += bytes.len() as u64;
+        std::fs::write(out.join(shard.file_name().unwrap()), bytes).unwrap();
+    }
+    let mut v: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(src.join("features.json")).unwrap()).unwrap();
+    let obs = &mut v["featuresDict"]["features"]["steps"]["sequence"]["feature"]["featuresDict"]
+        ["features"]["observation"]["featuresDict"]["features"];
+    let image = |dims: [&str; 3], dtype: &str| {
+        serde_json::json!({"pythonClassName": "tensorflow_datasets.core.features.image_feature.Image",
+            "image": {"shape": {"dimensions": dims}, "dtype": dtype, "encodingFormat": "png"}})
+    };
+    obs["wrist_image"] = image(["128", "128", "1"], "uint16");
+    obs["depth"] = image(["32", "32", "1"], "float32");
+    std::fs::write(out.join("features.json"), v.to_string()).unwrap();
+    let mut info: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(src.join("dataset_info.json")).unwrap()).unwrap();
+    info["splits"][0]["numBytes"] = bytes_total.to_string().into();
+    std::fs::write(out.join("dataset_info.json"), info.to_string()).unwrap();
+    out
+}
+
+#[test]
+fn depth_keeps_its_values_in_mcap_and_is_left_out_of_lerobot_and_said_so() {
+    use prost::Message as _;
+    #[derive(Clone, PartialEq, prost::Message)]
+    struct Image {
+        #[prost(bytes = "vec", tag = "2")]
+        data: Vec<u8>,
+        #[prost(string, tag = "3")]
+        format: String,
+    }
+    #[derive(Clone, PartialEq, prost::Message)]
+    struct Raw {
+        #[prost(fixed32, tag = "2")]
+        width: u32,
+        #[prost(fixed32, tag = "3")]
+        height: u32,
+        #[prost(string, tag = "4")]
+        encoding: String,
+        #[prost(bytes = "vec", tag = "6")]
+        data: Vec<u8>,
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let source = depth_build(&tmp.path().join("src"));
+    let root = build(tmp.path(), &source, "10");
+    let ds = Dataset::open(&root).unwrap();
+    let ep = ds.episode(0).unwrap();
+    // MCAP: the uint16 view is its 16-bit PNG, the float32 view 32FC1, values exact.
+    let mcap_out = tmp.path().join("mcap");
+    export(&root, "mcap", &mcap_out, "2");
+    let file = mcap_out.join(openx_sound::export::mcap::episode_path("ds_a", 0));
+    let bytes = std::fs::read(&file).unwrap();
+    let (mut wrist, mut depth) = (0, 0);
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        match m.channel.topic.as_str() {
+            "/camera/observation.wrist_image" => {
+                let img = Image::decode(&m.data[..]).unwrap();
+                assert_eq!(img.format, "png");
+                let got = image::load_from_memory(&img.data).unwrap().into_luma16();
+                let want: Vec<u16> = (0..128u32 * 128)
+                    .map(|i| (((i % 128) * 13 + (i / 128) * 7 + wrist as u32 * 31) % 1601) as u16)
+                    .collect();
+                assert_eq!(got.into_raw(), want, "wrist depth at step {wrist}");
+                wrist += 1;
+            }
+            "/camera/observation.depth" => {
+                assert_eq!(m.channel.schema.as_ref().unwrap().name, "foxglove.RawImage");
+                let raw = Raw::decode(&m.data[..]).unwrap();
+                assert_eq!(
+                    (raw.width, raw.height, raw.encoding.as_str()),
+                    (32, 32, "32FC1")
+                );
+                let got: Vec<f32> = raw
+                    .data
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+                    .collect();
+                let want: Vec<f32> = (0..32 * 32)
+                    .map(|i| 0.25 + i as f32 * 0.001 + depth as f32 * 0.01)
+                    .collect();
+                assert_eq!(got, want, "float32 depth at step {depth}");
+                depth += 1;
+            }
+            _ => {}
+        }
+    }
+    assert_eq!((wrist, depth), (ep.num_steps(), ep.num_steps()));
+    // LeRobot: no depth as an 8-bit video; both views named in export.json and on stderr.
+    let lr = tmp.path().join("lr");
+    let (code, _, err) = util::run(&[
+        "export",
+        "--dataset",
+        root.to_str().unwrap(),
+        "--format",
+        "lerobot",
+        "--out",
+        lr.to_str().unwrap(),
+        "-q",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(lr.join("export.json")).unwrap()).unwrap();
+    let left: Vec<&str> = summary["not_exported"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["feature"].as_str().unwrap())
+        .collect();
+    assert_eq!(left, ["observation.depth", "observation.wrist_image"]);
+    assert!(
+        err.contains(
+            "warning: observation.wrist_image of ds_a is not exported: a uint16 depth view"
+        ),
+        "{err}"
+    );
+    let info: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(lr.join("ds_a/meta/info.json")).unwrap()).unwrap();
+    let videos: Vec<&String> = info["features"]
+        .as_object()
+        .unwrap()
+        .iter()
+        .filter(|(_, f)| f["dtype"] == "video")
+        .map(|(k, _)| k)
+        .collect();
+    assert_eq!(videos, [&"observation.images.image".to_string()]);
+    assert!(!lr
+        .join("ds_a/videos/observation.images.wrist_image")
+        .exists());
+}

@@ -48,6 +48,12 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             k.episode_index, k.identity, k.reason
         );
     }
+    for f in &s.not_exported {
+        eprintln!(
+            "warning: {} of {} is not exported: {}",
+            f.feature, f.dataset, f.reason
+        );
+    }
     writeln!(
         std::io::stdout().lock(),
         "{}: {} {} exported ({} kept from an earlier run), {} files, {:.1} MB, {} skipped, in {:.1} s",

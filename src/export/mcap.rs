@@ -1,6 +1,7 @@
 //! MCAP export for Foxglove: one file per episode with every camera, the audio, the step tensors and the provenance.
 //!
-//! Channels: `/camera/<column>` as `foxglove.CompressedImage` (the original JPEG/PNG bytes),
+//! Channels: `/camera/<column>` as `foxglove.CompressedImage` (the original JPEG/PNG bytes,
+//! uint16 depth as its 16-bit PNG), a float32 depth view as `foxglove.RawImage` (`32FC1`),
 //! `/audio` as `foxglove.RawAudio` (pcm-s16 mono at 16 kHz, one message per control step
 //! holding that step's samples `[n_t, n_{t+1})`), `/step` as JSON (every numeric and text
 //! step feature, with a JSON schema). Every message is stamped with its control time
@@ -48,6 +49,26 @@ struct CompressedImage {
     #[prost(string, tag = "3")]
     format: String,
     #[prost(string, tag = "4")]
+    frame_id: String,
+}
+
+/// `foxglove.RawImage` (foxglove-sdk `schemas/proto/foxglove/RawImage.proto`): a float32
+/// depth view as `32FC1`, its values exactly.
+#[derive(Clone, PartialEq, prost::Message)]
+struct RawImage {
+    #[prost(message, optional, tag = "1")]
+    timestamp: Option<Timestamp>,
+    #[prost(fixed32, tag = "2")]
+    width: u32,
+    #[prost(fixed32, tag = "3")]
+    height: u32,
+    #[prost(string, tag = "4")]
+    encoding: String,
+    #[prost(fixed32, tag = "5")]
+    step: u32,
+    #[prost(bytes = "vec", tag = "6")]
+    data: Vec<u8>,
+    #[prost(string, tag = "7")]
     frame_id: String,
 }
 
@@ -126,6 +147,22 @@ fn image_schema() -> Vec<u8> {
     )
 }
 
+fn raw_image_schema() -> Vec<u8> {
+    let ts = Some(".google.protobuf.Timestamp");
+    descriptor(
+        "RawImage",
+        vec![
+            field("timestamp", 1, Type::Message, ts),
+            field("frame_id", 7, Type::String, None),
+            field("width", 2, Type::Fixed32, None),
+            field("height", 3, Type::Fixed32, None),
+            field("encoding", 4, Type::String, None),
+            field("step", 5, Type::Fixed32, None),
+            field("data", 6, Type::Bytes, None),
+        ],
+    )
+}
+
 fn audio_schema() -> Vec<u8> {
     let ts = Some(".google.protobuf.Timestamp");
     descriptor(
@@ -195,11 +232,25 @@ pub fn write_episode(ds: &Dataset, ep: &EpisodeData, path: &std::path::Path) -> 
     let image_id = w
         .add_schema("foxglove.CompressedImage", "protobuf", &image_schema())
         .map_err(mcap_err)?;
+    // Added only when a float32 view needs it: other episodes' files stay as they were.
+    let raw_id = if cols.iter().any(|c| c.kind == Kind::DepthF32) {
+        w.add_schema("foxglove.RawImage", "protobuf", &raw_image_schema())
+            .map_err(mcap_err)?
+    } else {
+        image_id
+    };
+    // 8-bit views and uint16 depth as their original JPEG/PNG bytes (a 16-bit PNG is
+    // lossless), float32 depth decoded to 32FC1: every view, none degraded.
     let cameras: Vec<(u16, &steps::Column)> = cols
         .iter()
-        .filter(|c| c.kind == Kind::Image)
+        .filter(|c| matches!(c.kind, Kind::Image | Kind::Depth16 | Kind::DepthF32))
         .map(|c| {
-            w.add_channel(image_id, &format!("/camera/{}", c.name), "protobuf", &none)
+            let schema = if c.kind == Kind::DepthF32 {
+                raw_id
+            } else {
+                image_id
+            };
+            w.add_channel(schema, &format!("/camera/{}", c.name), "protobuf", &none)
                 .map(|id| (id, c))
         })
         .collect::<std::result::Result<_, _>>()
@@ -239,16 +290,22 @@ pub fn write_episode(ds: &Dataset, ep: &EpisodeData, path: &std::path::Path) -> 
     for t in 0..t_count {
         let ns = step_ns(t as u64, ep.control);
         for (id, c) in &cameras {
-            let Some(bytes) = steps::image(&ep.steps, c, t) else {
+            let Some(bytes) = steps::frame(&ep.steps, c, t) else {
                 continue;
             };
-            let msg = CompressedImage {
-                timestamp: Some(Timestamp::of_ns(ns)),
-                format: steps::image_format(&bytes).into(),
-                frame_id: c.name.clone(),
-                data: bytes,
+            let msg = if c.kind == Kind::DepthF32 {
+                depth_message(&bytes, ns, &c.name)
+                    .map_err(|e| Error::Invalid(format!("step {t} of {}: {e}", c.name)))?
+            } else {
+                CompressedImage {
+                    timestamp: Some(Timestamp::of_ns(ns)),
+                    format: steps::image_format(&bytes).into(),
+                    frame_id: c.name.clone(),
+                    data: bytes,
+                }
+                .encode_to_vec()
             };
-            put(&mut w, *id, ns, &msg.encode_to_vec()).map_err(mcap_err)?;
+            put(&mut w, *id, ns, &msg).map_err(mcap_err)?;
         }
         let (a, b) = (ep.boundaries[t] as usize, ep.boundaries[t + 1] as usize);
         let msg = RawAudio {
@@ -274,6 +331,30 @@ pub fn write_episode(ds: &Dataset, ep: &EpisodeData, path: &std::path::Path) -> 
     file.commit()
         .map_err(|e| Error::io(e, "cannot write", path))?;
     Ok(std::fs::metadata(path).map(|m| m.len()).unwrap_or(0))
+}
+
+/// A float32 depth frame (the source's RGBA-bitcast PNG) as a `32FC1` RawImage message.
+fn depth_message(png: &[u8], ns: u64, name: &str) -> std::result::Result<Vec<u8>, String> {
+    let frame = crate::transform::frames::decode(png, crate::model::DType::Float32)
+        .map_err(|e| e.to_string())?;
+    let crate::transform::frames::Frame::DepthF32 {
+        width,
+        height,
+        data,
+    } = frame
+    else {
+        return Err("not a float32 depth frame".into());
+    };
+    Ok(RawImage {
+        timestamp: Some(Timestamp::of_ns(ns)),
+        width,
+        height,
+        encoding: "32FC1".into(),
+        step: width * 4,
+        data: data.iter().flat_map(|v| v.to_le_bytes()).collect(),
+        frame_id: name.to_string(),
+    }
+    .encode_to_vec())
 }
 
 /// The JSON schema of `/step`: a timestamp and one field per step feature.

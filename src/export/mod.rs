@@ -77,6 +77,15 @@ pub struct Skipped {
     pub reason: String,
 }
 
+/// A source feature a format cannot carry faithfully, left out of the export (never
+/// degraded): reported in export.json and on stderr.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NotExported {
+    pub dataset: String,
+    pub feature: String,
+    pub reason: String,
+}
+
 /// What an export wrote.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Summary {
@@ -87,6 +96,8 @@ pub struct Summary {
     pub files: u64,
     pub bytes: u64,
     pub skipped: Vec<Skipped>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub not_exported: Vec<NotExported>,
     /// The model behind the audio and its licences, as dataset.json states them: an export
     /// travels without its dataset.
     #[serde(default)]
@@ -137,6 +148,7 @@ pub fn export(o: &ExportOptions, on_episode: &(dyn Fn() + Sync)) -> Result<Summa
         files: done.files,
         bytes: done.bytes,
         skipped: done.skipped,
+        not_exported: done.not_exported,
         model: ds.manifest.model.clone(),
         seconds: started.elapsed().as_secs_f64(),
     };
@@ -162,6 +174,7 @@ pub(crate) struct Done {
     pub files: u64,
     pub bytes: u64,
     pub skipped: Vec<Skipped>,
+    pub not_exported: Vec<NotExported>,
 }
 
 /// Claims `out` for this export: new, empty, or holding the same export's claim. Anything

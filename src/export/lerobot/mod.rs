@@ -153,6 +153,7 @@ pub(super) fn export(
         done.files += d_done.files;
         done.bytes += d_done.bytes;
         done.skipped.extend(d_done.skipped);
+        done.not_exported.extend(d_done.not_exported);
     }
     Ok(done)
 }
@@ -254,6 +255,22 @@ fn task_indices(
     (tasks, order)
 }
 
+/// The depth views of a dataset, left out: LeRobot's video features are 8-bit RGB, where
+/// depth would keep a few grey levels (MCAP and the RLDS write-back keep it exactly).
+fn depth_left_out(name: &str, cols: &[steps::Column]) -> Vec<super::NotExported> {
+    cols.iter()
+        .filter(|c| steps::is_depth(c))
+        .map(|c| super::NotExported {
+            dataset: name.to_string(),
+            feature: c.name.clone(),
+            reason: format!(
+                "a {} depth view: LeRobot's video features are 8-bit RGB, which would keep a few of its levels; export to MCAP or RLDS for depth",
+                if c.kind == Kind::Depth16 { "uint16" } else { "float32" }
+            ),
+        })
+        .collect()
+}
+
 fn export_dataset(
     ds: &Dataset,
     o: &ExportOptions,
@@ -270,6 +287,7 @@ fn export_dataset(
         .filter(|c| c.kind == Kind::Image)
         .cloned()
         .collect();
+    let not_exported = depth_left_out(name, &cols);
     // LeRobot features have a fixed shape: scalars and fixed-size lists of numbers.
     let numeric: Vec<steps::Column> = cols
         .iter()
@@ -323,7 +341,10 @@ fn export_dataset(
     }
     let pool = crate::pipeline::run::Pool::new(o.jobs.max(1));
     let results = pool.map(&jobs, |j| write_file(ds, o, &target, j, on_episode));
-    let mut done = Done::default();
+    let mut done = Done {
+        not_exported,
+        ..Done::default()
+    };
     let mut metas = Vec::new();
     for (j, r) in jobs.iter().zip(results) {
         match r {
