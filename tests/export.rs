@@ -221,6 +221,19 @@ fn mcap_and_lerobot_exports_of_real_bridge_episodes_hold_every_step() {
         serde_json::json!({"train": "0:25", "val": "25:50"})
     );
     assert_eq!(info["total_frames"], 500);
+    // What resume keeps (the receipts, with each episode's stats of a 512-d embedding) is a
+    // small part of the export, not the quarter it was as pretty JSON.
+    let size = |d: &Path| {
+        walk(d)
+            .iter()
+            .map(|p| p.metadata().unwrap().len())
+            .sum::<u64>()
+    };
+    let (receipts, total) = (size(&out.join(".receipts")), size(&out));
+    assert!(
+        receipts * 20 < total,
+        "receipts {receipts} of {total} bytes"
+    );
     let videos: Vec<&String> = info["features"]
         .as_object()
         .unwrap()

@@ -465,10 +465,10 @@ fn write_file(
         .out
         .join(".receipts")
         .join(&t.name)
-        .join(format!("file-{:06}.json", j.file));
+        .join(format!("file-{:06}.json.gz", j.file));
     let first = j.entries[0].clone();
     let err = |e: &EpisodeEntry, m: String| (e.episode_index, m);
-    if let Ok(r) = crate::sink::dataset::read_json::<FileReceipt>(&receipt_path) {
+    if let Ok(r) = read_receipt(&receipt_path) {
         let intact = r
             .files
             .iter()
@@ -558,9 +558,36 @@ fn write_file(
     if let Some(dir) = receipt_path.parent() {
         std::fs::create_dir_all(dir).map_err(|x| err(&first, format!("{}: {x}", dir.display())))?;
     }
-    crate::sink::dataset::write_json(&receipt_path, &receipt)
-        .map_err(|x| err(&first, x.to_string()))?;
+    write_receipt(&receipt_path, &receipt).map_err(|x| err(&first, x.to_string()))?;
     Ok((receipt, false))
+}
+
+/// Largest receipt read back, decompressed: a data file of 1000 episodes with a 512-d
+/// feature is about 60 MB of stats.
+const RECEIPT_LIMIT: u64 = 256 << 20;
+
+/// Writes a data file's receipt: compact JSON, gzip'd. Its stats are what `meta/` is made of
+/// when a rerun keeps the file; pretty JSON of a 512-d embedding's stats was a quarter of
+/// a Bridge export (8.5 of 31.9 MB).
+fn write_receipt(path: &Path, r: &FileReceipt) -> std::io::Result<()> {
+    use std::io::Write as _;
+    let json = serde_json::to_vec(r).map_err(std::io::Error::other)?;
+    let mut f = AtomicFile::create(path)?;
+    {
+        let mut gz = flate2::write::GzEncoder::new(&mut f, flate2::Compression::default());
+        gz.write_all(&json)?;
+        gz.finish()?;
+    }
+    f.commit()
+}
+
+/// A receipt [`write_receipt`] wrote; any other content is an error (the file is remade).
+fn read_receipt(path: &Path) -> std::io::Result<FileReceipt> {
+    use std::io::Read as _;
+    let gz = flate2::read::GzDecoder::new(std::fs::File::open(path)?);
+    let mut json = Vec::new();
+    gz.take(RECEIPT_LIMIT).read_to_end(&mut json)?;
+    serde_json::from_slice(&json).map_err(std::io::Error::other)
 }
 
 /// Decodes one camera's frames into the video and returns their stats.
