@@ -401,3 +401,48 @@ fn user_facing_text_cites_only_documents_the_repo_holds() {
         );
     }
 }
+
+#[test]
+fn the_readme_is_short_shows_its_pictures_and_links_every_docs_page() {
+    // A researcher reads it in a minute: what it is, the two commands, pictures, the flow,
+    // the commands, links; the reference lives in docs/, every page of it linked here.
+    let repo = util::repo();
+    let readme = std::fs::read_to_string(repo.join("README.md")).unwrap();
+    let lines = readme.lines().count();
+    assert!(lines <= 200, "README.md is {lines} lines");
+    for section in [
+        "## Two commands",
+        "## What it makes",
+        "## How data flows",
+        "## Commands",
+        "## Documentation",
+    ] {
+        assert!(readme.contains(section), "README.md has no {section:?}");
+    }
+    let pictures: Vec<&str> = readme
+        .match_indices("](")
+        .filter(|(i, _)| {
+            readme[..*i]
+                .rfind("![")
+                .is_some_and(|b| !readme[b..*i].contains('\n'))
+        })
+        .filter_map(|(i, _)| readme[i + 2..].split(')').next())
+        .collect();
+    assert!(pictures.len() >= 2, "{pictures:?}");
+    for p in &pictures {
+        assert!(
+            repo.join(p).is_file(),
+            "README.md shows {p}, which does not exist"
+        );
+    }
+    assert!(readme.contains("```mermaid"), "no data-flow picture");
+    for e in std::fs::read_dir(repo.join("docs")).unwrap() {
+        let name = e.unwrap().file_name().to_string_lossy().into_owned();
+        if name.ends_with(".md") {
+            assert!(
+                readme.contains(&format!("(docs/{name})")),
+                "README.md does not link docs/{name}"
+            );
+        }
+    }
+}
