@@ -12,7 +12,7 @@
 //! episodes), and nothing time- or host-dependent goes into the file.
 
 use std::path::Path;
-use std::sync::Once;
+use std::sync::OnceLock;
 
 use ffmpeg::{codec, encoder, format, frame, software::scaling, Dictionary, Packet, Rational};
 use ffmpeg_next as ffmpeg;
@@ -33,14 +33,15 @@ pub struct PreviewInfo {
 }
 
 pub(crate) fn init() -> Result<(), String> {
-    static INIT: Once = Once::new();
-    let mut result = Ok(());
-    INIT.call_once(|| {
-        result = ffmpeg::init().map_err(|e| format!("cannot initialise FFmpeg: {e}"));
+    // Kept: a second caller gets the first one's failure too, not a silent Ok.
+    static INIT: OnceLock<Result<(), String>> = OnceLock::new();
+    INIT.get_or_init(|| {
+        let result = ffmpeg::init().map_err(|e| format!("cannot initialise FFmpeg: {e}"));
         // Encoder chatter (x264's statistics) would drown the progress bars.
         ffmpeg::util::log::set_level(ffmpeg::util::log::Level::Error);
-    });
-    result
+        result
+    })
+    .clone()
 }
 
 /// The whole-factor upscale and even dimensions H.264 4:2:0 needs.

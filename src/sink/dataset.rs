@@ -311,19 +311,5 @@ pub fn write_json<T: Serialize>(path: &Path, value: &T) -> crate::Result<()> {
 
 /// sha256 and size of a file, streaming.
 pub fn hash_file(path: &Path) -> std::io::Result<(String, u64)> {
-    use sha2::Digest as _;
-    use std::io::Read as _;
-    let mut f = std::fs::File::open(path)?;
-    let mut h = sha2::Sha256::new();
-    let mut buf = vec![0u8; 1 << 20];
-    let mut n = 0u64;
-    loop {
-        let k = f.read(&mut buf)?;
-        if k == 0 {
-            break;
-        }
-        h.update(&buf[..k]);
-        n += k as u64;
-    }
-    Ok((hex::encode(h.finalize()), n))
+    crate::digest::sha256_file(path)
 }

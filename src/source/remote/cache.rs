@@ -6,7 +6,7 @@
 
 use std::collections::{HashMap, HashSet};
 use std::fs::File;
-use std::io::{self, Read, Write};
+use std::io::{self, Write};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, OnceLock};
 
@@ -131,16 +131,8 @@ fn reject(copy: &Path, why: &str) -> Option<File> {
     None
 }
 
-fn sha256_of(mut file: &File) -> io::Result<String> {
-    let mut h = Sha256::new();
-    let mut buf = vec![0u8; 1 << 20];
-    loop {
-        let n = file.read(&mut buf)?;
-        if n == 0 {
-            return Ok(hex::encode(h.finalize()));
-        }
-        h.update(&buf[..n]);
-    }
+fn sha256_of(file: &File) -> io::Result<String> {
+    crate::digest::sha256_reader(file).map(|(sha, _)| sha)
 }
 
 /// A writer that hashes what passes through it.

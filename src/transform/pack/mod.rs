@@ -213,19 +213,9 @@ impl Pack {
 /// sha256 of a file of a model (a pack's, a sync model's) read in blocks: external data runs
 /// to gigabytes.
 pub(crate) fn hash_file(path: &Path) -> Result<String> {
-    use std::io::Read;
-    let fail = |e| Error::io(e, "cannot read a file of the model", path);
-    let mut f = std::fs::File::open(path).map_err(fail)?;
-    let mut h = Sha256::new();
-    let mut buf = vec![0u8; 1 << 20];
-    loop {
-        let n = f.read(&mut buf).map_err(fail)?;
-        if n == 0 {
-            break;
-        }
-        h.update(&buf[..n]);
-    }
-    Ok(hex::encode(h.finalize()))
+    crate::digest::sha256_file(path)
+        .map(|(sha, _)| sha)
+        .map_err(|e| Error::io(e, "cannot read a file of the model", path))
 }
 
 #[cfg(test)]
