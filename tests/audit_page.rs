@@ -212,6 +212,22 @@ fn chromium(args: &[&str]) -> std::process::Output {
     }
 }
 
+/// What a harness wrote into `#result`, from Chromium's dumped DOM.
+fn harness_result(out: &std::process::Output) -> Value {
+    let dom = String::from_utf8_lossy(&out.stdout);
+    let result = dom
+        .split("<pre id=\"result\">")
+        .nth(1)
+        .and_then(|r| r.split("</pre>").next())
+        .unwrap_or("");
+    serde_json::from_str(&unescape(result)).unwrap_or_else(|e| {
+        panic!(
+            "no result from the page ({e}): {result:?}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        )
+    })
+}
+
 fn unescape(s: &str) -> String {
     s.replace("&quot;", "\"")
         .replace("&lt;", "<")
@@ -229,18 +245,7 @@ fn the_annotator_page_plays_every_preview_keeps_answers_and_exports_the_csv() {
         "--dump-dom",
         &format!("http://127.0.0.1:{port}/__harness.html"),
     ]);
-    let dom = String::from_utf8_lossy(&out.stdout);
-    let result = dom
-        .split("<pre id=\"result\">")
-        .nth(1)
-        .and_then(|r| r.split("</pre>").next())
-        .unwrap_or("");
-    let r: Value = serde_json::from_str(&unescape(result)).unwrap_or_else(|e| {
-        panic!(
-            "no result from the page ({e}): {result:?}\n{}",
-            String::from_utf8_lossy(&out.stderr)
-        )
-    });
+    let r = harness_result(&out);
     let stats = r["stats"].as_array().unwrap();
     assert_eq!(stats.len(), key.items.len());
     for v in stats {
@@ -390,18 +395,7 @@ fn a_page_of_525_items_opens_in_seconds_over_http_and_is_answered_by_keyboard_al
         "--window-size=1500,1000",
         &format!("http://127.0.0.1:{port}/__big.html"),
     ]);
-    let dom = String::from_utf8_lossy(&out.stdout);
-    let result = dom
-        .split("<pre id=\"result\">")
-        .nth(1)
-        .and_then(|r| r.split("</pre>").next())
-        .unwrap_or("");
-    let r: Value = serde_json::from_str(&unescape(result)).unwrap_or_else(|e| {
-        panic!(
-            "no result from the page ({e}): {result:?}\n{}",
-            String::from_utf8_lossy(&out.stderr)
-        )
-    });
+    let r = harness_result(&out);
     let opened = r["opened"].as_f64().unwrap();
     println!(
         "525-item page opened in {opened:.0} ms over http, {} videos loading at open",

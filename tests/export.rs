@@ -162,6 +162,17 @@ fn exports_are_the_same_bytes_across_jobs_and_resumes() {
     }
 }
 
+/// The video features an info.json declares.
+fn video_features(info: &serde_json::Value) -> Vec<&String> {
+    info["features"]
+        .as_object()
+        .unwrap()
+        .iter()
+        .filter(|(_, f)| f["dtype"] == "video")
+        .map(|(k, _)| k)
+        .collect()
+}
+
 fn walk(d: &Path) -> Vec<PathBuf> {
     let mut out = Vec::new();
     for e in std::fs::read_dir(d).unwrap() {
@@ -234,13 +245,7 @@ fn mcap_and_lerobot_exports_of_real_bridge_episodes_hold_every_step() {
         receipts * 20 < total,
         "receipts {receipts} of {total} bytes"
     );
-    let videos: Vec<&String> = info["features"]
-        .as_object()
-        .unwrap()
-        .iter()
-        .filter(|(_, f)| f["dtype"] == "video")
-        .map(|(k, _)| k)
-        .collect();
+    let videos = video_features(&info);
     // LeRobot's camera keys: observation.images.<view>.
     assert_eq!(
         videos,
@@ -641,13 +646,7 @@ fn depth_keeps_its_values_in_mcap_and_is_left_out_of_lerobot_and_said_so() {
     );
     let info: serde_json::Value =
         serde_json::from_slice(&std::fs::read(lr.join("ds_a/meta/info.json")).unwrap()).unwrap();
-    let videos: Vec<&String> = info["features"]
-        .as_object()
-        .unwrap()
-        .iter()
-        .filter(|(_, f)| f["dtype"] == "video")
-        .map(|(k, _)| k)
-        .collect();
+    let videos = video_features(&info);
     assert_eq!(videos, [&"observation.images.image".to_string()]);
     assert!(!lr
         .join("ds_a/videos/observation.images.wrist_image")
