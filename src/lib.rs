@@ -15,6 +15,7 @@ pub mod inspect;
 pub mod loader;
 pub mod manifest;
 pub mod measure;
+pub mod media;
 pub mod model;
 pub mod paths;
 pub mod pipeline;

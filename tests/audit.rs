@@ -1059,7 +1059,7 @@ fn scoring_reads_no_more_than_an_audit_of_this_size_can_hold() {
     // A notes field beyond the limit, named by row and column.
     let sheet = filled_sheet(tmp.path(), 0, &|_| ("yes", "yes"));
     let text = std::fs::read_to_string(&sheet).unwrap();
-    let long = "x".repeat(openx_sound::audit::score::MAX_NOTES_CHARS + 1);
+    let long = "x".repeat(openx_sound::audit::answers::MAX_NOTES_CHARS + 1);
     std::fs::write(&sheet, text.replacen("a note, with a comma", &long, 1)).unwrap();
     let (code, _, err) = score(&sheet);
     assert_eq!(code, 2, "{err}");

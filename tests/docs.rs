@@ -141,69 +141,138 @@ fn import_graph() -> BTreeMap<String, BTreeSet<String>> {
                 }
             }
         }
-        // A folder's mod.rs using its own children is composition, not an import.
+        // A folder's mod.rs using its own children (`child::item`, with no `crate::` or
+        // `super::` before it) is an import too: a circle may run through it.
         if is_dir_mod {
-            deps.retain(|d| {
+            for (i, _) in code.match_indices("::") {
+                let ident: String = code[..i]
+                    .chars()
+                    .rev()
+                    .take_while(|c| c.is_alphanumeric() || *c == '_')
+                    .collect::<String>()
+                    .chars()
+                    .rev()
+                    .collect();
+                let before = code[..i - ident.len()].chars().next_back();
+                if ident.is_empty() || before == Some(':') {
+                    continue;
+                }
                 let child = if me.is_empty() {
-                    !d.contains("::")
+                    ident.clone()
                 } else {
-                    d.strip_prefix(&format!("{me}::"))
-                        .is_some_and(|rest| !rest.contains("::"))
+                    format!("{me}::{ident}")
                 };
-                !child
-            });
+                if modules.contains(&child) {
+                    deps.insert(child);
+                }
+            }
         }
         graph.insert(me, deps);
     }
     graph
 }
 
+/// Whether `a` and `b` are a folder's mod.rs and one of its own files (either way round).
+fn parent_and_child(a: &str, b: &str) -> bool {
+    let (up, down) = if a.len() < b.len() { (a, b) } else { (b, a) };
+    let rest = if up.is_empty() {
+        Some(down)
+    } else {
+        down.strip_prefix(up).and_then(|r| r.strip_prefix("::"))
+    };
+    rest.is_some_and(|r| !r.contains("::"))
+}
+
+/// A shortest path of imports from `from` to `to`, if any.
+fn import_path(
+    graph: &BTreeMap<String, BTreeSet<String>>,
+    from: &str,
+    to: &str,
+) -> Option<Vec<String>> {
+    let mut prev: BTreeMap<String, String> = BTreeMap::new();
+    let mut queue = std::collections::VecDeque::from([from.to_string()]);
+    let mut seen = BTreeSet::from([from.to_string()]);
+    while let Some(m) = queue.pop_front() {
+        if m == to {
+            let mut path = vec![m.clone()];
+            while let Some(p) = prev.get(path.last().unwrap()) {
+                path.push(p.clone());
+            }
+            path.reverse();
+            return Some(path);
+        }
+        for d in graph.get(&m).into_iter().flatten() {
+            if seen.insert(d.clone()) {
+                prev.insert(d.clone(), m.clone());
+                queue.push_back(d.clone());
+            }
+        }
+    }
+    None
+}
+
+/// Import circles between files: every edge of one that is not a mod.rs and its own child
+/// using each other (the one circle a folder is allowed: it composes its files, they use
+/// its types).
+fn import_circles(graph: &BTreeMap<String, BTreeSet<String>>) -> Vec<String> {
+    let mut circles = Vec::new();
+    for (m, deps) in graph {
+        for d in deps {
+            if parent_and_child(m, d) {
+                continue;
+            }
+            if let Some(back) = import_path(graph, d, m) {
+                circles.push(format!("{m} -> {}", back.join(" -> ")));
+            }
+        }
+    }
+    circles
+}
+
 #[test]
 fn no_import_circles_between_files() {
     let graph = import_graph();
-    // The graph must see the imports it checks, or this test proves nothing.
+    // The graph must see the imports it checks, or this test proves nothing: `crate::`,
+    // `super::` and a mod.rs's use of its own files.
     assert!(graph["transform::runtime"].contains("transform::pack"));
     assert!(graph["pipeline::phases::finalize"].contains("pipeline::phases::claim"));
-    fn visit(
-        m: &str,
-        graph: &BTreeMap<String, BTreeSet<String>>,
-        stack: &mut Vec<String>,
-        done: &mut BTreeSet<String>,
-    ) -> Option<Vec<String>> {
-        if let Some(i) = stack.iter().position(|s| s == m) {
-            let mut cycle = stack[i..].to_vec();
-            cycle.push(m.to_string());
-            return Some(cycle);
-        }
-        if done.contains(m) {
-            return None;
-        }
-        stack.push(m.to_string());
-        for d in graph.get(m).into_iter().flatten() {
-            if let Some(c) = visit(d, graph, stack, done) {
-                return Some(c);
-            }
-        }
-        stack.pop();
-        done.insert(m.to_string());
-        None
-    }
-    let mut done = BTreeSet::new();
-    for m in graph.keys() {
-        if let Some(cycle) = visit(m, &graph, &mut Vec::new(), &mut done) {
-            panic!("import circle: {}", cycle.join(" -> "));
-        }
-    }
+    assert!(graph["source::remote"].contains("source::remote::cache"));
+    assert!(graph["source::shard"].contains("source::tfrecord"));
+    // The rule finds a circle through a folder (the one the remote cache once made) and
+    // allows a folder and its own file using each other.
+    let mut planted = graph.clone();
+    planted
+        .get_mut("source::tfrecord")
+        .unwrap()
+        .insert("source::remote".into());
+    let found = import_circles(&planted);
+    assert!(
+        found
+            .iter()
+            .any(|c| c.starts_with("source::tfrecord -> source::remote")),
+        "{found:?}"
+    );
+    assert!(graph["source::remote::cache"].contains("source::remote"));
+    let circles = import_circles(&graph);
+    assert!(circles.is_empty(), "import circles: {circles:#?}");
 }
 
 #[test]
 fn stages_import_only_downward() {
     let graph = import_graph();
-    let rules: [(&str, &[&str]); 4] = [
+    let rules: [(&str, &[&str]); 7] = [
         (
             "source",
             &["transform", "sink", "pipeline", "loader", "report"],
         ),
+        // Encoding serves the audit and the exports, and knows neither.
+        (
+            "media",
+            &["audit", "export", "sink", "pipeline", "loader", "report"],
+        ),
+        // Neither the exports nor the audit may break the other.
+        ("export", &["audit"]),
+        ("audit", &["export"]),
         ("transform", &["sink", "pipeline", "loader", "report"]),
         ("loader", &["pipeline", "transform", "source", "report"]),
         (

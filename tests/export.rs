@@ -268,10 +268,10 @@ fn mcap_and_lerobot_exports_of_real_bridge_episodes_hold_every_step() {
         })
         .sum();
     assert_eq!(rows, 500);
-    // Closed GOPs of openx_sound::export::video::KEYINT frames, however episodes fall.
+    // Closed GOPs of openx_sound::media::video::KEYINT frames, however episodes fall.
     for v in walk(&out.join("bridge_dataset/videos")) {
         let k = crate::audit::keyframes(&v);
-        let n = openx_sound::export::video::KEYINT as usize;
+        let n = openx_sound::media::video::KEYINT as usize;
         assert!(
             k.len() > 1 && k.iter().enumerate().all(|(i, &f)| f == i * n),
             "{k:?}"

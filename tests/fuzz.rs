@@ -15,7 +15,7 @@ use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
 use serde_json::Value;
 
 use openx_sound::audit::key::Key;
-use openx_sound::audit::score;
+use openx_sound::audit::{answers, score};
 use openx_sound::manifest::Manifest;
 use openx_sound::model::SourceRef;
 use openx_sound::source::features::Schema;
@@ -650,14 +650,14 @@ fn mutated_sheets_and_label_studio_exports_score_or_fail_cleanly() {
     // The unmutated seeds read, so the targets start from inputs that pass.
     std::fs::write(&sheet, &csv).unwrap();
     std::fs::write(&ls, serde_json::to_vec(&export).unwrap()).unwrap();
-    score::read_csv(&key, &sheet).unwrap();
-    score::read_label_studio(&key, &ls).unwrap();
+    answers::read_csv(&key, &sheet).unwrap();
+    answers::read_label_studio(&key, &ls).unwrap();
     runner(1)
         .run(&proptest::collection::vec(edit(), 1..6), |edits| {
             let mut b = csv.clone();
             apply(&mut b, &edits);
             std::fs::write(&sheet, &b).unwrap();
-            if let Ok(s) = score::read_csv(&key, &sheet) {
+            if let Ok(s) = answers::read_csv(&key, &sheet) {
                 // Whatever reads is scored, alone: a sheet that reads must score.
                 let _ = score::score(&key, std::slice::from_ref(&s));
             }
@@ -669,7 +669,7 @@ fn mutated_sheets_and_label_studio_exports_score_or_fail_cleanly() {
             let mut doc = export.clone();
             apply_json(&mut doc, &edits);
             std::fs::write(&ls, serde_json::to_vec(&doc).unwrap()).unwrap();
-            if let Ok(sheets) = score::read_label_studio(&key, &ls) {
+            if let Ok(sheets) = answers::read_label_studio(&key, &ls) {
                 let _ = score::score(&key, &sheets);
             }
             Ok(())

@@ -13,6 +13,7 @@
 //! .audit/<item>.json          receipts: a rerun keeps previews whose inputs and bytes match
 //! ```
 
+pub mod answers;
 pub mod detector;
 pub mod ground_truth;
 pub mod key;

@@ -12,11 +12,12 @@
 //! episodes), and nothing time- or host-dependent goes into the file.
 
 use std::path::Path;
-use std::sync::OnceLock;
 
-use ffmpeg::{codec, encoder, format, frame, software::scaling, Dictionary, Packet, Rational};
+use ffmpeg::{codec, encoder, format, frame, Dictionary, Rational};
 use ffmpeg_next as ffmpeg;
 
+use crate::media::video::{open_video, VideoStream};
+use crate::media::{drain, init};
 use crate::time::{Rate, SAMPLE_RATE};
 
 /// Smallest side a preview is shown at: small camera views are scaled up by a whole factor
@@ -30,18 +31,6 @@ pub struct PreviewInfo {
     pub height: u32,
     pub frames: u64,
     pub audio_samples: u64,
-}
-
-pub(crate) fn init() -> Result<(), String> {
-    // Kept: a second caller gets the first one's failure too, not a silent Ok.
-    static INIT: OnceLock<Result<(), String>> = OnceLock::new();
-    INIT.get_or_init(|| {
-        let result = ffmpeg::init().map_err(|e| format!("cannot initialise FFmpeg: {e}"));
-        // Encoder chatter (x264's statistics) would drown the progress bars.
-        ffmpeg::util::log::set_level(ffmpeg::util::log::Level::Error);
-        result
-    })
-    .clone()
 }
 
 /// The whole-factor upscale and even dimensions H.264 4:2:0 needs.
@@ -78,111 +67,6 @@ pub struct Mp4Writer {
     video: VideoStream,
     audio: encoder::Audio,
     audio_tb: Rational,
-}
-
-/// Stream 0 of an MP4 being written: packed RGB frames copied into FFmpeg's frame (cut to
-/// `crop`), converted to the encoder's 4:2:0 size, encoded and muxed as they come. Previews
-/// and LeRobot's videos share it; they differ in sizes and what else the file holds.
-pub(crate) struct VideoStream {
-    enc: encoder::Video,
-    scaler: scaling::Context,
-    rgb: frame::Video,
-    yuv: frame::Video,
-    frame_tb: Rational,
-    stream_tb: Rational,
-    /// The size of the frames pushed.
-    pub width: u32,
-    pub height: u32,
-    pub frames: u64,
-}
-
-impl VideoStream {
-    /// `enc` encodes `out`-sized frames in `frame_tb`; the muxer gave stream 0 `stream_tb`.
-    /// Frames of `width` x `height` are cut to `crop` (at most their size), then scaled.
-    pub(crate) fn new(
-        enc: encoder::Video,
-        (width, height): (u32, u32),
-        crop: (u32, u32),
-        out: (u32, u32),
-        frame_tb: Rational,
-        stream_tb: Rational,
-    ) -> Result<VideoStream, String> {
-        // Checked, not assumed: each push copies `crop` out of every frame.
-        if crop.0 > width || crop.1 > height {
-            return Err(format!(
-                "a {width}x{height} frame cannot be cut to {}x{} for H.264",
-                crop.0, crop.1
-            ));
-        }
-        let scaler = scaling::Context::get(
-            format::Pixel::RGB24,
-            crop.0,
-            crop.1,
-            format::Pixel::YUV420P,
-            out.0,
-            out.1,
-            scaling::Flags::POINT,
-        )
-        .map_err(|e| format!("cannot set up the conversion: {e}"))?;
-        Ok(VideoStream {
-            enc,
-            scaler,
-            rgb: frame::Video::new(format::Pixel::RGB24, crop.0, crop.1),
-            yuv: frame::Video::new(format::Pixel::YUV420P, out.0, out.1),
-            frame_tb,
-            stream_tb,
-            width,
-            height,
-            frames: 0,
-        })
-    }
-
-    /// Encodes the next frame (packed RGB24 of the stream's size).
-    pub(crate) fn push(
-        &mut self,
-        octx: &mut format::context::Output,
-        px: &[u8],
-    ) -> Result<(), String> {
-        let row = self.width as usize * 3;
-        if px.len() != row * self.height as usize {
-            return Err(format!(
-                "frame {} has {} bytes, not those of a {}x{} RGB frame",
-                self.frames,
-                px.len(),
-                self.width,
-                self.height
-            ));
-        }
-        let (crop_row, stride) = (self.rgb.width() as usize * 3, self.rgb.stride(0));
-        let rows = self.rgb.height() as usize;
-        let data = self.rgb.data_mut(0);
-        for y in 0..rows {
-            data[y * stride..y * stride + crop_row]
-                .copy_from_slice(&px[y * row..y * row + crop_row]);
-        }
-        self.scaler
-            .run(&self.rgb, &mut self.yuv)
-            .map_err(|e| format!("cannot convert a frame: {e}"))?;
-        self.yuv.set_pts(Some(self.frames as i64));
-        self.enc
-            .send_frame(&self.yuv)
-            .map_err(|e| format!("cannot encode a frame: {e}"))?;
-        self.frames += 1;
-        drain(&mut self.enc, octx, 0, self.frame_tb, self.stream_tb, true)
-    }
-
-    /// Flushes the encoder into the file.
-    pub(crate) fn finish(&mut self, octx: &mut format::context::Output) -> Result<(), String> {
-        self.enc
-            .send_eof()
-            .map_err(|e| format!("cannot flush the video encoder: {e}"))?;
-        drain(&mut self.enc, octx, 0, self.frame_tb, self.stream_tb, true)
-    }
-
-    /// The encoded size.
-    pub(crate) fn out_size(&self) -> (u32, u32) {
-        (self.yuv.width(), self.yuv.height())
-    }
 }
 
 impl Mp4Writer {
@@ -295,58 +179,6 @@ impl Mp4Writer {
     }
 }
 
-/// Opens libx264 for `w` x `h` frames in time base `tb`, with a closed GOP of `keyint`
-/// frames: every keyframe is an IDR no frame before it references, so a seek lands on the
-/// frame asked for (open GOPs with B-frames gave readers seeking by approximation, as
-/// torchcodec does under LeRobot, the neighbouring frame).
-pub(crate) fn open_video(
-    octx: &mut format::context::Output,
-    w: u32,
-    h: u32,
-    tb: Rational,
-    global: bool,
-    keyint: u32,
-) -> Result<encoder::Video, String> {
-    let codec = encoder::find_by_name("libx264")
-        .ok_or("FFmpeg has no libx264 encoder (Debian's libavcodec59 has it)")?;
-    let mut ost = octx
-        .add_stream(codec)
-        .map_err(|e| format!("cannot add the video stream: {e}"))?;
-    let mut enc = codec::context::Context::new_with_codec(codec)
-        .encoder()
-        .video()
-        .map_err(|e| format!("cannot create the video encoder: {e}"))?;
-    enc.set_width(w);
-    enc.set_height(h);
-    enc.set_format(format::Pixel::YUV420P);
-    enc.set_time_base(tb);
-    // Constant frame rate: f_c exactly, as the inverse of the time base.
-    enc.set_frame_rate(Some(Rational(tb.denominator(), tb.numerator())));
-    if global {
-        enc.set_flags(codec::Flags::GLOBAL_HEADER);
-    }
-    let mut opts = Dictionary::new();
-    // One thread: identical bytes whatever the machine; the audit runs episodes in parallel.
-    opts.set("threads", "1");
-    opts.set("preset", "veryfast");
-    opts.set("crf", "23");
-    // MB-tree off: with it, the second and later encoders in one process gave small frames
-    // (64x64 views) different bytes from run to run, by heap layout alone (the input planes
-    // hashed the same); off, every environment and --jobs tried gives the same file.
-    opts.set("mbtree", "0");
-    let k = keyint.max(1);
-    opts.set(
-        "x264-params",
-        &format!("keyint={k}:min-keyint={k}:scenecut=0:open-gop=0"),
-    );
-    let enc = enc
-        .open_with(opts)
-        .map_err(|e| format!("cannot open libx264: {e}"))?;
-    ost.set_parameters(&enc);
-    ost.set_time_base(tb);
-    Ok(enc)
-}
-
 fn open_audio(octx: &mut format::context::Output, global: bool) -> Result<encoder::Audio, String> {
     let codec = encoder::find(codec::Id::AAC).ok_or("FFmpeg has no AAC encoder")?;
     let mut ost = octx
@@ -371,26 +203,4 @@ fn open_audio(octx: &mut format::context::Output, global: bool) -> Result<encode
     ost.set_parameters(&enc);
     ost.set_time_base(Rational(1, SAMPLE_RATE as i32));
     Ok(enc)
-}
-
-/// Moves every packet the encoder has ready into the file.
-pub(crate) fn drain(
-    enc: &mut encoder::Encoder,
-    octx: &mut format::context::Output,
-    stream: usize,
-    from: Rational,
-    to: Rational,
-    one_frame_packets: bool,
-) -> Result<(), String> {
-    let mut pkt = Packet::empty();
-    while enc.receive_packet(&mut pkt).is_ok() {
-        if one_frame_packets && pkt.duration() == 0 {
-            pkt.set_duration(1);
-        }
-        pkt.set_stream(stream);
-        pkt.rescale_ts(from, to);
-        pkt.write_interleaved(octx)
-            .map_err(|e| format!("cannot write a packet: {e}"))?;
-    }
-    Ok(())
 }

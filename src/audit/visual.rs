@@ -9,6 +9,7 @@ use arrow_array::cast::AsArray;
 use arrow_array::Array as _;
 
 use crate::loader::EpisodeData;
+use crate::transform::frame_prep;
 use crate::transform::frames;
 use crate::transform::impacts;
 use crate::transform::pack::VideoSpec;
@@ -113,7 +114,7 @@ impl<'a> Motion<'a> {
 
     pub fn push(&mut self, width: u32, height: u32, px: &[u8]) -> Result<(), String> {
         self.current.clear();
-        frames::prepare_rgb8(width, height, px, self.spec, &mut self.current)
+        frame_prep::prepare_rgb8(width, height, px, self.spec, &mut self.current)
             .map_err(|e| e.to_string())?;
         if !self.previous.is_empty() {
             self.values

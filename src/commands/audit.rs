@@ -4,7 +4,7 @@ use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use openx_sound::audit::{self, key::Key, sample::SampleOptions, score};
+use openx_sound::audit::{self, answers, key::Key, sample::SampleOptions, score};
 use openx_sound::pipeline::progress::Progress;
 
 use crate::cli::{AuditArgs, AuditCommand};
@@ -77,7 +77,7 @@ fn score_sheets(
     html: Option<PathBuf>,
 ) -> anyhow::Result<ExitCode> {
     let k = Key::read(key)?;
-    let sheets = score::read_sheets(&k, sheets)?;
+    let sheets = answers::read_sheets(&k, sheets)?;
     let s = score::score(&k, &sheets);
     // Scoring reads; it writes a page only when asked (a rerun must not touch the audit).
     if let Some(html) = html {

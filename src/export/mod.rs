@@ -9,7 +9,6 @@ pub mod lerobot;
 pub mod mcap;
 pub mod rlds;
 mod steps;
-pub mod video;
 
 use std::path::{Path, PathBuf};
 

@@ -5,7 +5,7 @@ use std::fmt::Write as _;
 
 use crate::sink::dataset::EpisodeAudio;
 
-use super::plots;
+use super::plots::{self, esc};
 use super::{audio_columns, conclusive_offsets, ModelWork, Report, RunFigures, SyncSummary};
 
 /// The Inputs table's rows on the model: which one, its code, licences and checkpoints.
@@ -448,10 +448,4 @@ fn table(h: &mut String, headers: &[&str], rows: impl Iterator<Item = Vec<String
         h.push_str("</tr>");
     }
     h.push_str("</table>");
-}
-
-pub(super) fn esc(s: &str) -> String {
-    s.replace('&', "&amp;")
-        .replace('<', "&lt;")
-        .replace('>', "&gt;")
 }

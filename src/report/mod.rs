@@ -18,7 +18,7 @@ use crate::sink::dataset::{self, EpisodeAudio, ShardReceipt};
 mod html;
 mod plots;
 
-use html::{esc, render_html};
+use html::render_html;
 
 /// The model work of one dataset in one run: windows generated, the model-seconds they
 /// cover, and the audio-seconds kept (the rest is padding cropped away).

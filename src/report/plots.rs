@@ -154,13 +154,13 @@ fn svg(
         // Screen readers and tests find a plot by its title, as on a figure with a caption.
         Ok(()) => s.replacen(
             "<svg ",
-            &format!("<svg role=\"img\" aria-label=\"{}\" ", super::esc(title)),
+            &format!("<svg role=\"img\" aria-label=\"{}\" ", esc(title)),
             1,
         ),
         Err(e) => format!(
             "<p>plot {:?} could not be drawn: {}</p>",
-            super::esc(title),
-            super::esc(&e)
+            esc(title),
+            esc(&e)
         ),
     }
 }
@@ -179,6 +179,14 @@ fn short(x: f64) -> String {
     } else {
         s.to_string()
     }
+}
+
+/// Text escaped for HTML and SVG (the page's tables, the plots' titles): everything the
+/// report shows is read back from files.
+pub(super) fn esc(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
 }
 
 #[cfg(test)]

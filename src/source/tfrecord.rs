@@ -11,8 +11,6 @@
 use std::io::{self, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
-use crate::source::remote::Input;
-
 /// Size of the header (length + its CRC) in bytes.
 pub const HEADER_LEN: u64 = 12;
 /// Size of the footer (data CRC) in bytes.
@@ -102,35 +100,6 @@ pub struct RecordReader<R> {
     done: bool,
 }
 
-impl RecordReader<Input> {
-    /// Opens a shard (a local file or a remote object) for reading, with the default bound.
-    pub fn open(path: &Path) -> io::Result<Self> {
-        let (input, len) = Input::open(path)?;
-        Ok(Self::new(input, len, path.to_path_buf()))
-    }
-
-    /// Opens a file positioned at a known record (from a plan), so one record is read
-    /// without scanning the ones before it.
-    pub fn open_at(path: &Path, offset: u64, index: u64) -> io::Result<Self> {
-        Self::open_in(Input::open(path)?, path, offset, index)
-    }
-
-    /// [`RecordReader::open_at`] for a record whose data length is known: an object in a
-    /// store is read in one ranged request for exactly its bytes.
-    pub fn open_record(path: &Path, offset: u64, index: u64, len: u64) -> io::Result<Self> {
-        let whole = HEADER_LEN + len.saturating_add(FOOTER_LEN);
-        Self::open_in(Input::open_range(path, whole)?, path, offset, index)
-    }
-
-    fn open_in(input: (Input, u64), path: &Path, offset: u64, index: u64) -> io::Result<Self> {
-        let mut r = Self::new(input.0, input.1, path.to_path_buf());
-        r.inner.seek(SeekFrom::Start(offset))?;
-        r.pos = offset;
-        r.next_index = index;
-        Ok(r)
-    }
-}
-
 impl<R: Read + Seek> RecordReader<R> {
     pub fn new(inner: R, file_len: u64, path: PathBuf) -> Self {
         RecordReader {
@@ -142,6 +111,22 @@ impl<R: Read + Seek> RecordReader<R> {
             next_index: 0,
             done: false,
         }
+    }
+
+    /// A reader whose next record is record `index` at byte `offset` (from a plan), so one
+    /// record is read without scanning the ones before it.
+    pub fn positioned(
+        mut inner: R,
+        file_len: u64,
+        path: PathBuf,
+        offset: u64,
+        index: u64,
+    ) -> io::Result<Self> {
+        inner.seek(SeekFrom::Start(offset))?;
+        let mut r = Self::new(inner, file_len, path);
+        r.pos = offset;
+        r.next_index = index;
+        Ok(r)
     }
 
     /// Sets the largest record length accepted.

@@ -103,7 +103,7 @@ impl Tracker {
         data: &[u8],
     ) -> Result<(), crate::transform::frames::FrameError> {
         let mut f = self.recycled();
-        crate::transform::frames::prepare_rgb8(width, height, data, &self.spec, &mut f)?;
+        crate::transform::frame_prep::prepare_rgb8(width, height, data, &self.spec, &mut f)?;
         self.append(f);
         Ok(())
     }

@@ -1,6 +1,7 @@
 //! Transform stage: frames → model inputs → audio aligned to control time.
 
 pub mod align;
+pub mod frame_prep;
 pub mod frames;
 pub mod impacts;
 pub mod onsets;

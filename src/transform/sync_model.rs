@@ -14,6 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::time::{Rate, SAMPLE_RATE};
+use crate::transform::frame_prep;
 use crate::transform::frames;
 use crate::transform::pack::{Dim, GraphSpec, VideoSpec};
 use crate::transform::runtime::{self, Provider};
@@ -193,7 +194,7 @@ impl SyncModel {
         let mut out = Vec::with_capacity(v.window_frames * v.frame_len());
         for j in 0..v.window_frames as u64 {
             let k = frames::source_index(first + j, v.fps, control).min(rgb.len() as u64 - 1);
-            frames::prepare_rgb8(width, height, &rgb[k as usize], v, &mut out)
+            frame_prep::prepare_rgb8(width, height, &rgb[k as usize], v, &mut out)
                 .map_err(|e| Error::Invalid(format!("step {k}: {e}")))?;
         }
         Ok(out)

@@ -501,7 +501,7 @@ fn write_file(
         let rel = path_of(&format!("videos/{}", video_key(&c.name)), j.file, "mp4");
         let f = create(&rel)?;
         let (w, h) = t.sizes[&c.name];
-        let v = super::video::VideoWriter::create(f.temp_path(), w, h, t.fps)
+        let v = crate::media::video::VideoWriter::create(f.temp_path(), w, h, t.fps)
             .map_err(|m| err(&first, m))?;
         videos.push((rel, f, v));
     }
@@ -592,7 +592,7 @@ fn read_receipt(path: &Path) -> std::io::Result<FileReceipt> {
 
 /// Decodes one camera's frames into the video and returns their stats.
 fn push_frames(
-    v: &mut super::video::VideoWriter,
+    v: &mut crate::media::video::VideoWriter,
     ep: &EpisodeData,
     c: &steps::Column,
 ) -> std::result::Result<Stat, String> {

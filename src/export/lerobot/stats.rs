@@ -2,7 +2,8 @@
 //! mean, std, count and quantiles of numeric columns and of video frames, and their
 //! aggregation across episodes as LeRobot's own aggregate_stats does.
 
-use super::*;
+use serde::{Deserialize, Serialize};
+use serde_json::{json, Value as Json};
 
 pub(super) const QUANTILES: [(&str, f64); 5] = [
     ("q01", 0.01),

@@ -13,7 +13,8 @@ use crate::sink::dataset::{
 use crate::sink::parquet;
 use crate::transform::pack::Pack;
 
-use super::{claim, survey, Progress};
+use super::events::Progress;
+use super::{claim, survey};
 
 /// Verifies every shard's receipt and files, then writes dataset.json (atomically, last).
 /// Shards are checked on `jobs` threads.

@@ -16,22 +16,24 @@
 //! finalize, so N workers + `--finalize` equal one process.
 
 mod claim;
+mod events;
 mod finalize;
 mod share;
 mod survey;
 mod write;
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 use crate::error::{Error, Result};
-use crate::pipeline::plan::{Plan, ShardPlan, WorkUnit};
+use crate::pipeline::plan::{Plan, ShardPlan};
 use crate::report::RunFigures;
 use crate::sink::dataset::{self, SkippedEntry};
 use crate::transform::pack::{Pack, Provider};
 use crate::transform::synth::StageTimes;
 
 pub use claim::{check_output, claim, identity, OUTPUT_REVISION};
+pub use events::{Progress, Work};
 pub use finalize::{finalize, provenance, Finalized};
 pub use share::worker_share;
 
@@ -83,42 +85,6 @@ pub struct BuildOutcome {
     pub plan_shards: usize,
     pub times: BuildTimes,
 }
-
-/// An amount of build work, counted three ways (as planned, so it sums to the plan's figures).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct Work {
-    pub episodes: u64,
-    pub steps: u64,
-    /// Audio samples at 16 kHz.
-    pub samples: u64,
-}
-
-impl Work {
-    pub fn of_units<'a>(units: impl IntoIterator<Item = &'a WorkUnit>) -> Work {
-        units.into_iter().fold(Work::default(), |w, u| Work {
-            episodes: w.episodes + 1,
-            steps: w.steps + u.num_steps,
-            samples: w.samples + u.num_samples,
-        })
-    }
-}
-
-/// Progress callbacks.
-pub trait Progress: Sync {
-    /// Once, before any `done`: this process's share of the plan, and the part of it that
-    /// finished shards (kept on resume) already hold.
-    fn begin(&self, _share: Work, _kept: Work) {}
-    /// One episode is done, written or skipped.
-    fn done(&self, _work: Work) {}
-    /// Finished shards are about to be checked against their receipts (hashing every file).
-    fn checking(&self, _shards: usize) {}
-    /// One shard is checked, whatever the outcome.
-    fn checked(&self) {}
-    /// Another build of this plan holds the tree's lock (`lock`): this one waits for it.
-    fn waiting(&self, _lock: &Path) {}
-}
-
-impl Progress for () {}
 
 /// Builds this process's share of the plan's shards; finalizes unless it is one of several
 /// workers.

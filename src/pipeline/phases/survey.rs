@@ -9,7 +9,7 @@ use crate::pipeline::run;
 use crate::sink::dataset::{self, ShardReceipt, SkippedEntry};
 use crate::sink::parquet::{self, FileSummary};
 
-use super::{Progress, Work};
+use super::events::{Progress, Work};
 
 /// This process's shards, split by what the tree already holds.
 pub(super) struct Survey<'p> {

@@ -19,7 +19,8 @@ use crate::transform::pack::Pack;
 use crate::transform::synccheck::SyncCheck;
 use crate::transform::synth::{Prepared, Synth};
 
-use super::{BuildOptions, BuildTimes, Progress, Work};
+use super::events::{Progress, Work};
+use super::{BuildOptions, BuildTimes};
 
 /// What the run phase did.
 pub(super) struct Ran {

@@ -33,13 +33,11 @@ mod store;
 use cache::{cache_file, fetch_to_cache, open_verified, sweep_once};
 use get::fetch_async;
 pub use get::{bytes_fetched, exists, head, read_range, STALL_ENV};
-pub use store::ALLOW_REDIRECTS_ENV;
 use store::{runtime, target, Target};
+pub use store::{ALLOW_REDIRECTS_ENV, GCS_ENDPOINT_ENV};
 
 /// Environment variable naming the local cache folder for remote objects (off when unset).
 pub const CACHE_ENV: &str = "OPENX_SOUND_CACHE";
-/// Environment variable overriding the endpoint `gs://` is read through.
-pub const GCS_ENDPOINT_ENV: &str = "OPENX_SOUND_GCS_ENDPOINT";
 /// Environment variable setting the ranged-read size in bytes (tests make it small).
 pub const CHUNK_ENV: &str = "OPENX_SOUND_REMOTE_CHUNK";
 

@@ -16,8 +16,8 @@ use object_store::client::{
 };
 use object_store::ObjectStore;
 
-use super::GCS_ENDPOINT_ENV;
-
+/// Environment variable overriding the endpoint `gs://` is read through.
+pub const GCS_ENDPOINT_ENV: &str = "OPENX_SOUND_GCS_ENDPOINT";
 /// Environment variable listing the hosts (`host` or `host:port`, comma-separated, or `*`)
 /// a store may redirect reads to; redirects anywhere else are refused.
 pub const ALLOW_REDIRECTS_ENV: &str = "OPENX_SOUND_ALLOW_REDIRECTS";

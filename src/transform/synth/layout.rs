@@ -188,3 +188,108 @@ impl WindowLayout {
         out
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::transform::align::AudioError;
+
+    fn layout() -> WindowLayout {
+        WindowLayout {
+            window_samples: 800,
+            overlap_samples: 200,
+            hop_samples: 600,
+            hop_frames: vec![6],
+            granule: None,
+        }
+    }
+
+    #[test]
+    fn an_overflowing_overlap_add_is_not_called_a_non_finite_model() {
+        // Finite windows whose fade correlation overflows f32: the sum turns NaN.
+        let out = layout().assemble(&[vec![1e20f32; 800], vec![1e20f32; 800]], 1400);
+        assert!(out.iter().any(|x| !x.is_finite()));
+        let r = crate::transform::align::Aligner::new().align(
+            &out,
+            16_000,
+            0,
+            7,
+            crate::time::Rate::hz(80),
+            vec![],
+        );
+        assert!(matches!(r, Err(AudioError::Overflow { .. })), "{r:?}");
+    }
+
+    #[test]
+    fn crossfade_preserves_power_for_alike_and_unlike_windows_and_covers_every_sample() {
+        let l = layout();
+        assert_eq!(l.windows_for(800), 1);
+        assert_eq!(l.windows_for(801), 2);
+        assert_eq!(l.windows_for(2000), 3);
+        // Identical windows: the fade is equal-gain, so the track stays exactly at 1 (an
+        // equal-power fade would peak at sqrt 2 mid-fade).
+        let ones = vec![vec![1.0f32; 800]; 3];
+        let out = l.assemble(&ones, 2000);
+        for (n, &v) in out.iter().enumerate() {
+            assert!((v - 1.0).abs() < 1e-5, "n={n} v={v}");
+        }
+        // Uncorrelated windows (independent noise): the sum keeps the power of one window.
+        let noise = |seed: u64| -> Vec<f32> {
+            let mut x = seed;
+            (0..800)
+                .map(|_| {
+                    x = x
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    ((x >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+                })
+                .collect()
+        };
+        let (p, q) = (noise(1), noise(2));
+        let out = l.assemble(&[p.clone(), q.clone()], 1400);
+        let power = |v: &[f32]| v.iter().map(|x| x * x).sum::<f32>() / v.len() as f32;
+        let (fade, before) = (power(&out[650..750]), power(&p[550..650]));
+        assert!((fade / before - 1.0).abs() < 0.2, "{fade} vs {before}");
+        // Power of crossfaded independent signals: sin^2 + cos^2 = 1.
+        let a = vec![vec![1.0f32; 800], vec![0.0; 800]];
+        let b = vec![vec![0.0f32; 800], vec![1.0; 800]];
+        let (oa, ob) = (l.assemble(&a, 1400), l.assemble(&b, 1400));
+        for n in 650..750 {
+            assert!((oa[n] * oa[n] + ob[n] * ob[n] - 1.0).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn dynamic_windows_cover_the_episode_with_granules_and_only_the_last_is_short() {
+        let fixed = layout();
+        assert_eq!(fixed.lengths(10), vec![800]);
+        assert_eq!(fixed.lengths(2000), vec![800; 3]);
+        let l = WindowLayout {
+            granule: Some((50, 100, 0)),
+            ..layout()
+        };
+        // Shorter than the window: the shortest granule multiple that covers it, at least min.
+        assert_eq!(l.lengths(10), vec![100]);
+        assert_eq!(l.lengths(101), vec![150]);
+        assert_eq!(l.lengths(800), vec![800]);
+        // Longer: full windows at the hop; the last covers what is left, rounded up.
+        for total in [801, 1000, 1399, 2000, 2345] {
+            let lens = l.lengths(total);
+            assert_eq!(lens.len(), fixed.windows_for(total));
+            let n = lens.len();
+            assert!(lens[..n - 1].iter().all(|&x| x == 800));
+            let end = (n - 1) * l.hop_samples + lens[n - 1];
+            assert!(end >= total && end < total + 50, "{total}: {lens:?}");
+            // The last window still spans the whole overlap with the one before it.
+            assert!(lens[n - 1] > l.overlap_samples, "{total}: {lens:?}");
+        }
+        // Context past the end is covered too, up to the longest window.
+        let c = WindowLayout {
+            granule: Some((50, 100, 30)),
+            ..layout()
+        };
+        assert_eq!(c.lengths(100), vec![150]);
+        assert_eq!(c.lengths(790), vec![800]);
+        assert_eq!(c.lengths(1000), vec![800, 450]);
+    }
+}

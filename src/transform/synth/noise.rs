@@ -29,3 +29,21 @@ pub fn window_noise(seed: u64, len: usize) -> Vec<f32> {
     fill_noise(seed, &mut v);
     v
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn noise_is_seeded_and_window_specific() {
+        assert_eq!(
+            window_noise(window_seed(7, 0), 16),
+            window_noise(window_seed(7, 0), 16)
+        );
+        assert_ne!(
+            window_noise(window_seed(7, 0), 16),
+            window_noise(window_seed(7, 1), 16)
+        );
+        assert_ne!(window_seed(7, 0), window_seed(8, 0));
+    }
+}

@@ -1,10 +1,11 @@
 //! An episode made ready for the model: each video input's frames preprocessed, and the visual
 //! impacts the sync check reads.
 
-use super::*;
+use super::outputs::SynthError;
 use crate::model::{DType, Episode};
 use crate::time::Rate;
-use crate::transform::frames::{self};
+use crate::transform::frame_prep;
+use crate::transform::frames;
 use crate::transform::impacts;
 use crate::transform::pack::Pack;
 
@@ -129,13 +130,13 @@ impl Prepared {
 }
 
 /// One video input's prepared frames. Kept as integer levels with each frame's map to the
-/// model's floats (half their memory, the same bits: [`frames::prepare_rgb8_levels`]), or
+/// model's floats (half their memory, the same bits: [`frame_prep::prepare_rgb8_levels`]), or
 /// as the floats themselves when a level would not fit 16 bits or the frames came prepared.
 #[derive(Debug, Clone)]
 pub(super) enum InputFrames {
     Levels {
         levels: Vec<u16>,
-        maps: Vec<frames::Affine>,
+        maps: Vec<frame_prep::Affine>,
     },
     Floats(Vec<f32>),
 }
@@ -151,7 +152,7 @@ impl InputFrames {
     ) -> std::result::Result<(), frames::FrameError> {
         match self {
             InputFrames::Levels { levels, maps } => {
-                if let Some(map) = frames::prepare_rgb8_levels(w, h, px, spec, levels)? {
+                if let Some(map) = frame_prep::prepare_rgb8_levels(w, h, px, spec, levels)? {
                     maps.push(map);
                     return Ok(());
                 }
@@ -161,11 +162,11 @@ impl InputFrames {
                 for (map, frame) in maps.iter().zip(levels.chunks_exact(per)) {
                     map.extend(frame, &mut floats);
                 }
-                frames::prepare_rgb8(w, h, px, spec, &mut floats)?;
+                frame_prep::prepare_rgb8(w, h, px, spec, &mut floats)?;
                 *self = InputFrames::Floats(floats);
                 Ok(())
             }
-            InputFrames::Floats(floats) => frames::prepare_rgb8(w, h, px, spec, floats),
+            InputFrames::Floats(floats) => frame_prep::prepare_rgb8(w, h, px, spec, floats),
         }
     }
 
@@ -228,7 +229,7 @@ mod tests {
         for (i, &side) in sides.iter().enumerate() {
             let (mut got, mut want) = (Vec::new(), Vec::new());
             kept.extend_frame(i, per, &mut got).unwrap();
-            frames::prepare_rgb8(side as u32, side as u32, &frame(side, i), &spec, &mut want)
+            frame_prep::prepare_rgb8(side as u32, side as u32, &frame(side, i), &spec, &mut want)
                 .unwrap();
             let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&got), bits(&want), "frame {i}");
