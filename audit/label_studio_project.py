@@ -24,11 +24,40 @@ import argparse
 import json
 import sys
 import urllib.error
+import urllib.parse
 import urllib.request
 from pathlib import Path
 
 
+# Label Studio's answers here are a project, a storage or an import summary: kilobytes. An
+# answer past this is not one, and is not read into memory.
+MAX_ANSWER_BYTES = 16 << 20
+
+
+class _SameOrigin(urllib.request.HTTPRedirectHandler):
+    """Follows a redirect only to the scheme, host and port asked: the API token is sent with
+    every request, and urllib would copy it to any host a redirect names."""
+
+    def redirect_request(self, req, fp, code, msg, headers, newurl):
+        old, new = urllib.parse.urlsplit(req.full_url), urllib.parse.urlsplit(newurl)
+        if (old.scheme, old.hostname, old.port) != (new.scheme, new.hostname, new.port):
+            raise urllib.error.HTTPError(
+                newurl, code, f"redirect to another host ({new.scheme}://{new.netloc}) refused: the token stays with {old.netloc}", headers, None)
+        return super().redirect_request(req, fp, code, msg, headers, newurl)
+
+
+_OPENER = urllib.request.build_opener(_SameOrigin)
+
+
+def _bounded(r):
+    body = r.read(MAX_ANSWER_BYTES + 1)
+    if len(body) > MAX_ANSWER_BYTES:
+        raise ValueError(f"an answer over {MAX_ANSWER_BYTES} bytes")
+    return body
+
+
 def api(base, token, method, path, body=None):
+    """One API call; its answer must be a JSON object. Anything else exits with why."""
     req = urllib.request.Request(
         base.rstrip("/") + path,
         method=method,
@@ -36,13 +65,22 @@ def api(base, token, method, path, body=None):
         headers={"Authorization": f"Token {token}", "Content-Type": "application/json"},
     )
     try:
-        with urllib.request.urlopen(req, timeout=120) as r:
-            text = r.read()
-            return json.loads(text) if text else None
+        with _OPENER.open(req, timeout=120) as r:
+            text = _bounded(r)
     except urllib.error.HTTPError as e:
-        sys.exit(f"Label Studio refused {method} {path} ({e.code}): {e.read().decode(errors='replace')[:2000]}")
+        detail = (e.read(2000).decode(errors="replace") if e.fp else "") or str(e.msg)
+        sys.exit(f"Label Studio refused {method} {path} ({e.code}): {detail}")
     except urllib.error.URLError as e:
         sys.exit(f"cannot reach Label Studio at {base}: {e.reason}")
+    except ValueError as e:
+        sys.exit(f"Label Studio's answer to {method} {path} is not one: {e}")
+    try:
+        answer = json.loads(text)
+    except ValueError as e:
+        sys.exit(f"Label Studio answered {method} {path} with something other than JSON: {e}")
+    if not isinstance(answer, dict):
+        sys.exit(f"Label Studio answered {method} {path} with {json.dumps(answer)[:200]}, not a JSON object")
+    return answer
 
 
 def main():
@@ -64,7 +102,9 @@ def main():
         sys.exit(f"{media} does not exist: run openx-sound audit first")
     project = api(a.url, a.token, "POST", "/api/projects",
                   {"title": a.title or f"audit {key['audit_id']}", "label_config": config})
-    pid = project["id"]
+    pid = project.get("id")
+    if not isinstance(pid, int):
+        sys.exit(f"Label Studio created no project: {json.dumps(project)[:200]}")
     # The storage at media/, never the audit root: key.json must not be served.
     storage = api(a.url, a.token, "POST", "/api/storages/localfiles", {
         "project": pid,
@@ -73,10 +113,10 @@ def main():
         "use_blob_urls": False,
     })
     imported = api(a.url, a.token, "POST", f"/api/projects/{pid}/import", tasks)
-    count = imported.get("task_count") if isinstance(imported, dict) else None
+    count = imported.get("task_count")
     if count != len(tasks):
         sys.exit(f"imported {count} tasks of {len(tasks)}: {imported}")
-    print(json.dumps({"project": pid, "storage": storage["id"], "tasks": count,
+    print(json.dumps({"project": pid, "storage": storage.get("id"), "tasks": count,
                       "url": f"{a.url.rstrip('/')}/projects/{pid}/data"}))
 
 

@@ -88,8 +88,9 @@ impl AtomicFile {
         let name = dest.file_name().ok_or_else(|| {
             io::Error::new(io::ErrorKind::InvalidInput, "destination has no file name")
         })?;
+        crate::paths::check_parents(dest)?;
         let tmp = dest.with_file_name(partial_name(&name.to_string_lossy()));
-        let file = File::create(&tmp)?;
+        let file = create_temp(&tmp)?;
         Ok(AtomicFile {
             tmp,
             dest: dest.to_path_buf(),
@@ -192,8 +193,9 @@ pub fn create_new(dest: &Path, bytes: &[u8]) -> io::Result<bool> {
     let call = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     let base = partial_name(&name.to_string_lossy());
     let tmp = dest.with_file_name(base.replace(".partial", &format!("-{call}.partial")));
+    crate::paths::check_parents(dest)?;
     let result = (|| {
-        let mut f = File::create(&tmp)?;
+        let mut f = create_temp(&tmp)?;
         f.write_all(bytes)?;
         f.sync_all()?;
         match std::fs::hard_link(&tmp, dest) {
@@ -209,6 +211,17 @@ pub fn create_new(dest: &Path, bytes: &[u8]) -> io::Result<bool> {
     })();
     std::fs::remove_file(&tmp).ok();
     result
+}
+
+/// A temp file created for writing, never through a symlink planted at its name.
+fn create_temp(tmp: &Path) -> io::Result<File> {
+    use std::os::unix::fs::OpenOptionsExt;
+    std::fs::OpenOptions::new()
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .custom_flags(libc::O_NOFOLLOW)
+        .open(tmp)
 }
 
 /// Writes a whole file atomically.

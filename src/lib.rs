@@ -6,6 +6,7 @@
 
 pub mod atomic;
 pub mod audit;
+pub mod claim;
 pub mod digest;
 pub mod error;
 pub mod export;

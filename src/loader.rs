@@ -4,7 +4,6 @@
 //! one row group of the episodes file (its audio) and one of the steps file (its frames and
 //! tensors). The index rules come from [`crate::time`], the same code the writer uses.
 
-use std::fs::File;
 use std::path::{Path, PathBuf};
 
 use arrow_array::cast::AsArray;
@@ -21,7 +20,9 @@ use crate::time::{self, Rate};
 
 /// Reads one row group of a Parquet file.
 pub fn read_row_group(path: &Path, row_group: usize) -> Result<RecordBatch> {
-    let file = File::open(path).map_err(|e| Error::io(e, "cannot open shard", path))?;
+    // A regular file only: a FIFO planted among the shards would block the open forever.
+    let (file, _) = crate::paths::open_bounded(path, u64::MAX)
+        .map_err(|e| Error::io(e, "cannot open shard", path))?;
     let fail = |e: String| Error::schema(format!("row group {row_group}: {e}"), path);
     let builder =
         ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| fail(e.to_string()))?;
@@ -198,7 +199,7 @@ impl Dataset {
             .ok_or_else(|| bad("audio is not float32"))?
             .values()
             .to_vec();
-        let boundaries = col("audio_boundaries")?
+        let boundaries: Vec<u64> = col("audio_boundaries")?
             .as_list_opt::<i32>()
             .ok_or_else(|| bad("boundaries"))?
             .value(0)
@@ -220,6 +221,33 @@ impl Dataset {
         let instruction = col("instruction")?
             .as_string_opt::<i32>()
             .and_then(|s| s.is_valid(0).then(|| s.value(0).to_string()));
+        // What dataset.json says of the episode must be what its row groups hold: an export
+        // sized by a wrong `num_steps` would index past the steps or cut the episode short.
+        let consistent = [
+            ("steps", steps.num_rows() as u64, entry.num_steps),
+            ("audio samples", audio.len() as u64, entry.num_samples),
+            (
+                "step boundaries",
+                boundaries.len() as u64,
+                entry.num_steps.saturating_add(1),
+            ),
+        ];
+        for (what, held, says) in consistent {
+            if held != says {
+                return Err(bad(&format!(
+                    "the shard holds {held} {what}, dataset.json says {says}"
+                )));
+            }
+        }
+        let row_index = col("episode_index")?
+            .as_primitive_opt::<Int64Type>()
+            .map(|c| c.value(0) as u64);
+        if row_index.is_some_and(|i| i != episode_index) {
+            return Err(bad(&format!(
+                "its row group holds episode {}, not the one dataset.json puts there",
+                row_index.unwrap_or_default()
+            )));
+        }
         Ok(EpisodeData {
             entry,
             control,

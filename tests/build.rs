@@ -687,7 +687,7 @@ fn validate_catches_flipped_byte_missing_shard_and_wrong_row_count() {
     assert!(
         problems
             .iter()
-            .any(|p| p.contains("episode 0") && p.contains("step rows, expected 1125899906842624")),
+            .any(|p| p.contains("episode 0") && p.contains("1125899906842624")),
         "{problems:?}"
     );
 }

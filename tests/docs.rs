@@ -301,7 +301,7 @@ fn the_plans_rooms_import_only_downward() {
     let graph = import_graph();
     // Bottom up: each room may import only rooms before it in this list.
     let order = [
-        "data", "limits", "names", "seed", "notes", "shards", "select", "camera", "read",
+        "data", "limits", "seed", "notes", "shards", "select", "camera", "read",
     ];
     let rooms: BTreeSet<String> = graph
         .keys()

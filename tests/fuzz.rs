@@ -550,6 +550,7 @@ fn mutated_pack_json_loads_or_fails_cleanly() {
         "pipelines/reference",
         "tests/data/packs/iterative-linear",
         "tests/data/packs/nan-above-4hz",
+        "tests/data/packs/mmaudio-twin",
     ]
     .iter()
     .map(|p| util::repo().join(p))
@@ -564,7 +565,8 @@ fn mutated_pack_json_loads_or_fails_cleanly() {
             |(which, edits)| {
                 let mut doc = docs[which].clone();
                 apply_json(&mut doc, &edits);
-                let tmp = build_with(
+                // Copied, not linked: a pack's files must lie inside its folder.
+                let tmp = copy_with(
                     &packs[which],
                     "pack.json",
                     &serde_json::to_vec(&doc).unwrap(),
@@ -588,6 +590,119 @@ fn mutated_pack_json_loads_or_fails_cleanly() {
                             assert!(lens.iter().all(|&l| l <= layout.window_samples));
                         }
                     }
+                }
+                Ok(())
+            },
+        )
+        .unwrap();
+}
+
+/// A folder holding `src`'s files (hard links for files, so a tree stays inside the folder
+/// and costs no copy) with `name` replaced by `doc`.
+fn copy_with(src: &Path, name: &str, doc: &[u8]) -> tempfile::TempDir {
+    fn link(from: &Path, to: &Path) {
+        std::fs::create_dir_all(to).unwrap();
+        for e in std::fs::read_dir(from).unwrap() {
+            let e = e.unwrap();
+            let t = to.join(e.file_name());
+            if e.file_type().unwrap().is_dir() {
+                link(&e.path(), &t);
+            } else if std::fs::hard_link(e.path(), &t).is_err() {
+                std::fs::copy(e.path(), &t).unwrap();
+            }
+        }
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    link(src, tmp.path());
+    let _ = std::fs::remove_file(tmp.path().join(name));
+    std::fs::write(tmp.path().join(name), doc).unwrap();
+    tmp
+}
+
+#[test]
+fn mutated_dataset_json_reads_or_fails_cleanly_and_never_names_a_folder_outside() {
+    use openx_sound::loader::Dataset;
+    use openx_sound::sink::dataset::DatasetManifest;
+    let built = crate::hostile::built();
+    let doc: Value =
+        serde_json::from_slice(&std::fs::read(built.join("dataset.json")).unwrap()).unwrap();
+    runner(1)
+        .run(&proptest::collection::vec(json_edit(), 1..4), |edits| {
+            let mut d = doc.clone();
+            apply_json(&mut d, &edits);
+            let tmp = copy_with(built, "dataset.json", &serde_json::to_vec(&d).unwrap());
+            if let Ok(m) = DatasetManifest::read(tmp.path()) {
+                // What an export would make a folder of is one plain name.
+                for ds in &m.datasets {
+                    assert!(
+                        openx_sound::paths::safe_name(&ds.name).is_ok(),
+                        "{:?}",
+                        ds.name
+                    );
+                }
+                let ds = Dataset::of(tmp.path(), m);
+                for e in ds.episodes().to_vec().iter().take(3) {
+                    if let Ok(ep) = ds.episode(e.episode_index) {
+                        assert_eq!(ep.steps.num_rows() as u64, e.num_steps);
+                        assert_eq!(ep.audio.len() as u64, e.num_samples);
+                    }
+                }
+            }
+            Ok(())
+        })
+        .unwrap();
+}
+
+#[test]
+fn mutated_sync_model_json_loads_or_fails_cleanly() {
+    use openx_sound::transform::sync_model::SyncModel;
+    let src = util::repo().join("tests/data/packs/sync-twin");
+    let doc: Value =
+        serde_json::from_slice(&std::fs::read(src.join("sync-model.json")).unwrap()).unwrap();
+    runner(1)
+        .run(&proptest::collection::vec(json_edit(), 1..3), |edits| {
+            let mut d = doc.clone();
+            apply_json(&mut d, &edits);
+            let tmp = copy_with(&src, "sync-model.json", &serde_json::to_vec(&d).unwrap());
+            if let Ok(m) = SyncModel::load(tmp.path()) {
+                assert!(m.window_s() > 0.0);
+            }
+            Ok(())
+        })
+        .unwrap();
+}
+
+#[test]
+fn mutated_cache_records_are_accepted_only_as_written() {
+    let meta = remote::Meta {
+        size: 1234,
+        etag: Some("\"abc\"".into()),
+    };
+    let (url, sha, key) = ("https://h/x/f.tfrecord", "ab".repeat(32), [7u8; 32]);
+    let good = remote::record_for(url, &meta, &sha, &key);
+    assert_eq!(
+        remote::record_accepts(&good, url, &meta, &key).as_deref(),
+        Some(sha.as_str())
+    );
+    // Another key (a record planted by whoever cannot read this cache's key) is refused.
+    assert!(remote::record_accepts(&good, url, &meta, &[8u8; 32]).is_none());
+    let doc: Value = serde_json::from_slice(&good).unwrap();
+    runner(2)
+        .run(
+            &(
+                proptest::collection::vec(json_edit(), 1..3),
+                proptest::collection::vec(edit(), 0..3),
+            ),
+            |(edits, bytes)| {
+                let mut d = doc.clone();
+                apply_json(&mut d, &edits);
+                let mut b = serde_json::to_vec(&d).unwrap();
+                apply(&mut b, &bytes);
+                if let Some(s) = remote::record_accepts(&b, url, &meta, &key) {
+                    // Only a record equal in every field to the one written is accepted.
+                    let back: Value = serde_json::from_slice(&b).unwrap();
+                    assert_eq!(back, doc, "accepted {}", String::from_utf8_lossy(&b));
+                    assert_eq!(s, sha);
                 }
                 Ok(())
             },

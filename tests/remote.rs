@@ -204,6 +204,7 @@ fn a_second_build_with_a_cache_downloads_no_shard_again() {
     let names: Vec<String> = std::fs::read_dir(&cache)
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n != ".openx-sound-cache.key")
         .collect();
     assert_eq!(
         names.len(),
@@ -347,7 +348,14 @@ fn an_rlds_export_reads_a_remote_source_again_and_sources_says_nothing_to_fetch(
         ]);
         assert_eq!(code, 0, "{err}");
         // The claim and summary name the dataset they came from; the files must not.
-        tree(&out, &["export.json", ".export-claim.json"])
+        tree(
+            &out,
+            &[
+                "export.json",
+                ".export-claim.json",
+                ".openx-sound-claim.json",
+            ],
+        )
     };
     // The write-back re-reads every source record (from the store, for the remote build).
     assert!(export(&local, "ex_local") == export(&remote, "ex_remote"));
@@ -561,13 +569,18 @@ fn a_cached_copy_that_is_not_the_object_is_fetched_again() {
             .unwrap()
             .map(|e| e.unwrap().path())
             .filter(|p| !p.to_string_lossy().ends_with(".sha256.json"))
+            // The cache's key (cache.rs) is not a copy.
+            .filter(|p| {
+                !p.file_name()
+                    .is_some_and(|n| n.to_string_lossy().starts_with('.'))
+            })
             .collect();
         c.sort();
         c
     };
     let record = |p: &Path| PathBuf::from(format!("{}.sha256.json", p.display()));
-    // Three ways a copy can be wrong, each of the same size as the object.
-    let spoil: [(&str, Spoil); 3] = [
+    // Four ways a copy can be wrong, each of the same size as the object.
+    let spoil: [(&str, Spoil); 4] = [
         ("garbage with its record", |copy, _| {
             let n = std::fs::metadata(copy).unwrap().len() as usize;
             std::fs::write(copy, vec![0x5a; n]).unwrap();
@@ -590,6 +603,22 @@ fn a_cached_copy_that_is_not_the_object_is_fetched_again() {
             b[mid] ^= 1;
             std::fs::write(copy, b).unwrap();
         }),
+        (
+            "a changed copy planted with a record that matches it",
+            |copy, record| {
+                // What an unkeyed record allowed: the same size, other bytes, and a record
+                // whose public facts and sha256 agree with them. Only the cache's key tells.
+                let mut b = std::fs::read(copy).unwrap();
+                let mid = b.len() / 2;
+                b[mid] ^= 1;
+                std::fs::write(copy, &b).unwrap();
+                let mut r: serde_json::Value =
+                    serde_json::from_slice(&std::fs::read(record).unwrap()).unwrap();
+                r["sha256"] =
+                    serde_json::json!(openx_sound::digest::sha256_reader(&b[..]).unwrap().0);
+                std::fs::write(record, serde_json::to_vec(&r).unwrap()).unwrap();
+            },
+        ),
     ];
     for (i, (how, f)) in spoil.iter().enumerate() {
         let copy = copies()[0].clone();
@@ -706,4 +735,44 @@ fn a_redirect_to_another_host_is_refused_unless_allowed_and_then_reported() {
     );
     assert!(other_gets() > 0);
     assert!(contents(&out) == contents(&local), "{err}");
+}
+
+#[test]
+fn a_cut_transfer_resumes_where_it_stopped_instead_of_starting_over() {
+    // Every second ranged GET sends half of what it is asked and closes: the retry must ask
+    // only for the rest (before, a read cut short started again at its first byte, so a
+    // slow link cut at each request's time limit never finished).
+    let tmp = tempfile::tempdir().unwrap();
+    let log = tmp.path().join("log");
+    let s = serve(&fixture(), &log, &["--fault", "truncate", "--every", "2"]);
+    let name = "ds_a-train.tfrecord-00000-of-00002";
+    let path = PathBuf::from(format!("http://127.0.0.1:{}/{name}", s.port));
+    let meta = openx_sound::source::remote::head(&path).unwrap();
+    let want = std::fs::read(fixture().join(name)).unwrap();
+    let len = 200_000u64.min(meta.size);
+    // The first GET is whole; the second is cut at half and resumed by the third.
+    for range in [0..1000, 1000..len] {
+        let got = openx_sound::source::remote::read_range(&path, &meta, range.clone()).unwrap();
+        assert_eq!(&got[..], &want[range.start as usize..range.end as usize]);
+    }
+    let starts: Vec<u64> = std::fs::read_to_string(&log)
+        .unwrap()
+        .lines()
+        .filter(|l| l.starts_with("GET"))
+        .filter_map(|l| {
+            l.split_whitespace()
+                .nth(2)?
+                .strip_prefix("bytes=")?
+                .split('-')
+                .next()?
+                .parse()
+                .ok()
+        })
+        .collect();
+    let half = 1000 + (len - 1000) / 2;
+    assert_eq!(
+        starts,
+        vec![0, 1000, half],
+        "the retry asks only for the rest"
+    );
 }

@@ -77,3 +77,6 @@ mod docs;
 mod sync_bar;
 // Output folders: resolved paths, exclusive claims, foreign files, killed runs' temp files.
 mod claims;
+// Hostile input, third pass: names and paths from downloaded files, pinned weights, readers
+// that never hang, output folders written only inside.
+mod hostile;

@@ -6,8 +6,10 @@ N_win = floor(16000 * T_win), A[i] = audio[n_tbar - N_win + 1 + i] (0 before the
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import stat
 from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import List, Optional, Tuple
@@ -171,8 +173,52 @@ class Episode:
         return Observation(t_k, tbar, self.frames(tbar), state, self.instruction, window, packets, len(fresh), future, actions, valid)
 
 
-def _row_group(path: str, rg: int):
-    return pq.ParquetFile(path).read_row_group(rg)
+# dataset.json holds ~1 KB an episode: a million episodes fit.
+MAX_DATASET_JSON_BYTES = 2 << 30
+
+
+def _open_regular(path: str, max_bytes: int):
+    """`path` opened for reading only if it is a regular file of at most `max_bytes`: a FIFO
+    planted among a dataset's files would block the open forever, and a device such as
+    /dev/zero never ends. The type is checked before the open (stat never blocks) and again
+    on the opened file."""
+    st = os.stat(path)
+    if not stat.S_ISREG(st.st_mode):
+        raise ValueError(f"{path}: not a regular file (a FIFO, device or folder)")
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise ValueError(f"{path}: not a regular file (a FIFO, device or folder)")
+        if st.st_size > max_bytes:
+            raise ValueError(f"{path}: {st.st_size} bytes, above the {max_bytes} such a file can hold")
+        os.set_blocking(fd, True)
+        return os.fdopen(fd, "rb")
+    except BaseException:
+        os.close(fd)
+        raise
+
+
+def _row_group(path: str, rg: int, size: int):
+    with _open_regular(path, size) as f:
+        return pq.ParquetFile(f).read_row_group(rg)
+
+
+def _index(e: dict, key: str, bound: int, where: str) -> int:
+    """A non-negative integer below `bound` that dataset.json gives in `key` (never -1, which
+    Python would read from the end, nor a bool or a float)."""
+    v = e.get(key)
+    if type(v) is not int or not 0 <= v < bound:
+        raise ValueError(f"{where}: {key} {v!r} is not an index from 0 to {bound - 1}")
+    return v
+
+
+def _sha256(path: str, size: int) -> str:
+    h = hashlib.sha256()
+    with _open_regular(path, size) as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def _confined(root: str, rel: str, field: str) -> str:
@@ -193,15 +239,42 @@ def _confined(root: str, rel: str, field: str) -> str:
 class Dataset:
     """An OpenX-Sound dataset directory (the one holding dataset.json)."""
 
-    def __init__(self, root: str):
+    def __init__(self, root: str, verify: bool = True):
+        """`verify` (on by default): each shard's two files are checked against the sha256
+        dataset.json records the first time an episode of it is read, so a damaged or
+        altered shard is an error naming the file, never audio returned from it."""
         self.root = root
-        with open(os.path.join(root, "dataset.json")) as f:
+        with _open_regular(os.path.join(root, "dataset.json"), MAX_DATASET_JSON_BYTES) as f:
             self.manifest = json.load(f)
         for i, shard in enumerate(self.manifest["shards"]):
             for part in ("steps", "episodes"):
                 _confined(root, shard[part]["path"], f"shards[{i}].{part}.path")
         self.episodes = self.manifest["episodes"]
-        self._by_index = {e["episode_index"]: e for e in self.episodes}
+        self._by_index = {}
+        for i, e in enumerate(self.episodes):
+            if e["episode_index"] in self._by_index:
+                raise ValueError(f"{os.path.join(root, 'dataset.json')}: episodes[{i}] repeats episode_index {e['episode_index']}")
+            self._by_index[e["episode_index"]] = e
+        self.verify = verify
+        self._checked = {}
+
+    def _check_shard(self, i: int) -> None:
+        if not self.verify or i in self._checked:
+            if self._checked.get(i) is not None:
+                raise ValueError(self._checked[i])
+            return
+        shard = self.manifest["shards"][i]
+        for part in ("steps", "episodes"):
+            f = shard[part]
+            path = os.path.join(self.root, f["path"])
+            sha = _sha256(path, f["bytes"])
+            if sha != f["sha256"]:
+                self._checked[i] = (
+                    f"{path}: sha256 {sha} is not the {f['sha256']} dataset.json records: "
+                    "the file was damaged or changed after the build"
+                )
+                raise ValueError(self._checked[i])
+        self._checked[i] = None
 
     def __len__(self) -> int:
         return len(self.episodes)
@@ -212,9 +285,11 @@ class Dataset:
         out = {}
         for shard in self.manifest["shards"]:
             path = os.path.join(self.root, shard["episodes"]["path"])
-            names = pq.ParquetFile(path).schema_arrow.names
-            cols = ["episode_index"] + (["sync_verdict"] if "sync_verdict" in names else [])
-            t = pq.read_table(path, columns=cols)
+            with _open_regular(path, shard["episodes"]["bytes"]) as f:
+                names = pq.ParquetFile(f).schema_arrow.names
+                cols = ["episode_index"] + (["sync_verdict"] if "sync_verdict" in names else [])
+                f.seek(0)
+                t = pq.read_table(f, columns=cols)
             verdicts = t.column("sync_verdict").to_pylist() if len(cols) == 2 else [None] * t.num_rows
             out.update(zip(t.column("episode_index").to_pylist(), verdicts))
         return out
@@ -225,11 +300,24 @@ class Dataset:
             known = sorted(self._by_index)
             span = f"{known[0]}..{known[-1]} ({len(known)} episodes)" if known else "none"
             raise KeyError(f"no episode {episode_index} in {self.root}: episode indices are {span}")
-        shard = self.manifest["shards"][e["shard"]]
-        row = _row_group(os.path.join(self.root, shard["episodes"]["path"]), e["row_group"])
-        steps = _row_group(os.path.join(self.root, shard["steps"]["path"]), e["row_group"])
+        where = f"{os.path.join(self.root, 'dataset.json')}: episode {episode_index}"
+        i = _index(e, "shard", len(self.manifest["shards"]), where)
+        shard = self.manifest["shards"][i]
+        rg = _index(e, "row_group", shard["episodes"]["row_groups"], where)
+        self._check_shard(i)
+        row = _row_group(os.path.join(self.root, shard["episodes"]["path"]), rg, shard["episodes"]["bytes"])
+        steps = _row_group(os.path.join(self.root, shard["steps"]["path"]), rg, shard["steps"]["bytes"])
         audio = np.asarray(row.column("audio")[0].values.to_numpy(zero_copy_only=False), dtype=np.float32)
         boundaries = np.asarray(row.column("audio_boundaries")[0].values.to_numpy(zero_copy_only=False), dtype=np.int64)
+        # The row read must be the episode asked for, with what dataset.json says it holds.
+        held = {
+            "episode_index": int(row.column("episode_index")[0].as_py()),
+            "num_steps": steps.num_rows,
+            "num_samples": len(audio),
+        }
+        for key, value in held.items():
+            if value != e[key]:
+                raise ValueError(f"{where}: the shard holds {key} {value}, dataset.json says {e[key]}")
         num = int(row.column("control_hz_num")[0].as_py())
         den = int(row.column("control_hz_den")[0].as_py())
         return Episode(e, num, den, audio, boundaries, row.column("instruction")[0].as_py(), steps, row)

@@ -234,3 +234,65 @@ def test_a_dataset_naming_files_outside_its_folder_is_refused_by_both_loaders(bu
             Dataset(str(root))
         r = subprocess.run([binary(), "validate", str(root)], capture_output=True, text=True)
         assert r.returncode == 2 and "shards[0].steps.path" in r.stdout and why in r.stdout, r.stdout
+
+
+def _copy(built, tmp_path, name):
+    import shutil
+    root = tmp_path / name
+    shutil.copytree(built["10"], root)
+    return root
+
+
+def test_a_fifo_among_the_shards_is_refused_not_waited_on(built, tmp_path):
+    import os
+    root = _copy(built, tmp_path, "fifo")
+    m = json.loads((root / "dataset.json").read_text())
+    shard = root / m["shards"][0]["steps"]["path"]
+    shard.unlink()
+    os.mkfifo(shard)
+    ds = Dataset(str(root))
+    with pytest.raises(ValueError, match="not a regular file"):
+        ds.episode(m["episodes"][0]["episode_index"])
+    # dataset.json itself as a FIFO: refused at once too.
+    (root / "dataset.json").unlink()
+    os.mkfifo(root / "dataset.json")
+    with pytest.raises(ValueError, match="not a regular file"):
+        Dataset(str(root))
+
+
+def test_the_row_read_is_the_episode_asked_for(built, tmp_path):
+    root = _copy(built, tmp_path, "rows")
+    m = json.loads((root / "dataset.json").read_text())
+    first = m["episodes"][0]["episode_index"]
+    for key, value, why in [
+        ("shard", -1, "not an index"),
+        ("shard", True, "not an index"),
+        ("row_group", 1000, "not an index"),
+        ("num_steps", m["episodes"][0]["num_steps"] + 1, "num_steps"),
+        ("num_samples", 7, "num_samples"),
+    ]:
+        bad = json.loads(json.dumps(m))
+        bad["episodes"][0][key] = value
+        (root / "dataset.json").write_text(json.dumps(bad))
+        with pytest.raises(ValueError, match=why):
+            Dataset(str(root)).episode(first)
+    # Another episode's row group: its episode_index tells.
+    same_shard = [e for e in m["episodes"] if e["shard"] == m["episodes"][0]["shard"]]
+    if len(same_shard) > 1:
+        bad = json.loads(json.dumps(m))
+        bad["episodes"][0]["row_group"] = same_shard[1]["row_group"]
+        (root / "dataset.json").write_text(json.dumps(bad))
+        with pytest.raises(ValueError, match="episode_index"):
+            Dataset(str(root)).episode(first)
+
+
+def test_a_flipped_byte_in_a_shard_is_caught_before_audio_is_returned(built, tmp_path):
+    root = _copy(built, tmp_path, "flip")
+    m = json.loads((root / "dataset.json").read_text())
+    e = m["episodes"][3]
+    path = root / m["shards"][e["shard"]]["episodes"]["path"]
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    path.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match="sha256"):
+        Dataset(str(root)).episode(e["episode_index"])

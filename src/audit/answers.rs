@@ -293,7 +293,13 @@ pub fn read_label_studio(key: &Key, path: &Path) -> Result<Vec<Sheet>> {
                     .or_else(|| v["text"].get(0))
                     .and_then(|x| x.as_str())
                     .unwrap_or_default();
-                values.insert(name.to_string(), text.to_string());
+                // Two answers to one question: which one the annotator meant is unknown.
+                if values.insert(name.to_string(), text.to_string()).is_some() {
+                    return Err(at(format!(
+                        "item {id}, annotation {} by {who}: two answers to {name:?}",
+                        k + 1
+                    )));
+                }
             }
             let pick = |q: &str| -> Result<String> {
                 let v = values.get(q).cloned().unwrap_or_default();

@@ -208,7 +208,15 @@ fn load(
     on_episode: &(dyn Fn() + Sync),
 ) -> Result<(Option<Truth>, Vec<Loaded>)> {
     let truth = match &o.tracks {
-        Tracks::Impulses { events, .. } => Some(Truth::read(events)?),
+        Tracks::Impulses { events, jitter_ms } => {
+            // A knock moved by more than a second is no longer the event it stands for.
+            if !(0.0..=1000.0).contains(jitter_ms) {
+                return Err(Error::Invalid(format!(
+                    "--jitter-ms {jitter_ms}: give a number of milliseconds from 0 to 1000"
+                )));
+            }
+            Some(Truth::read(events)?)
+        }
         Tracks::Built => None,
     };
     // With knocks, only the episodes of the dataset the events describe.
@@ -234,6 +242,15 @@ fn load(
                     let events = t
                         .of(&e.identity, position_of(&ep))
                         .ok_or_else(|| format!("{} is not in the events file", e.identity))?;
+                    // An event past the episode's end is a wrong file, not a missed knock.
+                    if let Some(x) = events.iter().find(|x| x.step >= ep.num_steps()) {
+                        return Err(format!(
+                            "the events file puts a {} at step {}, past the episode's {} steps",
+                            x.kind,
+                            x.step,
+                            ep.num_steps()
+                        ));
+                    }
                     let track = impulse_track(
                         ep.audio.len(),
                         &ground_truth::knocks(events),

@@ -33,43 +33,68 @@ pub fn position_key(split: &str, shard_file: &str, record: u64) -> String {
 }
 
 impl Truth {
+    /// Reads an events.json, strictly: every episode an object, every event a `type` string
+    /// and a whole, non-negative `step`, no episode named twice. A malformed file is an
+    /// error naming the episode and event, never scored from the part that parsed.
     pub fn read(path: &Path) -> Result<Truth> {
         let v: serde_json::Value = crate::sink::dataset::read_json(path)?;
+        let bad = |m: String| Error::Invalid(format!("{}: {m}", path.display()));
         let dataset = v["dataset"]
             .as_str()
-            .ok_or_else(|| Error::Invalid(format!("{}: no \"dataset\" name", path.display())))?
+            .ok_or_else(|| bad("no \"dataset\" name".into()))?
             .to_string();
+        let list = v["episodes"]
+            .as_array()
+            .ok_or_else(|| bad("\"episodes\" is not a list".into()))?;
         let mut episodes = BTreeMap::new();
-        for e in v["episodes"].as_array().into_iter().flatten() {
-            let events: Vec<Event> = e["events"]
+        for (i, e) in list.iter().enumerate() {
+            let raw = e["events"]
                 .as_array()
-                .into_iter()
-                .flatten()
-                .filter_map(|x| {
-                    Some(Event {
-                        kind: x["type"].as_str()?.to_string(),
-                        step: x["step"].as_u64()?,
-                    })
-                })
-                .collect();
+                .ok_or_else(|| bad(format!("episodes[{i}].events is not a list")))?;
+            let mut events = Vec::with_capacity(raw.len());
+            for (j, x) in raw.iter().enumerate() {
+                let at = || format!("episodes[{i}].events[{j}]");
+                let kind = x["type"]
+                    .as_str()
+                    .ok_or_else(|| bad(format!("{}.type is not a string", at())))?;
+                let step = x["step"].as_u64().ok_or_else(|| {
+                    bad(format!(
+                        "{}.step is {}, not a whole number of steps from 0",
+                        at(),
+                        x["step"]
+                    ))
+                })?;
+                events.push(Event {
+                    kind: kind.to_string(),
+                    step,
+                });
+            }
             // An episode without an identity feature is named by its bytes (content
             // identity), which events.json cannot know: it is matched by its source position.
+            let mut keys = Vec::new();
             if let (Some(split), Some(file), Some(record)) = (
                 e["split"].as_str(),
                 e["shard_file"].as_str(),
                 e["record_index_in_shard"].as_u64(),
             ) {
-                episodes.insert(position_key(split, file, record), events.clone());
+                keys.push(position_key(split, file, record));
             }
             if let Some(id) = e["identity"].as_str() {
-                episodes.insert(id.to_string(), events);
+                keys.push(id.to_string());
+            }
+            if keys.is_empty() {
+                return Err(bad(format!(
+                    "episodes[{i}] has neither an identity nor a source position"
+                )));
+            }
+            for k in keys {
+                if episodes.insert(k.clone(), events.clone()).is_some() {
+                    return Err(bad(format!("episodes[{i}]: {k:?} is named twice")));
+                }
             }
         }
         if episodes.is_empty() {
-            return Err(Error::Invalid(format!(
-                "{}: no episodes with events",
-                path.display()
-            )));
+            return Err(bad("no episodes with events".into()));
         }
         Ok(Truth { dataset, episodes })
     }

@@ -146,6 +146,7 @@ fn claim(out: &Path, dataset: &Path, id: &str) -> Result<()> {
                 have.audit_id
             )));
         }
+        crate::claim::claim(out, &crate::claim::Owner::new("audit", id))?;
         crate::atomic::sweep_dead_partials(out).map_err(|e| Error::io(e, "cannot clean", out))?;
         return Ok(());
     }
@@ -154,7 +155,10 @@ fn claim(out: &Path, dataset: &Path, id: &str) -> Result<()> {
             .by_ref()
             .filter_map(|e| e.ok())
             .map(|e| e.file_name().to_string_lossy().into_owned())
-            .filter(|n| !matches!(n.as_str(), "media" | "review" | ".audit"))
+            .filter(|n| {
+                !matches!(n.as_str(), "media" | "review" | ".audit")
+                    && !crate::claim::is_claim_entry(n)
+            })
             .take(5)
             .collect();
         if !others.is_empty() {
@@ -184,8 +188,11 @@ fn claim(out: &Path, dataset: &Path, id: &str) -> Result<()> {
             }
         }
     }
+    crate::paths::create_dirs(out)
+        .map_err(|e| Error::io(e, "cannot create the audit folder", out))?;
+    crate::claim::claim(out, &crate::claim::Owner::new("audit", id))?;
     for d in ["media", "review", ".audit"] {
-        std::fs::create_dir_all(out.join(d))
+        crate::paths::create_dirs(out.join(d))
             .map_err(|e| Error::io(e, "cannot create the audit folder", out.join(d)))?;
     }
     let claim = out.join(CLAIM_FILE);

@@ -29,8 +29,11 @@ pub struct Judged<'a> {
 pub struct EpisodeOpinion {
     pub episode_index: u64,
     pub dataset: String,
-    /// None: shorter than one window.
+    /// None: shorter than one window, or the model failed on it (`error`).
     pub model: Option<ModelOffset>,
+    /// Why the model gave no offset for this episode (a non-finite output, say).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
     pub check: Verdict,
     /// None when either side has no verdict.
     pub agrees: Option<bool>,
@@ -43,6 +46,9 @@ pub struct GroupOpinion {
     pub episodes: usize,
     /// Shorter than one window: the model could not judge them.
     pub too_short: usize,
+    /// Episodes the model failed on (each with its `error`): not judged, not counted short.
+    #[serde(default)]
+    pub failed: usize,
     /// Mean DeSync (s) of the episodes it judged.
     pub desync_s: Option<f64>,
     pub agree: usize,
@@ -80,11 +86,15 @@ pub fn judge(
             .unwrap_or_default();
         let frames = visual::decode_frames(&ep, &camera)
             .map_err(|m| crate::Error::Invalid(format!("episode {}: {m}", j.episode_index)))?;
-        let offset = model.predict(
+        // A model that fails on one episode (a non-finite output) fails that episode only.
+        let (offset, error) = match model.predict(
             (frames.width, frames.height, &frames.rgb),
             ep.control,
             j.track,
-        )?;
+        ) {
+            Ok(o) => (o, None),
+            Err(e) => (None, Some(e.to_string())),
+        };
         let model_in_sync = offset
             .as_ref()
             .and_then(|o| o.windows.first())
@@ -99,6 +109,7 @@ pub fn judge(
                 episode_index: j.episode_index,
                 dataset: j.dataset.to_string(),
                 model: offset,
+                error,
                 check: j.check.verdict,
                 agrees,
             },
@@ -123,7 +134,11 @@ pub fn judge(
                 dataset,
                 control_hz,
                 episodes: eps.len(),
-                too_short: eps.len() - judged.len(),
+                failed: eps.iter().filter(|e| e.error.is_some()).count(),
+                too_short: eps
+                    .iter()
+                    .filter(|e| e.model.is_none() && e.error.is_none())
+                    .count(),
                 desync_s: (!judged.is_empty())
                     .then(|| judged.iter().sum::<f64>() / judged.len() as f64),
                 agree: eps.iter().filter(|e| e.agrees == Some(true)).count(),
@@ -142,6 +157,11 @@ pub fn judge(
 }
 
 impl ModelReport {
+    /// Episodes the model failed on.
+    pub fn failed(&self) -> usize {
+        self.episodes.iter().filter(|e| e.error.is_some()).count()
+    }
+
     /// The text report's section: per group, DeSync and agreement with the check.
     pub fn to_text(&self) -> String {
         use std::fmt::Write as _;
@@ -179,6 +199,14 @@ impl ModelReport {
             .filter(|e| e.agrees == Some(false))
             .map(|e| e.episode_index.to_string())
             .collect();
+        for e in self.episodes.iter().filter(|e| e.error.is_some()) {
+            let _ = writeln!(
+                s,
+                "episode {}: the model gave no offset: {}",
+                e.episode_index,
+                e.error.as_deref().unwrap_or("")
+            );
+        }
         if !disagree.is_empty() {
             let _ = writeln!(
                 s,

@@ -44,7 +44,7 @@ pub struct ItemView {
 
 fn write(path: &Path, bytes: &[u8]) -> Result<()> {
     if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).map_err(|e| Error::io(e, "cannot create a folder", dir))?;
+        crate::paths::create_dirs(dir).map_err(|e| Error::io(e, "cannot create a folder", dir))?;
     }
     atomic::write(path, bytes).map_err(|e| Error::io(e, "cannot write", path))
 }

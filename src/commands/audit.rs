@@ -23,6 +23,12 @@ pub fn run(a: AuditArgs, quiet: bool) -> anyhow::Result<ExitCode> {
     let (Some(dataset), Some(out)) = (a.dataset, a.out) else {
         anyhow::bail!("audit needs --dataset and --out");
     };
+    if a.sample == 0 {
+        anyhow::bail!("--sample 0 would make an audit with no item to judge: give the number of episodes to sample (e.g. --sample 500)");
+    }
+    if a.annotators == 0 {
+        anyhow::bail!("--annotators 0 leaves nobody to judge the items: give at least 1 (the protocol uses 2)");
+    }
     let opts = audit::AuditOptions {
         dataset,
         out,
@@ -32,7 +38,7 @@ pub fn run(a: AuditArgs, quiet: bool) -> anyhow::Result<ExitCode> {
             per_dataset: a.per_dataset,
             include_flagged: a.include_flagged,
             controls: 0,
-            annotators: a.annotators.max(1),
+            annotators: a.annotators,
         },
         controls: a.controls,
         jobs: a.jobs.unwrap_or_else(super::default_jobs).max(1),
@@ -76,6 +82,20 @@ fn score_sheets(
     json: bool,
     html: Option<PathBuf>,
 ) -> anyhow::Result<ExitCode> {
+    // The page is written over whatever --html names: never over the key (the only record
+    // of which items are controls) or a sheet.
+    if let Some(page) = &html {
+        let target = openx_sound::paths::resolved(page);
+        for input in std::iter::once(key).chain(sheets.iter().map(PathBuf::as_path)) {
+            if openx_sound::paths::resolved(input) == target {
+                anyhow::bail!(
+                    "--html {} is one of the score's inputs ({}): give the page another name",
+                    page.display(),
+                    input.display()
+                );
+            }
+        }
+    }
     let k = Key::read(key)?;
     let sheets = answers::read_sheets(&k, sheets)?;
     let s = score::score(&k, &sheets);

@@ -100,6 +100,11 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             openx_sound::transform::synth::Synth::load_on(pack.clone(), a.provider, d)?;
         }
     }
+    // Loaded before any work or claim, so a bad model is refused before the tree is touched.
+    let sync_model = match &a.sync_model {
+        Some(dir) => Some(openx_sound::transform::sync_model::SyncModel::load(dir)?),
+        None => None,
+    };
     if !a.finalize {
         phases::claim(&p, &pack, a.provider)?;
         if let Some(key) = &fresh_key {
@@ -112,14 +117,11 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     if a.plan_only {
         return plan_only(&p, fresh_key.is_some());
     }
-    // Loaded before any work, so a bad model is refused at once.
-    let sync_model = match &a.sync_model {
-        Some(dir) => Some(openx_sound::transform::sync_model::SyncModel::load(dir)?),
-        None => None,
-    };
     if a.finalize {
         let code = finalize(&p, &pack, jobs, a.quiet)?;
-        second_opinion(&p.output, sync_model, jobs, a.quiet)?;
+        if !second_opinion(&p.output, sync_model, jobs, a.quiet)? {
+            return Ok(ExitCode::from(1));
+        }
         return Ok(code);
     }
     let share = phases::worker_share(a.worker, a.workers, &|k| std::env::var(k).ok())?;
@@ -136,13 +138,11 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     progress.finish();
     let clean = super::print_warning_lines(&outcome.warnings);
     let done = report_outcome(&outcome, share)?;
-    if outcome.finalized {
-        second_opinion(&outcome.output, sync_model, jobs, a.quiet)?;
-    }
+    let judged = !outcome.finalized || second_opinion(&outcome.output, sync_model, jobs, a.quiet)?;
     if let Some(n) = notice {
         eprintln!("note: {n}");
     }
-    Ok(super::clean_or_skipped(done && clean))
+    Ok(super::clean_or_skipped(done && clean && judged))
 }
 
 /// `--sync-model`: the model on every episode of the finalized dataset at `out`, written to
@@ -152,16 +152,22 @@ fn second_opinion(
     model: Option<openx_sound::transform::sync_model::SyncModel>,
     jobs: usize,
     quiet: bool,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<bool> {
     let Some(mut model) = model else {
-        return Ok(());
+        return Ok(true);
     };
     let bar = openx_sound::pipeline::progress::Progress::new("sync model", None, quiet);
     let r = openx_sound::audit::detector::second_opinion(out, &mut model, jobs, &|| bar.inc())?;
     bar.finish();
     openx_sound::sink::dataset::write_json(&out.join(openx_sound::report::SYNC_MODEL_FILE), &r)?;
     openx_sound::report::write(out)?;
-    Ok(())
+    let failed = r.failed();
+    if failed > 0 {
+        eprintln!(
+            "warning: the sync model gave no offset for {failed} episodes (sync-model.json says why for each)"
+        );
+    }
+    Ok(failed == 0)
 }
 
 /// The source records planning could not read, every dataset's.

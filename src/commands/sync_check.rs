@@ -38,5 +38,10 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     super::print_json_or_text(&mut std::io::stdout().lock(), a.json, &report, || {
         report.to_text()
     })?;
-    Ok(ExitCode::SUCCESS)
+    // Episodes the sync model failed on were judged by the check alone: not a clean run.
+    let failed = report.model.as_ref().map_or(0, |m| m.failed());
+    if failed > 0 {
+        eprintln!("warning: the sync model gave no offset for {failed} episodes (their reasons are above)");
+    }
+    Ok(super::clean_or_skipped(failed == 0))
 }

@@ -216,7 +216,7 @@ fn mcap_err(e: ::mcap::McapError) -> Error {
 /// Writes one episode's MCAP file; returns its size.
 pub fn write_episode(ds: &Dataset, ep: &EpisodeData, path: &std::path::Path) -> Result<u64> {
     if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).map_err(|e| Error::io(e, "cannot create", dir))?;
+        crate::paths::create_dirs(dir).map_err(|e| Error::io(e, "cannot create", dir))?;
     }
     let mut file = AtomicFile::create(path).map_err(|e| Error::io(e, "cannot create", path))?;
     let mut w = ::mcap::WriteOptions::new()

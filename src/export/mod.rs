@@ -193,7 +193,9 @@ fn claim_folder(out: &Path, dataset: &Path, claim: &Claim) -> Result<()> {
             .map_err(|e| Error::io(e, "cannot read the export folder", out))?
             .filter_map(|e| e.ok())
             .map(|e| e.file_name().to_string_lossy().into_owned())
-            .filter(|n| !crate::atomic::is_partial_of(n, CLAIM_FILE))
+            .filter(|n| {
+                !crate::atomic::is_partial_of(n, CLAIM_FILE) && !crate::claim::is_claim_entry(n)
+            })
             .collect();
         if !others.is_empty() {
             return Err(Error::Invalid(format!(
@@ -206,6 +208,11 @@ fn claim_folder(out: &Path, dataset: &Path, claim: &Claim) -> Result<()> {
     std::fs::create_dir_all(out).map_err(|e| Error::io(e, "cannot create", out))?;
     let mut bytes = serde_json::to_vec_pretty(claim).map_err(|e| Error::Invalid(e.to_string()))?;
     bytes.push(b'\n');
+    let owner = crate::claim::Owner::new(
+        "export",
+        hex::encode(<sha2::Sha256 as sha2::Digest>::digest(&bytes)),
+    );
+    crate::claim::claim(out, &owner)?;
     if !crate::atomic::create_new(&path, &bytes).map_err(|e| Error::io(e, "cannot write", &path))? {
         let have: Claim = crate::sink::dataset::read_json(&path)?;
         if &have != claim {

@@ -213,7 +213,7 @@ fn write_shard(
         &t.dir,
         &receipt.parent().map(Path::to_path_buf).unwrap_or_default(),
     ] {
-        std::fs::create_dir_all(dir).map_err(|e| Error::io(e, "cannot create", dir))?;
+        crate::paths::create_dirs(dir).map_err(|e| Error::io(e, "cannot create", dir))?;
     }
     let mut f = AtomicFile::create(&path).map_err(|e| Error::io(e, "cannot create", &path))?;
     let mut r = Receipt {

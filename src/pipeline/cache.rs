@@ -238,7 +238,7 @@ pub fn save(plan: &Plan, key: &str) -> std::io::Result<()> {
     use std::io::Write as _;
     let dest = path(&plan.output);
     if let Some(dir) = dest.parent() {
-        std::fs::create_dir_all(dir)?;
+        crate::paths::create_dirs(dir)?;
         remove_stale_partials(dir, &dest);
         remove_stale_partials(dir, &plan.output.join(UNITS_FILE));
     }
@@ -344,9 +344,9 @@ fn spilled(
     use crate::error::Error;
     use std::io::Write as _;
     let out = &manifest.output;
-    std::fs::create_dir_all(out)
+    crate::paths::create_dirs(out)
         .map_err(|e| Error::io(e, "cannot create the output directory", out))?;
-    let spill = std::fs::create_dir_all(dir)
+    let spill = crate::paths::create_dirs(dir)
         .and_then(|_| tempfile::tempfile_in(dir))
         .map_err(|e| Error::io(e, "cannot write the plan's temp file", dir))?;
     let write_err =

@@ -217,7 +217,7 @@ fn sync_model_section(
             vec![
                 format!("{} @ {}", g.dataset, g.control_hz),
                 check,
-                (g.episodes - g.too_short).to_string(),
+                (g.episodes - g.too_short - g.failed).to_string(),
                 g.too_short.to_string(),
                 g.desync_s.map_or("n/a".into(), |v| format!("{v:.3} s")),
                 g.agree.to_string(),

@@ -389,11 +389,16 @@ pub fn write(out: &Path) -> Result<Report> {
         robots,
         runs,
         sync_model: {
+            // A second opinion the report cannot read (an older tool's, or damaged) is left
+            // out with a warning: the report of the dataset itself never fails on it.
             let p = out.join(SYNC_MODEL_FILE);
-            if p.exists() {
-                Some(dataset::read_json(&p)?)
-            } else {
-                None
+            match p.exists().then(|| dataset::read_json(&p)) {
+                Some(Ok(r)) => Some(r),
+                Some(Err(e)) => {
+                    eprintln!("warning: the report leaves out the sync model's offsets: {e}");
+                    None
+                }
+                None => None,
             }
         },
         dataset,

@@ -246,27 +246,96 @@ impl<'de> Deserialize<'de> for NoIndex {
     }
 }
 
+/// The largest dataset.json read: ~1 KB an episode, so a million episodes fit.
+pub const MAX_DATASET_JSON_BYTES: u64 = 2 << 30;
+
 impl DatasetManifest {
-    /// dataset.json of `dir`, with every file it names confined to `dir`.
+    /// dataset.json of `dir`, with every name and file it gives checked (see
+    /// [`check_names`]) and its episode index consistent: each episode of a listed dataset
+    /// and shard, no `episode_index` twice.
     pub fn read(dir: &Path) -> crate::Result<DatasetManifest> {
-        let m: DatasetManifest = read_json(&dir.join(DATASET_FILE))?;
-        check_shard_paths(dir, &m.shards)?;
+        let path = dir.join(DATASET_FILE);
+        let bytes = crate::paths::read_bounded(&path, MAX_DATASET_JSON_BYTES)
+            .map_err(|e| crate::Error::io(e, "cannot read", &path))?;
+        let m: DatasetManifest =
+            serde_json::from_slice(&bytes).map_err(|e| crate::Error::json(&e, &path))?;
+        check_names(dir, &m.datasets, &m.shards)?;
+        check_episodes(dir, &m)?;
         Ok(m)
     }
 }
 
-/// Refuses a dataset.json whose shards name a file outside `dir` (absolute, `..`, or a
-/// symlink leading out), naming the field: a downloaded dataset is input like any other.
-fn check_shard_paths(dir: &Path, shards: &[ShardEntry]) -> crate::Result<()> {
+/// Refuses a dataset.json whose names could lead a reader or an export outside `dir`, naming
+/// the field: every dataset's name and version one plain folder name (as a build makes
+/// them), no name twice, every shard of a listed dataset, and its files confined to `dir`.
+/// A downloaded dataset is input like any other, and its names become folders of exports.
+fn check_names(dir: &Path, datasets: &[DatasetEntry], shards: &[ShardEntry]) -> crate::Result<()> {
+    let file = dir.join(DATASET_FILE);
+    let bad = |field: String, why: String| {
+        crate::Error::Invalid(format!("{}: {field} {why}", file.display()))
+    };
+    let mut names = std::collections::BTreeSet::new();
+    for (i, d) in datasets.iter().enumerate() {
+        crate::paths::safe_name(&d.name).map_err(|why| bad(format!("datasets[{i}].name"), why))?;
+        if let Some(why) = crate::paths::component(&d.version) {
+            return Err(bad(
+                format!("datasets[{i}].version {:?}", d.version),
+                format!("cannot be a folder of an export: {why}"),
+            ));
+        }
+        if !names.insert(d.name.as_str()) {
+            return Err(bad(
+                format!("datasets[{i}].name {:?}", d.name),
+                "is listed twice".into(),
+            ));
+        }
+    }
     for (i, s) in shards.iter().enumerate() {
+        if !names.contains(s.dataset.as_str()) {
+            return Err(bad(
+                format!("shards[{i}].dataset {:?}", s.dataset),
+                "is not a dataset of datasets[]".into(),
+            ));
+        }
         for (field, f) in [("steps", &s.steps), ("episodes", &s.episodes)] {
-            crate::paths::confined(dir, &f.path).map_err(|why| {
-                crate::Error::Invalid(format!(
-                    "{}: shards[{i}].{field}.path {:?} {why}",
-                    dir.join(DATASET_FILE).display(),
-                    f.path
-                ))
-            })?;
+            crate::paths::confined(dir, &f.path)
+                .map_err(|why| bad(format!("shards[{i}].{field}.path {:?}", f.path), why))?;
+        }
+    }
+    Ok(())
+}
+
+/// Each episode of a listed dataset and shard (of that dataset), no `episode_index` twice:
+/// an export keyed by either would otherwise write an episode into another's folder, or
+/// drop one silently.
+fn check_episodes(dir: &Path, m: &DatasetManifest) -> crate::Result<()> {
+    let file = dir.join(DATASET_FILE);
+    let bad = |i: usize, why: String| {
+        crate::Error::Invalid(format!("{}: episodes[{i}] {why}", file.display()))
+    };
+    let mut seen = std::collections::HashSet::with_capacity(m.episodes.len());
+    for (i, e) in m.episodes.iter().enumerate() {
+        let Some(shard) = m.shards.get(e.shard) else {
+            return Err(bad(
+                i,
+                format!(
+                    "names shard {}, but dataset.json lists {}",
+                    e.shard,
+                    m.shards.len()
+                ),
+            ));
+        };
+        if shard.dataset != e.dataset {
+            return Err(bad(
+                i,
+                format!(
+                    "is of dataset {:?}, but its shard {} holds {:?}",
+                    e.dataset, e.shard, shard.dataset
+                ),
+            ));
+        }
+        if !seen.insert(e.episode_index) {
+            return Err(bad(i, format!("repeats episode_index {}", e.episode_index)));
         }
     }
     Ok(())
@@ -276,11 +345,11 @@ impl DatasetDoc<NoIndex> {
     /// dataset.json of `dir` without its episode index, streamed from the file.
     pub fn read_summary(dir: &Path) -> crate::Result<DatasetDoc<NoIndex>> {
         let path = dir.join(DATASET_FILE);
-        let f =
-            std::fs::File::open(&path).map_err(|e| crate::Error::io(e, "cannot read", &path))?;
+        let (f, _) = crate::paths::open_bounded(&path, MAX_DATASET_JSON_BYTES)
+            .map_err(|e| crate::Error::io(e, "cannot read", &path))?;
         let doc: DatasetDoc<NoIndex> = serde_json::from_reader(std::io::BufReader::new(f))
             .map_err(|e| crate::Error::json(&e, &path))?;
-        check_shard_paths(dir, &doc.shards)?;
+        check_names(dir, &doc.datasets, &doc.shards)?;
         Ok(doc)
     }
 }
@@ -311,5 +380,7 @@ pub fn write_json<T: Serialize>(path: &Path, value: &T) -> crate::Result<()> {
 
 /// sha256 and size of a file, streaming.
 pub fn hash_file(path: &Path) -> std::io::Result<(String, u64)> {
-    crate::digest::sha256_file(path)
+    // A FIFO or a device among a tree's files would hang the hash or never end it.
+    let (f, _) = crate::paths::open_bounded(path, u64::MAX)?;
+    crate::digest::sha256_reader(f)
 }

@@ -221,9 +221,13 @@ fn decode_encoded(leaf: &Leaf, list: Vec<bytes::Bytes>) -> Result<Column, Episod
     for (step, entry) in list.iter().enumerate() {
         let raw: std::borrow::Cow<[u8]> = if leaf.encoding == Encoding::Zlib {
             let mut out = Vec::new();
+            // Bound the inflated size so a zlib bomb cannot exhaust memory: by the declared
+            // shape when it is known (one byte past it tells a wrong count), else 2 GiB.
+            let bound = leaf.known_len().map_or(1u64 << 31, |n| {
+                (n as u64).saturating_mul(size as u64).saturating_add(1)
+            });
             flate2::read::ZlibDecoder::new(entry.as_ref())
-                // Bound the inflated size so a zlib bomb cannot exhaust memory.
-                .take(1 << 31)
+                .take(bound)
                 .read_to_end(&mut out)
                 .map_err(|e| EpisodeErrorKind::BadEncoded {
                     key: key.clone(),

@@ -16,7 +16,9 @@ use crate::error::{Error, Result};
 use crate::time::{Rate, SAMPLE_RATE};
 use crate::transform::frame_prep;
 use crate::transform::frames;
-use crate::transform::pack::{Dim, GraphSpec, VideoSpec};
+use crate::transform::pack::{
+    check_video_ranges, Dim, Files, GraphSpec, VideoSpec, MAX_MANIFEST_BYTES,
+};
 use crate::transform::runtime::{self, Provider};
 
 /// `sync-model.json`, as export.py writes it.
@@ -61,6 +63,52 @@ pub struct ModelOffset {
     pub desync_s: f64,
 }
 
+impl SyncModelManifest {
+    /// Every size the model is fed by, in range, each refusal naming its field (as a pack's
+    /// are): the frames of one window, the audio, the offset classes.
+    fn check(&self) -> std::result::Result<(), String> {
+        if self.audio.sample_rate != SAMPLE_RATE || self.offsets_s.is_empty() {
+            return Err(format!(
+                "the model must take {SAMPLE_RATE} Hz audio and name its offset classes"
+            ));
+        }
+        // Synchformer takes 16 frames of 224 x 224; a window's frames stay under 64 Mi values.
+        check_video_ranges("video", &self.video, 1, 1 << 26)?;
+        let max_audio = 60 * SAMPLE_RATE as usize;
+        if !(1..=max_audio).contains(&self.audio.samples) {
+            return Err(format!(
+                "audio.samples is {}; it must be between 1 and {max_audio} (60 s)",
+                self.audio.samples
+            ));
+        }
+        if self.offsets_s.len() > 1000
+            || self
+                .offsets_s
+                .iter()
+                .any(|o| !o.is_finite() || o.abs() > 60.0)
+        {
+            return Err(format!(
+                "offsets_s must be at most 1000 finite offsets within 60 s (it has {})",
+                self.offsets_s.len()
+            ));
+        }
+        // One offset per class: the output's last dim, where the graph fixes it.
+        match self
+            .graph
+            .outputs
+            .get(&self.output)
+            .and_then(|t| t.shape.last())
+        {
+            None => Err(format!("the graph has no output {:?}", self.output)),
+            Some(Dim::Fixed(n)) if *n as usize != self.offsets_s.len() => Err(format!(
+                "the graph gives {n} classes and offsets_s names {}",
+                self.offsets_s.len()
+            )),
+            Some(_) => Ok(()),
+        }
+    }
+}
+
 pub struct SyncModel {
     pub manifest: SyncModelManifest,
     pub dir: PathBuf,
@@ -73,8 +121,8 @@ impl SyncModel {
     /// Opens `dir/sync-model.json` and its graph (checked against its sha256 and IO).
     pub fn load(dir: &Path) -> Result<SyncModel> {
         let path = dir.join("sync-model.json");
-        let bytes =
-            std::fs::read(&path).map_err(|e| Error::io(e, "cannot read the sync model", &path))?;
+        let bytes = crate::paths::read_bounded(&path, MAX_MANIFEST_BYTES)
+            .map_err(|e| Error::io(e, "cannot read the sync model", &path))?;
         let manifest: SyncModelManifest =
             serde_json::from_slice(&bytes).map_err(|e| Error::json(&e, &path))?;
         let bad = |m: String| Error::schema(m, &path);
@@ -84,46 +132,16 @@ impl SyncModel {
                 manifest.format, manifest.format_version
             )));
         }
-        if manifest.audio.sample_rate != SAMPLE_RATE || manifest.offsets_s.is_empty() {
-            return Err(bad(format!(
-                "the model must take {SAMPLE_RATE} Hz audio and name its offset classes"
-            )));
-        }
-        // One offset per class: the output's last dim, where the graph fixes it.
-        let classes = manifest
-            .graph
-            .outputs
-            .get(&manifest.output)
-            .and_then(|t| t.shape.last());
-        match classes {
-            None => {
-                return Err(bad(format!(
-                    "the graph has no output {:?}",
-                    manifest.output
-                )))
-            }
-            Some(Dim::Fixed(n)) if *n as usize != manifest.offsets_s.len() => {
-                return Err(bad(format!(
-                    "the graph gives {n} classes and offsets_s names {}",
-                    manifest.offsets_s.len()
-                )))
-            }
-            Some(_) => {}
-        }
-        let file = dir.join(&manifest.graph.file);
-        let sha = crate::transform::pack::hash_file(&file)?;
-        if sha != manifest.graph.sha256 {
-            return Err(Error::schema(
-                format!(
-                    "graph: sha256 is {sha}, sync-model.json says {}",
-                    manifest.graph.sha256
-                ),
-                file,
-            ));
-        }
+        manifest.check().map_err(bad)?;
+        let files = Files::Dir {
+            dir,
+            manifest: "sync-model.json",
+        };
+        let held = files.graph("graph", &manifest.graph)?;
+        let file = files.path("graph", &manifest.graph.file)?;
         let session = runtime::open_session(
             (Provider::Cpu, None),
-            None,
+            held.as_deref(),
             &file,
             "sync model",
             &manifest.graph,
@@ -160,20 +178,8 @@ impl SyncModel {
         for start in starts {
             let frames = self.window_frames((width, height, rgb), control, start)?;
             let logits = self.run(frames, &audio[start..start + n])?;
-            if logits.len() != self.manifest.offsets_s.len() {
-                return Err(Error::Invalid(format!(
-                    "sync model {}: {} logits for {} offset classes",
-                    self.manifest.id,
-                    logits.len(),
-                    self.manifest.offsets_s.len()
-                )));
-            }
-            let (class, confidence) = most_likely(&logits);
-            windows.push(WindowOffset {
-                start_s: start as f64 / f64::from(SAMPLE_RATE),
-                offset_s: self.manifest.offsets_s[class],
-                confidence,
-            });
+            let start_s = start as f64 / f64::from(SAMPLE_RATE);
+            windows.push(window_offset(&self.manifest, &logits, start_s)?);
         }
         let desync_s = windows.iter().map(|w| w.offset_s.abs()).sum::<f64>() / windows.len() as f64;
         Ok(Some(ModelOffset { windows, desync_s }))
@@ -228,6 +234,32 @@ impl SyncModel {
     }
 }
 
+/// One window's offset from the model's logits: one per offset class, all finite. A NaN or
+/// infinite logit has no most likely class, so it is an error for the episode, never an
+/// offset computed from it (nor a `null` confidence in a file).
+fn window_offset(m: &SyncModelManifest, logits: &[f32], start_s: f64) -> Result<WindowOffset> {
+    if logits.len() != m.offsets_s.len() {
+        return Err(Error::Invalid(format!(
+            "sync model {}: {} logits for {} offset classes",
+            m.id,
+            logits.len(),
+            m.offsets_s.len()
+        )));
+    }
+    if let Some(i) = logits.iter().position(|v| !v.is_finite()) {
+        return Err(Error::Invalid(format!(
+            "sync model {}: the window at {start_s:.2} s gave a non-finite output ({} at class {i})",
+            m.id, logits[i]
+        )));
+    }
+    let (class, confidence) = most_likely(logits);
+    Ok(WindowOffset {
+        start_s,
+        offset_s: m.offsets_s[class],
+        confidence,
+    })
+}
+
 /// The most likely class and its softmax probability (the first on ties; 0 and 0 for none).
 pub fn most_likely(logits: &[f32]) -> (usize, f64) {
     let Some((class, &top)) =
@@ -260,5 +292,52 @@ mod tests {
         assert!((p - e[1] / e.iter().sum::<f64>()).abs() < 1e-12);
         assert_eq!(most_likely(&[]), (0, 0.0));
         assert_eq!(most_likely(&[3.0]), (0, 1.0));
+    }
+
+    fn twin() -> SyncModelManifest {
+        let dir =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/packs/sync-twin");
+        serde_json::from_slice(&std::fs::read(dir.join("sync-model.json")).unwrap()).unwrap()
+    }
+
+    #[test]
+    fn a_non_finite_output_is_an_error_not_an_offset() {
+        let m = twin();
+        let n = m.offsets_s.len();
+        let mut logits = vec![0.0f32; n];
+        logits[n / 2] = 1.0;
+        let w = window_offset(&m, &logits, 0.0).unwrap();
+        assert_eq!(w.offset_s, m.offsets_s[n / 2]);
+        for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+            logits[1] = bad;
+            let e = window_offset(&m, &logits, 1.5).unwrap_err().to_string();
+            assert!(e.contains("non-finite") && e.contains("1.50 s"), "{e}");
+        }
+        assert!(window_offset(&m, &[0.0; 2], 0.0).is_err());
+    }
+
+    #[test]
+    fn a_sync_models_sizes_are_range_checked_as_a_packs_are() {
+        twin().check().unwrap();
+        type Edit = Box<dyn Fn(&mut SyncModelManifest)>;
+        let cases: Vec<(&str, Edit)> = vec![
+            (
+                "video.size[0] is 4097",
+                Box::new(|m| m.video.size = [4097, 224]),
+            ),
+            ("values per run", Box::new(|m| m.video.size = [4096, 4096])),
+            (
+                "video.window_frames is 0",
+                Box::new(|m| m.video.window_frames = 0),
+            ),
+            ("audio.samples is 0", Box::new(|m| m.audio.samples = 0)),
+            ("finite offsets", Box::new(|m| m.offsets_s[0] = f64::NAN)),
+        ];
+        for (want, edit) in cases {
+            let mut m = twin();
+            edit(&mut m);
+            let e = m.check().unwrap_err();
+            assert!(e.contains(want), "{want}: {e}");
+        }
     }
 }

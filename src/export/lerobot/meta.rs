@@ -48,7 +48,7 @@ pub(super) fn write_meta(
     frames: u64,
 ) -> Result<()> {
     let meta_dir = t.root.join("meta");
-    std::fs::create_dir_all(meta_dir.join("episodes/chunk-000"))
+    crate::paths::create_dirs(meta_dir.join("episodes/chunk-000"))
         .map_err(|e| Error::io(e, "cannot create", &meta_dir))?;
     let mut features = serde_json::Map::new();
     for (name, dtype) in [

@@ -337,7 +337,8 @@ fn export_dataset(
             j.entries.push(e.clone());
         }
         first_episode += 1;
-        first_frame += e.num_steps;
+        // Saturating: a dataset.json's count is checked against the shard only when read.
+        first_frame = first_frame.saturating_add(e.num_steps);
     }
     let pool = crate::pipeline::run::Pool::new(o.jobs.max(1));
     let results = pool.map(&jobs, |j| write_file(ds, o, &target, j, on_episode));
@@ -386,7 +387,9 @@ fn export_dataset(
 }
 
 fn total_frames(entries: &[EpisodeEntry]) -> u64 {
-    entries.iter().map(|e| e.num_steps).sum()
+    entries
+        .iter()
+        .fold(0u64, |n, e| n.saturating_add(e.num_steps))
 }
 
 /// The data files' schema: LeRobot's defaults, the numeric step columns as they are, and
@@ -484,7 +487,7 @@ fn write_file(
     let create = |rel: &str| -> std::result::Result<AtomicFile, FileError> {
         let p = t.root.join(rel);
         if let Some(dir) = p.parent() {
-            std::fs::create_dir_all(dir)
+            crate::paths::create_dirs(dir)
                 .map_err(|e| err(&first, format!("{}: {e}", dir.display())))?;
         }
         AtomicFile::create(&p).map_err(|e| err(&first, format!("{}: {e}", p.display())))
@@ -556,7 +559,8 @@ fn write_file(
     }
     receipt.bytes = receipt.files.iter().map(|(_, n)| n).sum();
     if let Some(dir) = receipt_path.parent() {
-        std::fs::create_dir_all(dir).map_err(|x| err(&first, format!("{}: {x}", dir.display())))?;
+        crate::paths::create_dirs(dir)
+            .map_err(|x| err(&first, format!("{}: {x}", dir.display())))?;
     }
     write_receipt(&receipt_path, &receipt).map_err(|x| err(&first, x.to_string()))?;
     Ok((receipt, false))
@@ -622,7 +626,7 @@ fn push_frames(
 fn write_wav(path: &Path, audio: &[f32]) -> std::result::Result<u64, String> {
     let fail = |e: &dyn std::fmt::Display| format!("{}: {e}", path.display());
     if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).map_err(|e| fail(&e))?;
+        crate::paths::create_dirs(dir).map_err(|e| fail(&e))?;
     }
     let spec = hound::WavSpec {
         channels: 1,

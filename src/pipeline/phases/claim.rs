@@ -3,6 +3,8 @@
 
 use std::path::Path;
 
+use sha2::{Digest as _, Sha256};
+
 use crate::error::{Error, Result};
 use crate::pipeline::plan::Plan;
 use crate::sink::dataset::{self, BuildIdentity};
@@ -95,6 +97,7 @@ pub fn check_output(out: &Path, sources: &[&Path]) -> Result<()> {
                 // the check above (the claim then compares it with this build's).
                 .filter(|n| {
                     n != OWN_DIR
+                        && !crate::claim::is_claim_entry(n)
                         && n != dataset::BUILD_FILE
                         && !crate::atomic::is_partial_of(n, dataset::BUILD_FILE)
                 })
@@ -122,11 +125,15 @@ pub(super) fn claim_output(plan: &Plan, id: &BuildIdentity) -> Result<()> {
     let out = &plan.output;
     let sources: Vec<&Path> = plan.datasets.iter().map(|d| d.dir.as_path()).collect();
     check_output(out, &sources)?;
-    std::fs::create_dir_all(out)
+    crate::paths::create_dirs(out)
         .map_err(|e| Error::io(e, "cannot create the output directory", out))?;
     let path = out.join(dataset::BUILD_FILE);
     let mut bytes = serde_json::to_vec_pretty(id).map_err(|e| Error::Invalid(e.to_string()))?;
     bytes.push(b'\n');
+    // The folder's one claim first: an audit or export started on it at the same moment
+    // is refused, whichever wrote its own files first.
+    let owner = crate::claim::Owner::new("build", hex::encode(Sha256::digest(&bytes)));
+    crate::claim::claim(out, &owner)?;
     let created = crate::atomic::create_new(&path, &bytes)
         .map_err(|e| Error::io(e, "cannot write", &path))?;
     if !created {
@@ -159,7 +166,7 @@ pub(super) fn lock_share(
     on_wait: &dyn Fn(&Path),
 ) -> Result<ShareLock> {
     let dir = out.join(OWN_DIR);
-    std::fs::create_dir_all(&dir).map_err(|e| Error::io(e, "cannot create", &dir))?;
+    crate::paths::create_dirs(&dir).map_err(|e| Error::io(e, "cannot create", &dir))?;
     let path = dir.join(format!("build-{me}-of-{of}.lock"));
     let file = std::fs::OpenOptions::new()
         .create(true)

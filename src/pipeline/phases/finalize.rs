@@ -25,6 +25,8 @@ pub fn finalize(
     progress: &dyn Progress,
 ) -> Result<Finalized> {
     progress.checking(plan.shards.len());
+    // The workers claimed the tree; finalizing writes under it the same way.
+    crate::paths::guard(&plan.output);
     super::survey::remove_top_partials(&plan.output)?;
     finalize_verified(plan, pack, false, jobs, progress)
 }

@@ -123,7 +123,7 @@ pub fn build(
     times.wall_s = started.elapsed().as_secs_f64();
     if !found.todo.is_empty() {
         let figures = run_figures(plan, opts, &found.todo, &ran, &times, (me, of));
-        std::fs::create_dir_all(out.join("reports"))
+        crate::paths::create_dirs(out.join("reports"))
             .map_err(|e| Error::io(e, "cannot create the reports folder", &out))?;
         dataset::write_json(&out.join(crate::report::run_figures_path(me)), &figures)?;
     }

@@ -16,17 +16,16 @@
 mod camera;
 mod data;
 mod limits;
-mod names;
 mod notes;
 mod read;
 mod seed;
 mod select;
 mod shards;
 
+pub use crate::paths::safe_name;
 pub use data::{Plan, PlannedDataset, PlanningRead, ShardPlan, UnitSink, UnitStore, WorkUnit};
 pub(crate) use data::{PlanHasher, UnitCheck};
 pub use limits::{track_bound, MAX_TRACK_SAMPLES};
-pub use names::safe_name;
 pub use notes::{BlankCameras, DamagedFrames};
 pub use seed::episode_seed;
 pub use shards::{DEFAULT_SHARD_EPISODES, DEFAULT_SHARD_MB};

@@ -16,10 +16,10 @@ use crate::time::Rate;
 use super::camera::choose_camera;
 use super::data::{PlannedDataset, PlanningRead, WorkUnit};
 use super::limits::{plausible_rate, track_bound};
-use super::names::safe_name;
 use super::notes::Notes;
 use super::seed::episode_seed;
 use super::select::{check_selection, check_splits, missing_ids, Candidate, Selector};
+use crate::paths::safe_name;
 
 pub(super) fn plan_dataset(
     manifest: &Manifest,

@@ -204,7 +204,7 @@ impl TableWriter {
             path: path.clone(),
         };
         if let Some(dir) = path.parent() {
-            std::fs::create_dir_all(dir).map_err(|e| io(e, "cannot create the shard folder"))?;
+            crate::paths::create_dirs(dir).map_err(|e| io(e, "cannot create the shard folder"))?;
         }
         let file =
             crate::atomic::AtomicFile::create(&path).map_err(|e| io(e, "cannot create shard"))?;

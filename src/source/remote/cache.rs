@@ -51,6 +51,98 @@ struct Record {
     etag: String,
     size: u64,
     sha256: String,
+    /// HMAC-SHA256 of the fields above under this cache's key ([`cache_key`]): whoever can
+    /// write into the cache but not read the key cannot make a copy pass as the object.
+    #[serde(default)]
+    mac: String,
+}
+
+/// A record is a few hundred bytes; anything larger is not one.
+const MAX_RECORD_BYTES: u64 = 64 << 10;
+
+/// The key file in a cache folder: 32 random bytes, readable by its owner only.
+const KEY_FILE: &str = ".openx-sound-cache.key";
+
+/// This cache's key: made on first use; `None` (no record is trusted, every copy is fetched
+/// again) when it is not a regular file of 32 bytes that this user owns and only this user
+/// can read or write.
+fn cache_key(dir: &Path) -> Option<Vec<u8>> {
+    use std::os::unix::fs::{MetadataExt, OpenOptionsExt};
+    let path = dir.join(KEY_FILE);
+    if std::fs::symlink_metadata(&path).is_err() {
+        let mut key = [0u8; 32];
+        File::open("/dev/urandom")
+            .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut key))
+            .ok()?;
+        // Created exclusively: of two processes racing, the second reads the first's key.
+        if let Ok(mut f) = std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .mode(0o600)
+            .open(&path)
+        {
+            f.write_all(&key).ok()?;
+            f.sync_all().ok()?;
+        }
+    }
+    let meta = std::fs::symlink_metadata(&path).ok()?;
+    let own = meta.file_type().is_file()
+        && meta.len() == 32
+        && meta.uid() == unsafe { libc::geteuid() }
+        && meta.mode() & 0o077 == 0;
+    if !own {
+        static SAID: OnceLock<()> = OnceLock::new();
+        SAID.get_or_init(|| {
+            eprintln!(
+                "warning: {} is not a 32-byte key only you can read and write: no cached copy is trusted, every object is fetched again",
+                path.display()
+            );
+        });
+        return None;
+    }
+    std::fs::read(&path).ok().filter(|k| k.len() == 32)
+}
+
+/// The record of a copy of the object at `url` whose bytes hash to `sha256`, keyed by `key`.
+pub fn record_for(url: &str, meta: &Meta, sha256: &str, key: &[u8]) -> Vec<u8> {
+    let mut record = Record {
+        url: url.to_string(),
+        etag: meta.etag.clone().unwrap_or_default(),
+        size: meta.size,
+        sha256: sha256.to_string(),
+        mac: String::new(),
+    };
+    record.mac = mac_of(key, &record);
+    serde_json::to_vec(&record).unwrap_or_default()
+}
+
+/// The sha256 a copy must hash to, when the record `bytes` is one this cache (holding `key`)
+/// wrote for this URL and version; `None` for anything else, malformed records included.
+pub fn record_accepts(bytes: &[u8], url: &str, meta: &Meta, key: &[u8]) -> Option<String> {
+    let record: Record = serde_json::from_slice(bytes).ok()?;
+    let mut expected = Record {
+        url: url.to_string(),
+        etag: meta.etag.clone().unwrap_or_default(),
+        size: meta.size,
+        sha256: record.sha256.clone(),
+        mac: String::new(),
+    };
+    expected.mac = mac_of(key, &expected);
+    (record == expected).then_some(record.sha256)
+}
+
+/// The record's MAC under `key`.
+fn mac_of(key: &[u8], r: &Record) -> String {
+    use hmac::{KeyInit, Mac};
+    let Ok(mut m) = hmac::Hmac::<Sha256>::new_from_slice(key) else {
+        return String::new();
+    };
+    for field in [r.url.as_bytes(), r.etag.as_bytes(), r.sha256.as_bytes()] {
+        m.update(&(field.len() as u64).to_le_bytes());
+        m.update(field);
+    }
+    m.update(&r.size.to_le_bytes());
+    hex::encode(m.finalize().into_bytes())
 }
 
 /// Removes, once per process, the partial copies that killed processes left in the cache
@@ -78,10 +170,14 @@ pub(super) fn sweep_once(dir: &Path) {
 /// size, and (once per process and copy) its bytes hash to the record's sha256. A copy
 /// that fails is removed with its record, so the caller fetches it again.
 pub(super) fn open_verified(copy: &Path, url: &str, meta: &Meta) -> Option<File> {
-    let file = File::open(copy).ok()?;
-    if !file.metadata().is_ok_and(|m| m.len() == meta.size) {
-        return reject(copy, "its size is not the object's");
-    }
+    // A regular file of the object's size, opened without waiting (a FIFO planted at a
+    // copy's name would hang the build).
+    let file = match crate::paths::open_bounded(copy, meta.size) {
+        Ok((f, len)) if len == meta.size => f,
+        Ok(_) => return reject(copy, "its size is not the object's"),
+        Err(e) if e.kind() == io::ErrorKind::NotFound => return None,
+        Err(e) => return reject(copy, &e.to_string()),
+    };
     if verified()
         .lock()
         .unwrap_or_else(|e| e.into_inner())
@@ -89,23 +185,20 @@ pub(super) fn open_verified(copy: &Path, url: &str, meta: &Meta) -> Option<File>
     {
         return Some(file);
     }
-    let Some(record) = std::fs::read(record_of(copy))
-        .ok()
-        .and_then(|b| serde_json::from_slice::<Record>(&b).ok())
-    else {
+    let Ok(bytes) = crate::paths::read_bounded(&record_of(copy), MAX_RECORD_BYTES) else {
         return reject(copy, "it has no record of what it is");
     };
-    let expected = Record {
-        url: url.to_string(),
-        etag: meta.etag.clone().unwrap_or_default(),
-        size: meta.size,
-        sha256: record.sha256.clone(),
+    let Some(key) = copy.parent().and_then(cache_key) else {
+        return reject(copy, "the cache has no key to check its record with");
     };
-    if record != expected {
-        return reject(copy, "its record names another object or version");
-    }
+    let Some(sha256) = record_accepts(&bytes, url, meta, &key) else {
+        return reject(
+            copy,
+            "its record is unreadable, names another object or version, or was not written by this cache",
+        );
+    };
     match sha256_of(&file) {
-        Ok(h) if h == record.sha256 => {}
+        Ok(h) if h == sha256 => {}
         _ => return reject(copy, "its bytes do not hash to its record's sha256"),
     }
     verified()
@@ -208,15 +301,12 @@ pub(super) fn fetch_to_cache(url: &str, meta: &Meta, dest: &Path) -> io::Result<
             None => break out,
         }
     };
-    let record = Record {
-        url: url.to_string(),
-        etag: meta.etag.clone().unwrap_or_default(),
-        size: meta.size,
-        sha256: hex::encode(out.hash.finalize()),
-    };
+    let sha256 = hex::encode(out.hash.finalize());
+    // Without a key no record is trusted: one is still written, and the copy fetched again.
+    let key = dest.parent().and_then(cache_key).unwrap_or_default();
     out.inner.commit()?;
     let mut r = crate::atomic::AtomicFile::create(&record_of(dest))?;
-    r.write_all(&serde_json::to_vec(&record).map_err(io::Error::other)?)?;
+    r.write_all(&record_for(url, meta, &sha256, &key))?;
     r.commit()?;
     verified()
         .lock()

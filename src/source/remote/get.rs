@@ -87,14 +87,32 @@ pub fn bytes_fetched() -> u64 {
     FETCHED.load(Ordering::Relaxed)
 }
 
+/// Longest stall window accepted: an hour without 1 KB/s is no link worth waiting on, and a
+/// larger value would overflow the runtime's timer.
+const MAX_STALL_SECS: u64 = 3600;
+
 fn stall_window() -> Duration {
-    let secs = std::env::var(STALL_ENV)
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .filter(|&s: &u64| s > 0)
-        .unwrap_or(DEFAULT_STALL_SECS);
+    let value = std::env::var(STALL_ENV).ok();
+    let secs = match value.as_deref().map(str::parse::<u64>) {
+        None => DEFAULT_STALL_SECS,
+        Some(Ok(s)) if (1..=MAX_STALL_SECS).contains(&s) => s,
+        Some(_) => {
+            static SAID: AtomicBool = AtomicBool::new(false);
+            if !SAID.swap(true, Ordering::Relaxed) {
+                eprintln!(
+                    "warning: {STALL_ENV}={:?} is not a number of seconds from 1 to {MAX_STALL_SECS}; using {DEFAULT_STALL_SECS}",
+                    value.unwrap_or_default()
+                );
+            }
+            DEFAULT_STALL_SECS
+        }
+    };
     Duration::from_secs(secs)
 }
+
+/// How often a read that is still going says how far it got: a slow link shows as progress,
+/// not as a build that does nothing.
+const PROGRESS_EVERY: Duration = Duration::from_secs(30);
 
 /// How one attempt at a ranged read failed.
 enum Failed {
@@ -117,18 +135,29 @@ pub(super) async fn fetch_async(
     FETCHED.fetch_add(want, Ordering::Relaxed);
     let what = || format!("bytes {}..{} of {url}", range.start, range.end);
     let mut last = String::new();
-    let mut stalls = 0;
-    for attempt in 0..ATTEMPTS {
-        if attempt > 0 {
-            tokio::time::sleep(Duration::from_millis(100 << attempt)).await;
+    let (mut stalls, mut failures) = (0, 0);
+    // Bytes already received survive a failed attempt: the next one asks for the rest, so a
+    // slow but steady link finishes instead of starting over at byte 0 each time.
+    let mut got = BytesMut::with_capacity(want.min(64 << 20) as usize);
+    let started = tokio::time::Instant::now();
+    while failures < ATTEMPTS {
+        if failures > 0 {
+            tokio::time::sleep(Duration::from_millis(100 << failures)).await;
         }
+        let from = range.start + got.len() as u64;
         let opts = GetOptions {
             if_match: etag.clone(),
-            range: Some(GetRange::Bounded(range.clone())),
+            range: Some(GetRange::Bounded(from..range.end)),
             ..Default::default()
         };
-        match attempt_once(&*store, &key, opts, want).await {
-            Ok(b) => return Ok(b),
+        let before = got.len();
+        let progress = Progress {
+            what: &what,
+            want,
+            started,
+        };
+        match attempt_once(&*store, &key, opts, &mut got, &progress).await {
+            Ok(()) => return Ok(got.freeze()),
             Err(Failed::Final(e)) => {
                 return Err(io::Error::new(
                     e.kind(),
@@ -151,11 +180,36 @@ pub(super) async fn fetch_async(
                 }
             }
         }
+        // An attempt that moved the read on is not a failure of the link.
+        if got.len() == before {
+            failures += 1;
+        }
     }
     Err(io::Error::other(format!(
         "cannot read {} after {ATTEMPTS} attempts: {last}",
         what()
     )))
+}
+
+/// What a long read says of itself every [`PROGRESS_EVERY`].
+struct Progress<'a> {
+    what: &'a (dyn Fn() -> String + Sync),
+    want: u64,
+    started: tokio::time::Instant,
+}
+
+impl Progress<'_> {
+    fn say(&self, got: usize) {
+        let secs = self.started.elapsed().as_secs_f64().max(1e-3);
+        eprintln!(
+            "reading {}: {:.1} of {:.1} MiB after {:.0} s ({:.1} KB/s)",
+            (self.what)(),
+            got as f64 / (1 << 20) as f64,
+            self.want as f64 / (1 << 20) as f64,
+            secs,
+            got as f64 / secs / 1000.0
+        );
+    }
 }
 
 /// Says on stderr, once per process and even when quiet, that a read stalled: otherwise a
@@ -176,8 +230,10 @@ async fn attempt_once(
     store: &dyn ObjectStore,
     key: &object_store::path::Path,
     opts: GetOptions,
-    want: u64,
-) -> Result<Bytes, Failed> {
+    got: &mut BytesMut,
+    progress: &Progress<'_>,
+) -> Result<(), Failed> {
+    let want = progress.want;
     let window = stall_window();
     let classify = |e: object_store::Error| match e {
         object_store::Error::NotFound { .. } => {
@@ -201,10 +257,14 @@ async fn attempt_once(
         Ok(r) => r.map_err(classify)?,
     };
     let mut body = answer.into_stream();
-    let mut got = BytesMut::with_capacity(want.min(64 << 20) as usize);
     let mut since = tokio::time::Instant::now();
     let mut in_window = 0u64;
+    let mut said = tokio::time::Instant::now();
     loop {
+        if said.elapsed() >= PROGRESS_EVERY {
+            progress.say(got.len());
+            said = tokio::time::Instant::now();
+        }
         let deadline = since + window;
         let next = tokio::time::timeout_at(deadline, body.next()).await;
         let now = tokio::time::Instant::now();
@@ -236,7 +296,7 @@ async fn attempt_once(
         got.extend_from_slice(&piece);
     }
     if got.len() as u64 == want {
-        Ok(got.freeze())
+        Ok(())
     } else {
         Err(Failed::Again(format!(
             "{} of {want} bytes arrived",

@@ -31,6 +31,7 @@ mod get;
 mod store;
 
 use cache::{cache_file, fetch_to_cache, open_verified, sweep_once};
+pub use cache::{record_accepts, record_for};
 use get::fetch_async;
 pub use get::{bytes_fetched, exists, head, read_range, STALL_ENV};
 use store::{runtime, target, Target};

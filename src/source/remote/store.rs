@@ -154,7 +154,9 @@ impl HttpConnector for Connector {
             .is_some_and(|v| v == "true");
         let client = reqwest::Client::builder()
             .connect_timeout(Duration::from_secs(10))
-            .timeout(Duration::from_secs(120))
+            // No cap on a whole request: a slow, steady body is the stall check's to judge
+            // (get.rs), and a read that makes no progress for this long is dropped.
+            .read_timeout(Duration::from_secs(120))
             .https_only(!allow_http)
             .redirect(reqwest::redirect::Policy::custom(redirect))
             .build()

@@ -1,6 +1,6 @@
 //! The manifest's structural checks, needing no runtime: graph roles, window arithmetic, ranges.
 
-use super::manifest::{IterativeSpec, PackKind, PackManifest, Uncond, WindowSpec};
+use super::manifest::{IterativeSpec, PackKind, PackManifest, Uncond, VideoSpec, WindowSpec};
 
 impl PackManifest {
     /// Structural checks that need no runtime: graph roles, window arithmetic, supported options.
@@ -297,40 +297,12 @@ impl PackManifest {
         // One window of one batch's frames for one input, in floats: at most 1 Gi.
         const MAX_ELEMENTS: u64 = 1 << 30;
         for (i, v) in self.video.iter().enumerate() {
-            range(
-                &format!("video[{i}].size[0]"),
-                u64::from(v.size[0]),
-                1,
-                4096,
-            )?;
-            range(
-                &format!("video[{i}].size[1]"),
-                u64::from(v.size[1]),
-                1,
-                4096,
-            )?;
-            range(
-                &format!("video[{i}].window_frames"),
-                v.window_frames as u64,
-                1,
-                100_000,
-            )?;
-            let elements = [
-                u64::from(v.size[0]),
-                u64::from(v.size[1]),
-                3,
-                v.window_frames as u64,
+            check_video_ranges(
+                &format!("video[{i}]"),
+                v,
                 self.batch.max as u64,
-            ]
-            .iter()
-            .try_fold(1u64, |a, &b| a.checked_mul(b))
-            .filter(|&n| n <= MAX_ELEMENTS);
-            if elements.is_none() {
-                return Err(format!(
-                    "video[{i}]: size {:?} x 3 x window_frames {} x batch.max {} is over {MAX_ELEMENTS} values per run",
-                    v.size, v.window_frames, self.batch.max
-                ));
-            }
+                MAX_ELEMENTS,
+            )?;
         }
         if let Some(it) = &self.iterative {
             let product = it
@@ -355,7 +327,12 @@ impl PackManifest {
                     ))
                 }
             }
-            range("iterative.steps", it.steps as u64, 1, 10_000)?;
+            if !(1..=10_000).contains(&it.steps) {
+                return Err(format!(
+                    "iterative.steps is {}; it must be between 1 and 10000",
+                    it.steps
+                ));
+            }
         }
         Ok(())
     }
@@ -438,6 +415,45 @@ fn expect_names<'a>(
     if have != want {
         return Err(format!(
             "graph {graph:?} declares {what} {have:?}, but this pack kind needs {want:?}"
+        ));
+    }
+    Ok(())
+}
+
+/// A video input's sizes in range, each refusal naming `field`: sides of 1 to 4096, 1 to
+/// 100 000 frames a window, and sides x 3 x frames x `batch` at most `max_values` floats.
+pub fn check_video_ranges(
+    field: &str,
+    v: &VideoSpec,
+    batch: u64,
+    max_values: u64,
+) -> std::result::Result<(), String> {
+    let range = |what: &str, x: u64, lo: u64, hi: u64| {
+        if (lo..=hi).contains(&x) {
+            Ok(())
+        } else {
+            Err(format!(
+                "{field}.{what} is {x}; it must be between {lo} and {hi}"
+            ))
+        }
+    };
+    range("size[0]", u64::from(v.size[0]), 1, 4096)?;
+    range("size[1]", u64::from(v.size[1]), 1, 4096)?;
+    range("window_frames", v.window_frames as u64, 1, 100_000)?;
+    let values = [
+        u64::from(v.size[0]),
+        u64::from(v.size[1]),
+        3,
+        v.window_frames as u64,
+        batch.max(1),
+    ]
+    .iter()
+    .try_fold(1u64, |a, &b| a.checked_mul(b))
+    .filter(|&n| n <= max_values);
+    if values.is_none() {
+        return Err(format!(
+            "{field}: size {:?} x 3 x window_frames {} x batch {batch} is over {max_values} values per run",
+            v.size, v.window_frames
         ));
     }
     Ok(())

@@ -8,6 +8,8 @@
 //! static dims are compared with the manifest, so a mismatch fails before any episode runs.
 
 mod checks;
+mod external;
+mod files;
 mod graph_io;
 mod manifest;
 
@@ -18,6 +20,8 @@ use sha2::{Digest, Sha256};
 
 use crate::error::{Error, Result};
 
+pub use checks::check_video_ranges;
+pub use files::{Files, MAX_MANIFEST_BYTES};
 pub use graph_io::{check_graph_io, ActualTensor};
 pub use manifest::*;
 
@@ -43,9 +47,6 @@ pub struct Pack {
 /// model's (reports and summaries say so).
 pub const REFERENCE_ID: &str = "oxs-reference";
 
-/// Graph files above this size are not held in memory: ONNX Runtime reads them itself.
-const HELD_GRAPH_BYTES: u64 = 64 << 20;
-
 const EMBEDDED_MANIFEST: &[u8] = include_bytes!("../../../pipelines/reference/pack.json");
 const EMBEDDED_GRAPH: &[u8] = include_bytes!("../../../pipelines/reference/reference.onnx");
 
@@ -53,18 +54,13 @@ impl Pack {
     /// The embedded reference pack (`pipelines/reference`).
     pub fn embedded() -> Result<Pack> {
         let dir = PathBuf::from("<embedded>/pipelines/reference");
-        Pack::from_parts(dir, EMBEDDED_MANIFEST, |file| {
-            if file == "reference.onnx" {
-                Ok(EMBEDDED_GRAPH.to_vec())
-            } else {
-                Err(Error::Invalid(format!(
-                    "the embedded pack has no file {file:?}"
-                )))
-            }
-        })
+        let get = |file: &str| (file == "reference.onnx").then_some(EMBEDDED_GRAPH);
+        Pack::from_parts(dir, EMBEDDED_MANIFEST, &Files::Embedded(&get))
     }
 
-    /// Reads pack.json, checks its structure and every graph file's sha256.
+    /// Reads pack.json, checks its structure and every file's sha256 (each confined to the
+    /// folder, a regular file of a size its kind allows), and that every weight file a graph
+    /// names is one pack.json pins.
     pub fn load(dir: &Path) -> Result<Pack> {
         let path = dir.join("pack.json");
         if !dir.exists() {
@@ -73,19 +69,23 @@ impl Pack {
                 dir.display()
             )));
         }
-        let bytes = std::fs::read(&path)
+        if !path.exists() && dir.join("sync-model.json").exists() {
+            return Err(Error::Invalid(format!(
+                "{} holds a sync model (sync-model.json), not a model pack: give it as --sync-model {}, and a pack (a folder with pack.json) as --pack",
+                dir.display(),
+                dir.display()
+            )));
+        }
+        let bytes = crate::paths::read_bounded(&path, files::MAX_MANIFEST_BYTES)
             .map_err(|e| Error::io(e, "cannot read model pack manifest", &path))?;
-        Pack::from_parts(dir.to_path_buf(), &bytes, |file| {
-            let p = dir.join(file);
-            std::fs::read(&p).map_err(|e| Error::io(e, "cannot read a graph of the model pack", &p))
-        })
+        let files = Files::Dir {
+            dir,
+            manifest: "pack.json",
+        };
+        Pack::from_parts(dir.to_path_buf(), &bytes, &files)
     }
 
-    fn from_parts(
-        dir: PathBuf,
-        bytes: &[u8],
-        read: impl Fn(&str) -> Result<Vec<u8>>,
-    ) -> Result<Pack> {
+    fn from_parts(dir: PathBuf, bytes: &[u8], files: &Files) -> Result<Pack> {
         let path = dir.join("pack.json");
         let manifest: PackManifest =
             serde_json::from_slice(bytes).map_err(|e| Error::json(&e, &path))?;
@@ -99,62 +99,25 @@ impl Pack {
             )));
         }
         manifest.check().map_err(bad)?;
-        let checked = |what: &str, file: &str, want: &str| -> Result<Vec<u8>> {
-            let data = read(file)?;
-            let sha = hex::encode(Sha256::digest(&data));
-            if sha != want {
-                return Err(Error::schema(
-                    format!("{what}: sha256 is {sha}, pack.json says {want}"),
-                    dir.join(file),
-                ));
-            }
-            Ok(data)
-        };
-        // The same check for files too big to hold: hashed as a stream.
-        let streamed = |what: &str, p: PathBuf, want: &str| -> Result<()> {
-            let sha = hash_file(&p)?;
-            if sha != want {
-                return Err(Error::schema(
-                    format!("{what}: sha256 is {sha}, pack.json says {want}"),
-                    p,
-                ));
-            }
-            Ok(())
-        };
         let mut graphs = BTreeMap::new();
         for (name, g) in &manifest.graphs {
-            let on_disk = dir.join(&g.file);
-            let big = !dir.starts_with("<embedded>")
-                && std::fs::metadata(&on_disk).is_ok_and(|m| m.len() > HELD_GRAPH_BYTES);
-            let held = if big {
-                // Hundreds of MB (MMAudio's velocity and text graphs): hashed as a stream and
-                // opened by ONNX Runtime from the path, not held twice in memory.
-                streamed(&format!("graph {name:?}"), on_disk, &g.sha256)?;
-                None
-            } else {
-                Some(checked(&format!("graph {name:?}"), &g.file, &g.sha256)?.into())
-            };
-            graphs.insert(name.clone(), held);
-            if let Some(x) = &g.external_data {
-                // Gigabytes: hashed as a stream, opened by ONNX Runtime from the graph's path.
-                streamed(
-                    &format!("graph {name:?}'s external data"),
-                    dir.join(&x.file),
-                    &x.sha256,
-                )?;
-            }
+            graphs.insert(name.clone(), files.graph(name, g)?);
         }
         let mut tensors = BTreeMap::new();
         for (name, t) in &manifest.tensors {
-            let data = checked(&format!("tensor {name:?}"), &t.file, &t.sha256)?;
-            let want: usize = t.shape.iter().product();
-            if data.len() != want * 4 {
+            let field = format!("tensor {name:?}");
+            let want = t
+                .shape
+                .iter()
+                .try_fold(4u64, |a, &d| a.checked_mul(d as u64))
+                .ok_or_else(|| bad(format!("{field}: shape {:?} is too large", t.shape)))?;
+            let data = files.read(&field, &t.file, want, &t.sha256)?;
+            if data.len() as u64 != want {
                 return Err(Error::schema(
                     format!(
-                        "tensor {name:?}: {} bytes, its shape {:?} needs {}",
+                        "{field}: {} bytes, its shape {:?} needs {want}",
                         data.len(),
                         t.shape,
-                        want * 4
                     ),
                     dir.join(&t.file),
                 ));
@@ -166,7 +129,12 @@ impl Pack {
             tensors.insert(name.clone(), values);
         }
         let tokenizer = match &manifest.text {
-            Some(t) => Some(checked("the tokenizer", &t.tokenizer, &t.sha256)?),
+            Some(t) => Some(files.read(
+                "tokenizer",
+                &t.tokenizer,
+                files::MAX_TOKENIZER_BYTES,
+                &t.sha256,
+            )?),
             None => None,
         };
         Ok(Pack {
@@ -208,14 +176,6 @@ impl Pack {
             &self.sha256[..12]
         )
     }
-}
-
-/// sha256 of a file of a model (a pack's, a sync model's) read in blocks: external data runs
-/// to gigabytes.
-pub(crate) fn hash_file(path: &Path) -> Result<String> {
-    crate::digest::sha256_file(path)
-        .map(|(sha, _)| sha)
-        .map_err(|e| Error::io(e, "cannot read a file of the model", path))
 }
 
 #[cfg(test)]

@@ -52,7 +52,17 @@ impl Batch {
     }
 
     /// Writes every tensor, then tensors.json (last, so a folder with it is complete).
+    /// A tensor named so that its file would not be one plain name inside `dir` (a graph
+    /// input called `../x`, say) is refused before anything is written.
     pub(super) fn write(self, dir: &Path, text: &[Option<String>]) -> std::io::Result<()> {
+        for (file, _) in &self.bytes {
+            if let Some(why) = crate::paths::plain_name(file) {
+                return Err(std::io::Error::new(
+                    std::io::ErrorKind::InvalidInput,
+                    format!("a graph input's tensor file {file:?} cannot be written inside the folder: {why}"),
+                ));
+            }
+        }
         std::fs::create_dir_all(dir)?;
         for (file, bytes) in &self.bytes {
             crate::atomic::write(&dir.join(file), bytes)?;
@@ -61,5 +71,32 @@ impl Batch {
         let mut json = serde_json::to_vec_pretty(&index).map_err(std::io::Error::other)?;
         json.push(b'\n');
         crate::atomic::write(&dir.join("tensors.json"), &json)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_tensor_named_out_of_its_folder_is_refused_before_anything_is_written() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("inputs");
+        for name in ["../../x", "/abs/x", ".hidden", ""] {
+            let mut b = Batch::default();
+            b.f32("frames", vec![1], &[0.0]);
+            b.f32(name, vec![1], &[1.0]);
+            let e = b.write(&dir, &[]).unwrap_err().to_string();
+            assert!(
+                e.contains("cannot be written inside the folder"),
+                "{name}: {e}"
+            );
+            assert!(!dir.exists(), "{name}: something was written");
+        }
+        assert!(!tmp.path().parent().unwrap().join("x").exists());
+        let mut b = Batch::default();
+        b.f32("frames", vec![1], &[0.0]);
+        b.write(&dir, &[]).unwrap();
+        assert!(dir.join("frames.f32").is_file());
     }
 }

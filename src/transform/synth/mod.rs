@@ -167,6 +167,15 @@ impl Synth {
             })?),
             None => None,
         };
+        // A tokenizer that pads to another length would fail every episode: refused here.
+        if let (Some(tok), Some(spec)) = (&tokenizer, &pack.manifest.text) {
+            tokens(tok, "", spec.length).map_err(|e| {
+                Error::schema(
+                    format!("the pack's tokenizer does not fit its text input: {e}"),
+                    pack.dir.join(&spec.tokenizer),
+                )
+            })?;
+        }
         Ok(Synth {
             batch: pack.manifest.batch.size(provider),
             pack,

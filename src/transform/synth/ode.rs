@@ -141,12 +141,15 @@ impl Iterative {
                 let mut empty = Vec::new();
                 for (name, shape, _) in features {
                     let tensor = &map[name];
-                    let values = pack.tensor(tensor).ok_or_else(|| {
-                        SynthError::Model(format!("pack tensor {tensor:?} missing"))
-                    })?;
+                    let (values, from) = pack
+                        .tensor(tensor)
+                        .zip(m.tensors.get(tensor).map(|t| t.shape.as_slice()))
+                        .ok_or_else(|| {
+                            SynthError::Model(format!("pack tensor {tensor:?} missing"))
+                        })?;
                     let mut one = shape.clone();
                     one[0] = 1;
-                    empty.push((name.clone(), one.clone(), broadcast(values, &one)?));
+                    empty.push((name.clone(), one.clone(), broadcast(values, from, &one)?));
                 }
                 self.condition(m, empty, times)?
             }
@@ -171,25 +174,52 @@ fn iterative(m: &PackManifest) -> Result<&crate::transform::pack::IterativeSpec,
         .ok_or_else(|| SynthError::Model("iterative section missing".into()))
 }
 
-/// `values` repeated to fill `shape`: the tensor is the trailing dims of the shape, or one
-/// row of it broadcast along the dims before (numpy's rule, leading dims only).
-fn broadcast(values: &[f32], shape: &[i64]) -> Result<Vec<f32>, SynthError> {
-    let total: usize = shape.iter().map(|&d| d.max(0) as usize).product();
-    if values.is_empty() || !total.is_multiple_of(values.len()) {
+/// `values` (a tensor of shape `from`) broadcast to `shape` by numpy's rule: dims aligned
+/// from the right, each equal or 1 in the tensor. Anything else is refused, so a transposed,
+/// flattened or short tensor is never cycled into a feature it does not fit.
+fn broadcast(values: &[f32], from: &[usize], shape: &[i64]) -> Result<Vec<f32>, SynthError> {
+    let to: Vec<usize> = shape.iter().map(|&d| d.max(0) as usize).collect();
+    let fits = from.len() <= to.len()
+        && from
+            .iter()
+            .rev()
+            .zip(to.iter().rev())
+            .all(|(&f, &t)| f == t || f == 1);
+    if !fits || from.iter().product::<usize>() != values.len() {
         return Err(SynthError::Model(format!(
-            "an unconditional tensor of {} values does not broadcast to {shape:?}",
+            "an unconditional tensor of shape {from:?} ({} values) does not broadcast to {shape:?} (numpy's rule: trailing dims equal or 1)",
             values.len()
         )));
     }
-    // A row [1, D] over [1, L, D]: D must be the last dim.
-    let last = *shape.last().unwrap_or(&1) as usize;
-    if !values.len().is_multiple_of(last) {
-        return Err(SynthError::Model(format!(
-            "an unconditional tensor of {} values is not whole rows of {shape:?}",
-            values.len()
-        )));
+    // The tensor's dims padded with leading 1s; a stride of 0 where a dim is broadcast.
+    let mut dims = vec![1usize; to.len() - from.len()];
+    dims.extend_from_slice(from);
+    let mut strides = vec![0usize; to.len()];
+    let mut step = 1;
+    for k in (0..to.len()).rev() {
+        strides[k] = if dims[k] == 1 { 0 } else { step };
+        step *= dims[k];
     }
-    Ok(values.iter().copied().cycle().take(total).collect())
+    let total: usize = to.iter().product();
+    let mut out = Vec::with_capacity(total);
+    let mut index = vec![0usize; to.len()];
+    for _ in 0..total {
+        out.push(
+            values[index
+                .iter()
+                .zip(&strides)
+                .map(|(i, s)| i * s)
+                .sum::<usize>()],
+        );
+        for k in (0..to.len()).rev() {
+            index[k] += 1;
+            if index[k] < to[k] {
+                break;
+            }
+            index[k] = 0;
+        }
+    }
+    Ok(out)
 }
 
 /// The ODE loop of an iterative (flow-matching) pack: encode the video (and text) once,
@@ -287,4 +317,31 @@ pub(super) fn run_iterative(
         .map_err(model_err)?;
     times.model_s += started.secs();
     extract_windows(&out, "audio", b, ws)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::broadcast;
+
+    #[test]
+    fn unconditional_tensors_broadcast_by_numpys_rule_only() {
+        // A row over every position, and a whole feature as it is.
+        let row = broadcast(&[1.0, 2.0], &[1, 2], &[1, 3, 2]).unwrap();
+        assert_eq!(row, [1.0, 2.0, 1.0, 2.0, 1.0, 2.0]);
+        let whole = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
+        assert_eq!(broadcast(&whole, &[3, 2], &[1, 3, 2]).unwrap(), whole);
+        // A column broadcast along the last dim.
+        assert_eq!(
+            broadcast(&[1.0, 2.0], &[2, 1], &[1, 2, 3]).unwrap(),
+            [1.0, 1.0, 1.0, 2.0, 2.0, 2.0]
+        );
+        // 7 rows for 77, transposed, flattened: refused, never cycled.
+        let v = vec![0.0; 28];
+        assert!(broadcast(&v, &[7, 4], &[1, 77, 4]).is_err());
+        let v = vec![0.0; 308];
+        assert!(broadcast(&v, &[4, 77], &[1, 77, 4]).is_err());
+        assert!(broadcast(&v, &[308], &[1, 77, 4]).is_err());
+        // A shape that disagrees with the values is refused too.
+        assert!(broadcast(&[1.0; 3], &[1, 2], &[1, 3, 2]).is_err());
+    }
 }
