@@ -57,6 +57,30 @@ pub enum Command {
         /// The plan as JSON (every unit) instead of text.
         #[arg(long)]
         json: bool,
+        /// Model pack whose cost to estimate (default: the manifest's pipeline.pack, else the
+        /// embedded reference pack).
+        #[arg(long)]
+        pack: Option<PathBuf>,
+    },
+    /// Measure what a worker costs here: a few planned episodes of each dataset through the
+    /// pack on one worker (memory before and after it loads and at its peak, CPU and model
+    /// seconds per audio-second); `plan` and `build` then state the cost and size --jobs by it.
+    #[command(
+        after_help = "Example:\n  openx-sound calibrate -m manifests/demo.yaml --episodes 2"
+    )]
+    Calibrate {
+        /// The subset manifest (YAML; see schemas/manifest.schema.json).
+        #[arg(long, short)]
+        manifest: PathBuf,
+        /// Model pack folder (default: the manifest's pipeline.pack, else the embedded reference pack).
+        #[arg(long)]
+        pack: Option<PathBuf>,
+        /// Episodes of each dataset to run.
+        #[arg(long, default_value_t = 2)]
+        episodes: usize,
+        /// Execution provider.
+        #[arg(long, value_enum, default_value_t = openx_sound::transform::runtime::Provider::Cpu)]
+        provider: openx_sound::transform::runtime::Provider,
     },
     /// Generate the audio of a manifest's episodes and write one 16 kHz WAV per episode (plus synth.jsonl).
     #[command(after_help = "Example:\n  openx-sound synth -m manifests/demo.yaml --wav-dir wavs")]

@@ -25,6 +25,7 @@ pub mod sample;
 pub mod sink;
 pub mod skills;
 pub mod source;
+pub mod state;
 pub mod time;
 pub mod transform;
 

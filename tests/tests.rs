@@ -80,3 +80,5 @@ mod claims;
 // Hostile input, third pass: names and paths from downloaded files, pinned weights, readers
 // that never hang, output folders written only inside.
 mod hostile;
+// The model at scale: workers sized by memory, weights once per process, the cost up front.
+mod scale;

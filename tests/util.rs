@@ -100,9 +100,17 @@ pub fn copy_build(src: &Path) -> (tempfile::TempDir, PathBuf) {
 /// The largest test build peaks near 250 MB.
 pub const CLI_DATA_LIMIT_KB: u64 = 2 << 20;
 
+/// A state folder (calibrations) of this test run's own: a calibration the user made on this
+/// machine must not change what the tests' builds choose.
+fn state_dir() -> &'static Path {
+    static DIR: std::sync::OnceLock<tempfile::TempDir> = std::sync::OnceLock::new();
+    DIR.get_or_init(|| tempfile::tempdir().unwrap()).path()
+}
+
 /// The CLI, run under [`CLI_DATA_LIMIT_KB`] (`exec` keeps its pid, for the kill tests).
 pub fn bin() -> Command {
     let mut c = Command::new("bash");
+    c.env("OPENX_SOUND_STATE_DIR", state_dir());
     c.args([
         "-c",
         &format!("ulimit -d {CLI_DATA_LIMIT_KB} && exec \"$0\" \"$@\""),

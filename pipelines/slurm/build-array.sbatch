@@ -15,6 +15,12 @@
 #SBATCH --job-name=openx-sound
 #SBATCH --array=0-7
 #SBATCH --cpus-per-task=2
+# Memory: what `openx-sound plan --manifest $MANIFEST --pack P` states under "memory" for 2
+# workers ("N workers fit (X GiB ...)"; measured after `openx-sound calibrate`). The build
+# refuses a --jobs that does not fit in what the job is given (its cgroup), before any work.
+# The embedded reference pack needs under 1G; MMAudio small_16k, its weights held once and
+# shared by the task's workers, about 16G. For a CUDA pack add: #SBATCH --gres=gpu:1
+#SBATCH --mem=16G
 #SBATCH --output=openx-sound-%A_%a.log
 set -euo pipefail
 OXS_BIN=${OXS_BIN:-openx-sound}                  # the binary, on every node

@@ -80,6 +80,13 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let planning = (planning_s, !p.records_hashed);
     if a.dry_run {
         super::print_json_or_text(&mut std::io::stdout().lock(), a.json, &p, || p.to_text())?;
+        if !a.json {
+            let pack = super::resolve_pack(a.pack.clone(), &m)?;
+            print!(
+                "{}",
+                openx_sound::pipeline::cost::estimate(&p, &pack).to_text()
+            );
+        }
         // Records no episode can come from: listed in the plan, exit 1 as for skips.
         let clean = super::print_warnings(&p);
         return Ok(super::clean_or_skipped(unreadable(&p).is_empty() && clean));
@@ -125,6 +132,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         return Ok(code);
     }
     let share = phases::worker_share(a.worker, a.workers, &|k| std::env::var(k).ok())?;
+    let jobs = sized_jobs(a.jobs, &pack, a.quiet)?;
     let notice = phases::provenance(&pack).notice();
     let progress = BuildProgress::new(a.quiet);
     let opts = BuildOptions {
@@ -143,6 +151,18 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         eprintln!("note: {n}");
     }
     Ok(super::clean_or_skipped(done && clean && judged))
+}
+
+/// Workers sized by memory: an explicit --jobs that does not fit is refused here, before any
+/// work; the default is the most that fit, at most every core. Says what it chose and why.
+fn sized_jobs(requested: Option<usize>, pack: &Pack, quiet: bool) -> anyhow::Result<usize> {
+    use openx_sound::pipeline::resources;
+    let need = resources::need(pack);
+    let (jobs, why) = resources::choose_jobs(requested, &need, &resources::machine())?;
+    if !quiet {
+        eprintln!("build: --jobs {jobs}: {why}");
+    }
+    Ok(jobs)
 }
 
 /// `--sync-model`: the model on every episode of the finalized dataset at `out`, written to

@@ -3,6 +3,7 @@
 
 mod audit;
 mod build;
+mod calibrate;
 mod datasets;
 mod dump;
 mod export;
@@ -32,7 +33,17 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             max_episodes,
         } => inspect::run(&path, json, control_hz, max_episodes, quiet),
         Command::Dump { path, split } => dump::run(&path, &split),
-        Command::Plan { manifest, json } => plan::run(&manifest, json, quiet),
+        Command::Plan {
+            manifest,
+            json,
+            pack,
+        } => plan::run(&manifest, json, pack, quiet),
+        Command::Calibrate {
+            manifest,
+            pack,
+            episodes,
+            provider,
+        } => calibrate::run(&manifest, pack, episodes, provider, quiet),
         Command::Synth {
             manifest,
             wav_dir,

@@ -320,7 +320,14 @@ fn resize_convolution<T: Level>(
         fast_image_resize::PixelType::U8x3,
     )
     .map_err(|e| FrameError::Decode(format!("frame buffer: {e}")))?;
-    let mut dst = fast_image_resize::images::Image::new(tw, th, fast_image_resize::PixelType::U8x3);
+    // A centre crop as MMAudio's data path makes it (torchvision's `Resize(short)` then
+    // `CenterCrop`): the whole frame resized to cover the target, then the centre cut out.
+    // Cropping the source first and resizing that would weigh other pixels at the edges.
+    let cover = (spec.resize == Resize::ShortSideCenterCrop)
+        .then(|| cover_size(width, height, tw, th))
+        .filter(|&(w, h)| (w, h) != (tw, th));
+    let (rw, rh) = cover.unwrap_or((tw, th));
+    let mut dst = fast_image_resize::images::Image::new(rw, rh, fast_image_resize::PixelType::U8x3);
     use fast_image_resize::FilterType;
     let filter = match spec.filter {
         Filter::Bilinear => FilterType::Bilinear,
@@ -328,12 +335,8 @@ fn resize_convolution<T: Level>(
         Filter::Bicubic => FilterType::CatmullRom,
         Filter::Lanczos3 => FilterType::Lanczos3,
     };
-    let mut options = fast_image_resize::ResizeOptions::new()
+    let options = fast_image_resize::ResizeOptions::new()
         .resize_alg(fast_image_resize::ResizeAlg::Convolution(filter));
-    if spec.resize == Resize::ShortSideCenterCrop {
-        // Keep the aspect ratio: crop the centre of the source to the target's shape.
-        options = options.fit_into_destination(Some((0.5, 0.5)));
-    }
     thread_local! {
         // A resizer keeps its coefficient tables and scratch buffers between frames.
         static RESIZER: std::cell::RefCell<fast_image_resize::Resizer> = std::cell::RefCell::new(fast_image_resize::Resizer::new());
@@ -343,12 +346,39 @@ fn resize_convolution<T: Level>(
         .map_err(|e| FrameError::Decode(format!("resize: {e}")))?;
     let (scale, bias) = (norm.scale, norm.bias);
     let (r, g, b) = append_planes(out, (tw * th) as usize);
-    for (i, p) in dst.buffer().chunks_exact(3).enumerate() {
-        r[i] = T::of(p[0] as u32, scale[0], bias[0]);
-        g[i] = T::of(p[1] as u32, scale[1], bias[1]);
-        b[i] = T::of(p[2] as u32, scale[2], bias[2]);
+    // torchvision's CenterCrop offsets: Python's round, halves to even.
+    let offset = |have: u32, want: u32| ((have - want) as f64 / 2.0).round_ties_even() as usize;
+    let (left, top) = (offset(rw, tw), offset(rh, th));
+    let buf = dst.buffer();
+    let mut i = 0;
+    for y in top..top + th as usize {
+        let row = &buf[(y * rw as usize + left) * 3..(y * rw as usize + left + tw as usize) * 3];
+        for p in row.chunks_exact(3) {
+            r[i] = T::of(p[0] as u32, scale[0], bias[0]);
+            g[i] = T::of(p[1] as u32, scale[1], bias[1]);
+            b[i] = T::of(p[2] as u32, scale[2], bias[2]);
+            i += 1;
+        }
     }
     Ok(())
+}
+
+/// The size a `w` x `h` frame is resized to before a centre crop to `tw` x `th`, as
+/// torchvision's `Resize(int)` computes it for a square target (the short side to the
+/// target, the long side truncated); for another target, the smallest cover of it.
+fn cover_size(w: u32, h: u32, tw: u32, th: u32) -> (u32, u32) {
+    if tw == th {
+        let side = tw as u64;
+        return if w <= h {
+            (tw, ((side * h as u64) / w.max(1) as u64).max(side) as u32)
+        } else {
+            (((side * w as u64) / h.max(1) as u64).max(side) as u32, th)
+        };
+    }
+    let scale = (tw as f64 / w.max(1) as f64).max(th as f64 / h.max(1) as f64);
+    let cw = ((w as f64 * scale) as u32).max(tw);
+    let ch = ((h as f64 * scale) as u32).max(th);
+    (cw, ch)
 }
 
 // The tests find their RLDS data where the integration tests do.
@@ -569,5 +599,44 @@ mod tests {
         assert_eq!(&out[0..4], &[1.0; 4]);
         assert_eq!(&out[4..8], &[-3.0; 4]);
         assert_eq!(&out[8..12], &[0.5; 4]);
+    }
+
+    #[test]
+    fn a_centre_crop_is_made_as_torchvision_makes_it_resize_then_cut() {
+        // torchvision's Resize(224) then CenterCrop(224), as MMAudio's load_video does.
+        assert_eq!(cover_size(640, 480, 224, 224), (298, 224));
+        assert_eq!(cover_size(480, 640, 224, 224), (224, 298));
+        assert_eq!(cover_size(320, 180, 224, 224), (398, 224));
+        assert_eq!(cover_size(256, 256, 224, 224), (224, 224));
+        // A 640x480 frame whose left and right thirds differ: the cut keeps the middle of
+        // the resized frame, so its first column is the resized frame's column 37 (of 298).
+        let (w, h) = (640u32, 480u32);
+        let data: Vec<u8> = (0..w * h)
+            .flat_map(|i| {
+                let x = i % w;
+                [(x * 255 / (w - 1)) as u8, 0, 0]
+            })
+            .collect();
+        let spec = VideoSpec {
+            input: "sync_frames".into(),
+            fps: Rate::hz(25),
+            window_frames: 1,
+            size: [224, 224],
+            resize: Resize::ShortSideCenterCrop,
+            filter: Filter::Bicubic,
+            range: [0.0, 255.0],
+            mean: [0.0; 3],
+            std: [1.0; 3],
+            layout: "NTCHW".into(),
+        };
+        let mut out = Vec::new();
+        prepare_rgb8(w, h, &data, &spec, &mut out).unwrap();
+        // A horizontal ramp resized to 298 columns: column c is near 255 * c / 297.
+        let first = out[0];
+        let want = 255.0 * 37.0 / 297.0;
+        assert!((first - want).abs() <= 2.0, "{first} vs {want}");
+        let last = out[223];
+        let want = 255.0 * 260.0 / 297.0;
+        assert!((last - want).abs() <= 2.0, "{last} vs {want}");
     }
 }

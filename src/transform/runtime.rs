@@ -189,11 +189,25 @@ pub fn open_session(
     graph: &str,
     spec: &GraphSpec,
 ) -> Result<Session> {
+    open_session_threads((provider, device), 1, bytes, path, graph, spec)
+}
+
+/// [`open_session`] with `threads` threads inside each operator: a session one process
+/// shares across its workers (a pack whose weights are too large to hold once per worker)
+/// uses every core in each run instead of one run per core.
+pub fn open_session_threads(
+    (provider, device): (Provider, Option<u32>),
+    threads: usize,
+    bytes: Option<&[u8]>,
+    path: &Path,
+    graph: &str,
+    spec: &GraphSpec,
+) -> Result<Session> {
     let (env, _) = environment(provider)?;
     let fail = |e: String| Error::schema(format!("graph {graph:?}: {e}"), path);
     let mut builder = Session::builder(env).map_err(|e| fail(e.to_string()))?;
     builder = builder
-        .with_intra_threads(1)
+        .with_intra_threads(threads.max(1))
         .map_err(|e| fail(e.to_string()))?;
     builder = builder
         .with_inter_threads(1)

@@ -137,7 +137,7 @@ impl SyncModel {
             dir,
             manifest: "sync-model.json",
         };
-        let held = files.graph("graph", &manifest.graph)?;
+        let (held, _) = files.graph("graph", &manifest.graph)?;
         let file = files.path("graph", &manifest.graph.file)?;
         let session = runtime::open_session(
             (Provider::Cpu, None),

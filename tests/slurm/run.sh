@@ -103,7 +103,7 @@ test -s "$work/array/out/.openx-sound/plan.json"
 plan_sha=$(sha256sum "$work/array/out/.openx-sound/plan.json")
 # First run: worker 1 is killed by the test hook before it writes anything.
 # (A condition, so the ERR trap does not report this expected failure.)
-if OXS_TEST_ABORT_WORKER=1 OXS_TEST_ABORT_AFTER=0 sbatch --wait --array=0-2 --cpus-per-task=1 \
+if OXS_TEST_ABORT_WORKER=1 OXS_TEST_ABORT_AFTER=0 sbatch --wait --array=0-2 --cpus-per-task=1 --mem=300M \
   --output="$work/log/task-%a.log" "$repo/pipelines/slurm/build-array.sbatch" >/dev/null; then
   rc=0
 else
@@ -115,10 +115,10 @@ if "$bin" build --manifest "$MANIFEST" --finalize --quiet 2>"$work/finalize.err"
 fi
 grep -q "not finished" "$work/finalize.err"
 # Rerun just the failed task; it keeps its share through OXS_WORKERS.
-sbatch --wait --array=1 --cpus-per-task=1 --export=ALL,OXS_WORKERS=3 \
+sbatch --wait --array=1 --cpus-per-task=1 --mem=300M --export=ALL,OXS_WORKERS=3 \
   --output="$work/log/rerun-%a.log" "$repo/pipelines/slurm/build-array.sbatch" >/dev/null
 # The finalize job succeeds although finalize exits 1 (the skipped episode is reported).
-sbatch --wait --output="$work/log/finalize.log" "$repo/pipelines/slurm/finalize.sbatch" >/dev/null
+sbatch --wait --mem=300M --output="$work/log/finalize.log" "$repo/pipelines/slurm/finalize.sbatch" >/dev/null
 grep -q "finished with skipped episodes" "$work"/log/task-*.log "$work"/log/rerun-*.log
 grep -q "skipped episode 3" "$work/log/finalize.log" "$work"/log/task-*.log "$work"/log/rerun-*.log
 "$bin" validate "$work/array/out" >/dev/null

@@ -67,13 +67,36 @@ type TaskResult = std::result::Result<Vec<(WorkUnit, std::result::Result<Done, S
 
 /// One worker's state: it owns its sessions (ort's `run` needs `&mut`), readers and encoders.
 struct Worker {
-    synth: Synth,
+    synth: Model,
     builds: Vec<Build>,
     /// One Parquet encoder per dataset: encoding runs here, in parallel, not in the writer.
     encoders: Vec<Encoder>,
     read_s: f64,
     prep_s: f64,
     encode_s: f64,
+}
+
+/// A worker's model: its own sessions, or the one synthesizer every worker of the process
+/// shares (a pack too large to hold once per worker; its runs use every core, one at a time).
+enum Model {
+    Own(Box<Synth>),
+    Shared(std::sync::Arc<std::sync::Mutex<Synth>>),
+}
+
+impl Model {
+    fn generate(
+        &mut self,
+        episodes: &[Prepared],
+    ) -> Vec<std::result::Result<AudioTrack, crate::transform::synth::SynthError>> {
+        match self {
+            Model::Own(s) => s.generate(episodes),
+            // A panic in another worker's run leaves the sessions as they were.
+            Model::Shared(s) => s
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .generate(episodes),
+        }
+    }
 }
 
 /// Batches' worth of episodes per task when the pack batches: windows are grouped by length
@@ -117,10 +140,22 @@ pub(super) fn run_shards(
     // fails here, cleanly.
     // Workers take devices round-robin; which worker gets which does not change any bytes.
     let next = std::sync::atomic::AtomicUsize::new(0);
+    // Weights once per process when they are large: one synthesizer, `jobs` threads a run.
+    let shared = match crate::pipeline::resources::shared(pack) {
+        true => Some(std::sync::Arc::new(std::sync::Mutex::new(
+            Synth::load_with(
+                pack.clone(),
+                opts.provider,
+                opts.devices.first().copied(),
+                jobs,
+            )?,
+        ))),
+        false => None,
+    };
     let workers = run::start_each(jobs, || {
         let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let device = (!opts.devices.is_empty()).then(|| opts.devices[k % opts.devices.len()]);
-        new_worker(plan, pack, opts, device, &schemas)
+        new_worker(plan, pack, opts, device, &schemas, shared.clone())
     })?;
     let mut writer = OrderedWriter {
         plan,
@@ -158,7 +193,14 @@ pub(super) fn run_shards(
         times.read_decode_s += w.read_s;
         times.frame_prep_s += w.prep_s;
         times.write_s += w.encode_s;
-        times.synth.add(&w.synth.times);
+        if let Model::Own(s) = &w.synth {
+            times.synth.add(&s.times);
+        }
+    }
+    if let Some(s) = &shared {
+        times
+            .synth
+            .add(&s.lock().unwrap_or_else(|e| e.into_inner()).times);
     }
     Ok(Ran {
         written: writer.written,
@@ -187,9 +229,17 @@ fn new_worker(
     opts: &BuildOptions,
     device: Option<u32>,
     schemas: &[TableSchemas],
+    shared: Option<std::sync::Arc<std::sync::Mutex<Synth>>>,
 ) -> Result<Worker> {
     Ok(Worker {
-        synth: Synth::load_on(pack.clone(), opts.provider, device)?,
+        synth: match shared {
+            Some(s) => Model::Shared(s),
+            None => Model::Own(Box::new(Synth::load_on(
+                pack.clone(),
+                opts.provider,
+                device,
+            )?)),
+        },
         builds: plan
             .datasets
             .iter()
@@ -232,7 +282,7 @@ fn work(plan: &Plan, pack: &Pack, w: &mut Worker, task: Task) -> TaskResult {
         w.read_s += t0.secs();
         let t1 = CpuTimer::start();
         let p = ep.and_then(|ep| {
-            let p = Prepared::from_episode(&ep, &d.camera, d.control_hz, unit.seed, &w.synth.pack)
+            let p = Prepared::from_episode(&ep, &d.camera, d.control_hz, unit.seed, pack)
                 .map_err(|e| format!("{}: {e}", ep.source))?;
             Ok((ep, p))
         });

@@ -67,27 +67,85 @@ impl Files<'_> {
         Ok(data)
     }
 
-    /// Hashes `file` (at most `max` bytes) as a stream, from the file opened once.
-    pub fn hash(&self, field: &str, file: &str, max: u64, sha256: &str) -> Result<()> {
+    /// Hashes `file` (at most `max` bytes) as a stream, from the file opened once; gives
+    /// its length.
+    pub fn hash(&self, field: &str, file: &str, max: u64, sha256: &str) -> Result<u64> {
         let path = self.path(field, file)?;
         if let Files::Embedded(_) = self {
-            return self.read(field, file, max, sha256).map(|_| ());
+            return self.read(field, file, max, sha256).map(|d| d.len() as u64);
         }
-        let (f, _) = paths::open_bounded(&path, max)
+        let (f, len) = paths::open_bounded(&path, max)
             .map_err(|e| Error::io(e, format!("cannot read the model's {field}"), &path))?;
-        let (sha, _) = crate::digest::sha256_reader(f)
+        // Gigabytes of weights are hashed once for a state of the file, not in every process.
+        let big = len > HELD_GRAPH_BYTES;
+        if big && crate::state::checked(&path).is_some_and(|c| c.sha256 == sha256) {
+            return Ok(len);
+        }
+        let stamp = crate::state::stamp_of(&path).filter(|_| big);
+        let (sha, len) = crate::digest::sha256_reader(f)
             .map_err(|e| Error::io(e, format!("cannot read the model's {field}"), &path))?;
-        check_sha(field, &sha, sha256, &path, self)
+        check_sha(field, &sha, sha256, &path, self)?;
+        if let Some(s) = stamp {
+            s.remember(
+                &path,
+                &crate::state::Checked {
+                    sha256: sha,
+                    external: vec![],
+                },
+            );
+        }
+        Ok(len)
     }
 
     /// A graph checked: its sha256, and every external file it names one the manifest
     /// hashes (`external_data`), hashed too. Gives the bytes when the graph is small enough
-    /// to hold; a larger one is opened by ONNX Runtime from its path.
-    pub fn graph(&self, name: &str, g: &GraphSpec) -> Result<Option<Arc<[u8]>>> {
+    /// to hold (a larger one is opened by ONNX Runtime from its path), and the bytes of the
+    /// graph and its weights.
+    pub fn graph(&self, name: &str, g: &GraphSpec) -> Result<(Option<Arc<[u8]>>, u64)> {
         let field = format!("graph {name:?}");
-        let bytes = self.read(&field, &g.file, MAX_GRAPH_BYTES, &g.sha256)?;
         let path = self.path(&field, &g.file)?;
+        // A graph too large to hold, unchanged since a process checked it: its sha256 and
+        // the files it names are that process's findings, and it is not read here at all.
+        if let Files::Dir { .. } = self {
+            let (_, len) = paths::open_bounded(&path, MAX_GRAPH_BYTES)
+                .map_err(|e| Error::io(e, format!("cannot read the model's {field}"), &path))?;
+            if len > HELD_GRAPH_BYTES {
+                if let Some(c) = crate::state::checked(&path).filter(|c| c.sha256 == g.sha256) {
+                    let named = c.external.into_iter().collect();
+                    let total = len + self.pinned(name, g, &field, &path, named)?;
+                    return Ok((None, total));
+                }
+            }
+        }
+        let stamp = crate::state::stamp_of(&path);
+        let bytes = self.read(&field, &g.file, MAX_GRAPH_BYTES, &g.sha256)?;
         let named = external_locations(&bytes).map_err(|e| Error::schema(e, &path))?;
+        if let (Some(s), Files::Dir { .. }) = (stamp, self) {
+            if bytes.len() as u64 > HELD_GRAPH_BYTES {
+                s.remember(
+                    &path,
+                    &crate::state::Checked {
+                        sha256: g.sha256.clone(),
+                        external: named.iter().cloned().collect(),
+                    },
+                );
+            }
+        }
+        let total = bytes.len() as u64 + self.pinned(name, g, &field, &path, named)?;
+        let held = matches!(self, Files::Embedded(_)) || bytes.len() as u64 <= HELD_GRAPH_BYTES;
+        Ok((held.then(|| bytes.into()), total))
+    }
+
+    /// Checks that every file in `named` (what graph `name` loads beside it) is the external
+    /// data the manifest hashes for it, and hashes that; gives its length.
+    fn pinned(
+        &self,
+        name: &str,
+        g: &GraphSpec,
+        field: &str,
+        path: &Path,
+        named: std::collections::BTreeSet<String>,
+    ) -> Result<u64> {
         if !named.is_empty() {
             let Some(x) = &g.external_data else {
                 return Err(Error::schema(
@@ -115,23 +173,17 @@ impl Files<'_> {
                     ));
                 }
             }
-            self.hash(
-                &format!("{field}'s external data"),
-                &x.file,
-                MAX_EXTERNAL_BYTES,
-                &x.sha256,
-            )?;
-        } else if let Some(x) = &g.external_data {
-            // Declared but not named: hashed anyway, so the identity covers it.
-            self.hash(
-                &format!("{field}'s external data"),
-                &x.file,
-                MAX_EXTERNAL_BYTES,
-                &x.sha256,
-            )?;
         }
-        let held = matches!(self, Files::Embedded(_)) || bytes.len() as u64 <= HELD_GRAPH_BYTES;
-        Ok(held.then(|| bytes.into()))
+        // Declared but not named is hashed too, so the identity covers it.
+        match &g.external_data {
+            Some(x) => self.hash(
+                &format!("{field}'s external data"),
+                &x.file,
+                MAX_EXTERNAL_BYTES,
+                &x.sha256,
+            ),
+            None => Ok(0),
+        }
     }
 }
 

@@ -40,6 +40,8 @@ pub struct Pack {
     tensors: BTreeMap<String, Vec<f32>>,
     /// Version 2: the checked tokenizer JSON.
     tokenizer: Option<Vec<u8>>,
+    /// Bytes of every graph and weight file: what one copy of the model holds in memory.
+    pub weight_bytes: u64,
 }
 
 /// The reference pack, compiled into the binary so the tool runs without the repository.
@@ -100,8 +102,11 @@ impl Pack {
         }
         manifest.check().map_err(bad)?;
         let mut graphs = BTreeMap::new();
+        let mut weight_bytes = 0u64;
         for (name, g) in &manifest.graphs {
-            graphs.insert(name.clone(), files.graph(name, g)?);
+            let (held, bytes) = files.graph(name, g)?;
+            weight_bytes += bytes;
+            graphs.insert(name.clone(), held);
         }
         let mut tensors = BTreeMap::new();
         for (name, t) in &manifest.tensors {
@@ -144,6 +149,7 @@ impl Pack {
             graphs,
             tensors,
             tokenizer,
+            weight_bytes,
         })
     }
 

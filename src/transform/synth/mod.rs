@@ -124,6 +124,17 @@ impl Synth {
 
     /// [`Synth::load`] with the sessions on GPU `device` (`None`: the provider's default).
     pub fn load_on(pack: Pack, provider: Provider, device: Option<u32>) -> Result<Synth> {
+        Synth::load_with(pack, provider, device, 1)
+    }
+
+    /// [`Synth::load_on`] with `threads` threads inside each model run (a synthesizer the
+    /// workers of a process share).
+    pub fn load_with(
+        pack: Pack,
+        provider: Provider,
+        device: Option<u32>,
+        threads: usize,
+    ) -> Result<Synth> {
         let layout = WindowLayout::for_pack(&pack)?;
         let open = |name: &str| {
             let spec = &pack.manifest.graphs[name];
@@ -135,7 +146,7 @@ impl Synth {
             }
             let bytes = pack.graph(name);
             let file = pack.dir.join(&spec.file);
-            runtime::open_session((provider, device), bytes, &file, name, spec)
+            runtime::open_session_threads((provider, device), threads, bytes, &file, name, spec)
         };
         let graphs = match pack.manifest.kind {
             PackKind::Oneshot => Graphs::Oneshot {
