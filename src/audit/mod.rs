@@ -16,6 +16,7 @@
 pub mod answers;
 pub mod detector;
 pub mod ground_truth;
+pub mod heldout;
 pub mod key;
 pub mod picture;
 pub mod preview;

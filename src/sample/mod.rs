@@ -20,6 +20,7 @@ pub const VERSION: &str = "1.0.0";
 /// Control rate of the sample (not stored in the files, as with real OXE data).
 pub const CONTROL_HZ: u32 = 10;
 
+pub mod eval;
 mod fixtures;
 mod scene;
 
