@@ -13,13 +13,18 @@ fn main() {
         .unwrap_or(8u64);
     let held_out = std::env::var("OXS_SYNC_EVAL_HALF").map_or(true, |h| h != "tune");
     let jobs = std::thread::available_parallelism().map_or(1, usize::from);
+    // OXS_SYNC_EVAL_RATES=10,15 runs those rates only (a quicker look while working).
+    let rates: Vec<u64> = std::env::var("OXS_SYNC_EVAL_RATES")
+        .ok()
+        .map(|v| v.split(',').filter_map(|r| r.trim().parse().ok()).collect())
+        .unwrap_or_else(|| RATES.to_vec());
     let started = std::time::Instant::now();
     let trials = heldout::run(
         &Selection {
             per,
             kinds: &Kind::ALL,
             views: &View::ALL,
-            rates: &RATES,
+            rates: &rates,
             audio: &Audio::ALL,
             shifts: &heldout::SHIFTS_MS,
         },

@@ -132,15 +132,6 @@ pub fn mean_abs_diff(a: &[f32], b: &[f32]) -> f32 {
     (lanes.iter().sum::<f32>() + tail) / a.len().max(1) as f32
 }
 
-/// RMS of consecutive 10 ms frames of a 16 kHz track.
-fn audio_envelope(samples: &[f32]) -> Vec<f64> {
-    let hop = (SAMPLE_RATE / GRID_HZ) as usize;
-    samples
-        .chunks_exact(hop)
-        .map(|c| (c.iter().map(|&x| f64::from(x) * f64::from(x)).sum::<f64>() / hop as f64).sqrt())
-        .collect()
-}
-
 /// Visual events on the grid: the impact strength (`strength[k]` at frame k, time k / f_c),
 /// linearly interpolated; cells past the last frame are None.
 fn visual_on_grid(strength: &[f32], control: Rate, cells: usize) -> Vec<Option<f64>> {
@@ -161,10 +152,20 @@ fn visual_on_grid(strength: &[f32], control: Rate, cells: usize) -> Vec<Option<f
         .collect()
 }
 
-/// Audio onsets on the grid: the rise of the 10 ms RMS envelope, spread by the same
+/// RMS of consecutive 10 ms frames of a 16 kHz track.
+fn audio_envelope(samples: &[f32]) -> Vec<f64> {
+    let hop = (SAMPLE_RATE / GRID_HZ) as usize;
+    samples
+        .chunks_exact(hop)
+        .map(|c| (c.iter().map(|&x| f64::from(x) * f64::from(x)).sum::<f64>() / hop as f64).sqrt())
+        .collect()
+}
+
+/// Audio onsets on the grid for a track whose onsets stand out of it (clean knocks): the
+/// rise of the 10 ms RMS envelope, spread by the same
 /// triangle (one control period each side) that interpolates the visual side, so a sharp
 /// knock and a frame-resolution event can line up.
-fn onsets_on_grid(samples: &[f32], control: Rate) -> Vec<f64> {
+fn envelope_onsets_on_grid(samples: &[f32], control: Rate) -> Vec<f64> {
     let e = audio_envelope(samples);
     let rise: Vec<f64> = (0..e.len())
         .map(|i| {
@@ -175,6 +176,18 @@ fn onsets_on_grid(samples: &[f32], control: Rate) -> Vec<f64> {
             }
         })
         .collect();
+    spread(&rise, control)
+}
+
+/// Audio onsets on the grid for a track under a bed (noise, hum, room tone) that hides its
+/// onsets from the envelope: the onset strength of [`crate::transform::onsets::strength`].
+fn bed_onsets_on_grid(samples: &[f32], control: Rate) -> Vec<f64> {
+    spread(&crate::transform::onsets::strength(samples), control)
+}
+
+/// `rise` spread by a triangle of one control period each side: the same that interpolates
+/// the visual side, so a sharp knock and a frame-resolution event can line up.
+fn spread(rise: &[f64], control: Rate) -> Vec<f64> {
     let h = (f64::from(GRID_HZ) / control.as_f64()).round().max(1.0) as isize;
     (0..rise.len() as isize)
         .map(|i| {
@@ -186,6 +199,19 @@ fn onsets_on_grid(samples: &[f32], control: Rate) -> Vec<f64> {
                 .sum()
         })
         .collect()
+}
+
+/// The track's onsets on the grid: by its envelope where onsets stand out of the track (the
+/// 1 ms peak detector finds some), else by the onset strength that holds up under a bed;
+/// None when neither finds anything starting.
+fn onsets_on_grid(samples: &[f32], control: Rate) -> Option<Vec<f64>> {
+    if !crate::transform::onsets::detect(samples, SAMPLE_RATE).is_empty() {
+        Some(envelope_onsets_on_grid(samples, control))
+    } else if crate::transform::onsets::any(samples) {
+        Some(bed_onsets_on_grid(samples, control))
+    } else {
+        None
+    }
 }
 
 /// Normalized cross-correlation of `m[i]` with `a[i + lag]`: means and norms are those of
@@ -241,6 +267,14 @@ fn correlations(m: &[Option<f64>], a: &[f64], max_lag: isize) -> Option<Vec<f64>
     )
 }
 
+/// The correlation at every lag (-1 s to +1 s on the grid), for diagnostics.
+pub fn curve(strength: &[f32], control: Rate, samples: &[f32]) -> Option<Vec<f64>> {
+    let max_lag = (MAX_LAG_MS * f64::from(GRID_HZ) / 1000.0) as isize;
+    let a = onsets_on_grid(samples, control)?;
+    let m = visual_on_grid(strength, control, a.len());
+    correlations(&m, &a, max_lag)
+}
+
 /// Checks one episode: `strength` its visual impact strength per control step
 /// ([`crate::transform::impacts`]), `samples` its 16 kHz track.
 pub fn check(strength: &[f32], control: Rate, samples: &[f32]) -> SyncCheck {
@@ -264,10 +298,10 @@ pub fn check(strength: &[f32], control: Rate, samples: &[f32]) -> SyncCheck {
     if samples.iter().all(|&x| x.abs() < 1e-4) {
         return inconclusive(Why::Silence);
     }
-    if crate::transform::onsets::detect(samples, SAMPLE_RATE).is_empty() {
+    // Nothing starts anywhere in the track: steady sound only (noise, a drone, a bed).
+    let Some(a) = onsets_on_grid(samples, control) else {
         return inconclusive(Why::NoOnsets);
-    }
-    let a = onsets_on_grid(samples, control);
+    };
     let m = visual_on_grid(strength, control, a.len());
     let Some(r) = correlations(&m, &a, max_lag) else {
         return inconclusive(Why::WeakPeak);
