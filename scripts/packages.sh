@@ -1,7 +1,7 @@
 # The Debian packages openx-sound needs, each named once with the reason beside it, and the
 # one rule for deciding what is missing: the package's dpkg status, never a file probe (a
 # file such as libclang-cpp.so.14 can come from a package other than the one a step needs).
-# Sourced by scripts/setup.sh, scripts/prereqs.sh and scripts/fresh-check.sh.
+# Sourced by scripts/setup.sh and scripts/fresh-check.sh.
 
 # Building the tool (`cargo build`): demo and tests.
 OXS_BUILD_PACKAGES=(

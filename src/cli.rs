@@ -40,7 +40,9 @@ pub enum Command {
         max_episodes: Option<u64>,
     },
     /// Dump every episode's decoded values (hashes and heads) as JSON lines, for cross-checks with TFDS.
-    #[command(after_help = "Example:\n  openx-sound dump sample/oxs_tabletop/1.0.0 > dump.jsonl")]
+    #[command(
+        after_help = "Example:\n  openx-sound dump sample/oxs_tabletop/1.0.0 > out/dump.jsonl"
+    )]
     Dump {
         /// A TFDS version directory, or a folder holding several.
         path: PathBuf,
@@ -83,7 +85,9 @@ pub enum Command {
         provider: openx_sound::transform::runtime::Provider,
     },
     /// Generate the audio of a manifest's episodes and write one 16 kHz WAV per episode (plus synth.jsonl).
-    #[command(after_help = "Example:\n  openx-sound synth -m manifests/demo.yaml --wav-dir wavs")]
+    #[command(
+        after_help = "Example:\n  openx-sound synth -m manifests/demo.yaml --wav-dir out/wavs"
+    )]
     Synth {
         /// The subset manifest (YAML; see schemas/manifest.schema.json).
         #[arg(long, short)]
@@ -194,7 +198,7 @@ pub enum Command {
         queries: PathBuf,
     },
     /// Regenerate the embedded sample dataset (rendered scenes with known contact events).
-    #[command(after_help = "Example:\n  openx-sound make-sample --out /tmp/sample")]
+    #[command(after_help = "Example:\n  openx-sound make-sample --out out/sample")]
     MakeSample {
         /// Output folder; the build lands in OUT/oxs_tabletop/1.0.0.
         #[arg(long)]
@@ -234,6 +238,11 @@ pub enum Command {
         /// With --impulses: move each knock by up to this many ms either way (seeded).
         #[arg(long, default_value_t = 0.0, requires = "impulses")]
         jitter_ms: f64,
+        /// Check the audio in this folder instead of the built tracks (audio another V2A tool
+        /// made): one 16 kHz mono WAV or FLAC per episode, named episode-EEEEEE.wav or .flac
+        /// by its episode_index, each exactly the episode's samples. Shards are not touched.
+        #[arg(long, value_name = "DIR", conflicts_with = "impulses")]
+        tracks: Option<PathBuf>,
         /// Worker threads [default: every core].
         #[arg(long, short)]
         jobs: Option<usize>,
@@ -400,6 +409,18 @@ mod tests {
                     .collect();
                 if let Err(err) = Cli::try_parse_from(&words) {
                     panic!("{path:?}: example {e:?} does not parse: {err}");
+                }
+                // Pasted as it stands, an example writes under out/ (ignored by git), never
+                // into the tree or elsewhere.
+                let all: Vec<&str> = e.split_whitespace().collect();
+                for w in all.windows(2) {
+                    if matches!(w[0], ">" | "--out" | "--wav-dir") {
+                        assert!(
+                            w[1].starts_with("out/"),
+                            "{path:?}: example {e:?} writes {}",
+                            w[1]
+                        );
+                    }
                 }
             }
         }

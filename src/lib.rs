@@ -13,6 +13,7 @@ pub mod export;
 pub mod fetch;
 pub mod fonts;
 pub mod inspect;
+pub mod interval;
 pub mod loader;
 pub mod manifest;
 pub mod measure;

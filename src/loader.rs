@@ -99,7 +99,16 @@ pub struct EpisodeData {
 }
 
 impl Dataset {
+    /// The dataset at `root`, each shard checked against the sha256 dataset.json records
+    /// before its first episode is returned ([`Dataset::verifying`]): a damaged or altered
+    /// shard is an error naming the file, never data read from it. Training reads through
+    /// here; [`Dataset::open_unverified`] is for a caller that has checked the files itself.
     pub fn open(root: &Path) -> Result<Dataset> {
+        Ok(Dataset::of(root, DatasetManifest::read(root)?).verifying())
+    }
+
+    /// [`Dataset::open`] without the shards' sha256 check.
+    pub fn open_unverified(root: &Path) -> Result<Dataset> {
         Ok(Dataset::of(root, DatasetManifest::read(root)?))
     }
 

@@ -212,7 +212,8 @@ impl Manifest {
             .map(|p| p.value.clone())
             .unwrap_or_default();
         if let Some(p) = &raw.pipeline {
-            check_pipeline(&p.value).map_err(|m| err(pos(p), m))?;
+            check_pipeline(&p.value)
+                .map_err(|(key, m)| err(key_pos(text, key).unwrap_or(pos(p)), m))?;
         }
         let base = path.parent().unwrap_or(Path::new("."));
         let resolve = |p: &str| {
@@ -326,22 +327,47 @@ fn normalize(p: &Path) -> PathBuf {
 }
 
 /// `"a..b"` (half open), `"a..=b"` (inclusive) or `"a"` → `[start, end)`.
-/// Zero or absurd sizes would plan one shard per record, or none at all.
-fn check_pipeline(p: &PipelineSpec) -> std::result::Result<(), String> {
+/// Zero or absurd sizes would plan one shard per record, or none at all. An error names
+/// the key it is about, so it points at that key's line.
+fn check_pipeline(p: &PipelineSpec) -> std::result::Result<(), (&'static str, String)> {
     if let Some(mb) = p
         .shard_mb
         .filter(|mb| !(mb.is_finite() && (1.0..=100_000.0).contains(mb)))
     {
-        return Err(format!(
-            "pipeline.shard_mb is {mb}; it must be between 1 and 100000 (MB)"
+        return Err((
+            "shard_mb",
+            format!("pipeline.shard_mb is {mb}; it must be between 1 and 100000 (MB)"),
         ));
     }
     if let Some(n) = p.shard_episodes.filter(|n| n.get() > 1_000_000) {
-        return Err(format!(
-            "pipeline.shard_episodes is {n}; it must be between 1 and 1000000"
+        return Err((
+            "shard_episodes",
+            format!("pipeline.shard_episodes is {n}; it must be between 1 and 1000000"),
         ));
     }
     Ok(())
+}
+
+/// Where `pipeline.KEY`'s value is: the settings are plain values (no spans, they are
+/// serialized into the plan), so on an error the text is read again for that one key.
+fn key_pos(text: &str, key: &str) -> Option<Pos> {
+    #[derive(Deserialize)]
+    struct Keys {
+        #[serde(default)]
+        shard_mb: Option<Spanned<serde_json::Value>>,
+        #[serde(default)]
+        shard_episodes: Option<Spanned<serde_json::Value>>,
+    }
+    #[derive(Deserialize)]
+    struct Outer {
+        pipeline: Option<Keys>,
+    }
+    let keys = serde_saphyr::from_str::<Outer>(text).ok()?.pipeline?;
+    let at = match key {
+        "shard_mb" => keys.shard_mb,
+        _ => keys.shard_episodes,
+    }?;
+    Some(pos(&at))
 }
 
 /// The unknown keys after the first (at `first_line`), so one run names them all: the

@@ -542,6 +542,30 @@ fn scoring_two_filled_sheets_gives_the_hand_computed_figures() {
         ),
         (Some(43), Some(48))
     );
+    // Split by rate: the two parts add up to the headline, and the first holds the ratings
+    // of the stratified items at 10 Hz and above (the shared build has 3, 5 and 10 Hz sets).
+    let split = &s["synchronized_by_rate"];
+    let part = |k: &str, f: &str| split[k][f].as_u64().unwrap();
+    let key: Value =
+        serde_json::from_slice(&std::fs::read(shared_audit().join("key.json")).unwrap()).unwrap();
+    let fast = key["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|i| i["selected"] == "stratified")
+        .filter(|i| {
+            let hz: openx_sound::time::Rate = i["control_hz"].as_str().unwrap().parse().unwrap();
+            hz.as_f64() >= 10.0
+        })
+        .count() as u64;
+    assert!(fast > 0 && fast < 24, "{fast}");
+    assert_eq!(part("at_10hz_and_above", "n"), 2 * fast, "{split}");
+    assert_eq!(part("below_10hz", "n"), 48 - 2 * fast, "{split}");
+    assert_eq!(
+        part("at_10hz_and_above", "k") + part("below_10hz", "k"),
+        43,
+        "{split}"
+    );
     let (p, n, z) = (43.0 / 48.0, 48.0, 1.959963984540054f64);
     let centre = (p + z * z / (2.0 * n)) / (1.0 + z * z / n);
     let half = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / (1.0 + z * z / n);

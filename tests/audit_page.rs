@@ -47,7 +47,15 @@ const BIG_HARNESS: &str = r#"<!doctype html><html><body>
 <script>
 const t0 = performance.now();
 const f = document.getElementById("f");
+let report = null;
 f.addEventListener("load", () => {
+  if (report) {
+    // Reloaded: the page comes back to the clip it was on.
+    const d = f.contentDocument;
+    report.afterReload = d.querySelector("section.current").id;
+    document.getElementById("result").textContent = JSON.stringify(report);
+    return;
+  }
   const opened = performance.now() - t0;
   const d = f.contentDocument, w = f.contentWindow;
   const sections = [...d.querySelectorAll("section.item")];
@@ -67,7 +75,7 @@ f.addEventListener("load", () => {
   const box = far.getBoundingClientRect();
   const notes = sections[0].querySelector("textarea").getBoundingClientRect();
   const qcol = sections[0].lastElementChild;
-  document.getElementById("result").textContent = JSON.stringify({
+  report = {
     opened, loadedAtOpen, afterFirst, afterG, far: far.id, farTop: box.top, headBottom: head.bottom,
     farLoaded: !!far.querySelector("video").getAttribute("src"),
     loadedAfter: withSrc(), done: sections.map(s => s.classList.contains("done")),
@@ -75,7 +83,8 @@ f.addEventListener("load", () => {
     imgWidth: sections[0].querySelector("img").getBoundingClientRect().width,
     notesRight: notes.right, sectionRight: sections[0].getBoundingClientRect().right,
     qOverflow: qcol.scrollWidth - qcol.clientWidth, pageOverflow: d.documentElement.scrollWidth - d.documentElement.clientWidth,
-    csv: w.buildCsv(), ids: sections.map(s => s.id) });
+    csv: w.buildCsv(), ids: sections.map(s => s.id) };
+  w.location.reload();
 });
 </script></body></html>"#;
 
@@ -415,6 +424,10 @@ fn a_page_of_525_items_opens_in_seconds_over_http_and_is_answered_by_keyboard_al
     assert_eq!(r["afterFirst"], ids[1]);
     assert_eq!(r["afterG"], ids[5]);
     assert_eq!(r["far"], ids[305]);
+    assert_eq!(
+        r["afterReload"], ids[305],
+        "a reload keeps the current clip"
+    );
     assert!(
         r["farLoaded"].as_bool().unwrap(),
         "the item scrolled to has its media"

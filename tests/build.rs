@@ -345,7 +345,7 @@ fn a_tree_from_an_older_generator_is_refused_not_resumed() {
     id["plan_hash"] = "abc".into();
     std::fs::write(&build_json, id.to_string()).unwrap();
     let e = build_with(&m, 1, None).unwrap_err().to_string();
-    assert!(e.contains("plan abc vs"), "{e}");
+    assert!(e.contains("plan abc in the tree"), "{e}");
 }
 
 /// report.json and report.html of a build with one skipped episode hold what the issue asks:
@@ -2108,7 +2108,11 @@ fn the_mmaudio_shaped_pack_builds_audits_and_exports_with_its_provenance() {
         let tmp = tempfile::tempdir().unwrap();
         let m = util::one_dataset_manifest(tmp.path(), "out", &util::sample_build(), "");
         let err = build_with_pack(&m, &pack, &["--jobs", jobs]);
-        assert!(!err.contains("placeholder"), "{err}");
+        // Closed-form graphs, no learned weights: said, as the reference placeholder is.
+        assert!(
+            err.contains("note: the audio is test audio: pack test-mmaudio-twin 1.0.0 (MMAudio twin test) names no checkpoint"),
+            "{err}"
+        );
         tmp
     };
     let (a, b) = (run("1"), run("2"));
@@ -2118,13 +2122,18 @@ fn the_mmaudio_shaped_pack_builds_audits_and_exports_with_its_provenance() {
         serde_json::from_slice(&std::fs::read(out.join("dataset.json")).unwrap()).unwrap();
     assert_eq!(d["model"]["model"], "MMAudio twin test");
     assert_eq!(d["model"]["pack"], "test-mmaudio-twin 1.0.0");
-    assert_eq!(d["model"]["placeholder"], false);
+    assert_eq!(d["model"]["placeholder"], true, "test audio: {d}");
     assert_eq!(
         d["model"]["license"]["weights"],
         "Apache-2.0 (no learned weights)"
     );
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
-    assert!(html.contains("MMAudio twin test") && !html.contains("Placeholder audio"));
+    assert!(
+        html.contains("MMAudio twin test")
+            && html.contains("<b>Test audio, not a trained model's.</b>")
+            && !html.contains("Placeholder audio"),
+        "{html}"
+    );
     // The tracks are the model's: not silent, and not the reference pack's.
     let ds = openx_sound::loader::Dataset::open(&out).unwrap();
     let ep = ds.episode(0).unwrap();
@@ -2251,7 +2260,9 @@ fn one_blank_episode_is_reported_and_moves_no_other_episodes_camera() {
     assert_eq!(code, 0, "{err}");
     let (_keep, blanked) = ds_a_with_a_blank_first_episode();
     let (code, err, with_blank) = build_of("with_blank", &blanked);
-    assert_eq!(code, 1, "a blank episode is a warning: {err}");
+    // Said, but nothing was skipped or lost: the source holds black frames.
+    assert_eq!(code, 0, "a blank episode is a note: {err}");
+    assert!(err.contains("note: ds_a: 1 episode shows a blank"), "{err}");
     let ds: serde_json::Value =
         serde_json::from_slice(&std::fs::read(with_blank.join("dataset.json")).unwrap()).unwrap();
     assert_eq!(ds["datasets"][0]["camera"], "observation/image", "{ds}");
@@ -2334,10 +2345,11 @@ fn source_features_with_reserved_names_are_kept_under_source_and_warned_about() 
     let tmp = tempfile::tempdir().unwrap();
     let m = util::one_dataset_manifest(tmp.path(), "out", &src, "");
     let (code, _, err) = util::run(&["build", "-q", "--manifest", m.to_str().unwrap()]);
-    assert_eq!(code, 1, "written, with warnings: {err}");
+    // Kept under another name loses nothing: exit 0, so `build && validate` goes on.
+    assert_eq!(code, 0, "written, with notes: {err}");
     let (steps, episodes) = (reserved_step_columns(), reserved_episode_columns());
     assert!(
-        err.contains("feature skill is written as column source.skill")
+        err.contains("note: ds_a: feature skill is written as column source.skill")
             && err.contains("feature steps/timestamp is written as column source.timestamp"),
         "{err}"
     );

@@ -243,6 +243,9 @@ fn synth_writes_exact_length_wavs_for_the_demo() {
         .collect();
     assert_eq!(lines.len(), 3);
     for l in &lines {
+        // Named as the LeRobot export names its WAVs: by the episode's index in the output.
+        let i = l["episode_index"].as_u64().unwrap();
+        assert_eq!(l["wav"], format!("episode-{i:06}.wav"));
         let wav = hound::WavReader::open(tmp.path().join(l["wav"].as_str().unwrap())).unwrap();
         assert_eq!(wav.spec().sample_rate, 16_000);
         let n = l["samples"].as_u64().unwrap();
@@ -410,7 +413,20 @@ fn the_example_manifest_plans_against_fixtures_of_its_datasets_shapes() {
             &tmp.path().join("out").display().to_string(),
         )
         // The stand-in holds 6 episodes, the real dataset hundreds.
-        .replace(r#""250..=299""#, r#""2..=4""#);
+        .replace(r#""250..=299""#, r#""2..=4""#)
+        // A pack this checkout has (the MMAudio-shaped twin), for the one the example names.
+        .replace(
+            "../packs/mmaudio-small-16k",
+            &util::repo()
+                .join("tests/data/packs/mmaudio-twin")
+                .display()
+                .to_string(),
+        )
+        // An identity the stand-in holds.
+        .replace(
+            r#""asu_table_top/episode_9""#,
+            r#""/data/raw/ds_a/train/episode_001.npy""#,
+        );
     let m = tmp.path().join("subset.yaml");
     std::fs::write(&m, text).unwrap();
     let (code, out, err) = util::run(&["plan", "--manifest", m.to_str().unwrap(), "--json", "-q"]);
@@ -724,7 +740,21 @@ fn datasets_prints_the_oxe_registry_with_exact_rates() {
     assert!(text.contains("87212"), "{text}");
     let longest = text.lines().map(|l| l.chars().count()).max().unwrap();
     assert!(longest <= 90, "{longest} characters:\n{text}");
-    let vima = text.lines().find(|l| l.starts_with("vima_")).unwrap();
+    // Names are never cut (they are pasted into manifests): a long one stands alone, its
+    // figures on the next line.
+    assert!(
+        text.lines()
+            .any(|l| l == "asu_table_top_converted_externally_to_rlds"),
+        "{text}"
+    );
+    assert!(!text.contains('…'), "{text}");
+    let lines: Vec<&str> = text.lines().collect();
+    let at = lines.iter().position(|l| l.starts_with("vima_")).unwrap();
+    let vima = if lines[at].trim() == "vima_converted_externally_to_rlds" {
+        lines[at + 1]
+    } else {
+        lines[at]
+    };
     assert!(
         vima.trim_end().ends_with(" -"),
         "no reason in the camera column: {vima}"
@@ -757,7 +787,8 @@ fn sources_and_plan_say_what_a_manifest_still_needs() {
     .unwrap();
     let (code, stdout, err) = util::run(&["sources", "--manifest", m.to_str().unwrap(), "--json"]);
     assert_eq!(code, 1, "two are missing: {err}");
-    let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let doc: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let v = &doc["datasets"];
     // On disk: exactly the files of the selected split, with sizes.
     let sample = &v[0];
     assert_eq!(sample["present"], true);
@@ -803,7 +834,8 @@ fn sources_and_plan_say_what_a_manifest_still_needs() {
     .unwrap();
     let (code, bstdout, _) = util::run(&["sources", "--manifest", b.to_str().unwrap(), "--json"]);
     assert_eq!(code, 1);
-    let bv: serde_json::Value = serde_json::from_str(&bstdout).unwrap();
+    let bdoc: serde_json::Value = serde_json::from_str(&bstdout).unwrap();
+    let bv = &bdoc["datasets"];
     let home =
         "https://rail.eecs.berkeley.edu/datasets/bridge_release/data/tfds/bridge_dataset/1.0.0";
     assert_eq!(bv[0]["bucket"], home);
@@ -829,6 +861,19 @@ fn sources_and_plan_say_what_a_manifest_still_needs() {
         sample.get("published").is_none(),
         "the sample is not an OXE build"
     );
+    // Not OXE's, and on disk: no bucket and no command (one would copy over the folder).
+    assert_eq!(sample["bucket"], serde_json::Value::Null);
+    assert_eq!(sample["commands"], serde_json::json!([]));
+    // Totals in the JSON, and the closing line counts what is read in place.
+    assert_eq!(doc["total"]["datasets"], 3);
+    assert_eq!(doc["total"]["missing"], 2);
+    assert_eq!(doc["total"]["on_disk"], 1);
+    let (_, text, _) = util::run(&["sources", "--manifest", m.to_str().unwrap()]);
+    assert!(
+        text.contains("1 of 3 datasets: 1 on disk, 0 read in place from object storage, 2 missing"),
+        "{text}"
+    );
+    assert!(!text.contains("oxs_tabletop/1.0.0' 'sample"), "{text}");
     // plan names every missing dataset at once, with its line and where OXE has it.
     let (code, _, err) = util::run(&["plan", "--manifest", m.to_str().unwrap(), "-q"]);
     assert_eq!(code, 2);
@@ -851,7 +896,8 @@ fn the_shipped_openx_sound_manifest_parses_and_explains_what_is_missing() {
     assert!(err.contains("of 19 datasets cannot be read"), "{err}");
     let (code, stdout, _) = util::run(&["sources", "--manifest", m.to_str().unwrap(), "--json"]);
     assert_eq!(code, 1);
-    let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let doc: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let v = &doc["datasets"];
     // Every entry with published figures has its expected selection; none has a cap
     // above what its dataset publishes.
     for d in v.as_array().unwrap() {
@@ -1027,4 +1073,101 @@ fn a_typo_in_a_manifest_gets_the_near_match_and_a_tab_the_fix() {
         assert_eq!(code, 2, "{err}");
         assert!(err.contains(want), "{want:?} not in {err}");
     }
+}
+
+/// One rule for every command (README, "Exit codes"): 0 clean, notes included; 1 finished
+/// with something skipped; 2 an error.
+#[test]
+fn exit_codes_follow_one_rule_and_notes_lose_nothing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let bridge = util::fixtures().join("octo_bridge_debug/bridge_dataset/1.0.0");
+    // A rate the registry disagrees with, and a range past the split's end: both said, exit 0.
+    let m = tmp.path().join("m.yaml");
+    std::fs::write(
+        &m,
+        format!(
+            "version: 1\noutput: out\ndatasets:\n  - path: {}\n    control_hz: 10\n    episodes:\n      ranges: [\"0..100\"]\n",
+            bridge.display()
+        ),
+    )
+    .unwrap();
+    let (code, _, err) = util::run(&["build", "-q", "--manifest", m.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        err.contains("note: bridge_dataset: control_hz 10 (manifest line 5) differs from the 5 Hz the OXE registry gives bridge_dataset (source: RDT")
+            && err.contains("note: bridge_dataset: episodes range 0..100 reaches past the split's 25 episodes: it takes 25")
+            && !err.contains("warning:"),
+        "{err}"
+    );
+    let (code, _, err) = util::run(&["plan", "--manifest", m.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    let (code, out, err) = util::run(&["sources", "--manifest", m.to_str().unwrap()]);
+    assert_eq!(code, 0, "on disk: {out}{err}");
+    let built = tmp.path().join("out");
+    let (code, out, _) = util::run(&["validate", built.to_str().unwrap()]);
+    assert_eq!(code, 0, "{out}");
+    // What "valid" covered: every shard, every episode's steps and samples.
+    assert!(
+        out.contains(": valid: 1 shard (sha256, size, rows, schema), 25 episodes read back (")
+            && out.contains(" audio samples) against dataset.json and the time rules"),
+        "{out}"
+    );
+    let (code, _, err) = util::run(&[
+        "export",
+        "-q",
+        "--dataset",
+        built.to_str().unwrap(),
+        "--format",
+        "mcap",
+        "--out",
+        tmp.path().join("mcap").to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let (code, _, err) = util::run(&[
+        "audit",
+        "-q",
+        "--dataset",
+        built.to_str().unwrap(),
+        "--sample",
+        "2",
+        "--out",
+        tmp.path().join("audit").to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    // A skipped record: 1.
+    let (_keep, corrupt, _) = util::sample_with_a_corrupt_first_record();
+    let m = util::one_dataset_manifest(tmp.path(), "skipped", &corrupt, "");
+    let (code, _, err) = util::run(&["build", "-q", "--manifest", m.to_str().unwrap()]);
+    assert_eq!(code, 1, "{err}");
+    // An error: 2, pointing at the key's own line.
+    let m = tmp.path().join("bad.yaml");
+    std::fs::write(
+        &m,
+        format!(
+            "version: 1\noutput: out\npipeline:\n  seed: 3\n  shard_mb: 0\ndatasets:\n  - path: {}\n",
+            bridge.display()
+        ),
+    )
+    .unwrap();
+    let (code, _, err) = util::run(&["build", "-q", "--manifest", m.to_str().unwrap()]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("bad.yaml:5:"), "{err}");
+    // A sync model given as the pack: 2, saying which flag takes it.
+    let sync = util::repo().join("tests/data/packs/sync-twin");
+    let m = util::one_dataset_manifest(tmp.path(), "sync", &bridge, "");
+    let (code, _, err) = util::run(&[
+        "build",
+        "-q",
+        "--manifest",
+        m.to_str().unwrap(),
+        "--pack",
+        sync.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains(
+            "holds a sync model (sync-model.json), not a model pack: give it as --sync-model"
+        ),
+        "{err}"
+    );
 }

@@ -515,3 +515,137 @@ fn the_readme_is_short_shows_its_pictures_and_links_every_docs_page() {
         }
     }
 }
+
+/// Every key a schema's object `node` allows, dotted (`datasets[].episodes.ids`).
+fn schema_keys(node: &serde_json::Value, prefix: &str, out: &mut BTreeSet<String>) {
+    for (k, v) in node["properties"].as_object().into_iter().flatten() {
+        let key = format!("{prefix}{k}");
+        out.insert(key.clone());
+        schema_keys(v, &format!("{key}."), out);
+        if v["type"] == "array" {
+            schema_keys(&v["items"], &format!("{key}[]."), out);
+        }
+    }
+}
+
+/// Every key a YAML document uses, dotted the same way.
+fn yaml_keys(v: &serde_json::Value, prefix: &str, out: &mut BTreeSet<String>) {
+    match v {
+        serde_json::Value::Object(o) => {
+            for (k, x) in o {
+                let key = format!("{prefix}{k}");
+                out.insert(key.clone());
+                yaml_keys(x, &format!("{key}."), out);
+            }
+        }
+        serde_json::Value::Array(a) => {
+            let p = format!("{}[].", prefix.trim_end_matches('.'));
+            for x in a {
+                yaml_keys(x, &p, out);
+            }
+        }
+        _ => {}
+    }
+}
+
+#[test]
+fn the_example_manifest_has_every_key_and_the_schema_says_the_parsers_defaults() {
+    let schema: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(util::repo().join("schemas/manifest.schema.json")).unwrap(),
+    )
+    .unwrap();
+    let mut want = BTreeSet::new();
+    schema_keys(&schema, "", &mut want);
+    let text =
+        std::fs::read_to_string(util::repo().join("manifests/oxe_subset.example.yaml")).unwrap();
+    let doc: serde_json::Value = serde_saphyr::from_str(&text).unwrap();
+    let mut have = BTreeSet::new();
+    yaml_keys(&doc, "", &mut have);
+    let missing: Vec<&String> = want.difference(&have).collect();
+    assert!(missing.is_empty(), "the example manifest lacks {missing:?}");
+    // The default the parser takes for `splits` (train only: tests/build.rs builds it).
+    let splits = &schema["properties"]["datasets"]["items"]["properties"]["splits"]["description"];
+    assert!(splits.as_str().unwrap().contains("train only"), "{splits}");
+}
+
+#[test]
+fn the_readme_command_table_names_every_option_of_every_command() {
+    let readme = std::fs::read_to_string(util::repo().join("README.md")).unwrap();
+    let commands = [
+        "inspect",
+        "plan",
+        "calibrate",
+        "build",
+        "validate",
+        "observe",
+        "synth",
+        "dump",
+        "make-sample",
+        "audit",
+        "sync-check",
+        "datasets",
+        "sources",
+        "export",
+    ];
+    let mut missing = Vec::new();
+    for c in commands {
+        let (_, help, _) = util::run(&[c, "--help"]);
+        let row = readme
+            .lines()
+            .find(|l| {
+                l.starts_with(&format!("| `openx-sound {c} "))
+                    || l.starts_with(&format!("| `openx-sound {c}`"))
+            })
+            .unwrap_or_else(|| panic!("README has no row for {c}"));
+        for opt in help
+            .lines()
+            // Option lines only ("  -j, --jobs <N>", "      --pack <DIR>"), not prose
+            // that mentions a flag of another command or of cargo.
+            .filter(|l| {
+                let t = l.trim_start().as_bytes();
+                t.starts_with(b"--") || (t.len() > 2 && t[0] == b'-' && t[2] == b',')
+            })
+            .filter_map(|l| l.trim_start().split_once("--").map(|(_, r)| r))
+            .map(|r| {
+                r.split(|ch: char| !(ch.is_ascii_alphanumeric() || ch == '-'))
+                    .next()
+                    .unwrap_or("")
+            })
+            .filter(|o| !o.is_empty() && *o != "help" && *o != "quiet")
+        {
+            if !row.contains(&format!("--{opt}")) {
+                missing.push(format!("{c} --{opt}"));
+            }
+        }
+    }
+    assert!(
+        missing.is_empty(),
+        "README's command table lacks {missing:?}"
+    );
+}
+
+/// docs/quickstart.md's first real build: a manifest the tool reads, ten episodes of an OXE
+/// dataset in the public bucket, at a rate the registry knows (no control_hz to look up).
+#[test]
+fn the_quickstart_manifest_reads_ten_episodes_in_place() {
+    let path = util::repo().join("manifests/quickstart.yaml");
+    let m = openx_sound::manifest::Manifest::load(&path).unwrap();
+    assert_eq!(m.datasets.len(), 1);
+    let d = &m.datasets[0];
+    let url = d.path.to_string_lossy().to_string();
+    assert!(url.starts_with("gs://gresearch/robotics/"), "{url}");
+    let name = url.split('/').nth_back(1).unwrap();
+    assert!(
+        openx_sound::source::registry::lookup(name).is_some(),
+        "{name} has no registry rate"
+    );
+    assert_eq!(d.episodes.ranges, vec!["0..10".to_string()]);
+    let docs = std::fs::read_to_string(util::repo().join("docs/quickstart.md")).unwrap();
+    assert!(docs.contains("manifests/quickstart.yaml") && docs.contains(name));
+    let readme = std::fs::read_to_string(util::repo().join("README.md")).unwrap();
+    let first_screen: String = readme.lines().take(30).collect::<Vec<_>>().join("\n");
+    assert!(
+        first_screen.contains("(docs/quickstart.md)"),
+        "the README's first screen links the quickstart"
+    );
+}

@@ -652,3 +652,46 @@ fn depth_keeps_its_values_in_mcap_and_is_left_out_of_lerobot_and_said_so() {
         .join("ds_a/videos/observation.images.wrist_image")
         .exists());
 }
+
+/// docs/exports.md quotes the demo's LeRobot export: its counts must be this tool's.
+#[test]
+fn the_demo_export_has_the_counts_the_docs_quote() {
+    let tmp = tempfile::tempdir().unwrap();
+    // The demo's own manifest, its paths made absolute.
+    let text = std::fs::read_to_string(util::repo().join("manifests/demo.yaml")).unwrap();
+    let text = text
+        .replace("../out/demo", "out")
+        .replace("../sample/", &format!("{}/sample/", util::repo().display()));
+    let m = tmp.path().join("demo.yaml");
+    std::fs::write(&m, text).unwrap();
+    let (code, _, err) = util::run(&["build", "--manifest", m.to_str().unwrap(), "-q"]);
+    assert_eq!(code, 0, "{err}");
+    let root = tmp.path().join("out");
+    let out = tmp.path().join("lr");
+    export(&root, "lerobot", &out, "2");
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("export.json")).unwrap()).unwrap();
+    let info: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("oxs_tabletop/meta/info.json")).unwrap())
+            .unwrap();
+    let files = walk(&out.join("oxs_tabletop"));
+    let under = |d: &str| {
+        files
+            .iter()
+            .filter(|f| f.starts_with(out.join("oxs_tabletop").join(d)))
+            .count()
+    };
+    let line = format!(
+        "**{} episodes, {} frames, {} files, {:.1} MB** (as `export.json` counts them): {} data\n  file, {} videos (one per view), {} WAVs and {} files under `meta/`.",
+        summary["episodes"],
+        info["total_frames"],
+        files.len(),
+        summary["bytes"].as_u64().unwrap() as f64 / 1e6,
+        under("data"),
+        under("videos"),
+        under("audio"),
+        under("meta"),
+    );
+    let docs = std::fs::read_to_string(util::repo().join("docs/exports.md")).unwrap();
+    assert!(docs.contains(&line), "docs/exports.md should say:\n{line}");
+}

@@ -359,3 +359,109 @@ fn a_build_with_a_sync_model_records_its_offsets_and_the_report_shows_both() {
         std::fs::read(tmp2.path().join("out/sync-model.json")).unwrap()
     );
 }
+
+/// `--tracks`: audio made elsewhere, one WAV per episode named by its index, judged without
+/// touching the shards; the built tracks written as files give the built tracks' figures, and
+/// a file that is not the episode's exact 16 kHz mono track is refused by name.
+#[test]
+fn tracks_made_elsewhere_are_checked_as_the_built_ones_and_bad_files_refused_by_name() {
+    let out = crate::audit::built();
+    let ds = openx_sound::loader::Dataset::open(out).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("tracks");
+    std::fs::create_dir_all(&dir).unwrap();
+    let write = |name: &str, samples: &[f32], rate: u32, channels: u16, float: bool| {
+        let spec = hound::WavSpec {
+            channels,
+            sample_rate: rate,
+            bits_per_sample: if float { 32 } else { 16 },
+            sample_format: if float {
+                hound::SampleFormat::Float
+            } else {
+                hound::SampleFormat::Int
+            },
+        };
+        let mut w = hound::WavWriter::create(dir.join(name), spec).unwrap();
+        for &x in samples {
+            for _ in 0..channels {
+                if float {
+                    w.write_sample(x).unwrap();
+                } else {
+                    w.write_sample((x * 32767.0).round() as i16).unwrap();
+                }
+            }
+        }
+        w.finalize().unwrap();
+    };
+    for e in ds.episodes() {
+        let audio = ds.episode(e.episode_index).unwrap().audio;
+        write(
+            &format!("episode-{:06}.wav", e.episode_index),
+            &audio,
+            16_000,
+            1,
+            true,
+        );
+    }
+    let dir_s = dir.to_str().unwrap();
+    let built = sync_check(out, &["--shifts=-500..500:250"]);
+    let files = sync_check(out, &["--shifts=-500..500:250", "--tracks", dir_s]);
+    // The same samples as floats: the same checks, episode by episode.
+    assert_eq!(built["episodes"], files["episodes"]);
+    assert_eq!(files["tracks"], format!("files in {dir_s}"));
+    // Every bad file named at once, the run refused before any work.
+    let first = &ds.episodes()[0];
+    let second = &ds.episodes()[1];
+    let third = &ds.episodes()[2];
+    let a = ds.episode(first.episode_index).unwrap().audio;
+    write(
+        &format!("episode-{:06}.wav", first.episode_index),
+        &a[1..],
+        16_000,
+        1,
+        true,
+    );
+    write(
+        &format!("episode-{:06}.wav", second.episode_index),
+        &a,
+        48_000,
+        1,
+        false,
+    );
+    write(
+        &format!("episode-{:06}.wav", third.episode_index),
+        &a,
+        16_000,
+        2,
+        false,
+    );
+    let gone = &ds.episodes()[3];
+    std::fs::remove_file(dir.join(format!("episode-{:06}.wav", gone.episode_index))).unwrap();
+    let (code, _, err) = util::run(&[
+        "sync-check",
+        "-q",
+        "--dataset",
+        out.to_str().unwrap(),
+        "--tracks",
+        dir_s,
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains(&format!(
+            "episode-{:06}.wav: {} samples: episode {} has",
+            first.episode_index,
+            a.len() - 1,
+            first.episode_index
+        )) && err.contains(&format!(
+            "episode-{:06}.wav: 48000 Hz",
+            second.episode_index
+        )) && err.contains(&format!(
+            "episode-{:06}.wav: 2 channels",
+            third.episode_index
+        )) && err.contains(&format!(
+            "no episode-{:06}.wav or episode-{:06}.flac",
+            gone.episode_index, gone.episode_index
+        )) && err.contains("4 of "),
+        "{err}"
+    );
+}

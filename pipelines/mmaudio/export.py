@@ -31,6 +31,24 @@ import shutil
 import sys
 import tempfile
 
+
+def parser():
+    """The command line, built before the heavy imports below so that --help needs none of them."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--mmaudio-src", help="MMAudio source folder (holding mmaudio/); or installed")
+    ap.add_argument("--checkpoints", required=True, help="folder with the five checkpoints")
+    ap.add_argument("--out", required=True, help="pack folder to write")
+    ap.add_argument("--id", help="pack id (default mmaudio-small-16k, -fp16 with --fp16)")
+    ap.add_argument("--only", nargs="*", help="export only these graphs (for a quick check)")
+    ap.add_argument("--force", action="store_true", help="export graphs already in --out again")
+    ap.add_argument("--fp16", action="store_true",
+                    help="float16 weights and arithmetic, float32 IO: the GPU variant")
+    return ap
+
+
+if __name__ == "__main__":
+    parser().parse_args()  # --help (or a wrong argument) ends here, without torch
+
 import numpy as np
 import torch
 import torch.nn as nn
@@ -305,16 +323,7 @@ def write_tokenizer(fu, path):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--mmaudio-src", help="MMAudio source folder (holding mmaudio/); or installed")
-    ap.add_argument("--checkpoints", required=True, help="folder with the five checkpoints")
-    ap.add_argument("--out", required=True, help="pack folder to write")
-    ap.add_argument("--id", help="pack id (default mmaudio-small-16k, -fp16 with --fp16)")
-    ap.add_argument("--only", nargs="*", help="export only these graphs (for a quick check)")
-    ap.add_argument("--force", action="store_true", help="export graphs already in --out again")
-    ap.add_argument("--fp16", action="store_true",
-                    help="float16 weights and arithmetic, float32 IO: the GPU variant")
-    args = ap.parse_args()
+    args = parser().parse_args()
     torch.set_grad_enabled(False)
     # nn.MultiheadAttention's fused inference path (CLIP's attention) has no ONNX export;
     # the plain path computes the same attention.

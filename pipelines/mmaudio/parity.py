@@ -22,6 +22,20 @@ import sys
 import time
 from unittest import mock
 
+
+def parser():
+    """The command line, built before the heavy imports below so that --help needs none of them."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--mmaudio-src", help="MMAudio source folder (holding mmaudio/); or installed")
+    ap.add_argument("--checkpoints", required=True)
+    ap.add_argument("--inputs", required=True, help="the folder synth --model-inputs wrote")
+    ap.add_argument("--json", help="write the figures here too")
+    return ap
+
+
+if __name__ == "__main__":
+    parser().parse_args()  # --help (or a wrong argument) ends here, without torch
+
 import numpy as np
 import torch
 
@@ -38,12 +52,7 @@ def tensor(inputs, index, name):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--mmaudio-src", help="MMAudio source folder (holding mmaudio/); or installed")
-    ap.add_argument("--checkpoints", required=True)
-    ap.add_argument("--inputs", required=True, help="the folder synth --model-inputs wrote")
-    ap.add_argument("--json", help="write the figures here too")
-    args = ap.parse_args()
+    args = parser().parse_args()
     torch.set_grad_enabled(False)
     torch.set_num_threads(int(os.environ.get("OXS_TORCH_THREADS", "1")))
     with open(os.path.join(args.inputs, "tensors.json")) as f:

@@ -21,15 +21,24 @@ import argparse
 import os
 import sys
 
-import torch
 
-
-def main():
+def parser():
+    """The command line, built before the heavy imports below so that --help needs none of them."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--mmaudio-src", help="MMAudio source folder (the one holding mmaudio/)")
     ap.add_argument("--out", required=True)
     ap.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args()
+    return ap
+
+
+if __name__ == "__main__":
+    parser().parse_args()  # --help (or a wrong argument) ends here, without torch
+
+import torch
+
+
+def main():
+    args = parser().parse_args()
     if args.mmaudio_src:
         sys.path.insert(0, os.path.abspath(args.mmaudio_src))
     from mmaudio.ext.autoencoder.vae import get_my_vae

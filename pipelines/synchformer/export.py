@@ -29,6 +29,21 @@ import json
 import os
 import sys
 
+
+def parser():
+    """The command line, built before the heavy imports below so that --help needs none of them."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--av-bench-src", required=True)
+    weights = ap.add_mutually_exclusive_group(required=True)
+    weights.add_argument("--checkpoint", help="synchformer_state_dict.pth (av-benchmark's)")
+    weights.add_argument("--random-seed", type=int)
+    ap.add_argument("--out", required=True)
+    return ap
+
+
+if __name__ == "__main__":
+    parser().parse_args()  # --help (or a wrong argument) ends here, without torch
+
 import numpy as np
 import torch
 import torch.nn as nn
@@ -130,13 +145,7 @@ def build(src, checkpoint=None, seed=None):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--av-bench-src", required=True)
-    weights = ap.add_mutually_exclusive_group(required=True)
-    weights.add_argument("--checkpoint", help="synchformer_state_dict.pth (av-benchmark's)")
-    weights.add_argument("--random-seed", type=int)
-    ap.add_argument("--out", required=True)
-    a = ap.parse_args()
+    a = parser().parse_args()
     os.makedirs(a.out, exist_ok=True)
     model = build(a.av_bench_src, a.checkpoint, a.random_seed)
     checkpoint = a.checkpoint

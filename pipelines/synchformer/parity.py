@@ -15,6 +15,19 @@ import os
 import sys
 import time
 
+
+def parser():
+    """The command line, built before the heavy imports below so that --help needs none of them."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--av-bench-src", required=True)
+    ap.add_argument("--model", required=True)
+    ap.add_argument("--json")
+    return ap
+
+
+if __name__ == "__main__":
+    parser().parse_args()  # --help (or a wrong argument) ends here, without torch
+
 import numpy as np
 import torch
 
@@ -48,11 +61,7 @@ def reference(model, frames, audio):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--av-bench-src", required=True)
-    ap.add_argument("--model", required=True)
-    ap.add_argument("--json")
-    a = ap.parse_args()
+    a = parser().parse_args()
     import onnxruntime as ort
     m = json.load(open(os.path.join(a.model, "sync-model.json")))
     ckpt = os.path.join(a.model, "random_state_dict.pth")

@@ -27,10 +27,21 @@ is synchronized with the video by construction:
   * a quiet band-passed noise bed keeps it from being silent.
 The noise input makes every window's texture seed-dependent; the timing depends on frames only.
 """
+import argparse
 import hashlib
 import json
 import os
-import sys
+
+
+def parser():
+    """The command line, built before numpy and onnx are imported so --help needs neither."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("out_root", metavar="OUT_ROOT", help="where to write (the repository root)")
+    return ap
+
+
+if __name__ == "__main__":
+    parser().parse_args()
 
 import numpy as np
 import onnx
@@ -741,7 +752,7 @@ def sync_twin(out):
 
 
 if __name__ == "__main__":
-    root = sys.argv[1]
+    root = parser().parse_args().out_root
     reference_pack(os.path.join(root, "pipelines", "reference"))
     iterative_pack(os.path.join(root, "tests", "data", "packs", "iterative-linear"))
     nan_pack(os.path.join(root, "tests", "data", "packs", "nan-above-4hz"))

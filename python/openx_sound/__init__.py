@@ -2,5 +2,6 @@
 
 from .loader import Augment, Dataset, Episode, Observation, window_samples
 from .torch_dataset import VSLADataset, collate
+from . import hf
 
-__all__ = ["Augment", "Dataset", "Episode", "Observation", "VSLADataset", "collate", "window_samples"]
+__all__ = ["hf", "Augment", "Dataset", "Episode", "Observation", "VSLADataset", "collate", "window_samples"]

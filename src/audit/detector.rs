@@ -35,6 +35,59 @@ pub enum Tracks {
         events: std::path::PathBuf,
         jitter_ms: f64,
     },
+    /// Audio made elsewhere: `dir/episode-EEEEEE.{wav,flac}` per episode ([`track_file`]).
+    Files { dir: std::path::PathBuf },
+}
+
+/// The audio file of episode `index` in `dir`: `episode-EEEEEE.wav` or `.flac` (the name
+/// synth and the LeRobot export give per-episode files), exactly one of them.
+pub fn track_file(
+    dir: &std::path::Path,
+    index: u64,
+) -> std::result::Result<std::path::PathBuf, String> {
+    let stem = format!("episode-{index:06}");
+    let found: Vec<std::path::PathBuf> = ["wav", "flac"]
+        .iter()
+        .map(|ext| dir.join(format!("{stem}.{ext}")))
+        .filter(|p| p.is_file())
+        .collect();
+    match found.as_slice() {
+        [one] => Ok(one.clone()),
+        [] => Err(format!(
+            "{}: no {stem}.wav or {stem}.flac for episode {index}",
+            dir.display()
+        )),
+        _ => Err(format!(
+            "{}: both {stem}.wav and {stem}.flac: keep one",
+            dir.display()
+        )),
+    }
+}
+
+/// Episode `e`'s track from `dir`, which must be 16 kHz mono with exactly its N samples.
+fn file_track(
+    dir: &std::path::Path,
+    e: &crate::sink::dataset::EpisodeEntry,
+) -> std::result::Result<Vec<f32>, String> {
+    let path = track_file(dir, e.episode_index)?;
+    let at = |m: String| format!("{}: {m}", path.display());
+    let t = crate::media::audio_file::read_mono(&path, e.num_samples as usize).map_err(at)?;
+    if t.sample_rate != crate::time::SAMPLE_RATE {
+        return Err(at(format!(
+            "{} Hz: the check reads {} Hz (resample it first)",
+            t.sample_rate,
+            crate::time::SAMPLE_RATE
+        )));
+    }
+    if t.samples.len() as u64 != e.num_samples {
+        return Err(at(format!(
+            "{} samples: episode {} has {} (its exact length, docs/time.md)",
+            t.samples.len(),
+            e.episode_index,
+            e.num_samples
+        )));
+    }
+    Ok(t.samples)
 }
 
 #[derive(Debug, Clone)]
@@ -90,6 +143,8 @@ pub struct GroupFigures {
     pub control_hz: String,
     pub episodes: usize,
     pub resolution_limited: usize,
+    /// The longest control period of the group's episodes, ms.
+    pub frame_ms: f64,
     /// Per |shift| (ms): checks, conclusive, flagged out of sync.
     pub by_shift: Vec<ShiftFigures>,
     /// Out-of-sync verdicts at 0 over conclusive checks at 0.
@@ -98,6 +153,9 @@ pub struct GroupFigures {
     pub slope: Option<f64>,
     pub intercept_ms: Option<f64>,
     pub inconclusive_share: Option<f64>,
+    /// The group's one offset: the median of its built tracks' conclusive checks (no shift)
+    /// with its 95% interval.
+    pub pooled: Option<crate::transform::sync_pool::PooledOffset>,
     /// Negative controls called in sync (each must be 0).
     pub swapped_in_sync: usize,
     pub silence_in_sync: usize,
@@ -218,6 +276,29 @@ fn load(
             Some(Truth::read(events)?)
         }
         Tracks::Built => None,
+        Tracks::Files { dir } => {
+            // Every file first, all problems named at once, before any work.
+            let problems: Vec<String> = ds
+                .episodes()
+                .iter()
+                .filter_map(|e| file_track(dir, e).err())
+                .collect();
+            if !problems.is_empty() {
+                return Err(Error::Invalid(format!(
+                    "--tracks {}: {} of {} episodes have no usable track:\n  {}",
+                    dir.display(),
+                    problems.len(),
+                    ds.episodes().len(),
+                    problems
+                        .iter()
+                        .take(20)
+                        .cloned()
+                        .collect::<Vec<_>>()
+                        .join("\n  ")
+                )));
+            }
+            None
+        }
     };
     // With knocks, only the episodes of the dataset the events describe.
     let entries: Vec<_> = ds
@@ -260,7 +341,10 @@ fn load(
                     );
                     (track, events.to_vec())
                 }
-                _ => (ep.audio, Vec::new()),
+                _ => match &o.tracks {
+                    Tracks::Files { dir } => (file_track(dir, e)?, Vec::new()),
+                    _ => (ep.audio, Vec::new()),
+                },
             };
             Ok(Loaded {
                 index: e.episode_index,
@@ -324,6 +408,7 @@ pub fn run(o: &DetectorOptions, on_episode: &(dyn Fn() + Sync)) -> Result<Detect
         tracks: match &o.tracks {
             Tracks::Built => "built".into(),
             Tracks::Impulses { jitter_ms, .. } => format!("impulses (jitter up to {jitter_ms} ms)"),
+            Tracks::Files { dir } => format!("files in {}", dir.display()),
         },
         tolerance_ms: TOLERANCE_MS,
         events,
@@ -484,6 +569,7 @@ fn figures(dataset: &str, hz: &str, eps: &[&EpisodeChecks]) -> GroupFigures {
         control_hz: hz.into(),
         episodes: eps.len(),
         resolution_limited: eps.iter().filter(|e| e.resolution_limited).count(),
+        frame_ms: eps.iter().map(|e| e.resolution_ms).fold(0.0, f64::max),
         by_shift: by
             .iter()
             .map(|(d, (n, c, f))| ShiftFigures {
@@ -498,6 +584,13 @@ fn figures(dataset: &str, hz: &str, eps: &[&EpisodeChecks]) -> GroupFigures {
         slope,
         intercept_ms: intercept,
         inconclusive_share: rate(inconclusive, total),
+        pooled: crate::transform::sync_pool::pool(
+            &eps.iter()
+                .filter_map(|e| e.shifted.iter().find(|(d, _)| *d == 0))
+                .filter(|(_, c)| c.verdict != Verdict::Inconclusive)
+                .map(|(_, c)| f64::from(c.offset_ms))
+                .collect::<Vec<_>>(),
+        ),
         swapped_in_sync: in_sync(|e| e.swapped),
         silence_in_sync: in_sync(|e| Some(e.silence)),
         noise_in_sync: in_sync(|e| Some(e.noise)),
@@ -524,31 +617,61 @@ fn fit(p: &[(f64, f64)]) -> Option<(f64, f64)> {
     Some((a, my - a * mx))
 }
 
-fn pct(v: Option<f64>) -> String {
-    v.map_or_else(|| "n/a".into(), crate::report::percent)
+/// "94% 17/18 [74-99]": a share with its count and Wilson 95% interval (in percent).
+fn share(k: usize, n: usize) -> String {
+    let p = crate::interval::Proportion::of(k as u64, n as u64);
+    match (p.p, p.wilson95) {
+        (Some(v), Some((lo, hi))) => format!(
+            "{:.0}% {k}/{n} [{:.0}-{:.0}]",
+            100.0 * v,
+            100.0 * lo,
+            100.0 * hi
+        ),
+        _ => format!("n/a 0/{n}"),
+    }
 }
 
+/// What the table's columns mean, printed under it.
+const LEGEND: &str = "\
+eps: episodes checked; lim: of them resolution-limited (a frame longer than twice the tolerance)
+det >=200, det 100: conclusive checks flagged out of sync where the audio was shifted by 200 ms or more, by 100 ms
+false@0: conclusive checks of the track as built (no shift) flagged out of sync
+  (each share: percent, count of checks, [Wilson 95% interval])
+slope, intercept: least-squares line of the estimated offset against the shift (1 and 0 ms when exact)
+inconc: checks without a verdict (inconclusive), of all checks
+controls: controls judged in sync, which should be 0: swapped audio / silence / noise / a static scene
+";
+
 impl DetectorReport {
-    /// Per group: detection at |shift| >= 200 ms, false alarms at 0, slope, negatives.
+    /// Per group: detection at |shift| >= 200 ms, false alarms at 0, slope, negatives, each
+    /// share with its count and Wilson 95% interval; a legend under the table.
     pub fn to_text(&self) -> String {
         use std::fmt::Write as _;
         let mut s = format!(
             "sync check as a detector ({} tracks; tolerance {} ms; positive offset = audio later)\n",
             self.tracks, self.tolerance_ms
         );
-        let _ = writeln!(
-            s,
-            "{:<22} {:>6} {:>4} {:>9} {:>9} {:>9} {:>8} {:>9} {:>6} {:>22}",
-            "dataset @ Hz",
-            "eps",
-            "lim",
-            "det>=200",
-            "det 100",
-            "false@0",
-            "slope",
-            "intercept",
-            "inconc",
-            "in_sync swap/sil/noi/st"
+        let row = |s: &mut String, c: [&str; 10]| {
+            let _ = writeln!(
+                s,
+                "{:<20} {:>4} {:>3} {:>20} {:>20} {:>20} {:>6} {:>9} {:>13} {:>9}",
+                c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9]
+            );
+        };
+        row(
+            &mut s,
+            [
+                "dataset @ Hz",
+                "eps",
+                "lim",
+                "det >=200",
+                "det 100",
+                "false@0",
+                "slope",
+                "intercept",
+                "inconc",
+                "controls",
+            ],
         );
         for g in self.groups.iter().chain(std::iter::once(&self.all)) {
             let det = |lo: i64, hi: i64| {
@@ -557,25 +680,68 @@ impl DetectorReport {
                     .iter()
                     .filter(|f| f.abs_shift_ms >= lo && f.abs_shift_ms <= hi)
                     .fold((0, 0), |(k, n), f| (k + f.flagged, n + f.conclusive));
-                pct((n > 0).then(|| k as f64 / n as f64))
+                share(k, n)
             };
+            let (at0_k, at0_n) = g
+                .by_shift
+                .iter()
+                .find(|f| f.abs_shift_ms == 0)
+                .map_or((0, 0), |f| (f.flagged, f.conclusive));
+            let checks: usize = g.by_shift.iter().map(|f| f.checks).sum();
+            let conclusive: usize = g.by_shift.iter().map(|f| f.conclusive).sum();
+            let inconc =
+                crate::interval::Proportion::of((checks - conclusive) as u64, checks as u64);
+            row(
+                &mut s,
+                [
+                    &format!("{} @ {}", g.dataset, g.control_hz),
+                    &g.episodes.to_string(),
+                    &g.resolution_limited.to_string(),
+                    &det(200, i64::MAX),
+                    &det(100, 100),
+                    &share(at0_k, at0_n),
+                    &g.slope.map_or("n/a".into(), |v| format!("{v:.3}")),
+                    &g.intercept_ms
+                        .map_or("n/a".into(), |v| format!("{v:+.0} ms")),
+                    &inconc.p.map_or("n/a".into(), |p| {
+                        format!("{:.0}% {}/{}", 100.0 * p, inconc.k, inconc.n)
+                    }),
+                    &format!(
+                        "{}/{}/{}/{}",
+                        g.swapped_in_sync, g.silence_in_sync, g.noise_in_sync, g.static_in_sync
+                    ),
+                ],
+            );
+        }
+        s.push_str(LEGEND);
+        // The figure to quote per group, and where a frame is longer than the tolerance.
+        for g in &self.groups {
             let _ = writeln!(
                 s,
-                "{:<22} {:>6} {:>4} {:>9} {:>9} {:>9} {:>8} {:>9} {:>6} {:>22}",
-                format!("{} @ {}", g.dataset, g.control_hz),
-                g.episodes,
-                g.resolution_limited,
-                det(200, i64::MAX),
-                det(100, 100),
-                pct(g.false_alarm_rate),
-                g.slope.map_or("n/a".into(), |v| format!("{v:.3}")),
-                g.intercept_ms
-                    .map_or("n/a".into(), |v| format!("{v:+.0} ms")),
-                pct(g.inconclusive_share),
+                "offset of {} @ {} Hz as built: {}",
+                g.dataset,
+                g.control_hz,
+                g.pooled
+                    .map_or_else(|| "no conclusive check".into(), |p| p.to_text())
+            );
+        }
+        let limited: Vec<String> = self
+            .groups
+            .iter()
+            .filter(|g| g.frame_ms > self.tolerance_ms)
+            .map(|g| {
                 format!(
-                    "{}/{}/{}/{}",
-                    g.swapped_in_sync, g.silence_in_sync, g.noise_in_sync, g.static_in_sync
+                    "{} @ {} Hz ({:.0} ms a frame)",
+                    g.dataset, g.control_hz, g.frame_ms
                 )
+            })
+            .collect();
+        if !limited.is_empty() {
+            let _ = writeln!(
+                s,
+                "frame-limited: one control period is longer than the {} ms tolerance in {}: offsets under a frame are not seen there; judge those rows by a frame",
+                self.tolerance_ms,
+                limited.join(", ")
             );
         }
         if let Some(e) = &self.events {

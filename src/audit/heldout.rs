@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 
 use serde::Serialize;
 
-use crate::audit::score::Proportion;
+use crate::interval::Proportion;
 use crate::pipeline::run::Pool;
 use crate::sample::eval::{self, Audio, Kind, View};
 use crate::time::Rate;

@@ -224,7 +224,7 @@ pub fn run(o: &AuditOptions, on_item: &(dyn Fn() + Sync)) -> Result<AuditOutcome
         ..o.clone()
     };
     // Every shard an item reads checked against its sha256 first.
-    let ds = Dataset::open(&o.dataset)?.verifying();
+    let ds = Dataset::open(&o.dataset)?;
     let m = &ds.manifest;
     let checks = sync_checks(&o.dataset, m)?;
     let candidates: Vec<sample::Candidate> = m

@@ -22,41 +22,7 @@ use crate::audit::sample::{Control, Selected};
 
 use crate::transform::synccheck::Verdict;
 
-/// A proportion with its Wilson 95% interval.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Proportion {
-    pub k: u64,
-    pub n: u64,
-    pub p: Option<f64>,
-    pub wilson95: Option<(f64, f64)>,
-}
-
-/// z for a two-sided 95% interval.
-const Z95: f64 = 1.959_963_984_540_054;
-
-impl Proportion {
-    pub fn of(k: u64, n: u64) -> Proportion {
-        if n == 0 {
-            return Proportion {
-                k,
-                n,
-                p: None,
-                wilson95: None,
-            };
-        }
-        let (kf, nf) = (k as f64, n as f64);
-        let p = kf / nf;
-        let z2 = Z95 * Z95;
-        let centre = (p + z2 / (2.0 * nf)) / (1.0 + z2 / nf);
-        let half = Z95 * (p * (1.0 - p) / nf + z2 / (4.0 * nf * nf)).sqrt() / (1.0 + z2 / nf);
-        Proportion {
-            k,
-            n,
-            p: Some(p),
-            wilson95: Some(((centre - half).max(0.0), (centre + half).min(1.0))),
-        }
-    }
-}
+pub use crate::interval::Proportion;
 
 /// Agreement between two annotators on one question.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -159,6 +125,9 @@ pub struct Score {
     /// Items at least one annotator called synchronized, over items.
     pub synchronized_items_any: Proportion,
     pub relevant: Proportion,
+    /// The pooled headline split by control rate: items at 10 Hz and above, where a frame
+    /// (100 ms or less) is within the question's 100 ms, and items below, where it is not.
+    pub synchronized_by_rate: RateSplit,
     pub annotators: Vec<AnnotatorScore>,
     pub pairs: Vec<PairScore>,
     pub agrees_with_check: Proportion,
@@ -173,6 +142,39 @@ fn count(items: &[&KeyItem], s: &Sheet, q: fn(&Answer) -> &str, want: &str) -> P
         .filter(|i| s.answers.get(&i.item_id).is_some_and(|a| q(a) == want))
         .count() as u64;
     Proportion::of(k, items.len() as u64)
+}
+
+/// The pooled "synchronized" share of items at 10 Hz and above, and below.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct RateSplit {
+    pub at_10hz_and_above: Proportion,
+    pub below_10hz: Proportion,
+}
+
+/// Whether an item's control rate is at least 10 Hz (its frame within the 100 ms question).
+fn frame_within_tolerance(item: &KeyItem) -> bool {
+    item.control_hz
+        .parse::<crate::time::Rate>()
+        .is_ok_and(|r| r.as_f64() >= 10.0)
+}
+
+fn rate_split(real: &[&KeyItem], sheets: &[Sheet]) -> RateSplit {
+    let pooled = |fast: bool| {
+        let items: Vec<&KeyItem> = real
+            .iter()
+            .copied()
+            .filter(|i| frame_within_tolerance(i) == fast)
+            .collect();
+        let (k, n) = sheets.iter().fold((0, 0), |(k, n), s| {
+            let p = count(&items, s, sync_q, "yes");
+            (k + p.k, n + p.n)
+        });
+        Proportion::of(k, n)
+    };
+    RateSplit {
+        at_10hz_and_above: pooled(true),
+        below_10hz: pooled(false),
+    }
 }
 
 fn sync_q(a: &Answer) -> &str {
@@ -344,6 +346,7 @@ pub fn score(key: &Key, sheets: &[Sheet]) -> Score {
         synchronized_items_agreed: items_where(|y, n| y == n),
         synchronized_items_any: items_where(|y, _| y > 0),
         synchronized: pooled(|a| &a.synchronized),
+        synchronized_by_rate: rate_split(&real, sheets),
         relevant: pooled(|a| &a.relevant),
         agrees_with_check: pooled(|a| &a.agrees_with_check),
         annotators,
@@ -391,6 +394,13 @@ impl Score {
                     100.0 * hi
                 ))
                 .unwrap_or_default()
+        );
+        let r = &self.synchronized_by_rate;
+        let _ = writeln!(
+            s,
+            "  at 10 Hz and above (a frame within 100 ms): {}; below 10 Hz (a frame longer than the 100 ms asked, so judged finer than the video shows): {}",
+            pct(&r.at_10hz_and_above),
+            pct(&r.below_10hz)
         );
         let _ = writeln!(
             s,

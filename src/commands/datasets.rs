@@ -63,7 +63,7 @@ fn figures(name: &str) -> (String, String) {
 }
 
 /// The default table: name, rate, episodes, size and main camera, sized to its content and
-/// fitted to `width` (names elided in the middle when the terminal is narrower). Builds
+/// fitted to `width` (a name longer than its column on a line of its own, never cut). Builds
 /// without a rate follow, each with its reason on its own line.
 fn write_table(
     out: &mut impl std::io::Write,
@@ -86,11 +86,15 @@ fn write_table(
     // Everything but the name: "  Hz(6) episodes(9) size(10)  camera".
     let rest = 1 + 6 + 1 + 9 + 1 + 10 + 2 + camera;
     let name_w = width.map_or(longest, |w| w.saturating_sub(rest).clamp(12, longest));
+    // A name is typed into manifests, so it is never cut: one longer than its column
+    // stands on its own line, its figures on the next.
     let row = |name: &str, hz: &str, episodes: &str, size: &str, cam: &str| {
-        format!(
-            "{:<name_w$} {hz:>6} {episodes:>9} {size:>10}  {cam}",
-            elide(name, name_w)
-        )
+        let (alone, name) = if name.chars().count() > name_w {
+            (format!("{name}\n"), "")
+        } else {
+            (String::new(), name)
+        };
+        format!("{alone}{name:<name_w$} {hz:>6} {episodes:>9} {size:>10}  {cam}")
     };
     writeln!(
         out,
@@ -147,19 +151,6 @@ fn wrap(text: &str, width: usize, indent: &str) -> String {
     }
     lines.push(line);
     lines.join("\n")
-}
-
-/// `name` cut to `width` characters with an ellipsis in the middle, so both its start and
-/// its distinguishing end stay (`..._converted_externally_to_rlds`).
-fn elide(name: &str, width: usize) -> String {
-    let n = name.chars().count();
-    if n <= width || width < 5 {
-        return name.to_string();
-    }
-    let keep = width - 1;
-    let head: String = name.chars().take(keep - keep / 2).collect();
-    let tail: String = name.chars().skip(n - keep / 2).collect();
-    format!("{head}…{tail}")
 }
 
 /// The terminal's width: `COLUMNS` when set, else the width of the terminal stdout is;

@@ -104,6 +104,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             shifts,
             impulses,
             jitter_ms,
+            tracks,
             jobs,
             model,
             json,
@@ -112,6 +113,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             shifts,
             impulses,
             jitter_ms,
+            tracks,
             jobs,
             model,
             json,
@@ -189,12 +191,20 @@ fn print_warnings(p: &openx_sound::pipeline::plan::Plan) -> bool {
     print_warning_lines(&p.warnings())
 }
 
-/// Stderr lines for `warnings`; true when there are none.
+/// Stderr lines for `warnings`; true when none of them lost anything. A line that loses
+/// nothing (a column kept under another name, a manifest rate the registry disagrees with)
+/// is printed as a note and leaves the exit code 0, so `build && validate` goes on.
 fn print_warning_lines(warnings: &[String]) -> bool {
+    let mut clean = true;
     for l in warnings {
-        eprintln!("warning: {l}");
+        if openx_sound::pipeline::plan::loses_nothing(l) {
+            eprintln!("note: {l}");
+        } else {
+            eprintln!("warning: {l}");
+            clean = false;
+        }
     }
-    warnings.is_empty()
+    clean
 }
 
 /// ", N unreadable while planning" for a summary line, or nothing. N counts the lines:

@@ -19,7 +19,11 @@ pub fn run(dir: &Path, queries: &Path) -> anyhow::Result<ExitCode> {
     // Queries often revisit an episode: read each once.
     let mut episodes: BTreeMap<u64, EpisodeData> = BTreeMap::new();
     for q in qs {
-        let index = q["episode"].as_u64().unwrap_or(0);
+        let index = q["episode"].as_u64().ok_or_else(|| {
+            Error::Invalid(format!(
+                "query {q} names no episode: give its episode_index, e.g. {{\"episode\": 0, \"t_k\": 10}}"
+            ))
+        })?;
         let e = match episodes.entry(index) {
             Entry::Occupied(o) => o.into_mut(),
             Entry::Vacant(v) => v.insert(ds.episode(index)?),
@@ -44,8 +48,14 @@ fn query_of(q: &serde_json::Value) -> anyhow::Result<Query> {
         .parse()
         .map_err(Error::Invalid)?;
     // A step index is a non-negative integer: -5 or 2.5 is refused, not read as 0.
+    // A query without its step is refused, not read as step 0.
     let t_k = match q.get("t_k") {
-        None => 0,
+        None => {
+            return Err(Error::Invalid(format!(
+                "query {q} has no t_k: give the decision step, e.g. {{\"episode\": 0, \"t_k\": 10}}"
+            ))
+            .into())
+        }
         Some(v) => v
             .as_u64()
             .ok_or_else(|| Error::Invalid(format!("t_k = {v} is not a step index (0 or more)")))?,

@@ -11,22 +11,28 @@ pub fn run(manifest: &Path, json: bool) -> anyhow::Result<ExitCode> {
     let m = Manifest::load(manifest)?;
     let all = openx_sound::fetch::sources(&m);
     let mut out = std::io::stdout().lock();
+    let t = openx_sound::fetch::totals(&all);
     if json {
-        serde_json::to_writer_pretty(&mut out, &all)?;
+        serde_json::to_writer_pretty(
+            &mut out,
+            &serde_json::json!({ "datasets": all, "total": t }),
+        )?;
         writeln!(out)?;
     } else {
         for d in &all {
             write!(out, "{}", d.to_text())?;
         }
         writeln!(out, "{}", openx_sound::fetch::totals_line(&all))?;
-        let missing = all.iter().filter(|d| !d.present).count();
         writeln!(
             out,
-            "{} of {} on disk{}",
-            all.len() - missing,
+            "{} of {}: {} on disk, {} read in place from object storage, {} missing{}",
+            t.on_disk + t.read_in_place,
             super::counted(all.len() as u64, "dataset"),
-            if missing > 0 {
-                "; run one command per missing dataset, then `openx-sound plan`"
+            t.on_disk,
+            t.read_in_place,
+            t.missing,
+            if t.missing > 0 {
+                "; run the commands of each missing dataset, then `openx-sound plan`"
             } else {
                 ""
             }

@@ -11,6 +11,7 @@ pub struct Args {
     pub shifts: String,
     pub impulses: Option<PathBuf>,
     pub jitter_ms: f64,
+    pub tracks: Option<PathBuf>,
     pub jobs: Option<usize>,
     pub model: Option<PathBuf>,
     pub json: bool,
@@ -22,12 +23,13 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let opts = DetectorOptions {
         dataset: a.dataset,
         shifts,
-        tracks: match a.impulses {
-            Some(events) => Tracks::Impulses {
+        tracks: match (a.impulses, a.tracks) {
+            (Some(events), _) => Tracks::Impulses {
                 events,
                 jitter_ms: a.jitter_ms,
             },
-            None => Tracks::Built,
+            (None, Some(dir)) => Tracks::Files { dir },
+            (None, None) => Tracks::Built,
         },
         jobs: a.jobs.unwrap_or_else(super::default_jobs).max(1),
         model: a.model,

@@ -44,18 +44,19 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let mut skipped = 0;
     units::synthesize(&p, &mut synth, a.limit, |unit, outcome| {
         bar.inc();
-        let d = &p.datasets[unit.dataset];
-        let name = format!("{}-{}-{:06}.wav", d.name, unit.split, unit.index_in_split);
+        // One naming rule for per-episode files, as the LeRobot export names its WAVs: the
+        // episode's index in the output, which a build of the same plan gives it.
+        let name = format!("episode-{:06}.wav", unit.episode_index);
         let line = match outcome {
             Ok(track) => {
                 let path = a.wav_dir.join(&name);
                 wav::write(&path, &track).map_err(|e| Error::io(e, "cannot write WAV", &path))?;
-                serde_json::json!({"identity": unit.identity, "wav": name, "seed": unit.seed, "samples": track.samples.len(), "track": track})
+                serde_json::json!({"episode_index": unit.episode_index, "identity": unit.identity, "wav": name, "seed": unit.seed, "samples": track.samples.len(), "track": track})
             }
             Err(reason) => {
                 skipped += 1;
                 eprintln!("skipped {}: {reason}", unit.identity);
-                serde_json::json!({"identity": unit.identity, "skipped": reason})
+                serde_json::json!({"episode_index": unit.episode_index, "identity": unit.identity, "skipped": reason})
             }
         };
         lines.push(line.to_string());

@@ -34,8 +34,9 @@ pub struct DatasetSources {
     /// Where the manifest reads it.
     pub path: PathBuf,
     pub present: bool,
-    pub bucket: String,
-    pub https: String,
+    /// Where OXE publishes it (None for a dataset that is not OXE's: nothing to fetch).
+    pub bucket: Option<String>,
+    pub https: Option<String>,
     /// The splits the selection reads (all when the manifest names none).
     pub splits: Vec<String>,
     pub files: Vec<Need>,
@@ -152,9 +153,10 @@ fn split_figures(
 
 /// What one manifest entry needs.
 pub fn dataset_sources(spec: &DatasetSpec) -> DatasetSources {
-    let built = tfds::resolve_one(&spec.path)
-        .ok()
-        .and_then(|d| tfds::Build::open(&d).ok());
+    // Kept with its error: offline, a remote build says what the network said.
+    let opened = tfds::resolve_one(&spec.path).and_then(|d| tfds::Build::open(&d));
+    let open_error = opened.as_ref().err().map(|e| e.to_string());
+    let built = opened.ok();
     let (name, version) = match &built {
         Some(b) => (b.name.clone(), b.version.clone()),
         None => name_version(spec),
@@ -163,17 +165,6 @@ pub fn dataset_sources(spec: &DatasetSpec) -> DatasetSources {
         (Some(b), true) => b.splits.iter().map(|s| s.name.clone()).collect(),
         _ => spec.splits.clone(),
     };
-    let mut files = vec![
-        Need {
-            name: "dataset_info.json".into(),
-            bytes: None,
-        },
-        Need {
-            name: "features.json".into(),
-            bytes: None,
-        },
-    ];
-    let mut note = String::new();
     let remote = remote::is_remote(&spec.path);
     // A remote source's sizes come from the store (one HEAD each).
     let size_of = |p: &Path| {
@@ -183,41 +174,10 @@ pub fn dataset_sources(spec: &DatasetSpec) -> DatasetSources {
             std::fs::metadata(p).ok().map(|m| m.len())
         }
     };
-    match &built {
-        Some(b) => {
-            for f in &mut files {
-                f.bytes = size_of(&b.dir.join(&f.name));
-            }
-            for s in b.splits.iter().filter(|s| splits.contains(&s.name)) {
-                for p in &s.shards {
-                    files.push(Need {
-                        name: p
-                            .file_name()
-                            .map(|n| n.to_string_lossy().into_owned())
-                            .unwrap_or_default(),
-                        bytes: size_of(p),
-                    });
-                }
-            }
-        }
-        None => {
-            // Sized as published until the files are on disk.
-            let published = cost::published_splits(&name, &version, &splits);
-            for s in &splits {
-                files.push(Need {
-                    name: format!("{name}-{s}.tfrecord-*"),
-                    bytes: published.iter().find(|p| &p.0 == s).map(|p| p.2),
-                });
-            }
-            note = if registry::entry(&name).is_some() {
-                "not on disk: the shard files are named by pattern; fetch dataset_info.json first and rerun for the exact files and sizes".into()
-            } else {
-                format!("not on disk, and {name:?} is not an OXE dataset the registry knows: check the path's NAME/VERSION")
-            };
-        }
-    }
+    let (files, mut note) = files_needed(built.as_ref(), (&name, &version), &splits, &size_of);
     let bytes = files.iter().map(|f| f.bytes).sum::<Option<u64>>();
     let elsewhere = registry::published_elsewhere(&name);
+    let in_oxe = registry::entry(&name).is_some() || elsewhere.is_some();
     let (bucket, https) = match elsewhere {
         Some((base, _)) => (
             format!("{base}/{name}/{version}"),
@@ -239,13 +199,24 @@ pub fn dataset_sources(spec: &DatasetSpec) -> DatasetSources {
         note = if built.is_some() {
             format!("read straight from object storage: nothing to fetch (`{}=DIR` keeps a local copy of each shard read)", remote::CACHE_ENV)
         } else {
-            "not readable at this URL: check it names the TFDS version folder, and the credentials"
-                .into()
+            format!(
+                "not readable at this URL: {}",
+                open_error.as_deref().unwrap_or("no answer")
+            )
         };
+    } else if built.is_some() {
+        note = "on disk: nothing to fetch".into();
+    }
+    if !in_oxe && built.is_some() {
+        note = format!(
+            "{note}; {name:?} is not an OXE dataset, so there is no bucket to fetch it from"
+        );
     }
     let figures = split_figures(built.as_ref(), (&name, &version), &splits, &size_of);
     let (expected, warnings) = cost::expected(spec, &name, &figures);
-    let commands = match (remote, elsewhere) {
+    // No command for what is read in place, is already on disk (a copy would write over the
+    // folder), or is not OXE's (there is nothing to copy it from).
+    let commands = match (remote || built.is_some() || !in_oxe, elsewhere) {
         (true, _) => Vec::new(),
         (false, Some(_)) => vec![wget_command(spec, &bucket, &name, &splits)],
         (false, None) => fetch_commands(spec, &files, &bucket, &name, &version),
@@ -255,18 +226,73 @@ pub fn dataset_sources(spec: &DatasetSpec) -> DatasetSources {
         published: published(&name, &version, &splits),
         expected,
         warnings,
-        https,
         name,
         version,
         path: spec.path.clone(),
         present: built.is_some(),
-        bucket,
+        bucket: in_oxe.then_some(bucket),
+        https: in_oxe.then_some(https),
         splits,
         files,
         bytes,
         commands,
         note,
     }
+}
+
+/// The files a build of `splits` reads, sized where they can be (on disk or by the store),
+/// and the note for a build not yet at hand.
+fn files_needed(
+    built: Option<&tfds::Build>,
+    (name, version): (&str, &str),
+    splits: &[String],
+    size_of: &dyn Fn(&Path) -> Option<u64>,
+) -> (Vec<Need>, String) {
+    let mut files = vec![
+        Need {
+            name: "dataset_info.json".into(),
+            bytes: None,
+        },
+        Need {
+            name: "features.json".into(),
+            bytes: None,
+        },
+    ];
+    let mut note = String::new();
+    match built {
+        Some(b) => {
+            for f in &mut files {
+                f.bytes = size_of(&b.dir.join(&f.name));
+            }
+            for s in b.splits.iter().filter(|s| splits.contains(&s.name)) {
+                for p in &s.shards {
+                    files.push(Need {
+                        name: p
+                            .file_name()
+                            .map(|n| n.to_string_lossy().into_owned())
+                            .unwrap_or_default(),
+                        bytes: size_of(p),
+                    });
+                }
+            }
+        }
+        None => {
+            // Sized as published until the files are on disk.
+            let published = cost::published_splits(name, version, splits);
+            for s in splits {
+                files.push(Need {
+                    name: format!("{name}-{s}.tfrecord-*"),
+                    bytes: published.iter().find(|p| &p.0 == s).map(|p| p.2),
+                });
+            }
+            note = if registry::entry(name).is_some() {
+                "not on disk: the shard files are named by pattern; fetch dataset_info.json first and rerun for the exact files and sizes".into()
+            } else {
+                format!("not on disk, and {name:?} is not an OXE dataset the registry knows: check the path's NAME/VERSION")
+            };
+        }
+    }
+    (files, note)
 }
 
 /// A `wget` mirror of a build published over plain HTTPS into the manifest's path (the
@@ -379,44 +405,72 @@ pub fn expected_selection(m: &Manifest) -> (Vec<String>, Vec<String>) {
 
 /// The manifest's totals: episodes at most, and the bytes each way of getting them moves
 /// (a dataset without figures is counted apart).
-pub fn totals_line(all: &[DatasetSources]) -> String {
+/// Every entry's expected figures added up (entries without figures named apart).
+#[derive(Debug, Clone, Serialize)]
+pub struct Totals {
+    pub datasets: usize,
+    pub on_disk: usize,
+    pub read_in_place: usize,
+    pub missing: usize,
+    pub episodes_at_most: u64,
+    pub episodes_published: u64,
+    pub full_download_bytes: u64,
+    pub read_in_place_bytes: u64,
+    pub recommended_bytes: u64,
+    pub without_figures: Vec<String>,
+}
+
+pub fn totals(all: &[DatasetSources]) -> Totals {
     let known: Vec<(&DatasetSources, &Expected)> = all
         .iter()
         .filter_map(|d| d.expected.as_ref().map(|e| (d, e)))
         .collect();
-    let gb = |b: u64| b as f64 / 1e9;
     let sum = |f: &dyn Fn(&DatasetSources, &Expected) -> u64| -> u64 {
         known.iter().map(|(d, e)| f(d, e)).sum()
     };
-    let at_most = sum(&|_, e| e.at_most);
-    let published = sum(&|_, e| e.published);
-    let full = sum(&|_, e| e.full_bytes);
-    let direct = sum(&|_, e| e.direct_bytes);
-    // Each entry the better way: in place where recommended (or already so), else downloaded.
-    let best = sum(&|d, e| {
-        if e.direct_recommended || remote::is_remote(&d.path) {
-            e.direct_bytes
-        } else {
-            e.full_bytes
-        }
-    });
-    let unknown: Vec<&str> = all
-        .iter()
-        .filter(|d| d.expected.is_none())
-        .map(|d| d.name.as_str())
-        .collect();
+    let in_place = |d: &DatasetSources| remote::is_remote(&d.path);
+    Totals {
+        datasets: all.len(),
+        on_disk: all.iter().filter(|d| d.present && !in_place(d)).count(),
+        read_in_place: all.iter().filter(|d| d.present && in_place(d)).count(),
+        missing: all.iter().filter(|d| !d.present).count(),
+        episodes_at_most: sum(&|_, e| e.at_most),
+        episodes_published: sum(&|_, e| e.published),
+        full_download_bytes: sum(&|_, e| e.full_bytes),
+        read_in_place_bytes: sum(&|_, e| e.direct_bytes),
+        // Each entry the better way: in place where recommended (or already so), else downloaded.
+        recommended_bytes: sum(&|d, e| {
+            if e.direct_recommended || in_place(d) {
+                e.direct_bytes
+            } else {
+                e.full_bytes
+            }
+        }),
+        without_figures: all
+            .iter()
+            .filter(|d| d.expected.is_none())
+            .map(|d| d.name.clone())
+            .collect(),
+    }
+}
+
+pub fn totals_line(all: &[DatasetSources]) -> String {
+    let t = totals(all);
+    let gb = |b: u64| b as f64 / 1e9;
     format!(
-        "total: at most {at_most} of {published} episodes; published size {:.1} GB; downloading everything moves {:.1} GB, reading everything in place about {:.1} GB, each entry the recommended way about {:.1} GB{}",
-        gb(full),
-        gb(full),
-        gb(direct),
-        gb(best),
-        if unknown.is_empty() {
+        "total: at most {} of {} episodes; published size {:.1} GB; downloading everything moves {:.1} GB, reading everything in place about {:.1} GB, each entry the recommended way about {:.1} GB{}",
+        t.episodes_at_most,
+        t.episodes_published,
+        gb(t.full_download_bytes),
+        gb(t.full_download_bytes),
+        gb(t.read_in_place_bytes),
+        gb(t.recommended_bytes),
+        if t.without_figures.is_empty() {
             String::new()
         } else {
             format!(
                 "; without figures (not counted): {}",
-                unknown.join(", ")
+                t.without_figures.join(", ")
             )
         }
     )
@@ -444,17 +498,28 @@ impl DatasetSources {
             },
             self.path.display()
         );
-        let _ = writeln!(s, "  bucket: {}\n  https:  {}", self.bucket, self.https);
+        if let (Some(b), Some(h)) = (&self.bucket, &self.https) {
+            let _ = writeln!(s, "  bucket: {b}\n  https:  {h}");
+        }
+        // Sizes once: the total when every file has one, else what is known of it.
+        let known: u64 = self.files.iter().filter_map(|f| f.bytes).sum();
+        let unknown = self.files.iter().filter(|f| f.bytes.is_none()).count();
+        let total = match (self.bytes, unknown) {
+            (Some(b), _) => size(Some(b)),
+            (None, n) if n == self.files.len() => {
+                "sizes unknown until dataset_info.json is fetched".into()
+            }
+            (None, n) => format!("at least {} ({n} of them not sized yet)", size(Some(known))),
+        };
         let _ = writeln!(
             s,
-            "  splits: {}; {} files, {}",
+            "  splits: {}; {} files, {total}",
             if self.splits.is_empty() {
                 "all".to_string()
             } else {
                 self.splits.join(", ")
             },
             self.files.len(),
-            size(self.bytes)
         );
         if let Some(p) = &self.published {
             let _ = writeln!(
@@ -475,14 +540,24 @@ impl DatasetSources {
             let _ = writeln!(
                 s,
                 "  {}",
-                e.cost_line(remote::is_remote(&self.path), &self.bucket)
+                e.cost_line(
+                    remote::is_remote(&self.path),
+                    self.bucket.as_deref().unwrap_or("")
+                )
             );
         }
         for w in &self.warnings {
             let _ = writeln!(s, "  warning: {w}");
         }
         for f in &self.files {
-            let _ = writeln!(s, "    {}  {}", f.name, size(f.bytes));
+            match f.bytes {
+                Some(_) => {
+                    let _ = writeln!(s, "    {}  {}", f.name, size(f.bytes));
+                }
+                None => {
+                    let _ = writeln!(s, "    {}", f.name);
+                }
+            }
         }
         if !self.note.is_empty() {
             let _ = writeln!(s, "  note: {}", self.note);

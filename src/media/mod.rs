@@ -1,10 +1,11 @@
-//! Media files written through FFmpeg: the one process-wide initialisation, and moving an
-//! encoder's packets into a file. Below every stage that writes video (the audit's
+//! Media files through FFmpeg: the one process-wide initialisation, moving an
+//! encoder's packets into a file, and reading audio files (audio_file.rs). Below every stage that writes video (the audit's
 //! previews, LeRobot's videos), so that none of them imports another.
 
 use ffmpeg::{encoder, format, Packet, Rational};
 use ffmpeg_next as ffmpeg;
 
+pub mod audio_file;
 pub mod video;
 
 /// FFmpeg initialised once per process, its log kept to errors.

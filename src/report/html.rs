@@ -54,7 +54,12 @@ pub(super) fn render_html(report: &Report, audio: &[(String, EpisodeAudio)]) -> 
     if let Some(n) = d.model.notice() {
         let _ = write!(
             h,
-            "<p class=\"notice\" style=\"background:#fff3cd;border:1px solid #e0c060;padding:.6em\"><b>Placeholder audio.</b> {}</p>",
+            "<p class=\"notice\" style=\"background:#fff3cd;border:1px solid #e0c060;padding:.6em\"><b>{}</b> {}</p>",
+            if n.starts_with("the audio is test audio") {
+                "Test audio, not a trained model's."
+            } else {
+                "Placeholder audio."
+            },
             esc(&n)
         );
     }
@@ -250,9 +255,14 @@ pub(super) fn sync_section(h: &mut String, s: &SyncSummary, audio: &[(String, Ep
         s.in_sync,
         s.out_of_sync,
         s.inconclusive,
-        s.in_sync_fraction
-            .map(|f| format!("; {:.1}% of the conclusive checks are in sync", 100.0 * f))
-            .unwrap_or_default()
+        if s.in_sync + s.out_of_sync > 0 {
+            format!(
+                "; of the conclusive checks, {} are in sync",
+                share(s.in_sync as u64, (s.in_sync + s.out_of_sync) as u64)
+            )
+        } else {
+            String::new()
+        }
     );
     h.push_str("<p>Resolution (one control period; finer offsets are interpolated, not seen): ");
     let res: Vec<String> = s
@@ -264,15 +274,18 @@ pub(super) fn sync_section(h: &mut String, s: &SyncSummary, audio: &[(String, Ep
     h.push_str("</p>");
     // Per dataset, with why the undecided ones are undecided and how far the check can be
     // trusted there: its rate on the dataset's own tracks moved by known shifts.
-    h.push_str("<p>Per dataset, the last column is the check measured on that data: every episode's own track, shifted by -500, -200, +200 and +500 ms (circularly, so no gap gives the shift away) and checked again. Where shifts go uncaught, an in-sync verdict there says little.</p>");
+    h.push_str("<p>Per dataset, the offset is the one figure to quote: the median of its conclusive checks with a distribution-free 95% interval. The last column is the check measured on that data: every episode's own track, shifted by -500, -200, +200 and +500 ms (circularly, so no gap gives the shift away) and checked again. Where shifts go uncaught, an in-sync verdict there says little.</p>");
+    frame_note(h, s);
     table(
         h,
         &[
             "dataset",
+            "frame ms",
             "in sync",
             "out of sync",
             "inconclusive",
             "why inconclusive",
+            "offset (median, 95% interval)",
             "own track shifted +-200/+-500 ms: caught",
         ],
         s.per_dataset.iter().map(|d| {
@@ -283,10 +296,21 @@ pub(super) fn sync_section(h: &mut String, s: &SyncSummary, audio: &[(String, Ep
                 .collect();
             vec![
                 d.dataset.clone(),
+                format!(
+                    "{:.0}{}",
+                    d.frame_ms,
+                    if d.frame_limited() {
+                        " (over the tolerance)"
+                    } else {
+                        ""
+                    }
+                ),
                 d.in_sync.to_string(),
                 d.out_of_sync.to_string(),
                 d.inconclusive.to_string(),
                 why.join(", "),
+                d.pooled
+                    .map_or_else(|| "no conclusive check".into(), |p| p.to_text()),
                 probe_cell(d),
             ]
         }),
@@ -424,13 +448,45 @@ fn probe_cell(d: &crate::report::DatasetSync) -> String {
     match d.shifts_caught_share() {
         _ if d.probed_episodes == 0 => "not probed (an older build)".to_string(),
         None => format!("none decided ({} undecided)", p.inconclusive),
-        Some(share) => format!(
-            "{} of {} decided ({:.1}%); {} undecided",
-            p.caught,
-            p.caught + p.missed,
-            100.0 * share,
+        Some(_) => format!(
+            "{} of the decided; {} undecided",
+            share(p.caught as u64, (p.caught + p.missed) as u64),
             p.inconclusive
         ),
+    }
+}
+
+/// The datasets whose control period is longer than the tolerance, said once.
+fn frame_note(h: &mut String, s: &SyncSummary) {
+    let limited: Vec<String> = s
+        .per_dataset
+        .iter()
+        .filter(|d| d.frame_limited())
+        .map(|d| format!("{} ({:.0} ms a frame)", d.dataset, d.frame_ms))
+        .collect();
+    if !limited.is_empty() {
+        let _ = write!(
+            h,
+            "<p><b>Frame-limited:</b> one control period is longer than the {:.0} ms tolerance in {}: an offset under one frame is not seen there, so judge those datasets by a frame, not by {:.0} ms.</p>",
+            s.tolerance_ms,
+            esc(&limited.join(", ")),
+            s.tolerance_ms
+        );
+    }
+}
+
+/// "100.0% (2 of 2; 95% interval 34.2-100.0%)": a share is never shown without its count
+/// and its Wilson interval, so a rate from two checks reads as what it is.
+fn share(k: u64, n: u64) -> String {
+    let p = crate::interval::Proportion::of(k, n);
+    match (p.p, p.wilson95) {
+        (Some(v), Some((lo, hi))) => format!(
+            "{} ({k} of {n}; 95% interval {:.1}-{:.1}%)",
+            crate::report::percent(v),
+            100.0 * lo,
+            100.0 * hi
+        ),
+        _ => format!("none of {n}"),
     }
 }
 

@@ -222,6 +222,18 @@ pub struct DatasetSync {
     pub shifts_probed: synccheck::Probe,
     /// Episodes whose receipts carry a probe.
     pub probed_episodes: usize,
+    /// The dataset's one offset: the median of its conclusive checks with its 95% interval.
+    pub pooled: Option<crate::transform::sync_pool::PooledOffset>,
+    /// The longest control period among its checks (ms): where it exceeds the tolerance,
+    /// an offset under one frame cannot be seen and the verdicts say less.
+    pub frame_ms: f32,
+}
+
+impl DatasetSync {
+    /// Whether one control period is longer than the check's tolerance.
+    pub fn frame_limited(&self) -> bool {
+        f64::from(self.frame_ms) > synccheck::TOLERANCE_MS
+    }
 }
 
 impl DatasetSync {
@@ -292,6 +304,7 @@ fn sync_summary(audio: &[(String, EpisodeAudio)]) -> SyncSummary {
             }
         };
         let x = &mut per_dataset[i];
+        x.frame_ms = x.frame_ms.max(c.resolution_ms);
         if let Some(p) = probe {
             x.probed_episodes += 1;
             x.shifts_probed.caught += p.caught;
@@ -307,6 +320,14 @@ fn sync_summary(audio: &[(String, EpisodeAudio)]) -> SyncSummary {
                 *x.inconclusive_why.entry(why.to_string()).or_default() += 1;
             }
         }
+    }
+    for x in &mut per_dataset {
+        let offsets: Vec<f64> = checks
+            .iter()
+            .filter(|c| c.0 == x.dataset && c.2.verdict != Verdict::Inconclusive)
+            .map(|c| f64::from(c.2.offset_ms))
+            .collect();
+        x.pooled = crate::transform::sync_pool::pool(&offsets);
     }
     let mut flagged: Vec<FlaggedEpisode> = checks
         .iter()
@@ -548,20 +569,28 @@ mod tests {
         let (first, second) = (h.find(&row(3, "600")), h.find(&row(1, "-250")));
         assert!(first.is_some() && second.is_some() && first < second, "{h}");
         assert!(
-            h.contains("<tr><td>e</td><td>1</td><td>0</td><td>0</td><td></td><td>3 of 4 decided (75.0%); 0 undecided</td></tr>"),
+            h.contains("<tr><td>e</td><td>333 (over the tolerance)</td><td>1</td><td>0</td><td>0</td><td></td><td>-40 ms (1 check: too few for a 95% interval, which needs 6)</td><td>75.0% (3 of 4; 95% interval 30.1-95.4%) of the decided; 0 undecided</td></tr>"),
             "{h}"
         );
         // Why the undecided one is undecided.
         assert!(
             h.contains(
-                "<tr><td>d</td><td>1</td><td>2</td><td>1</td><td>no visual events 1</td><td>12 of 16 decided (75.0%); 0 undecided</td></tr>"
+                "<tr><td>d</td><td>333 (over the tolerance)</td><td>1</td><td>2</td><td>1</td><td>no visual events 1</td><td>+10 ms (3 checks: too few for a 95% interval, which needs 6)</td><td>75.0% (12 of 16; 95% interval 50.5-89.8%) of the decided; 0 undecided</td></tr>"
             ),
             "{h}"
         );
         assert!(
-            h.contains("50.0% of the conclusive checks are in sync"),
+            h.contains(
+                "of the conclusive checks, 50.0% (2 of 4; 95% interval 15.0-85.0%) are in sync"
+            ),
             "{h}"
         );
+        // A frame longer than the tolerance is said, with the datasets it holds for.
+        assert!(
+            h.contains("<b>Frame-limited:</b> one control period is longer than the 100 ms tolerance in d (333 ms a frame), e (333 ms a frame)"),
+            "{h}"
+        );
+        assert_eq!(s.per_dataset[0].pooled.unwrap().median_ms, 10.0);
         assert_eq!(sync_summary(&[]).in_sync_fraction, None);
     }
 }

@@ -11,18 +11,40 @@ const BLUE: RGBColor = RGBColor(0x4a, 0x78, 0xb5);
 const GREEN: RGBColor = RGBColor(0x5b, 0x9a, 0x5b);
 
 /// A histogram of the finite `values` in `bins` equal bins between their least and greatest,
-/// with the count of episodes on the y-axis.
+/// with the count of episodes on the y-axis. No values, or all equal, is a sentence instead
+/// of a chart: a lone bar on an invented axis says less than the value does.
 pub fn histogram(title: &str, unit: &str, values: &[f64], bins: usize) -> String {
     let vals: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
     let bins = bins.max(1);
     let lo = vals.iter().copied().fold(f64::INFINITY, f64::min);
     let hi = vals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    // One value (or all equal): a bin of width 1 around it, so the axis still has a span.
-    let (lo, span) = match (vals.is_empty(), hi > lo) {
-        (true, _) => (0.0, 1.0),
-        (false, true) => (lo, hi - lo),
-        (false, false) => (lo - 0.5, 1.0),
-    };
+    if vals.is_empty() {
+        return format!(
+            "<p class=\"plot-note\"><b>{}</b>: none of the episodes has a value.</p>",
+            esc(title)
+        );
+    }
+    if hi <= lo {
+        return format!(
+            "<p class=\"plot-note\"><b>{}</b>: {} in {}.</p>",
+            esc(title),
+            esc(&format!(
+                "{}{}",
+                short(lo),
+                if unit.is_empty() {
+                    String::new()
+                } else {
+                    format!(" {unit}")
+                }
+            )),
+            if vals.len() == 1 {
+                "the one episode".to_string()
+            } else {
+                format!("all {} episodes", vals.len())
+            }
+        );
+    }
+    let (lo, span) = (lo, hi - lo);
     let mut counts = vec![0u64; bins];
     for v in &vals {
         let b = (((v - lo) / span) * bins as f64).floor() as usize;
@@ -55,17 +77,6 @@ pub fn histogram(title: &str, unit: &str, values: &[f64], bins: usize) -> String
             .axis_desc_style((fonts::SVG, 11))
             .draw()
             .map_err(|e| e.to_string())?;
-        if vals.is_empty() {
-            let style = (fonts::SVG, 12).into_font();
-            chart
-                .draw_series(std::iter::once(Text::new(
-                    "no data",
-                    (lo + span * 0.4, top / 2),
-                    style,
-                )))
-                .map_err(|e| e.to_string())?;
-            return Ok(());
-        }
         chart
             .draw_series(
                 counts
@@ -226,14 +237,21 @@ mod tests {
     }
 
     #[test]
-    fn empty_and_constant_inputs_still_draw_axes() {
+    fn empty_and_constant_inputs_are_a_sentence_not_a_chart() {
         let empty = histogram("Peak", "", &[f64::NAN], 10);
         assert!(
-            shows(&empty, "no data") && shows(&empty, "episodes"),
+            !empty.contains("<svg") && empty.contains("none of the episodes"),
             "{empty}"
         );
-        let one = histogram("Peak", "", &[0.5, 0.5], 10);
-        assert_eq!(one.matches("fill=\"#4A78B5\"").count(), 1, "{one}");
+        let same = histogram("Clipped sample fraction", "", &[0.0, 0.0, 0.0], 10);
+        assert!(
+            !same.contains("<svg") && same.contains(": 0 in all 3 episodes"),
+            "{same}"
+        );
+        let one = histogram("Episode duration", "s", &[2.5], 10);
+        assert!(one.contains(": 2.5 s in the one episode"), "{one}");
+        let two = histogram("Peak", "", &[0.5, 0.6], 10);
+        assert_eq!(two.matches("fill=\"#4A78B5\"").count(), 2, "{two}");
     }
 
     #[test]

@@ -188,26 +188,36 @@ pub struct ModelProvenance {
     /// Checkpoint role → sha256 of the file the weights came from.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub checkpoints: BTreeMap<String, String>,
-    /// The audio is the embedded reference graph's, a stand-in for a V2A model.
+    /// The audio is not a trained model's: the embedded reference graph's, or a test
+    /// pack's (one whose model names no checkpoint its weights came from).
     pub placeholder: bool,
 }
 
 impl ModelProvenance {
     /// The line a report and a build summary print when the audio is not a V2A model's.
     pub fn notice(&self) -> Option<String> {
-        if self.placeholder {
-            Some(format!(
-                "the audio is the reference placeholder ({}), not a video-to-audio model: build with a V2A pack (pipelines/mmaudio) for OpenX-Sound",
-                self.pack
-            ))
-        } else if self.model.is_empty() {
-            Some(format!(
-                "pack {} names no model its weights came from",
-                self.pack
-            ))
-        } else {
-            None
+        if !self.placeholder {
+            return None;
         }
+        let fix = "build with a V2A pack (pipelines/mmaudio) for OpenX-Sound";
+        Some(
+            if self.pack.split(' ').next() == Some(crate::transform::pack::REFERENCE_ID) {
+                format!(
+                "the audio is the reference placeholder ({}), not a video-to-audio model: {fix}",
+                self.pack
+            )
+            } else if self.model.is_empty() {
+                format!(
+                    "the audio is test audio: pack {} names no model its weights came from: {fix}",
+                    self.pack
+                )
+            } else {
+                format!(
+                "the audio is test audio: pack {} ({}) names no checkpoint its weights came from (no learned weights): {fix}",
+                self.pack, self.model
+            )
+            },
+        )
     }
 }
 

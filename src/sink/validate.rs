@@ -14,17 +14,34 @@ use crate::sink::dataset::{self, DatasetManifest, EpisodeEntry};
 use crate::sink::parquet::{FileSummary, META_KEY, SCHEMA_VERSION};
 use crate::time::SAMPLE_RATE;
 
+/// What a validation read, so "valid" says of what.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub struct Checked {
+    /// Shards whose two files were hashed, sized and opened as Parquet.
+    pub shards: usize,
+    /// Episodes read back and held to the time rules.
+    pub episodes: u64,
+    pub steps: u64,
+    pub samples: u64,
+}
+
 /// Every problem `validate` finds in a dataset directory (empty = valid).
 pub fn validate(root: &Path) -> Vec<String> {
+    check(root).0
+}
+
+/// The problems, and what was checked.
+pub fn check(root: &Path) -> (Vec<String>, Checked) {
     let mut problems = Vec::new();
+    let mut checked = Checked::default();
     if !root.join(dataset::DATASET_FILE).exists() {
-        return vec![format!(
+        return (vec![format!(
             "no dataset.json: not an openx-sound dataset (a build writes it last; an unfinished build has none)"
-        )];
+        )], checked);
     }
     let m = match DatasetManifest::read(root) {
         Ok(m) => m,
-        Err(e) => return vec![format!("dataset.json: {e}")],
+        Err(e) => return (vec![format!("dataset.json: {e}")], checked),
     };
     if m.schema_version != SCHEMA_VERSION {
         problems.push(format!(
@@ -48,6 +65,7 @@ pub fn validate(root: &Path) -> Vec<String> {
             ok.iter().all(|&b| b)
         })
         .collect();
+    checked.shards = m.shards.len();
     let ds = Dataset::of(root, m.clone());
     let mut per_shard_rows = vec![0u64; m.shards.len()];
     for e in &m.episodes {
@@ -61,6 +79,9 @@ pub fn validate(root: &Path) -> Vec<String> {
         per_shard_rows[e.shard] += 1;
         if shard_ok[e.shard] {
             check_episode(&ds, e, &mut problems);
+            checked.episodes += 1;
+            checked.steps += e.num_steps;
+            checked.samples += e.num_samples;
         }
     }
     for (si, s) in m.shards.iter().enumerate() {
@@ -71,7 +92,7 @@ pub fn validate(root: &Path) -> Vec<String> {
             ));
         }
     }
-    problems
+    (problems, checked)
 }
 
 /// One shard file against its summary; false when the file cannot be trusted (missing,

@@ -548,6 +548,11 @@ pub fn lookup(name: &str) -> Option<(Rate, RateSource)> {
     ))
 }
 
+/// Where the registry's rate for `name` comes from, in full (docs/registry.md).
+pub fn rate_source(name: &str) -> Option<&'static str> {
+    ENTRIES.iter().find(|e| e.name == name).map(|e| e.hz_source)
+}
+
 /// Every dataset the registry knows, sorted, with its rate.
 pub fn known() -> Vec<(&'static str, Rate)> {
     let mut v: Vec<_> = ENTRIES

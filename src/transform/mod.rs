@@ -8,5 +8,6 @@ pub mod onsets;
 pub mod pack;
 pub mod runtime;
 pub mod sync_model;
+pub mod sync_pool;
 pub mod synccheck;
 pub mod synth;

@@ -22,6 +22,16 @@ HF_HUB_OFFLINE=1 "$venv/bin/python" "$here/check_live.py" "$tmp/lr/oxs_tabletop"
 HF_HUB_OFFLINE=1 "$venv/bin/python" "$here/shuffled.py" "$tmp/lr/oxs_tabletop"
 # Our own loader under torch's DataLoader (lerobot's venv has torch).
 "$venv/bin/python" "$here/vsla_batches.py" "$tmp/out" "$repo/python"
+# docs/quickstart.md's torch block, as a reader pastes it (out/demo: this build of the sample).
+mkdir -p "$tmp/qs/out" && ln -s "$tmp/out" "$tmp/qs/out/demo"
+(cd "$tmp/qs" && PYTHONPATH="$repo/python" "$venv/bin/python" -c '
+import re, sys
+text = open(sys.argv[1]).read()
+torch_blocks = [b for b in re.findall(r"^```python\n(.*?)^```$", text, flags=re.S | re.M) if "import torch" in b]
+assert torch_blocks, "the quickstart has no torch block"
+for b in torch_blocks:
+    exec(compile(b, "docs/quickstart.md", "exec"), {})
+' "$repo/docs/quickstart.md")
 printf 'version: 1\noutput: bridge\ndatasets:\n  - path: %s\n    splits: [train, val]\n' \
   "$repo/tests/fixtures/rlds/octo_bridge_debug/bridge_dataset/1.0.0" > "$tmp/b.yaml"
 "$bin" build --manifest "$tmp/b.yaml" -q >/dev/null

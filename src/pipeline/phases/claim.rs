@@ -236,11 +236,69 @@ pub(super) fn mismatch(have: &BuildIdentity, id: &BuildIdentity) -> String {
     };
     // build.json is read from disk: a short or hand-edited hash must not panic here.
     let short = |h: &str| h.get(..12).unwrap_or(h).to_string();
-    format!(
-        "{what}: plan {} vs {}, pack {} vs {}",
-        short(&have.plan_hash),
-        short(&id.plan_hash),
-        short(&have.pack_sha256),
-        short(&id.pack_sha256)
-    )
+    let pack = |i: &BuildIdentity| {
+        format!(
+            "{} {} ({})",
+            i.pack_id,
+            i.pack_version,
+            short(&i.pack_sha256)
+        )
+    };
+    // Only what differs: a pair of equal values says nothing.
+    let mut differs = Vec::new();
+    if have.plan_hash != id.plan_hash {
+        differs.push(format!(
+            "plan {} in the tree, {} now",
+            short(&have.plan_hash),
+            short(&id.plan_hash)
+        ));
+    }
+    if pack(have) != pack(id) {
+        differs.push(format!("pack {} in the tree, {} now", pack(have), pack(id)));
+    }
+    if differs.is_empty() {
+        what
+    } else {
+        format!("{what} ({})", differs.join("; "))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn identity() -> BuildIdentity {
+        BuildIdentity {
+            schema_version: "3".into(),
+            plan_hash: "a".repeat(64),
+            manifest_sha256: "m".repeat(64),
+            pack_id: "oxs-reference".into(),
+            pack_version: "1.3.0".into(),
+            pack_sha256: "8a081d846fc8".repeat(5),
+            provider: "cpu".into(),
+            runtime_sha256: "r".repeat(64),
+            shards: 2,
+            generator: "openx-sound 1 r1".into(),
+        }
+    }
+
+    #[test]
+    fn a_refusal_names_only_what_differs() {
+        let have = identity();
+        let mut now = identity();
+        now.plan_hash = "b".repeat(64);
+        now.manifest_sha256 = "n".repeat(64);
+        let m = mismatch(&have, &now);
+        assert!(
+            m.contains("plan aaaaaaaaaaaa in the tree, bbbbbbbbbbbb now") && !m.contains("pack"),
+            "{m}"
+        );
+        let mut now = identity();
+        now.pack_version = "1.4.0".into();
+        let m = mismatch(&have, &now);
+        assert!(
+            m.starts_with("the model pack changed (pack oxs-reference 1.3.0 (8a081d846fc8) in the tree, oxs-reference 1.4.0 (8a081d846fc8) now)"),
+            "{m}"
+        );
+    }
 }

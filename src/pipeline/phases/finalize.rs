@@ -201,7 +201,9 @@ pub fn provenance(pack: &Pack) -> dataset::ModelProvenance {
                     .collect()
             })
             .unwrap_or_default(),
-        placeholder: m.id == crate::transform::pack::REFERENCE_ID,
+        // Without a checkpoint nothing was learned: a shape twin's closed-form graphs.
+        placeholder: m.id == crate::transform::pack::REFERENCE_ID
+            || model.is_none_or(|x| x.checkpoints.is_empty()),
     }
 }
 

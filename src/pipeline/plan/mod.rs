@@ -17,6 +17,7 @@ mod camera;
 mod data;
 mod limits;
 mod notes;
+pub use notes::loses_nothing;
 mod read;
 mod seed;
 mod select;
@@ -146,15 +147,17 @@ fn missing_sources(manifest: &Manifest) -> Result<()> {
                 }
             };
             let s = crate::fetch::dataset_sources(d);
-            let bucket = Some(&s)
-                .filter(|s| !s.version.is_empty())
-                .map_or(String::new(), |s| {
-                    let at = if s.bucket.starts_with(crate::fetch::BUCKET) {
+            let bucket = s
+                .bucket
+                .as_deref()
+                .filter(|_| !s.version.is_empty())
+                .map_or(String::new(), |b| {
+                    let at = if b.starts_with(crate::fetch::BUCKET) {
                         "OXE publishes it at"
                     } else {
                         "published (outside the OXE bucket) at"
                     };
-                    format!("; {at} {}", s.bucket)
+                    format!("; {at} {b}")
                 });
             Some((
                 d,

@@ -120,9 +120,10 @@ impl BlankCameras {
             return None;
         }
         Some(format!(
-            "{} {} a blank {camera} (every frame black): its audio is made from black frames, and the dataset's camera stays {camera}; first: episode {id}",
+            "{} {} a blank {camera} {}: its audio is made from black frames, and the dataset's camera stays {camera}; first: episode {id}",
             count(self.episodes, "episode"),
             if self.episodes == 1 { "shows" } else { "show" },
+            BLANK,
         ))
     }
 }
@@ -130,4 +131,25 @@ impl BlankCameras {
 /// "1 frame", "3 frames".
 fn count(n: u64, what: &str) -> String {
     format!("{n} {what}{}", if n == 1 { "" } else { "s" })
+}
+
+/// The words a rate note says between the manifest's rate and the registry's.
+pub const RATE_DIFFERS: &str = "differs from";
+
+/// The words a blank-camera note says after the camera's name.
+pub const BLANK: &str = "(every frame black)";
+
+/// The words a range note says when a range ends past its split.
+pub const REACHES_PAST: &str = "reaches past the split's";
+
+/// Whether a plan's warning line lost nothing (a column renamed but kept, a manifest rate
+/// that differs from the registry's, a range that ends past its split, episodes whose
+/// camera is black, written as the source holds them): said, but no reason for a non-zero
+/// exit, which is kept for what was skipped or lost.
+pub fn loses_nothing(line: &str) -> bool {
+    // Lines may open with their dataset's name.
+    line.contains(" is written as column ")
+        || (line.contains("control_hz ") && line.contains(RATE_DIFFERS))
+        || (line.contains("episodes range ") && line.contains(REACHES_PAST))
+        || line.contains(BLANK)
 }

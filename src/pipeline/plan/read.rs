@@ -38,6 +38,7 @@ pub(super) fn plan_dataset(
         .map(|(r, p)| (r, RateSource::Manifest { line: Some(p.line) }));
     let (rate, rate_source) =
         resolve_rate(&build.name, explicit).map_err(|m| manifest.error_at(spec.pos, m))?;
+    let rate_note = rate_note(&rate_source, &build.name, rate);
     // Before anything is claimed or written: the name becomes a folder under the output.
     safe_name(&name).map_err(|m| manifest.error_at(spec.pos, m))?;
     plausible_rate(&name, rate)
@@ -102,6 +103,7 @@ pub(super) fn plan_dataset(
         .filter(|(lo, _)| *lo >= longest_split && available > 0)
         .copied()
         .collect();
+    let partial = partial_ranges(&selector.ranges, longest_split);
     let mut selected = selector.passed;
     let (sampled, missing) = selector.finish();
     missing_ids(&missing, &mut skipped).map_err(at_selection)?;
@@ -130,10 +132,44 @@ pub(super) fn plan_dataset(
             .lines(&undeclared, available)
             .into_iter()
             .chain(renamed_lines(&build.schema))
+            .chain(rate_note)
+            .chain(partial)
             .collect(),
         read,
     };
     Ok(planned)
+}
+
+/// A manifest rate the registry disagrees with sets every track's length: said, with both
+/// rates and where the registry's comes from.
+fn rate_note(source: &RateSource, name: &str, rate: crate::time::Rate) -> Option<String> {
+    let RateSource::Manifest { line } = source else {
+        return None;
+    };
+    let (known, _) = resolve_rate(name, None).ok()?;
+    (known != rate).then(|| {
+        format!(
+            "control_hz {rate} ({}) {} the {known} Hz the OXE registry gives {name} (source: {}): every track's length follows the manifest's; drop control_hz to take the registry's",
+            line.map_or("the command line".into(), |l| format!("manifest line {l}")),
+            super::notes::RATE_DIFFERS,
+            crate::source::registry::rate_source(name).unwrap_or("the registry")
+        )
+    })
+}
+
+/// A range that starts inside the split but ends past it takes fewer than it says.
+fn partial_ranges(ranges: &[(u64, u64)], longest_split: u64) -> Vec<String> {
+    ranges
+        .iter()
+        .filter(|(lo, hi)| *lo < longest_split && *hi > longest_split)
+        .map(|(lo, hi)| {
+            format!(
+                "episodes range {lo}..{hi} {} {longest_split} episodes: it takes {}",
+                super::notes::REACHES_PAST,
+                longest_split - lo
+            )
+        })
+        .collect()
 }
 
 /// Reads `files` of `build` as `skim` says, handing candidates to `take`; says what it read.
