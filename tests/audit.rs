@@ -826,10 +826,18 @@ fn sync_check_flags_injected_offsets_and_never_passes_a_negative_control() {
         // The reference pack's tracks (its targets are measured in sync_bar.rs). It knocks at
         // the arm's silent stops too, which line up with impacts at some shifts: 25 of 29
         // conclusive shifts >= 200 ms flagged here, 97% over 200 generated episodes.
+        // Where a frame is longer than 100 ms the check judges by one frame (ds_b at 3 Hz:
+        // 333 ms), so the shifts that must be flagged start past it.
+        let frame = g["frame_ms"].as_f64().unwrap();
+        let lo = if frame <= 100.0 {
+            200
+        } else {
+            ((frame / 100.0).floor() as i64 + 1) * 100
+        };
         let by = g["by_shift"].as_array().unwrap();
         let (k, n) = by
             .iter()
-            .filter(|f| f["abs_shift_ms"].as_i64().unwrap() >= 200)
+            .filter(|f| f["abs_shift_ms"].as_i64().unwrap() >= lo)
             .fold((0, 0), |(k, n), f| {
                 (
                     k + f["flagged"].as_u64().unwrap(),
@@ -844,7 +852,7 @@ fn sync_check_flags_injected_offsets_and_never_passes_a_negative_control() {
         conclusive_groups += 1;
         assert!(
             k as f64 >= 0.8 * n as f64,
-            "{name}: {k} of {n} shifts >= 200 ms flagged"
+            "{name}: {k} of {n} shifts >= {lo} ms flagged"
         );
     }
     // The sample and ds_a at 10 Hz, ds_b at 3 Hz.

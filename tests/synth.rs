@@ -269,6 +269,42 @@ fn same_episode_gives_identical_samples_alone_or_batched() {
 }
 
 #[test]
+fn a_diffusion_pack_samples_by_its_declared_dpm_solver_with_guidance() {
+    use openx_sound::transform::synth::diffusion::{dpm_solver_pp_2m, Schedule};
+    use openx_sound::transform::synth::{window_noise, window_seed};
+    let pack = Pack::load(&util::repo().join("tests/data/packs/diffusion-linear")).unwrap();
+    let mut synth = Synth::load(pack, Provider::Cpu).unwrap();
+    let pixel = 0.3f32;
+    let frames = vec![vec![vec![pixel; 3 * 4 * 4]; 8]];
+    let seed = 5;
+    let p = Prepared::from_frames(frames, Rate::hz(4), seed).unwrap();
+    let t = synth.generate(&[p]).pop().unwrap().unwrap();
+    assert_eq!(t.samples.len(), 32_000);
+    // eps = (c + b) x, guided with s against the zero condition: (b + s c) x. The sampler's
+    // result is then x times one factor, which the sampler itself gives on a closed form.
+    let (b, s, c) = (0.5f32, 3.0f32, pixel);
+    let k = b + s * c;
+    let schedule = Schedule::scaled_linear(0.00085, 0.012, 1000);
+    let x0 = window_noise(window_seed(seed, 0), 32_000);
+    let want = dpm_solver_pp_2m(&schedule, x0.clone(), 10, |x: &[f32], _t: f32| {
+        Ok::<_, ()>(x.iter().map(|v| k * v).collect())
+    })
+    .unwrap();
+    let worst = t
+        .samples
+        .iter()
+        .zip(&want)
+        .map(|(g, w)| ((g - w).abs() / w.abs().max(1.0)) as f64)
+        .fold(0f64, f64::max);
+    assert!(worst < 1e-5, "relative error {worst}");
+    // A wrong step rule would not land here: first-order steps differ by far more.
+    assert!(
+        t.samples.iter().zip(&x0).any(|(g, x)| (g - x).abs() > 1e-3),
+        "the sampler moved the noise"
+    );
+}
+
+#[test]
 fn iterative_pack_matches_the_closed_form() {
     use openx_sound::transform::synth::{window_noise, window_seed};
     let pack = Pack::load(&util::repo().join("tests/data/packs/iterative-linear")).unwrap();
@@ -496,6 +532,7 @@ fn regenerating_the_packs_gives_the_same_graphs() {
     for rel in [
         "pipelines/reference",
         "tests/data/packs/iterative-linear",
+        "tests/data/packs/diffusion-linear",
         "tests/data/packs/nan-above-4hz",
         "tests/data/packs/mmaudio-twin",
         "tests/data/packs/sync-twin",
@@ -568,7 +605,11 @@ fn sync_check_is_never_wrong_about_reference_tracks_or_shifted_ones_on_the_event
             for (aligned, shifted) in &checks {
                 // A conclusive check is never wrong about which side of the tolerance it is.
                 assert_ne!(aligned.verdict, OutOfSync, "{name}: {aligned:?}");
-                assert_ne!(shifted.verdict, InSync, "{name} {shift}: {shifted:?}");
+                // Within one frame where a frame is longer than 100 ms (3 Hz: 333 ms) a
+                // shift is in sync by the rule, whatever the check measured.
+                if shift.abs() as f64 > synccheck::tolerance_ms(Rate::hz(hz)) {
+                    assert_ne!(shifted.verdict, InSync, "{name} {shift}: {shifted:?}");
+                }
                 if aligned.verdict == InSync {
                     // 50 ms, or a quarter frame where a frame is longer (333 ms at 3 Hz):
                     // video at that rate cannot place an event closer.

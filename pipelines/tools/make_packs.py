@@ -6,6 +6,7 @@
 writes
     OUT_ROOT/pipelines/reference/{pack.json, reference.onnx}
     OUT_ROOT/tests/data/packs/iterative-linear/{pack.json, encoder.onnx, velocity.onnx, decoder.onnx}
+    OUT_ROOT/tests/data/packs/diffusion-linear/{pack.json, encoder.onnx, velocity.onnx, decoder.onnx}
     OUT_ROOT/tests/data/packs/nan-above-4hz/{pack.json, model.onnx}
     OUT_ROOT/tests/data/packs/mmaudio-twin/{pack.json, six graphs, decoder.onnx.data,
                                             three .f32 tensors, tokenizer.json}
@@ -423,6 +424,86 @@ def iterative_pack(out):
     )
 
 
+def diffusion_linear_pack(out):
+    """The iterative test pack as a diffusion model: its model graph predicts the noise,
+    eps = (cond + B0) * x, and the pack declares DPM-Solver++ 2M over Diff-Foley's schedule,
+    so the sampler's result has a closed form the tests compute."""
+    os.makedirs(out, exist_ok=True)
+    enc = helper.make_graph(
+        [
+            helper.make_node("ReduceMean", ["frames"], ["m"], axes=[1, 2, 3, 4], keepdims=0),
+            helper.make_node("Reshape", ["m", "shp"], ["cond"]),
+        ],
+        "encoder",
+        [helper.make_tensor_value_info("frames", TensorProto.FLOAT, ["B", "T", 3, IT_HW, IT_HW])],
+        [helper.make_tensor_value_info("cond", TensorProto.FLOAT, ["B", 1])],
+        initializer=[const("shp", np.array([-1, 1], dtype=np.int64))],
+    )
+    # t is an input (the discrete step index), unused by this closed form but for its shape.
+    noise = helper.make_graph(
+        [
+            helper.make_node("Add", ["cond", "b0"], ["k"]),
+            helper.make_node("Mul", ["x", "k"], ["e"]),
+            helper.make_node("Unsqueeze", ["t", "ax1"], ["t2"]),
+            helper.make_node("Mul", ["t2", "zero"], ["t0"]),
+            helper.make_node("Add", ["e", "t0"], ["eps"]),
+        ],
+        "velocity",
+        [
+            helper.make_tensor_value_info("x", TensorProto.FLOAT, ["B", "S"]),
+            helper.make_tensor_value_info("t", TensorProto.FLOAT, ["B"]),
+            helper.make_tensor_value_info("cond", TensorProto.FLOAT, ["B", 1]),
+        ],
+        [helper.make_tensor_value_info("eps", TensorProto.FLOAT, ["B", "S"])],
+        initializer=[const("b0", np.array(B0, dtype=np.float32)), const("zero", np.array(0.0, dtype=np.float32)), const("ax1", np.array([1], dtype=np.int64))],
+    )
+    dec = helper.make_graph(
+        [helper.make_node("Identity", ["x"], ["audio"])],
+        "decoder",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["B", "S"])],
+        [helper.make_tensor_value_info("audio", TensorProto.FLOAT, ["B", "S"])],
+    )
+    shas = {name: save(model_of(g), os.path.join(out, f"{name}.onnx")) for name, g in [("encoder", enc), ("velocity", noise), ("decoder", dec)]}
+    write_json(
+        {
+            "format": "openx-sound-pack",
+            "format_version": 1,
+            "id": "test-diffusion-linear",
+            "version": "1.0.0",
+            "description": f"Test pack: noise prediction eps = (cond + {B0}) * x, cond = mean(frames), sampled by DPM-Solver++ 2M over Diff-Foley's schedule; the result has a closed form.",
+            "license": {"code": "Apache-2.0", "weights": "Apache-2.0"},
+            "kind": "iterative",
+            "window": window_block(2, 2, IT_T, IT_SR // IT_FPS),
+            "audio": {"sample_rate": IT_SR, "window_samples": IT_S, "output_delay_samples": 0},
+            "video": [video_input(IT_FPS, IT_T, IT_HW, IT_HW)],
+            "noise": {"input": "x", "distribution": "standard_normal"},
+            "batch": {"max": 4},
+            "iterative": {
+                "latent_shape": [IT_S],
+                "solver": "dpm_solver++_2m",
+                "steps": 10,
+                "t_start": 1.0,
+                "t_end": 0.001,
+                "cfg_scale": 3.0,
+                "conditions": ["cond"],
+                "uncond": "zeros",
+                "diffusion": {"schedule": "scaled_linear", "beta_start": 0.00085, "beta_end": 0.012, "train_steps": 1000, "prediction": "epsilon"},
+            },
+            "graphs": {
+                "encoder": {"file": "encoder.onnx", "sha256": shas["encoder"], "inputs": {"frames": io(["B", "T", 3, IT_HW, IT_HW])}, "outputs": {"cond": io(["B", 1])}},
+                "velocity": {
+                    "file": "velocity.onnx",
+                    "sha256": shas["velocity"],
+                    "inputs": {"x": io(["B", "S"]), "t": io(["B"]), "cond": io(["B", 1])},
+                    "outputs": {"eps": io(["B", "S"])},
+                },
+                "decoder": {"file": "decoder.onnx", "sha256": shas["decoder"], "inputs": {"x": io(["B", "S"])}, "outputs": {"audio": io(["B", "S"])}},
+            },
+        },
+        os.path.join(out, "pack.json"),
+    )
+
+
 # NaN test pack: audio = 0.1 * noise * sqrt(frames_per_step - 1) (+ 0 * mean(frames), so the
 # frames are an input): finite at control rates up to its 4 fps, NaN above, so a build over
 # datasets of both kinds skips whole datasets' episodes for a model output that is not finite.
@@ -755,6 +836,7 @@ if __name__ == "__main__":
     root = parser().parse_args().out_root
     reference_pack(os.path.join(root, "pipelines", "reference"))
     iterative_pack(os.path.join(root, "tests", "data", "packs", "iterative-linear"))
+    diffusion_linear_pack(os.path.join(root, "tests", "data", "packs", "diffusion-linear"))
     nan_pack(os.path.join(root, "tests", "data", "packs", "nan-above-4hz"))
     mmaudio_twin_pack(os.path.join(root, "tests", "data", "packs", "mmaudio-twin"))
     sync_twin(os.path.join(root, "tests", "data", "packs", "sync-twin"))

@@ -739,7 +739,7 @@ impl DetectorReport {
         if !limited.is_empty() {
             let _ = writeln!(
                 s,
-                "frame-limited: one control period is longer than the {} ms tolerance in {}: offsets under a frame are not seen there; judge those rows by a frame",
+                "frame-limited: one control period is longer than the {} ms tolerance in {}: offsets under a frame are not seen there, so the check judges them by one frame (a shift within it is in sync, and counts against det >=200 there)",
                 self.tolerance_ms,
                 limited.join(", ")
             );

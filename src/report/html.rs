@@ -467,7 +467,7 @@ fn frame_note(h: &mut String, s: &SyncSummary) {
     if !limited.is_empty() {
         let _ = write!(
             h,
-            "<p><b>Frame-limited:</b> one control period is longer than the {:.0} ms tolerance in {}: an offset under one frame is not seen there, so judge those datasets by a frame, not by {:.0} ms.</p>",
+            "<p><b>Frame-limited:</b> one control period is longer than the {:.0} ms tolerance in {}: an offset under one frame is not seen there, so the check judges those datasets by one frame, not by {:.0} ms.</p>",
             s.tolerance_ms,
             esc(&limited.join(", ")),
             s.tolerance_ms

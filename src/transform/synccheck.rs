@@ -6,7 +6,8 @@
 //! at the frame's time, not the end of the arm's motion. The audio side is the rise of the
 //! 10 ms RMS envelope, spread by the same one-control-period triangle that interpolates the
 //! visual side. Both go on a 100 Hz grid and are compared by normalized cross-correlation
-//! over lags of +-1 s; the best lag is refined with a parabola. A check with no visual
+//! over lags of +-1 s; the best lag is refined with a parabola. An offset within 100 ms, or
+//! within one control period where a frame is longer, is in sync. A check with no visual
 //! events, a silent or onset-free track, an episode shorter than the lags, or a weak or
 //! ambiguous peak is inconclusive, and says which.
 
@@ -267,9 +268,25 @@ fn correlations(m: &[Option<f64>], a: &[f64], max_lag: isize) -> Option<Vec<f64>
     )
 }
 
+/// The tolerance a verdict is judged by at `control`: the audit's 100 ms, or one control
+/// period where a frame is longer (below 10 Hz), since an offset under a frame is not seen.
+pub fn tolerance_ms(control: Rate) -> f64 {
+    TOLERANCE_MS.max(1000.0 / control.as_f64())
+}
+
+/// The lags searched (grid cells each way) for a track of `cells` cells, or `None` when it
+/// is too short to judge: ±1 s, on a track longer than twice that. Searching a shorter
+/// track over less was tried: on the real Bridge fixture's 2 s episodes at 5 Hz another
+/// episode's track then lined up within a frame 22 times (swapped controls called in
+/// sync), so a short track stays `too_short`.
+fn max_lag(cells: usize, _control: Rate) -> Option<isize> {
+    let full = (MAX_LAG_MS * f64::from(GRID_HZ) / 1000.0) as isize;
+    (cells as isize > 2 * full).then_some(full)
+}
+
 /// The correlation at every lag (-1 s to +1 s on the grid), for diagnostics.
 pub fn curve(strength: &[f32], control: Rate, samples: &[f32]) -> Option<Vec<f64>> {
-    let max_lag = (MAX_LAG_MS * f64::from(GRID_HZ) / 1000.0) as isize;
+    let max_lag = max_lag(samples.len() / (SAMPLE_RATE / GRID_HZ) as usize, control)?;
     let a = onsets_on_grid(samples, control)?;
     let m = visual_on_grid(strength, control, a.len());
     correlations(&m, &a, max_lag)
@@ -287,11 +304,10 @@ pub fn check(strength: &[f32], control: Rate, samples: &[f32]) -> SyncCheck {
         verdict: Verdict::Inconclusive,
         inconclusive: Some(why),
     };
-    let max_lag = (MAX_LAG_MS * f64::from(GRID_HZ) / 1000.0) as isize;
     // The reasons a reader can act on come first: what the episode lacks.
-    if (samples.len() / (SAMPLE_RATE / GRID_HZ) as usize) as isize <= 2 * max_lag {
+    let Some(max_lag) = max_lag(samples.len() / (SAMPLE_RATE / GRID_HZ) as usize, control) else {
         return inconclusive(Why::TooShort);
-    }
+    };
     if !strength.iter().any(|&v| v > 0.0) {
         return inconclusive(Why::NoVisualEvents);
     }
@@ -359,7 +375,7 @@ pub fn check(strength: &[f32], control: Rate, samples: &[f32]) -> SyncCheck {
     };
     let verdict = if why.is_some() {
         Verdict::Inconclusive
-    } else if offset_ms.abs() <= TOLERANCE_MS {
+    } else if offset_ms.abs() <= tolerance_ms(control) {
         Verdict::InSync
     } else {
         Verdict::OutOfSync
@@ -523,6 +539,29 @@ mod tests {
         // Silence: nothing a shift can move.
         let p = probe(&m, Rate::hz(10), &vec![0.0; 144_000]);
         assert_eq!((p.caught, p.inconclusive), (0, 4));
+    }
+
+    #[test]
+    fn a_slow_episode_is_judged_by_a_frame() {
+        // 5 Hz: judged against one frame (200 ms), the finest a 5 Hz video shows.
+        let control = Rate::hz(5);
+        assert_eq!(tolerance_ms(control), 200.0);
+        assert_eq!(tolerance_ms(Rate::hz(10)), 100.0);
+        assert_eq!(max_lag(201, Rate::hz(10)), Some(100));
+        assert_eq!(max_lag(200, control), None);
+        // Impacts at irregular times over 4 s, knocks at them or later.
+        let m = impacts_at(20, &[2, 5, 11, 16]);
+        let at = |late: f64| bursts(4.0, &[0.4 + late, 1.0 + late, 2.2 + late, 3.2 + late]);
+        let c = check(&m, control, &at(0.0));
+        assert_eq!(c.verdict, Verdict::InSync, "{c:?}");
+        let c = check(&m, control, &at(0.15));
+        assert!(
+            c.verdict != Verdict::OutOfSync,
+            "150 ms is within a 5 Hz frame: {c:?}"
+        );
+        let c = check(&m, control, &at(0.4));
+        assert_eq!(c.verdict, Verdict::OutOfSync, "{c:?}");
+        assert!((c.offset_ms - 400.0).abs() <= 60.0, "{c:?}");
     }
 
     #[test]

@@ -94,12 +94,7 @@ impl PackManifest {
                     .iterative
                     .as_ref()
                     .ok_or("an iterative pack needs an `iterative` section")?;
-                if it.solver != "euler" {
-                    return Err(format!(
-                        "solver {:?} is not supported (euler is)",
-                        it.solver
-                    ));
-                }
+                check_solver(it)?;
                 if it.steps == 0 {
                     return Err("iterative.steps must be at least 1".into());
                 }
@@ -131,7 +126,12 @@ impl PackManifest {
                 let mut vel_in = vec![self.noise.input.as_str(), "t"];
                 vel_in.extend(&conds);
                 expect_names("velocity", "inputs", vel.inputs.keys(), &vel_in)?;
-                expect_names("velocity", "outputs", vel.outputs.keys(), &["v"])?;
+                expect_names(
+                    "velocity",
+                    "outputs",
+                    vel.outputs.keys(),
+                    &[it.model_output()],
+                )?;
                 expect_names(
                     "decoder",
                     "inputs",
@@ -457,4 +457,60 @@ pub fn check_video_ranges(
         ));
     }
     Ok(())
+}
+
+/// The solver against its schedule: flow matching has none, diffusion needs one it can use.
+fn check_solver(it: &super::manifest::IterativeSpec) -> Result<(), String> {
+    use super::manifest::SOLVERS;
+    match (it.solver.as_str(), &it.diffusion) {
+        ("euler", None) => Ok(()),
+        ("euler", Some(_)) => {
+            Err("solver euler takes no `diffusion` schedule (dpm_solver++_2m does)".into())
+        }
+        ("dpm_solver++_2m", None) => {
+            Err("solver dpm_solver++_2m needs a `diffusion` schedule".into())
+        }
+        ("dpm_solver++_2m", Some(d)) => {
+            if d.schedule != "scaled_linear" {
+                return Err(format!(
+                    "diffusion.schedule {:?} is not supported (scaled_linear is)",
+                    d.schedule
+                ));
+            }
+            if d.prediction != "epsilon" {
+                return Err(format!(
+                    "diffusion.prediction {:?} is not supported (epsilon is)",
+                    d.prediction
+                ));
+            }
+            let betas_ok = d.beta_start.is_finite()
+                && d.beta_end.is_finite()
+                && 0.0 < d.beta_start
+                && d.beta_start < d.beta_end
+                && d.beta_end < 1.0;
+            if !betas_ok {
+                return Err(format!(
+                    "diffusion betas {} to {} must rise within (0, 1)",
+                    d.beta_start, d.beta_end
+                ));
+            }
+            if !(2..=100_000).contains(&d.train_steps) {
+                return Err(format!(
+                    "diffusion.train_steps {} must be from 2 to 100000",
+                    d.train_steps
+                ));
+            }
+            if it.steps > d.train_steps {
+                return Err(format!(
+                    "iterative.steps {} exceeds the {} training steps",
+                    it.steps, d.train_steps
+                ));
+            }
+            Ok(())
+        }
+        (other, _) => Err(format!(
+            "solver {other:?} is not supported ({})",
+            SOLVERS.join(", ")
+        )),
+    }
 }

@@ -285,7 +285,10 @@ impl BatchSpec {
 pub struct IterativeSpec {
     /// Shape of one latent, without the batch dim.
     pub latent_shape: Vec<usize>,
-    /// Only `euler`.
+    /// `euler` (flow matching: the model graph gives a velocity `v`, integrated from
+    /// `t_start` to `t_end`), or `dpm_solver++_2m` (diffusion: the model graph gives the noise
+    /// `eps` at the discrete step index, sampled by multistep DPM-Solver++ of order 2 over
+    /// the `diffusion` schedule, from t = 1 to 1/train_steps).
     pub solver: String,
     pub steps: usize,
     pub t_start: f32,
@@ -304,9 +307,38 @@ pub struct IterativeSpec {
     /// conditional pass and once per window length for the unconditional one.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub conditioner: Option<String>,
+    /// The noise schedule of a diffusion pack (`solver: dpm_solver++_2m`); absent otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub diffusion: Option<DiffusionSpec>,
 }
 
+/// A diffusion model's training schedule, which its sampler needs.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct DiffusionSpec {
+    /// `scaled_linear`: LDM's "linear" betas, `linspace(sqrt(beta_start), sqrt(beta_end),
+    /// train_steps)^2` (Stable Diffusion's and Diff-Foley's).
+    pub schedule: String,
+    pub beta_start: f64,
+    pub beta_end: f64,
+    pub train_steps: usize,
+    /// `epsilon`: the model graph predicts the noise.
+    pub prediction: String,
+}
+
+/// The solvers a pack may name.
+pub const SOLVERS: [&str; 2] = ["euler", "dpm_solver++_2m"];
+
 impl IterativeSpec {
+    /// The model graph's output: a velocity for flow matching, the noise for diffusion.
+    pub fn model_output(&self) -> &'static str {
+        if self.diffusion.is_some() {
+            "eps"
+        } else {
+            "v"
+        }
+    }
+
     /// The graphs that read the video and text, in run order.
     pub fn encoder_graphs(&self) -> Vec<&str> {
         if self.encoders.is_empty() {

@@ -282,6 +282,7 @@ mod tests {
             conditions: vec![],
             encoders: vec![],
             conditioner: None,
+            diffusion: None,
         });
         assert!(m.check().unwrap_err().contains("zero dimension"));
         if let Some(it) = m.iterative.as_mut() {

@@ -35,6 +35,7 @@ use crate::transform::synccheck;
 
 #[cfg(feature = "cuda")]
 mod cuda;
+pub mod diffusion;
 mod dump;
 mod inputs;
 mod layout;

@@ -1,4 +1,5 @@
-//! The ODE loop of an iterative (flow-matching) pack: encode once, Euler steps with guidance, decode.
+//! The sampling loop of an iterative pack: encode once, then Euler steps of a velocity (flow
+//! matching) or DPM-Solver++ steps of a noise prediction (diffusion), with guidance, decode.
 
 use std::borrow::Cow;
 use std::collections::BTreeMap;
@@ -273,18 +274,17 @@ pub(super) fn run_iterative(
         ort::memory::MemoryType::Default,
     )
     .map_err(model_err)?;
+    let output = it.model_output();
     binding
-        .bind_output_to_device("v", &host)
+        .bind_output_to_device(output, &host)
         .map_err(model_err)?;
-    let mut x = noise.to_vec();
-    let n = it.steps;
-    let h = (it.t_end - it.t_start) / n as f32;
     let rows = if guided { 2 * b } else { b };
-    for i in 0..n {
-        let t = it.t_start + i as f32 * h;
-        let mut xin = x.clone();
+    // One guided model evaluation at `x` and graph time `t`: `s * cond + (1 - s) * uncond`,
+    // the rule of MMAudio's velocity and of Diff-Foley's noise (`u + s (c - u)`) alike.
+    let mut eval = |x: &[f32], t: f32| -> std::result::Result<Vec<f32>, SynthError> {
+        let mut xin = x.to_vec();
         if guided {
-            xin.extend_from_slice(&x);
+            xin.extend_from_slice(x);
         }
         let latent = Tensor::from_array((latent_shape(rows), xin)).map_err(model_err)?;
         let time = Tensor::from_array((vec![rows as i64], vec![t; rows])).map_err(model_err)?;
@@ -295,17 +295,39 @@ pub(super) fn run_iterative(
         let started = CpuTimer::start();
         let out = graphs.velocity.run_binding(&binding).map_err(model_err)?;
         times.model_s += started.secs();
-        let v = extract(&out, "v", rows * noise_len)?;
+        let v = extract(&out, output, rows * noise_len)?;
         let s = it.cfg_scale;
-        for (j, xj) in x.iter_mut().enumerate() {
-            let vj = if guided {
-                s * v[j] + (1.0 - s) * v[b * noise_len + j]
-            } else {
-                v[j]
-            };
-            *xj += h * vj;
+        Ok((0..x.len())
+            .map(|j| {
+                if guided {
+                    s * v[j] + (1.0 - s) * v[b * noise_len + j]
+                } else {
+                    v[j]
+                }
+            })
+            .collect())
+    };
+    let x = match &it.diffusion {
+        // Diffusion: DPM-Solver++ 2M over the pack's schedule, from pure noise.
+        Some(d) => {
+            let schedule =
+                super::diffusion::Schedule::scaled_linear(d.beta_start, d.beta_end, d.train_steps);
+            super::diffusion::dpm_solver_pp_2m(&schedule, noise.to_vec(), it.steps, &mut eval)?
         }
-    }
+        // Flow matching: Euler steps of the velocity from t_start to t_end.
+        None => {
+            let mut x = noise.to_vec();
+            let n = it.steps;
+            let h = (it.t_end - it.t_start) / n as f32;
+            for i in 0..n {
+                let v = eval(&x, it.t_start + i as f32 * h)?;
+                for (xj, vj) in x.iter_mut().zip(v) {
+                    *xj += h * vj;
+                }
+            }
+            x
+        }
+    };
     let xt = Tensor::from_array((latent_shape(b), x)).map_err(model_err)?;
     let started = CpuTimer::start();
     let out = graphs
