@@ -3,6 +3,8 @@
 #   bash scripts/setup.sh            what the build and the demo need
 #   bash scripts/setup.sh --tests    that, plus what the tests need (scripts/test.sh passes it)
 #   bash scripts/setup.sh --check    installs nothing: names what is missing (exit 2) or exits 0
+#   bash scripts/setup.sh --gpu      also the GPU build of ONNX Runtime (target/onnxruntime-gpu/),
+#                                    and says which CUDA and cuDNN it was built against
 # Rust comes from the machine's toolchain; system packages from apt (scripts/packages.sh
 # names each with its reason); Python tools into venvs under target/, never the system's.
 set -euo pipefail
@@ -11,11 +13,13 @@ repo=$(cd "$(dirname "$0")/.." && pwd)
 . "$repo/scripts/packages.sh"
 tests=0
 check=0
+gpu=0
 for a in "$@"; do
   case $a in
     --tests) tests=1 ;;
     --check) check=1 ;;
-    *) echo "usage: scripts/setup.sh [--tests] [--check]" >&2; exit 2 ;;
+    --gpu) gpu=1 ;;
+    *) echo "usage: scripts/setup.sh [--tests] [--check] [--gpu]" >&2; exit 2 ;;
   esac
 done
 
@@ -63,6 +67,34 @@ with zipfile.ZipFile(wheel) as z:
 PY
   rm -rf "$tmp"
   echo "$ort_version" >"$ort_dir/.version"
+fi
+
+# The GPU build of the same version (`openx-sound ... --provider cuda` with a binary built
+# with `--features cuda`, ORT_DYLIB_PATH=target/onnxruntime-gpu/libonnxruntime.so.VERSION):
+# the onnxruntime-gpu wheel's libraries, its CUDA provider among them. The wheel's own build
+# info names the CUDA and cuDNN it needs on the machine; they are kept in REQUIRES.
+gpu_dir="$repo/target/onnxruntime-gpu"
+if [ $gpu = 1 ] && [ "$(cat "$gpu_dir/.version" 2>/dev/null)" != "$ort_version" ]; then
+  tmp=$(mktemp -d)
+  python3 -m pip download -q --no-deps "onnxruntime-gpu==$ort_version" -d "$tmp"
+  mkdir -p "$gpu_dir"
+  python3 - "$tmp" "$gpu_dir" <<'PY'
+import glob, os, re, sys, zipfile
+wheel = glob.glob(os.path.join(sys.argv[1], "onnxruntime_gpu-*.whl"))[0]
+with zipfile.ZipFile(wheel) as z:
+    for name in z.namelist():
+        base = os.path.basename(name)
+        if name.startswith("onnxruntime/capi/") and base.startswith("libonnxruntime"):
+            with open(os.path.join(sys.argv[2], base), "wb") as f:
+                f.write(z.read(name))
+    info = z.read("onnxruntime/capi/build_and_package_info.py").decode()
+need = {k: v for k, v in re.findall(r"^(cuda_version|cudnn_version)\s*=\s*['\"]([^'\"]*)['\"]", info, re.M)}
+line = f"CUDA {need.get('cuda_version', 'unknown')}, cuDNN {need.get('cudnn_version', 'unknown')}"
+open(os.path.join(sys.argv[2], "REQUIRES"), "w").write(line + "\n")
+print(f"onnxruntime-gpu unpacked into {sys.argv[2]}: it needs {line} on this machine")
+PY
+  rm -rf "$tmp"
+  echo "$ort_version" >"$gpu_dir/.version"
 fi
 
 [ $tests = 1 ] || exit 0

@@ -169,3 +169,43 @@ fn the_image_package_list_lacks_what_setup_must_install() {
         assert!(!names.contains(&absent), "the image list holds {absent}");
     }
 }
+
+/// scripts/gpu-check.sh on the CPU provider, as CI runs it so the GPU path cannot rot: the
+/// twin pack's windows timed, the CPU stages beside them; a cuda run without a driver, or a
+/// wrong argument, is refused in one line.
+#[test]
+fn the_gpu_check_runs_on_the_cpu_provider_and_refuses_what_it_cannot_run() {
+    let run = |args: &[&str], path: Option<&str>| {
+        let mut c = std::process::Command::new("bash");
+        c.arg(util::repo().join("scripts/gpu-check.sh"))
+            .args(args)
+            .env("OXS_BIN", env!("CARGO_BIN_EXE_openx-sound"));
+        if let Some(p) = path {
+            c.env("PATH", p);
+        }
+        let out = c.output().unwrap();
+        (
+            out.status.code().unwrap_or(-1),
+            String::from_utf8_lossy(&out.stdout).into_owned(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let (code, out, err) = run(&["--provider", "cpu", "--episodes", "1"], None);
+    assert_eq!(code, 0, "{out}{err}");
+    assert!(
+        out.contains("mmaudio-twin: ")
+            && out.contains(" windows on cpu: model ")
+            && out.contains(" s per window; CPU stages ")
+            && out.contains("model waited on the CPU: ")
+            && out.trim_end().ends_with("gpu-check: ok"),
+        "{out}"
+    );
+    let (code, _, err) = run(&["--provider", "tpu"], None);
+    assert_eq!(code, 2, "{err}");
+    // No nvidia-smi on PATH: a cuda check says there is no driver.
+    let (code, _, err) = run(&["--provider", "cuda"], Some("/usr/bin:/bin"));
+    if !Path::new("/usr/bin/nvidia-smi").exists() {
+        assert_eq!(code, 2, "{err}");
+        assert!(err.contains("no NVIDIA driver"), "{err}");
+    }
+}

@@ -403,7 +403,10 @@ def main():
         "model": {"name": "MMAudio", "variant": "small_16k" + ("-fp16" if args.fp16 else ""),
                   "code": "https://github.com/hkchengrex/MMAudio",
                   "checkpoints": {role: {"file": f, "sha256": sha256_file(os.path.join(args.checkpoints, f))}
-                                  for role, f in CHECKPOINTS.items()}},
+                                  for role, f in CHECKPOINTS.items()},
+                  # Weights from random_checkpoints.py: the pack's audio is test audio.
+                  **({"random_init": True}
+                     if os.path.exists(os.path.join(args.checkpoints, "RANDOM_INIT.json")) else {})},
         "license": {"code": "MIT", "weights": "CC-BY-NC-4.0"},
         "audio": {"sample_rate": 16000, "window_samples": samples, "output_delay_samples": 0},
         "batch": {"max": 1},

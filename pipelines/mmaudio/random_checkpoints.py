@@ -18,6 +18,7 @@ these weights exercises every layer. The latent mean/std (NaN until a checkpoint
 get mean 0 and a positive std.
 """
 import argparse
+import json
 import os
 import sys
 
@@ -72,6 +73,11 @@ def main():
     torch.save(Synchformer().state_dict(), os.path.join(args.out, "synchformer_state_dict.pth"))
     clip = open_clip.create_model("ViT-H-14-378-quickgelu", pretrained=None)
     torch.save(clip.state_dict(), os.path.join(args.out, "open_clip_pytorch_model.bin"))
+    # A marker the exporter copies into pack.json (`model.random_init`), so audio made from
+    # these weights is said to be test audio wherever it goes.
+    with open(os.path.join(args.out, "RANDOM_INIT.json"), "w") as f:
+        json.dump({"by": "pipelines/mmaudio/random_checkpoints.py", "seed": args.seed}, f)
+        f.write("\n")
     for f in sorted(os.listdir(args.out)):
         print(f"{f}: {os.path.getsize(os.path.join(args.out, f)) / 1e6:.1f} MB")
 

@@ -189,8 +189,11 @@ pub struct ModelProvenance {
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub checkpoints: BTreeMap<String, String>,
     /// The audio is not a trained model's: the embedded reference graph's, or a test
-    /// pack's (one whose model names no checkpoint its weights came from).
+    /// pack's (one whose model names no checkpoint its weights came from, or random ones).
     pub placeholder: bool,
+    /// The pack's checkpoints are random weights of the model's shape.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub random_init: bool,
 }
 
 impl ModelProvenance {
@@ -211,6 +214,11 @@ impl ModelProvenance {
                     "the audio is test audio: pack {} names no model its weights came from: {fix}",
                     self.pack
                 )
+            } else if self.random_init {
+                format!(
+                "the audio is test audio: pack {} ({}) was exported from random weights (pipelines/mmaudio/random_checkpoints.py), not the trained checkpoints: {fix}",
+                self.pack, self.model
+            )
             } else {
                 format!(
                 "the audio is test audio: pack {} ({}) names no checkpoint its weights came from (no learned weights): {fix}",
@@ -393,4 +401,30 @@ pub fn hash_file(path: &Path) -> std::io::Result<(String, u64)> {
     // A FIFO or a device among a tree's files would hang the hash or never end it.
     let (f, _) = crate::paths::open_bounded(path, u64::MAX)?;
     crate::digest::sha256_reader(f)
+}
+
+#[cfg(test)]
+mod provenance_tests {
+    use super::ModelProvenance;
+
+    #[test]
+    fn random_weights_are_test_audio_and_trained_ones_are_not() {
+        let trained = ModelProvenance {
+            pack: "mmaudio-small-16k 1".into(),
+            model: "MMAudio small_16k".into(),
+            checkpoints: [("flow".to_string(), "ab".repeat(32))].into(),
+            ..ModelProvenance::default()
+        };
+        assert_eq!(trained.notice(), None);
+        let random = ModelProvenance {
+            placeholder: true,
+            random_init: true,
+            ..trained.clone()
+        };
+        let n = random.notice().unwrap();
+        assert!(n.contains("exported from random weights"), "{n}");
+        // A trained pack's dataset.json has no random_init key: its bytes are as before.
+        let json = serde_json::to_string(&trained).unwrap();
+        assert!(!json.contains("random_init"), "{json}");
+    }
 }

@@ -201,9 +201,11 @@ pub fn provenance(pack: &Pack) -> dataset::ModelProvenance {
                     .collect()
             })
             .unwrap_or_default(),
-        // Without a checkpoint nothing was learned: a shape twin's closed-form graphs.
+        // Without a checkpoint nothing was learned (a shape twin's closed-form graphs), nor
+        // with random ones.
         placeholder: m.id == crate::transform::pack::REFERENCE_ID
-            || model.is_none_or(|x| x.checkpoints.is_empty()),
+            || model.is_none_or(|x| x.checkpoints.is_empty() || x.random_init),
+        random_init: model.is_some_and(|x| x.random_init),
     }
 }
 

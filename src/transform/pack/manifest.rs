@@ -95,6 +95,10 @@ pub struct ModelInfo {
     pub code: String,
     /// Checkpoint role (`flow`, `vae`, ...) → file name and sha256.
     pub checkpoints: BTreeMap<String, FileRef>,
+    /// The checkpoints are random weights of the model's own shape (for parity and cost
+    /// checks): the pack's audio is test audio.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub random_init: bool,
 }
 
 /// A file of the pack or beside it, pinned by its sha256.
