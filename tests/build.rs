@@ -2175,6 +2175,65 @@ fn the_mmaudio_shaped_pack_builds_audits_and_exports_with_its_provenance() {
 }
 
 #[test]
+fn the_diff_foley_shaped_pack_builds_audits_and_exports_by_its_diffusion_sampler() {
+    // Diff-Foley's contract (4 fps CAVP frames at 224x224, 8 s windows, context 768, a
+    // 4x16x62 latent, DPM-Solver++ 2M with 25 steps and CFG 4.5) with closed-form graphs:
+    // the path a Diff-Foley pack takes, at test size, through build, audit and every export.
+    let pack = util::repo().join("tests/data/packs/diff-foley-twin");
+    let run = |jobs: &str| {
+        let tmp = tempfile::tempdir().unwrap();
+        let m = util::one_dataset_manifest(tmp.path(), "out", &util::sample_build(), "");
+        let err = build_with_pack(&m, &pack, &["--jobs", jobs]);
+        assert!(
+            err.contains("the audio is test audio: pack test-diff-foley-twin"),
+            "{err}"
+        );
+        tmp
+    };
+    let (a, b) = (run("1"), run("2"));
+    let out = a.path().join("out");
+    assert_same_tree(&out, &b.path().join("out"));
+    let ds = openx_sound::loader::Dataset::open(&out).unwrap();
+    for e in ds.episodes() {
+        let ep = ds.episode(e.episode_index).unwrap();
+        assert!(ep.audio.iter().all(|s| s.is_finite()));
+        assert!(ep.audio.iter().any(|s| s.abs() > 1e-3), "a silent track");
+    }
+    let (code, _, err) = util::run(&[
+        "audit",
+        "-q",
+        "--dataset",
+        out.to_str().unwrap(),
+        "--out",
+        a.path().join("audit").to_str().unwrap(),
+        "--sample",
+        "4",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    for format in ["lerobot", "mcap", "rlds"] {
+        let dir = a.path().join(format);
+        let (code, _, err) = util::run(&[
+            "export",
+            "-q",
+            "--dataset",
+            out.to_str().unwrap(),
+            "--format",
+            format,
+            "--out",
+            dir.to_str().unwrap(),
+        ]);
+        assert_eq!(code, 0, "{format}: {err}");
+        let summary: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.join("export.json")).unwrap()).unwrap();
+        assert_eq!(
+            summary["model"]["model"], "Diff-Foley twin test",
+            "{format}"
+        );
+        assert_eq!(summary["model"]["placeholder"], true, "{format}");
+    }
+}
+
+#[test]
 fn a_build_with_the_reference_pack_says_its_audio_is_a_placeholder() {
     let tmp = tempfile::tempdir().unwrap();
     let m = util::one_dataset_manifest(tmp.path(), "out", &util::sample_build(), "");

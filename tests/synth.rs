@@ -533,6 +533,7 @@ fn regenerating_the_packs_gives_the_same_graphs() {
         "pipelines/reference",
         "tests/data/packs/iterative-linear",
         "tests/data/packs/diffusion-linear",
+        "tests/data/packs/diff-foley-twin",
         "tests/data/packs/nan-above-4hz",
         "tests/data/packs/mmaudio-twin",
         "tests/data/packs/sync-twin",

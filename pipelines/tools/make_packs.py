@@ -7,6 +7,7 @@ writes
     OUT_ROOT/pipelines/reference/{pack.json, reference.onnx}
     OUT_ROOT/tests/data/packs/iterative-linear/{pack.json, encoder.onnx, velocity.onnx, decoder.onnx}
     OUT_ROOT/tests/data/packs/diffusion-linear/{pack.json, encoder.onnx, velocity.onnx, decoder.onnx}
+    OUT_ROOT/tests/data/packs/diff-foley-twin/{pack.json, encoder.onnx, velocity.onnx, decoder.onnx}
     OUT_ROOT/tests/data/packs/nan-above-4hz/{pack.json, model.onnx}
     OUT_ROOT/tests/data/packs/mmaudio-twin/{pack.json, six graphs, decoder.onnx.data,
                                             three .f32 tensors, tokenizer.json}
@@ -504,6 +505,117 @@ def diffusion_linear_pack(out):
     )
 
 
+# Diff-Foley-shaped twin: its video contract (CAVP frames at 4 fps, 224x224 resized, 32 per
+# 8 s window), a context of 768 per frame, a latent of 4 x 16 x 62 per window (128 mel bands and
+# 8 s of 256-sample hops, each down by 8 as its VAE's three downsamplings would give),
+# DPM-Solver++ 2M with 25 steps and CFG 4.5 over its schedule, and fixed 8 s windows
+# at 16 kHz; closed-form graphs: cond = mean(frames), eps = 0.2 (mean(context) + B0) * x, audio =
+# the latent's values repeated to the window.
+DF_FPS, DF_T, DF_HW, DF_CTX = 4, 32, 224, 768
+DF_LATENT = [4, 16, 62]
+DF_SAMPLES = 128000
+# eps = DF_KSCALE (mean(context) + B0) x: a noise prediction well below the noise, so the
+# sampled latent keeps a level (near 1 the data variance is 0 and the latent collapses).
+DF_KSCALE = 0.2
+
+
+def diff_foley_twin_pack(out):
+    os.makedirs(out, exist_ok=True)
+    n_latent = int(np.prod(DF_LATENT))
+    enc = helper.make_graph(
+        [
+            helper.make_node("ReduceMean", ["frames"], ["m"], axes=[2, 3, 4], keepdims=0),
+            helper.make_node("Unsqueeze", ["m", "ax2"], ["m3"]),
+            helper.make_node("Mul", ["m3", "row"], ["context"]),
+        ],
+        "encoder",
+        [helper.make_tensor_value_info("frames", TensorProto.FLOAT, ["B", DF_T, 3, DF_HW, DF_HW])],
+        [helper.make_tensor_value_info("context", TensorProto.FLOAT, ["B", DF_T, DF_CTX])],
+        initializer=[const("ax2", np.array([2], dtype=np.int64)), const("row", np.ones((1, 1, DF_CTX), dtype=np.float32))],
+    )
+    unet = helper.make_graph(
+        [
+            helper.make_node("ReduceMean", ["context"], ["c"], axes=[1, 2], keepdims=1),
+            helper.make_node("Reshape", ["c", "shp"], ["c4"]),
+            helper.make_node("Add", ["c4", "b0"], ["k1"]),
+            helper.make_node("Mul", ["k1", "kscale"], ["k"]),
+            helper.make_node("Mul", ["x", "k"], ["e"]),
+            helper.make_node("Reshape", ["t", "tshp"], ["t4"]),
+            helper.make_node("Mul", ["t4", "zero"], ["t0"]),
+            helper.make_node("Add", ["e", "t0"], ["eps"]),
+        ],
+        "velocity",
+        [
+            helper.make_tensor_value_info("x", TensorProto.FLOAT, ["B"] + DF_LATENT),
+            helper.make_tensor_value_info("t", TensorProto.FLOAT, ["B"]),
+            helper.make_tensor_value_info("context", TensorProto.FLOAT, ["B", DF_T, DF_CTX]),
+        ],
+        [helper.make_tensor_value_info("eps", TensorProto.FLOAT, ["B"] + DF_LATENT)],
+        initializer=[const("shp", np.array([-1, 1, 1, 1], dtype=np.int64)), const("tshp", np.array([-1, 1, 1, 1], dtype=np.int64)),
+                     const("b0", np.array(B0, dtype=np.float32)), const("zero", np.array(0.0, dtype=np.float32)),
+                     const("kscale", np.array(DF_KSCALE, dtype=np.float32))],
+    )
+    # 3968 latent values, each held for 32 samples: 126 976, then the first 1024 again.
+    reps = DF_SAMPLES // n_latent + 1
+    dec = helper.make_graph(
+        [
+            helper.make_node("Reshape", ["x", "flat"], ["f"]),
+            helper.make_node("Unsqueeze", ["f", "ax2"], ["f3"]),
+            helper.make_node("Tile", ["f3", "reps"], ["tiled"]),
+            helper.make_node("Reshape", ["tiled", "flat"], ["long"]),
+            helper.make_node("Slice", ["long", "starts", "ends", "axes"], ["cut"]),
+            helper.make_node("Mul", ["cut", "gain"], ["audio"]),
+        ],
+        "decoder",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["B"] + DF_LATENT)],
+        [helper.make_tensor_value_info("audio", TensorProto.FLOAT, ["B", DF_SAMPLES])],
+        initializer=[const("flat", np.array([0, -1], dtype=np.int64)), const("ax2", np.array([2], dtype=np.int64)),
+                     const("reps", np.array([1, 1, reps], dtype=np.int64)), const("starts", np.array([0], dtype=np.int64)),
+                     const("ends", np.array([DF_SAMPLES], dtype=np.int64)), const("axes", np.array([1], dtype=np.int64)),
+                     const("gain", np.array(0.1, dtype=np.float32))],
+    )
+    shas = {name: save(model_of(g), os.path.join(out, f"{name}.onnx")) for name, g in [("encoder", enc), ("velocity", unet), ("decoder", dec)]}
+    video = video_input(DF_FPS, DF_T, DF_HW, DF_HW, filter="bicubic")
+    write_json(
+        {
+            "format": "openx-sound-pack",
+            "format_version": 2,
+            "id": "test-diff-foley-twin",
+            "version": "1.0.0",
+            "kind": "iterative",
+            "description": "Test pack of Diff-Foley's shape (CAVP frames at 4 fps 224x224, 32 per 8 s window, context 768, a 4x16x62 latent, DPM-Solver++ 2M 25 steps, CFG 4.5, fixed 8 s windows at 16 kHz), with closed-form graphs.",
+            "model": {"name": "Diff-Foley twin", "variant": "test", "code": "pipelines/tools/make_packs.py", "checkpoints": {}},
+            "license": {"code": "Apache-2.0", "weights": "Apache-2.0 (no learned weights)"},
+            "audio": {"sample_rate": 16000, "window_samples": DF_SAMPLES, "output_delay_samples": 0},
+            "video": [video],
+            "noise": {"input": "x", "distribution": "standard_normal"},
+            "batch": {"max": 2, "cpu": 1},
+            "iterative": {
+                "latent_shape": DF_LATENT,
+                "solver": "dpm_solver++_2m",
+                "steps": 25,
+                "t_start": 1.0,
+                "t_end": 0.001,
+                "cfg_scale": 4.5,
+                "conditions": ["context"],
+                "uncond": "zeros",
+                "diffusion": {"schedule": "scaled_linear", "beta_start": 0.00085, "beta_end": 0.012, "train_steps": 1000, "prediction": "epsilon"},
+            },
+            "graphs": {
+                "encoder": {"file": "encoder.onnx", "sha256": shas["encoder"], "inputs": {"frames": io(["B", DF_T, 3, DF_HW, DF_HW])}, "outputs": {"context": io(["B", DF_T, DF_CTX])}},
+                "velocity": {
+                    "file": "velocity.onnx",
+                    "sha256": shas["velocity"],
+                    "inputs": {"x": io(["B"] + DF_LATENT), "t": io(["B"]), "context": io(["B", DF_T, DF_CTX])},
+                    "outputs": {"eps": io(["B"] + DF_LATENT)},
+                },
+                "decoder": {"file": "decoder.onnx", "sha256": shas["decoder"], "inputs": {"x": io(["B"] + DF_LATENT)}, "outputs": {"audio": io(["B", DF_SAMPLES])}},
+            },
+        },
+        os.path.join(out, "pack.json"),
+    )
+
+
 # NaN test pack: audio = 0.1 * noise * sqrt(frames_per_step - 1) (+ 0 * mean(frames), so the
 # frames are an input): finite at control rates up to its 4 fps, NaN above, so a build over
 # datasets of both kinds skips whole datasets' episodes for a model output that is not finite.
@@ -837,6 +949,7 @@ if __name__ == "__main__":
     reference_pack(os.path.join(root, "pipelines", "reference"))
     iterative_pack(os.path.join(root, "tests", "data", "packs", "iterative-linear"))
     diffusion_linear_pack(os.path.join(root, "tests", "data", "packs", "diffusion-linear"))
+    diff_foley_twin_pack(os.path.join(root, "tests", "data", "packs", "diff-foley-twin"))
     nan_pack(os.path.join(root, "tests", "data", "packs", "nan-above-4hz"))
     mmaudio_twin_pack(os.path.join(root, "tests", "data", "packs", "mmaudio-twin"))
     sync_twin(os.path.join(root, "tests", "data", "packs", "sync-twin"))
