@@ -50,52 +50,49 @@ fi
 # The PyPI wheel ships it; unpack just the shared libraries into target/onnxruntime/, where
 # openx-sound looks for them (or set ORT_DYLIB_PATH). The stamp names the version unpacked.
 ort_version=1.31.1
-ort_dir="$repo/target/onnxruntime"
-if [ "$(cat "$ort_dir/.version" 2>/dev/null)" != "$ort_version" ]; then
+# unpack_ort PACKAGE DIR: the PyPI wheel PACKAGE==$ort_version's libonnxruntime* into DIR,
+# stamped with the version. A GPU wheel's own build info names the CUDA and cuDNN it needs
+# on the machine; they are kept in DIR/REQUIRES and said.
+unpack_ort() {
+  local package=$1 dir=$2 tmp
+  [ "$(cat "$dir/.version" 2>/dev/null)" = "$ort_version" ] && return 0
   tmp=$(mktemp -d)
-  python3 -m pip download -q --no-deps "onnxruntime==$ort_version" -d "$tmp"
-  mkdir -p "$ort_dir"
-  python3 - "$tmp" "$ort_dir" <<'PY'
-import glob, os, sys, zipfile
-wheel = glob.glob(os.path.join(sys.argv[1], "onnxruntime-*.whl"))[0]
+  python3 -m pip download -q --no-deps "$package==$ort_version" -d "$tmp"
+  mkdir -p "$dir"
+  python3 - "$tmp" "$dir" <<'PY'
+import glob, os, re, sys, zipfile
+wheel = glob.glob(os.path.join(sys.argv[1], "*.whl"))[0]
 with zipfile.ZipFile(wheel) as z:
     for name in z.namelist():
         base = os.path.basename(name)
         if name.startswith("onnxruntime/capi/") and base.startswith("libonnxruntime"):
             with open(os.path.join(sys.argv[2], base), "wb") as f:
                 f.write(z.read(name))
+    info_name = "onnxruntime/capi/build_and_package_info.py"
+    info = z.read(info_name).decode() if info_name in z.namelist() else ""
+    # cuDNN is not in the build info of every version; the wheel's metadata pins it as the
+    # `cudnn` extra (nvidia-cudnn-cu13~=9.0 for 1.31.1).
+    meta = "".join(z.read(n).decode() for n in z.namelist() if n.endswith(".dist-info/METADATA"))
+need = dict(re.findall(r"^(cuda_version|cudnn_version)\s*=\s*['\"]([^'\"]*)['\"]", info, re.M))
+pin = re.search(r"^Requires-Dist: (nvidia-cudnn-cu\d+)~=([\d.]+)", meta, re.M)
+if "cuda_version" in need:
+    cudnn = need.get("cudnn_version") or (f"{pin.group(2)} ({pin.group(1)})" if pin else "unknown")
+    line = f"CUDA {need['cuda_version']}, cuDNN {cudnn}"
+    open(os.path.join(sys.argv[2], "REQUIRES"), "w").write(line + "\n")
+    print(f"{os.path.basename(wheel)} unpacked into {sys.argv[2]}: it needs {line} on this machine")
 PY
   rm -rf "$tmp"
-  echo "$ort_version" >"$ort_dir/.version"
-fi
+  echo "$ort_version" >"$dir/.version"
+}
 
+# ONNX Runtime: ort loads libonnxruntime.so at run time (no build-time download is possible).
+# The PyPI wheel ships it; unpack just the shared libraries into target/onnxruntime/, where
+# openx-sound looks for them (or set ORT_DYLIB_PATH).
+unpack_ort onnxruntime "$repo/target/onnxruntime"
 # The GPU build of the same version (`openx-sound ... --provider cuda` with a binary built
 # with `--features cuda`, ORT_DYLIB_PATH=target/onnxruntime-gpu/libonnxruntime.so.VERSION):
-# the onnxruntime-gpu wheel's libraries, its CUDA provider among them. The wheel's own build
-# info names the CUDA and cuDNN it needs on the machine; they are kept in REQUIRES.
-gpu_dir="$repo/target/onnxruntime-gpu"
-if [ $gpu = 1 ] && [ "$(cat "$gpu_dir/.version" 2>/dev/null)" != "$ort_version" ]; then
-  tmp=$(mktemp -d)
-  python3 -m pip download -q --no-deps "onnxruntime-gpu==$ort_version" -d "$tmp"
-  mkdir -p "$gpu_dir"
-  python3 - "$tmp" "$gpu_dir" <<'PY'
-import glob, os, re, sys, zipfile
-wheel = glob.glob(os.path.join(sys.argv[1], "onnxruntime_gpu-*.whl"))[0]
-with zipfile.ZipFile(wheel) as z:
-    for name in z.namelist():
-        base = os.path.basename(name)
-        if name.startswith("onnxruntime/capi/") and base.startswith("libonnxruntime"):
-            with open(os.path.join(sys.argv[2], base), "wb") as f:
-                f.write(z.read(name))
-    info = z.read("onnxruntime/capi/build_and_package_info.py").decode()
-need = {k: v for k, v in re.findall(r"^(cuda_version|cudnn_version)\s*=\s*['\"]([^'\"]*)['\"]", info, re.M)}
-line = f"CUDA {need.get('cuda_version', 'unknown')}, cuDNN {need.get('cudnn_version', 'unknown')}"
-open(os.path.join(sys.argv[2], "REQUIRES"), "w").write(line + "\n")
-print(f"onnxruntime-gpu unpacked into {sys.argv[2]}: it needs {line} on this machine")
-PY
-  rm -rf "$tmp"
-  echo "$ort_version" >"$gpu_dir/.version"
-fi
+# the onnxruntime-gpu wheel's libraries, its CUDA provider among them.
+[ $gpu = 1 ] && unpack_ort onnxruntime-gpu "$repo/target/onnxruntime-gpu"
 
 [ $tests = 1 ] || exit 0
 # The tests' Python venv: the pack generator and the checks that read our output with other

@@ -2138,40 +2138,50 @@ fn the_mmaudio_shaped_pack_builds_audits_and_exports_with_its_provenance() {
     let ds = openx_sound::loader::Dataset::open(&out).unwrap();
     let ep = ds.episode(0).unwrap();
     assert!(ep.audio.iter().any(|s| s.abs() > 1e-3), "a silent track");
-    let audit = a.path().join("audit");
-    let (code, _, err) = util::run(&[
-        "audit",
-        "-q",
-        "--dataset",
-        out.to_str().unwrap(),
-        "--out",
-        audit.to_str().unwrap(),
-        "--sample",
-        "4",
-    ]);
-    assert_eq!(code, 0, "{err}");
-    for format in ["lerobot", "mcap", "rlds"] {
-        let dir = a.path().join(format);
-        let (code, _, err) = util::run(&[
-            "export",
-            "-q",
-            "--dataset",
-            out.to_str().unwrap(),
-            "--format",
-            format,
-            "--out",
-            dir.to_str().unwrap(),
-        ]);
-        assert_eq!(code, 0, "{format}: {err}");
+    for (format, summary) in audit_and_export(&out, a.path()) {
         // Every export carries the model and its licences (it travels without dataset.json).
-        let summary: serde_json::Value =
-            serde_json::from_slice(&std::fs::read(dir.join("export.json")).unwrap()).unwrap();
         assert_eq!(summary["model"]["model"], "MMAudio twin test", "{format}");
         assert_eq!(
             summary["model"]["license"]["code"], "Apache-2.0",
             "{format}"
         );
     }
+}
+
+/// Audits the built dataset `out` (4 items) and exports it to LeRobot, MCAP and RLDS under
+/// `dir`, each of which must succeed; returns each format's export.json.
+fn audit_and_export(out: &Path, dir: &Path) -> Vec<(&'static str, serde_json::Value)> {
+    let (code, _, err) = util::run(&[
+        "audit",
+        "-q",
+        "--dataset",
+        out.to_str().unwrap(),
+        "--out",
+        dir.join("audit").to_str().unwrap(),
+        "--sample",
+        "4",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    ["lerobot", "mcap", "rlds"]
+        .into_iter()
+        .map(|format| {
+            let to = dir.join(format);
+            let (code, _, err) = util::run(&[
+                "export",
+                "-q",
+                "--dataset",
+                out.to_str().unwrap(),
+                "--format",
+                format,
+                "--out",
+                to.to_str().unwrap(),
+            ]);
+            assert_eq!(code, 0, "{format}: {err}");
+            let summary =
+                serde_json::from_slice(&std::fs::read(to.join("export.json")).unwrap()).unwrap();
+            (format, summary)
+        })
+        .collect()
 }
 
 #[test]
@@ -2199,32 +2209,14 @@ fn the_diff_foley_shaped_pack_builds_audits_and_exports_by_its_diffusion_sampler
         assert!(ep.audio.iter().all(|s| s.is_finite()));
         assert!(ep.audio.iter().any(|s| s.abs() > 1e-3), "a silent track");
     }
-    let (code, _, err) = util::run(&[
-        "audit",
-        "-q",
-        "--dataset",
-        out.to_str().unwrap(),
-        "--out",
-        a.path().join("audit").to_str().unwrap(),
-        "--sample",
-        "4",
-    ]);
-    assert_eq!(code, 0, "{err}");
-    for format in ["lerobot", "mcap", "rlds"] {
-        let dir = a.path().join(format);
-        let (code, _, err) = util::run(&[
-            "export",
-            "-q",
-            "--dataset",
-            out.to_str().unwrap(),
-            "--format",
-            format,
-            "--out",
-            dir.to_str().unwrap(),
-        ]);
-        assert_eq!(code, 0, "{format}: {err}");
-        let summary: serde_json::Value =
-            serde_json::from_slice(&std::fs::read(dir.join("export.json")).unwrap()).unwrap();
+    // Real BridgeData V2 episodes (four views, 2 s at 5 Hz) through the same sampler.
+    let real = tempfile::tempdir().unwrap();
+    let bridge = util::fixtures().join("octo_bridge_debug/bridge_dataset/1.0.0");
+    let m = util::one_dataset_manifest(real.path(), "out", &bridge, "");
+    build_with_pack(&m, &pack, &[]);
+    let (code, stdout, _) = util::run(&["validate", real.path().join("out").to_str().unwrap()]);
+    assert_eq!(code, 0, "{stdout}");
+    for (format, summary) in audit_and_export(&out, a.path()) {
         assert_eq!(
             summary["model"]["model"], "Diff-Foley twin test",
             "{format}"

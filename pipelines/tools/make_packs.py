@@ -349,9 +349,9 @@ IT_HW = 4
 B0 = 0.5
 
 
-def iterative_pack(out):
-    os.makedirs(out, exist_ok=True)
-    enc = helper.make_graph(
+def mean_encoder():
+    """The iterative test packs' encoder: cond = mean(frames), one value per window."""
+    return helper.make_graph(
         [
             helper.make_node("ReduceMean", ["frames"], ["m"], axes=[1, 2, 3, 4], keepdims=0),
             helper.make_node("Reshape", ["m", "shp"], ["cond"]),
@@ -361,6 +361,21 @@ def iterative_pack(out):
         [helper.make_tensor_value_info("cond", TensorProto.FLOAT, ["B", 1])],
         initializer=[const("shp", np.array([-1, 1], dtype=np.int64))],
     )
+
+
+def identity_decoder():
+    """The iterative test packs' decoder: the latent is the audio."""
+    return helper.make_graph(
+        [helper.make_node("Identity", ["x"], ["audio"])],
+        "decoder",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["B", "S"])],
+        [helper.make_tensor_value_info("audio", TensorProto.FLOAT, ["B", "S"])],
+    )
+
+
+def iterative_pack(out):
+    os.makedirs(out, exist_ok=True)
+    enc = mean_encoder()
     vel = helper.make_graph(
         [
             helper.make_node("Add", ["cond", "b0"], ["a"]),
@@ -378,12 +393,7 @@ def iterative_pack(out):
         [helper.make_tensor_value_info("v", TensorProto.FLOAT, ["B", "S"])],
         initializer=[const("b0", np.array(B0, dtype=np.float32)), const("one", np.array(1.0, dtype=np.float32)), const("ax1", np.array([1], dtype=np.int64))],
     )
-    dec = helper.make_graph(
-        [helper.make_node("Identity", ["x"], ["audio"])],
-        "decoder",
-        [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["B", "S"])],
-        [helper.make_tensor_value_info("audio", TensorProto.FLOAT, ["B", "S"])],
-    )
+    dec = identity_decoder()
     shas = {name: save(model_of(g), os.path.join(out, f"{name}.onnx")) for name, g in [("encoder", enc), ("velocity", vel), ("decoder", dec)]}
     write_json(
         {
@@ -430,16 +440,7 @@ def diffusion_linear_pack(out):
     eps = (cond + B0) * x, and the pack declares DPM-Solver++ 2M over Diff-Foley's schedule,
     so the sampler's result has a closed form the tests compute."""
     os.makedirs(out, exist_ok=True)
-    enc = helper.make_graph(
-        [
-            helper.make_node("ReduceMean", ["frames"], ["m"], axes=[1, 2, 3, 4], keepdims=0),
-            helper.make_node("Reshape", ["m", "shp"], ["cond"]),
-        ],
-        "encoder",
-        [helper.make_tensor_value_info("frames", TensorProto.FLOAT, ["B", "T", 3, IT_HW, IT_HW])],
-        [helper.make_tensor_value_info("cond", TensorProto.FLOAT, ["B", 1])],
-        initializer=[const("shp", np.array([-1, 1], dtype=np.int64))],
-    )
+    enc = mean_encoder()
     # t is an input (the discrete step index), unused by this closed form but for its shape.
     noise = helper.make_graph(
         [
@@ -458,12 +459,7 @@ def diffusion_linear_pack(out):
         [helper.make_tensor_value_info("eps", TensorProto.FLOAT, ["B", "S"])],
         initializer=[const("b0", np.array(B0, dtype=np.float32)), const("zero", np.array(0.0, dtype=np.float32)), const("ax1", np.array([1], dtype=np.int64))],
     )
-    dec = helper.make_graph(
-        [helper.make_node("Identity", ["x"], ["audio"])],
-        "decoder",
-        [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["B", "S"])],
-        [helper.make_tensor_value_info("audio", TensorProto.FLOAT, ["B", "S"])],
-    )
+    dec = identity_decoder()
     shas = {name: save(model_of(g), os.path.join(out, f"{name}.onnx")) for name, g in [("encoder", enc), ("velocity", noise), ("decoder", dec)]}
     write_json(
         {

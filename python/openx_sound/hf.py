@@ -21,26 +21,38 @@ from .loader import Dataset
 TABLES = ("steps", "episodes")
 
 
+def _checked(root: str, verify: bool) -> Dataset:
+    """The dataset at `root` with every shard checked (both its files, once) unless `verify`
+    is False."""
+    ds = Dataset(root, verify=verify)
+    for i in range(len(ds.manifest["shards"])):
+        ds._check_shard(i)
+    return ds
+
+
+def _paths(ds: Dataset, table: str) -> list:
+    if table not in TABLES:
+        raise ValueError(f"table {table!r} is not one of {TABLES}")
+    return [os.path.join(ds.root, shard[table]["path"]) for shard in ds.manifest["shards"]]
+
+
 def files(root: str, table: str, verify: bool = True) -> list:
     """The Parquet files of `table` ("steps" or "episodes") in shard order, each checked
     against the sha256 dataset.json records unless `verify` is False."""
     if table not in TABLES:
         raise ValueError(f"table {table!r} is not one of {TABLES}")
-    ds = Dataset(root, verify=verify)
-    out = []
-    for i, shard in enumerate(ds.manifest["shards"]):
-        ds._check_shard(i)
-        out.append(os.path.join(root, shard[table]["path"]))
-    return out
+    return _paths(_checked(root, verify), table)
 
 
 def load(root: str, verify: bool = True, **kwargs):
     """A `datasets.DatasetDict` with the build's "steps" and "episodes" tables, each loaded
-    with `load_dataset("parquet", data_files=..., split="train")` (kwargs pass on to it)."""
+    with `load_dataset("parquet", data_files=..., split="train")` (kwargs pass on to it).
+    Every shard is checked once, before either table is read."""
     import datasets
 
+    ds = _checked(root, verify)
     return datasets.DatasetDict(
-        {t: datasets.load_dataset("parquet", data_files=files(root, t, verify), split="train", **kwargs) for t in TABLES}
+        {t: datasets.load_dataset("parquet", data_files=_paths(ds, t), split="train", **kwargs) for t in TABLES}
     )
 
 

@@ -64,6 +64,42 @@ pub fn track_file(
     }
 }
 
+/// Every episode's track from `dir` (read in parallel), or one error naming each file that
+/// is missing or is not the episode's 16 kHz mono track of exactly its N samples.
+fn read_track_files(
+    ds: &Dataset,
+    dir: &std::path::Path,
+    jobs: usize,
+) -> Result<BTreeMap<u64, Vec<f32>>> {
+    let read = crate::pipeline::run::Pool::new(jobs)
+        .map(ds.episodes(), |e| (e.episode_index, file_track(dir, e)));
+    let total = read.len();
+    let mut tracks = BTreeMap::new();
+    let mut problems = Vec::new();
+    for (index, r) in read {
+        match r {
+            Ok(t) => {
+                tracks.insert(index, t);
+            }
+            Err(m) => problems.push(m),
+        }
+    }
+    if !problems.is_empty() {
+        return Err(Error::Invalid(format!(
+            "--tracks {}: {} of {total} episodes have no usable track:\n  {}",
+            dir.display(),
+            problems.len(),
+            problems
+                .iter()
+                .take(20)
+                .cloned()
+                .collect::<Vec<_>>()
+                .join("\n  ")
+        )));
+    }
+    Ok(tracks)
+}
+
 /// Episode `e`'s track from `dir`, which must be 16 kHz mono with exactly its N samples.
 fn file_track(
     dir: &std::path::Path,
@@ -276,29 +312,13 @@ fn load(
             Some(Truth::read(events)?)
         }
         Tracks::Built => None,
-        Tracks::Files { dir } => {
-            // Every file first, all problems named at once, before any work.
-            let problems: Vec<String> = ds
-                .episodes()
-                .iter()
-                .filter_map(|e| file_track(dir, e).err())
-                .collect();
-            if !problems.is_empty() {
-                return Err(Error::Invalid(format!(
-                    "--tracks {}: {} of {} episodes have no usable track:\n  {}",
-                    dir.display(),
-                    problems.len(),
-                    ds.episodes().len(),
-                    problems
-                        .iter()
-                        .take(20)
-                        .cloned()
-                        .collect::<Vec<_>>()
-                        .join("\n  ")
-                )));
-            }
-            None
-        }
+        Tracks::Files { .. } => None,
+    };
+    // Audio made elsewhere: every file read once, all problems named at once, before any
+    // frame is decoded; each episode then takes its track from here.
+    let files: std::sync::Mutex<BTreeMap<u64, Vec<f32>>> = match &o.tracks {
+        Tracks::Files { dir } => std::sync::Mutex::new(read_track_files(ds, dir, o.jobs)?),
+        _ => std::sync::Mutex::new(BTreeMap::new()),
     };
     // With knocks, only the episodes of the dataset the events describe.
     let entries: Vec<_> = ds
@@ -342,7 +362,14 @@ fn load(
                     (track, events.to_vec())
                 }
                 _ => match &o.tracks {
-                    Tracks::Files { dir } => (file_track(dir, e)?, Vec::new()),
+                    Tracks::Files { .. } => {
+                        let track = files
+                            .lock()
+                            .map_err(|_| "a worker panicked".to_string())?
+                            .remove(&e.episode_index)
+                            .ok_or("no track read for it")?;
+                        (track, Vec::new())
+                    }
                     _ => (ep.audio, Vec::new()),
                 },
             };

@@ -151,11 +151,13 @@ pub struct RateSplit {
     pub below_10hz: Proportion,
 }
 
-/// Whether an item's control rate is at least 10 Hz (its frame within the 100 ms question).
+/// Whether an item's frame is within the 100 ms question (10 Hz and above): the sync check's
+/// own rule, which judges slower data by one frame.
 fn frame_within_tolerance(item: &KeyItem) -> bool {
+    use crate::transform::synccheck::{tolerance_ms, TOLERANCE_MS};
     item.control_hz
         .parse::<crate::time::Rate>()
-        .is_ok_and(|r| r.as_f64() >= 10.0)
+        .is_ok_and(|r| tolerance_ms(r) <= TOLERANCE_MS)
 }
 
 fn rate_split(real: &[&KeyItem], sheets: &[Sheet]) -> RateSplit {

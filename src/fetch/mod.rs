@@ -403,9 +403,8 @@ pub fn expected_selection(m: &Manifest) -> (Vec<String>, Vec<String>) {
     (lines, warnings)
 }
 
-/// The manifest's totals: episodes at most, and the bytes each way of getting them moves
-/// (a dataset without figures is counted apart).
-/// Every entry's expected figures added up (entries without figures named apart).
+/// The manifest's totals: datasets by where they are, episodes at most, and the bytes each
+/// way of getting them moves (entries without figures named apart, not counted).
 #[derive(Debug, Clone, Serialize)]
 pub struct Totals {
     pub datasets: usize,
@@ -420,6 +419,7 @@ pub struct Totals {
     pub without_figures: Vec<String>,
 }
 
+/// Every entry's figures added up.
 pub fn totals(all: &[DatasetSources]) -> Totals {
     let known: Vec<(&DatasetSources, &Expected)> = all
         .iter()
@@ -454,6 +454,7 @@ pub fn totals(all: &[DatasetSources]) -> Totals {
     }
 }
 
+/// [`totals`] as the closing line of `sources`.
 pub fn totals_line(all: &[DatasetSources]) -> String {
     let t = totals(all);
     let gb = |b: u64| b as f64 / 1e9;

@@ -55,10 +55,10 @@ pub(super) fn render_html(report: &Report, audio: &[(String, EpisodeAudio)]) -> 
         let _ = write!(
             h,
             "<p class=\"notice\" style=\"background:#fff3cd;border:1px solid #e0c060;padding:.6em\"><b>{}</b> {}</p>",
-            if n.starts_with("the audio is test audio") {
-                "Test audio, not a trained model's."
-            } else {
+            if d.model.is_reference() {
                 "Placeholder audio."
+            } else {
+                "Test audio, not a trained model's."
             },
             esc(&n)
         );

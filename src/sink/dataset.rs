@@ -197,35 +197,38 @@ pub struct ModelProvenance {
 }
 
 impl ModelProvenance {
+    /// Whether the audio is the embedded reference graph's.
+    pub fn is_reference(&self) -> bool {
+        self.pack.split(' ').next() == Some(crate::transform::pack::REFERENCE_ID)
+    }
+
     /// The line a report and a build summary print when the audio is not a V2A model's.
     pub fn notice(&self) -> Option<String> {
         if !self.placeholder {
             return None;
         }
         let fix = "build with a V2A pack (pipelines/mmaudio) for OpenX-Sound";
-        Some(
-            if self.pack.split(' ').next() == Some(crate::transform::pack::REFERENCE_ID) {
-                format!(
+        Some(if self.is_reference() {
+            format!(
                 "the audio is the reference placeholder ({}), not a video-to-audio model: {fix}",
                 self.pack
             )
-            } else if self.model.is_empty() {
-                format!(
-                    "the audio is test audio: pack {} names no model its weights came from: {fix}",
-                    self.pack
-                )
-            } else if self.random_init {
-                format!(
+        } else if self.model.is_empty() {
+            format!(
+                "the audio is test audio: pack {} names no model its weights came from: {fix}",
+                self.pack
+            )
+        } else if self.random_init {
+            format!(
                 "the audio is test audio: pack {} ({}) was exported from random weights (pipelines/mmaudio/random_checkpoints.py), not the trained checkpoints: {fix}",
                 self.pack, self.model
             )
-            } else {
-                format!(
+        } else {
+            format!(
                 "the audio is test audio: pack {} ({}) names no checkpoint its weights came from (no learned weights): {fix}",
                 self.pack, self.model
             )
-            },
-        )
+        })
     }
 }
 
