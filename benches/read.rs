@@ -10,20 +10,15 @@ use std::io::Cursor;
 use std::path::Path;
 use std::time::Instant;
 
+#[path = "common/mod.rs"]
+#[allow(dead_code)]
+mod common;
+use common::peak_rss_mb;
 use openx_sound::model::Values;
 use openx_sound::sink::rlds;
 use openx_sound::source::example::Feature;
 use openx_sound::source::tfds::{self, Build, RecordStream};
 use openx_sound::transform::frames;
-
-fn peak_rss_mb() -> f64 {
-    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
-    status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmHWM:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
-        .map_or(f64::NAN, |kb| kb / 1024.0)
-}
 
 struct Figures {
     records: u64,

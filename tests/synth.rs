@@ -536,6 +536,7 @@ fn regenerating_the_packs_gives_the_same_graphs() {
         "tests/data/packs/diff-foley-twin",
         "tests/data/packs/nan-above-4hz",
         "tests/data/packs/mmaudio-twin",
+        "tests/data/packs/mmaudio-twin-whole",
         "tests/data/packs/sync-twin",
     ] {
         for e in std::fs::read_dir(util::repo().join(rel)).unwrap() {
@@ -712,4 +713,96 @@ fn an_episode_whose_model_output_is_nan_does_not_touch_its_batch_partner() {
             "the finite episode changed beside a NaN one"
         );
     }
+}
+
+/// A test pack of tests/data/packs, loaded on the CPU.
+fn test_pack(name: &str) -> Synth {
+    let pack = Pack::load(&util::repo().join("tests/data/packs").join(name)).unwrap();
+    Synth::load(pack, Provider::Cpu).unwrap()
+}
+
+#[test]
+fn unit_encoders_give_the_bits_of_whole_window_encoders_and_encode_each_unit_once() {
+    // The MMAudio twin encodes each distinct frame (CLIP) and 16-frame segment (Synchformer)
+    // of an episode once and gathers them; its -whole twin encodes every window's copies.
+    let (mut units, mut whole) = (test_pack("mmaudio-twin"), test_pack("mmaudio-twin-whole"));
+    let build =
+        Build::open(&util::fixtures().join("octo_bridge_debug/bridge_dataset/1.0.0")).unwrap();
+    let (episodes, _) = tfds::read_all(&build, &[]).unwrap();
+    let mut ratios = Vec::new();
+    for hz in [3, 5, 10, 15] {
+        let prepared: Vec<Prepared> = episodes
+            .iter()
+            .take(6)
+            .enumerate()
+            .map(|(i, ep)| {
+                let mut p = Prepared::from_episode(
+                    ep,
+                    "observation/image_0",
+                    Rate::hz(hz),
+                    i as u64,
+                    &units.pack,
+                )
+                .unwrap();
+                p.text = Some("put the pot on the stove".into());
+                p
+            })
+            .collect();
+        units.times = Default::default();
+        let a = units.generate(&prepared);
+        let b = whole.generate(&prepared);
+        for (i, (a, b)) in a.iter().zip(&b).enumerate() {
+            let bits = |t: &openx_sound::model::AudioTrack| {
+                t.samples.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
+            };
+            let (a, b) = (a.as_ref().unwrap(), b.as_ref().unwrap());
+            assert!(bits(a) == bits(b), "{hz} Hz, episode {i}: the bits differ");
+        }
+        let t = units.times;
+        assert!(t.units_gathered > 0 && t.units_encoded <= t.units_gathered);
+        ratios.push((hz, t.units_encoded as f64 / t.units_gathered as f64));
+    }
+    // Bridge's episodes are ~38 steps: at 3 and 5 Hz the 8 fps CLIP slots repeat held steps
+    // and the windows overlap; at 10 and 15 Hz the one window holds the last step to its end.
+    assert!(ratios.iter().all(|&(_, r)| r < 0.6), "{ratios:?}");
+}
+
+#[test]
+fn a_long_episode_shares_the_units_of_its_overlapping_windows() {
+    // 20 s at 2 Hz with a new picture every step: the twin's 4 s windows overlap by 1 s,
+    // and every slot of the 8 fps CLIP input holds one of 40 steps.
+    let (mut units, mut whole) = (test_pack("mmaudio-twin"), test_pack("mmaudio-twin-whole"));
+    let steps = 40;
+    let frame = |t: usize, c: f32| -> Vec<f32> {
+        (0..3 * 8 * 8)
+            .map(|i| ((t * 37 + i * 11) % 97) as f32 / 97.0 * c)
+            .collect()
+    };
+    let clip: Vec<Vec<f32>> = (0..steps).map(|t| frame(t, 1.0)).collect();
+    let sync: Vec<Vec<f32>> = (0..steps).map(|t| frame(t, 2.0)).collect();
+    let prepared = Prepared::from_frames(vec![clip, sync], Rate::hz(2), 5).unwrap();
+    let a = units
+        .generate(std::slice::from_ref(&prepared))
+        .pop()
+        .unwrap()
+        .unwrap();
+    let b = whole.generate(&[prepared]).pop().unwrap().unwrap();
+    assert_eq!(a.samples.len(), 320_000);
+    assert!(a.samples == b.samples, "the bits differ");
+    let t = units.times;
+    // 7 windows 3 s apart: 7 x 32 CLIP slots of 40 distinct steps, and 7 x 11 segments,
+    // distinct by the steps their 16 slots at 25 fps show (slot s shows step 2s/25, at
+    // most the last).
+    let mut segments = std::collections::BTreeSet::new();
+    for w in 0..7u64 {
+        for i in 0..11u64 {
+            let key: Vec<u64> = (0..16)
+                .map(|f| ((w * 75 + i * 8 + f) * 2 / 25).min(39))
+                .collect();
+            segments.insert(key);
+        }
+    }
+    assert_eq!(t.units_gathered, 7 * 32 + 7 * 11);
+    assert_eq!(t.units_encoded as usize, 40 + segments.len());
+    assert!(segments.len() < 77);
 }

@@ -6,6 +6,17 @@ pub mod long;
 use std::path::Path;
 use std::time::Instant;
 
+/// This process's own peak RSS so far (VmHWM), MB.
+#[allow(dead_code)] // for the benches that measure in process
+pub fn peak_rss_mb() -> f64 {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
+        .map_or(f64::NAN, |kb| kb / 1024.0)
+}
+
 /// Runs the binary with `args`; (wall seconds, peak RSS in MB) of that process alone.
 pub fn run(bin: &str, args: &[&str], cwd: &Path) -> (f64, f64) {
     let t = Instant::now();

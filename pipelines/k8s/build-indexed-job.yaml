@@ -41,11 +41,11 @@ spec:
               value: /opt/openx-sound/onnxruntime/libonnxruntime.so.1.31.1
           # Memory: what `openx-sound plan --pack P` states for 2 workers (after `openx-sound
           # calibrate`); the build refuses a --jobs that does not fit in the pod's limit. The
-          # reference pack needs under 1Gi, MMAudio small_16k about 16Gi (weights held once,
-          # shared by the workers). A CUDA pack also asks for the GPU: nvidia.com/gpu: 1.
+          # reference pack needs under 1Gi, MMAudio small_16k 8Gi (one worker peaked at 6.3Gi with
+          # the full-size pack; weights held once, shared by the workers). A CUDA pack also asks for the GPU: nvidia.com/gpu: 1.
           resources:
-            requests: { cpu: "2", memory: 16Gi }
-            limits: { memory: 16Gi }
+            requests: { cpu: "2", memory: 8Gi }
+            limits: { memory: 8Gi }
           volumeMounts:
             - { name: data, mountPath: /data }
       volumes:

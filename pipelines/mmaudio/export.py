@@ -9,12 +9,18 @@ CLIP's open_clip_pytorch_model.bin (`random_checkpoints.py` writes the same five
 init). The model is built by MMAudio's own constructors and loaders; this script only
 wraps its methods into graphs:
 
-    clip_image   clip_frames [B,64,3,384,384] in [0,1]    -> clip_f [B,64,1024]  (encode_video_with_clip)
-    sync_video   sync_frames [B,200,3,224,224] in [-1,1]  -> sync_f [B,192,768]  (encode_video_with_sync)
+    clip_image   clip_frames [N,1,3,384,384] in [0,1]     -> clip_f [N,1,1024]   (encode_video_with_clip)
+    sync_video   sync_frames [N,16,3,224,224] in [-1,1]   -> sync_f [N,8,768]    (encode_video_with_sync)
     clip_text    text_tokens [B,77] int64                 -> text_f [B,77,1024]  (patched encode_text)
     conditions   clip_f, sync_f, text_f -> the five preprocessed conditions     (preprocess_conditions)
     velocity     latent [B,250,20], t [B], conditions     -> v [B,250,20]        (predict_flow)
     decoder      latent [B,250,20]                        -> audio [B,128000]    (unnormalize, decode, vocode)
+
+The two video encoders take units, not windows: one frame for CLIP, one 16-frame segment
+for Synchformer (MMAudio cuts a window into segments 8 frames apart and encodes each on its
+own), so the pipeline encodes each distinct frame and segment of an episode once, a chunk
+at a time (pack.json's `iterative.units`), and gathers their features into each window's
+[1,64,1024] and [1,192,768], as MMAudio's own calls would give them.
 
 plus the learned empty features for the unconditional pass (empty_clip, empty_sync,
 empty_text as little-endian float32), the CLIP tokenizer as tokenizer.json (checked token
@@ -65,6 +71,10 @@ CHECKPOINTS = {
 # 224x224 (short side 224, centre crop), both bicubic; 8 s clips; 25 Euler steps, CFG 4.5.
 CLIP_FPS, SYNC_FPS, DURATION = 8, 25, 8
 STEPS, CFG = 25, 4.5
+# Unit encoders (see the docstring): a Synchformer segment and its stride, in frames, and
+# the units per run of each encoder.
+SYNC_SEGMENT, SYNC_STRIDE = 16, 8
+CLIP_CHUNK, SYNC_CHUNK = 1, 1
 CONDITIONS = ["clip_c", "sync_c", "text_c", "clip_c_global", "text_c_global"]
 # A chunk size no batch reaches: MMAudio's encoders then make one call, whatever B is.
 ONE_CALL = 1 << 30
@@ -115,9 +125,9 @@ class ClipImage(nn.Module):
         self.fu = fu
 
     def forward(self, clip_frames):
-        # One CLIP call over every frame of the batch: the chunk loop MMAudio uses to bound
-        # memory would be unrolled into the graph, and its traced chunk size would cut a
-        # larger batch short.
+        # One CLIP call over every frame of the batch (N units of one frame): the chunk loop
+        # MMAudio uses to bound memory would be unrolled into the graph; the pipeline
+        # chunks instead.
         return self.fu.encode_video_with_clip(clip_frames, batch_size=ONE_CALL)
 
 
@@ -127,8 +137,7 @@ class SyncVideo(nn.Module):
         self.fu = fu
 
     def forward(self, sync_frames):
-        # One Synchformer call over all segments (unrolled per segment, the graph had 259k
-        # nodes and ONNX Runtime took over ten minutes to open it).
+        # N units of one 16-frame segment each, in one Synchformer call.
         return self.fu.encode_video_with_sync(sync_frames, batch_size=ONE_CALL)
 
 
@@ -267,16 +276,21 @@ def graph_io(path, names_in, names_out):
     return ins, outs
 
 
-def resolve_dims(graphs):
+def resolve_dims(graphs, units):
     """Output dims the TorchScript exporter left symbolic (named after the op that made
     them, such as `Reshapeclip_f_dim_1`), fixed from the graph that reads the tensor (the
-    conditioner's inputs give the encoders' outputs) or, for the velocity, from its latent:
+    conditioner's inputs give the encoders' outputs; a unit encoder's output is that
+    window's rows over its `units` per window) or, for the velocity, from its latent:
     pack.json must say what ONNX Runtime infers."""
     known = {}
     for g in graphs.values():
         for name, spec in g["inputs"].items():
             if all(isinstance(d, int) or d == "B" for d in spec["shape"]):
                 known[name] = spec["shape"]
+    for name, per_window in units.items():
+        if name in known:
+            b, rows, d = known[name]
+            known[name] = [b, rows // per_window, d]
     if "velocity" in graphs:
         known["v"] = graphs["velocity"]["inputs"]["latent"]["shape"]
     for g in graphs.values():
@@ -338,8 +352,8 @@ def main():
     samples = DURATION * 16000
     latent_dim = net.latent_dim
     b = 1
-    clip_frames = torch.rand(b, CLIP_FPS * DURATION, 3, 384, 384)
-    sync_frames = torch.rand(b, SYNC_FPS * DURATION, 3, 224, 224) * 2 - 1
+    clip_frames = torch.rand(b, 1, 3, 384, 384)  # one unit: a frame
+    sync_frames = torch.rand(b, SYNC_SEGMENT, 3, 224, 224) * 2 - 1  # one unit: a segment
     tokens = fu.tokenizer(["put the pot on the stove"])
     clip_f = torch.randn(b, seq[1], 1024)
     sync_f = torch.randn(b, seq[2], 768)
@@ -377,7 +391,9 @@ def main():
             g["external_data"] = {"file": name + ".onnx.data", "sha256": sha256_file(path + ".data")}
         graphs[name] = g
 
-    resolve_dims(graphs)
+    units_per_window = {"clip_f": CLIP_FPS * DURATION,
+                        "sync_f": (SYNC_FPS * DURATION - SYNC_SEGMENT) // SYNC_STRIDE + 1}
+    resolve_dims(graphs, units_per_window)
     tensors = {}
     empties = {
         "empty_clip": net.empty_clip_feat.detach(),      # [1, 1024]
@@ -431,6 +447,11 @@ def main():
             "conditions": CONDITIONS,
             "uncond": {"features": {"clip_f": "empty_clip", "sync_f": "empty_sync",
                                     "text_f": "empty_text"}},
+            # Units per run bound the activations: ViT-H at 384x384 holds ~35 MB of
+            # attention per frame and layer, a Synchformer segment ~100 MB in all.
+            "units": {"clip_image": {"frames": 1, "stride": 1, "chunk": CLIP_CHUNK},
+                      "sync_video": {"frames": SYNC_SEGMENT, "stride": SYNC_STRIDE,
+                                     "chunk": SYNC_CHUNK}},
         },
         "graphs": graphs,
     }

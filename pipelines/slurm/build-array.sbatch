@@ -19,8 +19,9 @@
 # workers ("N workers fit (X GiB ...)"; measured after `openx-sound calibrate`). The build
 # refuses a --jobs that does not fit in what the job is given (its cgroup), before any work.
 # The embedded reference pack needs under 1G; MMAudio small_16k, its weights held once and
-# shared by the task's workers, about 16G. For a CUDA pack add: #SBATCH --gres=gpu:1
-#SBATCH --mem=16G
+# shared by the task's workers, peaked at 6.3G for one worker (full-size pack, unit encoders),
+# so 8G. For a CUDA pack add: #SBATCH --gres=gpu:1
+#SBATCH --mem=8G
 #SBATCH --output=openx-sound-%A_%a.log
 set -euo pipefail
 OXS_BIN=${OXS_BIN:-openx-sound}                  # the binary, on every node

@@ -11,6 +11,7 @@ writes
     OUT_ROOT/tests/data/packs/nan-above-4hz/{pack.json, model.onnx}
     OUT_ROOT/tests/data/packs/mmaudio-twin/{pack.json, six graphs, decoder.onnx.data,
                                             three .f32 tensors, tokenizer.json}
+    OUT_ROOT/tests/data/packs/mmaudio-twin-whole/{the same files, encoders on whole windows}
     OUT_ROOT/tests/data/packs/sync-twin/{sync-model.json, sync.onnx}
 
 Needs the `onnx` and `numpy` packages (scripts/setup.sh installs pinned versions). Output is
@@ -673,7 +674,13 @@ TW_HOP = 512  # samples per latent (MMAudio 16k: 8 s -> 250 latents)
 TW_L = TW_SAMPLES // TW_HOP  # 125
 TW_D = 4  # latent and condition width
 TW_CLIP_T, TW_SYNC_T = 8 * TW_WINDOW_S, 25 * TW_WINDOW_S
-TW_SYNC_N = TW_SYNC_T - TW_SYNC_T // 25  # feature tokens: fewer than frames, as in MMAudio
+# Synchformer's cut: 16-frame segments 8 apart, 8 feature tokens each (MMAudio 8 s: 24
+# segments, 192 tokens; here 11, 88).
+TW_SEG, TW_SEG_STRIDE, TW_SEG_TOKENS = 16, 8, 8
+TW_SEGMENTS = (TW_SYNC_T - TW_SEG) // TW_SEG_STRIDE + 1
+TW_SYNC_N = TW_SEGMENTS * TW_SEG_TOKENS
+# Units per encoder run: 3 does not divide 32 frames, so a short last chunk is run too.
+TW_CLIP_CHUNK, TW_SYNC_CHUNK = 3, 2
 TW_PX = 8
 TW_TEXT = 77
 TW_WORDS = ["pick", "up", "the", "red", "green", "blue", "block", "and", "drop", "it", "put",
@@ -722,26 +729,53 @@ def nearest_exact(n_in, n_out):
     return m
 
 
-def twin_graphs():
+def twin_encoders(units):
+    """CLIP: each frame's mean colour times w. Synchformer: each 16-frame segment's frame
+    means, pairs averaged into 8 tokens. With `units`, the graphs read one unit each
+    ([N, 1, ...] frames, [N, 16, ...] segments), as export.py's do; without, whole windows,
+    which they cut into the same units first (as MMAudio's encode_video_with_* do), so the
+    two forms give the same bits."""
     vi = helper.make_tensor_value_info
-    F, I64 = TensorProto.FLOAT, TensorProto.INT64
+    F = TensorProto.FLOAT
+    w = const("w", f32([[1, 0, 0, 0.5], [0, 1, 0, -0.5], [0, 0, 1, 0.25]]))
+    clip_t = 1 if units else TW_CLIP_T
     clip = helper.make_graph(
         [helper.make_node("ReduceMean", ["clip_frames"], ["m"], axes=[3, 4], keepdims=0),
          helper.make_node("MatMul", ["m", "w"], ["clip_f"])],
         "clip_image",
-        [vi("clip_frames", F, ["B", TW_CLIP_T, 3, TW_PX, TW_PX])],
-        [vi("clip_f", F, ["B", TW_CLIP_T, TW_D])],
-        initializer=[const("w", f32([[1, 0, 0, 0.5], [0, 1, 0, -0.5], [0, 0, 1, 0.25]]))],
+        [vi("clip_frames", F, ["B", clip_t, 3, TW_PX, TW_PX])],
+        [vi("clip_f", F, ["B", clip_t, TW_D])],
+        initializer=[w],
     )
+    pairs = [helper.make_node("ReduceMean", ["seg"], ["m"], axes=[3, 4], keepdims=0),
+             helper.make_node("Reshape", ["m", "pairs"], ["p"]),
+             helper.make_node("ReduceMean", ["p"], ["tok"], axes=[2], keepdims=0)]
+    inits = [const("pairs", np.array([-1, TW_SEG_TOKENS, TW_SEG // TW_SEG_TOKENS, 3], np.int64))]
+    if units:
+        nodes = [helper.make_node("Identity", ["sync_frames"], ["seg"])] + pairs + [
+            helper.make_node("Identity", ["tok"], ["sync_f"])]
+        sync_in, sync_out = [1 * TW_SEG], [TW_SEG_TOKENS]
+    else:
+        idx = np.array([[i * TW_SEG_STRIDE + f for f in range(TW_SEG)] for i in range(TW_SEGMENTS)], np.int64)
+        nodes = [helper.make_node("Gather", ["sync_frames", "idx"], ["g"], axis=1),
+                 helper.make_node("Reshape", ["g", "segs"], ["seg"])] + pairs + [
+            helper.make_node("Reshape", ["tok", "back"], ["sync_f"])]
+        inits += [const("idx", idx), const("segs", np.array([-1, TW_SEG, 3, TW_PX, TW_PX], np.int64)),
+                  const("back", np.array([-1, TW_SYNC_N, 3], np.int64))]
+        sync_in, sync_out = [TW_SYNC_T], [TW_SYNC_N]
     sync = helper.make_graph(
-        [helper.make_node("ReduceMean", ["sync_frames"], ["m"], axes=[3, 4], keepdims=0),
-         helper.make_node("Slice", ["m", "s0", "s1", "ax"], ["sync_f"])],
-        "sync_video",
-        [vi("sync_frames", F, ["B", TW_SYNC_T, 3, TW_PX, TW_PX])],
-        [vi("sync_f", F, ["B", TW_SYNC_N, 3])],
-        initializer=[const("s0", np.array([0], np.int64)), const("s1", np.array([TW_SYNC_N], np.int64)),
-                     const("ax", np.array([1], np.int64))],
+        nodes, "sync_video",
+        [vi("sync_frames", F, ["B", sync_in[0], 3, TW_PX, TW_PX])],
+        [vi("sync_f", F, ["B", sync_out[0], 3])],
+        initializer=inits,
     )
+    return clip, sync
+
+
+def twin_graphs(units=True):
+    vi = helper.make_tensor_value_info
+    F, I64 = TensorProto.FLOAT, TensorProto.INT64
+    clip, sync = twin_encoders(units)
     text = helper.make_graph(
         [helper.make_node("Cast", ["text_tokens"], ["f"], to=F),
          helper.make_node("Unsqueeze", ["f", "ax"], ["f3"]),
@@ -824,10 +858,10 @@ def twin_io(g):
     return {v.name: spec(v) for v in g.input}, {v.name: spec(v) for v in g.output}
 
 
-def mmaudio_twin_pack(out):
+def mmaudio_twin_pack(out, units=True):
     os.makedirs(out, exist_ok=True)
     graphs = {}
-    for name, g in twin_graphs().items():
+    for name, g in twin_graphs(units).items():
         m = model_of(g)
         path = os.path.join(out, f"{name}.onnx")
         ins, outs = twin_io(g)
@@ -858,10 +892,10 @@ def mmaudio_twin_pack(out):
         {
             "format": "openx-sound-pack",
             "format_version": 2,
-            "id": "test-mmaudio-twin",
+            "id": "test-mmaudio-twin" if units else "test-mmaudio-twin-whole",
             "version": "1.0.0",
             "kind": "iterative",
-            "description": "Test pack of the shape pipelines/mmaudio/export.py writes (graph names, inputs, conditioning, text, external data), with tiny closed-form graphs.",
+            "description": "Test pack of the shape pipelines/mmaudio/export.py writes (graph names, inputs, conditioning, text, external data, unit encoders), with tiny closed-form graphs." if units else "The MMAudio twin with its encoders on whole windows: the same audio as the unit encoders, bit for bit.",
             "model": {"name": "MMAudio twin", "variant": "test", "code": "pipelines/tools/make_packs.py",
                       "checkpoints": {}},
             "license": {"code": "Apache-2.0", "weights": "Apache-2.0 (no learned weights)"},
@@ -885,6 +919,10 @@ def mmaudio_twin_pack(out):
                 "conditioner": "conditions",
                 "conditions": ["clip_c", "sync_c", "text_c", "clip_c_global", "text_c_global"],
                 "uncond": {"features": {"clip_f": "empty_clip", "sync_f": "empty_sync", "text_f": "empty_text"}},
+                **({"units": {
+                    "clip_image": {"frames": 1, "stride": 1, "chunk": TW_CLIP_CHUNK},
+                    "sync_video": {"frames": TW_SEG, "stride": TW_SEG_STRIDE, "chunk": TW_SYNC_CHUNK},
+                }} if units else {}),
             },
             "graphs": graphs,
         },
@@ -948,4 +986,5 @@ if __name__ == "__main__":
     diff_foley_twin_pack(os.path.join(root, "tests", "data", "packs", "diff-foley-twin"))
     nan_pack(os.path.join(root, "tests", "data", "packs", "nan-above-4hz"))
     mmaudio_twin_pack(os.path.join(root, "tests", "data", "packs", "mmaudio-twin"))
+    mmaudio_twin_pack(os.path.join(root, "tests", "data", "packs", "mmaudio-twin-whole"), units=False)
     sync_twin(os.path.join(root, "tests", "data", "packs", "sync-twin"))

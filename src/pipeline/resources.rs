@@ -145,12 +145,16 @@ impl Need {
     }
 }
 
-/// Bytes one window's prepared frames take (every video input; 4 bytes a value).
+/// Bytes one window's prepared frames take (every video input; 4 bytes a value): a unit
+/// encoder's input is one chunk of units instead.
 fn input_bytes(pack: &Pack) -> u64 {
-    pack.manifest
-        .video
+    let m = &pack.manifest;
+    m.video
         .iter()
-        .map(|v| v.frame_len() as u64 * v.window_frames as u64 * 4)
+        .map(|v| {
+            let frames = m.unit_of(v).map_or(v.window_frames, |u| u.chunk * u.frames);
+            v.frame_len() as u64 * frames as u64 * 4
+        })
         .sum()
 }
 

@@ -221,6 +221,10 @@ pub fn open_session_threads(
     builder = builder
         .with_memory_pattern(false)
         .map_err(|e| fail(e.to_string()))?;
+    // Weights allocated as they are, not from the arena, whose blocks grow by doubling.
+    builder = builder
+        .with_config_entry("session.use_device_allocator_for_initializers", "1")
+        .map_err(|e| fail(e.to_string()))?;
     // One session per device: a worker given a device puts its session there (the
     // environment's provider covers the default device, CUDA_VISIBLE_DEVICES' first).
     #[cfg(feature = "cuda")]

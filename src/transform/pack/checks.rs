@@ -1,6 +1,8 @@
 //! The manifest's structural checks, needing no runtime: graph roles, window arithmetic, ranges.
 
-use super::manifest::{IterativeSpec, PackKind, PackManifest, Uncond, VideoSpec, WindowSpec};
+use super::manifest::{
+    Dim, IterativeSpec, PackKind, PackManifest, Uncond, UnitSpec, VideoSpec, WindowSpec,
+};
 
 impl PackManifest {
     /// Structural checks that need no runtime: graph roles, window arithmetic, supported options.
@@ -100,6 +102,9 @@ impl PackManifest {
                 }
                 let conds: Vec<&str> = it.conditions.iter().map(String::as_str).collect();
                 let features = self.check_encoders(it, &frame_inputs)?;
+                for (name, unit) in &it.units {
+                    self.check_unit(it, name, unit)?;
+                }
                 if let Some(c) = &it.conditioner {
                     let g = need(c)?;
                     expect_names(c, "inputs", g.inputs.keys(), &features)?;
@@ -196,6 +201,82 @@ impl PackManifest {
             return Err(format!("no encoder reads input {unused:?}"));
         }
         Ok(features)
+    }
+
+    /// A unit encoder: one of the encoders, reading one video input as `[N, frames, 3, H, W]`
+    /// and giving one `[N, k, D]` output. Frames past the window's last whole unit are not
+    /// read, as MMAudio's `encode_video_with_sync` leaves them.
+    fn check_unit(
+        &self,
+        it: &IterativeSpec,
+        name: &str,
+        unit: &UnitSpec,
+    ) -> std::result::Result<(), String> {
+        let at = format!("iterative.units.{name}");
+        if !it.encoders.iter().any(|e| e == name) {
+            return Err(format!("{at}: {name:?} is not one of iterative.encoders"));
+        }
+        if self.window.is_some() {
+            return Err(format!(
+                "{at}: unit encoders with dynamic windows are not supported"
+            ));
+        }
+        let g = &self.graphs[name];
+        let (Some((input, spec)), 1, 1) = (g.inputs.iter().next(), g.inputs.len(), g.outputs.len())
+        else {
+            return Err(format!(
+                "{at}: a unit encoder reads one video input and gives one output"
+            ));
+        };
+        let Some(v) = self.video.iter().find(|v| &v.input == input) else {
+            return Err(format!(
+                "{at}: its input {input:?} is no video input of the pack"
+            ));
+        };
+        let frames = v.window_frames;
+        if !(1..=frames).contains(&unit.frames)
+            || !(1..=frames).contains(&unit.stride)
+            || !(1..=4096).contains(&unit.chunk)
+        {
+            return Err(format!(
+                "{at}: frames {} and stride {} must be 1 to the window's {frames}, chunk {} 1 to 4096",
+                unit.frames, unit.stride, unit.chunk
+            ));
+        }
+        let fixed = |d: &Dim, want: usize| matches!(d, Dim::Fixed(n) if *n == want as i64);
+        let [h, w] = v.size;
+        let fits = spec.shape.len() == 5
+            && fixed(&spec.shape[1], unit.frames)
+            && fixed(&spec.shape[2], 3)
+            && fixed(&spec.shape[3], h as usize)
+            && fixed(&spec.shape[4], w as usize);
+        if !fits {
+            return Err(format!(
+                "{at}: {input:?} is {:?}; a unit of this input is [N, {}, 3, {h}, {w}]",
+                spec.shape, unit.frames
+            ));
+        }
+        let Some((out, out_spec)) = g.outputs.iter().next().filter(|(_, o)| o.shape.len() == 3)
+        else {
+            return Err(format!("{at}: its output must be [N, k, D]"));
+        };
+        // The window's feature, as the conditioner reads it: its units' rows back to back.
+        let units = (frames - unit.frames) / unit.stride + 1;
+        let reader = it
+            .conditioner
+            .as_ref()
+            .and_then(|c| self.graphs.get(c))
+            .and_then(|c| c.inputs.get(out));
+        if let (Some(r), Dim::Fixed(k)) = (reader, &out_spec.shape[1]) {
+            let want = *k * units as i64;
+            if r.shape.len() != 3 || !matches!(r.shape[1], Dim::Fixed(n) if n == want) {
+                return Err(format!(
+                    "{at}: {units} units of {k} rows make [B, {want}, D], but the conditioner reads {out:?} as {:?}",
+                    r.shape
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// The unconditional pass: version 1's zeros, or pack tensors standing in for features.

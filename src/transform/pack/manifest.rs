@@ -314,6 +314,27 @@ pub struct IterativeSpec {
     /// The noise schedule of a diffusion pack (`solver: dpm_solver++_2m`); absent otherwise.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub diffusion: Option<DiffusionSpec>,
+    /// Encoders (by graph name) whose batch is units of frames, each encoded on its own:
+    /// MMAudio's CLIP reads one frame, its Synchformer 16-frame segments 8 apart. The
+    /// pipeline encodes each distinct unit of an episode once and gathers its features into
+    /// every window that holds it.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub units: BTreeMap<String, UnitSpec>,
+}
+
+/// How an encoder's batch is cut from a window: units of `frames` frames, `stride` apart
+/// (a window of T frames holds `(T - frames) / stride + 1`, rounded down), `chunk` of them
+/// per run. The
+/// graph reads `[N, frames, 3, H, W]` and gives `[N, k, D]`; a window's feature is its
+/// units' `k` rows back to back, `[1, units * k, D]`.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct UnitSpec {
+    pub frames: usize,
+    pub stride: usize,
+    /// Units per run: bounds the activations (ViT-H at 384² holds about 0.3 GB of attention
+    /// per frame), not the result.
+    pub chunk: usize,
 }
 
 /// A diffusion model's training schedule, which its sampler needs.
@@ -391,6 +412,27 @@ pub enum Dim {
 }
 
 impl PackManifest {
+    /// The unit encoder's spec that reads video input `v` (`iterative.units`), if any.
+    pub fn unit_of(&self, v: &VideoSpec) -> Option<&UnitSpec> {
+        let it = self.iterative.as_ref()?;
+        it.units
+            .iter()
+            .find(|(g, _)| {
+                self.graphs
+                    .get(*g)
+                    .is_some_and(|g| g.inputs.contains_key(&v.input))
+            })
+            .map(|(_, u)| u)
+    }
+
+    /// Per video input, whether a unit encoder reads it.
+    pub fn unit_inputs(&self) -> Vec<bool> {
+        self.video
+            .iter()
+            .map(|v| self.unit_of(v).is_some())
+            .collect()
+    }
+
     /// Number of noise values per window.
     pub fn noise_len(&self) -> usize {
         match (&self.kind, &self.iterative) {

@@ -229,6 +229,59 @@ mod tests {
     }
 
     #[test]
+    fn a_unit_encoder_must_be_an_encoder_reading_one_video_input_in_units() {
+        let base = Pack::load(&repo().join("tests/data/packs/mmaudio-twin"))
+            .unwrap()
+            .manifest;
+        base.check().unwrap();
+        type Edit = Box<dyn Fn(&mut PackManifest)>;
+        fn units(m: &mut PackManifest) -> &mut BTreeMap<String, UnitSpec> {
+            &mut m.iterative.as_mut().unwrap().units
+        }
+        let cases: Vec<(&str, Edit)> = vec![
+            (
+                "\"velocity\" is not one of iterative.encoders",
+                Box::new(|m| {
+                    let u = units(m)["clip_image"].clone();
+                    units(m).insert("velocity".into(), u);
+                }),
+            ),
+            (
+                "its input \"text_tokens\" is no video input",
+                Box::new(|m| {
+                    let u = units(m)["clip_image"].clone();
+                    units(m).insert("clip_text".into(), u);
+                }),
+            ),
+            (
+                "a unit of this input is [N, 2, 3, 8, 8]",
+                Box::new(|m| units(m).get_mut("clip_image").unwrap().frames = 2),
+            ),
+            (
+                "11 units of 8 rows make [B, 88, D], but the conditioner reads \"sync_f\" as",
+                Box::new(|m| {
+                    let c = m.graphs.get_mut("conditions").unwrap();
+                    c.inputs.get_mut("sync_f").unwrap().shape[1] = Dim::Fixed(96);
+                }),
+            ),
+            (
+                "chunk 0 1 to 4096",
+                Box::new(|m| units(m).get_mut("sync_video").unwrap().chunk = 0),
+            ),
+            (
+                "frames 101 and stride 8 must be 1 to the window's 100",
+                Box::new(|m| units(m).get_mut("sync_video").unwrap().frames = 101),
+            ),
+        ];
+        for (want, edit) in cases {
+            let mut m = base.clone();
+            edit(&mut m);
+            let e = m.check().unwrap_err();
+            assert!(e.contains(want), "{want}: {e}");
+        }
+    }
+
+    #[test]
     fn every_size_is_range_checked_and_named() {
         let base = Pack::load(&repo().join("pipelines/reference"))
             .unwrap()
@@ -283,6 +336,7 @@ mod tests {
             encoders: vec![],
             conditioner: None,
             diffusion: None,
+            units: Default::default(),
         });
         assert!(m.check().unwrap_err().contains("zero dimension"));
         if let Some(it) = m.iterative.as_mut() {

@@ -21,6 +21,15 @@ pub(super) struct Scratch {
 /// One model input by name: its shape and values (borrowed batch buffers, or computed).
 pub(super) type RawInput<'a> = (&'a str, Vec<i64>, std::borrow::Cow<'a, [f32]>);
 
+/// The frames of a video input in a window of the batch.
+pub(super) type FramesOf<'a> = &'a dyn Fn(&VideoSpec) -> usize;
+
+/// An episode's windows: (index, length in model samples).
+pub(super) type Windows = Vec<(usize, usize)>;
+
+/// A named float tensor: name, shape, values.
+pub(super) type Named = (String, Vec<i64>, Vec<f32>);
+
 /// One window to run: episode index in the call, window index, length in model samples.
 #[derive(Clone, Copy)]
 pub(super) struct Job {
@@ -36,7 +45,7 @@ pub(super) fn fill_batch(
     m: &PackManifest,
     layout: &WindowLayout,
     (episodes, jobs): (&[Prepared], &[Job]),
-    frames_of: &dyn Fn(&VideoSpec) -> usize,
+    (frames_of, skip): (FramesOf, &[bool]),
     noise_len: usize,
 ) -> std::result::Result<(), SynthError> {
     scratch.video.resize_with(m.video.len(), Vec::new);
@@ -44,6 +53,9 @@ pub(super) fn fill_batch(
         let per = spec.frame_len();
         let buf = &mut scratch.video[v];
         buf.clear();
+        if skip.get(v).copied().unwrap_or(false) {
+            continue;
+        }
         for job in jobs {
             let ep = &episodes[job.episode];
             let start = (job.window * layout.hop_frames[v]) as u64;
@@ -155,6 +167,9 @@ pub(super) fn raw_inputs<'a>(
     let b = jobs.len();
     let mut raw: Vec<RawInput> = Vec::new();
     for (spec, buf) in m.video.iter().zip(&scratch.video) {
+        if buf.is_empty() {
+            continue; // a unit encoder's input, cut from the episode instead
+        }
         let [h, w] = spec.size;
         let shape = vec![b as i64, frames_of(spec) as i64, 3, h as i64, w as i64];
         raw.push((spec.input.as_str(), shape, buf.as_slice().into()));

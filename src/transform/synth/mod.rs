@@ -43,6 +43,7 @@ mod noise;
 mod ode;
 mod outputs;
 mod prepare;
+mod units;
 use inputs::*;
 pub use layout::*;
 pub use noise::*;
@@ -74,6 +75,12 @@ pub struct StageTimes {
     pub batches: u64,
     pub batch_windows: u64,
     pub batch_slots: u64,
+    /// Units of frames a unit encoder ran (`iterative.units`), and the units the windows
+    /// held: the encoder ran `units_encoded / units_gathered` of what whole windows would.
+    pub units_encoded: u64,
+    pub units_gathered: u64,
+    /// Of `model_s`, the time in unit encoders.
+    pub units_s: f64,
 }
 
 impl StageTimes {
@@ -87,6 +94,9 @@ impl StageTimes {
         self.batches += t.batches;
         self.batch_windows += t.batch_windows;
         self.batch_slots += t.batch_slots;
+        self.units_encoded += t.units_encoded;
+        self.units_gathered += t.units_gathered;
+        self.units_s += t.units_s;
     }
 }
 
@@ -105,6 +115,8 @@ pub struct Synth {
     /// Input buffers kept between batches: a window's frames are ~10 MB, and fresh
     /// allocations of that size cost page faults that were a third of the input time.
     scratch: Scratch,
+    /// Unit encoders' features of the current call's episodes.
+    units: units::UnitCache,
     /// Where the next batch's tensors go (`synth --model-inputs`); taken by that batch.
     dump: Option<std::path::PathBuf>,
 }
@@ -198,6 +210,7 @@ impl Synth {
             aligner: Aligner::new(),
             tokenizer,
             scratch: Scratch::default(),
+            units: Default::default(),
             dump: None,
         })
     }
@@ -262,17 +275,21 @@ impl Synth {
     ) -> Vec<std::result::Result<ModelAudio, SynthError>> {
         let mut jobs = Vec::new();
         let mut totals = Vec::with_capacity(episodes.len());
+        let mut windows = Vec::with_capacity(episodes.len());
         for (e, ep) in episodes.iter().enumerate() {
             let total = self.model_samples(ep.steps, ep.control);
             totals.push(total);
-            for (w, len) in self.layout.lengths(total).into_iter().enumerate() {
+            let lengths: Windows = self.layout.lengths(total).into_iter().enumerate().collect();
+            for &(w, len) in &lengths {
                 jobs.push(Job {
                     episode: e,
                     window: w,
                     len,
                 });
             }
+            windows.push(lengths);
         }
+        self.units.reset(episodes.len());
         // One run takes windows of one length: longest first, input order within a length
         // (a stable sort, so a fixed pack's batches are exactly the input order).
         jobs.sort_by_key(|j| std::cmp::Reverse(j.len));
@@ -290,7 +307,7 @@ impl Synth {
             self.times.batch_windows += chunk.len() as u64;
             self.times.batch_slots += self.batch as u64;
             let (started, model_before) = (CpuTimer::start(), self.times.model_s);
-            let result = self.run_batch(episodes, chunk);
+            let result = self.run_batch((episodes, &windows), chunk);
             // Everything in a batch that is not inside ONNX Runtime: tensors, noise, the ODE arithmetic.
             self.times.inputs_s += started.secs() - (self.times.model_s - model_before);
             match result {
@@ -349,7 +366,7 @@ impl Synth {
     /// Runs one batch of windows of one length; returns each window's audio.
     fn run_batch(
         &mut self,
-        episodes: &[Prepared],
+        (episodes, windows): (&[Prepared], &[Windows]),
         jobs: &[Job],
     ) -> std::result::Result<Vec<Vec<f32>>, SynthError> {
         let Synth {
@@ -361,6 +378,7 @@ impl Synth {
             provider,
             tokenizer,
             dump,
+            units: unit_cache,
             ..
         } = self;
         #[cfg(not(feature = "cuda"))]
@@ -370,11 +388,23 @@ impl Synth {
         let ws = jobs.first().map_or(m.audio.window_samples, |j| j.len);
         let sr = u64::from(m.audio.sample_rate);
         // Frames of video input `v` in this batch's windows (whole: the pack checks granules).
-        let frames_of = |v: &crate::transform::pack::VideoSpec| {
-            (ws as u64 * v.fps.num() / (sr * v.fps.den())) as usize
-        };
+        let frames_of = |v: &crate::transform::pack::VideoSpec| units::slots(v, ws, sr);
         let noise_len = m.noise_len_for(ws);
-        fill_batch(scratch, m, layout, (episodes, jobs), &frames_of, noise_len)?;
+        // A unit encoder's input is cut from the episode's frames by `units`, not from the
+        // window's: its window frames are built only for a dump.
+        let unit_inputs: Vec<bool> = m
+            .unit_inputs()
+            .into_iter()
+            .map(|u| u && dump.is_none())
+            .collect();
+        fill_batch(
+            scratch,
+            m,
+            layout,
+            (episodes, jobs),
+            (&frames_of, &unit_inputs),
+            noise_len,
+        )?;
         #[cfg_attr(not(feature = "cuda"), allow(unused_mut))]
         let mut raw = raw_inputs(m, scratch, (episodes, jobs), &frames_of);
         // Token ids of a text-conditioned iterative pack: [b, length].
@@ -403,15 +433,7 @@ impl Synth {
             times.model_s += started.secs();
             return Ok(audio.chunks_exact(ws).map(<[f32]>::to_vec).collect());
         }
-        let mut video: Vec<(std::borrow::Cow<str>, ort::session::SessionInputValue)> = Vec::new();
-        for (name, shape, data) in &raw {
-            video.push((
-                (*name).into(),
-                TensorRef::from_array_view((shape.clone(), data.as_ref()))
-                    .map_err(model_err)?
-                    .into(),
-            ));
-        }
+        let mut video = tensor_refs(&raw)?;
         let audio: Vec<Vec<f32>> = match graphs {
             Graphs::Oneshot { model } => {
                 let mut inputs = video;
@@ -438,7 +460,20 @@ impl Synth {
                             .into(),
                     ));
                 }
-                run_iterative(pack, it, video, (&scratch.noise, ws), b, times)?
+                let encoders = units::unit_encoders(m, &it.encoders);
+                let pre = if encoders.is_empty() {
+                    Vec::new()
+                } else {
+                    unit_cache.features(
+                        &encoders,
+                        &mut it.encoders,
+                        (episodes, jobs),
+                        windows,
+                        (&layout.hop_frames, sr),
+                        times,
+                    )?
+                };
+                run_iterative(pack, it, (video, pre), (&scratch.noise, ws), b, times)?
             }
         };
         if let Some((dir, batch)) = dumped.take() {
@@ -446,4 +481,26 @@ impl Synth {
         }
         Ok(audio)
     }
+}
+
+/// The batch's raw inputs as session inputs, borrowing their values.
+fn tensor_refs<'a>(
+    raw: &'a [RawInput<'a>],
+) -> std::result::Result<
+    Vec<(
+        std::borrow::Cow<'a, str>,
+        ort::session::SessionInputValue<'a>,
+    )>,
+    SynthError,
+> {
+    raw.iter()
+        .map(|(name, shape, data)| {
+            Ok((
+                (*name).into(),
+                TensorRef::from_array_view((shape.clone(), data.as_ref()))
+                    .map_err(model_err)?
+                    .into(),
+            ))
+        })
+        .collect()
 }

@@ -4,6 +4,7 @@
 use std::borrow::Cow;
 use std::collections::BTreeMap;
 
+use super::inputs::Named;
 use super::*;
 use crate::measure::CpuTimer;
 use crate::transform::pack::{PackManifest, Uncond};
@@ -22,9 +23,6 @@ pub(super) struct Iterative {
     /// alone, so they are computed once and reused by every window, step and episode.
     pub(super) uncond: BTreeMap<usize, Vec<Named>>,
 }
-
-/// A named float tensor: name, shape, values.
-pub(super) type Named = (String, Vec<i64>, Vec<f32>);
 
 type Inputs<'a> = Vec<(Cow<'a, str>, SessionInputValue<'a>)>;
 
@@ -63,11 +61,16 @@ impl Iterative {
     /// The features of this batch: each encoder run on the inputs it declares.
     fn encode(
         &mut self,
+        m: &PackManifest,
         mut inputs: Inputs<'_>,
         times: &mut StageTimes,
     ) -> Result<Vec<Named>, SynthError> {
         let mut features = Vec::new();
         for (name, session) in &mut self.encoders {
+            // A unit encoder's features come gathered (`units`).
+            if iterative(m)?.units.contains_key(name.as_str()) {
+                continue;
+            }
             let wanted: Vec<String> = session
                 .inputs()
                 .iter()
@@ -229,7 +232,7 @@ fn broadcast(values: &[f32], from: &[usize], shape: &[i64]) -> Result<Vec<f32>, 
 pub(super) fn run_iterative(
     pack: &Pack,
     graphs: &mut Iterative,
-    inputs: Inputs<'_>,
+    (inputs, gathered): (Inputs<'_>, Vec<Named>),
     (noise, ws): (&[f32], usize),
     b: usize,
     times: &mut StageTimes,
@@ -237,7 +240,8 @@ pub(super) fn run_iterative(
     let m = &pack.manifest;
     let it = iterative(m)?;
     let noise_len = m.noise_len_for(ws);
-    let features = graphs.encode(inputs, times)?;
+    let mut features = graphs.encode(m, inputs, times)?;
+    features.extend(gathered);
     let shapes: Vec<Named> = features
         .iter()
         .map(|(n, s, _)| (n.clone(), s.clone(), Vec::new()))

@@ -51,13 +51,32 @@ impl Prepared {
                 message: "a model's video input needs an 8-bit RGB camera view, not depth".into(),
             });
         }
+        // A unit encoder's input is prepared when its units are encoded, from the camera's
+        // encoded frames: held prepared, a 384² CLIP frame is ~1 MB a step.
+        let lazy = pack.manifest.unit_inputs();
+        let camera: std::sync::Arc<[bytes::Bytes]> = if lazy.contains(&true) {
+            (0..ep.num_steps)
+                .map(|t| col.bytes_step(t).map(bytes::Bytes::copy_from_slice))
+                .collect::<Option<Vec<_>>>()
+                .unwrap_or_default()
+                .into()
+        } else {
+            std::sync::Arc::from(Vec::new())
+        };
         let mut per_input: Vec<InputFrames> = pack
             .manifest
             .video
             .iter()
-            .map(|v| InputFrames::Levels {
-                levels: Vec::with_capacity(ep.num_steps * v.frame_len()),
-                maps: Vec::with_capacity(ep.num_steps),
+            .zip(&lazy)
+            .map(|(v, &lazy)| match lazy {
+                true => InputFrames::Encoded {
+                    camera: camera.clone(),
+                    spec: v.clone(),
+                },
+                false => InputFrames::Levels {
+                    levels: Vec::with_capacity(ep.num_steps * v.frame_len()),
+                    maps: Vec::with_capacity(ep.num_steps),
+                },
             })
             .collect();
         thread_local! {
@@ -131,7 +150,9 @@ impl Prepared {
 
 /// One video input's prepared frames. Kept as integer levels with each frame's map to the
 /// model's floats (half their memory, the same bits: [`frame_prep::prepare_rgb8_levels`]), or
-/// as the floats themselves when a level would not fit 16 bits or the frames came prepared.
+/// as the floats themselves when a level would not fit 16 bits or the frames came prepared,
+/// or (a unit encoder's input) as the camera's encoded frames, prepared when read: the same
+/// bits again, in memory that does not grow with the frame size.
 #[derive(Debug, Clone)]
 pub(super) enum InputFrames {
     Levels {
@@ -139,6 +160,10 @@ pub(super) enum InputFrames {
         maps: Vec<frame_prep::Affine>,
     },
     Floats(Vec<f32>),
+    Encoded {
+        camera: std::sync::Arc<[bytes::Bytes]>,
+        spec: crate::transform::pack::VideoSpec,
+    },
 }
 
 impl InputFrames {
@@ -167,6 +192,7 @@ impl InputFrames {
                 Ok(())
             }
             InputFrames::Floats(floats) => frame_prep::prepare_rgb8(w, h, px, spec, floats),
+            InputFrames::Encoded { .. } => Ok(()), // prepared when read
         }
     }
 
@@ -179,6 +205,18 @@ impl InputFrames {
             }
             InputFrames::Floats(floats) => {
                 out.extend_from_slice(floats.get(k * per..(k + 1) * per)?)
+            }
+            InputFrames::Encoded { camera, spec } => {
+                thread_local! {
+                    static PIXELS: std::cell::RefCell<Vec<u8>> = const { std::cell::RefCell::new(Vec::new()) };
+                }
+                // Every frame decoded once when the episode was prepared: this cannot fail
+                // but for memory.
+                PIXELS.with(|px| {
+                    let px = &mut *px.borrow_mut();
+                    let (w, h) = frames::decode_rgb8_into(camera.get(k)?, px).ok()?;
+                    frame_prep::prepare_rgb8(w, h, px, spec, out).ok()
+                })?;
             }
         }
         Some(())
